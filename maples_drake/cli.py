@@ -1,0 +1,58 @@
+"""The ``maples-drake`` command line.
+
+Each subcommand parses its arguments here and calls one function of the library. Bad input raises
+:class:`maples_drake.errors.InputError`; it is printed as one line on stderr with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from maples_drake.errors import InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's own errors: one line, exit 2
+        raise InputError(message, source="arguments")
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from maples_drake.problem_io import run_solve
+
+    return run_solve(args.problem)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from maples_drake.bench import run_bench
+
+    return run_bench(as_json=args.json, repeats=args.repeats)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON (spec 7)")
+    solve.add_argument("problem", help="PROBLEM.json")
+    solve.set_defaults(run=_cmd_solve)
+
+    bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.add_argument("--repeats", type=int, default=50, help="timed repeats per figure")
+    bench.set_defaults(run=_cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = make_parser().parse_args(argv)
+        return args.run(args)
+    except InputError as error:
+        print(f"maples-drake: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
