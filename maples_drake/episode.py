@@ -1,0 +1,372 @@
+"""One simulated episode, sampled once per control step, and its ``trajectory.csv`` (spec section 7).
+
+Notation: ``T`` control steps of period ``dt`` seconds, ``G`` goals. Positions are in the world
+frame W in metres, velocities in m/s. Per step ``k`` the log holds the measured operator position,
+the Kalman reference ``x_{d,0}`` and its velocity ``u_{d,0}``, the measured ``tool0`` position, the
+commanded tool velocity ``u`` and the goal weight ``w_0`` of paper eq. 2.
+
+``trajectory.csv`` carries only the columns of :data:`TRAJECTORY_HEADER`; a log read back from it
+has ``reference_velocity``, ``controller_ms`` and ``constraint_violation`` set to ``None`` (not
+recorded), and the metrics that need them report ``None``.
+
+Every file is written atomically: into a temporary file in the target's directory, flushed and
+fsynced, then moved over the target with :func:`os.replace`. A failure at any point leaves the
+previous file (or no file) and no temporary behind.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from maples_drake.errors import InputError
+
+TRAJECTORY_CSV = "trajectory.csv"
+"""File name of the per-step trajectory inside an episode's output directory."""
+
+TRAJECTORY_HEADER = (
+    "t",
+    "op_x",
+    "op_y",
+    "op_z",
+    "ref_x",
+    "ref_y",
+    "ref_z",
+    "robot_x",
+    "robot_y",
+    "robot_z",
+    "u_x",
+    "u_y",
+    "u_z",
+    "w",
+)
+"""Columns of ``trajectory.csv``, in order (spec section 7)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# The episode log
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EpisodeLog:
+    """One episode sampled once per control step (``T`` steps, ``G`` goals).
+
+    Arrays are converted to float64 and their shapes checked on construction; a mismatch raises
+    :class:`~maples_drake.errors.InputError` naming the field.
+    """
+
+    t: np.ndarray
+    """(T,) time of each control step in seconds, strictly increasing."""
+    operator: np.ndarray
+    """(T, 3) measured operator position in W, metres."""
+    reference: np.ndarray
+    """(T, 3) Kalman operator reference ``x_{d,0}`` in W, metres."""
+    robot: np.ndarray
+    """(T, 3) measured ``tool0`` position in W, metres."""
+    command: np.ndarray
+    """(T, 3) commanded tool velocity ``u`` in W, m/s."""
+    weight: np.ndarray
+    """(T,) goal weight ``w_0`` (1 = follow the operator, 0 = go to the goal), dimensionless."""
+    goals: np.ndarray
+    """(G, 3) goal positions in W, metres."""
+    dt: float
+    """Control period in seconds."""
+    controller: str = "unknown"
+    """Controller kind that produced the episode: ``policy``, ``mpc``, ``teleop`` or ``blend``."""
+    reference_velocity: np.ndarray | None = None
+    """(T, 3) Kalman operator velocity ``u_{d,0}`` in W, m/s, or ``None`` if not recorded."""
+    controller_ms: np.ndarray | None = None
+    """(T,) wall time of each control step in milliseconds, or ``None`` if not recorded."""
+    constraint_violation: np.ndarray | None = None
+    """(T,) ``max_j max(c_j, 0)`` over the constraints at each step, metres; ``None`` if not
+    recorded."""
+
+    def __post_init__(self) -> None:
+        t = _as_float(self.t, "t", ndim=1)
+        num_steps = len(t)
+        if num_steps == 0:
+            raise InputError("episode has no control steps", source="EpisodeLog", field="t")
+        if np.any(np.diff(t) <= 0.0):
+            raise InputError("times must be strictly increasing", source="EpisodeLog", field="t")
+        object.__setattr__(self, "t", t)
+        for name in ("operator", "reference", "robot", "command"):
+            object.__setattr__(self, name, _as_float(getattr(self, name), name, (num_steps, 3)))
+        object.__setattr__(self, "weight", _as_float(self.weight, "weight", (num_steps,)))
+        goals = _as_float(self.goals, "goals", ndim=2)
+        if goals.shape[1] != 3 or len(goals) == 0:
+            raise InputError(
+                f"expected shape (G, 3) with G ≥ 1, got {goals.shape}",
+                source="EpisodeLog",
+                field="goals",
+            )
+        object.__setattr__(self, "goals", goals)
+        if not (np.isfinite(self.dt) and self.dt > 0.0):
+            raise InputError(f"must be positive, got {self.dt}", source="EpisodeLog", field="dt")
+        object.__setattr__(self, "dt", float(self.dt))
+        optional_shapes = {
+            "reference_velocity": (num_steps, 3),
+            "controller_ms": (num_steps,),
+            "constraint_violation": (num_steps,),
+        }
+        for name, shape in optional_shapes.items():
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, _as_float(value, name, shape))
+
+    @property
+    def num_steps(self) -> int:
+        """Number of control steps ``T``."""
+        return len(self.t)
+
+    @property
+    def num_goals(self) -> int:
+        """Number of goals ``G``."""
+        return len(self.goals)
+
+    def robot_goal_distances(self) -> np.ndarray:
+        """(T, G) distance from the robot to each goal in metres."""
+        return np.linalg.norm(self.robot[:, None, :] - self.goals[None, :, :], axis=-1)
+
+    def operator_goal_distances(self) -> np.ndarray:
+        """(T, G) distance from the operator to each goal in metres."""
+        return np.linalg.norm(self.operator[:, None, :] - self.goals[None, :, :], axis=-1)
+
+
+def _as_float(
+    value: object, name: str, shape: tuple[int, ...] | None = None, *, ndim: int | None = None
+) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise InputError(f"not a float array ({error})", source="EpisodeLog", field=name) from None
+    if shape is not None and array.shape != shape:
+        raise InputError(
+            f"expected shape {shape}, got {array.shape}", source="EpisodeLog", field=name
+        )
+    if ndim is not None and array.ndim != ndim:
+        raise InputError(
+            f"expected a {ndim}-d array, got shape {array.shape}", source="EpisodeLog", field=name
+        )
+    if not np.all(np.isfinite(array)):
+        raise InputError("contains NaN or infinity", source="EpisodeLog", field=name)
+    return array
+
+
+class EpisodeRecorder:
+    """Collects one sample per control step and builds the :class:`EpisodeLog` at the end.
+
+    Example::
+
+        recorder = EpisodeRecorder(goals=goals, dt=0.01, controller="mpc")
+        for each control step:
+            recorder.append(t=t, operator=p_WO, reference=x_d0, robot=p_WT, command=u,
+                            reference_velocity=u_d0, weight=w0, controller_ms=ms,
+                            constraint_violation=violation)
+        log = recorder.finish()
+    """
+
+    _OPTIONAL = ("reference_velocity", "controller_ms", "constraint_violation")
+
+    def __init__(self, *, goals: np.ndarray, dt: float, controller: str = "unknown") -> None:
+        """``goals`` (G, 3) in metres, ``dt`` the control period in seconds."""
+        self._goals = np.array(goals, dtype=np.float64)
+        self._dt = dt
+        self._controller = controller
+        self._columns: dict[str, list] = {
+            name: [] for name in ("t", "operator", "reference", "robot", "command", "weight")
+        }
+        self._columns.update({name: [] for name in self._OPTIONAL})
+
+    def append(
+        self,
+        *,
+        t: float,
+        operator: Sequence[float],
+        reference: Sequence[float],
+        robot: Sequence[float],
+        command: Sequence[float],
+        weight: float,
+        reference_velocity: Sequence[float] | None = None,
+        controller_ms: float | None = None,
+        constraint_violation: float | None = None,
+    ) -> None:
+        """Record one control step (positions (3,) in m, velocities (3,) in m/s)."""
+        values = dict(
+            t=t,
+            operator=operator,
+            reference=reference,
+            robot=robot,
+            command=command,
+            weight=weight,
+            reference_velocity=reference_velocity,
+            controller_ms=controller_ms,
+            constraint_violation=constraint_violation,
+        )
+        for name, value in values.items():
+            self._columns[name].append(value)
+
+    def __len__(self) -> int:
+        return len(self._columns["t"])
+
+    def finish(self) -> EpisodeLog:
+        """The log of the steps recorded so far; an optional field is kept only if every step
+        recorded it."""
+        optional = {}
+        for name in self._OPTIONAL:
+            column = self._columns[name]
+            recorded = len(column) > 0 and all(value is not None for value in column)
+            optional[name] = np.array(column, dtype=np.float64) if recorded else None
+        return EpisodeLog(
+            t=np.array(self._columns["t"], dtype=np.float64),
+            operator=np.array(self._columns["operator"], dtype=np.float64).reshape(-1, 3),
+            reference=np.array(self._columns["reference"], dtype=np.float64).reshape(-1, 3),
+            robot=np.array(self._columns["robot"], dtype=np.float64).reshape(-1, 3),
+            command=np.array(self._columns["command"], dtype=np.float64).reshape(-1, 3),
+            weight=np.array(self._columns["weight"], dtype=np.float64),
+            goals=self._goals,
+            dt=self._dt,
+            controller=self._controller,
+            **optional,
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Atomic writes
+# ---------------------------------------------------------------------------------------------
+
+
+def atomic_write(path: str | Path, write: Callable[[TextIO], None]) -> Path:
+    """Write a text file atomically: ``write(file)`` fills a temporary file in the same directory,
+    which then replaces ``path``. On any failure the temporary is removed and ``path`` is left as
+    it was. Returns ``path``."""
+    path = Path(path)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as file:
+            write(file)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        try:
+            os.unlink(temporary)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_write`). Returns ``path``."""
+    return atomic_write(path, lambda file: file.write(text))
+
+
+# ---------------------------------------------------------------------------------------------
+# trajectory.csv
+# ---------------------------------------------------------------------------------------------
+
+
+def trajectory_table(log: EpisodeLog) -> np.ndarray:
+    """(T, 14) the columns of :data:`TRAJECTORY_HEADER` for ``log``."""
+    return np.column_stack([log.t, log.operator, log.reference, log.robot, log.command, log.weight])
+
+
+def _write_rows(file: TextIO, table: np.ndarray) -> None:
+    # %.17g round-trips float64 exactly.
+    np.savetxt(file, table, fmt="%.17g", delimiter=",")
+
+
+def write_trajectory_csv(log: EpisodeLog, path: str | Path) -> Path:
+    """Write ``log`` as ``trajectory.csv`` (header :data:`TRAJECTORY_HEADER`, one row per control
+    step, float64 exact) atomically. ``path`` is the file; its directory must exist. Returns
+    ``path``."""
+    table = trajectory_table(log)
+
+    def write(file: TextIO) -> None:
+        file.write(",".join(TRAJECTORY_HEADER) + "\n")
+        _write_rows(file, table)
+
+    return atomic_write(path, write)
+
+
+def read_trajectory_csv(
+    path: str | Path,
+    *,
+    goals: np.ndarray,
+    dt: float | None = None,
+    controller: str = "unknown",
+) -> EpisodeLog:
+    """Read a ``trajectory.csv`` written by :func:`write_trajectory_csv`.
+
+    Args:
+        path: the CSV file; its first line must be exactly :data:`TRAJECTORY_HEADER`.
+        goals: (G, 3) goal positions in metres (not stored in the CSV).
+        dt: control period in seconds; ``None`` takes the median spacing of ``t`` (a one-row file
+            then needs it given).
+        controller: controller kind to record in the log.
+
+    Returns:
+        The log, with ``reference_velocity``, ``controller_ms`` and ``constraint_violation``
+        ``None`` (the CSV does not carry them).
+
+    Raises:
+        InputError: unreadable file, wrong header, a malformed or non-finite row, or times not
+            strictly increasing; the message names the file and the field.
+    """
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8") as file:
+            header = file.readline().rstrip("\r\n")
+            body = file.read()
+    except OSError as error:
+        raise InputError(f"cannot read ({error.strerror})", source=path) from None
+    if header != ",".join(TRAJECTORY_HEADER):
+        raise InputError(
+            f"expected {','.join(TRAJECTORY_HEADER)!r}, got {header!r}", source=path, field="header"
+        )
+    rows = []
+    for line_number, line in enumerate(body.splitlines(), start=2):
+        if not line.strip():
+            continue
+        cells = line.split(",")
+        if len(cells) != len(TRAJECTORY_HEADER):
+            raise InputError(
+                f"expected {len(TRAJECTORY_HEADER)} values, got {len(cells)}",
+                source=path,
+                field=f"line {line_number}",
+            )
+        try:
+            row = [float(cell) for cell in cells]
+        except ValueError:
+            raise InputError("not a number", source=path, field=f"line {line_number}") from None
+        if not all(np.isfinite(row)):
+            raise InputError("NaN or infinity", source=path, field=f"line {line_number}")
+        rows.append(row)
+    if not rows:
+        raise InputError("no data rows", source=path)
+    table = np.array(rows)  # (T, 14)
+    t = table[:, 0]
+    if np.any(np.diff(t) <= 0.0):
+        raise InputError("times must be strictly increasing", source=path, field="t")
+    if dt is None:
+        if len(t) < 2:
+            raise InputError("one row: the control period dt must be given", source=path)
+        dt = float(np.median(np.diff(t)))
+    return EpisodeLog(
+        t=t,
+        operator=table[:, 1:4],
+        reference=table[:, 4:7],
+        robot=table[:, 7:10],
+        command=table[:, 10:13],
+        weight=table[:, 13],
+        goals=goals,
+        dt=dt,
+        controller=controller,
+    )
