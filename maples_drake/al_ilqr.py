@@ -27,6 +27,7 @@ import enum
 import functools
 import time
 from dataclasses import dataclass, field
+from dataclasses import replace as dataclass_replace
 
 import numpy as np
 from scipy.linalg import lapack
@@ -289,18 +290,20 @@ def solve_batch(
     outer = np.zeros(B, dtype=int)
     inner = np.zeros(B, dtype=int)
     last_violation = np.full(B, np.inf)
+    point = data.point(z, lam_s, lam_u, mu)
     for _ in range(options.max_outer_iterations):
-        z, steps, inner_ok = _minimize_lagrangian(data, z, lam_s, lam_u, mu, running, options)
+        point, steps, inner_ok = _minimize_lagrangian(
+            data, point, lam_s, lam_u, mu, running, options
+        )
         inner += steps
         outer += running
-        c_s, c_u = data.constraint_values(z)
-        violation = _max_violation(c_s, c_u)
-        lam_s = np.where(
-            running[:, None, None], np.maximum(0.0, lam_s + mu[:, None, None] * c_s), lam_s
-        )
-        lam_u = np.where(
-            running[:, None, None], np.maximum(0.0, lam_u + mu[:, None, None] * c_u), lam_u
-        )
+        violation = _max_violation(point.c_s, point.c_u)
+        grow = running[:, None, None]
+        m = mu[:, None, None]
+        if S:
+            lam_s = np.where(grow, np.maximum(0.0, lam_s + m * point.c_s), lam_s)
+        if U:
+            lam_u = np.where(grow, np.maximum(0.0, lam_u + m * point.c_u), lam_u)
         converged = running & inner_ok & (violation <= options.violation_tolerance)
         stalled = (
             running & ~converged & (mu >= options.penalty_max) & (violation > 0.5 * last_violation)
@@ -308,16 +311,17 @@ def solve_batch(
         status[converged] = SolverStatus.CONVERGED.value
         status[stalled] = SolverStatus.NOT_FEASIBLE.value
         running &= ~(converged | stalled)
-        mu = np.where(running, np.minimum(options.penalty_scaling * mu, options.penalty_max), mu)
-        last_violation = np.where(running, violation, last_violation)
         if not running.any():
             break
+        mu = np.where(running, np.minimum(options.penalty_scaling * mu, options.penalty_max), mu)
+        last_violation = np.where(running, violation, last_violation)
+        point = data.point(point.z, lam_s, lam_u, mu)
 
+    z = point.z
     x = np.concatenate([batch.x0[:, None], z], axis=1)
-    u = np.diff(x, axis=1) / batch.dt
-    c_s, c_u = data.constraint_values(z)
+    u = point.u
     value_gradient = data.costate(x, u, lam_u)
-    value_hessian = data.value_hessian(z, lam_s, lam_u, mu)
+    value_hessian = data.value_hessian(data.point(z, lam_s, lam_u, mu), lam_s, lam_u, mu)
     zeros = np.zeros((B, 1, S))
     return BatchSolution(
         x=x,
@@ -328,7 +332,7 @@ def solve_batch(
         speed_multipliers=lam_u if U else np.zeros((B, N, 6)),
         penalty=mu,
         cost=data.cost(x, u),
-        max_violation=_max_violation(c_s, c_u),
+        max_violation=_max_violation(point.c_s, point.c_u),
         status=status,
         outer_iterations=outer,
         inner_iterations=inner,
@@ -345,54 +349,102 @@ _ARMIJO = 1e-4
 _STEP_SIZES = 0.5 ** np.arange(16)
 
 
+@dataclass(frozen=True)
+class _Point:
+    """An iterate and what the inner loop reuses of it (batch leading axis)."""
+
+    z: np.ndarray  # (B, N, 3) states at knots 1..N
+    u: np.ndarray  # (B, N, 3) controls
+    c_s: np.ndarray  # (B, N, S) state constraints
+    c_u: np.ndarray  # (B, N, U) speed box
+    active_s: np.ndarray  # (B, N, S) ALTRO activation
+    active_u: np.ndarray  # (B, N, U)
+    merit: np.ndarray  # (B,) augmented Lagrangian (without the constant knot-0 term)
+
+    def select(self, mask: np.ndarray, other: _Point) -> _Point:
+        """This point where ``mask`` (B,) holds, ``other`` elsewhere."""
+        if mask.all():
+            return self
+        if not mask.any():
+            return other
+        pick = {}
+        for name in ("z", "u", "c_s", "c_u", "active_s", "active_u", "merit"):
+            a, b = getattr(self, name), getattr(other, name)
+            pick[name] = np.where(mask.reshape(-1, *([1] * (a.ndim - 1))), a, b)
+        return _Point(**pick)
+
+
 def _minimize_lagrangian(
     data: _Data,
-    z: np.ndarray,
+    point: _Point,
     lam_s: np.ndarray,
     lam_u: np.ndarray,
     mu: np.ndarray,
     running: np.ndarray,
     options: SolverOptions,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[_Point, np.ndarray, np.ndarray]:
     """Newton iterations on ``L_A(·; λ, μ)`` for the running problems.
 
-    Returns the new states (B, N, 3), the Newton steps taken per problem, and whether each
-    problem's inner loop met its tolerance.
+    With linear constraints only, ``L_A`` is piecewise quadratic and its Gauss-Newton Hessian is
+    exact: a full Newton step that keeps the activation pattern lands on the minimiser, which ends
+    the inner loop without another gradient evaluation.
+
+    Returns the new point, the Newton steps taken per problem, and whether each problem's inner
+    loop met its tolerance.
     """
-    B = len(z)
+    B = len(point.z)
     steps = np.zeros(B, dtype=int)
     done = ~running
     ok = np.zeros(B, dtype=bool)
-    merit = data.merit(z, lam_s, lam_u, mu)
     for _ in range(options.max_inner_iterations):
-        gradient, diagonal, off_diagonal = data.newton_system(z, lam_s, lam_u, mu)
+        exact = not data.linear_constraints
+        gradient, diagonal, off_diagonal = data.newton_system(point, lam_s, lam_u, mu, exact)
         small = np.abs(gradient).reshape(B, -1).max(axis=1) <= options.stationarity_tolerance
         ok |= ~done & small
         done |= small
         if done.all():
             break
-        step = -_banded_solve(diagonal, off_diagonal, gradient)
+        try:
+            step = -_banded_solve(diagonal, off_diagonal, gradient)
+        except np.linalg.LinAlgError:  # indefinite with the ellipsoids' curvature: Gauss-Newton
+            _, diagonal, off_diagonal = data.newton_system(point, lam_s, lam_u, mu)
+            step = -_banded_solve(diagonal, off_diagonal, gradient)
         slope = np.einsum("bni,bni->b", gradient, step)
-        # Full step first; backtrack only the problems that fail Armijo.
-        trial = data.merit(z + step, lam_s, lam_u, mu)
-        alpha = np.ones(B)
-        failed = trial > merit + _ARMIJO * slope
-        if failed.any():
-            candidates = z[:, None] + _STEP_SIZES[None, :, None, None] * step[:, None]
-            merits = data.merit(candidates, lam_s[:, None], lam_u[:, None], mu[:, None])
-            accept = merits <= merit[:, None] + _ARMIJO * _STEP_SIZES * slope[:, None]
-            best = np.where(accept.any(axis=1), accept.argmax(axis=1), merits.argmin(axis=1))
-            alpha = np.where(failed, _STEP_SIZES[best], 1.0)
-            trial = np.where(failed, merits[np.arange(B), best], trial)
+        trial = data.point(point.z + step, lam_s, lam_u, mu, merit=False)
+        same = _same(trial.active_s, point.active_s) & _same(trial.active_u, point.active_u)
+        if data.linear_constraints and same.all():
+            trial = dataclass_replace(trial, merit=point.merit + 0.5 * slope)
+            exact, alpha = same, np.ones(B)
+        else:
+            trial = dataclass_replace(trial, merit=data.merit(trial, lam_s, lam_u, mu))
+            exact = same & data.linear_constraints
+            alpha = np.ones(B)
+            failed = ~exact & (trial.merit > point.merit + _ARMIJO * slope)
+            if failed.any():
+                candidates = point.z[:, None] + _STEP_SIZES[None, :, None, None] * step[:, None]
+                merits = data.point(candidates, lam_s[:, None], lam_u[:, None], mu[:, None]).merit
+                accept = merits <= point.merit[:, None] + _ARMIJO * _STEP_SIZES * slope[:, None]
+                best = np.where(accept.any(axis=1), accept.argmax(axis=1), merits.argmin(axis=1))
+                alpha = np.where(failed, _STEP_SIZES[best], 1.0)
+                backtracked = data.point(point.z + alpha[:, None, None] * step, lam_s, lam_u, mu)
+                trial = backtracked.select(failed, trial)
         update = ~done
-        moved = alpha[:, None, None] * step
-        z = np.where(update[:, None, None], z + moved, z)
-        merit = np.where(update, trial, merit)
+        point = trial.select(update, point)
         steps += update
-        tiny = update & (np.abs(moved).reshape(B, -1).max(axis=1) <= options.step_tolerance)
-        ok |= tiny
-        done |= tiny
-    return z, steps, ok
+        tiny = update & (alpha * np.abs(step).reshape(B, -1).max(axis=1) <= options.step_tolerance)
+        finished = update & (exact | tiny)
+        ok |= finished
+        done |= finished
+        if done.all():
+            break
+    return point, steps, ok
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per problem: do two activation patterns (B, N, C) agree?"""
+    if a.shape[-1] == 0:
+        return np.ones(len(a), dtype=bool)
+    return (a == b).reshape(len(a), -1).all(axis=1)
 
 
 def _initial_guess(batch: ProblemBatch) -> np.ndarray:
@@ -416,14 +468,19 @@ def _max_violation(c_s: np.ndarray, c_u: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Data:
-    """Per-batch constants: the quadratic state cost ``½ xᵀ H x − bᵀ x + k`` per knot, etc."""
+    """Per-batch constants: the state cost ``½ xᵀ H x − bᵀ x + k`` per knot and the constant part
+    of the Newton matrix."""
 
     batch: ProblemBatch
     H_state: np.ndarray  # (B, N+1, 3, 3)
     b_state: np.ndarray  # (B, N+1, 3)
     k_state: np.ndarray  # (B, N+1)
     R2: np.ndarray  # (3, 3) = 2R
+    diagonal: np.ndarray  # (B, N, 3, 3) Hessian blocks of knots 1..N without constraint terms
+    off_diagonal: np.ndarray  # (N-1, 3, 3) coupling of knots j and j+1 without constraint terms
+    plane_outer: np.ndarray  # (K, 3, 3) n nᵀ
     num_state_constraints: int
+    linear_constraints: bool
 
     @classmethod
     def make(cls, batch: ProblemBatch) -> _Data:
@@ -431,127 +488,179 @@ class _Data:
         Qw = w * batch.Q
         Pw = (1.0 - w) * batch.goal_metric
         H = 2.0 * (Qw + Pw)
-        b = 2.0 * (
-            np.einsum("bkij,bkj->bki", Qw, batch.x_ref) + np.einsum("bkij,bkj->bki", Pw, batch.goal)
-        )
+        b = 2.0 * ((Qw @ batch.x_ref[..., None]) + (Pw @ batch.goal[..., None]))[..., 0]
         k = np.einsum("bki,bkij,bkj->bk", batch.x_ref, Qw, batch.x_ref) + np.einsum(
             "bki,bkij,bkj->bk", batch.goal, Pw, batch.goal
         )
+        R2 = 2.0 * batch.R
+        N, dt2 = batch.horizon, batch.dt**2
+        control = np.full(N, 2.0)
+        control[-1] = 1.0  # knot N appears in one control term, the others in two
+        diagonal = H[:, 1:] + control[:, None, None] * R2 / dt2
+        off_diagonal = np.broadcast_to(-R2 / dt2, (max(N - 1, 0), 3, 3))
         cons = batch.constraints
-        return cls(batch, H, b, k, 2.0 * batch.R, cons.num_planes + cons.num_ellipsoids)
+        normals = cons.plane_normals
+        return cls(
+            batch=batch,
+            H_state=H,
+            b_state=b,
+            k_state=k,
+            R2=R2,
+            diagonal=diagonal,
+            off_diagonal=off_diagonal,
+            plane_outer=normals[:, :, None] * normals[:, None, :],
+            num_state_constraints=cons.num_planes + cons.num_ellipsoids,
+            linear_constraints=cons.num_ellipsoids == 0,
+        )
 
     # -- values ------------------------------------------------------------------------------
 
-    def constraint_values(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """State constraints at knots 1..N (..., N, K+E) and speed box per stage (..., N, 6|0)."""
-        cons = self.batch.constraints
-        c_s = ocp.state_constraints(cons, z)
-        c_u = ocp.control_constraints(cons, self._controls(z))
-        return c_s, c_u
-
     def _controls(self, z: np.ndarray) -> np.ndarray:
         """``u_i = (x_{i+1} − x_i)/dt`` for states z (B, N, 3) or candidates (B, A, N, 3)."""
-        x0 = self.batch.x0 if z.ndim == 3 else self.batch.x0[:, None]
-        first = np.broadcast_to(x0[..., None, :], z[..., :1, :].shape)
-        return np.diff(np.concatenate([first, z], axis=-2), axis=-2) / self.batch.dt
+        u = np.empty_like(z)
+        np.subtract(
+            z[..., 0, :], self.batch.x0 if z.ndim == 3 else self.batch.x0[:, None], out=u[..., 0, :]
+        )
+        np.subtract(z[..., 1:, :], z[..., :-1, :], out=u[..., 1:, :])
+        u *= 1.0 / self.batch.dt
+        return u
+
+    def point(
+        self,
+        z: np.ndarray,
+        lam_s: np.ndarray,
+        lam_u: np.ndarray,
+        mu: np.ndarray,
+        merit: bool = True,
+    ) -> _Point:
+        """Controls, constraint values, activation and (optionally) merit at states z."""
+        cons = self.batch.constraints
+        u = self._controls(z)
+        c_s = ocp.state_constraints(cons, z)
+        c_u = ocp.control_constraints(cons, u)
+        active_s = (c_s >= 0.0) | (lam_s > 0.0)
+        active_u = (c_u >= 0.0) | (lam_u > 0.0)
+        p = _Point(z, u, c_s, c_u, active_s, active_u, np.empty(0))
+        if merit:
+            p = dataclass_replace(p, merit=self.merit(p, lam_s, lam_u, mu))
+        return p
+
+    def merit(self, p: _Point, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray) -> np.ndarray:
+        """``L_A`` at a point, (B,) or (B, A) for line-search candidates (then the multipliers
+        carry a candidate axis of size 1 and ``mu`` is (B, 1))."""
+        z = p.z
+        H, b, u_ref = self.H_state[:, 1:], self.b_state[:, 1:], self.batch.u_ref
+        if z.ndim == 4:
+            H, b, u_ref = H[:, None], b[:, None], u_ref[:, None]
+        Hz = (H @ z[..., None])[..., 0]
+        du = p.u - u_ref
+        value = np.einsum("...ni,...ni->...", z, 0.5 * Hz - b)
+        value += np.einsum("...ni,...ni->...", du, du @ self.batch.R)
+        m = mu[..., None, None]
+        for c, lam, active in ((p.c_s, lam_s, p.active_s), (p.c_u, lam_u, p.active_u)):
+            if c.shape[-1]:
+                terms = np.where(active, c * (lam + 0.5 * m * c), 0.0)
+                value += terms.reshape(*terms.shape[:-2], -1).sum(axis=-1)
+        return value
 
     def cost(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``J`` of eq. 1 for full trajectories x (B, N+1, 3), u (B, N, 3): (B,)."""
-        state = self._state_cost(x, slice(None)).sum(axis=-1)
+        Hx = (self.H_state @ x[..., None])[..., 0]
+        state = np.sum(x * (0.5 * Hx - self.b_state), axis=(-1, -2)) + self.k_state.sum(axis=-1)
         du = u - self.batch.u_ref
-        return state + np.einsum("...ni,ij,...nj->...", du, self.batch.R, du)
-
-    def _state_cost(self, x: np.ndarray, knots: slice) -> np.ndarray:
-        H, b, k = self.H_state[:, knots], self.b_state[:, knots], self.k_state[:, knots]
-        extra = x.ndim - 3  # candidate axis of the line search
-        if extra:
-            H, b, k = H[:, None], b[:, None], k[:, None]
-        return (
-            0.5 * np.einsum("...ni,...nij,...nj->...n", x, H, x)
-            - np.einsum("...ni,...ni->...n", b, x)
-            + k
-        )
-
-    def merit(
-        self, z: np.ndarray, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray
-    ) -> np.ndarray:
-        """``L_A`` without the constant knot-0 term: (B,) or (B, A) for candidates (B, A, N, 3)."""
-        u = self._controls(z)
-        du = u - (self.batch.u_ref if z.ndim == 3 else self.batch.u_ref[:, None])
-        value = self._state_cost(z, slice(1, None)).sum(axis=-1)
-        value = value + np.einsum("...ni,ij,...nj->...", du, self.batch.R, du)
-        c_s, c_u = self.constraint_values(z)
-        for c, lam in ((c_s, lam_s), (c_u, lam_u)):
-            if c.shape[-1]:
-                active = (c >= 0.0) | (lam > 0.0)
-                m = mu[..., None, None]
-                value = value + np.where(active, lam * c + 0.5 * m * c * c, 0.0).sum(axis=(-1, -2))
-        return value
+        return state + np.sum(du * (du @ self.batch.R), axis=(-1, -2))
 
     # -- derivatives -------------------------------------------------------------------------
 
-    def _control_terms(
-        self, u: np.ndarray, lam_u: np.ndarray, mu: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """``∇_u`` of control cost + box terms (B, N, 3) and the diagonal of their GN Hessian
-        beyond ``2R`` (B, N, 3)."""
-        gradient = np.einsum("ij,bnj->bni", self.R2, u - self.batch.u_ref)
-        extra = np.zeros_like(u)
-        if self.batch.constraints.has_speed_box:
-            c_u = ocp.control_constraints(self.batch.constraints, u)
-            active = (c_u >= 0.0) | (lam_u > 0.0)
-            coef = np.where(active, lam_u + mu[:, None, None] * c_u, 0.0)
-            gradient = gradient + coef[..., :3] - coef[..., 3:]
-            on = active * mu[:, None, None]
-            extra = on[..., :3] + on[..., 3:]
-        return gradient, extra
+    def _control_gradient(
+        self, p: _Point, lam_u: np.ndarray, mu: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``∇_u`` of the control cost and speed-box terms (B, N, 3), and the extra diagonal of
+        their Gauss-Newton Hessian beyond ``2R`` (B, N, 3), or None without a speed box."""
+        gradient = (p.u - self.batch.u_ref) @ self.R2
+        if not p.c_u.shape[-1]:
+            return gradient, None
+        coef = np.where(p.active_u, lam_u + mu[:, None, None] * p.c_u, 0.0)
+        on = p.active_u * mu[:, None, None]
+        return gradient + coef[..., :3] - coef[..., 3:], on[..., :3] + on[..., 3:]
 
     def newton_system(
-        self, z: np.ndarray, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray
+        self,
+        p: _Point,
+        lam_s: np.ndarray,
+        lam_u: np.ndarray,
+        mu: np.ndarray,
+        exact_hessian: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Gradient (B, N, 3) of ``L_A`` in ``z`` and its Gauss-Newton Hessian as block-tridiagonal
-        diagonal (B, N, 3, 3) and sub-diagonal (B, N-1, 3, 3) blocks (knot order 1..N)."""
+        """Gradient (B, N, 3) of ``L_A`` in ``z`` and its Hessian as block-tridiagonal diagonal
+        (B, N, 3, 3) and coupling (B|1, N-1, 3, 3) blocks (knot order 1..N).
+
+        The Hessian is exact for planes and the speed box. For ellipsoids it is Gauss-Newton
+        (``μ ∇c ∇cᵀ``) unless ``exact_hessian`` adds their negative curvature too."""
         dt = self.batch.dt
-        u = self._controls(z)
-        g_u, h_u = self._control_terms(u, lam_u, mu)
-        gradient = np.einsum("bnij,bnj->bni", self.H_state[:, 1:], z) - self.b_state[:, 1:]
-        diagonal = self.H_state[:, 1:].copy()
+        cons = self.batch.constraints
+        gradient = (self.H_state[:, 1:] @ p.z[..., None])[..., 0] - self.b_state[:, 1:]
+        diagonal = self.diagonal
         if self.num_state_constraints:
-            cons = self.batch.constraints
-            c_s = ocp.state_constraints(cons, z)
-            jac = ocp.state_constraint_jacobian(cons, z)  # (B, N, S, 3)
-            active = (c_s >= 0.0) | (lam_s > 0.0)
-            coef = np.where(active, lam_s + mu[:, None, None] * c_s, 0.0)
-            gradient += np.einsum("bns,bnsi->bni", coef, jac)
-            diagonal += np.einsum("bns,bnsi,bnsj->bnij", active * mu[:, None, None], jac, jac)
-        g_next = np.concatenate([g_u[:, 1:], np.zeros_like(g_u[:, :1])], axis=1)
-        gradient += (g_u - g_next) / dt
-        Hu = self.R2 + h_u[..., None] * np.eye(3)  # (B, N, 3, 3)
-        Hu_next = np.concatenate([Hu[:, 1:], np.zeros_like(Hu[:, :1])], axis=1)
-        diagonal += (Hu + Hu_next) / dt**2
-        off_diagonal = -Hu[:, 1:] / dt**2  # coupling of z_{j} and z_{j+1}
+            K = cons.num_planes
+            m = mu[:, None, None]
+            coef = np.where(p.active_s, lam_s + m * p.c_s, 0.0)
+            weight = p.active_s * m
+            if K:
+                gradient = gradient - coef[..., :K] @ cons.plane_normals
+                diagonal = diagonal + np.einsum("bnk,kij->bnij", weight[..., :K], self.plane_outer)
+            if cons.num_ellipsoids:
+                jac = ocp.state_constraint_jacobian(
+                    Constraints(
+                        ellipsoid_centers=cons.ellipsoid_centers,
+                        ellipsoid_radii=cons.ellipsoid_radii,
+                    ),
+                    p.z,
+                )  # (B, N, E, 3)
+                gradient = gradient + np.einsum("bne,bnei->bni", coef[..., K:], jac)
+                diagonal = diagonal + np.einsum("bne,bnei,bnej->bnij", weight[..., K:], jac, jac)
+                if exact_hessian:  # + (λ + μc) ∇²c, ∇²c = −2 diag(1/r²): negative curvature
+                    curvature = -2.0 * coef[..., K:] @ (1.0 / cons.ellipsoid_radii**2)
+                    diagonal = diagonal + curvature[..., None] * np.eye(3)
+        g_u, h_u = self._control_gradient(p, lam_u, mu)
+        gradient = gradient + g_u / dt
+        gradient[:, :-1] -= g_u[:, 1:] / dt
+        off_diagonal = self.off_diagonal[None]
+        if h_u is not None:
+            h = h_u / dt**2
+            h_sum = h.copy()
+            h_sum[:, :-1] += h[:, 1:]
+            diagonal = diagonal + h_sum[..., None] * np.eye(3)
+            off_diagonal = off_diagonal - h[:, 1:, :, None] * np.eye(3)
         return gradient, diagonal, off_diagonal
 
     # -- what the solution reports -----------------------------------------------------------
 
     def costate(self, x: np.ndarray, u: np.ndarray, lam_u: np.ndarray) -> np.ndarray:
-        """``V_{x,i}`` (B, N+1, 3): ``V_{x,i+1} = −∇_u L_i / dt``, ``V_{x,0} = ∇_x ℓ_0 + V_{x,1}``."""
-        g_u, _ = self._control_terms(u, lam_u, np.zeros(len(u)))
+        """``V_{x,i}`` (B, N+1, 3): ``V_{x,i+1} = −∇_u L_i / dt``, ``V_{x,0} = ∇_x ℓ_0 + V_{x,1}``.
+
+        ``∇_u L_i = 2R(u_i − u_{d,i}) + λ_iᵀ ∂c/∂u`` with the converged multipliers.
+        """
+        g_u = (u - self.batch.u_ref) @ self.R2
+        if lam_u.shape[-1]:
+            g_u = g_u + lam_u[..., :3] - lam_u[..., 3:]
         later = -g_u / self.batch.dt  # V_x at knots 1..N
-        g0 = np.einsum("bij,bj->bi", self.H_state[:, 0], x[:, 0]) - self.b_state[:, 0]
+        g0 = (self.H_state[:, 0] @ x[:, 0, :, None])[..., 0] - self.b_state[:, 0]
         return np.concatenate([(g0 + later[:, 0])[:, None], later], axis=1)
 
     def value_hessian(
-        self, z: np.ndarray, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray
+        self, p: _Point, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray
     ) -> np.ndarray:
         """``V_{xx,i}`` (B, N+1, 3, 3) from the reverse-order Cholesky factor at the solution."""
-        dt = self.batch.dt
-        _, diagonal, off_diagonal = self.newton_system(z, lam_s, lam_u, mu)
+        dt2 = self.batch.dt**2
+        _, diagonal, off_diagonal = self.newton_system(p, lam_s, lam_u, mu)
         schur = _schur_complements(diagonal, off_diagonal)  # (B, N, 3, 3), knots 1..N
-        _, h_u = self._control_terms(self._controls(z), lam_u, mu)
-        Hu = self.R2 + h_u[..., None] * np.eye(3)
-        later = schur - Hu / dt**2  # remove stage i-1's control term from knot i
-        M = Hu[:, 0] / dt**2
+        _, h_u = self._control_gradient(p, lam_u, mu)
+        Hu = np.broadcast_to(self.R2, schur.shape)
+        if h_u is not None:
+            Hu = Hu + h_u[..., None] * np.eye(3)
+        later = schur - Hu / dt2  # remove stage i-1's control term from knot i
+        M = Hu[:, 0] / dt2
         first = self.H_state[:, 0] + M - M @ np.linalg.solve(schur[:, 0], M)
         return np.concatenate([first[:, None], later], axis=1)
 
@@ -564,31 +673,40 @@ _KD = 5  # lower bandwidth of a block-tridiagonal matrix with 3x3 blocks
 
 
 @functools.lru_cache(maxsize=64)
-def _band_indices(B: int, N: int) -> tuple[np.ndarray, ...]:
-    """Indices that scatter reversed-order blocks into LAPACK lower band storage ``ab[i-j, j]``."""
-    r_d, c_d = np.tril_indices(3)
-    r_o, c_o = np.indices((3, 3)).reshape(2, -1)
-    base = 3 * np.arange(B * N).reshape(B, N)  # first column of each block
-    diag_rows = np.broadcast_to(r_d - c_d, (B, N, 6)).ravel()
-    diag_cols = (base[..., None] + c_d).ravel()
-    off_rows = np.broadcast_to(3 + r_o - c_o, (B, N - 1, 9)).ravel()
-    off_cols = (base[:, :-1, None] + c_o).ravel()
-    return diag_rows, diag_cols, off_rows, off_cols, r_d, c_d, r_o, c_o
+def _band_layout(B: int, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where each Hessian entry goes in LAPACK lower band storage of the reverse-order matrix.
+
+    The matrix is ordered knot N first (block ``m`` is knot ``N − m``), so that its Cholesky
+    factorisation eliminates the last knot first, as the Riccati recursion does. Band storage is
+    ``ab[i − j, j] = A[i, j]``, held as the C-order (n, 6) buffer of a Fortran (6, n) array, so
+    entry ``(row, col)`` is at ``6 col + row``.
+
+    Returns ``(diag_take, diag_put, off_take, off_put)``: indices into ``diagonal.ravel()`` (B, N,
+    3, 3) and ``off_diagonal.ravel()`` (B, N-1, 3, 3), and the buffer positions they go to.
+    """
+    b, j, r, c = np.meshgrid(*map(np.arange, (B, N, 3, 3)), indexing="ij")
+    lower = (r >= c).ravel()
+    column = b * 3 * N + 3 * (N - 1 - j) + c
+    diag_take = np.flatnonzero(lower)
+    diag_put = (6 * column + (r - c)).ravel()[lower]
+    # The sub-diagonal block below block m (knot j+1 = N-m) holds A[z_j, z_{j+1}] = off[j]ᵀ.
+    b, j, r, c = np.meshgrid(*map(np.arange, (B, max(N - 1, 0), 3, 3)), indexing="ij")
+    column = b * 3 * N + 3 * (N - 2 - j) + c
+    off_take = (((b * (N - 1) + j) * 3 + c) * 3 + r).ravel()
+    off_put = (6 * column + 3 + r - c).ravel()
+    return diag_take, diag_put, off_take, off_put
 
 
 def _band_matrix(diagonal: np.ndarray, off_diagonal: np.ndarray) -> np.ndarray:
-    """LAPACK lower band storage of the block-tridiagonal matrix in reverse knot order."""
+    """Fortran-ordered (6, 3BN) lower band storage of the batch's reverse-order matrices."""
     B, N = diagonal.shape[:2]
-    diag_rows, diag_cols, off_rows, off_cols, r_d, c_d, r_o, c_o = _band_indices(B, N)
-    ab = np.zeros((_KD + 1, 3 * B * N))
-    # Reverse order: block m is knot N-m; the sub-diagonal block between m and m+1 couples
-    # knots N-m and N-m-1, i.e. off_diagonal[N-2-m] transposed (rows: the earlier knot).
-    D = diagonal[:, ::-1]
-    O = np.swapaxes(off_diagonal[:, ::-1], -1, -2)
-    ab[diag_rows, diag_cols] = D[..., r_d, c_d].ravel()
+    diag_take, diag_put, off_take, off_put = _band_layout(B, N)
+    buffer = np.zeros(18 * B * N)
+    buffer[diag_put] = diagonal.ravel()[diag_take]
     if N > 1:
-        ab[off_rows, off_cols] = O[..., r_o, c_o].ravel()
-    return ab
+        off = np.broadcast_to(off_diagonal, (B, N - 1, 3, 3)).ravel()
+        buffer[off_put] = off[off_take]
+    return buffer.reshape(3 * B * N, 6).T
 
 
 def _banded_solve(diagonal: np.ndarray, off_diagonal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -602,13 +720,16 @@ def _banded_solve(diagonal: np.ndarray, off_diagonal: np.ndarray, rhs: np.ndarra
 
 
 def _schur_complements(diagonal: np.ndarray, off_diagonal: np.ndarray) -> np.ndarray:
-    """``S_i`` (B, N, 3, 3): the Hessian block of knot i after eliminating knots i+1..N."""
+    """``S_i`` (B, N, 3, 3): the Hessian block of knot i after eliminating knots i+1..N.
+
+    The 3×3 diagonal blocks ``L_i`` of the reverse-order Cholesky factor satisfy
+    ``L_i L_iᵀ = S_i``."""
     B, N = diagonal.shape[:2]
     factor, info = lapack.dpbtrf(_band_matrix(diagonal, off_diagonal), lower=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"Hessian not positive definite (dpbtrf info {info})")
-    diag_rows, diag_cols, _, _, r_d, c_d, _, _ = _band_indices(B, N)
-    L = np.zeros((B, N, 3, 3))
-    L[..., r_d, c_d] = factor[diag_rows, diag_cols].reshape(B, N, 6)
-    S = L @ np.swapaxes(L, -1, -2)
-    return S[:, ::-1]
+    diag_take, diag_put, _, _ = _band_layout(B, N)
+    L = np.zeros(9 * B * N)
+    L[diag_take] = np.asfortranarray(factor).T.ravel()[diag_put]
+    L = L.reshape(B, N, 3, 3)
+    return L @ np.swapaxes(L, -1, -2)

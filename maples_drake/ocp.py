@@ -241,16 +241,19 @@ def trajectory_cost(problem: Problem, x: np.ndarray, u: np.ndarray) -> float:
 
 def state_constraints(constraints: Constraints, x: np.ndarray) -> np.ndarray:
     """State constraint values ``c(x) ≤ 0``: (..., K + E), planes first then ellipsoids."""
-    x = np.asarray(x, dtype=float)
-    planes = constraints.plane_offsets - x @ constraints.plane_normals.T  # (..., K)
-    scaled = (x[..., None, :] - constraints.ellipsoid_centers) / constraints.ellipsoid_radii
-    ellipsoids = 1.0 - np.sum(scaled**2, axis=-1)  # (..., E)
-    return np.concatenate([planes, ellipsoids], axis=-1)
+    parts = []
+    if constraints.num_planes:
+        parts.append(constraints.plane_offsets - x @ constraints.plane_normals.T)  # (..., K)
+    if constraints.num_ellipsoids:
+        scaled = (x[..., None, :] - constraints.ellipsoid_centers) / constraints.ellipsoid_radii
+        parts.append(1.0 - np.sum(scaled * scaled, axis=-1))  # (..., E)
+    if len(parts) == 1:
+        return parts[0]
+    return np.concatenate(parts, axis=-1) if parts else x[..., :0]
 
 
 def state_constraint_jacobian(constraints: Constraints, x: np.ndarray) -> np.ndarray:
     """``∂c/∂x`` of :func:`state_constraints`: (..., K + E, 3)."""
-    x = np.asarray(x, dtype=float)
     planes = np.broadcast_to(-constraints.plane_normals, (*x.shape[:-1], constraints.num_planes, 3))
     radii_sq = constraints.ellipsoid_radii**2
     ellipsoids = -2.0 * (x[..., None, :] - constraints.ellipsoid_centers) / radii_sq
