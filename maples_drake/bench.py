@@ -1,0 +1,223 @@
+"""``maples-drake bench``: the timing figures of spec section 9, all measured in one run.
+
+The bench is a registry of sections. Each section is a function ``(repeats) -> dict`` whose dict
+is merged into the JSON output under its own keys, plus a function that renders that part as
+text. This issue adds ``"mpc"``; later ones add ``"policy_us"`` and ``"realtime_factor"``
+(``{"policy", "mpc", "teleop"}``) by registering more sections with :func:`bench_section`.
+
+``mpc``: for N = 20 and N = 50, each without and with an active table plane (the ``plane``
+example of :mod:`maples_drake.examples`, whose reference dips below the table), the median wall
+time over ``repeats`` of
+
+- ``al_ilqr_ms``: one MPC step, :func:`maples_drake.al_ilqr.solve` from a cold start (the whole
+  call: what a controller pays per step);
+- ``clarabel_ms`` / ``osqp_ms``: ``solver.Solve(prog)`` on the same problem built once by
+  :mod:`maples_drake.drake_ocp` (program construction is not timed), with Drake's default solver
+  settings.
+
+Every timed figure is preceded by warm-up calls. ``null`` marks a figure that could not be taken
+(e.g. the solver raised); ``errors`` says why.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: AL-iLQR time per MPC step reported by the paper (Fig. 10: i7 laptop, Python 3.10), in ms.
+PAPER_AL_ILQR_MS = 43.0
+#: Warm-up calls before each timed figure.
+WARMUP = 3
+
+
+@dataclass(frozen=True)
+class BenchSection:
+    """One part of the bench output.
+
+    Attributes:
+        name: the section's name (for ordering and messages).
+        run: ``repeats -> dict``; the dict's keys are merged into the JSON output.
+        render: ``dict -> str``, the readable text of what ``run`` returned.
+    """
+
+    name: str
+    run: Callable[[int], dict[str, Any]]
+    render: Callable[[dict[str, Any]], str]
+
+
+#: Registered sections in run order.
+SECTIONS: dict[str, BenchSection] = {}
+
+
+def bench_section(
+    name: str, render: Callable[[dict[str, Any]], str]
+) -> Callable[[Callable[[int], dict[str, Any]]], Callable[[int], dict[str, Any]]]:
+    """Decorator registering ``run(repeats) -> dict`` as the bench section ``name``."""
+
+    def register(run: Callable[[int], dict[str, Any]]) -> Callable[[int], dict[str, Any]]:
+        SECTIONS[name] = BenchSection(name=name, run=run, render=render)
+        return run
+
+    return register
+
+
+def median_ms(call: Callable[[], Any], repeats: int, warmup: int = WARMUP) -> float:
+    """Median wall time of ``call()`` in milliseconds over ``repeats`` runs after ``warmup``."""
+    for _ in range(warmup):
+        call()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def machine_info() -> dict[str, Any]:
+    """Where the figures were measured."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import scipy
+
+    try:
+        drake_version = version("drake")
+    except PackageNotFoundError:  # pragma: no cover - a source build of Drake
+        drake_version = None
+    return {
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or None,
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "drake": drake_version,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# MPC step: AL-iLQR against Drake's MathematicalProgram (Clarabel, OSQP)
+# ---------------------------------------------------------------------------------------------
+
+MPC_HORIZONS = (20, 50)
+
+
+def _render_mpc(part: dict[str, Any]) -> str:
+    def ms(value: float | None) -> str:
+        return "     n/a" if value is None else f"{value:8.3f}"
+
+    def ratio(a: float | None, b: float | None) -> str:
+        return "   n/a" if a is None or b is None or b == 0 else f"{a / b:6.2f}"
+
+    lines = [
+        "MPC step (median ms; Drake programs pre-built, only Solve timed)",
+        "   N  plane  AL-iLQR  Clarabel      OSQP  AL/Clar  AL/OSQP",
+    ]
+    for row in part["mpc"]:
+        lines.append(
+            f"{row['horizon']:4d}  {'yes' if row['constrained'] else ' no':>5}"
+            f" {ms(row['al_ilqr_ms'])}  {ms(row['clarabel_ms'])}  {ms(row['osqp_ms'])}"
+            f"   {ratio(row['al_ilqr_ms'], row['clarabel_ms'])}   "
+            f"{ratio(row['al_ilqr_ms'], row['osqp_ms'])}"
+        )
+    lines.append(f"paper: AL-iLQR ≈ {PAPER_AL_ILQR_MS:g} ms per step (i7 laptop, Python 3.10)")
+    for error in part.get("errors", []):
+        lines.append(f"note: {error}")
+    return "\n".join(lines)
+
+
+@bench_section("mpc", render=_render_mpc)
+def mpc_section(repeats: int) -> dict[str, Any]:
+    """``{"mpc": [{horizon, constrained, al_ilqr_ms, clarabel_ms, osqp_ms, ...}], ...}``."""
+    from maples_drake import al_ilqr
+    from maples_drake.drake_ocp import build_program, make_solver
+    from maples_drake.examples import example_problem
+
+    rows, errors = [], []
+    for horizon in MPC_HORIZONS:
+        for constrained in (False, True):
+            problem = example_problem("plane", horizon, constrained)
+            row: dict[str, Any] = {"horizon": horizon, "constrained": constrained}
+            try:
+                solution = al_ilqr.solve(problem)
+                row["al_ilqr_ms"] = median_ms(lambda p=problem: al_ilqr.solve(p), repeats)
+            except Exception as error:  # the solver is another module's; report, don't die
+                row["al_ilqr_ms"] = None
+                errors.append(f"AL-iLQR N={horizon} constrained={constrained}: {error!r}")
+                solution = None
+
+            program = build_program(problem)
+            results = {}
+            for name in ("clarabel", "osqp"):
+                solver, options = make_solver(name, tight=False)
+                results[name] = solver.Solve(program.prog, None, options)
+                row[f"{name}_ms"] = median_ms(
+                    lambda s=solver, o=options, p=program.prog: s.Solve(p, None, o), repeats
+                )
+                if not results[name].is_success():
+                    status = results[name].get_solution_result().name
+                    errors.append(f"{name} N={horizon} constrained={constrained}: {status}")
+            # Knots where the table binds (within 1 µm), and how far AL-iLQR's answer is from
+            # Clarabel's (m/s): a check that both solved the same problem.
+            x = program.states(results["clarabel"])
+            c = problem.constraints
+            slack = c.plane_offsets - x[1:] @ c.plane_normals.T  # (N, K), ≤ 0 when feasible
+            row["active_planes"] = int((slack > -1e-6).sum())
+            if solution is not None:
+                row["al_ilqr_status"] = str(solution.status)
+                du = np.abs(solution.u - program.controls(results["clarabel"])).max()
+                row["al_ilqr_vs_clarabel_max_du"] = float(du)
+            rows.append(row)
+    part: dict[str, Any] = {
+        "mpc": rows,
+        "mpc_settings": {
+            "problem": "examples.plane (table plane z >= 0), dt = 0.02 s",
+            "timing": f"median of repeats after {WARMUP} warm-up calls",
+            "drake_solver_options": "Drake defaults",
+            "paper_al_ilqr_ms": PAPER_AL_ILQR_MS,
+        },
+    }
+    if errors:
+        part["errors"] = errors
+    return part
+
+
+# ---------------------------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------------------------
+
+
+def run_bench(as_json: bool, repeats: int) -> int:
+    """``maples-drake bench [--json] [--repeats R]``: runs every section, prints, returns 0."""
+    from maples_drake.errors import InputError
+
+    if repeats < 1:
+        raise InputError(f"--repeats must be ≥ 1, got {repeats}", source="arguments")
+    output: dict[str, Any] = {"machine": machine_info(), "repeats": repeats}
+    parts = {}
+    for section in SECTIONS.values():
+        parts[section.name] = section.run(repeats)
+        output.update(parts[section.name])
+    if as_json:
+        print(json.dumps(output, allow_nan=False))
+    else:
+        info = output["machine"]
+        print(
+            f"maples-drake bench on {info['platform']} ({info['cpu_count']} CPUs), "
+            f"Python {info['python']}, drake {info['drake']}, {repeats} repeats"
+        )
+        for name, part in parts.items():
+            print()
+            print(SECTIONS[name].render(part))
+    sys.stdout.flush()
+    return 0
