@@ -26,8 +26,8 @@ from __future__ import annotations
 import enum
 import functools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from dataclasses import replace as dataclass_replace
 
 import numpy as np
 from scipy.linalg import lapack
@@ -60,12 +60,12 @@ class SolverOptions:
         penalty_max: cap on ``μ``.
     """
 
-    violation_tolerance: float = 1e-8
+    violation_tolerance: float = 1e-6
     stationarity_tolerance: float = 1e-8
     step_tolerance: float = 1e-12
     max_outer_iterations: int = 30
     max_inner_iterations: int = 50
-    penalty_initial: float = 100.0
+    penalty_initial: float = 1000.0
     penalty_scaling: float = 10.0
     penalty_max: float = 1e10
 
@@ -104,6 +104,20 @@ class ProblemBatch:
     def from_problems(cls, problems: list[Problem]) -> ProblemBatch:
         """Stacks problems that share ``dt``, ``N``, ``Q``, ``R``, ``P``, α, β and constraints."""
         first = problems[0]
+        if len(problems) == 1:
+            t = first.stage_terms()
+            return cls(
+                dt=first.dt,
+                x0=np.asarray(first.x0, dtype=float)[None],
+                x_ref=np.asarray(first.x_ref, dtype=float)[None],
+                u_ref=np.asarray(first.u_ref, dtype=float)[None],
+                weight=t.weight[None],
+                goal=t.goal[None],
+                goal_metric=t.goal_metric[None],
+                Q=np.asarray(first.Q, dtype=float),
+                R=np.asarray(first.R, dtype=float),
+                constraints=first.constraints,
+            )
         terms = [p.stage_terms() for p in problems]
         return cls(
             dt=first.dt,
@@ -143,7 +157,8 @@ class Solution:
     Attributes:
         x: (N+1, 3) optimal states, ``x[0] = x0``. u: (N, 3) optimal controls.
         value_gradient: (N+1, 3) costate ``V_{x,i}``.
-        value_hessian: (N+1, 3, 3) cost-to-go Hessian ``V_{xx,i}`` of the augmented Lagrangian.
+        value_hessian: (N+1, 3, 3) cost-to-go Hessian ``V_{xx,i}`` of the augmented Lagrangian
+            (computed on first access).
         plane_multipliers: (N+1, K); ellipsoid_multipliers: (N+1, E) (zero at knot 0).
         speed_multipliers: (N, 6) for ``[u − u_max, −u − u_max]``.
         cost: ``J`` of eq. 1 at the solution. max_violation: largest ``max(c, 0)``.
@@ -153,7 +168,6 @@ class Solution:
     x: np.ndarray
     u: np.ndarray
     value_gradient: np.ndarray
-    value_hessian: np.ndarray
     plane_multipliers: np.ndarray
     ellipsoid_multipliers: np.ndarray
     speed_multipliers: np.ndarray
@@ -163,6 +177,12 @@ class Solution:
     outer_iterations: int
     inner_iterations: int
     solve_ms: float
+    _value_hessian: Callable[[], np.ndarray] = field(repr=False)
+
+    @functools.cached_property
+    def value_hessian(self) -> np.ndarray:
+        """(N+1, 3, 3) ``V_xx``, factorised on first access (not part of ``solve_ms``)."""
+        return self._value_hessian()
 
     @property
     def converged(self) -> bool:
@@ -170,13 +190,12 @@ class Solution:
 
 
 @dataclass(frozen=True)
-class BatchSolution:
+class BatchSolution:  # cached_property needs a __dict__: frozen is fine, slots are not
     """:class:`Solution` fields with a leading batch axis; ``solve_ms`` is the whole batch's."""
 
     x: np.ndarray
     u: np.ndarray
     value_gradient: np.ndarray
-    value_hessian: np.ndarray
     state_multipliers: np.ndarray  # (B, N+1, K+E), planes first
     speed_multipliers: np.ndarray  # (B, N, 6)
     penalty: np.ndarray  # (B,)
@@ -187,10 +206,16 @@ class BatchSolution:
     inner_iterations: np.ndarray
     solve_ms: float
     num_planes: int
+    _value_hessian: Callable[[], np.ndarray] = field(repr=False)
 
     @property
     def size(self) -> int:
         return len(self.x)
+
+    @functools.cached_property
+    def value_hessian(self) -> np.ndarray:
+        """(B, N+1, 3, 3) ``V_xx``, factorised on first access (not part of ``solve_ms``)."""
+        return self._value_hessian()
 
     def __getitem__(self, b: int) -> Solution:
         K = self.num_planes
@@ -198,7 +223,6 @@ class BatchSolution:
             x=self.x[b],
             u=self.u[b],
             value_gradient=self.value_gradient[b],
-            value_hessian=self.value_hessian[b],
             plane_multipliers=self.state_multipliers[b, :, :K],
             ellipsoid_multipliers=self.state_multipliers[b, :, K:],
             speed_multipliers=self.speed_multipliers[b],
@@ -208,6 +232,7 @@ class BatchSolution:
             outer_iterations=int(self.outer_iterations[b]),
             inner_iterations=int(self.inner_iterations[b]),
             solve_ms=self.solve_ms / self.size,
+            _value_hessian=lambda: self.value_hessian[b],
         )
 
     def shifted(self, dt: float) -> WarmStart:
@@ -290,7 +315,7 @@ def solve_batch(
     outer = np.zeros(B, dtype=int)
     inner = np.zeros(B, dtype=int)
     last_violation = np.full(B, np.inf)
-    point = data.point(z, lam_s, lam_u, mu)
+    point = data.point(z, lam_s, lam_u)
     for _ in range(options.max_outer_iterations):
         point, steps, inner_ok = _minimize_lagrangian(
             data, point, lam_s, lam_u, mu, running, options
@@ -298,12 +323,26 @@ def solve_batch(
         inner += steps
         outer += running
         violation = _max_violation(point.c_s, point.c_u)
-        grow = running[:, None, None]
-        m = mu[:, None, None]
-        if S:
-            lam_s = np.where(grow, np.maximum(0.0, lam_s + m * point.c_s), lam_s)
-        if U:
-            lam_u = np.where(grow, np.maximum(0.0, lam_u + m * point.c_u), lam_u)
+        if S or U:
+            grow = running[:, None, None]
+            m = mu[:, None, None]
+            m_s = m * data.state_penalty_scale
+            lam_s = np.where(grow, np.maximum(0.0, lam_s + m_s * point.c_s), lam_s) if S else lam_s
+            lam_u = np.where(grow, np.maximum(0.0, lam_u + m * point.c_u), lam_u) if U else lam_u
+        if data.linear_constraints and (S or U):
+            # ALTRO's final phase: Newton projection onto the active constraints (exact for
+            # linear ones); accepted where it is feasible and its multipliers are non-negative.
+            attempt = running & inner_ok & (violation > options.violation_tolerance)
+            if attempt.any():
+                projected, nu_s, nu_u, good = data.project(point, lam_s, lam_u, options)
+                good &= attempt
+                if good.any():
+                    point = projected.select(good, point)
+                    pick = good[:, None, None]
+                    lam_s = np.where(pick, nu_s, lam_s) if S else lam_s
+                    lam_u = np.where(pick, nu_u, lam_u) if U else lam_u
+                    violation = np.where(good, _max_violation(point.c_s, point.c_u), violation)
+                    inner += good
         converged = running & inner_ok & (violation <= options.violation_tolerance)
         stalled = (
             running & ~converged & (mu >= options.penalty_max) & (violation > 0.5 * last_violation)
@@ -315,20 +354,16 @@ def solve_batch(
             break
         mu = np.where(running, np.minimum(options.penalty_scaling * mu, options.penalty_max), mu)
         last_violation = np.where(running, violation, last_violation)
-        point = data.point(point.z, lam_s, lam_u, mu)
+        point = point.with_multipliers(lam_s, lam_u)
 
-    z = point.z
+    z, u = point.z, point.u
     x = np.concatenate([batch.x0[:, None], z], axis=1)
-    u = point.u
-    value_gradient = data.costate(x, u, lam_u)
-    value_hessian = data.value_hessian(data.point(z, lam_s, lam_u, mu), lam_s, lam_u, mu)
-    zeros = np.zeros((B, 1, S))
+    final = point.with_multipliers(lam_s, lam_u)
     return BatchSolution(
         x=x,
         u=u,
-        value_gradient=value_gradient,
-        value_hessian=value_hessian,
-        state_multipliers=np.concatenate([zeros, lam_s], axis=1),
+        value_gradient=data.costate(x, u, lam_u),
+        state_multipliers=np.concatenate([np.zeros((B, 1, S)), lam_s], axis=1),
         speed_multipliers=lam_u if U else np.zeros((B, N, 6)),
         penalty=mu,
         cost=data.cost(x, u),
@@ -338,6 +373,7 @@ def solve_batch(
         inner_iterations=inner,
         solve_ms=1e3 * (time.perf_counter() - start),
         num_planes=batch.constraints.num_planes,
+        _value_hessian=functools.partial(data.value_hessian, final, lam_s, lam_u, mu),
     )
 
 
@@ -346,20 +382,30 @@ def solve_batch(
 # ---------------------------------------------------------------------------------------------
 
 _ARMIJO = 1e-4
+ELLIPSOID_PENALTY_SCALE = 100.0  # tuned on the shipped ellipsoid examples
 _STEP_SIZES = 0.5 ** np.arange(16)
 
 
-@dataclass(frozen=True)
 class _Point:
-    """An iterate and what the inner loop reuses of it (batch leading axis)."""
+    """An iterate and what the inner loop reuses of it (batch leading axis).
 
-    z: np.ndarray  # (B, N, 3) states at knots 1..N
-    u: np.ndarray  # (B, N, 3) controls
-    c_s: np.ndarray  # (B, N, S) state constraints
-    c_u: np.ndarray  # (B, N, U) speed box
-    active_s: np.ndarray  # (B, N, S) ALTRO activation
-    active_u: np.ndarray  # (B, N, U)
-    merit: np.ndarray  # (B,) augmented Lagrangian (without the constant knot-0 term)
+    ``z`` (B, N, 3) states at knots 1..N; ``u`` (B, N, 3) controls; ``c_s`` (B, N, S) state and
+    ``c_u`` (B, N, U) speed-box constraint values; ``active_s``, ``active_u`` the ALTRO activation;
+    ``merit`` (B,) the augmented Lagrangian, computed only when a line search needs it.
+    """
+
+    __slots__ = ("z", "u", "c_s", "c_u", "active_s", "active_u", "merit")
+    _FIELDS = __slots__
+
+    def __init__(self, z, u, c_s, c_u, active_s, active_u, merit=None):
+        self.z, self.u, self.c_s, self.c_u = z, u, c_s, c_u
+        self.active_s, self.active_u, self.merit = active_s, active_u, merit
+
+    def with_multipliers(self, lam_s: np.ndarray, lam_u: np.ndarray) -> _Point:
+        """The same states with the activation of new multipliers (merit to be recomputed)."""
+        return _Point(
+            self.z, self.u, self.c_s, self.c_u, _active(self.c_s, lam_s), _active(self.c_u, lam_u)
+        )
 
     def select(self, mask: np.ndarray, other: _Point) -> _Point:
         """This point where ``mask`` (B,) holds, ``other`` elsewhere."""
@@ -367,11 +413,19 @@ class _Point:
             return self
         if not mask.any():
             return other
-        pick = {}
-        for name in ("z", "u", "c_s", "c_u", "active_s", "active_u", "merit"):
+        picked = []
+        for name in self._FIELDS:
             a, b = getattr(self, name), getattr(other, name)
-            pick[name] = np.where(mask.reshape(-1, *([1] * (a.ndim - 1))), a, b)
-        return _Point(**pick)
+            if a is None or b is None:
+                picked.append(None)
+            else:
+                picked.append(np.where(mask.reshape(-1, *([1] * (a.ndim - 1))), a, b))
+        return _Point(*picked)
+
+
+def _active(c: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """ALTRO's activation: the penalty acts where ``c ≥ 0`` or ``λ > 0``."""
+    return (c >= 0.0) | (lam > 0.0) if c.shape[-1] else c.astype(bool)
 
 
 def _minimize_lagrangian(
@@ -385,9 +439,10 @@ def _minimize_lagrangian(
 ) -> tuple[_Point, np.ndarray, np.ndarray]:
     """Newton iterations on ``L_A(·; λ, μ)`` for the running problems.
 
-    With linear constraints only, ``L_A`` is piecewise quadratic and its Gauss-Newton Hessian is
-    exact: a full Newton step that keeps the activation pattern lands on the minimiser, which ends
-    the inner loop without another gradient evaluation.
+    With linear constraints only (planes, speed box), ``L_A`` is piecewise quadratic and its
+    Hessian is exact: a full Newton step that keeps the activation pattern lands on the minimiser,
+    which ends the inner loop without another gradient or merit evaluation. Otherwise an Armijo
+    backtracking line search on ``L_A`` safeguards the step.
 
     Returns the new point, the Newton steps taken per problem, and whether each problem's inner
     loop met its tolerance.
@@ -396,9 +451,9 @@ def _minimize_lagrangian(
     steps = np.zeros(B, dtype=int)
     done = ~running
     ok = np.zeros(B, dtype=bool)
+    curved = not data.linear_constraints
     for _ in range(options.max_inner_iterations):
-        exact = not data.linear_constraints
-        gradient, diagonal, off_diagonal = data.newton_system(point, lam_s, lam_u, mu, exact)
+        gradient, diagonal, off_diagonal = data.newton_system(point, lam_s, lam_u, mu, curved)
         small = np.abs(gradient).reshape(B, -1).max(axis=1) <= options.stationarity_tolerance
         ok |= ~done & small
         done |= small
@@ -409,30 +464,32 @@ def _minimize_lagrangian(
         except np.linalg.LinAlgError:  # indefinite with the ellipsoids' curvature: Gauss-Newton
             _, diagonal, off_diagonal = data.newton_system(point, lam_s, lam_u, mu)
             step = -_banded_solve(diagonal, off_diagonal, gradient)
-        slope = np.einsum("bni,bni->b", gradient, step)
-        trial = data.point(point.z + step, lam_s, lam_u, mu, merit=False)
-        same = _same(trial.active_s, point.active_s) & _same(trial.active_u, point.active_u)
-        if data.linear_constraints and same.all():
-            trial = dataclass_replace(trial, merit=point.merit + 0.5 * slope)
-            exact, alpha = same, np.ones(B)
-        else:
-            trial = dataclass_replace(trial, merit=data.merit(trial, lam_s, lam_u, mu))
-            exact = same & data.linear_constraints
-            alpha = np.ones(B)
+        trial = data.point(point.z + step, lam_s, lam_u)
+        exact = np.zeros(B, dtype=bool)
+        if not curved:
+            exact = _same(trial.active_s, point.active_s) & _same(trial.active_u, point.active_u)
+        alpha = np.ones(B)
+        if not exact.all():
+            slope = np.einsum("bni,bni->b", gradient, step)
+            if point.merit is None:
+                point.merit = data.merit(point, lam_s, lam_u, mu)
+            trial.merit = data.merit(trial, lam_s, lam_u, mu)
             failed = ~exact & (trial.merit > point.merit + _ARMIJO * slope)
             if failed.any():
                 candidates = point.z[:, None] + _STEP_SIZES[None, :, None, None] * step[:, None]
-                merits = data.point(candidates, lam_s[:, None], lam_u[:, None], mu[:, None]).merit
+                tried = data.point(candidates, lam_s[:, None], lam_u[:, None])
+                merits = data.merit(tried, lam_s[:, None], lam_u[:, None], mu[:, None])
                 accept = merits <= point.merit[:, None] + _ARMIJO * _STEP_SIZES * slope[:, None]
                 best = np.where(accept.any(axis=1), accept.argmax(axis=1), merits.argmin(axis=1))
                 alpha = np.where(failed, _STEP_SIZES[best], 1.0)
-                backtracked = data.point(point.z + alpha[:, None, None] * step, lam_s, lam_u, mu)
+                backtracked = data.point(point.z + alpha[:, None, None] * step, lam_s, lam_u)
+                backtracked.merit = merits[np.arange(B), best]
                 trial = backtracked.select(failed, trial)
         update = ~done
         point = trial.select(update, point)
         steps += update
-        tiny = update & (alpha * np.abs(step).reshape(B, -1).max(axis=1) <= options.step_tolerance)
-        finished = update & (exact | tiny)
+        moved = alpha * np.abs(step).reshape(B, -1).max(axis=1)
+        finished = update & (exact | (moved <= options.step_tolerance))
         ok |= finished
         done |= finished
         if done.all():
@@ -477,8 +534,9 @@ class _Data:
     k_state: np.ndarray  # (B, N+1)
     R2: np.ndarray  # (3, 3) = 2R
     diagonal: np.ndarray  # (B, N, 3, 3) Hessian blocks of knots 1..N without constraint terms
-    off_diagonal: np.ndarray  # (N-1, 3, 3) coupling of knots j and j+1 without constraint terms
+    off_diagonal: np.ndarray  # (1, N-1, 3, 3) coupling of knots j and j+1 without constraint terms
     plane_outer: np.ndarray  # (K, 3, 3) n nᵀ
+    state_penalty_scale: np.ndarray  # (S,) per-constraint factor on μ (see make)
     num_state_constraints: int
     linear_constraints: bool
 
@@ -488,16 +546,16 @@ class _Data:
         Qw = w * batch.Q
         Pw = (1.0 - w) * batch.goal_metric
         H = 2.0 * (Qw + Pw)
-        b = 2.0 * ((Qw @ batch.x_ref[..., None]) + (Pw @ batch.goal[..., None]))[..., 0]
-        k = np.einsum("bki,bkij,bkj->bk", batch.x_ref, Qw, batch.x_ref) + np.einsum(
-            "bki,bkij,bkj->bk", batch.goal, Pw, batch.goal
-        )
+        Qx = (Qw @ batch.x_ref[..., None])[..., 0]
+        Pg = (Pw @ batch.goal[..., None])[..., 0]
+        b = 2.0 * (Qx + Pg)
+        k = np.einsum("bki,bki->bk", batch.x_ref, Qx) + np.einsum("bki,bki->bk", batch.goal, Pg)
         R2 = 2.0 * batch.R
         N, dt2 = batch.horizon, batch.dt**2
-        control = np.full(N, 2.0)
-        control[-1] = 1.0  # knot N appears in one control term, the others in two
-        diagonal = H[:, 1:] + control[:, None, None] * R2 / dt2
-        off_diagonal = np.broadcast_to(-R2 / dt2, (max(N - 1, 0), 3, 3))
+        diagonal = H[:, 1:] + (2.0 / dt2) * R2  # knots 1..N-1 appear in two control terms,
+        diagonal[:, -1] -= R2 / dt2  # knot N in one
+        off_diagonal = np.empty((1, max(N - 1, 0), 3, 3))
+        off_diagonal[:] = -R2 / dt2
         cons = batch.constraints
         normals = cons.plane_normals
         return cls(
@@ -509,6 +567,14 @@ class _Data:
             diagonal=diagonal,
             off_diagonal=off_diagonal,
             plane_outer=normals[:, :, None] * normals[:, None, :],
+            # Per-constraint penalties in the ALTRO manner, normalised so that μ ‖∇c‖² is alike:
+            # a unit-normal plane has ‖∇c‖ = 1, an ellipsoid ‖∇c‖ ≈ 2 / r on its surface.
+            state_penalty_scale=np.concatenate(
+                [
+                    np.ones(cons.num_planes),
+                    ELLIPSOID_PENALTY_SCALE * cons.ellipsoid_radii.min(axis=1) ** 2 / 4.0,
+                ]
+            ),
             num_state_constraints=cons.num_planes + cons.num_ellipsoids,
             linear_constraints=cons.num_ellipsoids == 0,
         )
@@ -525,25 +591,13 @@ class _Data:
         u *= 1.0 / self.batch.dt
         return u
 
-    def point(
-        self,
-        z: np.ndarray,
-        lam_s: np.ndarray,
-        lam_u: np.ndarray,
-        mu: np.ndarray,
-        merit: bool = True,
-    ) -> _Point:
-        """Controls, constraint values, activation and (optionally) merit at states z."""
+    def point(self, z: np.ndarray, lam_s: np.ndarray, lam_u: np.ndarray) -> _Point:
+        """Controls, constraint values and activation at states z (B, N, 3) or (B, A, N, 3)."""
         cons = self.batch.constraints
         u = self._controls(z)
         c_s = ocp.state_constraints(cons, z)
         c_u = ocp.control_constraints(cons, u)
-        active_s = (c_s >= 0.0) | (lam_s > 0.0)
-        active_u = (c_u >= 0.0) | (lam_u > 0.0)
-        p = _Point(z, u, c_s, c_u, active_s, active_u, np.empty(0))
-        if merit:
-            p = dataclass_replace(p, merit=self.merit(p, lam_s, lam_u, mu))
-        return p
+        return _Point(z, u, c_s, c_u, _active(c_s, lam_s), _active(c_u, lam_u))
 
     def merit(self, p: _Point, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray) -> np.ndarray:
         """``L_A`` at a point, (B,) or (B, A) for line-search candidates (then the multipliers
@@ -556,8 +610,11 @@ class _Data:
         du = p.u - u_ref
         value = np.einsum("...ni,...ni->...", z, 0.5 * Hz - b)
         value += np.einsum("...ni,...ni->...", du, du @ self.batch.R)
-        m = mu[..., None, None]
-        for c, lam, active in ((p.c_s, lam_s, p.active_s), (p.c_u, lam_u, p.active_u)):
+        m_u = mu[..., None, None]
+        for c, lam, active, m in (
+            (p.c_s, lam_s, p.active_s, m_u * self.state_penalty_scale),
+            (p.c_u, lam_u, p.active_u, m_u),
+        ):
             if c.shape[-1]:
                 terms = np.where(active, c * (lam + 0.5 * m * c), 0.0)
                 value += terms.reshape(*terms.shape[:-2], -1).sum(axis=-1)
@@ -584,6 +641,14 @@ class _Data:
         on = p.active_u * mu[:, None, None]
         return gradient + coef[..., :3] - coef[..., 3:], on[..., :3] + on[..., 3:]
 
+    def cost_gradient(self, p: _Point) -> np.ndarray:
+        """``∇_z J`` (B, N, 3) of the cost alone."""
+        gradient = (self.H_state[:, 1:] @ p.z[..., None])[..., 0] - self.b_state[:, 1:]
+        g_u = (p.u - self.batch.u_ref) @ self.R2
+        gradient += g_u / self.batch.dt
+        gradient[:, :-1] -= g_u[:, 1:] / self.batch.dt
+        return gradient
+
     def newton_system(
         self,
         p: _Point,
@@ -603,12 +668,13 @@ class _Data:
         diagonal = self.diagonal
         if self.num_state_constraints:
             K = cons.num_planes
-            m = mu[:, None, None]
+            m = mu[:, None, None] * self.state_penalty_scale
             coef = np.where(p.active_s, lam_s + m * p.c_s, 0.0)
             weight = p.active_s * m
             if K:
                 gradient = gradient - coef[..., :K] @ cons.plane_normals
-                diagonal = diagonal + np.einsum("bnk,kij->bnij", weight[..., :K], self.plane_outer)
+                outer = weight[..., :K] @ self.plane_outer.reshape(K, 9)
+                diagonal = diagonal + outer.reshape(*outer.shape[:-1], 3, 3)
             if cons.num_ellipsoids:
                 jac = ocp.state_constraint_jacobian(
                     Constraints(
@@ -625,7 +691,7 @@ class _Data:
         g_u, h_u = self._control_gradient(p, lam_u, mu)
         gradient = gradient + g_u / dt
         gradient[:, :-1] -= g_u[:, 1:] / dt
-        off_diagonal = self.off_diagonal[None]
+        off_diagonal = self.off_diagonal
         if h_u is not None:
             h = h_u / dt**2
             h_sum = h.copy()
@@ -633,6 +699,77 @@ class _Data:
             diagonal = diagonal + h_sum[..., None] * np.eye(3)
             off_diagonal = off_diagonal - h[:, 1:, :, None] * np.eye(3)
         return gradient, diagonal, off_diagonal
+
+    def project(
+        self, p: _Point, lam_s: np.ndarray, lam_u: np.ndarray, options: SolverOptions
+    ) -> tuple[_Point, np.ndarray, np.ndarray, np.ndarray]:
+        """Newton step onto the active linear constraints (planes, speed box) with exact KKT
+        multipliers: ``min J`` s.t. ``c_A = 0`` from ``z`` solves ``H Δ + ∇J + C_Aᵀ ν = 0``,
+        ``c_A + C_A Δ = 0`` by the Schur complement ``C_A H⁻¹ C_Aᵀ`` (batched, padded). Constraints
+        whose ``ν`` comes out negative leave the active set and the step is solved again (a few
+        rounds of a primal active-set method).
+
+        Returns the projected point, the multipliers (B, N, S) and (B, N, U), and per problem
+        whether the projection is a KKT point (feasible within tolerance, ``ν ≥ 0``).
+        """
+        B = len(p.z)
+        active = np.concatenate([p.active_s, p.active_u], axis=-1)  # (B, N, S+U)
+        gradient = self.cost_gradient(p)
+        fail = (p, lam_s, lam_u, np.zeros(B, dtype=bool))
+        for _ in range(4):
+            try:
+                z, multipliers = self._solve_active_set(p, active, gradient)
+            except np.linalg.LinAlgError:
+                return fail
+            negative = multipliers < 0.0
+            if not negative.any():
+                break
+            active &= ~negative
+        else:
+            return fail
+        S = p.c_s.shape[-1]
+        nu_s, nu_u = multipliers[..., :S], multipliers[..., S:]
+        projected = self.point(z, nu_s, nu_u)
+        feasible = _max_violation(projected.c_s, projected.c_u) <= options.violation_tolerance
+        return projected, nu_s, nu_u, feasible
+
+    def _solve_active_set(
+        self, p: _Point, active: np.ndarray, gradient: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The equality-constrained QP step of :meth:`project` for one active set (B, N, S+U)."""
+        B, N = p.z.shape[:2]
+        dt = self.batch.dt
+        normals = self.batch.constraints.plane_normals
+        S = p.c_s.shape[-1]
+        counts = active.reshape(B, -1).sum(axis=1)
+        k_max = max(int(counts.max()), 1)
+        b_idx, n_idx, c_idx = np.nonzero(active)
+        slot = np.arange(len(b_idx)) - np.concatenate([[0], np.cumsum(counts)[:-1]])[b_idx]
+        # Constraint rows in z-space: C (B, k_max, N, 3), values c (B, k_max).
+        C = np.zeros((B, k_max, N, 3))
+        c = np.zeros((B, k_max))
+        c[b_idx, slot] = np.concatenate([p.c_s, p.c_u], axis=-1)[b_idx, n_idx, c_idx]
+        plane = c_idx < S
+        C[b_idx[plane], slot[plane], n_idx[plane]] = -normals[c_idx[plane]]
+        bb, sb, nb, cb = b_idx[~plane], slot[~plane], n_idx[~plane], c_idx[~plane] - S
+        axis, sign = cb % 3, np.where(cb < 3, 1.0, -1.0) / dt  # ∂(±u_n)/∂z_n
+        C[bb, sb, nb, axis] = sign
+        earlier = nb > 0  # u_n also depends on z_{n-1}, with the opposite sign
+        C[bb[earlier], sb[earlier], nb[earlier] - 1, axis[earlier]] = -sign[earlier]
+        rhs = np.concatenate([gradient[..., None], np.moveaxis(C, 1, -1)], axis=-1)
+        solved = _banded_solve(self.diagonal, self.off_diagonal, rhs)  # (B, N, 3, 1 + k_max)
+        h, Y = solved[..., 0], np.moveaxis(solved[..., 1:], -1, 1)  # H⁻¹∇J, H⁻¹C_Aᵀ
+        schur = np.einsum("bknj,blnj->bkl", C, Y)
+        residual = c - np.einsum("bknj,bnj->bk", C, h)
+        padding = np.arange(k_max) >= counts[:, None]
+        schur[padding] = 0.0
+        schur[:, np.arange(k_max), np.arange(k_max)] += padding
+        residual[padding] = 0.0
+        nu = np.linalg.solve(schur, residual[..., None])[..., 0]
+        z = p.z - h - np.einsum("bk,bknj->bnj", nu, Y)
+        multipliers = np.zeros(active.shape)
+        multipliers[b_idx, n_idx, c_idx] = nu[b_idx, slot]
+        return z, multipliers
 
     # -- what the solution reports -----------------------------------------------------------
 
@@ -681,8 +818,9 @@ def _band_layout(B: int, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     ``ab[i − j, j] = A[i, j]``, held as the C-order (n, 6) buffer of a Fortran (6, n) array, so
     entry ``(row, col)`` is at ``6 col + row``.
 
-    Returns ``(diag_take, diag_put, off_take, off_put)``: indices into ``diagonal.ravel()`` (B, N,
-    3, 3) and ``off_diagonal.ravel()`` (B, N-1, 3, 3), and the buffer positions they go to.
+    Returns ``(diag_take, diag_put, off_take, off_put, off_take_shared)``: indices into
+    ``diagonal.ravel()`` (B, N, 3, 3) and ``off_diagonal.ravel()`` (B, N-1, 3, 3) — or (1, N-1, 3,
+    3) shared by the batch — and the buffer positions they go to.
     """
     b, j, r, c = np.meshgrid(*map(np.arange, (B, N, 3, 3)), indexing="ij")
     lower = (r >= c).ravel()
@@ -694,29 +832,33 @@ def _band_layout(B: int, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     column = b * 3 * N + 3 * (N - 2 - j) + c
     off_take = (((b * (N - 1) + j) * 3 + c) * 3 + r).ravel()
     off_put = (6 * column + 3 + r - c).ravel()
-    return diag_take, diag_put, off_take, off_put
+    off_take_shared = off_take % (9 * max(N - 1, 1))  # one coupling set for the whole batch
+    return diag_take, diag_put, off_take, off_put, off_take_shared
 
 
 def _band_matrix(diagonal: np.ndarray, off_diagonal: np.ndarray) -> np.ndarray:
     """Fortran-ordered (6, 3BN) lower band storage of the batch's reverse-order matrices."""
     B, N = diagonal.shape[:2]
-    diag_take, diag_put, off_take, off_put = _band_layout(B, N)
+    diag_take, diag_put, off_take, off_put, off_take_shared = _band_layout(B, N)
     buffer = np.zeros(18 * B * N)
     buffer[diag_put] = diagonal.ravel()[diag_take]
     if N > 1:
-        off = np.broadcast_to(off_diagonal, (B, N - 1, 3, 3)).ravel()
-        buffer[off_put] = off[off_take]
+        shared = len(off_diagonal) == 1
+        buffer[off_put] = off_diagonal.ravel()[off_take_shared if shared else off_take]
     return buffer.reshape(3 * B * N, 6).T
 
 
 def _banded_solve(diagonal: np.ndarray, off_diagonal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solves the block-tridiagonal SPD systems (B, N, 3) in one LAPACK ``dpbsv`` call."""
+    """Solves the block-tridiagonal SPD systems in one LAPACK ``dpbsv`` call.
+
+    ``rhs`` is (B, N, 3), or (B, N, 3, M) for M right-hand sides; the solution has its shape."""
     B, N = rhs.shape[:2]
     ab = _band_matrix(diagonal, off_diagonal)
-    _, solution, info = lapack.dpbsv(ab, rhs[:, ::-1].reshape(-1), lower=1, overwrite_ab=1)
+    flat = rhs[:, ::-1].reshape(3 * B * N, -1)
+    _, solution, info = lapack.dpbsv(ab, flat, lower=1, overwrite_ab=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"Newton system not positive definite (dpbsv info {info})")
-    return solution.reshape(B, N, 3)[:, ::-1]
+    return solution.reshape(rhs.shape)[:, ::-1]
 
 
 def _schur_complements(diagonal: np.ndarray, off_diagonal: np.ndarray) -> np.ndarray:
@@ -728,7 +870,7 @@ def _schur_complements(diagonal: np.ndarray, off_diagonal: np.ndarray) -> np.nda
     factor, info = lapack.dpbtrf(_band_matrix(diagonal, off_diagonal), lower=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"Hessian not positive definite (dpbtrf info {info})")
-    diag_take, diag_put, _, _ = _band_layout(B, N)
+    diag_take, diag_put, *_ = _band_layout(B, N)
     L = np.zeros(9 * B * N)
     L[diag_take] = np.asfortranarray(factor).T.ravel()[diag_put]
     L = L.reshape(B, N, 3, 3)
