@@ -159,12 +159,12 @@ def select_goals(
     x_ref = np.asarray(x_ref, dtype=float)
     goals = np.asarray(goal_positions, dtype=float)
     if goals.ndim == 2:
-        distances = np.linalg.norm(x_ref[..., None, :] - goals, axis=-1)  # (..., G)
+        offsets = x_ref[..., None, :] - goals  # (..., G, 3)
     else:  # (B, G, 3) goals against (B, K, 3) references
-        distances = np.linalg.norm(x_ref[..., :, None, :] - goals[..., None, :, :], axis=-1)
-    index = np.argmin(distances, axis=-1)
-    nearest = np.take_along_axis(distances, index[..., None], axis=-1)[..., 0]
-    return goal_weight(nearest, alpha, beta), index
+        offsets = x_ref[..., :, None, :] - goals[..., None, :, :]
+    distances = np.sqrt(np.einsum("...i,...i->...", offsets, offsets))  # (..., G)
+    index = distances.argmin(axis=-1)
+    return goal_weight(distances.min(axis=-1), alpha, beta), index
 
 
 def stage_terms(
@@ -186,7 +186,7 @@ def stage_terms(
     weight, index = select_goals(x_ref, goal_positions, alpha, beta)
     goals = np.asarray(goal_positions, dtype=float)
     rotations = np.asarray(goal_rotations, dtype=float)
-    metrics = np.einsum("...ki,kl,...lj->...ij", rotations, P, rotations)  # (.., G, 3, 3)
+    metrics = np.swapaxes(rotations, -1, -2) @ P @ rotations  # (.., G, 3, 3)
     if goals.ndim == 2:
         goal, metric = goals[index], metrics[index]
     else:
