@@ -1,0 +1,197 @@
+"""The operator-reference estimator (spec section 3): Kalman filter plus horizon propagation."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from maples_drake.reference import (
+    DEFAULT_INITIAL_ACCELERATION_STD,
+    DEFAULT_INITIAL_VELOCITY_STD,
+    DEFAULT_JERK_PSD,
+    DEFAULT_MEASUREMENT_STD,
+    REFERENCE_MODELS,
+    STATE_SIZE,
+    ReferenceModel,
+    initial_covariance,
+    make_operator_filter,
+    propagate_reference,
+)
+
+# Layout of the one discrete state group: [initialised flag, x (9), P (9×9 row-major)].
+_FLAG = 0
+_X = slice(1, 1 + STATE_SIZE)
+_P = slice(1 + STATE_SIZE, 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE)
+_STATE_SIZE = 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE
+
+
+class KalmanEstimator(LeafSystem):
+    """Estimates the operator's ``[p, v, a]`` and propagates the reference over the horizon.
+
+    Every ``period`` seconds (first at ``t = period``) a discrete update runs filterpy's
+    constant-acceleration Kalman filter (:func:`maples_drake.reference.make_operator_filter`):
+    predict over ``period``, then update with the ``operator_position`` measurement (predict only
+    when the measurement is not finite, e.g. tracking lost). The filter's mean and covariance live
+    in the discrete state, so contexts are independent and simulations repeatable.
+
+    The filter is initialised from the first measurement (at rest there, covariance
+    :func:`maples_drake.reference.initial_covariance`): by an initialization event when a
+    Simulator initialises the context, otherwise by the first periodic update. Before that the
+    state is zero (the reference sits at the origin).
+
+    Outputs depend on the discrete state only (no direct feedthrough), so a system that updates
+    at the same instant sees the estimate of the previous period:
+
+    - ``reference_positions`` ((N+1)·3): ``x_{d,0..N}`` flattened row-major (m),
+    - ``reference_velocities`` (N·3): ``u_{d,0..N−1}`` flattened row-major (m/s),
+    - ``operator_state`` (9): the estimate ``[p, v, a]`` (m, m/s, m/s²).
+
+    .. pydrake_system::
+        name: KalmanEstimator
+        input_ports:
+        - operator_position
+        output_ports:
+        - reference_positions
+        - reference_velocities
+        - operator_state
+    """
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        reference_dt: float,
+        period: float = 0.02,
+        jerk_psd: float = DEFAULT_JERK_PSD,
+        measurement_std: float = DEFAULT_MEASUREMENT_STD,
+        initial_velocity_std: float = DEFAULT_INITIAL_VELOCITY_STD,
+        initial_acceleration_std: float = DEFAULT_INITIAL_ACCELERATION_STD,
+        reference_model: ReferenceModel = "constant_acceleration",
+    ):
+        """
+        Args:
+            horizon: number of reference steps ``N ≥ 1``.
+            reference_dt: reference step ``δt`` in seconds (the MPC step).
+            period: filter and update period in seconds (the control period).
+            jerk_psd: process noise, spectral density of the operator's jerk, m²/s⁵.
+            measurement_std: measurement noise per axis, m.
+            initial_velocity_std: prior velocity std at initialisation, m/s.
+            initial_acceleration_std: prior acceleration std at initialisation, m/s².
+            reference_model: how the horizon is propagated (see ``reference.ReferenceModel``).
+        """
+        super().__init__()
+        if int(horizon) != horizon or horizon < 1:
+            raise ValueError(f"KalmanEstimator: horizon must be an integer >= 1, got {horizon}")
+        if not reference_dt > 0.0:
+            raise ValueError(f"KalmanEstimator: reference_dt must be positive, got {reference_dt}")
+        if reference_model not in REFERENCE_MODELS:
+            raise ValueError(
+                f"KalmanEstimator: unknown reference_model {reference_model!r}; "
+                f"use one of {REFERENCE_MODELS}"
+            )
+        self._horizon = int(horizon)
+        self._reference_dt = float(reference_dt)
+        self._period = float(period)
+        self._model = reference_model
+        self._filter = make_operator_filter(
+            self._period, jerk_psd=jerk_psd, measurement_std=measurement_std
+        )
+        self._initial_covariance = initial_covariance(
+            measurement_std, initial_velocity_std, initial_acceleration_std
+        ).ravel()
+        self._memo_key: bytes | None = None
+        self._memo_value: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0))
+
+        self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
+        self._measurement = self.DeclareVectorInputPort(name="operator_position", size=3)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=self._period, offset_sec=self._period, update=self._update
+        )
+        self.DeclareInitializationDiscreteUpdateEvent(update=self._initialize)
+        state_only = {self.xd_ticket()}
+        self.DeclareVectorOutputPort(
+            name="reference_positions",
+            size=(self._horizon + 1) * 3,
+            calc=self._calc_reference_positions,
+            prerequisites_of_calc=state_only,
+        )
+        self.DeclareVectorOutputPort(
+            name="reference_velocities",
+            size=self._horizon * 3,
+            calc=self._calc_reference_velocities,
+            prerequisites_of_calc=state_only,
+        )
+        self.DeclareVectorOutputPort(
+            name="operator_state",
+            size=STATE_SIZE,
+            calc=self._calc_operator_state,
+            prerequisites_of_calc=state_only,
+        )
+
+    @property
+    def horizon(self) -> int:
+        return self._horizon
+
+    @property
+    def period(self) -> float:
+        return self._period
+
+    # --- events -----------------------------------------------------------------------------
+
+    def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
+        measurement = self._measurement.Eval(context)
+        if np.all(np.isfinite(measurement)):
+            self._reset(discrete_state.get_mutable_value(self._state_index), measurement)
+
+    def _reset(self, out: np.ndarray, measurement: np.ndarray) -> None:
+        out[_FLAG] = 1.0
+        out[_X] = 0.0
+        out[1:4] = measurement
+        out[_P] = self._initial_covariance
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        state = context.get_discrete_state(self._state_index).get_value()  # (91,) read-only view
+        out = discrete_state.get_mutable_value(self._state_index)  # (91,) pre-filled with state
+        measurement = self._measurement.Eval(context)
+        finite = np.isfinite(measurement).all()
+        if state[_FLAG] == 0.0:
+            if finite:
+                self._reset(out, measurement)
+            return
+        kf = self._filter
+        kf.x = state[_X]  # filterpy replaces (never mutates) x and P, so views are safe
+        kf.P = state[_P].reshape(STATE_SIZE, STATE_SIZE)
+        kf.predict()
+        if finite:
+            kf.update(measurement, H=kf.H)  # passing H skips filterpy's reshape of z
+        out[_X] = kf.x
+        out[_P] = kf.P.ravel()
+
+    # --- outputs ----------------------------------------------------------------------------
+
+    def _estimate(self, context: Context) -> np.ndarray:
+        return context.get_discrete_state(self._state_index).get_value()[_X]
+
+    def _reference(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
+        """``propagate_reference`` of the estimate, remembered for the last estimate seen.
+
+        Both reference outputs need it; the memo (a pure function of the estimate, so safe
+        across contexts) saves the second propagation.
+        """
+        x = self._estimate(context)
+        key = x.tobytes()
+        if key != self._memo_key:
+            self._memo_value = propagate_reference(
+                x[0:3], x[3:6], x[6:9], self._horizon, self._reference_dt, model=self._model
+            )
+            self._memo_key = key
+        return self._memo_value
+
+    def _calc_reference_positions(self, context: Context, output: BasicVector) -> None:
+        output.set_value(self._reference(context)[0].ravel())
+
+    def _calc_reference_velocities(self, context: Context, output: BasicVector) -> None:
+        output.set_value(self._reference(context)[1].ravel())
+
+    def _calc_operator_state(self, context: Context, output: BasicVector) -> None:
+        output.set_value(self._estimate(context))

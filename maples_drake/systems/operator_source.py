@@ -1,0 +1,96 @@
+"""The operator: replays an :class:`~maples_drake.operators.OperatorTrajectory` as measurements."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from maples_drake.operators import OperatorTrajectory
+
+#: Noise is drawn in blocks of this many samples, each from its own (seed, block) generator.
+_NOISE_BLOCK = 1024
+
+
+class OperatorSource(LeafSystem):
+    """The operator's measured hand position, sampled every ``period`` seconds.
+
+    At simulation time ``t`` the output is the trajectory at the latest sample time
+    ``t_k = k·period ≤ t`` (a zero-order hold, as a tracker delivers it), replayed so that
+    simulation time 0 is the trajectory's first sample: ``position_at(start_time + t_k)``, plus
+    optional Gaussian measurement noise. Before the first and after the last sample the end
+    positions are held.
+
+    The noise of sample ``k`` is a pure function of ``(noise_seed, k)``, so the output depends on
+    time only: contexts are independent and every simulation is repeatable. The system has no
+    state and no events; the output is cached per time.
+
+    .. pydrake_system::
+        name: OperatorSource
+        output_ports:
+        - operator_position
+    """
+
+    def __init__(
+        self,
+        *,
+        trajectory: OperatorTrajectory,
+        period: float = 0.02,
+        noise_std: float = 0.0,
+        noise_seed: int = 0,
+    ):
+        """
+        Args:
+            trajectory: the operator trajectory to replay (from a CSV or a synthetic generator).
+            period: measurement sample period in seconds (the control period by default).
+            noise_std: standard deviation of the additive white measurement noise per axis, m.
+            noise_seed: seed of that noise.
+        """
+        super().__init__()
+        if not period > 0.0:
+            raise ValueError(f"OperatorSource: period must be positive, got {period}")
+        if not noise_std >= 0.0:
+            raise ValueError(f"OperatorSource: noise_std must be >= 0, got {noise_std}")
+        self._trajectory = trajectory
+        self._period = float(period)
+        self._noise_std = float(noise_std)
+        self._noise_seed = int(noise_seed)
+        self._noise_blocks: dict[int, np.ndarray] = {}
+        self.DeclareVectorOutputPort(
+            name="operator_position",
+            size=3,
+            calc=self._calc_position,
+            prerequisites_of_calc={self.time_ticket()},
+        )
+
+    @property
+    def trajectory(self) -> OperatorTrajectory:
+        return self._trajectory
+
+    @property
+    def period(self) -> float:
+        return self._period
+
+    def sample_index(self, time: float) -> int:
+        """Index ``k`` of the sample held at simulation time ``time`` (tolerant to rounding)."""
+        return max(0, math.floor(time / self._period + 1e-9))
+
+    def noise(self, k: int) -> np.ndarray:
+        """(3,) measurement noise of sample ``k``, m (zeros when ``noise_std`` is 0)."""
+        if self._noise_std == 0.0:
+            return np.zeros(3)
+        block, offset = divmod(k, _NOISE_BLOCK)
+        values = self._noise_blocks.get(block)
+        if values is None:
+            rng = np.random.default_rng([self._noise_seed, block])
+            values = self._noise_std * rng.standard_normal((_NOISE_BLOCK, 3))
+            self._noise_blocks[block] = values
+        return values[offset]
+
+    def _calc_position(self, context: Context, output: BasicVector) -> None:
+        k = self.sample_index(context.get_time())
+        position = self._trajectory.position_at(self._trajectory.start_time + k * self._period)
+        if self._noise_std > 0.0:
+            position = position + self.noise(k)
+        output.SetFromVector(position)
