@@ -1,0 +1,252 @@
+"""The robot side of the diagram: discrete UR5 plant with PD actuators, velocity stage, tool sensor.
+
+:func:`add_robot` adds to a :class:`DiagramBuilder`::
+
+    tool_velocity_command ─▶ DifferentialIkVelocityStage ─desired_state─▶ MultibodyPlant (UR5 + scene)
+                                   ▲ joint_position_measured                   │ state
+                                   └───────────────────────────────────────────┤
+                                                 tool_position, tool_velocity ◀─ ToolSensor
+
+The UR5's actuators are Drake PD-controlled actuators (``JointActuator.set_controller_gains``),
+which the SAP solver of the discrete plant integrates implicitly, so stiff gains are stable at a
+large plant time step. Like the real UR controller, the servos also compensate the arm's weight:
+Drake's ``InverseDynamics`` in gravity-compensation mode (C++, no Python per plant step) feeds the
+gravity torques of the measured state forward on the plant's actuation input.
+
+(Switching gravity off for the arm would be cheaper but is not used: with no net force on an arm at
+rest, Drake 1.51's SAP solver fails to converge ("The SAP solver failed to converge") once the PD
+error has decayed to ~1e-9.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import SceneGraph
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import JointActuatorIndex, ModelInstanceIndex, PdControllerGains
+from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import (
+    Context,
+    DiagramBuilder,
+    InputPort,
+    LeafSystem,
+    OutputPort,
+)
+
+from maples_drake.robot import (
+    TOOL_FRAME,
+    UR5_HOME_POSITIONS,
+    add_pick_scene,
+    add_ur5,
+    make_parser,
+)
+from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
+
+
+@dataclass
+class RobotConfig:
+    """The simulated UR5 and its joint servos. Every field has its unit in its docstring."""
+
+    plant_time_step: float = 0.01
+    """Time step of the discrete MultibodyPlant (s)."""
+
+    stiffness: list[float] = field(
+        default_factory=lambda: [4000.0, 4000.0, 2000.0, 300.0, 250.0, 250.0]
+    )
+    """PD proportional gains of the six joint actuators (N m/rad): ``M_ii ω²`` for ω = 50 rad/s and
+    joint inertias M_ii ≈ [1.6, 1.6, 0.8, 0.12, 0.1, 0.1] kg m² (rotor inertia included)."""
+
+    damping: list[float] = field(default_factory=lambda: [160.0, 160.0, 80.0, 12.0, 10.0, 10.0])
+    """PD derivative gains of the six joint actuators (N m s/rad): ``2 M_ii ω``, critical damping."""
+
+    gravity_compensation: bool = True
+    """Whether the servos add the arm's gravity torques (computed from the measured state)."""
+
+    include_scene: bool = True
+    """Whether to add the pick scene (table, blocks, drop box) to the plant."""
+
+    orientation_gain: float = 5.0
+    """Velocity stage: gain of the feedback that holds the tool pointing down (1/s)."""
+
+    max_tracking_error: float = 0.2
+    """Velocity stage: joint tracking error (rad) past which q_d restarts from the measurement."""
+
+
+class ToolSensor(LeafSystem):
+    """Measured tool frame position and linear velocity in W from the plant state.
+
+    .. pydrake_system::
+
+        name: ToolSensor
+        input_ports:
+        - plant_state
+        output_ports:
+        - tool_position
+        - tool_velocity
+    """
+
+    def __init__(self, *, plant: MultibodyPlant, frame_name: str = TOOL_FRAME):
+        """
+        Args:
+            plant: the finalized plant whose state (q, v) arrives on ``plant_state``; this system
+                keeps its own Context of it.
+            frame_name: the tool frame T.
+        """
+        super().__init__()
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._frame_T = plant.GetFrameByName(frame_name)
+        nx = plant.num_multibody_states()
+        self._state = self.DeclareVectorInputPort(name="plant_state", size=nx)
+        self._position = self.DeclareVectorOutputPort(
+            name="tool_position", size=3, calc=self._calc_position
+        )
+        self._velocity = self.DeclareVectorOutputPort(
+            name="tool_velocity", size=3, calc=self._calc_velocity
+        )
+
+    def get_plant_state_input_port(self) -> InputPort:
+        return self._state
+
+    def get_tool_position_output_port(self) -> OutputPort:
+        return self._position
+
+    def get_tool_velocity_output_port(self) -> OutputPort:
+        return self._velocity
+
+    def _set_state(self, context: Context) -> None:
+        self._plant.SetPositionsAndVelocities(self._plant_context, self._state.Eval(context))
+
+    def _calc_position(self, context: Context, output) -> None:
+        self._set_state(context)
+        output.SetFromVector(self._frame_T.CalcPoseInWorld(self._plant_context).translation())
+
+    def _calc_velocity(self, context: Context, output) -> None:
+        self._set_state(context)
+        V_WT = self._frame_T.CalcSpatialVelocityInWorld(self._plant_context)
+        output.SetFromVector(V_WT.translational())
+
+
+@dataclass
+class Robot:
+    """What :func:`add_robot` added, and the ports a diagram connects to."""
+
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    ur5: ModelInstanceIndex
+    scene: ModelInstanceIndex | None
+    velocity_stage: DifferentialIkVelocityStage
+    tool_sensor: ToolSensor
+
+    @property
+    def tool_velocity_command(self) -> InputPort:
+        """(3) commanded tool linear velocity in W (m/s)."""
+        return self.velocity_stage.get_tool_velocity_command_input_port()
+
+    @property
+    def tool_position(self) -> OutputPort:
+        """(3) measured tool position p_WT (m)."""
+        return self.tool_sensor.get_tool_position_output_port()
+
+    @property
+    def tool_velocity(self) -> OutputPort:
+        """(3) measured tool linear velocity in W (m/s)."""
+        return self.tool_sensor.get_tool_velocity_output_port()
+
+    @property
+    def status(self) -> OutputPort:
+        """(2) velocity stage status [scale, stuck]."""
+        return self.velocity_stage.get_status_output_port()
+
+    @property
+    def robot_state(self) -> OutputPort:
+        """(12) measured UR5 joint state [q; v]."""
+        return self.plant.get_state_output_port(self.ur5)
+
+
+def set_pd_gains(
+    plant: MultibodyPlant, model_instance: ModelInstanceIndex, stiffness, damping
+) -> None:
+    """Gives every actuator of ``model_instance`` the PD gains ``stiffness[i]``, ``damping[i]``."""
+    actuators = [
+        plant.get_joint_actuator(JointActuatorIndex(i)) for i in range(plant.num_actuators())
+    ]
+    actuators = [a for a in actuators if a.model_instance() == model_instance]  # in index order
+    if len(stiffness) != len(actuators) or len(damping) != len(actuators):
+        raise ValueError(f"need {len(actuators)} stiffness and damping gains")
+    for actuator, kp, kd in zip(actuators, stiffness, damping, strict=True):
+        actuator.set_controller_gains(PdControllerGains(p=kp, d=kd))
+
+
+def add_robot(
+    builder: DiagramBuilder,
+    *,
+    config: RobotConfig | None = None,
+    control_period: float = 0.02,
+    initial_positions: np.ndarray | None = None,
+) -> Robot:
+    """Adds the discrete UR5 plant (with the pick scene), the velocity stage and the tool sensor.
+
+    Args:
+        builder: the diagram builder.
+        config: plant and servo settings; :class:`RobotConfig` defaults when omitted.
+        control_period: the velocity stage's update period (s), i.e. the controller period.
+        initial_positions: (6,) the UR5's initial joint positions (rad);
+            :data:`maples_drake.robot.UR5_HOME_POSITIONS` when omitted.
+
+    Returns:
+        The added systems; the caller connects ``tool_velocity_command`` and reads
+        ``tool_position``. Nothing is exported.
+    """
+    config = config or RobotConfig()
+    q0 = UR5_HOME_POSITIONS if initial_positions is None else np.asarray(initial_positions, float)
+    plant_config = MultibodyPlantConfig(
+        time_step=config.plant_time_step, discrete_contact_approximation="sap"
+    )
+    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+    parser = make_parser(plant)
+    ur5 = add_ur5(plant, parser=parser)
+    scene = add_pick_scene(plant, parser=parser) if config.include_scene else None
+    set_pd_gains(plant, ur5, config.stiffness, config.damping)
+    plant.Finalize()
+    plant.SetDefaultPositions(ur5, q0)
+    if config.gravity_compensation:
+        gravity = builder.AddNamedSystem(
+            "gravity_compensation",
+            InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
+        )
+        builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
+        builder.Connect(
+            gravity.get_output_port_generalized_force(), plant.get_actuation_input_port()
+        )
+
+    stage = builder.AddNamedSystem(
+        "velocity_stage",
+        DifferentialIkVelocityStage(
+            plant=plant,
+            period=control_period,
+            orientation_gain=config.orientation_gain,
+            initial_positions=q0,
+            max_tracking_error=config.max_tracking_error,
+        ),
+    )
+    sensor = builder.AddNamedSystem("tool_sensor", ToolSensor(plant=plant))
+    builder.Connect(stage.get_desired_state_output_port(), plant.get_desired_state_input_port(ur5))
+    builder.Connect(plant.get_state_output_port(), sensor.get_plant_state_input_port())
+    robot_state = plant.get_state_output_port(ur5)
+    nq = plant.num_positions(ur5)
+    positions = builder.AddNamedSystem("joint_positions", _make_selector(2 * nq, list(range(nq))))
+    builder.Connect(robot_state, positions.get_input_port())
+    builder.Connect(positions.get_output_port(), stage.get_joint_position_measured_input_port())
+    return Robot(plant, scene_graph, ur5, scene, stage, sensor)
+
+
+def _make_selector(size: int, indices: list[int]):
+    """A C++ MatrixGain picking ``indices`` out of a vector of ``size`` (no Python per step)."""
+    from pydrake.systems.primitives import MatrixGain
+
+    D = np.zeros((len(indices), size))
+    D[np.arange(len(indices)), indices] = 1.0
+    return MatrixGain(D)

@@ -1,0 +1,250 @@
+"""Tool-velocity command → joint-space desired state, by Drake's differential inverse kinematics."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RotationMatrix
+from pydrake.multibody.inverse_kinematics import (
+    DifferentialInverseKinematicsParameters,
+    DifferentialInverseKinematicsStatus,
+    DoDifferentialInverseKinematics,
+)
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
+
+from maples_drake.robot import R_WT_DOWN, TOOL_FRAME, make_ur5_kinematics_plant
+
+_SOLUTION_FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
+
+
+class DifferentialIkVelocityStage(LeafSystem):
+    """Turns a commanded tool linear velocity into a desired joint state for PD actuators.
+
+    Every ``period`` seconds it solves Drake's :func:`DoDifferentialInverseKinematics` at the
+    desired positions ``q_d`` for joint velocities ``v`` whose tool spatial velocity is
+    ``α V_WT``, ``0 ≤ α ≤ 1``, as close to ``α = 1`` as the joint position limits and the joint
+    speed limits allow, with the target ``V_WT = [ω; v_cmd]`` (for a 6-joint arm, when
+    ``v = J⁻¹ V_WT`` already meets every limit, that is the program's solution and the QP is
+    skipped; see ``use_closed_form``):
+
+    - linear part ``v_cmd``, the ``tool_velocity_command`` (m/s, in W);
+    - angular part ``ω = k_R · vee(R_d R_WTᵀ)``, a feedback term that holds the tool orientation at
+      ``R_d`` (default pointing down, :data:`maples_drake.robot.R_WT_DOWN`), gain ``k_R`` in 1/s.
+
+    It then integrates ``q_d ← q_d + v · period``, and holds ``desired_state = [q_d; v]`` for the
+    next ``period``: ``q_d`` is where the joints should be at the next update and ``v`` the joint
+    velocity feed-forward, so the actuators' PD tracks a reference that moves at ``v``.
+
+    The ``status`` output is ``[scale, stuck]``: ``scale = α``, the ratio of achieved to commanded
+    tool speed (1 when nothing had to be scaled, or when nothing was commanded), and ``stuck = 1``
+    when Drake reports :attr:`~DifferentialInverseKinematicsStatus.kStuck` (α below its stuck
+    threshold) or finds no solution (the joints then hold still), else 0.
+
+    ``joint_position_measured`` is optional. When connected, ``q_d`` starts from it at
+    initialization, and whenever the measured joints fall more than ``max_tracking_error`` (rad,
+    any joint) behind ``q_d`` (e.g. the arm was blocked), ``q_d`` restarts from the measurement so
+    the reference does not run away from the arm.
+
+    A forced discrete update (``ExecuteForcedEvents``) runs one update on demand, as in tests.
+
+    Outputs depend only on the discrete state (no direct feedthrough), so the stage breaks the
+    algebraic loop controller → stage → plant → controller.
+
+    .. pydrake_system::
+
+        name: DifferentialIkVelocityStage
+        input_ports:
+        - tool_velocity_command
+        - joint_position_measured (optional)
+        output_ports:
+        - desired_state
+        - status
+    """
+
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant | None = None,
+        frame_name: str = TOOL_FRAME,
+        period: float = 0.02,
+        orientation_gain: float = 5.0,
+        R_WT_desired: RotationMatrix = R_WT_DOWN,
+        initial_positions: np.ndarray | None = None,
+        max_tracking_error: float | None = 0.2,
+        use_closed_form: bool = True,
+    ):
+        """
+        Args:
+            plant: a finalized MultibodyPlant whose positions are all robot joints (nq == nv);
+                the UR5 alone (:func:`maples_drake.robot.make_ur5_kinematics_plant`) when
+                omitted. The stage keeps its own Context of it for kinematics. Joint position
+                and speed limits are read from the plant.
+            frame_name: the tool frame T whose velocity is commanded.
+            period: the update period (s); also the differential-IK time step.
+            orientation_gain: ``k_R`` (1/s), how fast an orientation error is corrected;
+                ``k_R · period`` must stay below 1.
+            R_WT_desired: the tool orientation to hold.
+            initial_positions: (nq,) ``q_d`` before any measurement; the plant's default
+                positions when omitted.
+            max_tracking_error: the largest ``|q_d − q_measured|`` (rad) tolerated before ``q_d``
+                restarts from the measurement; ``None`` never restarts.
+            use_closed_form: skip the QP when ``J⁻¹ V`` already meets every limit (square J
+                only); it is then exactly the QP's solution. ``False`` always calls
+                :func:`DoDifferentialInverseKinematics`.
+        """
+        super().__init__()
+        if plant is None:
+            plant, _ = make_ur5_kinematics_plant()
+        if plant.num_positions() != plant.num_velocities():
+            raise ValueError("DifferentialIkVelocityStage needs a plant with nq == nv")
+        if not period > 0.0:
+            raise ValueError(f"period must be positive, got {period}")
+        if not 0.0 <= orientation_gain * period < 1.0:
+            raise ValueError("orientation_gain * period must be in [0, 1)")
+        n = plant.num_positions()
+        self._n = n
+        self._period = period
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._frame_T = plant.GetFrameByName(frame_name)
+        self._frame_W = plant.world_frame()
+        self._k_R = float(orientation_gain)
+        self._R_WT_desired = R_WT_desired.matrix().copy()
+        self._max_tracking_error = max_tracking_error
+
+        params = DifferentialInverseKinematicsParameters(n, n)
+        params.set_time_step(period)
+        params.set_joint_position_limits(
+            (plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits())
+        )
+        params.set_joint_velocity_limits(
+            (plant.GetVelocityLowerLimits(), plant.GetVelocityUpperLimits())
+        )
+        self._params = params
+        self._x_lower = np.concatenate(
+            (plant.GetPositionLowerLimits(), plant.GetVelocityLowerLimits())
+        )
+        self._x_upper = np.concatenate(
+            (plant.GetPositionUpperLimits(), plant.GetVelocityUpperLimits())
+        )
+        self._square = n == 6
+        self._use_closed_form = use_closed_form
+        self._status_ok = np.array([1.0, 0.0])
+        self._p_TT = np.zeros(3)
+
+        q0 = (
+            plant.GetDefaultPositions()
+            if initial_positions is None
+            else np.asarray(initial_positions, dtype=float)
+        )
+        if q0.shape != (n,):
+            raise ValueError(f"initial_positions must have shape ({n},), got {q0.shape}")
+
+        self._command = self.DeclareVectorInputPort(name="tool_velocity_command", size=3)
+        self._measured = self.DeclareVectorInputPort(name="joint_position_measured", size=n)
+        self._desired_state_index = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(n)]))
+        self._status_index = self.DeclareDiscreteState(np.array([1.0, 0.0]))
+        self._desired_state = self.DeclareStateOutputPort(
+            "desired_state", self._desired_state_index
+        )
+        self._status = self.DeclareStateOutputPort("status", self._status_index)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=period, offset_sec=0.0, update=self._update
+        )
+        self.DeclareForcedDiscreteUpdateEvent(update=self._update)  # one update, on demand
+        self.DeclareInitializationDiscreteUpdateEvent(update=self._initialize)
+
+    # Port accessors, Drake-style.
+    def get_tool_velocity_command_input_port(self):
+        return self._command
+
+    def get_joint_position_measured_input_port(self):
+        return self._measured
+
+    def get_desired_state_output_port(self):
+        return self._desired_state
+
+    def get_status_output_port(self):
+        return self._status
+
+    @property
+    def period(self) -> float:
+        """The update period (s)."""
+        return self._period
+
+    def SetDesiredPositions(self, context: Context, q: np.ndarray) -> None:
+        """Sets ``q_d`` (and zero joint velocity) in this system's ``context``."""
+        q = np.asarray(q, dtype=float)
+        context.SetDiscreteState(self._desired_state_index, np.concatenate([q, np.zeros(self._n)]))
+
+    def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
+        if self._measured.HasValue(context):
+            q = self._measured.Eval(context)
+            discrete_state.set_value(
+                self._desired_state_index, np.concatenate([q, np.zeros(self._n)])
+            )
+
+    def _closed_form(self, q: np.ndarray, V_WT: np.ndarray, J_WT: np.ndarray) -> np.ndarray | None:
+        """``[q + period·v; v]`` for ``v = J⁻¹ V`` when J is square and v breaks no limit, else None.
+
+        For a square, invertible J, ``J v = α V`` fixes ``v = α J⁻¹ V`` and the differential-IK
+        program only maximises α ≤ 1 under the limits, so when ``J⁻¹ V`` is within them it IS the
+        program's solution (α = 1), found here in microseconds instead of a QP solve. Near a
+        singularity ``J⁻¹ V`` is large and breaks the speed limits, so the QP takes over.
+        """
+        if not self._square:
+            return None
+        try:
+            v = np.linalg.solve(J_WT, V_WT)
+        except np.linalg.LinAlgError:
+            return None
+        x = np.concatenate((q + self._period * v, v))
+        if ((x >= self._x_lower) & (x <= self._x_upper)).all():
+            return x
+        return None
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        n = self._n
+        x = context.get_discrete_state(self._desired_state_index).get_value()
+        q, v_last = x[:n], x[n:]
+        if self._max_tracking_error is not None and self._measured.HasValue(context):
+            q_measured = self._measured.Eval(context)
+            if np.abs(q - q_measured).max() > self._max_tracking_error:
+                q = q_measured
+        v_cmd = self._command.Eval(context)
+
+        plant, plant_context = self._plant, self._plant_context
+        plant.SetPositions(plant_context, q)
+        R_WT = self._frame_T.CalcPoseInWorld(plant_context).rotation().matrix()
+        E = self._R_WT_desired @ R_WT.T  # orientation error, ≈ I + [θ]× for a small rotation θ
+        V_WT = np.array(
+            [E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1], v_cmd[0], v_cmd[1], v_cmd[2]]
+        )
+        V_WT[:3] *= 0.5 * self._k_R
+        J_WT = plant.CalcJacobianSpatialVelocity(
+            plant_context,
+            JacobianWrtVariable.kV,
+            self._frame_T,
+            self._p_TT,
+            self._frame_W,
+            self._frame_W,
+        )
+        x_next = self._closed_form(q, V_WT, J_WT) if self._use_closed_form else None
+        if x_next is not None:
+            status = self._status_ok
+        else:
+            result = DoDifferentialInverseKinematics(q, v_last, V_WT, J_WT, self._params)
+            if result.joint_velocities is None:
+                v = np.zeros(n)
+                scale, stuck = 0.0, 1.0
+            else:
+                v = result.joint_velocities.reshape(n)
+                VV = float(V_WT @ V_WT)
+                scale = float((J_WT @ v) @ V_WT / VV) if VV > 1e-24 else 1.0
+                scale = min(max(scale, 0.0), 1.0)
+                stuck = 0.0 if result.status == _SOLUTION_FOUND else 1.0
+            x_next = np.concatenate((q + self._period * v, v))
+            status = np.array([scale, stuck])
+        discrete_state.set_value(self._desired_state_index, x_next)
+        discrete_state.set_value(self._status_index, status)

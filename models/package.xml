@@ -1,0 +1,12 @@
+<?xml version="1.0"?>
+<package format="2">
+  <name>maples_drake_models</name>
+  <version>0.1.0</version>
+  <description>
+    Robot and scene models for maples-drake: a UR5 written from its published parameters
+    (ur5/ur5.urdf) and the pick scene of the MAPLES paper (scene/pick_scene.sdf). Primitive
+    shapes only, so everything loads offline.
+  </description>
+  <maintainer email="maples-drake@example.com">maples-drake</maintainer>
+  <license>BSD-3-Clause</license>
+</package>

@@ -1,0 +1,222 @@
+"""DifferentialIkVelocityStage against closed-form DH kinematics, then in closed loop with the plant.
+
+The expected tool motion comes from the standard DH product of UR's published table (not from
+Drake) and its finite differences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.math import RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from maples_drake import robot
+from maples_drake.systems.robot_plant import RobotConfig, add_robot
+from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
+
+DH_D = np.array([0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823])
+DH_A = np.array([0.0, -0.425, -0.39225, 0.0, 0.0, 0.0])
+DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
+PERIOD = 0.02
+V_MAX = 3.15
+HOME = robot.UR5_HOME_POSITIONS
+
+
+def dh_pose(q: np.ndarray) -> np.ndarray:
+    """4×4 ``X_0,6`` = Π Rz(q_i) Tz(d_i) Tx(a_i) Rx(α_i)."""
+    X = np.eye(4)
+    for qi, d, a, alpha in zip(q, DH_D, DH_A, DH_ALPHA, strict=True):
+        ct, st, ca, sa = np.cos(qi), np.sin(qi), np.cos(alpha), np.sin(alpha)
+        X = X @ np.array(
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0, sa, ca, d],
+                [0, 0, 0, 1],
+            ]
+        )
+    return X
+
+
+def tool_velocity(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Tool linear velocity for joint velocity v at q, by central differences of the DH product."""
+    eps = 1e-6
+    return (dh_pose(q + eps * v)[:3, 3] - dh_pose(q - eps * v)[:3, 3]) / (2 * eps)
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def step(dut, context, command, q_d=None):
+    """One update from desired positions ``q_d``; returns (q_d before, q_d after, v_d, status)."""
+    if q_d is not None:
+        dut.SetDesiredPositions(context, q_d)
+    before = dut.GetOutputPort("desired_state").Eval(context)[:6].copy()
+    dut.GetInputPort("tool_velocity_command").FixValue(context, np.asarray(command, float))
+    dut.ExecuteForcedEvents(context)
+    after = dut.GetOutputPort("desired_state").Eval(context)
+    return (
+        before,
+        after[:6].copy(),
+        after[6:].copy(),
+        dut.GetOutputPort("status").Eval(context).copy(),
+    )
+
+
+@pytest.fixture(params=[True, False], ids=["closed_form", "qp_always"])
+def dut(request):
+    return DifferentialIkVelocityStage(period=PERIOD, use_closed_form=request.param)
+
+
+def test_ports(dut):
+    assert dut.GetInputPort("tool_velocity_command").size() == 3
+    assert dut.GetInputPort("joint_position_measured").size() == 6
+    assert dut.GetOutputPort("desired_state").size() == 12
+    assert dut.GetOutputPort("status").size() == 2
+    for name in ("desired_state", "status"):  # no algebraic loop through the stage
+        for port in range(dut.num_input_ports()):
+            assert not dut.HasDirectFeedthrough(port, dut.GetOutputPort(name).get_index())
+
+
+def test_small_command_moves_the_tool_at_that_velocity(dut):
+    context = dut.CreateDefaultContext()
+    command = np.array([0.05, -0.03, 0.02])
+    q0, q1, v, status = step(dut, context, command, q_d=HOME)
+    np.testing.assert_allclose(tool_velocity(q0, v), command, atol=1e-8)  # J(q0) v = command
+    np.testing.assert_allclose(q1, q0 + PERIOD * v, atol=1e-15)
+    # Over the whole update the integrated displacement matches to second order in the step.
+    displacement = dh_pose(q1)[:3, 3] - dh_pose(q0)[:3, 3]
+    np.testing.assert_allclose(displacement / PERIOD, command, atol=1e-4)
+    np.testing.assert_allclose(dh_pose(q1)[:3, 2], [0, 0, -1], atol=1e-5)  # still pointing down
+    np.testing.assert_allclose(status, [1.0, 0.0], atol=1e-9)
+
+
+def test_many_updates_follow_a_straight_line(dut):
+    context = dut.CreateDefaultContext()
+    dut.SetDesiredPositions(context, HOME)
+    command = np.array([-0.04, 0.06, -0.05])
+    for _ in range(50):  # 1 s
+        step(dut, context, command)
+    q = dut.GetOutputPort("desired_state").Eval(context)[:6]
+    X = dh_pose(q)
+    np.testing.assert_allclose(X[:3, 3], robot.p_WT_HOME + 50 * PERIOD * command, atol=2e-4)
+    np.testing.assert_allclose(X[:3, :3], robot.R_WT_DOWN.matrix(), atol=1e-4)
+
+
+def test_zero_command_holds_still(dut):
+    context = dut.CreateDefaultContext()
+    q0, q1, v, status = step(dut, context, np.zeros(3), q_d=HOME)
+    np.testing.assert_allclose(v, 0.0, atol=1e-9)
+    np.testing.assert_allclose(q1, HOME, atol=1e-12)
+    np.testing.assert_allclose(status, [1.0, 0.0])
+
+
+def test_orientation_error_decays_at_the_feedback_rate():
+    k_R = 5.0
+    dut = DifferentialIkVelocityStage(period=PERIOD, orientation_gain=k_R)
+    context = dut.CreateDefaultContext()
+    q_twisted = HOME + np.array([0, 0, 0, 0, 0, 0.05])  # tool turned 0.05 rad about its axis
+    R_d = robot.R_WT_DOWN.matrix()
+    theta0 = rotation_angle(R_d @ dh_pose(q_twisted)[:3, :3].T)
+    assert theta0 == pytest.approx(0.05, abs=1e-12)
+    _, q1, _, _ = step(dut, context, np.zeros(3), q_d=q_twisted)
+    theta1 = rotation_angle(R_d @ dh_pose(q1)[:3, :3].T)
+    # ω = k_R sin θ about the error axis, integrated over one period
+    assert theta1 == pytest.approx(theta0 - k_R * PERIOD * np.sin(theta0), abs=1e-5)
+    np.testing.assert_allclose(dh_pose(q1)[:3, 3], dh_pose(q_twisted)[:3, 3], atol=1e-6)
+
+
+def test_too_fast_a_command_is_scaled_along_its_direction(dut):
+    context = dut.CreateDefaultContext()
+    command = np.array([2.0, -1.0, 0.5])  # needs joint speeds beyond 3.15 rad/s
+    _, _, v, status = step(dut, context, command, q_d=HOME)
+    achieved = tool_velocity(HOME, v)
+    scale = np.linalg.norm(achieved) / np.linalg.norm(command)
+    assert 0.1 < scale < 1.0
+    np.testing.assert_allclose(achieved, scale * command, atol=1e-6)  # parallel, not larger
+    assert np.max(np.abs(v)) <= V_MAX + 1e-9
+    assert np.max(np.abs(v)) == pytest.approx(V_MAX, abs=1e-6)  # a speed limit is what binds
+    assert status[0] == pytest.approx(scale, abs=1e-6)
+    assert status[1] == 0.0
+
+
+def test_joint_speeds_never_exceed_the_limit():
+    dut = DifferentialIkVelocityStage(period=PERIOD)
+    context = dut.CreateDefaultContext()
+    rng = np.random.default_rng(11)
+    dut.SetDesiredPositions(context, HOME)
+    for _ in range(40):
+        _, _, v, status = step(dut, context, rng.normal(0.0, 1.0, 3))
+        assert np.max(np.abs(v)) <= V_MAX + 1e-9
+        assert 0.0 <= status[0] <= 1.0
+
+
+@pytest.mark.parametrize("use_closed_form", [True, False])
+def test_pushing_a_stretched_arm_outwards_reports_stuck(use_closed_form):
+    q_stretched = np.array([np.pi, 0.0, 0.0, -np.pi / 2, -np.pi / 2, 0.0])  # arm straight along +x
+    X = dh_pose(q_stretched)
+    stage = DifferentialIkVelocityStage(
+        period=PERIOD,
+        R_WT_desired=RotationMatrix(X[:3, :3]),
+        use_closed_form=use_closed_form,
+    )
+    context = stage.CreateDefaultContext()
+    _, _, v, status = step(stage, context, [0.1, 0.0, 0.0], q_d=q_stretched)
+    assert status[1] == 1.0
+    assert status[0] < 0.01
+    assert np.linalg.norm(tool_velocity(q_stretched, v)) < 1e-3
+
+
+def test_starts_from_the_measured_joints():
+    dut = DifferentialIkVelocityStage(period=PERIOD)
+    context = dut.CreateDefaultContext()
+    q_measured = HOME + np.array([0.1, -0.05, 0.02, 0.0, 0.03, -0.1])
+    dut.GetInputPort("joint_position_measured").FixValue(context, q_measured)
+    dut.GetInputPort("tool_velocity_command").FixValue(context, np.zeros(3))
+    dut.ExecuteInitializationEvents(context)
+    np.testing.assert_array_equal(
+        dut.GetOutputPort("desired_state").Eval(context), np.concatenate([q_measured, np.zeros(6)])
+    )
+
+
+def test_restarts_from_the_measurement_only_past_the_tracking_limit():
+    dut = DifferentialIkVelocityStage(period=PERIOD, max_tracking_error=0.2)
+    context = dut.CreateDefaultContext()
+    command = np.array([0.02, 0.0, 0.0])
+    near = HOME + np.array([0.1, 0, 0, 0, 0, 0])
+    dut.GetInputPort("joint_position_measured").FixValue(context, near)
+    q0, q1, v, _ = step(dut, context, command, q_d=HOME)
+    np.testing.assert_allclose(q1 - PERIOD * v, HOME, atol=1e-15)  # kept its own q_d
+    far = HOME + np.array([0.3, 0, 0, 0, 0, 0])
+    dut.GetInputPort("joint_position_measured").FixValue(context, far)
+    q0, q1, v, _ = step(dut, context, command, q_d=HOME)
+    np.testing.assert_allclose(q1 - PERIOD * v, far, atol=1e-15)  # restarted from the arm
+
+
+def test_closed_loop_plant_follows_a_constant_tool_velocity():
+    builder = DiagramBuilder()
+    ur5 = add_robot(builder, config=RobotConfig(plant_time_step=0.01), control_period=PERIOD)
+    command = np.array([0.06, -0.04, -0.05])
+    source = builder.AddSystem(ConstantVectorSource(command))
+    builder.Connect(source.get_output_port(), ur5.tool_velocity_command)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    root = simulator.get_mutable_context()
+    duration = 1.0
+    simulator.AdvanceTo(duration)
+
+    q = ur5.plant.GetPositions(ur5.plant.GetMyContextFromRoot(root))
+    X = dh_pose(q)
+    expected = robot.p_WT_HOME + duration * command
+    np.testing.assert_allclose(X[:3, 3], expected, atol=1e-3)  # the arm got there
+    np.testing.assert_allclose(X[:3, 2], [0, 0, -1], atol=1e-4)  # still pointing down
+    sensor_context = ur5.tool_sensor.GetMyContextFromRoot(root)
+    np.testing.assert_allclose(ur5.tool_position.Eval(sensor_context), X[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(ur5.tool_velocity.Eval(sensor_context), command, atol=5e-3)
+    stage_context = ur5.velocity_stage.GetMyContextFromRoot(root)
+    np.testing.assert_allclose(ur5.status.Eval(stage_context), [1.0, 0.0])
