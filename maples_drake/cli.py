@@ -12,6 +12,8 @@ from collections.abc import Sequence
 
 from maples_drake.errors import InputError
 
+CONTROLLERS = ("policy", "mpc", "teleop", "blend")
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse's own errors: one line, exit 2
@@ -30,6 +32,21 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return run_bench(as_json=args.json, repeats=args.repeats)
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from maples_drake.runs import simulate_to_directory, summary
+
+    _, metrics, out = simulate_to_directory(
+        args.scenario,
+        controller=args.controller,
+        operator_csv=args.operator_csv,
+        out_dir=args.out,
+        meshcat=args.meshcat,
+        html=args.html,
+    )
+    print(summary(metrics, out))
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -37,6 +54,17 @@ def make_parser() -> argparse.ArgumentParser:
     solve = commands.add_parser("solve", help="solve one MPC problem given as JSON (spec 7)")
     solve.add_argument("problem", help="PROBLEM.json")
     solve.set_defaults(run=_cmd_solve)
+
+    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario (spec 7)")
+    simulate.add_argument("scenario", help="SCENARIO.yaml")
+    simulate.add_argument("--controller", choices=CONTROLLERS, help="override the scenario's")
+    simulate.add_argument("--operator-csv", help="operator trajectory CSV (t,x,y,z) to replay")
+    simulate.add_argument("--out", help="output directory (default out/<scenario>_<controller>)")
+    simulate.add_argument(
+        "--meshcat", action="store_true", help="show live in Meshcat, save replay"
+    )
+    simulate.add_argument("--html", help="write a self-contained Meshcat replay to this file")
+    simulate.set_defaults(run=_cmd_simulate)
 
     bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")

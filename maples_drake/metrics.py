@@ -18,7 +18,7 @@ Definitions (parameters in brackets, defaults in :func:`episode_metrics`):
 - ``tracking_rmse_m`` = ``sqrt(mean ‖p_k − o_k‖²)`` over steps with ``w_k > w_track``
   [``tracking_weight_threshold``, default 0.9], metres; ``None`` if no such step.
 - ``operator_agreement`` = mean over steps with ``‖u_{d,k}‖ > v_move`` [``moving_speed_threshold``
-  m/s, default 0.02] of ``cos(u_k, u_{d,k}) = u_kᵀu_{d,k} / (‖u_k‖ ‖u_{d,k}‖)``, taken as 0 where
+  m/s, default 0.05: above the ~0.03 m/s that 1 mm of hand tremor puts into the Kalman velocity at rest] of ``cos(u_k, u_{d,k}) = u_kᵀu_{d,k} / (‖u_k‖ ‖u_{d,k}‖)``, taken as 0 where
   ``u_k = 0`` (the robot stands while the operator moves); in [−1, 1], dimensionless; ``None`` if
   the operator never moves or ``u_d`` was not recorded.
 - ``control_effort`` = ``Σ_k ‖u_k‖² dt``, m²/s (the integral of squared commanded speed; a
@@ -55,7 +55,7 @@ SUCCESS_RADIUS_M = 0.01
 """Default success radius around a goal, metres (spec section 8)."""
 TRACKING_WEIGHT_THRESHOLD = 0.9
 """Default goal weight above which the robot is meant to follow the operator, dimensionless."""
-MOVING_SPEED_THRESHOLD_MPS = 0.02
+MOVING_SPEED_THRESHOLD_MPS = 0.05
 """Default operator speed ``‖u_d‖`` above which the operator counts as moving, m/s."""
 
 

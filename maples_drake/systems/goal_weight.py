@@ -74,6 +74,8 @@ class GoalWeight(LeafSystem):
         self._alpha = float(alpha)
         self._beta = float(beta)
         self._knots = int(horizon) + 1
+        self._memo_key: bytes | None = None
+        self._memo: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0, dtype=int))
 
         self._reference = self.DeclareVectorInputPort(
             name="reference_positions", size=self._knots * 3
@@ -95,8 +97,16 @@ class GoalWeight(LeafSystem):
         return self._goals.copy()
 
     def _select(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        x_ref = self._reference.Eval(context).reshape(self._knots, 3)
-        return select_goals(x_ref, self._goals, self._alpha, self._beta)
+        # The four outputs share one evaluation of eq. 2 per distinct input (a pure function of
+        # the input, so the memo cannot mix contexts up).
+        x_ref = self._reference.Eval(context)
+        key = x_ref.tobytes()
+        if key != self._memo_key:
+            self._memo_key = key
+            self._memo = select_goals(
+                x_ref.reshape(self._knots, 3), self._goals, self._alpha, self._beta
+            )
+        return self._memo
 
     def _calc_weight(self, context: Context, output: BasicVector) -> None:
         output.set_value(self._select(context)[0])

@@ -1,0 +1,274 @@
+"""The one builder of the MAPLES diagram from a :class:`~maples_drake.scenario.Scenario` (spec 6).
+
+::
+
+    OperatorSource ─▶ KalmanEstimator ─▶ GoalWeight ─▶ controller ─▶ DifferentialIkVelocityStage
+                                │                        ▲  (policy | mpc | teleop | blend)   │
+                                └────────────────────────┤                                    ▼
+                                        tool_position ◀──┴── ToolSensor ◀── MultibodyPlant (UR5)
+
+Everything the builder uses comes from the scenario; the controller block is picked by name.
+:func:`simulate` runs one episode and returns its :class:`~maples_drake.episode.EpisodeLog`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from maples_drake import al_ilqr
+from maples_drake.episode import EpisodeLog
+from maples_drake.operators import OperatorTrajectory, read_operator_csv, synthetic_reach
+from maples_drake.robot import p_WT_HOME
+from maples_drake.scenario import Scenario
+from maples_drake.systems.controllers import (
+    AlIlqrMpc,
+    Controller,
+    DirectTeleop,
+    LinearBlending,
+)
+from maples_drake.systems.goal_weight import GoalWeight
+from maples_drake.systems.kalman_estimator import KalmanEstimator
+from maples_drake.systems.operator_source import OperatorSource
+from maples_drake.systems.robot_plant import Robot, add_robot
+
+
+def make_controller(scenario: Scenario, name: str | None = None) -> Controller:
+    """The controller block ``name`` (default: the scenario's) configured from the scenario."""
+    name = name or scenario.controller
+    N, period = scenario.mpc.horizon, scenario.control_period
+    u_max = scenario.constraints.u_max
+    if name == "mpc":
+        options = al_ilqr.SolverOptions(
+            violation_tolerance=scenario.mpc.violation_tolerance,
+            max_outer_iterations=scenario.mpc.max_outer_iterations,
+        )
+        return AlIlqrMpc(
+            horizon=N,
+            dt=scenario.mpc.dt,
+            Q=scenario.Q(),
+            R=scenario.R(),
+            P=scenario.P(),
+            constraints=scenario.mpc_constraints(),
+            options=options,
+            period=period,
+        )
+    if name == "teleop":
+        return DirectTeleop(horizon=N, gain=scenario.teleop.gain, period=period, u_max=u_max)
+    if name == "blend":
+        b = scenario.blend
+        return LinearBlending(
+            horizon=N,
+            teleop_gain=scenario.teleop.gain,
+            goal_gain=b.goal_gain,
+            confidence_distance=b.confidence_distance,
+            max_confidence=b.max_confidence,
+            period=period,
+            u_max=u_max,
+        )
+    if name == "policy":
+        from maples_drake.systems.maples_policy import make_policy_controller
+
+        return make_policy_controller(scenario)
+    raise ValueError(f"unknown controller {name!r}")
+
+
+def intended_goal_index(scenario: Scenario) -> int:
+    """The synthetic operator's goal: the scenario's, or drawn from its seed."""
+    goal = scenario.operator.synthetic.goal
+    if goal >= 0:
+        return goal
+    rng = np.random.default_rng([scenario.seed, 7])
+    return int(rng.integers(len(scenario.goal_positions())))
+
+
+def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
+    """The scenario's operator: its CSV, or a seeded synthetic reach from the home tool position."""
+    if scenario.operator.csv:
+        return read_operator_csv(scenario.operator.csv)
+    s = scenario.operator.synthetic
+    start = np.array(s.start, dtype=float) if s.start else p_WT_HOME
+    goal = scenario.goal_positions()[intended_goal_index(scenario)]
+    return synthetic_reach(
+        start,
+        goal,
+        seed=scenario.seed,
+        mean_speed=s.mean_speed,
+        stop_distance=tuple(s.stop_distance),
+        curvature=tuple(s.curvature),
+        pauses=s.pauses,
+        lead_time=s.lead_time,
+        hold_time=s.hold_time,
+        tremor_std=s.tremor_std,
+    )
+
+
+@dataclass
+class MaplesDiagram:
+    """The built diagram and handles to its parts."""
+
+    diagram: Diagram
+    scenario: Scenario
+    operator: OperatorTrajectory
+    robot: Robot
+    controller: Controller
+    controller_name: str
+    logs: dict[str, VectorLogSink] = field(default_factory=dict)
+
+    def duration(self) -> float:
+        """Simulated time (s): the scenario's, or the operator trajectory's length."""
+        return self.scenario.duration or self.operator.duration
+
+
+def build_diagram(
+    scenario: Scenario,
+    *,
+    controller: str | None = None,
+    operator: OperatorTrajectory | None = None,
+    meshcat=None,
+) -> MaplesDiagram:
+    """Builds the full diagram of spec section 6 from a scenario.
+
+    Args:
+        scenario: every tunable number.
+        controller: "policy", "mpc", "teleop" or "blend" (default: the scenario's).
+        operator: an operator trajectory to replay instead of the scenario's.
+        meshcat: a ``pydrake.geometry.Meshcat`` to visualise in, or None (headless).
+    """
+    operator = operator or make_operator_trajectory(scenario)
+    name = controller or scenario.controller
+    period, N = scenario.control_period, scenario.mpc.horizon
+    builder = DiagramBuilder()
+    robot = add_robot(builder, config=scenario.robot, control_period=period)
+    source = builder.AddNamedSystem(
+        "operator",
+        OperatorSource(
+            trajectory=operator,
+            period=period,
+            noise_std=scenario.operator.noise_std,
+            noise_seed=scenario.seed,
+        ),
+    )
+    estimator = builder.AddNamedSystem(
+        "estimator",
+        KalmanEstimator(
+            horizon=N,
+            reference_dt=scenario.mpc.dt,
+            period=period,
+            jerk_psd=scenario.estimator.jerk_psd,
+            measurement_std=scenario.estimator.measurement_std,
+            reference_model=scenario.estimator.reference_model,
+        ),
+    )
+    goal_weight = builder.AddNamedSystem(
+        "goal_weight",
+        GoalWeight(
+            goal_positions=scenario.goal_positions(),
+            goal_rotations=scenario.goal_rotations(),
+            alpha=scenario.weights.alpha,
+            beta=scenario.weights.beta,
+            horizon=N,
+        ),
+    )
+    block = builder.AddNamedSystem("controller", make_controller(scenario, name))
+    builder.Connect(
+        source.GetOutputPort("operator_position"), estimator.GetInputPort("operator_position")
+    )
+    builder.Connect(
+        estimator.GetOutputPort("reference_positions"),
+        goal_weight.GetInputPort("reference_positions"),
+    )
+    for port in ("reference_positions", "reference_velocities"):
+        builder.Connect(estimator.GetOutputPort(port), block.GetInputPort(port))
+    for port in ("weight", "nearest_goal", "nearest_goal_rotation"):
+        builder.Connect(goal_weight.GetOutputPort(port), block.GetInputPort(port))
+    builder.Connect(robot.tool_position, block.GetInputPort("tool_position"))
+    builder.Connect(block.GetOutputPort("tool_velocity_command"), robot.tool_velocity_command)
+
+    logs = {
+        "operator": source.GetOutputPort("operator_position"),
+        "reference": estimator.GetOutputPort("reference_positions"),
+        "reference_velocity": estimator.GetOutputPort("reference_velocities"),
+        "robot": robot.tool_position,
+        "command": block.GetOutputPort("tool_velocity_command"),
+        "weight": goal_weight.GetOutputPort("weight"),
+        "controller_ms": block.GetOutputPort("compute_ms"),
+        "stage_status": robot.status,
+    }
+    sinks = {}
+    for key, port in logs.items():
+        sink = LogVectorOutput(port, builder, publish_period=period)
+        sink.set_name(f"log_{key}")
+        sinks[key] = sink
+    if meshcat is not None:
+        from pydrake.visualization import AddDefaultVisualization
+
+        AddDefaultVisualization(builder, meshcat=meshcat)
+    diagram = builder.Build()
+    diagram.set_name(f"maples_{name}")
+    return MaplesDiagram(diagram, scenario, operator, robot, block, name, sinks)
+
+
+@dataclass
+class SimulationResult:
+    """One simulated episode."""
+
+    log: EpisodeLog
+    wall_time_s: float
+    simulated_time_s: float
+    stage_status: np.ndarray  # (T, 2) velocity stage [scale, stuck]
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.simulated_time_s / self.wall_time_s
+
+
+def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> SimulationResult:
+    """Runs the diagram from its default state for ``duration`` (default: the scenario's)."""
+    duration = duration if duration is not None else maples.duration()
+    simulator = Simulator(maples.diagram)
+    context = simulator.get_mutable_context()
+    start = time.perf_counter()
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - start
+    data = {k: sink.FindLog(context).data().T for k, sink in maples.logs.items()}
+    t = maples.logs["robot"].FindLog(context).sample_times()
+    N = maples.scenario.mpc.horizon
+    log = EpisodeLog(
+        t=t,
+        operator=data["operator"],
+        reference=data["reference"][:, :3],
+        robot=data["robot"],
+        command=data["command"],
+        reference_velocity=data["reference_velocity"][:, :3],
+        weight=data["weight"][:, 0],
+        controller_ms=data["controller_ms"][:, 0],
+        constraint_violation=_violation(maples.scenario, data["robot"]),
+        goals=maples.scenario.goal_positions(),
+        dt=maples.scenario.control_period,
+        controller=maples.controller_name,
+    )
+    del N
+    return SimulationResult(log, wall, duration, data["stage_status"])
+
+
+def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:
+    """Per step, the largest violation of the scenario's state constraints by the tool (m)."""
+    from maples_drake.ocp import state_constraints
+
+    c = state_constraints(scenario.mpc_constraints(), robot)
+    return np.maximum(c.max(axis=-1), 0.0) if c.shape[-1] else np.zeros(len(robot))
+
+
+def run_scenario_file(path: str | Path, **kwargs) -> SimulationResult:
+    """Loads a scenario file, builds the diagram and simulates it."""
+    from maples_drake.scenario import load_scenario
+
+    return simulate(build_diagram(load_scenario(path), **kwargs))

@@ -1,0 +1,87 @@
+"""What ``maples-drake simulate`` does: one episode from a scenario file to an output directory.
+
+The output directory gets ``metrics.json`` (spec section 8), ``trajectory.csv`` (spec section 7),
+the figures ``xy.png``, ``3d.png``, ``xyz_time.png``, ``goal_distances.png``, and with Meshcat a
+self-contained ``replay.html``. Every file is written atomically after the simulation has finished,
+so a failed run leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from maples_drake.diagram import SimulationResult, build_diagram, simulate
+from maples_drake.episode import TRAJECTORY_CSV, atomic_write_text, write_trajectory_csv
+from maples_drake.figures import save_episode_figures
+from maples_drake.metrics import METRICS_JSON, episode_metrics, write_metrics_json
+from maples_drake.operators import read_operator_csv
+from maples_drake.scenario import load_scenario
+
+
+def simulate_to_directory(
+    scenario_path: str | Path,
+    *,
+    controller: str | None = None,
+    operator_csv: str | Path | None = None,
+    out_dir: str | Path | None = None,
+    meshcat: bool = False,
+    html: str | Path | None = None,
+    quiet: bool = False,
+) -> tuple[SimulationResult, dict, Path]:
+    """Simulates one episode and writes its outputs; returns the result, metrics and directory."""
+    scenario = load_scenario(scenario_path)
+    operator = read_operator_csv(operator_csv) if operator_csv else None
+    name = controller or scenario.controller
+    out = Path(out_dir) if out_dir else Path("out") / f"{scenario.name}_{name}"
+    viewer = None
+    if meshcat or html:
+        from pydrake.geometry import Meshcat
+
+        viewer = Meshcat()
+        if not quiet and meshcat:
+            print(f"Meshcat: {viewer.web_url()}", file=sys.stderr)
+    maples = build_diagram(scenario, controller=name, operator=operator, meshcat=viewer)
+    if viewer is not None:
+        viewer.StartRecording()
+    result = simulate(maples)
+    metrics = episode_metrics(result.log, success_radius=scenario.success_radius)
+    metrics["realtime_factor"] = result.realtime_factor
+    metrics["scenario"] = scenario.name
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_metrics_json(out / METRICS_JSON, metrics)
+    write_trajectory_csv(result.log, out / TRAJECTORY_CSV)
+    save_episode_figures(result.log, out, success_radius=scenario.success_radius)
+    atomic_write_text(out / "scenario.json", json.dumps(dataclasses.asdict(scenario), indent=2))
+    if viewer is not None:
+        viewer.StopRecording()
+        viewer.PublishRecording()
+        replay = Path(html) if html else out / "replay.html"
+        atomic_write_text(replay, viewer.StaticHtml())
+    return result, metrics, out
+
+
+def summary(metrics: dict, out: Path) -> str:
+    """A few lines for the terminal."""
+
+    def fmt(value, unit="", scale=1.0, digits=1):
+        return "n/a" if value is None else f"{value * scale:.{digits}f}{unit}"
+
+    lines = [
+        f"{metrics['scenario']} with {metrics['controller']}: "
+        + ("success" if metrics["success"] else "no success")
+        + f" (intended goal {metrics['intended_goal']}, reached {metrics['reached_goal']})",
+        f"  final goal error   {fmt(metrics['final_goal_error_m'], ' mm', 1e3)}",
+        f"  time to goal       {fmt(metrics['time_to_goal_s'], ' s', digits=2)}",
+        f"  tracking RMSE      {fmt(metrics['tracking_rmse_m'], ' mm', 1e3)}",
+        f"  operator agreement {fmt(metrics['operator_agreement'], '', digits=3)}",
+        f"  controller step    {fmt(metrics['controller_ms']['median'], ' ms', digits=3)} median,"
+        f" {fmt(metrics['controller_ms']['p99'], ' ms', digits=3)} p99",
+        f"  real-time factor   {metrics['realtime_factor']:.1f}x",
+        f"  outputs in {out}/ (metrics.json, trajectory.csv, xy.png, 3d.png, xyz_time.png,"
+        " goal_distances.png)",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,425 @@
+"""The scenario: every number a user may tune, with its unit, loaded from YAML (spec section 7).
+
+A scenario is a typed dataclass tree read with pydrake's ``yaml_load_typed`` (unknown keys are
+rejected). :func:`load_scenario` adds the checks that the schema cannot express — goal inside the
+arm's reach and above the table, positive-definite weights, a horizon ≥ 1 — and raises
+:class:`maples_drake.errors.InputError` naming the file and the field.
+
+Goals default to the four blocks of the shipped pick scene; the table plane is the scene's table
+top. Matrices that are diagonal in practice (Q, R, P) are given as their diagonals.
+"""
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RollPitchYaw
+
+from maples_drake.errors import InputError
+from maples_drake.ocp import Constraints
+from maples_drake.systems.robot_plant import RobotConfig
+
+CONTROLLERS = ("policy", "mpc", "teleop", "blend")
+"""Controller names a scenario (or ``--controller``) may pick."""
+
+REFERENCE_MODELS = ("constant_acceleration", "constant_velocity", "constant_position")
+
+UR5_REACH = 0.85
+"""Largest distance (m) from the shoulder (0, 0, d1) that the UR5's tool0 can reach."""
+UR5_SHOULDER = np.array([0.0, 0.0, 0.089159])
+
+
+@dataclass
+class Goal:
+    """One goal of the goal set."""
+
+    position: list[float] = field(default_factory=list)
+    """(3) goal position g in W (m)."""
+
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """Roll, pitch, yaw (degrees) of the goal frame in W; the goal-tracking weight P acts in it."""
+
+    def rotation(self) -> np.ndarray:
+        """``R_j = ᵍR_b`` (3, 3): base → goal frame, the transpose of the goal frame's R_WG."""
+        R_WG = RollPitchYaw(np.radians(self.rpy_deg)).ToRotationMatrix().matrix()
+        return R_WG.T
+
+
+@dataclass
+class Weights:
+    """Cost weights of eq. 1 and the goal weight of eq. 2."""
+
+    Q: list[float] = field(default_factory=lambda: [100.0, 100.0, 100.0])
+    """Diagonal of Q, operator-tracking weight (1/m² in cost units)."""
+    R: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
+    """Diagonal of R, operator-velocity weight (s²/m²)."""
+    P: list[float] = field(default_factory=lambda: [200.0, 200.0, 200.0])
+    """Diagonal of P in the goal frame, goal-tracking weight (1/m²)."""
+    alpha: float = 60.0
+    """Goal-weight slope α (1/m)."""
+    beta: float = 6.0
+    """Goal-weight offset β; the switch is centred at β/α from a goal (m)."""
+
+
+@dataclass
+class Mpc:
+    """The receding-horizon problem and its solver."""
+
+    horizon: int = 20
+    """Number of steps N."""
+    dt: float = 0.02
+    """Step δt of the point-mass model and of the reference (s)."""
+    violation_tolerance: float = 1e-6
+    """AL-iLQR stops when every constraint violation is below this."""
+    max_outer_iterations: int = 30
+    """AL-iLQR dual/penalty updates at most."""
+
+
+@dataclass
+class Plane:
+    """A half-space constraint ``nᵀx ≥ d``."""
+
+    normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    """(3) normal n pointing into the free side (normalised on load)."""
+    offset: float = 0.0
+    """d (m)."""
+
+
+@dataclass
+class Ellipsoid:
+    """An ellipsoidal obstacle ``‖diag(1/r)(x − o)‖ ≥ 1``."""
+
+    center: list[float] = field(default_factory=list)
+    """(3) centre o in W (m)."""
+    radii: list[float] = field(default_factory=list)
+    """(3) semi-axes r (m)."""
+
+
+@dataclass
+class ConstraintSet:
+    """Constraints of the MPC (spec section 2)."""
+
+    table: bool = True
+    """Keep the tool above the table top (plus ``table_clearance``)."""
+    table_clearance: float = 0.0
+    """Height above the table top that the tool0 frame must keep (m)."""
+    planes: list[Plane] = field(default_factory=list)
+    """Further half-spaces."""
+    ellipsoids: list[Ellipsoid] = field(default_factory=list)
+    """Obstacles."""
+    u_max: float | None = 0.5
+    """Per-axis tool speed limit (m/s), or null for none."""
+
+
+@dataclass
+class SyntheticOperator:
+    """A seeded human-like reach (see :func:`maples_drake.operators.synthetic_reach`)."""
+
+    goal: int = -1
+    """Index of the intended goal; -1 draws it from ``seed``."""
+    start: list[float] = field(default_factory=list)
+    """(3) start of the reach in W (m); empty = the robot's home tool position."""
+    mean_speed: float = 0.25
+    """Mean hand speed of the reach (m/s)."""
+    stop_distance: list[float] = field(default_factory=lambda: [0.01, 0.04])
+    """[min, max] distance (m) short of the goal where the hand stops, as people in VR do."""
+    curvature: list[float] = field(default_factory=lambda: [0.0, 0.25])
+    """[min, max] lateral bump of the path as a fraction of its length."""
+    pauses: int = 0
+    """Number of pauses during the reach."""
+    lead_time: float = 0.3
+    """Rest before moving (s)."""
+    hold_time: float = 1.5
+    """Rest at the end (s)."""
+    tremor_std: float = 0.001
+    """Standard deviation of the coloured tremor noise (m)."""
+
+
+@dataclass
+class Operator:
+    """Where the operator's positions come from."""
+
+    csv: str = ""
+    """Operator CSV (``t,x,y,z``); relative paths are relative to the scenario file. Empty = use
+    ``synthetic``."""
+    synthetic: SyntheticOperator = field(default_factory=SyntheticOperator)
+    """The synthetic operator, used when ``csv`` is empty."""
+    noise_std: float = 0.0
+    """Additive white measurement noise per axis (m)."""
+
+
+@dataclass
+class Estimator:
+    """The constant-acceleration Kalman filter of the operator reference (spec section 3)."""
+
+    jerk_psd: float = 10.0
+    """Process noise: spectral density of the operator's jerk (m²/s⁵)."""
+    measurement_std: float = 0.001
+    """Measurement noise per axis (m)."""
+    reference_model: str = "constant_acceleration"
+    """How the horizon is propagated: constant_acceleration (spec), constant_velocity or
+    constant_position."""
+
+
+@dataclass
+class Teleop:
+    """Direct teleoperation: ``u = u_d + k (x_d − x)``, no assistance."""
+
+    gain: float = 10.0
+    """Position feedback gain k (1/s)."""
+
+
+@dataclass
+class Blend:
+    """Linear policy blending (Dragan & Srinivasa 2013): ``u = (1 − c) u_teleop + c u_goal``."""
+
+    goal_gain: float = 4.0
+    """Gain of the goal-directed command ``u_goal = k (g* − x)`` (1/s)."""
+    confidence_distance: float = 0.15
+    """Distance (m) of the operator to the nearest goal below which the confidence rises from 0."""
+    max_confidence: float = 0.9
+    """Confidence when the operator is at the goal (0..1)."""
+
+
+@dataclass
+class Policy:
+    """The learned MAPLES policy."""
+
+    path: str = ""
+    """Policy ``.npz``; empty = the shipped policy in ``models/``."""
+
+
+@dataclass
+class Scenario:
+    """Everything one simulated episode needs. Units are SI (m, s, rad unless named _deg)."""
+
+    name: str = "scenario"
+    """A label for logs and figures."""
+    goals: list[Goal] = field(default_factory=list)
+    """The goal set; empty = the four blocks of the pick scene."""
+    weights: Weights = field(default_factory=Weights)
+    mpc: Mpc = field(default_factory=Mpc)
+    constraints: ConstraintSet = field(default_factory=ConstraintSet)
+    control_period: float = 0.02
+    """Period of the estimator, the controller and the velocity stage (s)."""
+    controller: str = "mpc"
+    """One of policy, mpc, teleop, blend."""
+    operator: Operator = field(default_factory=Operator)
+    estimator: Estimator = field(default_factory=Estimator)
+    teleop: Teleop = field(default_factory=Teleop)
+    blend: Blend = field(default_factory=Blend)
+    policy: Policy = field(default_factory=Policy)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    duration: float = 0.0
+    """Simulated time (s); 0 = until the operator trajectory ends."""
+    seed: int = 0
+    """Seed of the synthetic operator and of the measurement noise."""
+    success_radius: float = 0.01
+    """Radius (m) within which a goal counts as reached (spec section 8)."""
+
+    # -- derived quantities ----------------------------------------------------------------
+
+    def goal_positions(self) -> np.ndarray:
+        """(G, 3) goal positions (m)."""
+        if not self.goals:
+            from maples_drake.robot import pick_goals
+
+            return pick_goals()
+        return np.array([g.position for g in self.goals], dtype=float)
+
+    def goal_rotations(self) -> np.ndarray:
+        """(G, 3, 3) ``ᵍR_b`` per goal."""
+        if not self.goals:
+            return np.broadcast_to(np.eye(3), (len(self.goal_positions()), 3, 3)).copy()
+        return np.array([g.rotation() for g in self.goals])
+
+    def Q(self) -> np.ndarray:
+        return np.diag(self.weights.Q)
+
+    def R(self) -> np.ndarray:
+        return np.diag(self.weights.R)
+
+    def P(self) -> np.ndarray:
+        return np.diag(self.weights.P)
+
+    def mpc_constraints(self) -> Constraints:
+        """The MPC's constraints in the solver's form."""
+        normals, offsets = [], []
+        if self.constraints.table:
+            from maples_drake.robot import table_plane
+
+            n, d = table_plane()
+            normals.append(n)
+            offsets.append(d + self.constraints.table_clearance)
+        for plane in self.constraints.planes:
+            n = np.asarray(plane.normal, dtype=float)
+            norm = np.linalg.norm(n)
+            normals.append(n / norm)
+            offsets.append(plane.offset / norm)
+        ellipsoids = self.constraints.ellipsoids
+        return Constraints(
+            plane_normals=np.array(normals, dtype=float).reshape(-1, 3),
+            plane_offsets=np.array(offsets, dtype=float),
+            ellipsoid_centers=np.array([e.center for e in ellipsoids], dtype=float).reshape(-1, 3),
+            ellipsoid_radii=np.array([e.radii for e in ellipsoids], dtype=float).reshape(-1, 3),
+            u_max=self.constraints.u_max,
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading and validation
+# ---------------------------------------------------------------------------------------------
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Reads and validates a scenario YAML file; raises :class:`InputError` on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise InputError(f"cannot read scenario: {error.strerror}", source=path) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise InputError(f"malformed YAML: {error}".splitlines()[0], source=path) from None
+    if data is None:
+        raise InputError("empty scenario file", source=path)
+    if not isinstance(data, dict):
+        raise InputError("a scenario must be a mapping of fields", source=path)
+    _check_schema(data, Scenario, "", path)
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text)
+    except (RuntimeError, ValueError, TypeError) as error:  # anything the walk above missed
+        raise InputError(str(error).splitlines()[0], source=path) from None
+    if scenario.operator.csv and not Path(scenario.operator.csv).is_absolute():
+        scenario.operator.csv = str((path.parent / scenario.operator.csv).resolve())
+    validate_scenario(scenario, source=path)
+    return scenario
+
+
+def _check_schema(data: object, schema: type, prefix: str, source: Path) -> None:
+    """Walks YAML data against the dataclass schema; unknown keys and wrong types name the field."""
+    hints = typing.get_type_hints(schema)
+    names = {f.name for f in dataclasses.fields(schema)}
+    if not isinstance(data, dict):
+        raise InputError("expected a mapping", source=source, field=prefix.rstrip(".") or "<root>")
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in names:
+            raise InputError(
+                f"unknown key (allowed: {', '.join(sorted(names))})", source=source, field=name
+            )
+        _check_value(value, hints[key], name, source)
+
+
+def _check_value(value: object, hint: object, name: str, source: Path) -> None:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return
+        hint = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if dataclasses.is_dataclass(hint):
+        _check_schema(value, hint, f"{name}.", source)
+    elif origin is list:
+        if not isinstance(value, list):
+            raise InputError(f"expected a list, got {value!r}", source=source, field=name)
+        for i, item in enumerate(value):
+            _check_value(item, args[0], f"{name}[{i}]", source)
+    elif hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise InputError(f"expected a number, got {value!r}", source=source, field=name)
+        if not math.isfinite(value):
+            raise InputError(f"must be finite, got {value!r}", source=source, field=name)
+    elif hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"expected an integer, got {value!r}", source=source, field=name)
+    elif hint is str:
+        if not isinstance(value, str):
+            raise InputError(f"expected a string, got {value!r}", source=source, field=name)
+    elif hint is bool:
+        if not isinstance(value, bool):
+            raise InputError(f"expected true or false, got {value!r}", source=source, field=name)
+
+
+def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -> None:
+    """Checks what the schema cannot: shapes, signs, definiteness, goals reachable and above the
+    table. Raises :class:`InputError` naming the field."""
+
+    def fail(field_name: str, message: str) -> typing.NoReturn:
+        raise InputError(message, source=source, field=field_name)
+
+    for i, goal in enumerate(scenario.goals):
+        if len(goal.position) != 3:
+            fail(f"goals[{i}].position", f"expected 3 numbers, got {len(goal.position)}")
+        if len(goal.rpy_deg) != 3:
+            fail(f"goals[{i}].rpy_deg", f"expected 3 numbers, got {len(goal.rpy_deg)}")
+    goals = scenario.goal_positions()
+    if len(goals) == 0:
+        fail("goals", "at least one goal is needed")
+    for i, g in enumerate(goals):
+        reach = np.linalg.norm(g - UR5_SHOULDER)
+        if reach > UR5_REACH:
+            fail(
+                f"goals[{i}].position",
+                f"{list(g)} is {reach:.3f} m from the shoulder, out of the UR5's reach ({UR5_REACH} m)",
+            )
+        if scenario.constraints.table and g[2] < scenario.constraints.table_clearance:
+            fail(f"goals[{i}].position", f"{list(g)} is below the table top (z = 0)")
+    w = scenario.weights
+    for name in ("Q", "R", "P"):
+        diagonal = getattr(w, name)
+        if len(diagonal) != 3:
+            fail(f"weights.{name}", f"expected the 3 diagonal entries, got {len(diagonal)}")
+        if name == "R" and min(diagonal) <= 0.0:
+            fail("weights.R", f"must be positive definite (all entries > 0), got {diagonal}")
+        if min(diagonal) < 0.0:
+            fail(f"weights.{name}", f"must be positive semi-definite (entries ≥ 0), got {diagonal}")
+    if not w.alpha > 0.0:
+        fail("weights.alpha", f"must be positive, got {w.alpha}")
+    if scenario.mpc.horizon < 1:
+        fail("mpc.horizon", f"must be at least 1, got {scenario.mpc.horizon}")
+    for name in ("dt", "violation_tolerance"):
+        if not getattr(scenario.mpc, name) > 0.0:
+            fail(f"mpc.{name}", f"must be positive, got {getattr(scenario.mpc, name)}")
+    if not scenario.control_period > 0.0:
+        fail("control_period", f"must be positive, got {scenario.control_period}")
+    if scenario.controller not in CONTROLLERS:
+        fail("controller", f"unknown controller {scenario.controller!r}; use one of {CONTROLLERS}")
+    c = scenario.constraints
+    if c.u_max is not None and not c.u_max > 0.0:
+        fail("constraints.u_max", f"must be positive or null, got {c.u_max}")
+    for i, plane in enumerate(c.planes):
+        if len(plane.normal) != 3 or np.linalg.norm(plane.normal) == 0.0:
+            fail(f"constraints.planes[{i}].normal", "must be 3 numbers, not all zero")
+    for i, e in enumerate(c.ellipsoids):
+        if len(e.center) != 3:
+            fail(f"constraints.ellipsoids[{i}].center", "expected 3 numbers")
+        if len(e.radii) != 3 or min(e.radii) <= 0.0:
+            fail(f"constraints.ellipsoids[{i}].radii", "expected 3 positive numbers")
+    s = scenario.operator.synthetic
+    if s.goal >= len(goals) or s.goal < -1:
+        fail("operator.synthetic.goal", f"must be -1 or a goal index < {len(goals)}, got {s.goal}")
+    if s.start and len(s.start) != 3:
+        fail("operator.synthetic.start", f"expected 3 numbers or empty, got {len(s.start)}")
+    if len(s.stop_distance) != 2 or not 0.0 <= s.stop_distance[0] <= s.stop_distance[1]:
+        fail("operator.synthetic.stop_distance", "expected [min, max] with 0 ≤ min ≤ max")
+    if len(s.curvature) != 2 or not 0.0 <= s.curvature[0] <= s.curvature[1]:
+        fail("operator.synthetic.curvature", "expected [min, max] with 0 ≤ min ≤ max")
+    if not s.mean_speed > 0.0:
+        fail("operator.synthetic.mean_speed", f"must be positive, got {s.mean_speed}")
+    if scenario.operator.noise_std < 0.0:
+        fail("operator.noise_std", f"must be ≥ 0, got {scenario.operator.noise_std}")
+    if scenario.estimator.reference_model not in REFERENCE_MODELS:
+        fail("estimator.reference_model", f"use one of {REFERENCE_MODELS}")
+    if scenario.duration < 0.0:
+        fail("duration", f"must be ≥ 0, got {scenario.duration}")
+    if not scenario.success_radius > 0.0:
+        fail("success_radius", f"must be positive, got {scenario.success_radius}")

@@ -1,0 +1,299 @@
+"""The controller block: one set of ports, four controllers (spec section 6).
+
+Every controller reads the measured tool position and what the estimator and the goal weight
+computed, and every ``period`` seconds writes a tool velocity command that it holds until the next
+update. A scenario swaps controllers by name (:func:`make_controller`).
+
+Common ports (sizes for horizon N):
+
+- inputs ``tool_position`` (3, m), ``reference_positions`` ((N+1)·3, ``x_d`` row-major, m),
+  ``reference_velocities`` (N·3, ``u_d``, m/s), ``weight`` (N+1), ``nearest_goal`` ((N+1)·3, m),
+  ``nearest_goal_rotation`` ((N+1)·9, ``R*`` row-major);
+- outputs ``tool_velocity_command`` (3, m/s) and ``compute_ms`` (1, wall time of the last update).
+
+Outputs depend on the state only, so the controller breaks the feedback loop through the plant.
+Each command is limited to ``u_max`` per axis when one is given.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, LeafSystem, State
+
+from maples_drake import al_ilqr
+from maples_drake.ocp import Constraints
+
+
+@dataclass(frozen=True)
+class ControllerInputs:
+    """What a controller sees at one update.
+
+    Attributes:
+        x: (3,) measured tool position. x_ref: (N+1, 3). u_ref: (N, 3). weight: (N+1,).
+        goal: (N+1, 3) nearest goal per knot. goal_rotation: (N+1, 3, 3) its ``ᵍR_b``.
+    """
+
+    x: np.ndarray
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    weight: np.ndarray
+    goal: np.ndarray
+    goal_rotation: np.ndarray
+
+
+class Controller(LeafSystem):
+    """Base of the controllers: the common ports and the periodic update (see module docstring).
+
+    Subclasses implement :meth:`command`.
+
+    .. pydrake_system::
+        name: Controller
+        input_ports:
+        - tool_position
+        - reference_positions
+        - reference_velocities
+        - weight
+        - nearest_goal
+        - nearest_goal_rotation
+        output_ports:
+        - tool_velocity_command
+        - compute_ms
+    """
+
+    def __init__(self, *, horizon: int, period: float = 0.02, u_max: float | None = None):
+        super().__init__()
+        self._N = int(horizon)
+        self._period = float(period)
+        self._u_max = u_max
+        N = self._N
+        self._x = self.DeclareVectorInputPort("tool_position", 3)
+        self._x_ref = self.DeclareVectorInputPort("reference_positions", (N + 1) * 3)
+        self._u_ref = self.DeclareVectorInputPort("reference_velocities", N * 3)
+        self._weight = self.DeclareVectorInputPort("weight", N + 1)
+        self._goal = self.DeclareVectorInputPort("nearest_goal", (N + 1) * 3)
+        self._rotation = self.DeclareVectorInputPort("nearest_goal_rotation", (N + 1) * 9)
+        self._command_index = self.DeclareDiscreteState(3)
+        self._ms_index = self.DeclareDiscreteState(1)
+        self._memory_index = self.DeclareAbstractState(AbstractValue.Make(None))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
+        self.DeclareStateOutputPort("tool_velocity_command", self._command_index)
+        self.DeclareStateOutputPort("compute_ms", self._ms_index)
+
+    @property
+    def horizon(self) -> int:
+        return self._N
+
+    @property
+    def period(self) -> float:
+        return self._period
+
+    def read_inputs(self, context: Context) -> ControllerInputs:
+        """The input ports as arrays."""
+        N = self._N
+        return ControllerInputs(
+            x=self._x.Eval(context),
+            x_ref=self._x_ref.Eval(context).reshape(N + 1, 3),
+            u_ref=self._u_ref.Eval(context).reshape(N, 3),
+            weight=self._weight.Eval(context),
+            goal=self._goal.Eval(context).reshape(N + 1, 3),
+            goal_rotation=self._rotation.Eval(context).reshape(N + 1, 3, 3),
+        )
+
+    def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        """The tool velocity command (3,) and what to remember until the next update."""
+        raise NotImplementedError
+
+    def limit(self, u: np.ndarray) -> np.ndarray:
+        """Clips a command to the per-axis speed limit."""
+        return u if self._u_max is None else np.clip(u, -self._u_max, self._u_max)
+
+    def _update(self, context: Context, state: State) -> None:
+        inputs = self.read_inputs(context)
+        memory = context.get_abstract_state(self._memory_index).get_value()
+        start = time.perf_counter()
+        u, memory = self.command(inputs, memory)
+        u = self.limit(np.asarray(u, dtype=float))
+        elapsed = 1e3 * (time.perf_counter() - start)
+        state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
+        state.get_mutable_discrete_state(self._ms_index).SetFromVector([elapsed])
+        state.get_mutable_abstract_state(self._memory_index).set_value(memory)
+
+
+class DirectTeleop(Controller):
+    """Tracks the operator with no assistance: ``u = u_{d,0} + k (x_{d,0} − x)``.
+
+    .. pydrake_system::
+        name: DirectTeleop
+        input_ports:
+        - tool_position
+        - reference_positions
+        - reference_velocities
+        - weight
+        - nearest_goal
+        - nearest_goal_rotation
+        output_ports:
+        - tool_velocity_command
+        - compute_ms
+    """
+
+    def __init__(self, *, horizon: int, gain: float, period: float = 0.02, u_max=None):
+        """gain: position feedback k (1/s)."""
+        super().__init__(horizon=horizon, period=period, u_max=u_max)
+        self._gain = float(gain)
+
+    def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        return inputs.u_ref[0] + self._gain * (inputs.x_ref[0] - inputs.x), None
+
+
+class LinearBlending(Controller):
+    """Policy blending in the manner of Dragan & Srinivasa (2013), the classic baseline.
+
+    ``u = (1 − c) u_teleop + c u_goal`` with ``u_teleop`` the :class:`DirectTeleop` command,
+    ``u_goal = k_g (g* − x)`` towards the goal nearest to the operator, and the confidence in that
+    goal ``c = c_max · clip(1 − d / d_c, 0, 1)`` rising linearly as the operator's distance ``d`` to
+    it falls below ``d_c``.
+
+    .. pydrake_system::
+        name: LinearBlending
+        input_ports:
+        - tool_position
+        - reference_positions
+        - reference_velocities
+        - weight
+        - nearest_goal
+        - nearest_goal_rotation
+        output_ports:
+        - tool_velocity_command
+        - compute_ms
+    """
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        teleop_gain: float,
+        goal_gain: float,
+        confidence_distance: float,
+        max_confidence: float,
+        period: float = 0.02,
+        u_max: float | None = None,
+    ):
+        """teleop_gain, goal_gain in 1/s; confidence_distance d_c in m; max_confidence in [0, 1]."""
+        super().__init__(horizon=horizon, period=period, u_max=u_max)
+        self._teleop_gain = float(teleop_gain)
+        self._goal_gain = float(goal_gain)
+        self._distance = float(confidence_distance)
+        self._max_confidence = float(max_confidence)
+
+    def confidence(self, inputs: ControllerInputs) -> float:
+        distance = np.linalg.norm(inputs.x_ref[0] - inputs.goal[0])
+        return self._max_confidence * float(np.clip(1.0 - distance / self._distance, 0.0, 1.0))
+
+    def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        teleop = inputs.u_ref[0] + self._teleop_gain * (inputs.x_ref[0] - inputs.x)
+        assist = self.limit(self._goal_gain * (inputs.goal[0] - inputs.x))
+        c = self.confidence(inputs)
+        return (1.0 - c) * teleop + c * assist, None
+
+
+class AlIlqrMpc(Controller):
+    """The MAPLES optimal control problem solved by AL-iLQR at every update, warm-started from the
+    shifted previous solution; the command is ``u*_0``.
+
+    Extra outputs for data generation: ``value_gradient`` ((N+1)·3, the costate ``V_x``),
+    ``speed_multipliers`` (6, ``λ_0`` of the speed box) and ``solver_status`` (4: status code
+    0 converged / 1 iteration limit / 2 not feasible, outer and inner iterations, max violation).
+
+    .. pydrake_system::
+        name: AlIlqrMpc
+        input_ports:
+        - tool_position
+        - reference_positions
+        - reference_velocities
+        - weight
+        - nearest_goal
+        - nearest_goal_rotation
+        output_ports:
+        - tool_velocity_command
+        - compute_ms
+        - value_gradient
+        - speed_multipliers
+        - solver_status
+    """
+
+    STATUS_CODES = {s.value: i for i, s in enumerate(al_ilqr.SolverStatus)}
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        dt: float,
+        Q: np.ndarray,
+        R: np.ndarray,
+        P: np.ndarray,
+        constraints: Constraints,
+        options: al_ilqr.SolverOptions | None = None,
+        period: float = 0.02,
+    ):
+        super().__init__(horizon=horizon, period=period, u_max=None)  # the box is in the MPC
+        self._dt = float(dt)
+        self._Q, self._R, self._P = (np.asarray(M, dtype=float) for M in (Q, R, P))
+        self._constraints = constraints
+        self._options = options or al_ilqr.SolverOptions()
+        N = self._N
+        self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
+        self._lam_index = self.DeclareDiscreteState(6)
+        self._status_index = self.DeclareDiscreteState(4)
+        self.DeclareStateOutputPort("value_gradient", self._vx_index)
+        self.DeclareStateOutputPort("speed_multipliers", self._lam_index)
+        self.DeclareStateOutputPort("solver_status", self._status_index)
+
+    def problem(self, inputs: ControllerInputs) -> al_ilqr.ProblemBatch:
+        """The MPC problem at these inputs (a batch of one)."""
+        R_star = inputs.goal_rotation
+        metric = np.swapaxes(R_star, -1, -2) @ self._P @ R_star
+        return al_ilqr.ProblemBatch(
+            dt=self._dt,
+            x0=inputs.x[None],
+            x_ref=inputs.x_ref[None],
+            u_ref=inputs.u_ref[None],
+            weight=inputs.weight[None],
+            goal=inputs.goal[None],
+            goal_metric=metric[None],
+            Q=self._Q,
+            R=self._R,
+            constraints=self._constraints,
+        )
+
+    def solve(self, inputs: ControllerInputs, memory: object) -> al_ilqr.BatchSolution:
+        warm = memory.shifted(self._dt) if isinstance(memory, al_ilqr.BatchSolution) else None
+        solution = al_ilqr.solve_batch(self.problem(inputs), self._options, warm)
+        if solution.status[0] != al_ilqr.SolverStatus.CONVERGED and warm is not None:
+            solution = al_ilqr.solve_batch(self.problem(inputs), self._options)  # cold retry
+        return solution
+
+    def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        solution = self.solve(inputs, memory)
+        return solution.u[0, 0], solution
+
+    def _update(self, context: Context, state: State) -> None:
+        super()._update(context, state)
+        solution = state.get_abstract_state(self._memory_index).get_value()
+        state.get_mutable_discrete_state(self._vx_index).SetFromVector(
+            solution.value_gradient[0].ravel()
+        )
+        state.get_mutable_discrete_state(self._lam_index).SetFromVector(
+            solution.speed_multipliers[0, 0]
+        )
+        state.get_mutable_discrete_state(self._status_index).SetFromVector(
+            [
+                self.STATUS_CODES[solution.status[0]],
+                solution.outer_iterations[0],
+                solution.inner_iterations[0],
+                solution.max_violation[0],
+            ]
+        )
