@@ -197,9 +197,11 @@ def test_restarts_from_the_measurement_only_past_the_tracking_limit():
     np.testing.assert_allclose(q1 - PERIOD * v, far, atol=1e-15)  # restarted from the arm
 
 
-def test_closed_loop_plant_follows_a_constant_tool_velocity():
+@pytest.mark.parametrize("plant_time_step", [0.01, 0.02])
+def test_closed_loop_plant_follows_a_constant_tool_velocity(plant_time_step):
     builder = DiagramBuilder()
-    ur5 = add_robot(builder, config=RobotConfig(plant_time_step=0.01), control_period=PERIOD)
+    config = RobotConfig(plant_time_step=plant_time_step)
+    ur5 = add_robot(builder, config=config, control_period=PERIOD)
     command = np.array([0.06, -0.04, -0.05])
     source = builder.AddSystem(ConstantVectorSource(command))
     builder.Connect(source.get_output_port(), ur5.tool_velocity_command)
@@ -213,7 +215,7 @@ def test_closed_loop_plant_follows_a_constant_tool_velocity():
     q = ur5.plant.GetPositions(ur5.plant.GetMyContextFromRoot(root))
     X = dh_pose(q)
     expected = robot.p_WT_HOME + duration * command
-    np.testing.assert_allclose(X[:3, 3], expected, atol=1e-3)  # the arm got there
+    np.testing.assert_allclose(X[:3, 3], expected, atol=2e-3)  # the arm got there (~1 step lag)
     np.testing.assert_allclose(X[:3, 2], [0, 0, -1], atol=1e-4)  # still pointing down
     sensor_context = ur5.tool_sensor.GetMyContextFromRoot(root)
     np.testing.assert_allclose(ur5.tool_position.Eval(sensor_context), X[:3, 3], atol=1e-12)

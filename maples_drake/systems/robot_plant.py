@@ -49,8 +49,10 @@ from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
 class RobotConfig:
     """The simulated UR5 and its joint servos. Every field has its unit in its docstring."""
 
-    plant_time_step: float = 0.01
-    """Time step of the discrete MultibodyPlant (s)."""
+    plant_time_step: float = 0.02
+    """Time step of the discrete MultibodyPlant (s). 0.02 s (one SAP step per 50 Hz control step)
+    runs plant + velocity stage about twice as fast as 0.01 s, which tracks ~1 mm closer at
+    0.1 m/s. Both are stable (implicit PD); 0.005 s and below are slow."""
 
     stiffness: list[float] = field(
         default_factory=lambda: [4000.0, 4000.0, 2000.0, 300.0, 250.0, 250.0]
