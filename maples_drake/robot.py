@@ -75,7 +75,7 @@ def models_directory() -> Path:
 
     Looked up in this order: the environment variable ``MAPLES_DRAKE_MODELS``; the ``models/``
     folder of a source checkout (beside the ``maples_drake`` package); the wheel's data files,
-    ``<prefix>/share/maples_drake_models``.
+    ``<prefix>/share/maples_drake_models`` (or the user base's, after ``pip install --user``).
 
     Raises:
         FileNotFoundError: when none of them holds a ``package.xml``.
@@ -84,7 +84,8 @@ def models_directory() -> Path:
     if os.environ.get(_MODELS_ENV):
         candidates.append(Path(os.environ[_MODELS_ENV]))
     candidates.append(Path(__file__).resolve().parent.parent / "models")
-    candidates.append(Path(sysconfig.get_path("data")) / "share" / PACKAGE_NAME)
+    for scheme in (sysconfig.get_default_scheme(), f"{os.name}_user"):  # pip install [--user]
+        candidates.append(Path(sysconfig.get_path("data", scheme)) / "share" / PACKAGE_NAME)
     for folder in candidates:
         if (folder / "package.xml").is_file():
             return folder

@@ -6,6 +6,7 @@ table, independently of the URDF's link frames.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +70,17 @@ def test_package_map_points_at_the_models_folder():
     package_map = PackageMap.MakeEmpty()
     package_map.Add("maples_drake_models", str(robot.models_directory()))
     assert Path(package_map.GetPath("maples_drake_models")).resolve() == MODELS.resolve()
+
+
+def test_models_folder_can_be_overridden(tmp_path, monkeypatch):
+    copy = tmp_path / "models"
+    shutil.copytree(MODELS, copy)
+    monkeypatch.setenv("MAPLES_DRAKE_MODELS", str(copy))
+    assert robot.models_directory() == copy
+    plant = MultibodyPlant(time_step=0.0)
+    robot.add_ur5(plant)
+    plant.Finalize()
+    assert plant.num_positions() == 6
 
 
 def test_model_files_name_no_network_package():
