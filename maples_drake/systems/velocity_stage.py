@@ -11,7 +11,7 @@ from pydrake.multibody.inverse_kinematics import (
 )
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import Context, DiscreteValues, InputPort, LeafSystem, OutputPort
 
 from maples_drake.robot import R_WT_DOWN, TOOL_FRAME, make_ur5_kinematics_plant
 
@@ -156,16 +156,16 @@ class DifferentialIkVelocityStage(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(update=self._initialize)
 
     # Port accessors, Drake-style.
-    def get_tool_velocity_command_input_port(self):
+    def get_tool_velocity_command_input_port(self) -> InputPort:
         return self._command
 
-    def get_joint_position_measured_input_port(self):
+    def get_joint_position_measured_input_port(self) -> InputPort:
         return self._measured
 
-    def get_desired_state_output_port(self):
+    def get_desired_state_output_port(self) -> OutputPort:
         return self._desired_state
 
-    def get_status_output_port(self):
+    def get_status_output_port(self) -> OutputPort:
         return self._status
 
     @property
