@@ -307,7 +307,7 @@ def solve_batch(
     else:
         z = np.array(warm_start.x, dtype=float)
         lam_s = np.array(warm_start.state_multipliers, dtype=float).reshape(B, N, S)
-        lam_u = np.array(warm_start.speed_multipliers, dtype=float).reshape(B, N, U)
+        lam_u = np.array(warm_start.speed_multipliers, dtype=float).reshape(B, N, -1)[..., :U]
         mu = np.maximum(np.asarray(warm_start.penalty, dtype=float), options.penalty_initial)
 
     status = np.full(B, SolverStatus.ITERATION_LIMIT.value, dtype=object)
@@ -323,12 +323,19 @@ def solve_batch(
         inner += steps
         outer += running
         violation = _max_violation(point.c_s, point.c_u)
+        consistent = np.ones(B, dtype=bool)
         if S or U:
             grow = running[:, None, None]
             m = mu[:, None, None]
             m_s = m * data.state_penalty_scale
-            lam_s = np.where(grow, np.maximum(0.0, lam_s + m_s * point.c_s), lam_s) if S else lam_s
-            lam_u = np.where(grow, np.maximum(0.0, lam_u + m * point.c_u), lam_u) if U else lam_u
+            # ALTRO's terms act where λ > 0 even when λ + μc < 0; the inner minimum then holds
+            # for the multipliers λ + μc, not for max(0, λ + μc): not yet a KKT point.
+            trial_s, trial_u = lam_s + m_s * point.c_s, lam_u + m * point.c_u
+            consistent = ~_any(point.active_s & (trial_s < 0.0)) & ~_any(
+                point.active_u & (trial_u < 0.0)
+            )
+            lam_s = np.where(grow, np.maximum(0.0, trial_s), lam_s) if S else lam_s
+            lam_u = np.where(grow, np.maximum(0.0, trial_u), lam_u) if U else lam_u
         if data.linear_constraints and (S or U):
             # ALTRO's final phase: Newton projection onto the active constraints (exact for
             # linear ones); accepted where it is feasible and its multipliers are non-negative.
@@ -343,7 +350,13 @@ def solve_batch(
                     lam_u = np.where(pick, nu_u, lam_u) if U else lam_u
                     violation = np.where(good, _max_violation(point.c_s, point.c_u), violation)
                     inner += good
-        converged = running & inner_ok & (violation <= options.violation_tolerance)
+        # Converged: feasible, and complementary (no multiplier left on a slack constraint, as a
+        # warm start's stale multipliers could leave).
+        slack = np.maximum(_max_slack(lam_s, point.c_s), _max_slack(lam_u, point.c_u))
+        tolerance = options.violation_tolerance
+        converged = (
+            running & inner_ok & consistent & (violation <= tolerance) & (slack <= tolerance)
+        )
         stalled = (
             running & ~converged & (mu >= options.penalty_max) & (violation > 0.5 * last_violation)
         )
@@ -507,6 +520,18 @@ def _same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _initial_guess(batch: ProblemBatch) -> np.ndarray:
     """Roll out the operator's velocity reference from ``x0``: (B, N, 3)."""
     return batch.x0[:, None] + batch.dt * np.cumsum(batch.u_ref, axis=1)
+
+
+def _any(mask: np.ndarray) -> np.ndarray:
+    """(B,) whether any entry of a (B, ...) mask is set."""
+    return mask.reshape(len(mask), -1).any(axis=1)
+
+
+def _max_slack(lam: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(B,) largest ``−c`` over the constraints that carry a multiplier ``λ > 0``."""
+    if not c.shape[-1]:
+        return np.zeros(len(c))
+    return np.where(lam > 0.0, -c, 0.0).reshape(len(c), -1).max(axis=1)
 
 
 def _max_violation(c_s: np.ndarray, c_u: np.ndarray) -> np.ndarray:
