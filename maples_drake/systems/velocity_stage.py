@@ -12,6 +12,7 @@ from pydrake.multibody.inverse_kinematics import (
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import Context, DiscreteValues, InputPort, LeafSystem, OutputPort
+from scipy.linalg.lapack import dgesv
 
 from maples_drake.robot import R_WT_DOWN, TOOL_FRAME, make_ur5_kinematics_plant
 
@@ -195,9 +196,8 @@ class DifferentialIkVelocityStage(LeafSystem):
         """
         if not self._square:
             return None
-        try:
-            v = np.linalg.solve(J_WT, V_WT)
-        except np.linalg.LinAlgError:
+        _, _, v, info = dgesv(J_WT, V_WT)  # LAPACK LU solve, without numpy.linalg's overhead
+        if info != 0:  # exactly singular
             return None
         x = np.concatenate((q + self._period * v, v))
         if ((x >= self._x_lower) & (x <= self._x_upper)).all():
@@ -218,10 +218,17 @@ class DifferentialIkVelocityStage(LeafSystem):
         plant.SetPositions(plant_context, q)
         R_WT = self._frame_T.CalcPoseInWorld(plant_context).rotation().matrix()
         E = self._R_WT_desired @ R_WT.T  # orientation error, ≈ I + [θ]× for a small rotation θ
+        k = 0.5 * self._k_R
         V_WT = np.array(
-            [E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1], v_cmd[0], v_cmd[1], v_cmd[2]]
+            [
+                k * (E[2, 1] - E[1, 2]),
+                k * (E[0, 2] - E[2, 0]),
+                k * (E[1, 0] - E[0, 1]),
+                v_cmd[0],
+                v_cmd[1],
+                v_cmd[2],
+            ]
         )
-        V_WT[:3] *= 0.5 * self._k_R
         J_WT = plant.CalcJacobianSpatialVelocity(
             plant_context,
             JacobianWrtVariable.kV,
