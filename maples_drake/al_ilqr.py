@@ -1,38 +1,35 @@
-"""Augmented-Lagrangian iLQR for the MAPLES problem (spec section 4), batched and structure-exploiting.
+"""Augmented-Lagrangian iLQR for the MAPLES problem (spec section 4), exact and structure-exploiting.
 
 Notation as in :mod:`maples_drake.ocp`. The dynamics ``x_{i+1} = x_i + dt u_i`` have ``A = I`` and
 ``B = dt I``, so iLQR's backward/forward pass is a Newton step of the problem written in the states
-alone: with ``z = (x_1, …, x_N)`` and ``u_i = (x_{i+1} − x_i)/dt``, the Gauss-Newton Hessian of the
-augmented Lagrangian is block tridiagonal with 3×3 blocks, and its Cholesky factorisation *is* the
-Riccati recursion (eliminating ``x_N`` first gives the cost-to-go Hessians ``V_xx``). We factor it as
-one banded matrix with LAPACK's ``dpbsv`` — for a whole batch of problems at once, since the
-block-diagonal stack of banded matrices is banded with the same bandwidth.
+alone: with ``z = (x_1, …, x_N)`` and ``u_i = (x_{i+1} − x_i)/dt``, the Hessian of the augmented
+Lagrangian is block tridiagonal with 3×3 blocks, and its block Cholesky factorisation eliminating
+the last knot first *is* the Riccati recursion: its Schur complements give the cost-to-go Hessians
+``V_xx``. The loops over knots run compiled (numba), one problem per thread for large batches.
 
 ALTRO-style augmented Lagrangian (Howell, Jackson & Manchester 2019): the inner loop minimises
 ``L_A = J + Σ λ c + ½ μ c²`` over the terms active where ``c ≥ 0`` or ``λ > 0``, by Newton steps with
 an Armijo backtracking line search; the outer loop updates ``λ ← max(0, λ + μ c)`` and
-``μ ← min(φ μ, μ_max)`` until the largest violation is below ``violation_tolerance``. For a problem
-without active constraints the first Newton step is the exact LQ solution (one iteration).
+``μ ← min(φ μ, μ_max)``. For linear constraints (planes, speed box) ALTRO's final active-set
+projection lands on the exact KKT point. For a problem without active constraints the first Newton
+step is the exact LQ solution (one iteration). "Converged" means a KKT point to tolerance: feasible,
+complementary, and with multipliers consistent with the inner minimum.
 
 At the solution we report, per knot, the costate ``V_{x,i}`` (value-function gradient: the adjoint
 of the dynamics, ``V_{x,i+1} = −∇_u L_i / dt`` and ``V_{x,0} = ∇_x ℓ_0 + V_{x,1}``), the cost-to-go
-Hessian ``V_{xx,i}`` of the augmented Lagrangian (from the reverse-order Cholesky factor), and the
-multipliers ``λ``. State constraints act at knots 1..N (``x_0`` is given); their multipliers at
-knot 0 are reported as zero.
+Hessian ``V_{xx,i}`` of the augmented Lagrangian, and the multipliers ``λ``. State constraints act
+at knots 1..N (``x_0`` is given); their multipliers at knot 0 are reported as zero.
 """
 
 from __future__ import annotations
 
 import enum
-import functools
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
-from scipy.linalg import lapack
 
-from maples_drake import ocp
 from maples_drake.ocp import Constraints, Problem
 
 
@@ -157,8 +154,7 @@ class Solution:
     Attributes:
         x: (N+1, 3) optimal states, ``x[0] = x0``. u: (N, 3) optimal controls.
         value_gradient: (N+1, 3) costate ``V_{x,i}``.
-        value_hessian: (N+1, 3, 3) cost-to-go Hessian ``V_{xx,i}`` of the augmented Lagrangian
-            (computed on first access).
+        value_hessian: (N+1, 3, 3) cost-to-go Hessian ``V_{xx,i}`` of the augmented Lagrangian.
         plane_multipliers: (N+1, K); ellipsoid_multipliers: (N+1, E) (zero at knot 0).
         speed_multipliers: (N, 6) for ``[u − u_max, −u − u_max]``.
         cost: ``J`` of eq. 1 at the solution. max_violation: largest ``max(c, 0)``.
@@ -177,12 +173,7 @@ class Solution:
     outer_iterations: int
     inner_iterations: int
     solve_ms: float
-    _value_hessian: Callable[[], np.ndarray] = field(repr=False)
-
-    @functools.cached_property
-    def value_hessian(self) -> np.ndarray:
-        """(N+1, 3, 3) ``V_xx``, factorised on first access (not part of ``solve_ms``)."""
-        return self._value_hessian()
+    value_hessian: np.ndarray
 
     @property
     def converged(self) -> bool:
@@ -190,7 +181,7 @@ class Solution:
 
 
 @dataclass(frozen=True)
-class BatchSolution:  # cached_property needs a __dict__: frozen is fine, slots are not
+class BatchSolution:
     """:class:`Solution` fields with a leading batch axis; ``solve_ms`` is the whole batch's."""
 
     x: np.ndarray
@@ -206,16 +197,11 @@ class BatchSolution:  # cached_property needs a __dict__: frozen is fine, slots 
     inner_iterations: np.ndarray
     solve_ms: float
     num_planes: int
-    _value_hessian: Callable[[], np.ndarray] = field(repr=False)
+    value_hessian: np.ndarray  # (B, N+1, 3, 3)
 
     @property
     def size(self) -> int:
         return len(self.x)
-
-    @functools.cached_property
-    def value_hessian(self) -> np.ndarray:
-        """(B, N+1, 3, 3) ``V_xx``, factorised on first access (not part of ``solve_ms``)."""
-        return self._value_hessian()
 
     def __getitem__(self, b: int) -> Solution:
         K = self.num_planes
@@ -232,7 +218,7 @@ class BatchSolution:  # cached_property needs a __dict__: frozen is fine, slots 
             outer_iterations=int(self.outer_iterations[b]),
             inner_iterations=int(self.inner_iterations[b]),
             solve_ms=self.solve_ms / self.size,
-            _value_hessian=lambda: self.value_hessian[b],
+            value_hessian=self.value_hessian[b],
         )
 
     def shifted(self, dt: float) -> WarmStart:
@@ -294,609 +280,874 @@ def solve_batch(
     options: SolverOptions | None = None,
     warm_start: WarmStart | None = None,
 ) -> BatchSolution:
-    """Solves B problems together (vectorised; one banded factorisation per Newton step)."""
+    """Solves B problems, each independently (in parallel threads for large batches).
+
+    The first call compiles the kernel (about a minute; cached on disk for later processes)."""
     options = options or SolverOptions()
     start = time.perf_counter()
-    data = _Data.make(batch)
-    B, N, S = batch.size, batch.horizon, data.num_state_constraints
-    U = 6 if batch.constraints.has_speed_box else 0
-    if warm_start is None:
-        z = _initial_guess(batch)
-        lam_s, lam_u = np.zeros((B, N, S)), np.zeros((B, N, U))
-        mu = np.full(B, options.penalty_initial)
+    B, N = batch.size, batch.horizon
+    cons = batch.constraints
+    K, E = cons.num_planes, cons.num_ellipsoids
+    S = K + E
+    if warm_start is None:  # the kernel rolls out u_ref from x0 where μ is NaN
+        z0 = np.empty((B, N, 3))
+        lam_s0, lam_u0 = np.zeros((B, N, S)), np.zeros((B, N, 6))
+        mu0 = np.full(B, np.nan)
     else:
-        z = np.array(warm_start.x, dtype=float)
-        lam_s = np.array(warm_start.state_multipliers, dtype=float).reshape(B, N, S)
-        lam_u = np.array(warm_start.speed_multipliers, dtype=float).reshape(B, N, -1)[..., :U]
-        mu = np.maximum(np.asarray(warm_start.penalty, dtype=float), options.penalty_initial)
-
-    status = np.full(B, SolverStatus.ITERATION_LIMIT.value, dtype=object)
-    running = np.ones(B, dtype=bool)
-    outer = np.zeros(B, dtype=int)
-    inner = np.zeros(B, dtype=int)
-    last_violation = np.full(B, np.inf)
-    point = data.point(z, lam_s, lam_u)
-    for _ in range(options.max_outer_iterations):
-        point, steps, inner_ok = _minimize_lagrangian(
-            data, point, lam_s, lam_u, mu, running, options
+        z0 = np.array(warm_start.x, dtype=float).reshape(B, N, 3)
+        lam_s0 = np.array(warm_start.state_multipliers, dtype=float).reshape(B, N, S)
+        lam_u0 = np.zeros((B, N, 6))
+        if cons.has_speed_box:
+            lam_u0[:] = np.asarray(warm_start.speed_multipliers, dtype=float).reshape(B, N, 6)
+        mu0 = np.maximum(
+            np.broadcast_to(np.asarray(warm_start.penalty, dtype=float), (B,)),
+            options.penalty_initial,
         )
-        inner += steps
-        outer += running
-        violation = _max_violation(point.c_s, point.c_u)
-        consistent = np.ones(B, dtype=bool)
-        if S or U:
-            grow = running[:, None, None]
-            m = mu[:, None, None]
-            m_s = m * data.state_penalty_scale
-            # ALTRO's terms act where λ > 0 even when λ + μc < 0; the inner minimum then holds
-            # for the multipliers λ + μc, not for max(0, λ + μc): not yet a KKT point.
-            trial_s, trial_u = lam_s + m_s * point.c_s, lam_u + m * point.c_u
-            consistent = ~_any(point.active_s & (trial_s < 0.0)) & ~_any(
-                point.active_u & (trial_u < 0.0)
-            )
-            lam_s = np.where(grow, np.maximum(0.0, trial_s), lam_s) if S else lam_s
-            lam_u = np.where(grow, np.maximum(0.0, trial_u), lam_u) if U else lam_u
-        if data.linear_constraints and (S or U):
-            # ALTRO's final phase: Newton projection onto the active constraints (exact for
-            # linear ones); accepted where it is feasible and its multipliers are non-negative.
-            attempt = running & inner_ok & (violation > options.violation_tolerance)
-            if attempt.any():
-                projected, nu_s, nu_u, good = data.project(point, lam_s, lam_u, options)
-                good &= attempt
-                if good.any():
-                    point = projected.select(good, point)
-                    pick = good[:, None, None]
-                    lam_s = np.where(pick, nu_s, lam_s) if S else lam_s
-                    lam_u = np.where(pick, nu_u, lam_u) if U else lam_u
-                    violation = np.where(good, _max_violation(point.c_s, point.c_u), violation)
-                    inner += good
-        # Converged: feasible, and complementary (no multiplier left on a slack constraint, as a
-        # warm start's stale multipliers could leave).
-        slack = np.maximum(_max_slack(lam_s, point.c_s), _max_slack(lam_u, point.c_u))
-        tolerance = options.violation_tolerance
-        converged = (
-            running & inner_ok & consistent & (violation <= tolerance) & (slack <= tolerance)
-        )
-        stalled = (
-            running & ~converged & (mu >= options.penalty_max) & (violation > 0.5 * last_violation)
-        )
-        status[converged] = SolverStatus.CONVERGED.value
-        status[stalled] = SolverStatus.NOT_FEASIBLE.value
-        running &= ~(converged | stalled)
-        if not running.any():
-            break
-        mu = np.where(running, np.minimum(options.penalty_scaling * mu, options.penalty_max), mu)
-        last_violation = np.where(running, violation, last_violation)
-        point = point.with_multipliers(lam_s, lam_u)
-
-    z, u = point.z, point.u
-    x = np.concatenate([batch.x0[:, None], z], axis=1)
-    final = point.with_multipliers(lam_s, lam_u)
+    settings = np.array(
+        [
+            options.violation_tolerance,
+            options.stationarity_tolerance,
+            options.step_tolerance,
+            options.max_outer_iterations,
+            options.max_inner_iterations,
+            options.penalty_scaling,
+            options.penalty_max,
+            cons.u_max if cons.has_speed_box else np.inf,
+            options.penalty_initial,
+            ELLIPSOID_PENALTY_SCALE,
+        ]
+    )
+    out_x = np.empty((B, N + 1, 3))
+    out_u = np.empty((B, N, 3))
+    out_vx = np.empty((B, N + 1, 3))
+    out_vxx = np.empty((B, N + 1, 3, 3))
+    out_lam_s = np.zeros((B, N + 1, S))
+    out_lam_u = np.zeros((B, N, 6))
+    out_scalars = np.empty((B, 6))  # cost, violation, status, outer, inner, penalty
+    kernel = _solve_all_parallel if B >= _PARALLEL_BATCH else _solve_all
+    kernel(
+        np.ascontiguousarray(batch.x0, dtype=float),
+        np.ascontiguousarray(batch.x_ref, dtype=float),
+        np.ascontiguousarray(batch.u_ref, dtype=float),
+        np.ascontiguousarray(batch.weight, dtype=float),
+        np.ascontiguousarray(batch.goal, dtype=float),
+        np.ascontiguousarray(batch.goal_metric, dtype=float),
+        np.ascontiguousarray(batch.Q, dtype=float),
+        np.ascontiguousarray(batch.R, dtype=float),
+        float(batch.dt),
+        np.ascontiguousarray(cons.plane_normals, dtype=float).reshape(K, 3),
+        np.ascontiguousarray(cons.plane_offsets, dtype=float).reshape(K),
+        np.ascontiguousarray(cons.ellipsoid_centers, dtype=float).reshape(E, 3),
+        np.ascontiguousarray(cons.ellipsoid_radii, dtype=float).reshape(E, 3),
+        settings,
+        np.ascontiguousarray(z0),
+        np.ascontiguousarray(lam_s0),
+        np.ascontiguousarray(lam_u0),
+        np.ascontiguousarray(mu0, dtype=float),
+        out_x,
+        out_u,
+        out_vx,
+        out_vxx,
+        out_lam_s,
+        out_lam_u,
+        out_scalars,
+    )
+    status = _STATUS_NAMES[out_scalars[:, 2].astype(int)]
     return BatchSolution(
-        x=x,
-        u=u,
-        value_gradient=data.costate(x, u, lam_u),
-        state_multipliers=np.concatenate([np.zeros((B, 1, S)), lam_s], axis=1),
-        speed_multipliers=lam_u if U else np.zeros((B, N, 6)),
-        penalty=mu,
-        cost=data.cost(x, u),
-        max_violation=_max_violation(point.c_s, point.c_u),
+        x=out_x,
+        u=out_u,
+        value_gradient=out_vx,
+        state_multipliers=out_lam_s,
+        speed_multipliers=out_lam_u,
+        penalty=out_scalars[:, 5].copy(),
+        cost=out_scalars[:, 0].copy(),
+        max_violation=out_scalars[:, 1].copy(),
         status=status,
-        outer_iterations=outer,
-        inner_iterations=inner,
+        outer_iterations=out_scalars[:, 3].astype(int),
+        inner_iterations=out_scalars[:, 4].astype(int),
         solve_ms=1e3 * (time.perf_counter() - start),
-        num_planes=batch.constraints.num_planes,
-        _value_hessian=functools.partial(data.value_hessian, final, lam_s, lam_u, mu),
+        num_planes=K,
+        value_hessian=out_vxx,
     )
 
 
+ELLIPSOID_PENALTY_SCALE = 100.0
+"""Per-constraint penalties in the ALTRO manner are normalised so that ``μ ‖∇c‖²`` is alike: a
+unit-normal plane has ``‖∇c‖ = 1``, an ellipsoid ``‖∇c‖ ≈ 2/r`` on its surface; this factor on top
+was tuned on the shipped ellipsoid examples."""
+
+_PARALLEL_BATCH = 64  # batches at least this large are solved in parallel threads
+_STATUS_NAMES = np.array([s.value for s in SolverStatus], dtype=object)  # kernel codes 0, 1, 2
+_CONVERGED, _ITERATION_LIMIT, _NOT_FEASIBLE = 0, 1, 2
+
+
 # ---------------------------------------------------------------------------------------------
-# The inner Newton loop
+# The compiled solver. Notation: z_j = x_{j+1} (j = 0..N-1) are the unknowns, u_j = (z_j − z_{j-1})/dt
+# with z_{-1} = x0. Constraint values: c_s (N, S) planes then ellipsoids at knots 1..N, c_u (N, 6)
+# the speed box [u − u_max, −u − u_max] (absent when u_max = inf).
 # ---------------------------------------------------------------------------------------------
 
-_ARMIJO = 1e-4
-ELLIPSOID_PENALTY_SCALE = 100.0  # tuned on the shipped ellipsoid examples
-_STEP_SIZES = 0.5 ** np.arange(16)
+_jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
 
-class _Point:
-    """An iterate and what the inner loop reuses of it (batch leading axis).
+@_jit
+def _cholesky3(A, L):
+    """L Lᵀ = A for a 3×3 SPD block; False if A is not positive definite."""
+    a = A[0, 0]
+    if not a > 0.0:
+        return False
+    l00 = np.sqrt(a)
+    l10 = A[1, 0] / l00
+    l20 = A[2, 0] / l00
+    a = A[1, 1] - l10 * l10
+    if not a > 0.0:
+        return False
+    l11 = np.sqrt(a)
+    l21 = (A[2, 1] - l20 * l10) / l11
+    a = A[2, 2] - l20 * l20 - l21 * l21
+    if not a > 0.0:
+        return False
+    L[0, 0], L[1, 0], L[2, 0] = l00, l10, l20
+    L[0, 1], L[1, 1], L[2, 1] = 0.0, l11, l21
+    L[0, 2], L[1, 2], L[2, 2] = 0.0, 0.0, np.sqrt(a)
+    return True
 
-    ``z`` (B, N, 3) states at knots 1..N; ``u`` (B, N, 3) controls; ``c_s`` (B, N, S) state and
-    ``c_u`` (B, N, U) speed-box constraint values; ``active_s``, ``active_u`` the ALTRO activation;
-    ``merit`` (B,) the augmented Lagrangian, computed only when a line search needs it.
+
+@_jit
+def _cholesky_solve3(L, r, out):
+    """out = (L Lᵀ)⁻¹ r for 3-vectors (out may alias r)."""
+    y0 = r[0] / L[0, 0]
+    y1 = (r[1] - L[1, 0] * y0) / L[1, 1]
+    y2 = (r[2] - L[2, 0] * y0 - L[2, 1] * y1) / L[2, 2]
+    x2 = y2 / L[2, 2]
+    x1 = (y1 - L[2, 1] * x2) / L[1, 1]
+    out[0] = (y0 - L[1, 0] * x1 - L[2, 0] * x2) / L[0, 0]
+    out[1] = x1
+    out[2] = x2
+
+
+@_jit
+def _factor(D, O, L, Sinv, W):
+    """Block Cholesky of the block-tridiagonal matrix, eliminating the last knot first.
+
+    D (N, 3, 3) diagonal blocks, O (N-1, 3, 3) with O[j] = A[z_{j+1}, z_j]. Writes L[j], the
+    Cholesky factor of the Schur complement ``S_j = D_j − O_jᵀ S_{j+1}⁻¹ O_j`` (the Riccati
+    recursion: S_j is the Hessian of knot j after eliminating the knots after it), its inverse
+    Sinv[j], and W[j] = S_{j+1}⁻¹ O_j. False if the matrix is not positive definite.
     """
+    N = D.shape[0]
+    S = np.empty((3, 3))
+    col = np.empty(3)
+    for j in range(N - 1, -1, -1):
+        for r in range(3):
+            for c in range(3):
+                acc = D[j, r, c]
+                if j < N - 1:
+                    for m in range(3):
+                        acc -= O[j, m, r] * W[j, m, c]
+                S[r, c] = acc
+        if not _cholesky3(S, L[j]):
+            return False
+        for c in range(3):
+            col[0], col[1], col[2] = 0.0, 0.0, 0.0
+            col[c] = 1.0
+            _cholesky_solve3(L[j], col, col)
+            for r in range(3):
+                Sinv[j, r, c] = col[r]
+        if j > 0:  # W[j-1] = S_j⁻¹ O[j-1]
+            for r in range(3):
+                for c in range(3):
+                    acc = 0.0
+                    for m in range(3):
+                        acc += Sinv[j, r, m] * O[j - 1, m, c]
+                    W[j - 1, r, c] = acc
+    return True
 
-    __slots__ = ("z", "u", "c_s", "c_u", "active_s", "active_u", "merit")
-    _FIELDS = __slots__
 
-    def __init__(self, z, u, c_s, c_u, active_s, active_u, merit=None):
-        self.z, self.u, self.c_s, self.c_u = z, u, c_s, c_u
-        self.active_s, self.active_u, self.merit = active_s, active_u, merit
-
-    def with_multipliers(self, lam_s: np.ndarray, lam_u: np.ndarray) -> _Point:
-        """The same states with the activation of new multipliers (merit to be recomputed)."""
-        return _Point(
-            self.z, self.u, self.c_s, self.c_u, _active(self.c_s, lam_s), _active(self.c_u, lam_u)
+@_jit
+def _block_solve(Sinv, W, O, r, out):
+    """Solves the factored system for one right-hand side r (N, 3) into out (N, 3)."""
+    N = r.shape[0]
+    y = np.empty((N, 3))
+    for i in range(3):
+        y[N - 1, i] = (
+            Sinv[N - 1, i, 0] * r[N - 1, 0]
+            + Sinv[N - 1, i, 1] * r[N - 1, 1]
+            + Sinv[N - 1, i, 2] * r[N - 1, 2]
         )
-
-    def select(self, mask: np.ndarray, other: _Point) -> _Point:
-        """This point where ``mask`` (B,) holds, ``other`` elsewhere."""
-        if mask.all():
-            return self
-        if not mask.any():
-            return other
-        picked = []
-        for name in self._FIELDS:
-            a, b = getattr(self, name), getattr(other, name)
-            if a is None or b is None:
-                picked.append(None)
-            else:
-                picked.append(np.where(mask.reshape(-1, *([1] * (a.ndim - 1))), a, b))
-        return _Point(*picked)
-
-
-def _active(c: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """ALTRO's activation: the penalty acts where ``c ≥ 0`` or ``λ > 0``."""
-    return (c >= 0.0) | (lam > 0.0) if c.shape[-1] else c.astype(bool)
-
-
-def _minimize_lagrangian(
-    data: _Data,
-    point: _Point,
-    lam_s: np.ndarray,
-    lam_u: np.ndarray,
-    mu: np.ndarray,
-    running: np.ndarray,
-    options: SolverOptions,
-) -> tuple[_Point, np.ndarray, np.ndarray]:
-    """Newton iterations on ``L_A(·; λ, μ)`` for the running problems.
-
-    With linear constraints only (planes, speed box), ``L_A`` is piecewise quadratic and its
-    Hessian is exact: a full Newton step that keeps the activation pattern lands on the minimiser,
-    which ends the inner loop without another gradient or merit evaluation. Otherwise an Armijo
-    backtracking line search on ``L_A`` safeguards the step.
-
-    Returns the new point, the Newton steps taken per problem, and whether each problem's inner
-    loop met its tolerance.
-    """
-    B = len(point.z)
-    steps = np.zeros(B, dtype=int)
-    done = ~running
-    ok = np.zeros(B, dtype=bool)
-    curved = not data.linear_constraints
-    for _ in range(options.max_inner_iterations):
-        gradient, diagonal, off_diagonal = data.newton_system(point, lam_s, lam_u, mu, curved)
-        small = np.abs(gradient).reshape(B, -1).max(axis=1) <= options.stationarity_tolerance
-        ok |= ~done & small
-        done |= small
-        if done.all():
-            break
-        try:
-            step = -_banded_solve(diagonal, off_diagonal, gradient)
-        except np.linalg.LinAlgError:  # indefinite with the ellipsoids' curvature: Gauss-Newton
-            _, diagonal, off_diagonal = data.newton_system(point, lam_s, lam_u, mu)
-            step = -_banded_solve(diagonal, off_diagonal, gradient)
-        trial = data.point(point.z + step, lam_s, lam_u)
-        exact = np.zeros(B, dtype=bool)
-        if not curved:
-            exact = _same(trial.active_s, point.active_s) & _same(trial.active_u, point.active_u)
-        alpha = np.ones(B)
-        if not exact.all():
-            slope = np.einsum("bni,bni->b", gradient, step)
-            if point.merit is None:
-                point.merit = data.merit(point, lam_s, lam_u, mu)
-            trial.merit = data.merit(trial, lam_s, lam_u, mu)
-            failed = ~exact & (trial.merit > point.merit + _ARMIJO * slope)
-            if failed.any():
-                candidates = point.z[:, None] + _STEP_SIZES[None, :, None, None] * step[:, None]
-                tried = data.point(candidates, lam_s[:, None], lam_u[:, None])
-                merits = data.merit(tried, lam_s[:, None], lam_u[:, None], mu[:, None])
-                accept = merits <= point.merit[:, None] + _ARMIJO * _STEP_SIZES * slope[:, None]
-                best = np.where(accept.any(axis=1), accept.argmax(axis=1), merits.argmin(axis=1))
-                alpha = np.where(failed, _STEP_SIZES[best], 1.0)
-                backtracked = data.point(point.z + alpha[:, None, None] * step, lam_s, lam_u)
-                backtracked.merit = merits[np.arange(B), best]
-                trial = backtracked.select(failed, trial)
-        update = ~done
-        point = trial.select(update, point)
-        steps += update
-        moved = alpha * np.abs(step).reshape(B, -1).max(axis=1)
-        finished = update & (exact | (moved <= options.step_tolerance))
-        ok |= finished
-        done |= finished
-        if done.all():
-            break
-    return point, steps, ok
+    for j in range(N - 2, -1, -1):
+        t0 = r[j, 0] - (
+            O[j, 0, 0] * y[j + 1, 0] + O[j, 1, 0] * y[j + 1, 1] + O[j, 2, 0] * y[j + 1, 2]
+        )
+        t1 = r[j, 1] - (
+            O[j, 0, 1] * y[j + 1, 0] + O[j, 1, 1] * y[j + 1, 1] + O[j, 2, 1] * y[j + 1, 2]
+        )
+        t2 = r[j, 2] - (
+            O[j, 0, 2] * y[j + 1, 0] + O[j, 1, 2] * y[j + 1, 1] + O[j, 2, 2] * y[j + 1, 2]
+        )
+        for i in range(3):
+            y[j, i] = Sinv[j, i, 0] * t0 + Sinv[j, i, 1] * t1 + Sinv[j, i, 2] * t2
+    for i in range(3):
+        out[0, i] = y[0, i]
+    for j in range(N - 1):
+        for i in range(3):
+            out[j + 1, i] = y[j + 1, i] - (
+                W[j, i, 0] * out[j, 0] + W[j, i, 1] * out[j, 1] + W[j, i, 2] * out[j, 2]
+            )
 
 
-def _same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Per problem: do two activation patterns (B, N, C) agree?"""
-    if a.shape[-1] == 0:
-        return np.ones(len(a), dtype=bool)
-    return (a == b).reshape(len(a), -1).all(axis=1)
+@_jit
+def _dense_cholesky_solve(A, r, out):
+    """out = A⁻¹ r for a small SPD matrix (A is overwritten); False if A is not (numerically)
+    positive definite."""
+    n = A.shape[0]
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, abs(A[i, i]))
+    for k in range(n):
+        d = A[k, k]
+        for m in range(k):
+            d -= A[k, m] * A[k, m]
+        if not d > 1e-12 * scale:
+            return False
+        d = np.sqrt(d)
+        A[k, k] = d
+        for i in range(k + 1, n):
+            acc = A[i, k]
+            for m in range(k):
+                acc -= A[i, m] * A[k, m]
+            A[i, k] = acc / d
+    for i in range(n):
+        acc = r[i]
+        for m in range(i):
+            acc -= A[i, m] * out[m]
+        out[i] = acc / A[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = out[i]
+        for m in range(i + 1, n):
+            acc -= A[m, i] * out[m]
+        out[i] = acc / A[i, i]
+    return True
 
 
-def _initial_guess(batch: ProblemBatch) -> np.ndarray:
-    """Roll out the operator's velocity reference from ``x0``: (B, N, 3)."""
-    return batch.x0[:, None] + batch.dt * np.cumsum(batch.u_ref, axis=1)
+@_jit
+def _controls(x0, z, dt, u):
+    N = z.shape[0]
+    for i in range(3):
+        u[0, i] = (z[0, i] - x0[i]) / dt
+    for j in range(1, N):
+        for i in range(3):
+            u[j, i] = (z[j, i] - z[j - 1, i]) / dt
 
 
-def _any(mask: np.ndarray) -> np.ndarray:
-    """(B,) whether any entry of a (B, ...) mask is set."""
-    return mask.reshape(len(mask), -1).any(axis=1)
+@_jit
+def _constraints(z, u, normals, offsets, centers, radii, u_max, c_s, c_u):
+    N = z.shape[0]
+    K = offsets.shape[0]
+    E = centers.shape[0]
+    for j in range(N):
+        for p in range(K):
+            c_s[j, p] = offsets[p] - (
+                normals[p, 0] * z[j, 0] + normals[p, 1] * z[j, 1] + normals[p, 2] * z[j, 2]
+            )
+        for e in range(E):
+            acc = 1.0
+            for i in range(3):
+                s = (z[j, i] - centers[e, i]) / radii[e, i]
+                acc -= s * s
+            c_s[j, K + e] = acc
+        if u_max < np.inf:
+            for i in range(3):
+                c_u[j, i] = u[j, i] - u_max
+                c_u[j, 3 + i] = -u[j, i] - u_max
 
 
-def _max_slack(lam: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """(B,) largest ``−c`` over the constraints that carry a multiplier ``λ > 0``."""
-    if not c.shape[-1]:
-        return np.zeros(len(c))
-    return np.where(lam > 0.0, -c, 0.0).reshape(len(c), -1).max(axis=1)
+@_jit
+def _activation(c, lam, active):
+    """ALTRO: a penalty term acts where ``c ≥ 0`` or ``λ > 0``. Returns the number active."""
+    count = 0
+    for j in range(c.shape[0]):
+        for m in range(c.shape[1]):
+            on = c[j, m] >= 0.0 or lam[j, m] > 0.0
+            active[j, m] = on
+            count += on
+    return count
 
 
-def _max_violation(c_s: np.ndarray, c_u: np.ndarray) -> np.ndarray:
-    B = len(c_s)
-    worst = np.zeros(B)
-    for c in (c_s, c_u):
-        if c.size:
-            worst = np.maximum(worst, c.reshape(B, -1).max(axis=1))
+@_jit
+def _merit(z, u, u_ref, H, b, R, c_s, c_u, lam_s, lam_u, act_s, act_u, mu_s, mu, has_box):
+    """``L_A`` without the constant knot-0 term."""
+    N = z.shape[0]
+    S = c_s.shape[1]
+    value = 0.0
+    for j in range(N):
+        for r in range(3):
+            hz = 0.0
+            for c in range(3):
+                hz += H[j + 1, r, c] * z[j, c]
+            value += z[j, r] * (0.5 * hz - b[j + 1, r])
+        for r in range(3):
+            ru = 0.0
+            for c in range(3):
+                ru += R[r, c] * (u[j, c] - u_ref[j, c])
+            value += (u[j, r] - u_ref[j, r]) * ru
+        for m in range(S):
+            if act_s[j, m]:
+                c = c_s[j, m]
+                value += c * (lam_s[j, m] + 0.5 * mu * mu_s[m] * c)
+        if has_box:
+            for m in range(6):
+                if act_u[j, m]:
+                    c = c_u[j, m]
+                    value += c * (lam_u[j, m] + 0.5 * mu * c)
+    return value
+
+
+@_jit
+def _newton_system(
+    z, u, u_ref, H, b, R, dt, normals, centers, radii, c_s, c_u, lam_s, lam_u, act_s, act_u,
+    mu_s, mu, has_box, curvature, cost_only, g, D, O,
+):  # fmt: skip
+    """Gradient g (N, 3) of ``L_A`` (or of J alone) and its Hessian blocks D (N,3,3), O (N-1,3,3).
+
+    Exact for planes and the speed box; ellipsoids add ``μ ∇c∇cᵀ`` and, with ``curvature``,
+    their negative curvature ``(λ + μc) ∇²c``."""
+    N = z.shape[0]
+    K = normals.shape[0]
+    E = centers.shape[0]
+    g_u = np.empty((N, 3))
+    h_u = np.zeros((N, 3))
+    for j in range(N):
+        for r in range(3):
+            acc = 0.0
+            for c in range(3):
+                acc += 2.0 * R[r, c] * (u[j, c] - u_ref[j, c])
+            g_u[j, r] = acc
+        if has_box and not cost_only:
+            for i in range(3):
+                if act_u[j, i]:
+                    g_u[j, i] += lam_u[j, i] + mu * c_u[j, i]
+                    h_u[j, i] += mu
+                if act_u[j, 3 + i]:
+                    g_u[j, i] -= lam_u[j, 3 + i] + mu * c_u[j, 3 + i]
+                    h_u[j, i] += mu
+    for j in range(N):
+        for r in range(3):
+            acc = -b[j + 1, r]
+            for c in range(3):
+                acc += H[j + 1, r, c] * z[j, c]
+                D[j, r, c] = H[j + 1, r, c]
+            acc += g_u[j, r] / dt
+            if j + 1 < N:
+                acc -= g_u[j + 1, r] / dt
+            g[j, r] = acc
+        for r in range(3):
+            for c in range(3):
+                hu = 2.0 * R[r, c] + (h_u[j, r] if r == c else 0.0)
+                D[j, r, c] += hu / (dt * dt)
+                if j + 1 < N:
+                    hn = 2.0 * R[r, c] + (h_u[j + 1, r] if r == c else 0.0)
+                    D[j, r, c] += hn / (dt * dt)
+                    O[j, r, c] = -hn / (dt * dt)
+        if cost_only:
+            continue
+        for p in range(K):
+            if act_s[j, p]:
+                m = mu * mu_s[p]
+                coef = lam_s[j, p] + m * c_s[j, p]
+                for r in range(3):
+                    g[j, r] -= coef * normals[p, r]
+                    for c in range(3):
+                        D[j, r, c] += m * normals[p, r] * normals[p, c]
+        for e in range(E):
+            if act_s[j, K + e]:
+                m = mu * mu_s[K + e]
+                coef = lam_s[j, K + e] + m * c_s[j, K + e]
+                grad = np.empty(3)
+                for i in range(3):
+                    grad[i] = -2.0 * (z[j, i] - centers[e, i]) / (radii[e, i] * radii[e, i])
+                for r in range(3):
+                    g[j, r] += coef * grad[r]
+                    for c in range(3):
+                        D[j, r, c] += m * grad[r] * grad[c]
+                    if curvature:
+                        D[j, r, r] -= 2.0 * coef / (radii[e, r] * radii[e, r])
+
+
+@_jit
+def _max_violation(c_s, c_u, has_box):
+    worst = 0.0
+    for j in range(c_s.shape[0]):
+        for m in range(c_s.shape[1]):
+            worst = max(worst, c_s[j, m])
+        if has_box:
+            for m in range(6):
+                worst = max(worst, c_u[j, m])
     return worst
 
 
-# ---------------------------------------------------------------------------------------------
-# Cost, constraints, Newton system (all vectorised over the batch)
-# ---------------------------------------------------------------------------------------------
+@_jit
+def _project(
+    z, u, x0, u_ref, H, b, R, dt, normals, offsets, centers, radii, u_max, act_s, act_u, has_box,
+    violation_tolerance, z_out, nu_s, nu_u,
+):  # fmt: skip
+    """ALTRO's final phase for linear constraints: the Newton step onto the active constraints
+    with exact KKT multipliers. ``min J`` s.t. ``c_A = 0`` solves ``H Δ + ∇J + C_Aᵀ ν = 0``,
+    ``c_A + C_A Δ = 0`` by the Schur complement ``C_A H⁻¹ C_Aᵀ``; constraints whose ν comes out
+    negative leave the active set and the step is solved again (a few rounds of a primal
+    active-set method). True when the result is a KKT point (ν ≥ 0, feasible)."""
+    N = z.shape[0]
+    K = normals.shape[0]
+    S = act_s.shape[1]
+    g = np.empty((N, 3))
+    D = np.empty((N, 3, 3))
+    O = np.empty((max(N - 1, 1), 3, 3))
+    dummy = np.zeros((N, S))
+    dummy_u = np.zeros((N, 6))
+    _newton_system(
+        z, u, u_ref, H, b, R, dt, normals, centers, radii, dummy, dummy_u, dummy, dummy_u, act_s,
+        act_u, np.ones(S), 0.0, has_box, False, True, g, D, O,
+    )  # fmt: skip
+    L = np.empty((N, 3, 3))
+    Sinv = np.empty((N, 3, 3))
+    W = np.empty((max(N - 1, 1), 3, 3))
+    if not _factor(D, O, L, Sinv, W):
+        return False
+    h = np.empty((N, 3))
+    _block_solve(Sinv, W, O, g, h)  # H⁻¹ ∇J
+    on_s = act_s.copy()
+    on_u = act_u.copy()
+    c_s = np.empty((N, S))
+    c_u = np.empty((N, 6))
+    for _round in range(4):
+        # Active constraints: (knot, index) with index < K a plane, K + i a box row i.
+        count = 0
+        for j in range(N):
+            for p in range(K):
+                count += on_s[j, p]
+            if has_box:
+                for m in range(6):
+                    count += on_u[j, m]
+        if count == 0:
+            return False
+        knot = np.empty(count, dtype=np.int64)
+        which = np.empty(count, dtype=np.int64)
+        n = 0
+        for j in range(N):
+            for p in range(K):
+                if on_s[j, p]:
+                    knot[n], which[n] = j, p
+                    n += 1
+            if has_box:
+                for m in range(6):
+                    if on_u[j, m]:
+                        knot[n], which[n] = j, K + m
+                        n += 1
+        C = np.zeros((count, N, 3))
+        value = np.empty(count)
+        for a in range(count):
+            j, m = knot[a], which[a]
+            if m < K:
+                for i in range(3):
+                    C[a, j, i] = -normals[m, i]
+                value[a] = offsets[m] - (
+                    normals[m, 0] * z[j, 0] + normals[m, 1] * z[j, 1] + normals[m, 2] * z[j, 2]
+                )
+            else:
+                axis = (m - K) % 3
+                sign = 1.0 if m - K < 3 else -1.0
+                C[a, j, axis] = sign / dt
+                if j > 0:
+                    C[a, j - 1, axis] = -sign / dt
+                value[a] = sign * u[j, axis] - u_max
+        Y = np.empty((count, N, 3))
+        for a in range(count):
+            _block_solve(Sinv, W, O, C[a], Y[a])  # H⁻¹ C_aᵀ
+        schur = np.empty((count, count))
+        residual = np.empty(count)
+        for a in range(count):  # each row of C_A touches knot j (and j-1 for the speed box)
+            j = knot[a]
+            first = j - 1 if (which[a] >= K and j > 0) else j
+            acc = value[a]
+            for jj in range(first, j + 1):
+                for i in range(3):
+                    acc -= C[a, jj, i] * h[jj, i]
+            residual[a] = acc
+            for c in range(count):
+                acc = 0.0
+                for jj in range(first, j + 1):
+                    for i in range(3):
+                        acc += C[a, jj, i] * Y[c, jj, i]
+                schur[a, c] = acc
+        nu = np.empty(count)
+        if not _dense_cholesky_solve(schur, residual, nu):  # dependent active constraints
+            return False
+        negative = False
+        for a in range(count):
+            if nu[a] < 0.0:
+                negative = True
+                j, m = knot[a], which[a]
+                if m < K:
+                    on_s[j, m] = False
+                else:
+                    on_u[j, m - K] = False
+        if negative:
+            continue
+        for j in range(N):
+            for i in range(3):
+                acc = z[j, i] - h[j, i]
+                for a in range(count):
+                    acc -= nu[a] * Y[a, j, i]
+                z_out[j, i] = acc
+        nu_s[:] = 0.0
+        nu_u[:] = 0.0
+        for a in range(count):
+            j, m = knot[a], which[a]
+            if m < K:
+                nu_s[j, m] = nu[a]
+            else:
+                nu_u[j, m - K] = nu[a]
+        u_new = np.empty((N, 3))
+        _controls(x0, z_out, dt, u_new)
+        _constraints(z_out, u_new, normals, offsets, centers, radii, u_max, c_s, c_u)
+        return _max_violation(c_s, c_u, has_box) <= violation_tolerance
+    return False
 
 
-@dataclass(frozen=True)
-class _Data:
-    """Per-batch constants: the state cost ``½ xᵀ H x − bᵀ x + k`` per knot and the constant part
-    of the Newton matrix."""
+@_jit
+def _solve_one(
+    x0, u_ref, H, b, kc, R, dt, normals, offsets, centers, radii, mu_s, settings, z, lam_s, lam_u,
+    mu, out_vx, out_vxx, out_lam_s, out_lam_u, out_scalars,
+):  # fmt: skip
+    """AL-iLQR for one problem; z, lam_s, lam_u hold the warm start and return the solution."""
+    violation_tolerance, stationarity_tolerance, step_tolerance = (
+        settings[0],
+        settings[1],
+        settings[2],
+    )
+    max_outer, max_inner = int(settings[3]), int(settings[4])
+    phi, mu_max, u_max = settings[5], settings[6], settings[7]
+    has_box = u_max < np.inf
+    N = z.shape[0]
+    K = normals.shape[0]
+    E = centers.shape[0]
+    S = K + E
+    linear = E == 0
+    u = np.empty((N, 3))
+    c_s = np.zeros((N, S))
+    c_u = np.zeros((N, 6))
+    act_s = np.zeros((N, S), dtype=np.bool_)
+    act_u = np.zeros((N, 6), dtype=np.bool_)
+    g = np.empty((N, 3))
+    D = np.empty((N, 3, 3))
+    O = np.empty((max(N - 1, 1), 3, 3))
+    L = np.empty((N, 3, 3))
+    Sinv = np.empty((N, 3, 3))
+    W = np.empty((max(N - 1, 1), 3, 3))
+    step = np.empty((N, 3))
+    zt = np.empty((N, 3))
+    ut = np.empty((N, 3))
+    ct_s = np.zeros((N, S))
+    ct_u = np.zeros((N, 6))
+    at_s = np.zeros((N, S), dtype=np.bool_)
+    at_u = np.zeros((N, 6), dtype=np.bool_)
+    z_proj = np.empty((N, 3))
+    nu_s = np.zeros((N, S))
+    nu_u = np.zeros((N, 6))
 
-    batch: ProblemBatch
-    H_state: np.ndarray  # (B, N+1, 3, 3)
-    b_state: np.ndarray  # (B, N+1, 3)
-    k_state: np.ndarray  # (B, N+1)
-    R2: np.ndarray  # (3, 3) = 2R
-    diagonal: np.ndarray  # (B, N, 3, 3) Hessian blocks of knots 1..N without constraint terms
-    off_diagonal: np.ndarray  # (1, N-1, 3, 3) coupling of knots j and j+1 without constraint terms
-    plane_outer: np.ndarray  # (K, 3, 3) n nᵀ
-    state_penalty_scale: np.ndarray  # (S,) per-constraint factor on μ (see make)
-    num_state_constraints: int
-    linear_constraints: bool
-
-    @classmethod
-    def make(cls, batch: ProblemBatch) -> _Data:
-        w = batch.weight[..., None, None]
-        Qw = w * batch.Q
-        Pw = (1.0 - w) * batch.goal_metric
-        H = 2.0 * (Qw + Pw)
-        Qx = (Qw @ batch.x_ref[..., None])[..., 0]
-        Pg = (Pw @ batch.goal[..., None])[..., 0]
-        b = 2.0 * (Qx + Pg)
-        k = np.einsum("bki,bki->bk", batch.x_ref, Qx) + np.einsum("bki,bki->bk", batch.goal, Pg)
-        R2 = 2.0 * batch.R
-        N, dt2 = batch.horizon, batch.dt**2
-        diagonal = H[:, 1:] + (2.0 / dt2) * R2  # knots 1..N-1 appear in two control terms,
-        diagonal[:, -1] -= R2 / dt2  # knot N in one
-        off_diagonal = np.empty((1, max(N - 1, 0), 3, 3))
-        off_diagonal[:] = -R2 / dt2
-        cons = batch.constraints
-        normals = cons.plane_normals
-        return cls(
-            batch=batch,
-            H_state=H,
-            b_state=b,
-            k_state=k,
-            R2=R2,
-            diagonal=diagonal,
-            off_diagonal=off_diagonal,
-            plane_outer=normals[:, :, None] * normals[:, None, :],
-            # Per-constraint penalties in the ALTRO manner, normalised so that μ ‖∇c‖² is alike:
-            # a unit-normal plane has ‖∇c‖ = 1, an ellipsoid ‖∇c‖ ≈ 2 / r on its surface.
-            state_penalty_scale=np.concatenate(
-                [
-                    np.ones(cons.num_planes),
-                    ELLIPSOID_PENALTY_SCALE * cons.ellipsoid_radii.min(axis=1) ** 2 / 4.0,
-                ]
-            ),
-            num_state_constraints=cons.num_planes + cons.num_ellipsoids,
-            linear_constraints=cons.num_ellipsoids == 0,
-        )
-
-    # -- values ------------------------------------------------------------------------------
-
-    def _controls(self, z: np.ndarray) -> np.ndarray:
-        """``u_i = (x_{i+1} − x_i)/dt`` for states z (B, N, 3) or candidates (B, A, N, 3)."""
-        u = np.empty_like(z)
-        np.subtract(
-            z[..., 0, :], self.batch.x0 if z.ndim == 3 else self.batch.x0[:, None], out=u[..., 0, :]
-        )
-        np.subtract(z[..., 1:, :], z[..., :-1, :], out=u[..., 1:, :])
-        u *= 1.0 / self.batch.dt
-        return u
-
-    def point(self, z: np.ndarray, lam_s: np.ndarray, lam_u: np.ndarray) -> _Point:
-        """Controls, constraint values and activation at states z (B, N, 3) or (B, A, N, 3)."""
-        cons = self.batch.constraints
-        u = self._controls(z)
-        c_s = ocp.state_constraints(cons, z)
-        c_u = ocp.control_constraints(cons, u)
-        return _Point(z, u, c_s, c_u, _active(c_s, lam_s), _active(c_u, lam_u))
-
-    def merit(self, p: _Point, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray) -> np.ndarray:
-        """``L_A`` at a point, (B,) or (B, A) for line-search candidates (then the multipliers
-        carry a candidate axis of size 1 and ``mu`` is (B, 1))."""
-        z = p.z
-        H, b, u_ref = self.H_state[:, 1:], self.b_state[:, 1:], self.batch.u_ref
-        if z.ndim == 4:
-            H, b, u_ref = H[:, None], b[:, None], u_ref[:, None]
-        Hz = (H @ z[..., None])[..., 0]
-        du = p.u - u_ref
-        value = np.einsum("...ni,...ni->...", z, 0.5 * Hz - b)
-        value += np.einsum("...ni,...ni->...", du, du @ self.batch.R)
-        m_u = mu[..., None, None]
-        for c, lam, active, m in (
-            (p.c_s, lam_s, p.active_s, m_u * self.state_penalty_scale),
-            (p.c_u, lam_u, p.active_u, m_u),
-        ):
-            if c.shape[-1]:
-                terms = np.where(active, c * (lam + 0.5 * m * c), 0.0)
-                value += terms.reshape(*terms.shape[:-2], -1).sum(axis=-1)
-        return value
-
-    def cost(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``J`` of eq. 1 for full trajectories x (B, N+1, 3), u (B, N, 3): (B,)."""
-        Hx = (self.H_state @ x[..., None])[..., 0]
-        state = np.sum(x * (0.5 * Hx - self.b_state), axis=(-1, -2)) + self.k_state.sum(axis=-1)
-        du = u - self.batch.u_ref
-        return state + np.sum(du * (du @ self.batch.R), axis=(-1, -2))
-
-    # -- derivatives -------------------------------------------------------------------------
-
-    def _control_gradient(
-        self, p: _Point, lam_u: np.ndarray, mu: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """``∇_u`` of the control cost and speed-box terms (B, N, 3), and the extra diagonal of
-        their Gauss-Newton Hessian beyond ``2R`` (B, N, 3), or None without a speed box."""
-        gradient = (p.u - self.batch.u_ref) @ self.R2
-        if not p.c_u.shape[-1]:
-            return gradient, None
-        coef = np.where(p.active_u, lam_u + mu[:, None, None] * p.c_u, 0.0)
-        on = p.active_u * mu[:, None, None]
-        return gradient + coef[..., :3] - coef[..., 3:], on[..., :3] + on[..., 3:]
-
-    def cost_gradient(self, p: _Point) -> np.ndarray:
-        """``∇_z J`` (B, N, 3) of the cost alone."""
-        gradient = (self.H_state[:, 1:] @ p.z[..., None])[..., 0] - self.b_state[:, 1:]
-        g_u = (p.u - self.batch.u_ref) @ self.R2
-        gradient += g_u / self.batch.dt
-        gradient[:, :-1] -= g_u[:, 1:] / self.batch.dt
-        return gradient
-
-    def newton_system(
-        self,
-        p: _Point,
-        lam_s: np.ndarray,
-        lam_u: np.ndarray,
-        mu: np.ndarray,
-        exact_hessian: bool = False,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Gradient (B, N, 3) of ``L_A`` in ``z`` and its Hessian as block-tridiagonal diagonal
-        (B, N, 3, 3) and coupling (B|1, N-1, 3, 3) blocks (knot order 1..N).
-
-        The Hessian is exact for planes and the speed box. For ellipsoids it is Gauss-Newton
-        (``μ ∇c ∇cᵀ``) unless ``exact_hessian`` adds their negative curvature too."""
-        dt = self.batch.dt
-        cons = self.batch.constraints
-        gradient = (self.H_state[:, 1:] @ p.z[..., None])[..., 0] - self.b_state[:, 1:]
-        diagonal = self.diagonal
-        if self.num_state_constraints:
-            K = cons.num_planes
-            m = mu[:, None, None] * self.state_penalty_scale
-            coef = np.where(p.active_s, lam_s + m * p.c_s, 0.0)
-            weight = p.active_s * m
-            if K:
-                gradient = gradient - coef[..., :K] @ cons.plane_normals
-                outer = weight[..., :K] @ self.plane_outer.reshape(K, 9)
-                diagonal = diagonal + outer.reshape(*outer.shape[:-1], 3, 3)
-            if cons.num_ellipsoids:
-                jac = ocp.state_constraint_jacobian(
-                    Constraints(
-                        ellipsoid_centers=cons.ellipsoid_centers,
-                        ellipsoid_radii=cons.ellipsoid_radii,
-                    ),
-                    p.z,
-                )  # (B, N, E, 3)
-                gradient = gradient + np.einsum("bne,bnei->bni", coef[..., K:], jac)
-                diagonal = diagonal + np.einsum("bne,bnei,bnej->bnij", weight[..., K:], jac, jac)
-                if exact_hessian:  # + (λ + μc) ∇²c, ∇²c = −2 diag(1/r²): negative curvature
-                    curvature = -2.0 * coef[..., K:] @ (1.0 / cons.ellipsoid_radii**2)
-                    diagonal = diagonal + curvature[..., None] * np.eye(3)
-        g_u, h_u = self._control_gradient(p, lam_u, mu)
-        gradient = gradient + g_u / dt
-        gradient[:, :-1] -= g_u[:, 1:] / dt
-        off_diagonal = self.off_diagonal
-        if h_u is not None:
-            h = h_u / dt**2
-            h_sum = h.copy()
-            h_sum[:, :-1] += h[:, 1:]
-            diagonal = diagonal + h_sum[..., None] * np.eye(3)
-            off_diagonal = off_diagonal - h[:, 1:, :, None] * np.eye(3)
-        return gradient, diagonal, off_diagonal
-
-    def project(
-        self, p: _Point, lam_s: np.ndarray, lam_u: np.ndarray, options: SolverOptions
-    ) -> tuple[_Point, np.ndarray, np.ndarray, np.ndarray]:
-        """Newton step onto the active linear constraints (planes, speed box) with exact KKT
-        multipliers: ``min J`` s.t. ``c_A = 0`` from ``z`` solves ``H Δ + ∇J + C_Aᵀ ν = 0``,
-        ``c_A + C_A Δ = 0`` by the Schur complement ``C_A H⁻¹ C_Aᵀ`` (batched, padded). Constraints
-        whose ``ν`` comes out negative leave the active set and the step is solved again (a few
-        rounds of a primal active-set method).
-
-        Returns the projected point, the multipliers (B, N, S) and (B, N, U), and per problem
-        whether the projection is a KKT point (feasible within tolerance, ``ν ≥ 0``).
-        """
-        B = len(p.z)
-        active = np.concatenate([p.active_s, p.active_u], axis=-1)  # (B, N, S+U)
-        gradient = self.cost_gradient(p)
-        fail = (p, lam_s, lam_u, np.zeros(B, dtype=bool))
-        for _ in range(4):
-            try:
-                z, multipliers = self._solve_active_set(p, active, gradient)
-            except np.linalg.LinAlgError:
-                return fail
-            negative = multipliers < 0.0
-            if not negative.any():
+    _controls(x0, z, dt, u)
+    _constraints(z, u, normals, offsets, centers, radii, u_max, c_s, c_u)
+    status = _ITERATION_LIMIT
+    outer = 0
+    inner = 0
+    last_violation = np.inf
+    violation = 0.0
+    for _ in range(max_outer):
+        outer += 1
+        # ---- inner loop: Newton (iLQR) steps on L_A(·; λ, μ) ----
+        _activation(c_s, lam_s, act_s)
+        _activation(c_u, lam_u, act_u)
+        merit = np.nan
+        inner_ok = False
+        for _it in range(max_inner):
+            _newton_system(
+                z, u, u_ref, H, b, R, dt, normals, centers, radii, c_s, c_u, lam_s, lam_u, act_s,
+                act_u, mu_s, mu, has_box, not linear, False, g, D, O,
+            )  # fmt: skip
+            gmax = 0.0
+            for j in range(N):
+                for i in range(3):
+                    gmax = max(gmax, abs(g[j, i]))
+            if gmax <= stationarity_tolerance:
+                inner_ok = True
                 break
-            active &= ~negative
-        else:
-            return fail
-        S = p.c_s.shape[-1]
-        nu_s, nu_u = multipliers[..., :S], multipliers[..., S:]
-        projected = self.point(z, nu_s, nu_u)
-        feasible = _max_violation(projected.c_s, projected.c_u) <= options.violation_tolerance
-        return projected, nu_s, nu_u, feasible
+            if not _factor(D, O, L, Sinv, W):  # indefinite with ellipsoid curvature: Gauss-Newton
+                _newton_system(
+                    z, u, u_ref, H, b, R, dt, normals, centers, radii, c_s, c_u, lam_s, lam_u,
+                    act_s, act_u, mu_s, mu, has_box, False, False, g, D, O,
+                )  # fmt: skip
+                _factor(D, O, L, Sinv, W)
+            _block_solve(Sinv, W, O, g, step)
+            slope = 0.0
+            for j in range(N):
+                for i in range(3):
+                    step[j, i] = -step[j, i]
+                    slope += g[j, i] * step[j, i]
+            alpha = 1.0
+            exact = False
+            for _ls in range(16):
+                for j in range(N):
+                    for i in range(3):
+                        zt[j, i] = z[j, i] + alpha * step[j, i]
+                _controls(x0, zt, dt, ut)
+                _constraints(zt, ut, normals, offsets, centers, radii, u_max, ct_s, ct_u)
+                _activation(ct_s, lam_s, at_s)
+                _activation(ct_u, lam_u, at_u)
+                if alpha == 1.0 and linear:
+                    same = True
+                    for j in range(N):
+                        for m in range(S):
+                            same &= at_s[j, m] == act_s[j, m]
+                        for m in range(6):
+                            same &= at_u[j, m] == act_u[j, m]
+                    if same:  # piecewise quadratic and unchanged piece: the exact minimiser
+                        exact = True
+                        break
+                if np.isnan(merit):
+                    merit = _merit(
+                        z, u, u_ref, H, b, R, c_s, c_u, lam_s, lam_u, act_s, act_u, mu_s, mu,
+                        has_box,
+                    )  # fmt: skip
+                trial = _merit(
+                    zt, ut, u_ref, H, b, R, ct_s, ct_u, lam_s, lam_u, at_s, at_u, mu_s, mu, has_box
+                )
+                if trial <= merit + 1e-4 * alpha * slope:
+                    merit = trial
+                    break
+                alpha *= 0.5
+            else:
+                merit = np.nan
+            z[:] = zt
+            u[:] = ut
+            c_s[:] = ct_s
+            c_u[:] = ct_u
+            act_s[:] = at_s
+            act_u[:] = at_u
+            inner += 1
+            moved = 0.0
+            for j in range(N):
+                for i in range(3):
+                    moved = max(moved, abs(alpha * step[j, i]))
+            if exact or moved <= step_tolerance:
+                inner_ok = True
+                break
+        # ---- outer loop: multipliers, projection, convergence ----
+        violation = _max_violation(c_s, c_u, has_box)
+        consistent = True
+        for j in range(N):
+            for m in range(S):
+                trial_lam = lam_s[j, m] + mu * mu_s[m] * c_s[j, m]
+                consistent &= not (act_s[j, m] and trial_lam < 0.0)
+                lam_s[j, m] = max(0.0, trial_lam)
+            if has_box:
+                for m in range(6):
+                    trial_lam = lam_u[j, m] + mu * c_u[j, m]
+                    consistent &= not (act_u[j, m] and trial_lam < 0.0)
+                    lam_u[j, m] = max(0.0, trial_lam)
+        if linear and (S > 0 or has_box) and inner_ok and violation > violation_tolerance:
+            if _project(
+                z, u, x0, u_ref, H, b, R, dt, normals, offsets, centers, radii, u_max, act_s,
+                act_u, has_box, violation_tolerance, z_proj, nu_s, nu_u,
+            ):  # fmt: skip
+                z[:] = z_proj
+                lam_s[:] = nu_s
+                lam_u[:] = nu_u
+                _controls(x0, z, dt, u)
+                _constraints(z, u, normals, offsets, centers, radii, u_max, c_s, c_u)
+                violation = _max_violation(c_s, c_u, has_box)
+                consistent = True
+                inner += 1
+        slack = 0.0  # no multiplier may be left on a slack constraint (stale warm starts)
+        for j in range(N):
+            for m in range(S):
+                if lam_s[j, m] > 0.0:
+                    slack = max(slack, -c_s[j, m])
+            if has_box:
+                for m in range(6):
+                    if lam_u[j, m] > 0.0:
+                        slack = max(slack, -c_u[j, m])
+        tol = violation_tolerance
+        if inner_ok and consistent and violation <= tol and slack <= tol:
+            status = _CONVERGED
+            break
+        if mu >= mu_max and violation > 0.5 * last_violation:
+            status = _NOT_FEASIBLE
+            break
+        last_violation = violation
+        mu = min(phi * mu, mu_max)
 
-    def _solve_active_set(
-        self, p: _Point, active: np.ndarray, gradient: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The equality-constrained QP step of :meth:`project` for one active set (B, N, S+U)."""
-        B, N = p.z.shape[:2]
-        dt = self.batch.dt
-        normals = self.batch.constraints.plane_normals
-        S = p.c_s.shape[-1]
-        counts = active.reshape(B, -1).sum(axis=1)
-        k_max = max(int(counts.max()), 1)
-        b_idx, n_idx, c_idx = np.nonzero(active)
-        slot = np.arange(len(b_idx)) - np.concatenate([[0], np.cumsum(counts)[:-1]])[b_idx]
-        # Constraint rows in z-space: C (B, k_max, N, 3), values c (B, k_max).
-        C = np.zeros((B, k_max, N, 3))
-        c = np.zeros((B, k_max))
-        c[b_idx, slot] = np.concatenate([p.c_s, p.c_u], axis=-1)[b_idx, n_idx, c_idx]
-        plane = c_idx < S
-        C[b_idx[plane], slot[plane], n_idx[plane]] = -normals[c_idx[plane]]
-        bb, sb, nb, cb = b_idx[~plane], slot[~plane], n_idx[~plane], c_idx[~plane] - S
-        axis, sign = cb % 3, np.where(cb < 3, 1.0, -1.0) / dt  # ∂(±u_n)/∂z_n
-        C[bb, sb, nb, axis] = sign
-        earlier = nb > 0  # u_n also depends on z_{n-1}, with the opposite sign
-        C[bb[earlier], sb[earlier], nb[earlier] - 1, axis[earlier]] = -sign[earlier]
-        rhs = np.concatenate([gradient[..., None], np.moveaxis(C, 1, -1)], axis=-1)
-        solved = _banded_solve(self.diagonal, self.off_diagonal, rhs)  # (B, N, 3, 1 + k_max)
-        h, Y = solved[..., 0], np.moveaxis(solved[..., 1:], -1, 1)  # H⁻¹∇J, H⁻¹C_Aᵀ
-        schur = np.einsum("bknj,blnj->bkl", C, Y)
-        residual = c - np.einsum("bknj,bnj->bk", C, h)
-        padding = np.arange(k_max) >= counts[:, None]
-        schur[padding] = 0.0
-        schur[:, np.arange(k_max), np.arange(k_max)] += padding
-        residual[padding] = 0.0
-        nu = np.linalg.solve(schur, residual[..., None])[..., 0]
-        z = p.z - h - np.einsum("bk,bknj->bnj", nu, Y)
-        multipliers = np.zeros(active.shape)
-        multipliers[b_idx, n_idx, c_idx] = nu[b_idx, slot]
-        return z, multipliers
-
-    # -- what the solution reports -----------------------------------------------------------
-
-    def costate(self, x: np.ndarray, u: np.ndarray, lam_u: np.ndarray) -> np.ndarray:
-        """``V_{x,i}`` (B, N+1, 3): ``V_{x,i+1} = −∇_u L_i / dt``, ``V_{x,0} = ∇_x ℓ_0 + V_{x,1}``.
-
-        ``∇_u L_i = 2R(u_i − u_{d,i}) + λ_iᵀ ∂c/∂u`` with the converged multipliers.
-        """
-        g_u = (u - self.batch.u_ref) @ self.R2
-        if lam_u.shape[-1]:
-            g_u = g_u + lam_u[..., :3] - lam_u[..., 3:]
-        later = -g_u / self.batch.dt  # V_x at knots 1..N
-        g0 = (self.H_state[:, 0] @ x[:, 0, :, None])[..., 0] - self.b_state[:, 0]
-        return np.concatenate([(g0 + later[:, 0])[:, None], later], axis=1)
-
-    def value_hessian(
-        self, p: _Point, lam_s: np.ndarray, lam_u: np.ndarray, mu: np.ndarray
-    ) -> np.ndarray:
-        """``V_{xx,i}`` (B, N+1, 3, 3) from the reverse-order Cholesky factor at the solution."""
-        dt2 = self.batch.dt**2
-        _, diagonal, off_diagonal = self.newton_system(p, lam_s, lam_u, mu)
-        schur = _schur_complements(diagonal, off_diagonal)  # (B, N, 3, 3), knots 1..N
-        _, h_u = self._control_gradient(p, lam_u, mu)
-        Hu = np.broadcast_to(self.R2, schur.shape)
-        if h_u is not None:
-            Hu = Hu + h_u[..., None] * np.eye(3)
-        later = schur - Hu / dt2  # remove stage i-1's control term from knot i
-        M = Hu[:, 0] / dt2
-        first = self.H_state[:, 0] + M - M @ np.linalg.solve(schur[:, 0], M)
-        return np.concatenate([first[:, None], later], axis=1)
-
-
-# ---------------------------------------------------------------------------------------------
-# Banded linear algebra
-# ---------------------------------------------------------------------------------------------
-
-_KD = 5  # lower bandwidth of a block-tridiagonal matrix with 3x3 blocks
-
-
-@functools.lru_cache(maxsize=64)
-def _band_layout(B: int, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Where each Hessian entry goes in LAPACK lower band storage of the reverse-order matrix.
-
-    The matrix is ordered knot N first (block ``m`` is knot ``N − m``), so that its Cholesky
-    factorisation eliminates the last knot first, as the Riccati recursion does. Band storage is
-    ``ab[i − j, j] = A[i, j]``, held as the C-order (n, 6) buffer of a Fortran (6, n) array, so
-    entry ``(row, col)`` is at ``6 col + row``.
-
-    Returns ``(diag_take, diag_put, off_take, off_put, off_take_shared)``: indices into
-    ``diagonal.ravel()`` (B, N, 3, 3) and ``off_diagonal.ravel()`` (B, N-1, 3, 3) — or (1, N-1, 3,
-    3) shared by the batch — and the buffer positions they go to.
-    """
-    b, j, r, c = np.meshgrid(*map(np.arange, (B, N, 3, 3)), indexing="ij")
-    lower = (r >= c).ravel()
-    column = b * 3 * N + 3 * (N - 1 - j) + c
-    diag_take = np.flatnonzero(lower)
-    diag_put = (6 * column + (r - c)).ravel()[lower]
-    # The sub-diagonal block below block m (knot j+1 = N-m) holds A[z_j, z_{j+1}] = off[j]ᵀ.
-    b, j, r, c = np.meshgrid(*map(np.arange, (B, max(N - 1, 0), 3, 3)), indexing="ij")
-    column = b * 3 * N + 3 * (N - 2 - j) + c
-    off_take = (((b * (N - 1) + j) * 3 + c) * 3 + r).ravel()
-    off_put = (6 * column + 3 + r - c).ravel()
-    off_take_shared = off_take % (9 * max(N - 1, 1))  # one coupling set for the whole batch
-    return diag_take, diag_put, off_take, off_put, off_take_shared
+    # ---- what the solution reports ----
+    # Costate: V_{x,j+1} = −∇_u L_j / dt; V_{x,0} = ∇_x ℓ_0(x0) + V_{x,1}.
+    for j in range(N):
+        for r in range(3):
+            acc = 0.0
+            for c in range(3):
+                acc += 2.0 * R[r, c] * (u[j, c] - u_ref[j, c])
+            if has_box:
+                acc += lam_u[j, r] - lam_u[j, 3 + r]
+            out_vx[j + 1, r] = -acc / dt
+    for r in range(3):
+        acc = -b[0, r]
+        for c in range(3):
+            acc += H[0, r, c] * x0[c]
+        out_vx[0, r] = acc + out_vx[1, r]
+    # Cost-to-go Hessians from the Schur complements at the solution: V_xx,j+1 = S_j − Hu_j/dt².
+    _activation(c_s, lam_s, act_s)
+    _activation(c_u, lam_u, act_u)
+    _newton_system(
+        z, u, u_ref, H, b, R, dt, normals, centers, radii, c_s, c_u, lam_s, lam_u, act_s, act_u,
+        mu_s, mu, has_box, False, False, g, D, O,
+    )  # fmt: skip
+    _factor(D, O, L, Sinv, W)
+    dt2 = dt * dt
+    M = np.empty((3, 3))
+    for j in range(N):
+        for r in range(3):
+            for c in range(3):
+                s = 0.0
+                for m in range(3):
+                    s += L[j, r, m] * L[j, c, m]
+                hu = 2.0 * R[r, c]
+                if r == c and has_box:
+                    hu += mu * (act_u[j, r] + act_u[j, 3 + r])
+                out_vxx[j + 1, r, c] = s - hu / dt2
+                if j == 0:
+                    M[r, c] = hu / dt2
+    # V_xx,0 = H_0 + M − M S_0⁻¹ M with M the first stage's control Hessian / dt².
+    col = np.empty(3)
+    for c in range(3):
+        for r in range(3):
+            col[r] = M[r, c]
+        _cholesky_solve3(L[0], col, col)
+        for r in range(3):
+            acc = H[0, r, c] + M[r, c]
+            for m in range(3):
+                acc -= M[r, m] * col[m]
+            out_vxx[0, r, c] = acc
+    # Cost J of eq. 1.
+    cost = kc[0]
+    for r in range(3):
+        hx = 0.0
+        for c in range(3):
+            hx += H[0, r, c] * x0[c]
+        cost += x0[r] * (0.5 * hx - b[0, r])
+    for j in range(N):
+        cost += kc[j + 1]
+        for r in range(3):
+            hz = 0.0
+            ru = 0.0
+            for c in range(3):
+                hz += H[j + 1, r, c] * z[j, c]
+                ru += R[r, c] * (u[j, c] - u_ref[j, c])
+            cost += z[j, r] * (0.5 * hz - b[j + 1, r]) + (u[j, r] - u_ref[j, r]) * ru
+    for j in range(N):
+        for m in range(S):
+            out_lam_s[j + 1, m] = lam_s[j, m]
+        if has_box:
+            for m in range(6):
+                out_lam_u[j, m] = lam_u[j, m]
+    out_scalars[0] = cost
+    out_scalars[1] = violation
+    out_scalars[2] = status
+    out_scalars[3] = outer
+    out_scalars[4] = inner
+    out_scalars[5] = mu
 
 
-def _band_matrix(diagonal: np.ndarray, off_diagonal: np.ndarray) -> np.ndarray:
-    """Fortran-ordered (6, 3BN) lower band storage of the batch's reverse-order matrices."""
-    B, N = diagonal.shape[:2]
-    diag_take, diag_put, off_take, off_put, off_take_shared = _band_layout(B, N)
-    buffer = np.zeros(18 * B * N)
-    buffer[diag_put] = diagonal.ravel()[diag_take]
-    if N > 1:
-        shared = len(off_diagonal) == 1
-        buffer[off_put] = off_diagonal.ravel()[off_take_shared if shared else off_take]
-    return buffer.reshape(3 * B * N, 6).T
+@_jit
+def _solve_range(
+    begin, end, x0, x_ref, u_ref, weight, goal, metric, Q, R, dt, normals, offsets, centers, radii,
+    settings, z, lam_s, lam_u, mu, out_x, out_u, out_vx, out_vxx, out_lam_s, out_lam_u,
+    out_scalars,
+):  # fmt: skip
+    N = z.shape[1]
+    K, E = normals.shape[0], centers.shape[0]
+    mu_s = np.ones(K + E)  # per-constraint penalty factors (see ELLIPSOID_PENALTY_SCALE)
+    for e in range(E):
+        mu_s[K + e] = settings[9] * min(radii[e, 0], radii[e, 1], radii[e, 2]) ** 2 / 4.0
+    H = np.empty((N + 1, 3, 3))
+    b = np.empty((N + 1, 3))
+    kc = np.empty(N + 1)
+    for p in range(begin, end):
+        _state_cost(x_ref[p], weight[p], goal[p], metric[p], Q, H, b, kc)
+        zp = z[p].copy()
+        mu_p = mu[p]
+        if np.isnan(mu_p):  # cold start: roll out the operator's velocity from x0
+            mu_p = settings[8]
+            for i in range(3):
+                zp[0, i] = x0[p, i] + dt * u_ref[p, 0, i]
+            for j in range(1, N):
+                for i in range(3):
+                    zp[j, i] = zp[j - 1, i] + dt * u_ref[p, j, i]
+        ls = lam_s[p].copy()
+        lu = lam_u[p].copy()
+        _solve_one(
+            x0[p], u_ref[p], H, b, kc, R, dt, normals, offsets, centers, radii, mu_s,
+            settings, zp, ls, lu, mu_p, out_vx[p], out_vxx[p], out_lam_s[p], out_lam_u[p],
+            out_scalars[p],
+        )  # fmt: skip
+        out_x[p, 0] = x0[p]
+        out_x[p, 1:] = zp
+        _controls(x0[p], zp, dt, out_u[p])
 
 
-def _banded_solve(diagonal: np.ndarray, off_diagonal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solves the block-tridiagonal SPD systems in one LAPACK ``dpbsv`` call.
+@_jit
+def _state_cost(x_ref, weight, goal, metric, Q, H, b, kc):
+    """The state cost of eq. 1 per knot as ``½ xᵀ H x − bᵀ x + k``:
+    ``H = 2(w Q + (1 − w) P̃)``, ``b = 2(w Q x_d + (1 − w) P̃ g*)``, ``k = w x_dᵀQx_d + (1−w) g*ᵀP̃g*``."""
+    for n in range(x_ref.shape[0]):
+        w = weight[n]
+        k = 0.0
+        for r in range(3):
+            qx = 0.0
+            pg = 0.0
+            for c in range(3):
+                q = w * Q[r, c]
+                pm = (1.0 - w) * metric[n, r, c]
+                H[n, r, c] = 2.0 * (q + pm)
+                qx += q * x_ref[n, c]
+                pg += pm * goal[n, c]
+            b[n, r] = 2.0 * (qx + pg)
+            k += x_ref[n, r] * qx + goal[n, r] * pg
+        kc[n] = k
 
-    ``rhs`` is (B, N, 3), or (B, N, 3, M) for M right-hand sides; the solution has its shape."""
-    B, N = rhs.shape[:2]
-    ab = _band_matrix(diagonal, off_diagonal)
-    flat = rhs[:, ::-1].reshape(3 * B * N, -1)
-    _, solution, info = lapack.dpbsv(ab, flat, lower=1, overwrite_ab=1)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"Newton system not positive definite (dpbsv info {info})")
-    return solution.reshape(rhs.shape)[:, ::-1]
+
+@_jit
+def _solve_all(
+    x0, x_ref, u_ref, weight, goal, metric, Q, R, dt, normals, offsets, centers, radii,
+    settings, z, lam_s, lam_u, mu, out_x, out_u, out_vx, out_vxx, out_lam_s, out_lam_u, out_scalars,
+):  # fmt: skip
+    _solve_range(
+        0, x0.shape[0], x0, x_ref, u_ref, weight, goal, metric, Q, R, dt, normals, offsets,
+        centers, radii, settings, z, lam_s, lam_u, mu, out_x, out_u, out_vx, out_vxx,
+        out_lam_s, out_lam_u, out_scalars,
+    )  # fmt: skip
 
 
-def _schur_complements(diagonal: np.ndarray, off_diagonal: np.ndarray) -> np.ndarray:
-    """``S_i`` (B, N, 3, 3): the Hessian block of knot i after eliminating knots i+1..N.
-
-    The 3×3 diagonal blocks ``L_i`` of the reverse-order Cholesky factor satisfy
-    ``L_i L_iᵀ = S_i``."""
-    B, N = diagonal.shape[:2]
-    factor, info = lapack.dpbtrf(_band_matrix(diagonal, off_diagonal), lower=1)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"Hessian not positive definite (dpbtrf info {info})")
-    diag_take, diag_put, *_ = _band_layout(B, N)
-    L = np.zeros(9 * B * N)
-    L[diag_take] = np.asfortranarray(factor).T.ravel()[diag_put]
-    L = L.reshape(B, N, 3, 3)
-    return L @ np.swapaxes(L, -1, -2)
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _solve_all_parallel(
+    x0, x_ref, u_ref, weight, goal, metric, Q, R, dt, normals, offsets, centers, radii,
+    settings, z, lam_s, lam_u, mu, out_x, out_u, out_vx, out_vxx, out_lam_s, out_lam_u, out_scalars,
+):  # fmt: skip
+    B = x0.shape[0]
+    chunks = numba.get_num_threads() * 4
+    size = (B + chunks - 1) // chunks
+    for chunk in numba.prange(chunks):
+        begin = chunk * size
+        end = min(B, begin + size)
+        if begin < end:
+            _solve_range(
+                begin, end, x0, x_ref, u_ref, weight, goal, metric, Q, R, dt, normals, offsets,
+                centers, radii, settings, z, lam_s, lam_u, mu, out_x, out_u, out_vx,
+                out_vxx, out_lam_s, out_lam_u, out_scalars,
+            )  # fmt: skip

@@ -162,9 +162,9 @@ def select_goals(
         offsets = x_ref[..., None, :] - goals  # (..., G, 3)
     else:  # (B, G, 3) goals against (B, K, 3) references
         offsets = x_ref[..., :, None, :] - goals[..., None, :, :]
-    distances = np.sqrt(np.einsum("...i,...i->...", offsets, offsets))  # (..., G)
-    index = distances.argmin(axis=-1)
-    return goal_weight(distances.min(axis=-1), alpha, beta), index
+    squared = (offsets * offsets).sum(axis=-1)  # (..., G)
+    index = squared.argmin(axis=-1)
+    return goal_weight(np.sqrt(squared.min(axis=-1)), alpha, beta), index
 
 
 def stage_terms(
