@@ -2,8 +2,8 @@
 
 The bench is a registry of sections. Each section is a function ``(repeats) -> dict`` whose dict
 is merged into the JSON output under its own keys, plus a function that renders that part as
-text. This issue adds ``"mpc"``; later ones add ``"policy_us"`` and ``"realtime_factor"``
-(``{"policy", "mpc", "teleop"}``) by registering more sections with :func:`bench_section`.
+text. Sections: ``"mpc"`` and ``"realtime_factor"`` (``{"policy"?, "mpc", "teleop", "blend"}``);
+later issues add more (``"policy_us"``) by registering them with :func:`bench_section`.
 
 ``mpc``: for N = 20 and N = 50, each without and with an active table plane (the ``plane``
 example of :mod:`maples_drake.examples`, whose reference dips below the table), the median wall
@@ -189,6 +189,87 @@ def mpc_section(repeats: int) -> dict[str, Any]:
     }
     if errors:
         part["errors"] = errors
+    return part
+
+
+# ---------------------------------------------------------------------------------------------
+# Real-time factor of the full diagram, per controller
+# ---------------------------------------------------------------------------------------------
+
+#: Episodes simulated per controller; the figure is their median.
+REALTIME_RUNS = 3
+#: Controllers timed, in order; ``policy`` is left out while no policy controller can be built.
+REALTIME_CONTROLLERS = ("policy", "mpc", "teleop", "blend")
+
+
+def _render_realtime(part: dict[str, Any]) -> str:
+    settings = part["realtime_factor_settings"]
+    episode = "n/a" if settings["episode_s"] is None else f"{settings['episode_s']:.2f}"
+    lines = [
+        f"Full diagram real-time factor (simulated / wall time, median of {settings['runs']}"
+        f" episodes of {episode} s; build excluded)",
+        "  controller   real-time factor",
+    ]
+    for name, factor in part["realtime_factor"].items():
+        lines.append(f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.1f}x'}")
+    for error in part.get("realtime_factor_notes", []):
+        lines.append(f"note: {error}")
+    return "\n".join(lines)
+
+
+@bench_section("realtime_factor", render=_render_realtime)
+def realtime_factor_section(repeats: int) -> dict[str, Any]:
+    """``{"realtime_factor": {"policy"?, "mpc", "teleop", "blend"}, ...}``.
+
+    The default scenario (:class:`~maples_drake.scenario.Scenario` defaults, which
+    ``diagrams/pick_four_blocks.yaml`` spells out: seed 0, synthetic operator, control period
+    0.02 s) with each controller: the median over :data:`REALTIME_RUNS` freshly built diagrams of
+    simulated time / wall time of :func:`maples_drake.diagram.simulate` (``Simulator``
+    initialisation and ``AdvanceTo``; building the diagram is not timed). One untimed episode per
+    controller first warms caches (and JIT compilation). ``repeats`` is not used: an episode
+    already contains ~160 control steps. ``policy`` is omitted while
+    ``make_controller(scenario, "policy")`` raises (no policy controller or no trained policy).
+    """
+    from maples_drake.diagram import build_diagram, make_controller, simulate
+    from maples_drake.scenario import Scenario
+
+    del repeats
+    scenario = Scenario(name="pick_four_blocks")
+    factors: dict[str, float | None] = {}
+    errors = []
+    episode_s = None
+    for name in REALTIME_CONTROLLERS:
+        if name == "policy":
+            try:
+                make_controller(scenario, name)
+            except (ImportError, ValueError, OSError) as error:
+                errors.append(f"policy omitted: {type(error).__name__}: {error}")
+                continue
+        try:
+            simulate(build_diagram(scenario, controller=name))  # warm-up
+            results = [
+                simulate(build_diagram(scenario, controller=name)) for _ in range(REALTIME_RUNS)
+            ]
+        except Exception as error:  # another module's failure: report it, time the rest
+            factors[name] = None
+            errors.append(f"{name}: {error!r}")
+            continue
+        factors[name] = statistics.median(r.realtime_factor for r in results)
+        episode_s = results[0].simulated_time_s
+    part: dict[str, Any] = {
+        "realtime_factor": factors,
+        "realtime_factor_settings": {
+            "scenario": "default (diagrams/pick_four_blocks.yaml), seed 0",
+            "control_period_s": scenario.control_period,
+            "plant_time_step_s": scenario.robot.plant_time_step,
+            "episode_s": episode_s,
+            "runs": REALTIME_RUNS,
+            "timing": "median over runs of simulated time / wall time, after one warm-up episode;"
+            " diagram build excluded",
+        },
+    }
+    if errors:
+        part["realtime_factor_notes"] = errors
     return part
 
 

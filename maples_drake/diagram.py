@@ -8,11 +8,14 @@
                                         tool_position ◀──┴── ToolSensor ◀── MultibodyPlant (UR5)
 
 Everything the builder uses comes from the scenario; the controller block is picked by name.
-:func:`simulate` runs one episode and returns its :class:`~maples_drake.episode.EpisodeLog`.
+:func:`simulate` runs one episode and returns its :class:`~maples_drake.episode.EpisodeLog`;
+:func:`render_diagram_svg` draws the diagram's top level (``python -m maples_drake.diagram
+SCENARIO.yaml OUT.svg``, which needs Graphviz's ``dot``).
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -272,3 +275,48 @@ def run_scenario_file(path: str | Path, **kwargs) -> SimulationResult:
     from maples_drake.scenario import load_scenario
 
     return simulate(build_diagram(load_scenario(path), **kwargs))
+
+
+def render_diagram_svg(maples: MaplesDiagram, path: str | Path) -> Path:
+    """Draws the diagram's top-level blocks and their ports as an SVG file; returns ``path``.
+
+    Uses ``Diagram.GetGraphvizString(max_depth=1)`` laid out by Graphviz's ``dot`` (through
+    pydot); raises ``RuntimeError`` when ``dot`` is not installed (``apt-get install graphviz``).
+    """
+    import shutil
+
+    import pydot
+
+    if shutil.which("dot") is None:
+        raise RuntimeError("render_diagram_svg needs Graphviz's 'dot' program on PATH")
+    (graph,) = pydot.graph_from_dot_data(maples.diagram.GetGraphvizString(max_depth=1))
+    path = Path(path)
+    path.write_bytes(graph.create_svg())
+    return path
+
+
+def _main(argv: list[str]) -> int:
+    """``python -m maples_drake.diagram SCENARIO.yaml OUT.svg [--controller NAME]``."""
+    import argparse
+
+    from maples_drake.errors import InputError
+    from maples_drake.scenario import load_scenario
+
+    parser = argparse.ArgumentParser(
+        prog="python -m maples_drake.diagram", description="Draw a scenario's diagram as SVG."
+    )
+    parser.add_argument("scenario", help="SCENARIO.yaml")
+    parser.add_argument("out", help="the SVG file to write")
+    parser.add_argument("--controller", help="controller block to draw (default: the scenario's)")
+    args = parser.parse_args(argv)
+    try:
+        maples = build_diagram(load_scenario(args.scenario), controller=args.controller)
+    except InputError as error:
+        print(f"maples_drake.diagram: error: {error}", file=sys.stderr)
+        return 2
+    print(render_diagram_svg(maples, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))
