@@ -315,6 +315,7 @@ def solve_batch(
             cons.u_max if cons.has_speed_box else np.inf,
             options.penalty_initial,
             ELLIPSOID_PENALTY_SCALE,
+            4 * numba.get_num_threads(),  # work chunks of the parallel kernel
         ]
     )
     out_x = np.empty((B, N + 1, 3))
@@ -1140,7 +1141,7 @@ def _solve_all_parallel(
     settings, z, lam_s, lam_u, mu, out_x, out_u, out_vx, out_vxx, out_lam_s, out_lam_u, out_scalars,
 ):  # fmt: skip
     B = x0.shape[0]
-    chunks = numba.get_num_threads() * 4
+    chunks = int(settings[10])
     size = (B + chunks - 1) // chunks
     for chunk in numba.prange(chunks):
         begin = chunk * size
