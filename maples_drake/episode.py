@@ -247,12 +247,20 @@ def atomic_write(path: str | Path, write: Callable[[TextIO], None]) -> Path:
     which then replaces ``path``. On any failure the temporary is removed and ``path`` is left as
     it was. Returns ``path``."""
     path = Path(path)
+    # mkstemp creates 0600 files; keep an existing file's mode, else the usual umask'd 0666.
+    if path.exists():
+        mode = path.stat().st_mode & 0o777
+    else:
+        umask = os.umask(0)
+        os.umask(umask)
+        mode = 0o666 & ~umask
     fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as file:
             write(file)
             file.flush()
             os.fsync(file.fileno())
+        os.chmod(temporary, mode)
         os.replace(temporary, path)
     except BaseException:
         try:
