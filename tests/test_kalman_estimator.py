@@ -44,7 +44,22 @@ def test_ports():
     for k in range(dut.num_output_ports()):
         assert not dut.HasDirectFeedthrough(0, k)  # outputs come from the discrete state
     attribute = dut.GetUniquePeriodicDiscreteUpdateAttribute()
-    assert attribute.period_sec() == PERIOD and attribute.offset_sec() == PERIOD
+    # Offset 0, as the diagram's other periodic events: one simulator step per period.
+    assert attribute.period_sec() == PERIOD and attribute.offset_sec() == 0.0
+
+
+def test_update_at_time_zero_does_nothing_and_the_first_filter_step_is_one_period_later():
+    dut = KalmanEstimator(horizon=N, reference_dt=DT_REF)
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    dut.get_input_port().FixValue(context, P0)
+    simulator.Initialize()
+    initialised = context.get_discrete_state_vector().CopyToVector()
+    update = dut.EvalUniquePeriodicDiscreteUpdate(context)  # the event at t = 0
+    np.testing.assert_array_equal(update.get_vector(0).CopyToVector(), initialised)
+    dut.get_input_port().FixValue(context, P0 + 0.01)
+    simulator.AdvanceTo(1.5 * PERIOD)  # handles the events at 0 and at PERIOD
+    assert not np.array_equal(context.get_discrete_state_vector().CopyToVector(), initialised)
 
 
 def test_noiseless_quadratic_motion_predicts_the_horizon_exactly():

@@ -28,9 +28,9 @@ _STATE_SIZE = 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE
 class KalmanEstimator(LeafSystem):
     """Estimates the operator's ``[p, v, a]`` and propagates the reference over the horizon.
 
-    Every ``period`` seconds (first at ``t = period``) a discrete update runs filterpy's
-    constant-acceleration Kalman filter (:func:`maples_drake.reference.make_operator_filter`):
-    predict over ``period``, then update with the ``operator_position`` measurement (predict only
+    Every ``period`` seconds (first at ``t = period``; the event at ``t = 0`` does nothing) a
+    discrete update runs filterpy's constant-acceleration Kalman filter
+    (:func:`maples_drake.reference.make_operator_filter`): predict over ``period``, then update with the ``operator_position`` measurement (predict only
     when the measurement is not finite, e.g. tracking lost). The filter's mean and covariance live
     in the discrete state, so contexts are independent and simulations repeatable.
 
@@ -104,8 +104,12 @@ class KalmanEstimator(LeafSystem):
 
         self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
         self._measurement = self.DeclareVectorInputPort(name="operator_position", size=3)
+        # Offset 0 like every other periodic event of the diagram, so that the simulator takes
+        # one step per period: Drake computes event times as offset + k·period, and an offset of
+        # one period lands an ulp away from k·period now and then (an extra step each time). The
+        # update at t = 0 does nothing (see _update), so the first filter step is at t = period.
         self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=self._period, offset_sec=self._period, update=self._update
+            period_sec=self._period, offset_sec=0.0, update=self._update
         )
         self.DeclareInitializationDiscreteUpdateEvent(update=self._initialize)
         state_only = {self.xd_ticket()}
@@ -150,6 +154,8 @@ class KalmanEstimator(LeafSystem):
         out[_P] = self._initial_covariance
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        if context.get_time() < 0.5 * self._period:  # the event at t = 0: no filter step yet
+            return
         state = context.get_discrete_state(self._state_index).get_value()  # (91,) read-only view
         out = discrete_state.get_mutable_value(self._state_index)  # (91,) pre-filled with state
         measurement = self._measurement.Eval(context)
