@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from maples_drake import al_ilqr
@@ -135,6 +135,7 @@ def build_diagram(
     controller: str | None = None,
     operator: OperatorTrajectory | None = None,
     meshcat=None,
+    operator_source: LeafSystem | None = None,
 ) -> MaplesDiagram:
     """Builds the full diagram of spec section 6 from a scenario.
 
@@ -142,7 +143,14 @@ def build_diagram(
         scenario: every tunable number.
         controller: "policy", "mpc", "teleop" or "blend" (default: the scenario's).
         operator: an operator trajectory to replay instead of the scenario's.
-        meshcat: a ``pydrake.geometry.Meshcat`` to visualise in, or None (headless).
+        meshcat: a ``pydrake.geometry.Meshcat`` to visualise in, or None (headless); the
+            scene also shows the goals, the operator's cursor, the robot's trail and the
+            goal weight (:mod:`maples_drake.visualization`).
+        operator_source: a ready-made system with an ``operator_position`` output to use
+            instead of replaying ``operator`` (a live or streamed operator, e.g.
+            :class:`~maples_drake.systems.udp_operator.UdpOperatorSource`). If it also has a
+            ``command_scale`` output, a :class:`~maples_drake.systems.udp_operator.CommandGate`
+            scales the robot's velocity command by it.
     """
     operator = operator or make_operator_trajectory(scenario)
     name = controller or scenario.controller
@@ -151,7 +159,8 @@ def build_diagram(
     robot = add_robot(builder, config=scenario.robot, control_period=period)
     source = builder.AddNamedSystem(
         "operator",
-        OperatorSource(
+        operator_source
+        or OperatorSource(
             trajectory=operator,
             period=period,
             noise_std=scenario.operator.noise_std,
@@ -192,14 +201,19 @@ def build_diagram(
     for port in ("weight", "nearest_goal", "nearest_goal_rotation"):
         builder.Connect(goal_weight.GetOutputPort(port), block.GetInputPort(port))
     builder.Connect(robot.tool_position, block.GetInputPort("tool_position"))
-    builder.Connect(block.GetOutputPort("tool_velocity_command"), robot.tool_velocity_command)
+    command = block.GetOutputPort("tool_velocity_command")
+    if source.HasOutputPort("command_scale"):  # a pose stream that can stop the robot
+        from maples_drake.systems.udp_operator import add_command_gate
+
+        command = add_command_gate(builder, command, source.GetOutputPort("command_scale"))
+    builder.Connect(command, robot.tool_velocity_command)
 
     logs = {
         "operator": source.GetOutputPort("operator_position"),
         "reference": estimator.GetOutputPort("reference_positions"),
         "reference_velocity": estimator.GetOutputPort("reference_velocities"),
         "robot": robot.tool_position,
-        "command": block.GetOutputPort("tool_velocity_command"),
+        "command": command,
         "weight": goal_weight.GetOutputPort("weight"),
         "controller_ms": block.GetOutputPort("compute_ms"),
         "stage_status": robot.status,
@@ -212,7 +226,21 @@ def build_diagram(
     if meshcat is not None:
         from pydrake.visualization import AddDefaultVisualization
 
+        from maples_drake.visualization import add_maples_visualization
+
         AddDefaultVisualization(builder, meshcat=meshcat)
+        add_maples_visualization(
+            builder,
+            meshcat,
+            operator_position=source.GetOutputPort("operator_position"),
+            tool_position=robot.tool_position,
+            weight=goal_weight.GetOutputPort("weight"),
+            goal_index=goal_weight.GetOutputPort("goal_index"),
+            goal_positions=scenario.goal_positions(),
+            horizon=N,
+            beta=scenario.weights.beta,
+            period=period,
+        )
     diagram = builder.Build()
     diagram.set_name(f"maples_{name}")
     return MaplesDiagram(diagram, scenario, operator, robot, block, name, sinks)

@@ -16,6 +16,7 @@ Pure numpy; nothing here imports Drake.
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 import os
@@ -67,6 +68,8 @@ class OperatorTrajectory:
         positions.setflags(write=False)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "positions", positions)
+        # The times as a list too, for position_at's scalar path (bisect on floats, no numpy).
+        object.__setattr__(self, "_times", t.tolist())
 
     @property
     def start_time(self) -> float:
@@ -94,6 +97,8 @@ class OperatorTrajectory:
         Returns:
             (3,) for a scalar ``t``, else (K, 3), metres.
         """
+        if np.ndim(t) == 0:
+            return self._position_at_scalar(float(t))
         times = self.t
         clipped = np.clip(t, times[0], times[-1])
         k = np.searchsorted(times, clipped, side="right") - 1
@@ -101,6 +106,17 @@ class OperatorTrajectory:
         fraction = (clipped - times[k]) / (times[k + 1] - times[k])
         before, after = self.positions[k], self.positions[k + 1]
         return before + np.asarray(fraction)[..., None] * (after - before)
+
+    def _position_at_scalar(self, t: float) -> np.ndarray:
+        """:meth:`position_at` of one time, in Python floats: the same arithmetic (so the same
+        bits) as the array path, in a few microseconds instead of tens."""
+        times = self._times
+        first, last = times[0], times[-1]
+        clipped = first if t < first else last if t > last else t
+        k = min(max(bisect.bisect_right(times, clipped) - 1, 0), len(times) - 2)
+        fraction = (clipped - times[k]) / (times[k + 1] - times[k])
+        before, after = self.positions[k], self.positions[k + 1]
+        return before + fraction * (after - before)
 
     def with_positions(self, positions: np.ndarray) -> OperatorTrajectory:
         """The same sample times with new (T, 3) positions."""

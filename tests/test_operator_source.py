@@ -68,6 +68,16 @@ def test_noise_is_seeded_white_and_of_the_requested_size():
     assert not np.allclose(output_at(other, other_context, 1.0), output_at(dut, context, 1.0))
 
 
+def test_output_is_exactly_the_sampled_trajectory_plus_the_sample_noise():
+    """The remembered blocks of samples hold what position_at and noise give, sample by sample."""
+    for std in (0.0, 0.001):
+        dut = OperatorSource(trajectory=TRAJECTORY, period=0.02, noise_std=std, noise_seed=2)
+        context = dut.CreateDefaultContext()
+        for k in [*range(0, 130), 1023, 1024, 1025, 5000]:  # across block boundaries too
+            expected = TRAJECTORY.position_at(TRAJECTORY.start_time + k * 0.02) + dut.noise(k)
+            np.testing.assert_array_equal(output_at(dut, context, k * 0.02), expected)
+
+
 def test_simulation_logs_one_sample_per_period_and_repeats():
     def simulate():
         builder = DiagramBuilder()

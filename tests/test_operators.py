@@ -52,6 +52,20 @@ def test_position_at_interpolates_linearly_and_holds_the_ends():
     np.testing.assert_allclose(batch[0], [0.405, 0.01, 0.295], atol=1e-15)
 
 
+def test_position_at_of_one_time_is_bitwise_the_array_answer():
+    reach = synthetic_reach(START, GOAL, seed=4, lead_time=0.1)
+    times = np.concatenate(
+        [np.linspace(-0.5, reach.end_time + 0.5, 1001), reach.t, [reach.t[0], reach.t[-1]]]
+    )
+    batch = reach.position_at(times)
+    for t, expected in zip(times, batch, strict=True):
+        for scalar in (float(t), np.float64(t), np.array(t)):
+            position = reach.position_at(scalar)
+            assert position.shape == (3,)
+            np.testing.assert_array_equal(position, expected)
+    assert np.isnan(reach.position_at(math.nan)).all()
+
+
 def test_trajectory_is_immutable():
     trajectory = small_trajectory()
     with pytest.raises(ValueError):

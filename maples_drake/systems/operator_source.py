@@ -9,7 +9,8 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from maples_drake.operators import OperatorTrajectory
 
-#: Noise is drawn in blocks of this many samples, each from its own (seed, block) generator.
+#: Noise is drawn in blocks of this many samples, each from its own (seed, block) generator; the
+#: output samples are computed and remembered in blocks of the same size.
 _NOISE_BLOCK = 1024
 
 
@@ -24,7 +25,9 @@ class OperatorSource(LeafSystem):
 
     The noise of sample ``k`` is a pure function of ``(noise_seed, k)``, so the output depends on
     time only: contexts are independent and every simulation is repeatable. The system has no
-    state and no events; the output is cached per time.
+    state and no events; the output is cached per time. Being a function of the sample index only,
+    the samples are computed a block of 1024 at a time (vectorised) and remembered, so an output
+    evaluation is a table look-up.
 
     .. pydrake_system::
         name: OperatorSource
@@ -57,6 +60,7 @@ class OperatorSource(LeafSystem):
         self._noise_std = float(noise_std)
         self._noise_seed = int(noise_seed)
         self._noise_blocks: dict[int, np.ndarray] = {}
+        self._sample_blocks: dict[int, np.ndarray] = {}
         self.DeclareVectorOutputPort(
             name="operator_position",
             size=3,
@@ -88,9 +92,25 @@ class OperatorSource(LeafSystem):
             self._noise_blocks[block] = values
         return values[offset]
 
-    def _calc_position(self, context: Context, output: BasicVector) -> None:
-        k = self.sample_index(context.get_time())
-        position = self._trajectory.position_at(self._trajectory.start_time + k * self._period)
+    def sample(self, k: int) -> np.ndarray:
+        """(3,) the output held from sample time ``k·period`` on, m (read-only)."""
+        block, offset = divmod(k, _NOISE_BLOCK)
+        values = self._sample_blocks.get(block)
+        if values is None:
+            values = self._compute_block(block)
+        return values[offset]
+
+    def _compute_block(self, block: int) -> np.ndarray:
+        # position_at's array path does, element by element, the arithmetic of its scalar path,
+        # so a block holds exactly what sample-by-sample evaluation gives.
+        k = block * _NOISE_BLOCK + np.arange(_NOISE_BLOCK)
+        values = self._trajectory.position_at(self._trajectory.start_time + k * self._period)
         if self._noise_std > 0.0:
-            position = position + self.noise(k)
-        output.SetFromVector(position)
+            self.noise(block * _NOISE_BLOCK)  # draws the block's noise
+            values = values + self._noise_blocks[block]
+        values.setflags(write=False)
+        self._sample_blocks[block] = values
+        return values
+
+    def _calc_position(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self.sample(self.sample_index(context.get_time())))
