@@ -132,7 +132,7 @@ class MaplesDiagram:
 def build_diagram(
     scenario: Scenario,
     *,
-    controller: str | None = None,
+    controller: str | Controller | None = None,
     operator: OperatorTrajectory | None = None,
     meshcat=None,
     operator_source: LeafSystem | None = None,
@@ -141,7 +141,8 @@ def build_diagram(
 
     Args:
         scenario: every tunable number.
-        controller: "policy", "mpc", "teleop" or "blend" (default: the scenario's).
+        controller: "policy", "mpc", "teleop" or "blend" (default: the scenario's), or a ready-made
+            block with the common controller ports (e.g. learning's mixing block).
         operator: an operator trajectory to replay instead of the scenario's.
         meshcat: a ``pydrake.geometry.Meshcat`` to visualise in, or None (headless); the
             scene also shows the goals, the operator's cursor, the robot's trail and the
@@ -153,7 +154,11 @@ def build_diagram(
             scales the robot's velocity command by it.
     """
     operator = operator or make_operator_trajectory(scenario)
-    name = controller or scenario.controller
+    if isinstance(controller, Controller):
+        block_system, name = controller, type(controller).__name__
+    else:
+        name = controller or scenario.controller
+        block_system = make_controller(scenario, name)
     period, N = scenario.control_period, scenario.mpc.horizon
     builder = DiagramBuilder()
     robot = add_robot(builder, config=scenario.robot, control_period=period)
@@ -188,7 +193,7 @@ def build_diagram(
             horizon=N,
         ),
     )
-    block = builder.AddNamedSystem("controller", make_controller(scenario, name))
+    block = builder.AddNamedSystem("controller", block_system)
     builder.Connect(
         source.GetOutputPort("operator_position"), estimator.GetInputPort("operator_position")
     )

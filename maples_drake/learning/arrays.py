@@ -1,0 +1,140 @@
+"""Array files for the learning code: atomic ``.npz`` writes and strictly checked, pickle-free reads.
+
+Every ``.npz`` the learning code writes (datasets, policies) goes through :func:`save_npz`: into a
+temporary file beside the target, flushed and fsynced, then :func:`os.replace`'d over it, so a crash
+never leaves a partial file. Every read goes through :func:`load_npz` with ``allow_pickle=False``
+(an object array is refused, never unpickled) and checks each array's presence, shape and dtype
+kind against a spec, raising :class:`~maples_drake.errors.InputError` naming the file and array.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from maples_drake.errors import InputError
+
+#: A per-array spec: (shape, dtype kind). ``None`` in a shape matches any length; a shape may use
+#: a name (str) that must take the same length in every array of the file (e.g. the sample count).
+Shape = tuple[int | str | None, ...]
+
+
+def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray]) -> Path:
+    """Write ``arrays`` as an uncompressed ``.npz`` at ``path`` atomically; returns ``path``.
+
+    No array may have dtype object (the file must load with ``allow_pickle=False``)."""
+    path = Path(path)
+    for name, array in arrays.items():
+        if np.asarray(array).dtype.hasobject:
+            raise ValueError(f"save_npz: array {name!r} has dtype object")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as file:
+            np.savez(file, **{k: np.asarray(v) for k, v in arrays.items()})
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_npz(
+    path: str | Path,
+    spec: Mapping[str, tuple[Shape, str]],
+    *,
+    what: str = "file",
+    allow_nan: tuple[str, ...] = (),
+) -> dict[str, np.ndarray]:
+    """Read the arrays named in ``spec`` from ``path`` and check them.
+
+    Args:
+        path: the ``.npz`` file.
+        spec: ``name -> (shape, kinds)``: the expected shape (ints, ``None`` for any, or a name
+            shared across arrays) and the allowed dtype kinds (``"f"`` float, ``"iu"`` integer,
+            ``"U"`` text, ``"fiu"`` any real number).
+        what: what the file is, for messages ("policy", "dataset").
+        allow_nan: arrays that may hold NaN (e.g. an optional value stored as NaN).
+
+    Returns:
+        The arrays (floats as float64), every one finite.
+
+    Raises:
+        InputError: naming the file (and the array) when the file is missing, not an ``.npz``,
+            truncated, holds an object array, lacks an array, or an array has the wrong shape,
+            dtype or a non-finite value. Unknown extra arrays are refused as well.
+    """
+    path = Path(path)
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(f"{what} file not found", source=path) from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise InputError(f"not a readable {what} .npz file ({error})", source=path) from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise InputError(f"not a {what} .npz archive (a bare .npy array)", source=path)
+    with archive:
+        names = set(archive.files)
+        missing = [name for name in spec if name not in names]
+        if missing:
+            raise InputError(
+                f"{what} file lacks the array(s) {', '.join(missing)}",
+                source=path,
+                field=missing[0],
+            )
+        extra = sorted(names - set(spec))
+        if extra:
+            raise InputError(f"unexpected array(s) in {what} file", source=path, field=extra[0])
+        lengths: dict[str, int] = {}
+        out = {}
+        for name, (shape, kinds) in spec.items():
+            try:
+                array = archive[name]
+            except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as error:
+                raise InputError(
+                    f"cannot read the array (corrupt or truncated file: {error})",
+                    source=path,
+                    field=name,
+                ) from None
+            if array.dtype.kind not in kinds:
+                raise InputError(
+                    f"dtype {array.dtype} not allowed (kinds {kinds!r})", source=path, field=name
+                )
+            _check_shape(array, shape, lengths, path, name)
+            if array.dtype.kind in "fc":
+                values = array[~np.isnan(array)] if name in allow_nan else array
+                if not np.all(np.isfinite(values)):
+                    raise InputError("holds a non-finite value", source=path, field=name)
+            out[name] = array.astype(float) if array.dtype.kind == "f" else array
+        return out
+
+
+def _check_shape(
+    array: np.ndarray, shape: Shape, lengths: dict[str, int], path: Path, name: str
+) -> None:
+    expected = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+    if array.ndim != len(shape):
+        raise InputError(f"shape {array.shape}, expected {expected}", source=path, field=name)
+    for size, want in zip(array.shape, shape, strict=True):
+        if want is None:
+            continue
+        if isinstance(want, str):
+            want = lengths.setdefault(want, size)
+        if size != want:
+            raise InputError(
+                f"shape {array.shape}, expected {expected}"
+                + (f" with {shape_names(shape, lengths)}" if lengths else ""),
+                source=path,
+                field=name,
+            )
+
+
+def shape_names(shape: Shape, lengths: dict[str, int]) -> str:
+    return ", ".join(f"{s} = {lengths[s]}" for s in shape if isinstance(s, str) and s in lengths)

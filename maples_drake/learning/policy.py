@@ -1,0 +1,247 @@
+"""The MAPLES policy (paper III-D, spec section 5): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
+
+Notation: ``x`` the measured tool position, ``x_{d,0}`` and ``u_{d,0}`` the operator reference at
+the first knot, ``g*_0`` the goal nearest to ``x_{d,0}`` (metres, m/s, world frame W). The inputs
+are the errors
+
+    ``f = [x̃, u_d, g̃] = [x − x_{d,0}, u_{d,0}, x − g*_0]``  (9,)
+
+so the policy is translation invariant by construction: shifting x, the operator and the goals by
+one constant leaves ``f`` unchanged. The network is fully connected with one hidden layer,
+``u = W2 tanh(W1 f + b1) + b2`` (W1 (128, 9), b1 (128,), W2 (3, 128), b2 (3,)).
+
+Activation: **tanh** (``relu`` is available). The MPC's command is a smooth function of the errors
+(the goal weight is a logistic of the operator's distance to the goal), so a smooth hidden layer
+fits it with few units and gives a command without kinks at the goal, where the robot spends the
+end of every episode; ReLU's piecewise-linear pieces would put small kinks there.
+
+Training normalises the inputs by a fixed scale; that scale is folded into ``W1`` when the weights
+are saved, so the stored network takes the raw errors in SI units.
+
+Files: the weights are plain arrays in an ``.npz`` (``W1, b1, W2, b2, activation, format``), read
+with ``allow_pickle=False`` and every shape checked; beside it a JSON card (same stem, ``.json``)
+records the training config, data, training time and evaluation figures. Nothing here imports
+torch: simulating with a trained policy needs numpy only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from maples_drake.errors import InputError
+from maples_drake.learning.arrays import load_npz, save_npz
+
+INPUT_SIZE = 9
+HIDDEN_SIZE = 128
+OUTPUT_SIZE = 3
+ACTIVATIONS = ("tanh", "relu")
+#: Value of the ``format`` array of a policy file.
+POLICY_FORMAT = "maples-policy-1"
+#: Names of the nine inputs, in order.
+INPUT_NAMES = (
+    "x_err_x", "x_err_y", "x_err_z",  # x − x_{d,0}, m
+    "u_ref_x", "u_ref_y", "u_ref_z",  # u_{d,0}, m/s
+    "goal_err_x", "goal_err_y", "goal_err_z",  # x − g*_0, m
+)  # fmt: skip
+
+_SPEC = {
+    "W1": ((HIDDEN_SIZE, INPUT_SIZE), "f"),
+    "b1": ((HIDDEN_SIZE,), "f"),
+    "W2": ((OUTPUT_SIZE, HIDDEN_SIZE), "f"),
+    "b2": ((OUTPUT_SIZE,), "f"),
+    "activation": ((), "U"),
+    "format": ((), "U"),
+}
+
+
+def policy_features(x: Any, x_ref0: Any, u_ref0: Any, goal0: Any, xp: ModuleType = np) -> Any:
+    """``[x − x_{d,0}, u_{d,0}, x − g*_0]`` (..., 9) from (..., 3) arrays (numpy or torch)."""
+    return xp.concatenate([x - x_ref0, u_ref0, x - goal0], -1)
+
+
+@dataclass(frozen=True)
+class PolicyWeights:
+    """The network's parameters, in SI input units.
+
+    Attributes:
+        W1: (128, 9). b1: (128,). W2: (3, 128). b2: (3,). activation: "tanh" or "relu".
+    """
+
+    W1: np.ndarray
+    b1: np.ndarray
+    W2: np.ndarray
+    b2: np.ndarray
+    activation: str = "tanh"
+
+    def __post_init__(self) -> None:
+        for name, (shape, _) in _SPEC.items():
+            if name in ("activation", "format"):
+                continue
+            value = np.array(getattr(self, name), dtype=float)
+            if value.shape != shape:
+                raise ValueError(f"PolicyWeights: {name} must be {shape}, got {value.shape}")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"PolicyWeights: activation must be one of {ACTIVATIONS}")
+
+    def forward(self, features: np.ndarray) -> np.ndarray:
+        """Commands (..., 3) for features (..., 9), vectorised over leading axes."""
+        hidden = features @ self.W1.T + self.b1  # (..., 128)
+        hidden = np.tanh(hidden) if self.activation == "tanh" else np.maximum(hidden, 0.0)
+        return hidden @ self.W2.T + self.b2  # (..., 3)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The file's arrays."""
+        return {
+            "W1": self.W1,
+            "b1": self.b1,
+            "W2": self.W2,
+            "b2": self.b2,
+            "activation": np.array(self.activation),
+            "format": np.array(POLICY_FORMAT),
+        }
+
+
+class NumpyPolicy:
+    """The lean single-step forward used at run time: preallocated buffers, five numpy calls.
+
+    ``policy(features)`` returns the command (3,) for features (9,); the returned array is a
+    buffer that the next call overwrites (copy it to keep it).
+    """
+
+    def __init__(self, weights: PolicyWeights):
+        self.weights = weights
+        self._W1 = np.ascontiguousarray(weights.W1)
+        self._b1 = np.ascontiguousarray(weights.b1)
+        self._W2 = np.ascontiguousarray(weights.W2)
+        self._b2 = np.ascontiguousarray(weights.b2)
+        self._hidden = np.empty(HIDDEN_SIZE)  # (128,)
+        self._features = np.empty(INPUT_SIZE)  # (9,)
+        self._u = np.empty(OUTPUT_SIZE)  # (3,)
+        self._activate = self._tanh if weights.activation == "tanh" else self._relu
+
+    def _tanh(self, h: np.ndarray) -> None:
+        np.tanh(h, out=h)
+
+    def _relu(self, h: np.ndarray) -> None:
+        np.maximum(h, 0.0, out=h)
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        h, u = self._hidden, self._u
+        np.dot(self._W1, features, out=h)
+        np.add(h, self._b1, out=h)
+        self._activate(h)
+        np.dot(self._W2, h, out=u)
+        np.add(u, self._b2, out=u)
+        return u
+
+    def command(
+        self, x: np.ndarray, x_ref0: np.ndarray, u_ref0: np.ndarray, goal0: np.ndarray
+    ) -> np.ndarray:
+        """The command (3,) at tool position x (3,) for the reference and goal at knot 0."""
+        f = self._features
+        np.subtract(x, x_ref0, out=f[0:3])
+        f[3:6] = u_ref0
+        np.subtract(x, goal0, out=f[6:9])
+        return self(f)
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------------------------
+
+
+def card_path(path: str | Path) -> Path:
+    """The JSON card beside a policy file: same stem, ``.json``."""
+    return Path(path).with_suffix(".json")
+
+
+def save_policy(
+    path: str | Path, weights: PolicyWeights, card: dict[str, Any] | None = None
+) -> Path:
+    """Write the weights (``.npz``) and, if given, the card (``.json``) atomically.
+
+    The card gets ``weights_sha256``, the SHA-256 of the written ``.npz``."""
+    from maples_drake.episode import atomic_write_text
+
+    path = save_npz(path, weights.arrays())
+    if card is not None:
+        card = dict(card, weights_sha256=hashlib.sha256(path.read_bytes()).hexdigest())
+        atomic_write_text(card_path(path), json.dumps(card, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def load_policy(path: str | Path) -> PolicyWeights:
+    """Read a policy ``.npz``.
+
+    Raises:
+        InputError: naming the file and the array when the file is missing, corrupt, truncated,
+            not pickle-free, of another format, or an array has the wrong shape or a non-finite
+            value.
+    """
+    arrays = load_npz(path, _SPEC, what="policy")
+    if str(arrays["format"]) != POLICY_FORMAT:
+        raise InputError(
+            f"unknown policy format {str(arrays['format'])!r} (expected {POLICY_FORMAT!r})",
+            source=path,
+            field="format",
+        )
+    activation = str(arrays["activation"])
+    if activation not in ACTIVATIONS:
+        raise InputError(
+            f"unknown activation {activation!r}; use one of {ACTIVATIONS}",
+            source=path,
+            field="activation",
+        )
+    return PolicyWeights(
+        W1=arrays["W1"], b1=arrays["b1"], W2=arrays["W2"], b2=arrays["b2"], activation=activation
+    )
+
+
+def read_card(path: str | Path) -> dict[str, Any]:
+    """The JSON card of a policy file (``{}`` when there is none)."""
+    card = card_path(path)
+    if not card.is_file():
+        return {}
+    try:
+        return json.loads(card.read_text())
+    except (OSError, ValueError) as error:
+        raise InputError(f"cannot read the policy card: {error}", source=card) from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Drake's native MultilayerPerceptron
+# ---------------------------------------------------------------------------------------------
+
+
+def to_multilayer_perceptron(weights: PolicyWeights):
+    """The same network as Drake's ``MultilayerPerceptron`` system (9 inputs, 3 outputs).
+
+    A ``MultilayerPerceptron`` keeps its weights in the context's parameters, so this returns the
+    system and its parameter vector: ``mlp.SetParameters(context, parameters)`` loads them into
+    a context of it (``mlp.GetMyMutableContextFromRoot(root)`` inside a diagram).
+
+    Returns:
+        ``(mlp, parameters)``.
+    """
+    from pydrake.systems.primitives import MultilayerPerceptron, PerceptronActivationType
+
+    kind = {
+        "tanh": PerceptronActivationType.kTanh,
+        "relu": PerceptronActivationType.kReLU,
+    }[weights.activation]
+    mlp = MultilayerPerceptron(layers=[INPUT_SIZE, HIDDEN_SIZE, OUTPUT_SIZE], activation_type=kind)
+    parameters = np.zeros(mlp.num_parameters())
+    mlp.SetWeights(parameters, 0, np.asfortranarray(weights.W1))
+    mlp.SetBiases(parameters, 0, weights.b1)
+    mlp.SetWeights(parameters, 1, np.asfortranarray(weights.W2))
+    mlp.SetBiases(parameters, 1, weights.b2)
+    return mlp, parameters

@@ -1,0 +1,587 @@
+"""Training the MAPLES policy with the Hamiltonian loss by Algorithm 1 (paper III-C..E, spec 5).
+
+Reads top to bottom: the config (every knob, seeds in one place), the network, the replay buffer,
+checkpoints, then :func:`train`, Algorithm 1 with the data generation vectorised:
+
+    for round r = 0 .. rounds-1:
+        α ← max(α_floor, 1 − r / alpha_rounds)                       # falls linearly 1 → floor
+        draw demos_per_round demonstrations (augmented synthetic reaches)
+        run them in lock-step on the point mass, one batched AL-iLQR solve per step,
+            stepping with α u_mpc + (1 − α) π_θ plus noise          # the behaviour policy
+        append their samples to the replay buffer
+        steps_per_round times: θ ← Adam step on mean H(x, π_θ(f)) over a random batch
+
+The loss is the first-stage Hamiltonian of spec section 5 evaluated in torch by
+:func:`maples_drake.ocp.hamiltonian` (``xp=torch``) on stored samples; since H is quadratic in u
+with Hessian 2R, minimising it pulls π_θ to the MPC's u*_0 in the R-norm. The log (``log.csv``)
+has per round the training loss (mean H on the batches), the incurred Hamiltonian on held-back
+samples and its excess over the MPC's ``H(u*_0)``, and the point-mass closed-loop figures.
+Everything is float64.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from maples_drake.learning.data import (
+    LABELS,
+    SAMPLE_SHAPES,
+    DemoConfig,
+    HamiltonianSamples,
+    MpcSetup,
+    run_lockstep,
+    sample_demonstrations,
+)
+from maples_drake.learning.policy import (
+    ACTIVATIONS,
+    HIDDEN_SIZE,
+    INPUT_NAMES,
+    INPUT_SIZE,
+    OUTPUT_SIZE,
+    PolicyWeights,
+    save_policy,
+)
+from maples_drake.scenario import Scenario
+
+LOG_CSV = "log.csv"
+CHECKPOINT = "checkpoint.pt"
+POLICY_NPZ = "maples_policy.npz"
+
+
+# ---------------------------------------------------------------------------------------------
+# Config
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainConfig:
+    """Every knob of a training run. Units SI."""
+
+    seed: int = 0
+    """The one seed: numpy (demonstrations, noise) and torch (initial weights, batches)."""
+    rounds: int = 120
+    """Algorithm 1 iterations; each draws ``demos_per_round`` demonstrations at once."""
+    demos_per_round: int = 128
+    """Demonstrations run in lock-step per round (one batched MPC solve per time step)."""
+    steps_per_round: int = 150
+    """Adam steps after each round's data (Algorithm 1 takes one per demonstration)."""
+    batch_size: int = 1024
+    """Samples per optimiser step, drawn uniformly from the replay buffer."""
+    replay_capacity: int = 400_000
+    """Samples kept in the replay buffer (oldest dropped first)."""
+    learning_rate: float = 3e-3
+    """Adam's initial step size."""
+    final_learning_rate: float = 1e-4
+    """Step size at the last optimiser step (cosine decay from ``learning_rate``)."""
+    activation: str = "tanh"
+    """Hidden-layer activation, ``tanh`` or ``relu``."""
+    input_scale: tuple[float, ...] = (0.1, 0.1, 0.1, 0.25, 0.25, 0.25, 0.1, 0.1, 0.1)
+    """Training divides the 9 inputs by these (m, m/s); folded into W1 on export."""
+    output_scale: float = 0.25
+    """The network's raw output is multiplied by this (m/s); folded into W2, b2 on export."""
+    alpha_rounds: float = 0.6
+    """Fraction of the rounds over which α falls linearly from 1 to ``alpha_floor``."""
+    alpha_floor: float = 0.0
+    """The smallest α (share of the MPC in the behaviour policy)."""
+    step_noise_std: float = 0.002
+    """Algorithm 1's state noise per control step, m."""
+    recentre_std: float = 0.0
+    """If > 0, the loss is taken at states perturbed by N(0, σ²) (m) with the re-centred
+    costate ``V_x,1 + V_xx,1 (x⁺ − x*_1)`` (spec section 5); 0 = at the stored states."""
+    heldout_demos: int = 96
+    """Held-back demonstrations (own random stream): samples for the held-back Hamiltonian and
+    closed-loop point-mass rollouts."""
+    eval_every: int = 10
+    """Rounds between held-back evaluations (and log rows with them)."""
+    checkpoint_every: int = 20
+    """Rounds between checkpoints (one is also written at the end)."""
+    evaluate_diagram: bool = True
+    """At the end, run the quality gate in the full diagram (16 seeds + packed goals)."""
+    packed_goals_scenario: str = "diagrams/packed_goals.yaml"
+    """Scenario file of the gate's packed-goals episode ('' to skip it)."""
+    demo: DemoConfig = field(default_factory=DemoConfig)
+    """How demonstrations are drawn and augmented."""
+
+    def alpha(self, round_index: int) -> float:
+        """α of a round: linear from 1 at round 0 to the floor at ``alpha_rounds · rounds``."""
+        span = max(self.alpha_rounds * self.rounds, 1e-9)
+        return max(self.alpha_floor, 1.0 - round_index / span)
+
+    def validate(self) -> None:
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"TrainConfig.activation must be one of {ACTIVATIONS}")
+        if len(self.input_scale) != INPUT_SIZE or min(self.input_scale) <= 0.0:
+            raise ValueError("TrainConfig.input_scale must be 9 positive numbers")
+        if self.rounds < 1 or self.demos_per_round < 1 or self.batch_size < 1:
+            raise ValueError("TrainConfig: rounds, demos_per_round, batch_size must be >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        data = dict(data)
+        demo = DemoConfig(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in data.pop("demo").items()}
+        )
+        data["input_scale"] = tuple(data["input_scale"])
+        return cls(**data, demo=demo)
+
+
+# ---------------------------------------------------------------------------------------------
+# The network
+# ---------------------------------------------------------------------------------------------
+
+
+class PolicyNet(nn.Module):
+    """``u = s_out · (W2 σ(W1 (f / s_in) + b1) + b2)``: 9 → 128 → 3 (float64)."""
+
+    def __init__(self, activation: str, input_scale: tuple[float, ...], output_scale: float):
+        super().__init__()
+        self.hidden = nn.Linear(INPUT_SIZE, HIDDEN_SIZE, dtype=torch.float64)
+        self.out = nn.Linear(HIDDEN_SIZE, OUTPUT_SIZE, dtype=torch.float64)
+        self.activation = activation
+        self.register_buffer("input_scale", torch.tensor(input_scale, dtype=torch.float64))
+        self.output_scale = float(output_scale)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:  # (B, 9) -> (B, 3)
+        h = self.hidden(features / self.input_scale)  # (B, 128)
+        h = torch.tanh(h) if self.activation == "tanh" else torch.relu(h)
+        return self.output_scale * self.out(h)  # (B, 3)
+
+    def export(self) -> PolicyWeights:
+        """The same function with the scales folded in, for the numpy forward and the file."""
+        with torch.no_grad():
+            W1 = self.hidden.weight / self.input_scale[None, :]
+            return PolicyWeights(
+                W1=W1.numpy().copy(),
+                b1=self.hidden.bias.numpy().copy(),
+                W2=(self.output_scale * self.out.weight).numpy().copy(),
+                b2=(self.output_scale * self.out.bias).numpy().copy(),
+                activation=self.activation,
+            )
+
+
+def torch_forward(weights: PolicyWeights, features: torch.Tensor) -> torch.Tensor:
+    """The exported network evaluated in torch: features (B, 9) → (B, 3)."""
+    W1, b1, W2, b2 = (
+        torch.from_numpy(np.asarray(a)) for a in (weights.W1, weights.b1, weights.W2, weights.b2)
+    )
+    h = features @ W1.T + b1
+    h = torch.tanh(h) if weights.activation == "tanh" else torch.relu(h)
+    return h @ W2.T + b2
+
+
+def hamiltonian_loss(
+    net: nn.Module, batch: HamiltonianSamples, *, recentre_std: float = 0.0, generator=None
+) -> torch.Tensor:
+    """Mean of ``H(x, π_θ(f))`` over a batch of torch samples (spec section 5)."""
+    if recentre_std > 0.0:
+        x = batch.x + recentre_std * torch.randn(
+            batch.x.shape, generator=generator, dtype=torch.float64
+        )
+        features = torch.cat([x - batch.x_ref0, batch.u_ref0, x - batch.goal0], -1)  # (B, 9)
+        return batch.hamiltonian(net(features), xp=torch, x=x).mean()
+    return batch.hamiltonian(net(batch.features(xp=torch)), xp=torch).mean()
+
+
+# ---------------------------------------------------------------------------------------------
+# Replay buffer
+# ---------------------------------------------------------------------------------------------
+
+
+class ReplayBuffer:
+    """A ring of the newest ``capacity`` samples as torch tensors.
+
+    The float arrays of a sample are packed side by side in one (capacity, 51) float64 tensor, so
+    drawing a batch is one gather; the labels are a (capacity, 2) int64 tensor."""
+
+    def __init__(self, capacity: int, template: HamiltonianSamples):
+        self.capacity = int(capacity)
+        self.template = template.take(slice(0, 0))
+        self.layout: dict[str, tuple[slice, tuple[int, ...]]] = {}
+        width = 0
+        for name, shape in SAMPLE_SHAPES.items():
+            size = int(np.prod(shape))
+            self.layout[name] = (slice(width, width + size), shape)
+            width += size
+        self.data = torch.zeros((self.capacity, width), dtype=torch.float64)
+        self.labels = torch.zeros((self.capacity, len(LABELS)), dtype=torch.int64)
+        self.size = 0
+        self.position = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, samples: HamiltonianSamples) -> None:
+        count = len(samples)
+        if count > self.capacity:
+            samples, count = samples.take(slice(count - self.capacity, None)), self.capacity
+        rows = np.concatenate(
+            [np.asarray(getattr(samples, name)).reshape(count, -1) for name in self.layout], axis=1
+        )  # (count, 51)
+        labels = np.stack([np.asarray(getattr(samples, name)) for name in LABELS], axis=1)
+        index = torch.from_numpy((self.position + np.arange(count)) % self.capacity)
+        self.data[index] = torch.from_numpy(rows)
+        self.labels[index] = torch.from_numpy(labels.astype(np.int64))
+        self.position = int((self.position + count) % self.capacity)
+        self.size = min(self.size + count, self.capacity)
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> HamiltonianSamples:
+        index = torch.randint(self.size, (batch_size,), generator=generator)
+        rows, labels = self.data[index], self.labels[index]  # (B, 51), (B, 2)
+        arrays = {
+            name: rows[:, where].reshape(batch_size, *shape)
+            for name, (where, shape) in self.layout.items()
+        }
+        arrays.update({name: labels[:, k] for k, name in enumerate(LABELS)})
+        return dataclasses.replace(
+            self.template,
+            **arrays,
+            Q=torch.from_numpy(np.asarray(self.template.Q)),
+            R=torch.from_numpy(np.asarray(self.template.R)),
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "data": self.data[: self.size].clone(),
+            "labels": self.labels[: self.size].clone(),
+            "size": self.size,
+            "position": self.position,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.size, self.position = int(state["size"]), int(state["position"])
+        self.data[: self.size] = state["data"]
+        self.labels[: self.size] = state["labels"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Files: atomic checkpoint and log
+# ---------------------------------------------------------------------------------------------
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as file:
+            torch.save(obj, file)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _write_log(path: Path, rows: list[dict[str, Any]]) -> None:
+    from maples_drake.episode import atomic_write_text
+
+    if not rows:
+        return
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, text.getvalue())
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluation on held-back data
+# ---------------------------------------------------------------------------------------------
+
+
+def heldout_figures(net: PolicyNet, heldout: HamiltonianSamples) -> dict[str, float]:
+    """Mean incurred Hamiltonian ``H(π_θ)``, its excess over ``H(u*_0)`` and the RMS command error
+    (m/s) on held-back samples (torch tensors)."""
+    with torch.no_grad():
+        u = net(heldout.features(xp=torch))
+        H = heldout.hamiltonian(u, xp=torch)
+        H_star = heldout.hamiltonian(heldout.u_star0, xp=torch)
+        error = (u - heldout.u_star0).square().sum(-1).mean().sqrt()
+    return {
+        "heldout_hamiltonian": float(H.mean()),
+        "heldout_excess_hamiltonian": float((H - H_star).mean()),
+        "heldout_u_rmse": float(error),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Training (Algorithm 1)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` produced: the policy, its files and the card."""
+
+    weights: PolicyWeights
+    policy_path: Path
+    card: dict[str, Any]
+    log: list[dict[str, Any]]
+
+
+def train(
+    scenario: Scenario,
+    config: TrainConfig,
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    minutes: float | None = None,
+    progress: bool = True,
+    export: str | Path | None = None,
+) -> TrainResult:
+    """Trains a policy on ``scenario`` and writes ``out_dir/{maples_policy.npz, .json, log.csv,
+    checkpoint.pt}`` (and the policy + card to ``export`` if given).
+
+    Args:
+        resume: continue from ``out_dir/checkpoint.pt`` (its config is used).
+        minutes: wall-time budget of this call; training stops after the round that exceeds it
+            and the run can be resumed later. None = no budget.
+        progress: show a tqdm bar.
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint_path = out / CHECKPOINT
+    state = None
+    if resume:
+        if not checkpoint_path.is_file():
+            from maples_drake.errors import InputError
+
+            raise InputError("no checkpoint to resume from", source=checkpoint_path)
+        state = torch.load(checkpoint_path, weights_only=True)
+        config = TrainConfig.from_dict(json.loads(state["config"]))
+    config.validate()
+    setup = MpcSetup.from_scenario(scenario)
+    session_start = time.perf_counter()
+
+    # -- seeding: everything random comes from these three -----------------------------------
+    rng = np.random.default_rng([config.seed, 0])  # demonstrations and behaviour noise
+    heldout_rng = np.random.default_rng([config.seed, 1])  # held-back demonstrations
+    torch.manual_seed(config.seed)  # initial weights
+    generator = torch.Generator().manual_seed(config.seed)  # batches, re-centring noise
+
+    # -- model and optimiser ------------------------------------------------------------------
+    net = PolicyNet(config.activation, config.input_scale, config.output_scale)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    total_steps = config.rounds * config.steps_per_round
+    floor = config.final_learning_rate / config.learning_rate
+
+    def lr_factor(step: int) -> float:  # cosine from 1 to floor over the run
+        progress_fraction = min(step / max(total_steps, 1), 1.0)
+        return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress_fraction))
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor)
+
+    # -- held-back data: pure-MPC samples of demonstrations from their own stream -------------
+    heldout_demos = sample_demonstrations(scenario, config.heldout_demos, heldout_rng, config.demo)
+    heldout_rollout = run_lockstep(setup, heldout_demos, alpha=1.0, with_hessian=False)
+    heldout = heldout_rollout.samples.map(torch.from_numpy)
+
+    # -- resume -------------------------------------------------------------------------------
+    buffer: ReplayBuffer | None = None
+    first_round, elapsed_before, log_rows = 0, 0.0, []
+    data_stats = {
+        "demos": 0,
+        "samples": 0,
+        "solves": 0,
+        "unconverged": 0,
+        "seconds": 0.0,
+        "solve_seconds": 0.0,
+    }
+    if state is not None:
+        net.load_state_dict(state["net"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        rng.bit_generator.state = json.loads(state["numpy_rng"])
+        generator.set_state(state["torch_generator"])
+        first_round = int(state["round"])
+        elapsed_before = float(state["elapsed_s"])
+        log_rows = json.loads(state["log"])
+        data_stats = json.loads(state["data_stats"])
+        template = heldout_rollout.samples
+        buffer = ReplayBuffer(config.replay_capacity, template)
+        buffer.load_state_dict(state["buffer"])
+
+    def save_checkpoint(next_round: int) -> None:
+        _atomic_torch_save(
+            {
+                "config": json.dumps(config.to_dict()),
+                "round": next_round,
+                "net": net.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "numpy_rng": json.dumps(rng.bit_generator.state),
+                "torch_generator": generator.get_state(),
+                "elapsed_s": elapsed_before + time.perf_counter() - session_start,
+                "log": json.dumps(log_rows),
+                "data_stats": json.dumps(data_stats),
+                "buffer": buffer.state_dict() if buffer is not None else None,
+            },
+            checkpoint_path,
+        )
+
+    # -- Algorithm 1 --------------------------------------------------------------------------
+    bar = tqdm(
+        range(first_round, config.rounds),
+        desc="train",
+        unit="round",
+        disable=not progress,
+        initial=first_round,
+        total=config.rounds,
+    )
+    stopped_early = False
+    round_index = first_round
+    for round_index in bar:
+        alpha = config.alpha(round_index)
+        demos = sample_demonstrations(scenario, config.demos_per_round, rng, config.demo)
+        behaviour = net.export().forward
+        rollout = run_lockstep(
+            setup,
+            demos,
+            policy=behaviour,
+            alpha=alpha,
+            step_noise_std=config.step_noise_std,
+            rng=rng,
+            demo_labels=data_stats["demos"] + np.arange(len(demos)),
+        )
+        data_stats["demos"] += len(demos)
+        data_stats["samples"] += len(rollout.samples)
+        data_stats["solves"] += rollout.solves
+        data_stats["unconverged"] += rollout.unconverged
+        data_stats["seconds"] += rollout.seconds
+        data_stats["solve_seconds"] += rollout.solve_seconds
+        if buffer is None:
+            buffer = ReplayBuffer(config.replay_capacity, rollout.samples)
+        buffer.add(rollout.samples)
+
+        losses = []
+        if len(buffer) >= config.batch_size:
+            for _ in range(config.steps_per_round):
+                batch = buffer.sample(config.batch_size, generator)
+                loss = hamiltonian_loss(
+                    net, batch, recentre_std=config.recentre_std, generator=generator
+                )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                scheduler.step()
+                losses.append(loss.item())
+
+        last = round_index + 1 == config.rounds
+        row: dict[str, Any] = {
+            "round": round_index,
+            "alpha": alpha,
+            "samples": data_stats["samples"],
+            "buffer": len(buffer),
+            "loss": float(np.mean(losses)) if losses else float("nan"),
+            "learning_rate": scheduler.get_last_lr()[0],
+            "elapsed_s": elapsed_before + time.perf_counter() - session_start,
+        }
+        if round_index % config.eval_every == 0 or last:
+            row.update(heldout_figures(net, heldout))
+            from maples_drake.learning.data import evaluate_point_mass
+
+            closed_loop = evaluate_point_mass(setup, heldout_demos, net.export().forward)
+            row["pointmass_success_rate"] = closed_loop["success_rate"]
+            row["pointmass_final_error_mm_median"] = 1e3 * closed_loop["final_error_m_median"]
+            bar.set_postfix(
+                loss=f"{row['loss']:.4g}",
+                excess=f"{row['heldout_excess_hamiltonian']:.2e}",
+                success=f"{closed_loop['success_rate']:.2f}",
+            )
+        log_rows.append(row)
+        _write_log(out / LOG_CSV, _uniform(log_rows))
+        if (round_index + 1) % config.checkpoint_every == 0 or last:
+            save_checkpoint(round_index + 1)
+        if (
+            minutes is not None
+            and time.perf_counter() - session_start > 60.0 * minutes
+            and not last
+        ):
+            save_checkpoint(round_index + 1)
+            stopped_early = True
+            break
+    bar.close()
+
+    # -- export and evaluation ----------------------------------------------------------------
+    weights = net.export()
+    training_s = elapsed_before + time.perf_counter() - session_start
+    final = heldout_figures(net, heldout)
+    from maples_drake.learning.data import evaluate_point_mass
+
+    final["pointmass"] = evaluate_point_mass(setup, heldout_demos, weights.forward)
+    card: dict[str, Any] = {
+        "format": "maples-policy-card-1",
+        "architecture": {
+            "inputs": list(INPUT_NAMES),
+            "layers": [INPUT_SIZE, HIDDEN_SIZE, OUTPUT_SIZE],
+            "activation": config.activation,
+            "forward": "u = W2 act(W1 f + b1) + b2, f = [x - x_d0, u_d0, x - g*_0] (m, m/s)",
+        },
+        "scenario": scenario.name,
+        "config": config.to_dict(),
+        "data": dict(
+            data_stats,
+            solves_per_s=data_stats["solves"] / max(data_stats["seconds"], 1e-9),
+            samples_per_s=data_stats["samples"] / max(data_stats["seconds"], 1e-9),
+            heldout_samples=len(heldout),
+        ),
+        "training": {
+            "rounds_done": round_index + 1 if not stopped_early else round_index + 1,
+            "rounds": config.rounds,
+            "optimizer_steps": int(scheduler.last_epoch),
+            "wall_time_s": training_s,
+            "complete": not stopped_early,
+            "torch": torch.__version__,
+        },
+        "evaluation": {"heldout": final},
+    }
+    policy_path = save_policy(out / POLICY_NPZ, weights, card)
+    if config.evaluate_diagram and not stopped_early:
+        card["evaluation"]["diagram_gate"] = _gate(weights, scenario, config)
+        card["training"]["wall_time_with_evaluation_s"] = (
+            elapsed_before + time.perf_counter() - session_start
+        )
+        policy_path = save_policy(out / POLICY_NPZ, weights, card)
+    if export is not None:
+        save_policy(export, weights, card)
+    return TrainResult(weights=weights, policy_path=policy_path, card=card, log=log_rows)
+
+
+def _gate(weights: PolicyWeights, scenario: Scenario, config: TrainConfig) -> dict[str, Any]:
+    from maples_drake.learning.evaluate import quality_gate
+    from maples_drake.scenario import load_scenario
+
+    packed = None
+    if config.packed_goals_scenario and Path(config.packed_goals_scenario).is_file():
+        packed = load_scenario(config.packed_goals_scenario)
+    gate = quality_gate(weights, default=scenario, packed=packed)
+    gate = copy.deepcopy(gate)
+    gate["default"].pop("episodes_detail")
+    return gate
+
+
+def _uniform(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows with the same keys (evaluation columns empty where not evaluated)."""
+    keys: list[str] = []
+    for row in rows:
+        keys.extend(k for k in row if k not in keys)
+    return [{k: row.get(k, "") for k in keys} for row in rows]
