@@ -23,6 +23,8 @@ from pydrake.math import RollPitchYaw
 
 from maples_drake.errors import InputError
 from maples_drake.ocp import Constraints
+from maples_drake.pose_stream import PoseStream
+from maples_drake.systems.meshcat_operator import LiveInput
 from maples_drake.systems.robot_plant import RobotConfig
 
 CONTROLLERS = ("policy", "mpc", "teleop", "blend")
@@ -216,6 +218,10 @@ class Scenario:
     blend: Blend = field(default_factory=Blend)
     policy: Policy = field(default_factory=Policy)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    pose_stream: PoseStream = field(default_factory=PoseStream)
+    """The UDP operator pose stream of ``teleop --input udp`` (see maples_drake.pose_stream)."""
+    live_input: LiveInput = field(default_factory=LiveInput)
+    """The browser-driven operator of ``teleop`` (keyboard, gamepad, sliders)."""
     duration: float = 0.0
     """Simulated time (s); 0 = until the operator trajectory ends."""
     seed: int = 0
@@ -423,3 +429,6 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         fail("duration", f"must be ≥ 0, got {scenario.duration}")
     if not scenario.success_radius > 0.0:
         fail("success_radius", f"must be positive, got {scenario.success_radius}")
+    for section in ("pose_stream", "live_input"):
+        for name, message in getattr(scenario, section).validate():
+            fail(f"{section}.{name}", message)
