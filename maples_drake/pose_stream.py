@@ -28,8 +28,6 @@ control period ``h`` detect the loss up to ``h`` late and the ramp needs whole u
 Pure Python and numpy; the Drake adapter is :mod:`maples_drake.systems.udp_operator`.
 """
 
-from __future__ import annotations
-
 import json
 import math
 import struct

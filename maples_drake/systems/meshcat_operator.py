@@ -1,7 +1,5 @@
 """The operator driven live from the Meshcat page: keyboard, gamepad, or sliders."""
 
-from __future__ import annotations
-
 from dataclasses import dataclass, field
 
 import numpy as np
