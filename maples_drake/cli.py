@@ -47,6 +47,26 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from maples_drake.teleop import run_teleop
+
+    run_teleop(
+        args.scenario,
+        controller=args.controller,
+        duration=args.duration,
+        input_kind=args.input,
+        port=args.port,
+        html=args.html,
+    )
+    return 0
+
+
+def _cmd_send_poses(args: argparse.Namespace) -> int:
+    from maples_drake.tools.send_poses import run
+
+    return run(args)
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -65,6 +85,32 @@ def make_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--html", help="write a self-contained Meshcat replay to this file")
     simulate.set_defaults(run=_cmd_simulate)
+
+    teleop = commands.add_parser(
+        "teleop", help="drive the assisted robot live from the Meshcat page or a pose stream"
+    )
+    teleop.add_argument("scenario", help="SCENARIO.yaml")
+    teleop.add_argument("--controller", choices=CONTROLLERS, help="override the scenario's")
+    teleop.add_argument(
+        "--duration", type=float, default=0.0, help="simulated seconds (default: until Ctrl-C)"
+    )
+    teleop.add_argument(
+        "--input",
+        choices=("meshcat", "udp"),
+        default="meshcat",
+        help="keyboard/gamepad/sliders in the Meshcat page, or a UDP pose stream",
+    )
+    teleop.add_argument("--port", type=int, help="UDP port of --input udp (default: scenario's)")
+    teleop.add_argument("--html", help="record the session as a self-contained replay here")
+    teleop.set_defaults(run=_cmd_teleop)
+
+    from maples_drake.tools.send_poses import add_arguments as add_send_poses_arguments
+
+    send_poses = commands.add_parser(
+        "send-poses", help="send an operator CSV as a UDP pose stream (loopback, for testing)"
+    )
+    add_send_poses_arguments(send_poses)
+    send_poses.set_defaults(run=_cmd_send_poses)
 
     bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")

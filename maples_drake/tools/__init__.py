@@ -1,0 +1,1 @@
+"""Small helper programs (``python -m maples_drake.tools.<name>``)."""
