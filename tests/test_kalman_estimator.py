@@ -5,6 +5,7 @@ import pytest
 import scipy.linalg
 from pydrake.systems.analysis import Simulator
 
+from maples_drake.reference import propagate_reference
 from maples_drake.systems.kalman_estimator import KalmanEstimator
 
 PERIOD = 0.02
@@ -25,7 +26,7 @@ def step(dut, context, measurement):
     context.SetTime(context.get_time() + PERIOD)
     dut.get_input_port().FixValue(context, measurement)
     update = dut.EvalUniquePeriodicDiscreteUpdate(context)
-    context.SetDiscreteState(update.get_vector(0).get_value())
+    context.SetDiscreteState(update)
 
 
 def test_ports():
@@ -54,12 +55,12 @@ def test_update_at_time_zero_does_nothing_and_the_first_filter_step_is_one_perio
     context = simulator.get_mutable_context()
     dut.get_input_port().FixValue(context, P0)
     simulator.Initialize()
-    initialised = context.get_discrete_state_vector().CopyToVector()
+    initialised = context.get_discrete_state(0).CopyToVector()
     update = dut.EvalUniquePeriodicDiscreteUpdate(context)  # the event at t = 0
     np.testing.assert_array_equal(update.get_vector(0).CopyToVector(), initialised)
     dut.get_input_port().FixValue(context, P0 + 0.01)
     simulator.AdvanceTo(1.5 * PERIOD)  # handles the events at 0 and at PERIOD
-    assert not np.array_equal(context.get_discrete_state_vector().CopyToVector(), initialised)
+    assert not np.array_equal(context.get_discrete_state(0).CopyToVector(), initialised)
 
 
 def test_noiseless_quadratic_motion_predicts_the_horizon_exactly():
@@ -149,6 +150,25 @@ def test_lost_measurement_predicts_only():
     )
 
 
+@pytest.mark.parametrize("model", ["constant_acceleration", "constant_velocity"])
+def test_reference_outputs_are_the_propagated_estimate_after_every_update(model):
+    """The reference is kept in the state; it is always propagate_reference of the estimate."""
+    dut = KalmanEstimator(horizon=N, reference_dt=DT_REF, reference_model=model)
+    context = dut.CreateDefaultContext()
+    rng = np.random.default_rng(5)
+    for k in range(30):
+        lost = k == 12
+        step(dut, context, np.full(3, np.nan) if lost else P0 + 0.01 * rng.standard_normal(3))
+        x = dut.GetOutputPort("operator_state").Eval(context)
+        x_ref, u_ref = propagate_reference(x[:3], x[3:6], x[6:], N, DT_REF, model=model)
+        np.testing.assert_array_equal(
+            dut.GetOutputPort("reference_positions").Eval(context), x_ref.ravel()
+        )
+        np.testing.assert_array_equal(
+            dut.GetOutputPort("reference_velocities").Eval(context), u_ref.ravel()
+        )
+
+
 def test_simulator_initialises_from_the_first_measurement():
     dut = KalmanEstimator(horizon=N, reference_dt=DT_REF)
     simulator = Simulator(dut)
@@ -175,13 +195,13 @@ def test_contexts_are_independent_and_simulation_repeatable():
         simulator.Initialize()
         dut.get_input_port().FixValue(context, P0 + np.array([0.05, 0.0, 0.0]))  # a step
         simulator.AdvanceTo(1.0)
-        return context.get_discrete_state_vector().CopyToVector()
+        return context.get_discrete_state(0).CopyToVector()
 
     untouched = dut.CreateDefaultContext()
     first, second = simulate(), simulate()
     np.testing.assert_array_equal(first, second)
     assert first[1] != P0[0]  # the step moved the estimate
-    np.testing.assert_array_equal(untouched.get_discrete_state_vector().CopyToVector(), 0.0)
+    np.testing.assert_array_equal(untouched.get_discrete_state(0).CopyToVector(), 0.0)
 
 
 def test_outputs_of_two_contexts_do_not_mix():

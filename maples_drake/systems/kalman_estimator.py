@@ -18,7 +18,7 @@ from maples_drake.reference import (
     propagate_reference,
 )
 
-# Layout of the one discrete state group: [initialised flag, x (9), P (9×9 row-major)].
+# Layout of discrete state group 0 (the filter): [initialised flag, x (9), P (9×9 row-major)].
 _FLAG = 0
 _X = slice(1, 1 + STATE_SIZE)
 _P = slice(1 + STATE_SIZE, 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE)
@@ -40,7 +40,9 @@ class KalmanEstimator(LeafSystem):
     state is zero (the reference sits at the origin).
 
     Outputs depend on the discrete state only (no direct feedthrough), so a system that updates
-    at the same instant sees the estimate of the previous period:
+    at the same instant sees the estimate of the previous period. The reference outputs are
+    discrete state too (groups 1 and 2, recomputed from the estimate by every update and by
+    initialization; group 0 is ``[initialised flag, x (9), P (9×9 row-major)]``):
 
     - ``reference_positions`` ((N+1)·3): ``x_{d,0..N}`` flattened row-major (m),
     - ``reference_velocities`` (N·3): ``u_{d,0..N−1}`` flattened row-major (m/s),
@@ -99,10 +101,12 @@ class KalmanEstimator(LeafSystem):
         self._initial_covariance = initial_covariance(
             measurement_std, initial_velocity_std, initial_acceleration_std
         ).ravel()
-        self._memo_key: bytes | None = None
-        self._memo_value: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0))
-
         self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
+        # The horizon reference of the estimate, kept beside it (propagated once per update, and
+        # output by Drake from the state, with no Python call per evaluation).
+        x_ref, u_ref = self._propagate(np.zeros(STATE_SIZE))
+        self._x_ref_index = self.DeclareDiscreteState(x_ref.ravel())
+        self._u_ref_index = self.DeclareDiscreteState(u_ref.ravel())
         self._measurement = self.DeclareVectorInputPort(name="operator_position", size=3)
         # Offset 0 like every other periodic event of the diagram, so that the simulator takes
         # one step per period: Drake computes event times as offset + k·period, and an offset of
@@ -112,24 +116,13 @@ class KalmanEstimator(LeafSystem):
             period_sec=self._period, offset_sec=0.0, update=self._update
         )
         self.DeclareInitializationDiscreteUpdateEvent(update=self._initialize)
-        state_only = {self.xd_ticket()}
-        self.DeclareVectorOutputPort(
-            name="reference_positions",
-            size=(self._horizon + 1) * 3,
-            calc=self._calc_reference_positions,
-            prerequisites_of_calc=state_only,
-        )
-        self.DeclareVectorOutputPort(
-            name="reference_velocities",
-            size=self._horizon * 3,
-            calc=self._calc_reference_velocities,
-            prerequisites_of_calc=state_only,
-        )
+        self.DeclareStateOutputPort("reference_positions", self._x_ref_index)
+        self.DeclareStateOutputPort("reference_velocities", self._u_ref_index)
         self.DeclareVectorOutputPort(
             name="operator_state",
             size=STATE_SIZE,
             calc=self._calc_operator_state,
-            prerequisites_of_calc=state_only,
+            prerequisites_of_calc={self.discrete_state_ticket(self._state_index)},
         )
 
     @property
@@ -145,24 +138,35 @@ class KalmanEstimator(LeafSystem):
     def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
         measurement = self._measurement.Eval(context)
         if np.all(np.isfinite(measurement)):
-            self._reset(discrete_state.get_mutable_value(self._state_index), measurement)
+            self._reset(discrete_state, measurement)
 
-    def _reset(self, out: np.ndarray, measurement: np.ndarray) -> None:
+    def _reset(self, discrete_state: DiscreteValues, measurement: np.ndarray) -> None:
+        out = discrete_state.get_mutable_value(self._state_index)
         out[_FLAG] = 1.0
         out[_X] = 0.0
         out[1:4] = measurement
         out[_P] = self._initial_covariance
+        self._store_reference(discrete_state, out[_X])
+
+    def _propagate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return propagate_reference(
+            x[0:3], x[3:6], x[6:9], self._horizon, self._reference_dt, model=self._model
+        )
+
+    def _store_reference(self, discrete_state: DiscreteValues, x: np.ndarray) -> None:
+        x_ref, u_ref = self._propagate(x)
+        discrete_state.set_value(self._x_ref_index, x_ref.ravel())
+        discrete_state.set_value(self._u_ref_index, u_ref.ravel())
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         if context.get_time() < 0.5 * self._period:  # the event at t = 0: no filter step yet
             return
         state = context.get_discrete_state(self._state_index).get_value()  # (91,) read-only view
-        out = discrete_state.get_mutable_value(self._state_index)  # (91,) pre-filled with state
         measurement = self._measurement.Eval(context)
         finite = np.isfinite(measurement).all()
         if state[_FLAG] == 0.0:
             if finite:
-                self._reset(out, measurement)
+                self._reset(discrete_state, measurement)
             return
         kf = self._filter
         kf.x = state[_X]  # filterpy replaces (never mutates) x and P, so views are safe
@@ -170,34 +174,12 @@ class KalmanEstimator(LeafSystem):
         kf.predict()
         if finite:
             kf.update(measurement, H=kf.H)  # passing H skips filterpy's reshape of z
+        out = discrete_state.get_mutable_value(self._state_index)  # (91,) pre-filled with state
         out[_X] = kf.x
         out[_P] = kf.P.ravel()
+        self._store_reference(discrete_state, kf.x)
 
     # --- outputs ----------------------------------------------------------------------------
 
-    def _estimate(self, context: Context) -> np.ndarray:
-        return context.get_discrete_state(self._state_index).get_value()[_X]
-
-    def _reference(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        """``propagate_reference`` of the estimate, remembered for the last estimate seen.
-
-        Both reference outputs need it; the memo (a pure function of the estimate, so safe
-        across contexts) saves the second propagation.
-        """
-        x = self._estimate(context)
-        key = x.tobytes()
-        if key != self._memo_key:
-            self._memo_value = propagate_reference(
-                x[0:3], x[3:6], x[6:9], self._horizon, self._reference_dt, model=self._model
-            )
-            self._memo_key = key
-        return self._memo_value
-
-    def _calc_reference_positions(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._reference(context)[0].ravel())
-
-    def _calc_reference_velocities(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._reference(context)[1].ravel())
-
     def _calc_operator_state(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._estimate(context))
+        output.set_value(context.get_discrete_state(self._state_index).get_value()[_X])
