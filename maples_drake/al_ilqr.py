@@ -283,7 +283,14 @@ def solve_batch(
     """Solves B problems, each independently (in parallel threads for large batches).
 
     The first call compiles the kernel (about a minute; cached on disk for later processes)."""
-    options = options or SolverOptions()
+    kernel = _solve_all_parallel if batch.size >= _PARALLEL_BATCH else _solve_all
+    if kernel not in _WARM:  # compile, or load from the disk cache, before the clock starts
+        _run(kernel, _ONE_STEP_PROBLEM, SolverOptions(), None)
+        _WARM.add(kernel)
+    return _run(kernel, batch, options or SolverOptions(), warm_start)
+
+
+def _run(kernel, batch: ProblemBatch, options: SolverOptions, warm_start: WarmStart | None):
     start = time.perf_counter()
     B, N = batch.size, batch.horizon
     cons = batch.constraints
@@ -325,26 +332,25 @@ def solve_batch(
     out_lam_s = np.zeros((B, N + 1, S))
     out_lam_u = np.zeros((B, N, 6))
     out_scalars = np.empty((B, 6))  # cost, violation, status, outer, inner, penalty
-    kernel = _solve_all_parallel if B >= _PARALLEL_BATCH else _solve_all
     kernel(
-        np.ascontiguousarray(batch.x0, dtype=float),
-        np.ascontiguousarray(batch.x_ref, dtype=float),
-        np.ascontiguousarray(batch.u_ref, dtype=float),
-        np.ascontiguousarray(batch.weight, dtype=float),
-        np.ascontiguousarray(batch.goal, dtype=float),
-        np.ascontiguousarray(batch.goal_metric, dtype=float),
-        np.ascontiguousarray(batch.Q, dtype=float),
-        np.ascontiguousarray(batch.R, dtype=float),
+        _c(batch.x0),
+        _c(batch.x_ref),
+        _c(batch.u_ref),
+        _c(batch.weight),
+        _c(batch.goal),
+        _c(batch.goal_metric),
+        _c(batch.Q),
+        _c(batch.R),
         float(batch.dt),
-        np.ascontiguousarray(cons.plane_normals, dtype=float).reshape(K, 3),
-        np.ascontiguousarray(cons.plane_offsets, dtype=float).reshape(K),
-        np.ascontiguousarray(cons.ellipsoid_centers, dtype=float).reshape(E, 3),
-        np.ascontiguousarray(cons.ellipsoid_radii, dtype=float).reshape(E, 3),
+        _c(cons.plane_normals).reshape(K, 3),
+        _c(cons.plane_offsets).reshape(K),
+        _c(cons.ellipsoid_centers).reshape(E, 3),
+        _c(cons.ellipsoid_radii).reshape(E, 3),
         settings,
-        np.ascontiguousarray(z0),
-        np.ascontiguousarray(lam_s0),
-        np.ascontiguousarray(lam_u0),
-        np.ascontiguousarray(mu0, dtype=float),
+        _c(z0),
+        _c(lam_s0),
+        _c(lam_u0),
+        _c(mu0),
         out_x,
         out_u,
         out_vx,
@@ -370,6 +376,27 @@ def solve_batch(
         num_planes=K,
         value_hessian=out_vxx,
     )
+
+
+_WARM: set = set()  # kernels already run in this process
+
+
+def _c(a) -> np.ndarray:
+    """A C-contiguous, writable float64 array (one compiled signature for every caller)."""
+    return np.require(a, dtype=np.float64, requirements=("C", "W"))
+
+
+_ONE_STEP_PROBLEM = ProblemBatch(
+    dt=0.1,
+    x0=np.zeros((1, 3)),
+    x_ref=np.zeros((1, 2, 3)),
+    u_ref=np.zeros((1, 1, 3)),
+    weight=np.ones((1, 2)),
+    goal=np.zeros((1, 2, 3)),
+    goal_metric=np.zeros((1, 2, 3, 3)),
+    Q=np.eye(3),
+    R=np.eye(3),
+)
 
 
 ELLIPSOID_PENALTY_SCALE = 100.0
