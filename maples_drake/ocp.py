@@ -138,8 +138,10 @@ class StageTerms:
 
 
 def goal_weight(distance: Array, alpha: float, beta: float, xp: ModuleType = np) -> Array:
-    """``w = 1 / (1 + exp(β − α d))`` for distances ``d`` in metres (array-API)."""
-    return 1.0 / (1.0 + xp.exp(beta - alpha * distance))
+    """``w = 1 / (1 + exp(β − α d))`` for distances ``d`` in metres (array-API).
+
+    Evaluated as the identical ``½ (1 + tanh((α d − β) / 2))``, which cannot overflow."""
+    return 0.5 * (1.0 + xp.tanh(0.5 * (alpha * distance - beta)))
 
 
 def select_goals(
