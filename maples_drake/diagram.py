@@ -136,6 +136,7 @@ def build_diagram(
     operator: OperatorTrajectory | None = None,
     meshcat=None,
     operator_source: LeafSystem | None = None,
+    robot_positions: np.ndarray | None = None,
 ) -> MaplesDiagram:
     """Builds the full diagram of spec section 6 from a scenario.
 
@@ -152,6 +153,8 @@ def build_diagram(
             :class:`~maples_drake.systems.udp_operator.UdpOperatorSource`). If it also has a
             ``command_scale`` output, a :class:`~maples_drake.systems.udp_operator.CommandGate`
             scales the robot's velocity command by it.
+        robot_positions: (6,) the UR5's initial joint positions (rad); the home configuration
+            when omitted.
     """
     operator = operator or make_operator_trajectory(scenario)
     if isinstance(controller, Controller):
@@ -161,7 +164,9 @@ def build_diagram(
         block_system = make_controller(scenario, name)
     period, N = scenario.control_period, scenario.mpc.horizon
     builder = DiagramBuilder()
-    robot = add_robot(builder, config=scenario.robot, control_period=period)
+    robot = add_robot(
+        builder, config=scenario.robot, control_period=period, initial_positions=robot_positions
+    )
     source = builder.AddNamedSystem(
         "operator",
         operator_source
