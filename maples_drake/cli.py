@@ -47,6 +47,90 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from maples_drake.learning.data import generate_dataset
+    from maples_drake.learning.policy import load_policy
+    from maples_drake.scenario import load_scenario
+
+    if args.demos < 1:
+        raise InputError(f"--demos must be >= 1, got {args.demos}", source="arguments")
+    if not 0.0 <= args.alpha <= 1.0:
+        raise InputError(f"--alpha must be in [0, 1], got {args.alpha}", source="arguments")
+    if args.alpha < 1.0 and not args.policy:
+        raise InputError("--alpha < 1 needs --policy", source="arguments")
+    scenario = load_scenario(args.scenario)
+    samples, stats = generate_dataset(
+        scenario,
+        demos=args.demos,
+        seed=args.seed,
+        driver=args.driver,
+        alpha=args.alpha,
+        policy=load_policy(args.policy) if args.policy else None,
+        step_noise_std=args.noise,
+        progress=not args.quiet,
+    )
+    samples.save(args.out)
+    print(
+        f"{args.out}: {stats['samples']} samples from {stats['demos']} demonstrations"
+        f" ({stats['driver']} driver), {stats['solves']} MPC solves in {stats['seconds']:.1f} s"
+        f" = {stats['solves_per_s']:.0f} solves/s, {stats['samples_per_s']:.0f} samples/s"
+    )
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from maples_drake.learning.train import TrainConfig, train
+    from maples_drake.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    config = TrainConfig()
+    for name in ("seed", "rounds", "demos_per_round", "steps_per_round"):
+        if getattr(args, name) is not None:
+            setattr(config, name, getattr(args, name))
+    config.evaluate_diagram = not args.no_gate
+    try:
+        config.validate()
+    except ValueError as error:
+        raise InputError(str(error), source="arguments") from None
+    if args.minutes is not None and not args.minutes > 0.0:
+        raise InputError(f"--minutes must be positive, got {args.minutes}", source="arguments")
+    out = args.out or f"out/train_{scenario.name}"
+    result = train(
+        scenario,
+        config,
+        out,
+        resume=args.resume,
+        minutes=args.minutes,
+        progress=not args.quiet,
+        export=args.export,
+    )
+    card = result.card
+    held = card["evaluation"]["heldout"]
+    lines = [
+        f"policy: {result.policy_path} (card {result.policy_path.with_suffix('.json')})",
+        f"  training {card['training']['wall_time_s']:.0f} s, rounds"
+        f" {card['training']['rounds_done']}/{card['training']['rounds']},"
+        f" {card['data']['samples']} samples at {card['data']['solves_per_s']:.0f} MPC solves/s",
+        f"  held-back: excess Hamiltonian {held['heldout_excess_hamiltonian']:.3g},"
+        f" command RMSE {1e3 * held['heldout_u_rmse']:.1f} mm/s, point-mass success"
+        f" {held['pointmass']['success_rate']:.2f}",
+    ]
+    gate = card["evaluation"].get("diagram_gate")
+    if gate is not None:
+        packed = gate["packed_goals"]
+        lines.append(
+            f"  diagram gate: {gate['default']['successes']}/{gate['default']['episodes']} seeds"
+            f" within 1 cm, packed goals {'reached' if packed and packed['success'] else 'missed'}"
+            f" -> {'passed' if gate['passed'] else 'FAILED'}"
+        )
+    if args.export:
+        lines.append(f"  exported to {args.export}")
+    if not card["training"]["complete"]:
+        lines.append(f"  stopped by --minutes; continue with --resume --out {out}")
+    print("\n".join(lines))
+    return 0
+
+
 def _cmd_teleop(args: argparse.Namespace) -> int:
     from maples_drake.teleop import run_teleop
 
@@ -85,6 +169,45 @@ def make_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--html", help="write a self-contained Meshcat replay to this file")
     simulate.set_defaults(run=_cmd_simulate)
+
+    generate = commands.add_parser(
+        "generate", help="Hamiltonian training data by Algorithm 1 (spec 5) into an .npz"
+    )
+    generate.add_argument("scenario", help="SCENARIO.yaml")
+    generate.add_argument("--out", required=True, help="DATASET.npz to write")
+    generate.add_argument("--demos", type=int, default=256, help="demonstrations (default 256)")
+    generate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    generate.add_argument(
+        "--driver",
+        choices=("fast", "diagram"),
+        default="fast",
+        help="batched point-mass loop (default) or the full Drake diagram",
+    )
+    generate.add_argument(
+        "--alpha", type=float, default=1.0, help="MPC share of the behaviour policy (default 1)"
+    )
+    generate.add_argument("--policy", help="policy .npz of the behaviour policy (alpha < 1)")
+    generate.add_argument(
+        "--noise", type=float, default=0.0, help="state noise per control step, m (default 0)"
+    )
+    generate.add_argument("--quiet", action="store_true", help="no progress bar")
+    generate.set_defaults(run=_cmd_generate)
+
+    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1 (spec 5)")
+    train.add_argument("scenario", help="SCENARIO.yaml")
+    train.add_argument("--out", help="run directory (default out/train_<scenario>)")
+    train.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    train.add_argument("--minutes", type=float, help="wall-time budget of this call")
+    train.add_argument("--seed", type=int, help="the run's one seed (default 0)")
+    train.add_argument("--rounds", type=int, help="Algorithm 1 rounds")
+    train.add_argument("--demos-per-round", type=int, help="demonstrations per round")
+    train.add_argument("--steps-per-round", type=int, help="optimiser steps per round")
+    train.add_argument("--export", help="also write the policy and its card here")
+    train.add_argument(
+        "--no-gate", action="store_true", help="skip the full-diagram quality gate at the end"
+    )
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(run=_cmd_train)
 
     teleop = commands.add_parser(
         "teleop", help="drive the assisted robot live from the Meshcat page or a pose stream"

@@ -92,7 +92,6 @@ def load_npz(
         extra = sorted(names - set(spec))
         if extra:
             raise InputError(f"unexpected array(s) in {what} file", source=path, field=extra[0])
-        lengths: dict[str, int] = {}
         out = {}
         for name, (shape, kinds) in spec.items():
             try:
@@ -107,34 +106,45 @@ def load_npz(
                 raise InputError(
                     f"dtype {array.dtype} not allowed (kinds {kinds!r})", source=path, field=name
                 )
-            _check_shape(array, shape, lengths, path, name)
+            _check_shape(array, shape, path, name)
             if array.dtype.kind in "fc":
                 values = array[~np.isnan(array)] if name in allow_nan else array
                 if not np.all(np.isfinite(values)):
                     raise InputError("holds a non-finite value", source=path, field=name)
             out[name] = array.astype(float) if array.dtype.kind == "f" else array
+        _check_shared_lengths(out, spec, path)
         return out
 
 
-def _check_shape(
-    array: np.ndarray, shape: Shape, lengths: dict[str, int], path: Path, name: str
-) -> None:
+def _check_shape(array: np.ndarray, shape: Shape, path: Path, name: str) -> None:
+    """Rank and fixed sizes (named sizes are compared across arrays afterwards)."""
     expected = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-    if array.ndim != len(shape):
+    fixed = all(
+        want is None or isinstance(want, str) or size == want
+        for size, want in zip(array.shape, shape, strict=False)
+    )
+    if array.ndim != len(shape) or not fixed:
         raise InputError(f"shape {array.shape}, expected {expected}", source=path, field=name)
-    for size, want in zip(array.shape, shape, strict=True):
-        if want is None:
-            continue
-        if isinstance(want, str):
-            want = lengths.setdefault(want, size)
-        if size != want:
-            raise InputError(
-                f"shape {array.shape}, expected {expected}"
-                + (f" with {shape_names(shape, lengths)}" if lengths else ""),
-                source=path,
-                field=name,
-            )
 
 
-def shape_names(shape: Shape, lengths: dict[str, int]) -> str:
-    return ", ".join(f"{s} = {lengths[s]}" for s in shape if isinstance(s, str) and s in lengths)
+def _check_shared_lengths(
+    arrays: dict[str, np.ndarray], spec: Mapping[str, tuple[Shape, str]], path: Path
+) -> None:
+    """Every named size (e.g. the sample count ``S``) takes one value: the most common one; the
+    first array that disagrees is named."""
+    sizes: dict[str, list[tuple[str, int]]] = {}
+    for name, (shape, _) in spec.items():
+        for axis, want in enumerate(shape):
+            if isinstance(want, str):
+                sizes.setdefault(want, []).append((name, arrays[name].shape[axis]))
+    for label, found in sizes.items():
+        values = [size for _, size in found]
+        common = max(set(values), key=values.count)
+        for name, size in found:
+            if size != common:
+                raise InputError(
+                    f"shape {arrays[name].shape}: {label} = {size} where the other arrays have "
+                    f"{label} = {common}",
+                    source=path,
+                    field=name,
+                )

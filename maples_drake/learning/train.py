@@ -180,7 +180,7 @@ class PolicyNet(nn.Module):
 def torch_forward(weights: PolicyWeights, features: torch.Tensor) -> torch.Tensor:
     """The exported network evaluated in torch: features (B, 9) → (B, 3)."""
     W1, b1, W2, b2 = (
-        torch.from_numpy(np.asarray(a)) for a in (weights.W1, weights.b1, weights.W2, weights.b2)
+        torch.tensor(np.asarray(a)) for a in (weights.W1, weights.b1, weights.W2, weights.b2)
     )
     h = features @ W1.T + b1
     h = torch.tanh(h) if weights.activation == "tanh" else torch.relu(h)
@@ -355,6 +355,15 @@ def train(
             and the run can be resumed later. None = no budget.
         progress: show a tqdm bar.
     """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a 9-128-3 net: intra-op threads only contend with the solver's
+    try:
+        return _train(scenario, config, out_dir, resume, minutes, progress, export)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(scenario, config, out_dir, resume, minutes, progress, export) -> TrainResult:
     from tqdm import tqdm
 
     out = Path(out_dir)
