@@ -7,7 +7,9 @@ diagram builder adds it when given a Meshcat). :class:`MaplesVisualizer` draws t
 - ``/maples/goals/<j>``: a translucent sphere per goal. The nearest goal's colour shifts from
   grey-blue (``w = 1``, the robot follows the operator) to bright green (``w → 1/(1+e^β)``, the
   assistance takes the robot to that goal), linearly in ``(1 − w) / (1 − w_min)``;
-- ``/maples/cursor``: a small orange sphere at the operator's position (``operator_position``);
+- ``/maples/cursor``: a small orange sphere at the operator's position (``operator_position``),
+  and ``/maples/cursor_shadow``: a flat disc on the table top below it (a depth cue: the cursor
+  itself is often inside the robot's wrist, which follows it);
 - ``/maples/trail``: a line strip through the robot's recent tool positions, and
   ``/maples/trail_dots/<k>``: a ring of small dots dropped along the same path every
   ``trail_period`` seconds.
@@ -23,7 +25,7 @@ from __future__ import annotations
 import collections
 
 import numpy as np
-from pydrake.geometry import Meshcat, Rgba, Sphere
+from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, OutputPort
 
@@ -32,8 +34,9 @@ PREFIX = "/maples"
 #: Goal colour while the robot follows the operator (w = 1) and at full assistance (w = w_min).
 GOAL_IDLE = (0.45, 0.55, 0.75)
 GOAL_ACTIVE = (0.1, 0.95, 0.2)
-GOAL_OPACITY = 0.6
+GOAL_OPACITY = 0.5
 CURSOR_RGBA = Rgba(1.0, 0.55, 0.0, 1.0)
+SHADOW_RGBA = Rgba(0.6, 0.3, 0.0, 0.8)
 TRAIL_RGBA = Rgba(0.85, 0.1, 0.6, 1.0)
 #: Where the default camera looks from and at (m, W): in front of and to the right of the robot.
 CAMERA_POSITION = np.array([1.25, -0.85, 0.75])
@@ -71,11 +74,11 @@ class MaplesVisualizer(LeafSystem):
         horizon: int,
         beta: float,
         period: float = 0.02,
-        goal_radius: float = 0.02,
-        cursor_radius: float = 0.012,
+        goal_radius: float = 0.03,
+        cursor_radius: float = 0.015,
         trail_period: float = 0.1,
         trail_dots: int = 100,
-        dot_radius: float = 0.004,
+        dot_radius: float = 0.005,
     ):
         """
         Args:
@@ -125,7 +128,10 @@ class MaplesVisualizer(LeafSystem):
             m.SetObject(path, Sphere(self._goal_radius), Rgba(*GOAL_IDLE, GOAL_OPACITY))
             m.SetTransform(path, RigidTransform(g))
         m.SetObject(f"{PREFIX}/cursor", Sphere(self._cursor_radius), CURSOR_RGBA)
-        m.SetTransform(f"{PREFIX}/cursor", RigidTransform(self._operator.Eval(context)), t)
+        m.SetObject(
+            f"{PREFIX}/cursor_shadow", Cylinder(1.3 * self._cursor_radius, 0.001), SHADOW_RGBA
+        )
+        self._publish_cursor(context)
         for k in range(self._dots):
             path = f"{PREFIX}/trail_dots/{k}"
             m.SetObject(path, Sphere(self._dot_radius), TRAIL_RGBA)
@@ -134,9 +140,15 @@ class MaplesVisualizer(LeafSystem):
         recording = m.get_mutable_recording()
         recording.SetProperty(recording.frame(t), f"{PREFIX}/trail", "visible", False)
 
+    def _publish_cursor(self, context: Context) -> None:
+        m, t = self._meshcat, context.get_time()
+        p = np.array(self._operator.Eval(context))
+        m.SetTransform(f"{PREFIX}/cursor", RigidTransform(p), t)
+        m.SetTransform(f"{PREFIX}/cursor_shadow", RigidTransform([p[0], p[1], 0.001]), t)
+
     def _publish(self, context: Context) -> None:
         m, t = self._meshcat, context.get_time()
-        m.SetTransform(f"{PREFIX}/cursor", RigidTransform(self._operator.Eval(context)), t)
+        self._publish_cursor(context)
         # The trail: every step on the line, every few steps a dot (a ring of dot objects).
         tool = np.array(self._tool.Eval(context))
         if self._step % self._steps_per_dot == 0:
