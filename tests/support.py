@@ -38,3 +38,28 @@ def packb(value: object) -> bytes:
         )
         return head + b"".join(packb(k) + packb(v) for k, v in value.items())
     raise TypeError(f"cannot pack {type(value).__name__}")
+
+
+def packed_floats(packed: bytes, key: str) -> list[float]:
+    """The array of doubles stored under ``key`` in a packed Meshcat message (MessagePack)."""
+    i = packed.index(bytes([0xA0 | len(key)]) + key.encode()) + 1 + len(key)
+    if packed[i] == 0xDC:
+        n, i = struct.unpack(">H", packed[i + 1 : i + 3])[0], i + 3
+    else:
+        n, i = packed[i] & 0x0F, i + 1
+    values = []
+    for _ in range(n):
+        assert packed[i] == 0xCB, "expected float64 elements"
+        values.append(struct.unpack(">d", packed[i + 1 : i + 9])[0])
+        i += 9
+    return values
+
+
+def position_in_scene(meshcat, path: str) -> list[float]:
+    """Translation of ``path`` as the Meshcat scene has it (4×4 column-major "matrix")."""
+    return packed_floats(meshcat._GetPackedTransform(path), "matrix")[12:15]
+
+
+def cursor_in_scene(meshcat) -> list[float]:
+    """Where the MAPLES overlay's operator cursor is in the Meshcat scene."""
+    return position_in_scene(meshcat, "/maples/cursor")

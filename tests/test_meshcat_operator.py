@@ -2,13 +2,11 @@
 Meshcat's own websocket handler (the messages a browser sends for a key press, a slider drag and a
 gamepad), the cursor's motion compared with the documented rules worked out by hand."""
 
-import struct
-
 import numpy as np
 import pytest
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
-from support import PICK, packb
+from support import PICK, cursor_in_scene, packb
 
 from maples_drake.diagram import build_diagram
 from maples_drake.scenario import load_scenario
@@ -125,15 +123,6 @@ def test_gamepad_velocity_mapping():
     np.testing.assert_allclose(v, [0.0, -0.2 * 0.45 / 0.9, 0.0])  # rescaled from the edge
     np.testing.assert_array_equal(gamepad_velocity([0.09, -0.1], speed=0.2, deadzone=0.1), 0.0)
     np.testing.assert_array_equal(gamepad_velocity([], speed=0.2, deadzone=0.1), 0.0)
-
-
-def cursor_in_scene(meshcat: Meshcat) -> np.ndarray:
-    """The cursor's position as the Meshcat scene has it (the packed set_transform message:
-    a 4×4 column-major matrix of big-endian doubles under the key "matrix")."""
-    packed = meshcat._GetPackedTransform("/maples/cursor")
-    i = packed.index(b"\xa6matrix\xdc\x00\x10") + 10
-    matrix = [struct.unpack(">d", packed[i + 9 * j + 1 : i + 9 * j + 9])[0] for j in range(16)]
-    return np.array(matrix[12:15])
 
 
 def test_keys_drive_the_cursor_and_the_robot_in_the_full_diagram(meshcat):
