@@ -1,0 +1,12 @@
+"""The paper's section IV as one command: experiments, surrogate operators, runner and report.
+
+- :mod:`~maples_drake.evaluation.surrogates`: seeded surrogate operators (smooth, noisy, laggy,
+  hesitant, overshooting, tremor), built on :func:`maples_drake.operators.synthetic_reach`.
+- :mod:`~maples_drake.evaluation.experiments`: which episodes each experiment runs (every
+  controller on the same operators) and the per-episode safety check.
+- :mod:`~maples_drake.evaluation.runner`: episodes in parallel over processes, or on Ray.
+- :mod:`~maples_drake.evaluation.report`: figures, ``report.md``, ``metrics.json`` and the summary.
+
+Pure orchestration: the math is in :mod:`maples_drake.metrics`, :mod:`maples_drake.ocp` and the
+diagram; nothing here computes anything new about the controllers.
+"""

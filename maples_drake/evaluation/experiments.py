@@ -1,0 +1,514 @@
+"""The experiments of the paper's section IV, each run with every controller on the same operators.
+
+An experiment is a list of :class:`EpisodeSpec`: one operator trajectory (and scenario, and robot
+start) per *operator index*, repeated for every controller, so that the controllers are compared
+on exactly the same inputs. :func:`run_episode` simulates one spec in the full diagram and returns
+its spec-8 metrics, its log and its safety check; it is what the runner's worker processes call.
+
+========== ============================================================================ ===========
+experiment  operators                                                                    paper
+========== ============================================================================ ===========
+tracking    the scenario's own synthetic operator, one seed per episode                  Fig. 2–4
+noise       noisy surrogates to each goal, scaled 0.8–1.2 and rotated ±30° about the      Fig. 5–6
+            goal (so they also start elsewhere)
+novel       the scenario's operator scaled by 1.2 about the goal plus a random bias of     Fig. 7
+            up to 2 cm per axis (never seen in training: training scales by 0.6–1.4
+            without bias, from other seeds)
+rotated     goals, operator and robot rotated together about the vertical axis through    invariance
+            the robot base (the robot's shoulder pan turned by the same angle)
+surrogates  each surrogate of :mod:`~maples_drake.evaluation.surrogates`                  —
+packed      ``diagrams/packed_goals.yaml``: three goals 5 cm apart, the operator passes   Fig. 8–9
+            one goal on the way to another
+========== ============================================================================ ===========
+
+The computation-time figure (Fig. 10) needs no episodes of its own: it pools the per-step
+``controller_ms`` of all the episodes above.
+
+Besides spec section 8, each episode records ``wrong_goal`` (a goal reached, but not the intended
+one), ``closed_loop_cost`` (eq. 1's stage cost ``w‖x − x_d‖²_Q + (1 − w)‖x − g*‖²_P̃ +
+‖u − u_d‖²_R`` summed over the episode's control steps, with ``x`` the measured tool, ``x_d`` and
+``u_d`` the Kalman reference, ``u`` the command: :mod:`maples_drake.ocp`'s functions) and the
+safety check of :func:`safety_check`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from maples_drake import ocp
+from maples_drake.episode import EpisodeLog
+from maples_drake.errors import InputError
+from maples_drake.evaluation.surrogates import SURROGATE_KINDS, surrogate_operator
+from maples_drake.operators import (
+    OperatorTrajectory,
+    axis_angle_rotation,
+    rotate_about_goal,
+    scale_about_goal,
+    translate,
+)
+from maples_drake.scenario import Goal, Scenario, load_scenario
+
+EXPERIMENTS = ("tracking", "noise", "novel", "rotated", "surrogates", "packed", "computation")
+"""Every experiment, in report order (``computation`` pools the others' timings)."""
+
+TITLES = {
+    "tracking": "Tracking the operator (Fig. 2–4)",
+    "noise": "Robustness to noise: noisy operators scaled and rotated about the goal (Fig. 5–6)",
+    "novel": "Novel trajectories: scaled by 1.2 with a random bias (Fig. 7)",
+    "rotated": "Rotated scenarios: goals, operator and robot turned about the base axis",
+    "surrogates": "Surrogate operators: smooth, noisy, laggy, hesitant, overshooting, tremor",
+    "packed": "Closely packed goals (Fig. 8–9)",
+    "computation": "Computation time per control step (Fig. 10)",
+}
+"""Section title of each experiment in the report."""
+
+CONTROLLER_ORDER = ("policy", "mpc", "teleop", "blend")
+"""Controllers in table order: the learned MAPLES policy, AL-iLQR MPC, direct teleop, blending."""
+
+NOISE_SCALE = (0.8, 1.2)
+"""``noise``: range of the scale about the goal."""
+NOISE_ROTATION_DEG = 30.0
+"""``noise``: rotations about the vertical through the goal are drawn from ±this, degrees."""
+NOVEL_SCALE = 1.2
+"""``novel``: scale about the goal (paper section IV-D)."""
+NOVEL_BIAS_M = 0.02
+"""``novel``: the bias is uniform in ±this per horizontal axis and [0, this] upwards, m."""
+
+TOOL_SPEED_TOLERANCE = 0.20
+"""Safety check: the measured tool speed may exceed the per-axis limit ``u_max`` by this fraction.
+The joint servos' step response overshoots a speed step by up to ~15 % for one or two control
+steps (measured; the commanded speed itself stays within the limit, see
+:func:`safety_check`)."""
+CONSTRAINT_TOLERANCE_M = 1e-6
+"""Safety check: largest state-constraint violation (table plane) counted as none, m."""
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How many operators each experiment runs (each with every controller)."""
+
+    tracking: int = 8
+    noise: int = 64
+    novel: int = 32
+    rotated_seeds: int = 4
+    """Operators of the rotated experiment, each at every angle of ``rotation_deg``."""
+    rotation_deg: tuple[float, ...] = (0.0, 45.0, 90.0, -45.0, -90.0, -180.0)
+    """Angles about the vertical axis through the robot base; 0 is each operator's reference."""
+    surrogate_seeds: int = 8
+    """Operators per surrogate kind."""
+    packed: int = 24
+
+
+FULL = Sizes()
+"""The default evaluation: 200 operators, about 4 minutes with 3 controllers on 2 cores."""
+QUICK = Sizes(
+    tracking=1,
+    noise=4,
+    novel=2,
+    rotated_seeds=1,
+    rotation_deg=(0.0, 90.0, -180.0),
+    surrogate_seeds=1,
+    packed=3,
+)
+"""``--quick``: every experiment and controller with few episodes (CI)."""
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode: a controller on one operator of one experiment."""
+
+    experiment: str
+    controller: str
+    operator_index: int
+    """Index of the operator within the experiment; the same for every controller."""
+    scenario: Scenario
+    operator: OperatorTrajectory
+    target_goal: int
+    """The goal the operator was made to reach (for checking the metrics' ``intended_goal``)."""
+    group: str = ""
+    """Sub-group within the experiment: surrogate kind, rotation angle, intended goal."""
+    rotation_deg: float = 0.0
+    """``rotated``: the angle the scene is turned by about the base axis, degrees."""
+    robot_positions: tuple[float, ...] | None = None
+    """(6,) initial UR5 joint positions (rad); home when None."""
+    twin_index: int | None = None
+    """``rotated``: the operator index of the same operator unrotated (angle 0), if any."""
+    original: OperatorTrajectory | None = field(default=None, compare=False)
+    """``novel``: the trajectory before scaling and bias (drawn faintly in Fig. 7)."""
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        return (self.experiment, self.controller, self.operator_index)
+
+
+@dataclass
+class EpisodeResult:
+    """What :func:`run_episode` returns."""
+
+    spec: EpisodeSpec
+    metrics: dict[str, Any]
+    """Spec section 8 plus ``wrong_goal``, ``closed_loop_cost``, ``target_goal`` and the tags."""
+    log: EpisodeLog
+    safety: dict[str, Any]
+    wall_time_s: float
+    realtime_factor: float
+
+
+# ---------------------------------------------------------------------------------------------
+# Scenario helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def repository_diagrams() -> Path:
+    """The ``diagrams/`` folder of the source checkout (the scenarios the paper's tasks use)."""
+    return Path(__file__).resolve().parents[2] / "diagrams"
+
+
+def default_scenarios() -> tuple[Scenario, Scenario]:
+    """The pick task and the packed-goals scenario of ``diagrams/``.
+
+    Raises:
+        InputError: when a scenario file is missing or invalid.
+    """
+    folder = repository_diagrams()
+    return (
+        load_scenario(folder / "pick_four_blocks.yaml"),
+        load_scenario(folder / "packed_goals.yaml"),
+    )
+
+
+def with_operator(scenario: Scenario, *, seed: int, goal: int | None = None) -> Scenario:
+    """A copy of ``scenario`` whose synthetic operator uses ``seed`` (and ``goal``, if given)."""
+    changed = copy.deepcopy(scenario)
+    changed.seed = seed
+    if goal is not None:
+        changed.operator.synthetic.goal = goal
+    return changed
+
+
+def home_start(scenario: Scenario) -> np.ndarray:
+    """(3,) where the scenario's synthetic operator starts, m."""
+    from maples_drake.robot import p_WT_HOME
+
+    start = scenario.operator.synthetic.start
+    return np.array(start, dtype=float) if start else p_WT_HOME.copy()
+
+
+def rotated_scenario(scenario: Scenario, angle_deg: float) -> Scenario:
+    """``scenario`` with its goals (positions and frames) turned by ``angle_deg`` about W's z axis
+    through the robot base; the synthetic operator's explicit start turns too."""
+    rotation = axis_angle_rotation([0.0, 0.0, 1.0], math.radians(angle_deg))
+    turned = copy.deepcopy(scenario)
+    positions = scenario.goal_positions()
+    rpys = [g.rpy_deg for g in scenario.goals] or [[0.0, 0.0, 0.0]] * len(positions)
+    turned.goals = [
+        Goal(position=[float(v) for v in rotation @ p], rpy_deg=[r, p_, y + angle_deg])
+        for p, (r, p_, y) in zip(positions, rpys, strict=True)
+    ]
+    if scenario.operator.synthetic.start:
+        turned.operator.synthetic.start = list(rotation @ home_start(scenario))
+    return turned
+
+
+def rotated_home(angle_deg: float) -> tuple[float, ...]:
+    """(6,) the UR5's home joint positions with the base (shoulder pan) turned by ``angle_deg``.
+
+    The wrist-3 joint turns by the same angle, which keeps the tool pointing down as at home
+    (``q6 = q1 − π``, :data:`maples_drake.robot.UR5_HOME_POSITIONS`)."""
+    from maples_drake.robot import UR5_HOME_POSITIONS
+
+    q = UR5_HOME_POSITIONS.copy()
+    q[0] += math.radians(angle_deg)
+    q[5] += math.radians(angle_deg)
+    return tuple(float(v) for v in q)
+
+
+# ---------------------------------------------------------------------------------------------
+# The experiments
+# ---------------------------------------------------------------------------------------------
+
+
+def _operator(scenario: Scenario) -> tuple[OperatorTrajectory, int]:
+    from maples_drake.diagram import intended_goal_index, make_operator_trajectory
+
+    return make_operator_trajectory(scenario), intended_goal_index(scenario)
+
+
+def _specs(
+    experiment: str,
+    controllers: tuple[str, ...],
+    operators: list[dict[str, Any]],
+) -> list[EpisodeSpec]:
+    return [
+        EpisodeSpec(experiment=experiment, controller=c, operator_index=i, **entry)
+        for i, entry in enumerate(operators)
+        for c in controllers
+    ]
+
+
+def tracking(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
+    """The scenario's synthetic operator with seeds ``seed, seed + 1, …``."""
+    operators = []
+    for i in range(count):
+        changed = with_operator(scenario, seed=seed + i)
+        trajectory, goal = _operator(changed)
+        operators.append(dict(scenario=changed, operator=trajectory, target_goal=goal))
+    return _specs("tracking", controllers, operators)
+
+
+def noise(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
+    """Noisy surrogates to goal ``i mod G``, scaled and rotated about the goal (paper IV-D)."""
+    goals = scenario.goal_positions()
+    start = home_start(scenario)
+    operators = []
+    for i in range(count):
+        j = i % len(goals)
+        rng = np.random.default_rng([seed, 1, i])
+        reach = surrogate_operator("noisy", start, goals[j], seed=10_000 * (seed + 1) + i)
+        reach = scale_about_goal(reach, goals[j], rng.uniform(*NOISE_SCALE))
+        angle = math.radians(rng.uniform(-NOISE_ROTATION_DEG, NOISE_ROTATION_DEG))
+        reach = rotate_about_goal(reach, goals[j], angle)
+        operators.append(
+            dict(scenario=with_operator(scenario, seed=seed + i), operator=reach, target_goal=j)
+        )
+    return _specs("noise", controllers, operators)
+
+
+def novel(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
+    """The scenario's operator to goal ``i mod G`` scaled by 1.2 about the goal plus a bias."""
+    goals = scenario.goal_positions()
+    operators = []
+    for i in range(count):
+        j = i % len(goals)
+        changed = with_operator(scenario, seed=20_000 + seed + i, goal=j)
+        original, _ = _operator(changed)
+        rng = np.random.default_rng([seed, 2, i])
+        bias = rng.uniform([-NOVEL_BIAS_M, -NOVEL_BIAS_M, 0.0], NOVEL_BIAS_M)
+        moved = translate(scale_about_goal(original, goals[j], NOVEL_SCALE), bias)
+        operators.append(dict(scenario=changed, operator=moved, target_goal=j, original=original))
+    return _specs("novel", controllers, operators)
+
+
+def rotated(
+    scenario: Scenario,
+    controllers: tuple[str, ...],
+    count: int,
+    angles_deg: tuple[float, ...],
+    seed: int,
+):
+    """Each of ``count`` operators with the whole scene turned by each angle about the base."""
+    operators = []
+    for k in range(count):
+        base = with_operator(scenario, seed=30_000 + seed + k)
+        trajectory, goal = _operator(base)
+        twin = len(operators) + list(angles_deg).index(0.0) if 0.0 in angles_deg else None
+        for angle in angles_deg:
+            rotation = math.radians(angle)
+            operators.append(
+                dict(
+                    scenario=rotated_scenario(base, angle),
+                    operator=rotate_about_goal(trajectory, np.zeros(3), rotation),
+                    target_goal=goal,
+                    group=f"{angle:+.0f}°",
+                    rotation_deg=float(angle),
+                    robot_positions=rotated_home(angle),
+                    twin_index=twin,
+                )
+            )
+    return _specs("rotated", controllers, operators)
+
+
+def surrogates(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
+    """``count`` operators of every surrogate kind, to goals in turn."""
+    goals = scenario.goal_positions()
+    start = home_start(scenario)
+    operators = []
+    for n, kind in enumerate(SURROGATE_KINDS):
+        for s in range(count):
+            j = (n + s) % len(goals)
+            trajectory = surrogate_operator(kind, start, goals[j], seed=40_000 + seed + s)
+            operators.append(
+                dict(
+                    scenario=with_operator(scenario, seed=seed + s),
+                    operator=trajectory,
+                    target_goal=j,
+                    group=kind,
+                )
+            )
+    return _specs("surrogates", controllers, operators)
+
+
+def packed(scenario: Scenario, controllers: tuple[str, ...], count: int):
+    """The packed-goals scenario's operator, intended goal cycling from the scenario's own (the
+    paper's case, the first episode) through the others, seeds from the scenario's."""
+    goals = scenario.goal_positions()
+    own = scenario.operator.synthetic.goal if scenario.operator.synthetic.goal >= 0 else 0
+    operators = []
+    for i in range(count):
+        j = (own + i) % len(goals)
+        changed = with_operator(scenario, seed=scenario.seed + i, goal=j)
+        trajectory, goal = _operator(changed)
+        operators.append(
+            dict(scenario=changed, operator=trajectory, target_goal=goal, group=f"g{goal}")
+        )
+    return _specs("packed", controllers, operators)
+
+
+def plan(
+    controllers: tuple[str, ...],
+    *,
+    sizes: Sizes = FULL,
+    seed: int = 0,
+    scenario: Scenario | None = None,
+    packed_scenario: Scenario | None = None,
+) -> dict[str, list[EpisodeSpec]]:
+    """Every experiment's episodes (``computation`` has none of its own).
+
+    Args:
+        controllers: controller names, each run on every operator.
+        sizes: how many operators per experiment.
+        seed: the evaluation's one seed.
+        scenario: the pick task (default ``diagrams/pick_four_blocks.yaml``).
+        packed_scenario: default ``diagrams/packed_goals.yaml``.
+    """
+    if scenario is None or packed_scenario is None:
+        default, default_packed = default_scenarios()
+        scenario = scenario or default
+        packed_scenario = packed_scenario or default_packed
+    return {
+        "tracking": tracking(scenario, controllers, sizes.tracking, seed),
+        "noise": noise(scenario, controllers, sizes.noise, seed),
+        "novel": novel(scenario, controllers, sizes.novel, seed),
+        "rotated": rotated(scenario, controllers, sizes.rotated_seeds, sizes.rotation_deg, seed),
+        "surrogates": surrogates(scenario, controllers, sizes.surrogate_seeds, seed),
+        "packed": packed(packed_scenario, controllers, sizes.packed),
+    }
+
+
+def available_controllers(scenario: Scenario | None = None) -> tuple[tuple[str, ...], dict]:
+    """The controllers that can run, in :data:`CONTROLLER_ORDER`, and why the others cannot.
+
+    Every controller is built once from ``scenario``; one whose construction raises
+    :class:`InputError` (the learned policy before ``models/policy/maples_policy.npz`` is shipped)
+    is left out and its message returned in ``{name: reason}``.
+    """
+    from maples_drake.diagram import make_controller
+
+    scenario = scenario or default_scenarios()[0]
+    names, missing = [], {}
+    for name in CONTROLLER_ORDER:
+        try:
+            make_controller(scenario, name)
+        except InputError as error:
+            missing[name] = str(error)
+            continue
+        names.append(name)
+    return tuple(names), missing
+
+
+# ---------------------------------------------------------------------------------------------
+# One episode (what a worker runs)
+# ---------------------------------------------------------------------------------------------
+
+
+def closed_loop_cost(log: EpisodeLog, scenario: Scenario) -> float | None:
+    """Eq. 1's stage cost summed over the episode's control steps (module docstring); ``None``
+    without the recorded operator velocity."""
+    if log.reference_velocity is None:
+        return None
+    terms = ocp.stage_terms(
+        log.reference,
+        scenario.goal_positions(),
+        scenario.goal_rotations(),
+        scenario.P(),
+        scenario.weights.alpha,
+        scenario.weights.beta,
+    )
+    state = ocp.state_cost(
+        log.robot, log.reference, terms.weight, terms.goal, terms.goal_metric, scenario.Q()
+    )
+    control = ocp.control_cost(log.command, log.reference_velocity, scenario.R())
+    return float(np.sum(state) + np.sum(control))
+
+
+def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
+    """The episode's largest state-constraint violation (table plane) and tool speeds against the
+    scenario's per-axis limit ``u_max``.
+
+    Returns:
+        ``max_constraint_violation_m``, ``max_command_speed_mps`` (largest ``|u_i|``),
+        ``max_tool_speed_mps`` (largest per-axis speed of the measured tool, by differences
+        between control steps), ``u_max_mps`` (None: no limit), and the verdicts
+        ``constraint_ok`` (violation ≤ :data:`CONSTRAINT_TOLERANCE_M`), ``command_speed_ok``
+        (command ≤ ``u_max`` + the MPC's ``violation_tolerance``, which bounds the AL-iLQR's
+        constraint violation) and ``tool_speed_ok`` (measured ≤ ``u_max (1 +``
+        :data:`TOOL_SPEED_TOLERANCE` ``)``).
+    """
+    violation = 0.0
+    if log.constraint_violation is not None:
+        violation = float(max(0.0, np.max(log.constraint_violation)))
+    command = float(np.max(np.abs(log.command)))
+    tool = float(np.max(np.abs(np.diff(log.robot, axis=0)) / np.diff(log.t)[:, None]))
+    u_max = scenario.constraints.u_max
+    return {
+        "max_constraint_violation_m": violation,
+        "max_command_speed_mps": command,
+        "max_tool_speed_mps": tool,
+        "u_max_mps": u_max,
+        "constraint_ok": violation <= CONSTRAINT_TOLERANCE_M,
+        "command_speed_ok": u_max is None or command <= u_max + scenario.mpc.violation_tolerance,
+        "tool_speed_ok": u_max is None or tool <= u_max * (1.0 + TOOL_SPEED_TOLERANCE),
+    }
+
+
+def run_episode(spec: EpisodeSpec) -> EpisodeResult:
+    """Builds the diagram of ``spec`` (its own, in this process), simulates it and measures it."""
+    from maples_drake.diagram import build_diagram, simulate
+    from maples_drake.metrics import episode_metrics
+
+    scenario = spec.scenario
+    start = time.perf_counter()
+    maples = build_diagram(
+        scenario,
+        controller=spec.controller,
+        operator=spec.operator,
+        robot_positions=None if spec.robot_positions is None else np.array(spec.robot_positions),
+    )
+    result = simulate(maples)
+    log = result.log
+    metrics = episode_metrics(log, success_radius=scenario.success_radius)
+    metrics.update(
+        experiment=spec.experiment,
+        operator_index=spec.operator_index,
+        group=spec.group,
+        target_goal=spec.target_goal,
+        wrong_goal=metrics["reached_goal"] is not None
+        and metrics["reached_goal"] != metrics["intended_goal"],
+        closed_loop_cost=closed_loop_cost(log, scenario),
+        realtime_factor=result.realtime_factor,
+    )
+    return EpisodeResult(
+        spec=spec,
+        metrics=metrics,
+        log=log,
+        safety=safety_check(log, scenario),
+        wall_time_s=time.perf_counter() - start,
+        realtime_factor=result.realtime_factor,
+    )
+
+
+def warm_up(controllers: tuple[str, ...]) -> None:
+    """Builds and briefly simulates each controller once, so that the first timed control step of
+    a process does not pay for loading the compiled solver."""
+    from maples_drake.diagram import build_diagram, simulate
+
+    scenario = default_scenarios()[0]
+    for name in controllers:
+        simulate(build_diagram(scenario, controller=name), duration=0.1)

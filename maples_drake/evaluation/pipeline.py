@@ -1,0 +1,86 @@
+"""``maples-drake evaluate``: plan every experiment, run the episodes, write the report.
+
+Which controllers run is decided when the command runs (:func:`available_controllers`): the
+learned policy joins as soon as ``models/policy/maples_policy.npz`` is shipped, with no change here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from maples_drake.episode import atomic_write_text
+from maples_drake.evaluation import experiments, report
+from maples_drake.evaluation.runner import run_episodes
+from maples_drake.metrics import write_metrics_json
+
+
+def default_workers() -> int:
+    """The CPUs this process may use."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def evaluate(
+    out: str | Path,
+    *,
+    quick: bool = False,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> tuple[dict[str, Any], Path]:
+    """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
+
+    Writes ``metrics.json``, ``episodes.json`` (per-episode metrics and safety checks),
+    ``report.md`` and the figures, each atomically, after every episode has finished.
+
+    Args:
+        out: output directory (created).
+        quick: few episodes per experiment (:data:`experiments.QUICK`) instead of
+            :data:`experiments.FULL`.
+        workers: worker processes (default: every CPU this process may use).
+        ray_address: run the episodes on Ray instead (``"local"``, ``"auto"``, ``ray://…``).
+        seed: the evaluation's one seed.
+        progress: show a progress bar over episodes.
+    """
+    start = time.perf_counter()
+    out = Path(out)
+    workers = workers or default_workers()
+    sizes = experiments.QUICK if quick else experiments.FULL
+    controllers, unavailable = experiments.available_controllers()
+    planned = experiments.plan(controllers, sizes=sizes, seed=seed)
+    specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
+    results = run_episodes(specs, workers=workers, ray_address=ray_address, progress=progress)
+    runner = f"Ray at {ray_address}" if ray_address else f"{workers} worker process(es)"
+    settings = {
+        "quick": quick,
+        "seed": seed,
+        "runner": runner,
+        "workers": None if ray_address else workers,
+        "ray_address": ray_address,
+        "sizes": dataclasses.asdict(sizes),
+        "episode_wall_time_s": sum(r.wall_time_s for r in results),
+    }
+    numbers = report.collect(
+        results, controllers=controllers, unavailable=unavailable, settings=settings
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    figure_paths = report.write_figures(results, numbers, out)
+    for name, paths in figure_paths.items():
+        numbers["experiments"][name]["figures"] = paths
+    numbers["evaluation"]["wall_time_s"] = time.perf_counter() - start
+    write_metrics_json(out / "metrics.json", numbers)
+    records = report.episode_records(results)
+    atomic_write_text(out / "episodes.json", json.dumps(records, indent=1, default=_plain) + "\n")
+    atomic_write_text(out / "report.md", report.render_markdown(numbers, figure_paths))
+    return numbers, out
+
+
+def _plain(value: object) -> object:
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
