@@ -145,6 +145,19 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from maples_drake.evaluation.pipeline import evaluate
+    from maples_drake.evaluation.report import safety_violations, summary
+
+    out = args.out or ("out/evaluation_quick" if args.quick else "out/evaluation")
+    numbers, out = evaluate(out, quick=args.quick, workers=args.workers, ray_address=args.ray)
+    print(summary(numbers, out))
+    if safety_violations(numbers):
+        print("maples-drake: safety check failed (see report.md)", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _cmd_send_poses(args: argparse.Namespace) -> int:
     from maples_drake.tools.send_poses import run
 
@@ -234,6 +247,17 @@ def make_parser() -> argparse.ArgumentParser:
     )
     add_send_poses_arguments(send_poses)
     send_poses.set_defaults(run=_cmd_send_poses)
+
+    evaluate = commands.add_parser(
+        "evaluate", help="the paper's experiments with every controller: report.md, metrics.json"
+    )
+    evaluate.add_argument("--out", help="output directory (default out/evaluation[_quick])")
+    evaluate.add_argument("--quick", action="store_true", help="few episodes per experiment (CI)")
+    evaluate.add_argument(
+        "--workers", type=int, help="worker processes (default: every CPU of this process)"
+    )
+    evaluate.add_argument("--ray", metavar="ADDRESS", help="run on Ray (local, auto, ray://...)")
+    evaluate.set_defaults(run=_cmd_evaluate)
 
     bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
