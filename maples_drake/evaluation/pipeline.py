@@ -49,7 +49,7 @@ def evaluate(
     """
     start = time.perf_counter()
     out = Path(out)
-    workers = workers or default_workers()
+    workers = default_workers() if workers is None else workers
     sizes = experiments.QUICK if quick else experiments.FULL
     controllers, unavailable = experiments.available_controllers()
     planned = experiments.plan(controllers, sizes=sizes, seed=seed)
