@@ -40,6 +40,7 @@ from maples_drake.systems.goal_weight import GoalWeight
 from maples_drake.systems.kalman_estimator import KalmanEstimator
 from maples_drake.systems.operator_source import OperatorSource
 from maples_drake.systems.robot_plant import Robot, add_robot
+from maples_drake.systems.safety import SafetyStage
 
 
 def make_controller(scenario: Scenario, name: str | None = None) -> Controller:
@@ -80,6 +81,19 @@ def make_controller(scenario: Scenario, name: str | None = None) -> Controller:
 
         return make_policy_controller(scenario)
     raise ValueError(f"unknown controller {name!r}")
+
+
+def make_safety_stage(scenario: Scenario) -> SafetyStage:
+    """The final safety stage: the scenario's speed limit and planes (the table), always on."""
+    constraints = scenario.mpc_constraints()
+    return SafetyStage(
+        period=scenario.control_period,
+        u_max=constraints.u_max,
+        plane_normals=constraints.plane_normals,
+        plane_offsets=constraints.plane_offsets,
+        approach_time=scenario.safety.approach_time,
+        max_acceleration=scenario.safety.max_acceleration,
+    )
 
 
 def intended_goal_index(scenario: Scenario) -> int:
@@ -216,6 +230,10 @@ def build_diagram(
         from maples_drake.systems.udp_operator import add_command_gate
 
         command = add_command_gate(builder, command, source.GetOutputPort("command_scale"))
+    safety = builder.AddNamedSystem("safety", make_safety_stage(scenario))
+    builder.Connect(command, safety.GetInputPort("tool_velocity_command"))
+    builder.Connect(robot.tool_position, safety.GetInputPort("tool_position"))
+    command = safety.GetOutputPort("safe_velocity_command")
     builder.Connect(command, robot.tool_velocity_command)
 
     logs = {
@@ -227,6 +245,7 @@ def build_diagram(
         "weight": goal_weight.GetOutputPort("weight"),
         "controller_ms": block.GetOutputPort("compute_ms"),
         "stage_status": robot.status,
+        "safety_counts": safety.GetOutputPort("safety_counts"),
     }
     sinks = {}
     for key, port in logs.items():
@@ -264,6 +283,14 @@ class SimulationResult:
     wall_time_s: float
     simulated_time_s: float
     stage_status: np.ndarray  # (T, 2) velocity stage [scale, stuck]
+    safety_counts: np.ndarray  # (T, 4) safety-stage interventions so far (see systems.safety)
+
+    def safety_summary(self) -> dict[str, int]:
+        """Episode totals of each kind of safety-stage intervention."""
+        from maples_drake.systems.safety import COUNT_NAMES
+
+        final = self.safety_counts[-1] if len(self.safety_counts) else np.zeros(len(COUNT_NAMES))
+        return {name: int(value) for name, value in zip(COUNT_NAMES, final, strict=True)}
 
     @property
     def realtime_factor(self) -> float:
@@ -297,7 +324,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         controller=maples.controller_name,
     )
     del N
-    return SimulationResult(log, wall, duration, data["stage_status"])
+    return SimulationResult(log, wall, duration, data["stage_status"], data["safety_counts"])
 
 
 def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:

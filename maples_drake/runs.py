@@ -49,6 +49,7 @@ def simulate_to_directory(
     result = simulate(maples)
     metrics = episode_metrics(result.log, success_radius=scenario.success_radius)
     metrics["realtime_factor"] = result.realtime_factor
+    metrics["safety_interventions"] = result.safety_summary()
     metrics["scenario"] = scenario.name
 
     out.mkdir(parents=True, exist_ok=True)

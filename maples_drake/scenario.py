@@ -120,6 +120,16 @@ class ConstraintSet:
 
 
 @dataclass
+class Safety:
+    """The final safety stage (:mod:`maples_drake.systems.safety`), after every controller."""
+
+    approach_time: float = 0.1
+    """Time constant τ of the tool's exponential approach to the table (s)."""
+    max_acceleration: float = 5.0
+    """Largest change of the commanded tool velocity per second (m/s²)."""
+
+
+@dataclass
 class SyntheticOperator:
     """A seeded human-like reach (see :func:`maples_drake.operators.synthetic_reach`)."""
 
@@ -208,6 +218,7 @@ class Scenario:
     weights: Weights = field(default_factory=Weights)
     mpc: Mpc = field(default_factory=Mpc)
     constraints: ConstraintSet = field(default_factory=ConstraintSet)
+    safety: Safety = field(default_factory=Safety)
     control_period: float = 0.02
     """Period of the estimator, the controller and the velocity stage (s)."""
     controller: str = "mpc"
@@ -425,6 +436,9 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         fail("operator.noise_std", f"must be ≥ 0, got {scenario.operator.noise_std}")
     if scenario.estimator.reference_model not in REFERENCE_MODELS:
         fail("estimator.reference_model", f"use one of {REFERENCE_MODELS}")
+    for name in ("approach_time", "max_acceleration"):
+        if not getattr(scenario.safety, name) > 0.0:
+            fail(f"safety.{name}", f"must be positive, got {getattr(scenario.safety, name)}")
     if scenario.duration < 0.0:
         fail("duration", f"must be ≥ 0, got {scenario.duration}")
     if not scenario.success_radius > 0.0:

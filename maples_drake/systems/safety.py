@@ -1,0 +1,171 @@
+"""The final safety stage: limits that hold whatever the controller commands (issue 7).
+
+It sits between the controller block and the velocity stage, so it applies to every controller
+(MPC, policy, teleop, blending, a live operator). Per control period it turns the commanded tool
+velocity ``u_cmd`` into the command sent on, in this order:
+
+1. **Faults.** A non-finite command (NaN/inf from a failed solve or a broken policy) is replaced by
+   zero, i.e. "stop"; rule 4 then brings the robot to rest smoothly.
+2. **Tool speed.** Each axis is clipped to ``±u_max`` (the scenario's speed box, m/s).
+3. **Planes.** For each half-space ``nᵀx ≥ d`` (the table), with clearance ``h = nᵀx − d`` of the
+   measured tool position, the approach speed is limited to ``nᵀu ≥ −max(h, 0) / τ``: the tool can
+   approach the plane only exponentially (time constant ``τ``), so it never crosses it; below the
+   plane it may only move out.
+4. **Acceleration.** ``‖u − u_prev‖ ≤ a_max · period``: decelerations (to the zero command of a
+   fault, or a hold) are smooth. Rule 3 is applied again after this one, so a plane is never
+   traded for smoothness.
+
+Joint speed and position limits are enforced after this stage by the differential-IK velocity
+stage. Counters of each kind of intervention are on the ``safety_counts`` port, and a log line
+(logger ``maples_drake.safety``) reports each fault as it starts and ends.
+
+.. pydrake_system::
+    name: SafetyStage
+    input_ports:
+    - tool_velocity_command
+    - tool_position
+    output_ports:
+    - safe_velocity_command
+    - safety_counts
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+LOG = logging.getLogger("maples_drake.safety")
+
+#: Indices of ``safety_counts``: steps with a non-finite command, speed clipped, a plane limit
+#: active, acceleration limited.
+NONFINITE, SPEED, PLANE, ACCELERATION = range(4)
+COUNT_NAMES = ("nonfinite_command", "speed_limited", "plane_limited", "acceleration_limited")
+
+
+def safe_command(
+    u_cmd: np.ndarray,
+    u_prev: np.ndarray,
+    x: np.ndarray,
+    *,
+    u_max: float | None,
+    plane_normals: np.ndarray,
+    plane_offsets: np.ndarray,
+    approach_time: float,
+    max_acceleration: float,
+    period: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rules of the module docstring as a pure function.
+
+    Args:
+        u_cmd: (3,) commanded tool velocity (m/s). u_prev: (3,) command sent last period.
+        x: (3,) measured tool position (m). plane_normals: (K, 3) unit normals. plane_offsets: (K,).
+        u_max: per-axis speed limit (m/s) or None. approach_time: τ (s). max_acceleration: a_max
+            (m/s²). period: control period (s).
+
+    Returns:
+        The safe command (3,) and which rules acted, a (4,) array of 0/1 in ``COUNT_NAMES`` order.
+    """
+    acted = np.zeros(4)
+    u = np.array(u_cmd, dtype=float)
+    if not np.all(np.isfinite(u)):
+        u = np.zeros(3)
+        acted[NONFINITE] = 1.0
+    if u_max is not None:
+        # Counted only beyond the solvers' tolerance: an MPC converged to 1e-6 still "acts".
+        acted[SPEED] = float(np.any(np.abs(u) > u_max + 1e-6))
+        u = np.clip(u, -u_max, u_max)
+    u, plane = _limit_planes(u, x, plane_normals, plane_offsets, approach_time)
+    acted[PLANE] = plane
+    step = u - u_prev
+    limit = max_acceleration * period
+    norm = np.linalg.norm(step)
+    if norm > limit:
+        u = u_prev + step * (limit / norm)
+        acted[ACCELERATION] = 1.0
+        u, plane = _limit_planes(u, x, plane_normals, plane_offsets, approach_time)
+        acted[PLANE] = max(acted[PLANE], plane)
+        if u_max is not None:
+            u = np.clip(u, -u_max, u_max)
+    return u, acted
+
+
+def _limit_planes(
+    u: np.ndarray, x: np.ndarray, normals: np.ndarray, offsets: np.ndarray, tau: float
+) -> tuple[np.ndarray, float]:
+    acted = 0.0
+    for n, d in zip(normals, offsets, strict=True):
+        clearance = float(n @ x - d)
+        bound = -max(clearance, 0.0) / tau  # least allowed nᵀu
+        speed = float(n @ u)
+        if speed < bound:
+            u = u + (bound - speed) * n
+            acted = 1.0
+    return u, acted
+
+
+class SafetyStage(LeafSystem):
+    """See the module docstring. Direct feedthrough from the command (no added delay); the last
+    sent command lives in the discrete state for the acceleration limit."""
+
+    def __init__(
+        self,
+        *,
+        period: float,
+        u_max: float | None,
+        plane_normals: np.ndarray,
+        plane_offsets: np.ndarray,
+        approach_time: float = 0.1,
+        max_acceleration: float = 5.0,
+    ):
+        """
+        Args:
+            period: control period (s). u_max: per-axis tool speed limit (m/s) or None.
+            plane_normals: (K, 3) unit normals of the half-spaces ``nᵀx ≥ d``; plane_offsets: (K,).
+            approach_time: τ of the exponential approach to a plane (s).
+            max_acceleration: a_max of the commanded tool velocity (m/s²).
+        """
+        super().__init__()
+        self._settings = dict(
+            u_max=u_max,
+            plane_normals=np.asarray(plane_normals, dtype=float).reshape(-1, 3),
+            plane_offsets=np.asarray(plane_offsets, dtype=float).reshape(-1),
+            approach_time=float(approach_time),
+            max_acceleration=float(max_acceleration),
+            period=float(period),
+        )
+        self._command = self.DeclareVectorInputPort("tool_velocity_command", 3)
+        self._position = self.DeclareVectorInputPort("tool_position", 3)
+        self._state = self.DeclareDiscreteState(3 + 4 + 1)  # last command, counts, fault flag
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareVectorOutputPort("safe_velocity_command", 3, self._calc_command)
+        self.DeclareVectorOutputPort(
+            "safety_counts", 4, self._calc_counts, prerequisites_of_calc={self.xd_ticket()}
+        )
+
+    def _apply(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
+        state = context.get_discrete_state(self._state).get_value()
+        return safe_command(
+            self._command.Eval(context),
+            state[:3],
+            self._position.Eval(context),
+            **self._settings,
+        )
+
+    def _calc_command(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._apply(context)[0])
+
+    def _calc_counts(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[3:7])
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        state = context.get_discrete_state(self._state).get_value()
+        u, acted = self._apply(context)
+        fault = acted[NONFINITE] > 0.0
+        if fault and state[7] == 0.0:
+            LOG.warning("t = %.2f s: non-finite command; stopping smoothly", context.get_time())
+        elif not fault and state[7] == 1.0:
+            LOG.warning("t = %.2f s: command finite again; resuming", context.get_time())
+        new = np.concatenate([u, state[3:7] + acted, [float(fault)]])
+        discrete_state.get_mutable_vector(self._state).SetFromVector(new)
