@@ -164,6 +164,22 @@ def _cmd_send_poses(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_soak(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from maples_drake.scenario import load_scenario
+    from maples_drake.soak import run_soak, summary
+
+    report = run_soak(
+        load_scenario(args.scenario),
+        hours=args.hours,
+        controllers=tuple(args.controllers.split(",")),
+        out=Path(args.out),
+    )
+    print(summary(report))
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -258,6 +274,15 @@ def make_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--ray", metavar="ADDRESS", help="run on Ray (local, auto, ray://...)")
     evaluate.set_defaults(run=_cmd_evaluate)
+
+    soak = commands.add_parser("soak", help="hours of simulated teleoperation (a benchmark)")
+    soak.add_argument("scenario", help="SCENARIO.yaml")
+    soak.add_argument("--hours", type=float, default=1.0, help="simulated hours in all")
+    soak.add_argument(
+        "--controllers", default="mpc,teleop,blend,policy", help="comma-separated controllers"
+    )
+    soak.add_argument("--out", default="out/soak.json", help="report file (JSON)")
+    soak.set_defaults(run=_cmd_soak)
 
     bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")

@@ -247,6 +247,8 @@ def build_diagram(
         "stage_status": robot.status,
         "safety_counts": safety.GetOutputPort("safety_counts"),
     }
+    if block.HasOutputPort("solver_status"):  # the MPC: status code, iterations, violation
+        logs["solver_status"] = block.GetOutputPort("solver_status")
     sinks = {}
     for key, port in logs.items():
         sink = LogVectorOutput(port, builder, publish_period=period)
