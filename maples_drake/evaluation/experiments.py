@@ -418,6 +418,15 @@ def available_controllers(scenario: Scenario | None = None) -> tuple[tuple[str, 
 # ---------------------------------------------------------------------------------------------
 
 
+def wrong_goal(metrics: dict[str, Any]) -> bool:
+    """Whether an episode's robot ended at a goal (within the success radius) that the operator
+    did not intend: :func:`maples_drake.metrics.episode_metrics`' ``reached_goal`` is set and
+    differs from its ``intended_goal``."""
+    return (
+        metrics["reached_goal"] is not None and metrics["reached_goal"] != metrics["intended_goal"]
+    )
+
+
 def closed_loop_cost(log: EpisodeLog, scenario: Scenario) -> float | None:
     """Eq. 1's stage cost summed over the episode's control steps (module docstring); ``None``
     without the recorded operator velocity."""
@@ -489,8 +498,7 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
         operator_index=spec.operator_index,
         group=spec.group,
         target_goal=spec.target_goal,
-        wrong_goal=metrics["reached_goal"] is not None
-        and metrics["reached_goal"] != metrics["intended_goal"],
+        wrong_goal=wrong_goal(metrics),
         closed_loop_cost=closed_loop_cost(log, scenario),
         realtime_factor=result.realtime_factor,
     )

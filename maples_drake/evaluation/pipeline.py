@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from maples_drake.episode import atomic_write_text
+from maples_drake.errors import InputError
 from maples_drake.evaluation import experiments, report
 from maples_drake.evaluation.runner import run_episodes
 from maples_drake.metrics import write_metrics_json
@@ -50,6 +51,8 @@ def evaluate(
     start = time.perf_counter()
     out = Path(out)
     workers = default_workers() if workers is None else workers
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}", source="arguments")
     sizes = experiments.QUICK if quick else experiments.FULL
     controllers, unavailable = experiments.available_controllers()
     planned = experiments.plan(controllers, sizes=sizes, seed=seed)

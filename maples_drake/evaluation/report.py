@@ -73,12 +73,13 @@ agreement, the cost ratio and the step time: over every episode of the controlle
 
 FIGURE_DPI = 100
 _COLOURS = {"policy": "tab:green", "mpc": "tab:blue", "teleop": "tab:orange", "blend": "tab:purple"}
-_NAMES = {
+CONTROLLER_NAMES = {
     "policy": "MAPLES policy",
     "mpc": "AL-iLQR MPC",
     "teleop": "direct teleop",
     "blend": "linear blending",
 }
+"""How the report names each controller."""
 PAPER_STEP_MS = {"mpc": 43.0, "policy": 0.6}
 """Time per control step the paper reports (Fig. 10: i7 laptop, Python 3.10), ms."""
 
@@ -357,7 +358,8 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
 def summary_table(numbers: Mapping[str, Any]) -> list[str]:
     """The main table: one row per controller, the columns of :data:`SUMMARY_COLUMNS`."""
     rows = [
-        [_NAMES.get(c, c)] + [fmt(row.get(key), scale) for _, key, scale in SUMMARY_COLUMNS]
+        [CONTROLLER_NAMES.get(c, c)]
+        + [fmt(row.get(key), scale) for _, key, scale in SUMMARY_COLUMNS]
         for c, row in numbers["summary"].items()
     ]
     return _table(["controller"] + [label for label, _, _ in SUMMARY_COLUMNS], rows)
@@ -373,7 +375,7 @@ def experiment_table(entry: Mapping[str, Any], controllers: Sequence[str]) -> li
         rows.append(
             [label] + [_cell(_lookup(numbers[c], key), scale, episodes[c]) for c in present]
         )
-    return _table(["metric"] + [_NAMES.get(c, c) for c in present], rows)
+    return _table(["metric"] + [CONTROLLER_NAMES.get(c, c) for c in present], rows)
 
 
 def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: str) -> list[str]:
@@ -391,7 +393,7 @@ def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: st
             for group in groups
         ]
         lines += [f"{label} by {what}:", ""]
-        lines += _table([what] + [_NAMES.get(c, c) for c in present], rows) + [""]
+        lines += _table([what] + [CONTROLLER_NAMES.get(c, c) for c in present], rows) + [""]
     return lines
 
 
@@ -410,7 +412,7 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
         "",
     ]
     for name, reason in settings["unavailable"].items():
-        lines += [f"**{_NAMES.get(name, name)} not evaluated**: {reason}", ""]
+        lines += [f"**{CONTROLLER_NAMES.get(name, name)} not evaluated**: {reason}", ""]
     lines += ["## Summary", ""] + summary_table(numbers) + [""]
     lines += [
         "Rates over the named experiment; median final error, agreement, cost ratio and step "
@@ -495,7 +497,7 @@ def _invariance_lines(entry: Mapping[str, Any], controllers: Sequence[str]) -> l
             "same operator's unrotated episode.",
             "",
         ]
-        + _table(["invariance"] + [_NAMES.get(c, c) for c in present], rows)
+        + _table(["invariance"] + [CONTROLLER_NAMES.get(c, c) for c in present], rows)
         + [""]
     )
 
@@ -507,7 +509,7 @@ def _computation_lines(entry: Mapping[str, Any], controllers: Sequence[str]) -> 
         n = entry["controllers"][c]
         paper = PAPER_STEP_MS.get(c)
         rows.append(
-            [_NAMES.get(c, c), str(n["steps"])]
+            [CONTROLLER_NAMES.get(c, c), str(n["steps"])]
             + [fmt(n[k]) for k in ("median_ms", "mean_ms", "p99_ms", "max_ms")]
             + [fmt(paper)]
         )
@@ -528,7 +530,9 @@ def summary(numbers: Mapping[str, Any], out: Path) -> str:
     settings = numbers["evaluation"]
     safety = numbers["safety"]
     width = 24
-    header = f"{'':{width}}" + "".join(f"{_NAMES.get(c, c):>17}" for c in numbers["summary"])
+    header = f"{'':{width}}" + "".join(
+        f"{CONTROLLER_NAMES.get(c, c):>17}" for c in numbers["summary"]
+    )
     lines = [
         f"evaluation: {settings['episodes']} episodes in {settings.get('wall_time_s', 0):.0f} s"
         f" ({settings.get('runner', '')})",
@@ -602,7 +606,7 @@ def _bundle_xy(
             axes.plot(*log.operator[:, :2].T, color="0.6", lw=0.6, ls="--")
             axes.plot(*log.robot[:, :2].T, color=_COLOURS.get(c, "k"), lw=0.8)
             _goals(axes, log.goals, result.spec.scenario.success_radius)
-        axes.set_title(_NAMES.get(c, c))
+        axes.set_title(CONTROLLER_NAMES.get(c, c))
         axes.set_xlabel("x [m]")
         axes.set_aspect("equal", adjustable="box")
         axes.grid(True, alpha=0.3)
@@ -629,7 +633,7 @@ def _goal_distance_bundle(
         radius = grouped[c][0].spec.scenario.success_radius
         axes.axhline(radius, color="k", ls="-.", lw=0.8, label=f"{1e3 * radius:g} mm")
         axes.set_yscale("log")
-        axes.set_title(_NAMES.get(c, c))
+        axes.set_title(CONTROLLER_NAMES.get(c, c))
         axes.set_xlabel("time [s]")
         axes.grid(True, alpha=0.3, which="both")
     panels[0].set_ylabel("distance to the intended goal [m]")
@@ -649,7 +653,9 @@ def _novel_xy(results: Sequence[EpisodeResult], controllers: Sequence[str], path
     axes.plot(*episodes[0].log.operator[:, :2].T, "k--", lw=1.2, label="novel operator")
     for result in episodes:
         c = result.spec.controller
-        axes.plot(*result.log.robot[:, :2].T, color=_COLOURS.get(c, "k"), label=_NAMES.get(c, c))
+        axes.plot(
+            *result.log.robot[:, :2].T, color=_COLOURS.get(c, "k"), label=CONTROLLER_NAMES.get(c, c)
+        )
     _goals(axes, episodes[0].log.goals, spec.scenario.success_radius)
     axes.set_aspect("equal", adjustable="datalim")
     axes.set_xlabel("x [m]")
@@ -674,7 +680,7 @@ def _packed_distances(
         for j, distance in enumerate(log.operator_goal_distances().T):
             axes.plot(log.t, distance, color=goal_colours[j % 5], ls=":", lw=0.8)
         axes.axhline(result.spec.scenario.success_radius, color="k", ls="-.", lw=0.8)
-        axes.set_title(f"{_NAMES.get(result.spec.controller, result.spec.controller)}")
+        axes.set_title(f"{CONTROLLER_NAMES.get(result.spec.controller, result.spec.controller)}")
         axes.set_xlabel("time [s]")
         axes.set_ylim(bottom=0.0)
         axes.grid(True, alpha=0.3)
@@ -699,7 +705,7 @@ def _surrogate_bars(numbers: Mapping[str, Any], controllers: Sequence[str], path
             [1e3 * (groups[g]["final_goal_error_median_m"] or 0.0) for g in kinds],
             width,
             color=_COLOURS[c],
-            label=_NAMES.get(c, c),
+            label=CONTROLLER_NAMES.get(c, c),
         )
     for axes, label in zip(
         panels, ("success rate [%]", "final goal error, median [mm]"), strict=True
@@ -728,7 +734,13 @@ def _computation_histogram(
     for c in present:
         values = np.maximum(steps[c], low)
         median = float(np.median(steps[c]))
-        axes.hist(values, bins=bins, alpha=0.5, color=_COLOURS.get(c, "k"), label=_NAMES.get(c, c))
+        axes.hist(
+            values,
+            bins=bins,
+            alpha=0.5,
+            color=_COLOURS.get(c, "k"),
+            label=CONTROLLER_NAMES.get(c, c),
+        )
         axes.axvline(median, color=_COLOURS.get(c, "k"), ls="--", lw=1.2)
         axes.text(
             median,
