@@ -19,6 +19,7 @@ it. Nothing here imports Drake.
 
 from __future__ import annotations
 
+import functools
 from typing import Literal, get_args
 
 import numpy as np
@@ -191,7 +192,7 @@ def propagate_reference(
     Returns:
         x_ref (N+1, 3) positions ``x_{d,i}`` and u_ref (N, 3) velocities ``u_{d,i} = v_{d,i}``.
     """
-    p, v, a = (np.asarray(vector, dtype=float) for vector in (p, v, a))
+    p, v, a = np.asarray(p, dtype=float), np.asarray(v, dtype=float), np.asarray(a, dtype=float)
     if model == "constant_position":
         return np.broadcast_to(p, (horizon + 1, 3)).copy(), np.zeros((horizon, 3))
     if model == "constant_velocity":
@@ -200,12 +201,20 @@ def propagate_reference(
         raise ValueError(
             f"propagate_reference: unknown model {model!r}; use one of {REFERENCE_MODELS}"
         )
-    velocities = np.multiply.outer(np.arange(horizon) * dt, a)  # (N, 3) i δt a_{d,0}
+    velocities = _step_times(horizon, dt) * a  # (N, 3) i δt a_{d,0}
     velocities += v  # v_{d,i} = v_{d,i-1} + a δt, summed: v_{d,0} + i δt a
     x_ref = np.empty((horizon + 1, 3))
     x_ref[0] = p
-    x_ref[1:] = velocities
-    x_ref[1:] *= dt
-    x_ref[1:] += (0.5 * dt * dt) * a  # rows 1..N: the steps v_{d,i} δt + ½ a δt²
+    steps = x_ref[1:]
+    np.multiply(velocities, dt, out=steps)
+    steps += (0.5 * dt * dt) * a  # rows 1..N: the steps v_{d,i} δt + ½ a δt²
     np.add.accumulate(x_ref, axis=0, out=x_ref)  # x_{d,i+1} = x_{d,i} + step i
     return x_ref, velocities
+
+
+@functools.lru_cache(maxsize=16)
+def _step_times(horizon: int, dt: float) -> np.ndarray:
+    """(N, 1) read-only column ``i δt``, i = 0..N−1 (the same products as ``arange(N) * dt``)."""
+    times = (np.arange(horizon) * dt)[:, None]
+    times.setflags(write=False)
+    return times
