@@ -81,11 +81,11 @@ NOVEL_SCALE = 1.2
 NOVEL_BIAS_M = 0.02
 """``novel``: the bias is uniform in ±this per horizontal axis and [0, this] upwards, m."""
 
-TOOL_SPEED_TOLERANCE = 0.20
+TOOL_SPEED_TOLERANCE = 0.10
 """Safety check: the measured tool speed may exceed the per-axis limit ``u_max`` by this fraction.
-The joint servos' step response overshoots a speed step by up to ~15 % for one or two control
-steps (measured; the commanded speed itself stays within the limit, see
-:func:`safety_check`)."""
+The joint servos' step response overshoots a speed step by up to ~7 % for one or two control
+steps (measured over the full evaluation, with the safety stage's acceleration limit; ~15 %
+without it); the command sent to the robot itself stays within the limit."""
 CONSTRAINT_TOLERANCE_M = 1e-6
 """Safety check: largest state-constraint violation (table plane) counted as none, m."""
 
@@ -452,7 +452,8 @@ def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
     scenario's per-axis limit ``u_max``.
 
     Returns:
-        ``max_constraint_violation_m``, ``max_command_speed_mps`` (largest ``|u_i|``),
+        ``max_constraint_violation_m``, ``max_command_speed_mps`` (largest ``|u_i|`` of the
+        command sent to the robot, i.e. after the diagram's safety stage),
         ``max_tool_speed_mps`` (largest per-axis speed of the measured tool, by differences
         between control steps), ``u_max_mps`` (None: no limit), and the verdicts
         ``constraint_ok`` (violation ≤ :data:`CONSTRAINT_TOLERANCE_M`), ``command_speed_ok``
@@ -502,11 +503,14 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
         closed_loop_cost=closed_loop_cost(log, scenario),
         realtime_factor=result.realtime_factor,
     )
+    safety = safety_check(log, scenario)
+    if hasattr(result, "safety_summary"):  # the diagram's final safety stage, when it has one
+        safety["safety_stage"] = result.safety_summary()
     return EpisodeResult(
         spec=spec,
         metrics=metrics,
         log=log,
-        safety=safety_check(log, scenario),
+        safety=safety,
         wall_time_s=time.perf_counter() - start,
         realtime_factor=result.realtime_factor,
     )

@@ -213,6 +213,11 @@ def _safety(results: Sequence[EpisodeResult]) -> dict[str, Any]:
             if not r.safety[flag]
         ]
 
+    interventions: dict[str, dict[str, int]] = {}
+    for r in results:
+        counts = interventions.setdefault(r.spec.controller, {})
+        for kind, steps in r.safety.get("safety_stage", {}).items():
+            counts[kind] = counts.get(kind, 0) + int(steps)
     u_max = {r.safety["u_max_mps"] for r in results}
     return {
         "episodes": len(results),
@@ -225,6 +230,7 @@ def _safety(results: Sequence[EpisodeResult]) -> dict[str, Any]:
         "u_max_mps": sorted(u_max, key=lambda v: (v is None, v))[0] if u_max else None,
         "constraint_tolerance_m": CONSTRAINT_TOLERANCE_M,
         "tool_speed_tolerance": TOOL_SPEED_TOLERANCE,
+        "safety_stage_interventions": interventions,
         "violating_episodes": sorted(
             set(names("constraint_ok") + names("command_speed_ok") + names("tool_speed_ok"))
         ),
@@ -457,6 +463,7 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
         "response).",
         "",
     ]
+    lines += _intervention_lines(safety, controllers)
     for name in EXPERIMENTS:
         entry = numbers["experiments"][name]
         lines += [f"## {entry['title']}", ""]
@@ -480,6 +487,24 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
         for path in figure_paths.get(name, []):
             lines += [f"![{Path(path).stem}]({path})", ""]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _intervention_lines(safety: Mapping[str, Any], controllers: Sequence[str]) -> list[str]:
+    counts = safety.get("safety_stage_interventions", {})
+    present = [c for c in controllers if counts.get(c)]
+    if not present:
+        return []
+    kinds = sorted({kind for c in present for kind in counts[c]})
+    rows = [[kind] + [str(counts[c].get(kind, 0)) for c in present] for kind in kinds]
+    return (
+        [
+            "Control steps at which the diagram's final safety stage changed the controller's "
+            "command (all episodes; an intervention is not a violation, it prevents one):",
+            "",
+        ]
+        + _table(["safety stage"] + [CONTROLLER_NAMES.get(c, c) for c in present], rows)
+        + [""]
+    )
 
 
 def _invariance_lines(entry: Mapping[str, Any], controllers: Sequence[str]) -> list[str]:
