@@ -185,13 +185,13 @@ def test_safety_check_counts_speed_and_constraint_violations():
     scenario = Scenario()  # u_max 0.5 m/s per axis, MPC violation tolerance 1e-6
     T = 30
     reference = np.tile(GOALS[0], (T, 1))
-    slow = GOALS[0] + np.outer(DT * np.arange(T), [0.55, 0.0, 0.0])  # 0.55 m/s measured
-    fast = GOALS[0] + np.outer(DT * np.arange(T), [0.0, -0.65, 0.0])  # 0.65 m/s measured
+    slow = GOALS[0] + np.outer(DT * np.arange(T), [0.53, 0.0, 0.0])  # 0.53 m/s measured
+    fast = GOALS[0] + np.outer(DT * np.arange(T), [0.0, -0.6, 0.0])  # 0.6 m/s measured
     command = np.zeros((T, 3))
     command[5] = [0.0, 0.0, -0.5 - 1e-7]  # within the MPC's constraint tolerance
     ok = experiments.safety_check(make_log(slow, reference=reference, command=command), scenario)
     assert ok["command_speed_ok"] and ok["tool_speed_ok"] and ok["constraint_ok"]
-    assert ok["max_tool_speed_mps"] == pytest.approx(0.55, rel=1e-9)
+    assert ok["max_tool_speed_mps"] == pytest.approx(0.53, rel=1e-9)
     assert ok["max_command_speed_mps"] == pytest.approx(0.5 + 1e-7, rel=1e-12)
 
     command[6] = [0.6, 0.0, 0.0]
@@ -402,7 +402,14 @@ def test_report_numbers_are_the_ones_in_metrics_json(quick_evaluation):
     for row in summary[1:]:
         controller = names[row[0]]
         for label, cell in zip(summary[0][1:], row[1:], strict=True):
-            _close(_cell_numbers(cell)[0], numbers["summary"][controller][columns[label]], label)
+            stored = numbers["summary"][controller][columns[label]]
+            value, low, high, _ = _cell_numbers(cell)
+            if isinstance(stored, dict):  # a rate or mean with its interval
+                _close(value, stored["mean"], label)
+                _close(low, stored["low"], label)
+                _close(high, stored["high"], label)
+            else:
+                _close(value, stored, label)
             checked += 1
 
     # One table per experiment: metric rows x controller columns.

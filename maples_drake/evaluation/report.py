@@ -15,6 +15,7 @@ successful ones). Values are rounded to three significant digits.
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import tempfile
@@ -25,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from PIL import Image
 
 from maples_drake import figures
 from maples_drake.evaluation.experiments import (
@@ -68,10 +70,12 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, float], ...] = (
     ("step, median [ms]", "step_median_ms", 1.0),
 )
 """Columns of the main table (one row per controller): label, key in ``metrics.json``'s
-``summary``, display scale. Rates, agreement: over the named experiment(s); the median error, the
-agreement, the cost ratio and the step time: over every episode of the controller."""
+``summary``, display scale. Rates (with their intervals): over the named experiment; the median
+error, the agreement (with its interval), the cost ratio and the step time: over every episode of
+the controller."""
 
 FIGURE_DPI = 100
+FIGURE_COLOURS = 128
 _COLOURS = {"policy": "tab:green", "mpc": "tab:blue", "teleop": "tab:orange", "blend": "tab:purple"}
 CONTROLLER_NAMES = {
     "policy": "MAPLES policy",
@@ -291,12 +295,11 @@ def collect(
         mine = everything.get(c, [])
         row: dict[str, Any] = {}
         for experiment in ("noise", "novel", "rotated", "surrogates"):
-            rate = experiments[experiment]["controllers"].get(c, {}).get("success", {})
-            row[f"success_{experiment}"] = rate.get("mean")
-        packed = experiments["packed"]["controllers"].get(c, {}).get("wrong_goal", {})
-        row["wrong_goal_packed"] = packed.get("mean")
+            rate = experiments[experiment]["controllers"].get(c, {}).get("success")
+            row[f"success_{experiment}"] = rate
+        row["wrong_goal_packed"] = experiments["packed"]["controllers"].get(c, {}).get("wrong_goal")
         row["final_goal_error_median_m"] = _median([r.metrics["final_goal_error_m"] for r in mine])
-        row["operator_agreement"] = _mean([r.metrics["operator_agreement"] for r in mine])["mean"]
+        row["operator_agreement"] = _mean([r.metrics["operator_agreement"] for r in mine])
         row["closed_loop_cost_vs_mpc"] = _cost_ratio(results, c)
         row["step_median_ms"] = (
             experiments["computation"]["controllers"].get(c, {}).get("median_ms")
@@ -365,7 +368,7 @@ def summary_table(numbers: Mapping[str, Any]) -> list[str]:
     """The main table: one row per controller, the columns of :data:`SUMMARY_COLUMNS`."""
     rows = [
         [CONTROLLER_NAMES.get(c, c)]
-        + [fmt(row.get(key), scale) for _, key, scale in SUMMARY_COLUMNS]
+        + [_cell(row.get(key), scale, 0) for _, key, scale in SUMMARY_COLUMNS]
         for c, row in numbers["summary"].items()
     ]
     return _table(["controller"] + [label for label, _, _ in SUMMARY_COLUMNS], rows)
@@ -423,7 +426,10 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
     lines += [
         "Rates over the named experiment; median final error, agreement, cost ratio and step "
         "time over all of a controller's episodes. Cost / MPC's: eq. 1's stage cost summed "
-        "along the closed loop, over the MPC's on the same operators.",
+        "along the closed loop, over the MPC's on the same operators. Operator agreement (spec "
+        "8) averages over the steps where the operator moves, including its slow final approach "
+        "after an assisted robot has already reached the goal and holds there (cosine 0), so "
+        "assistance lowers it.",
         "",
     ]
     safety = numbers["safety"]
@@ -550,6 +556,11 @@ def _computation_lines(entry: Mapping[str, Any], controllers: Sequence[str]) -> 
     )
 
 
+def _point(value: Any) -> float | None:
+    """A summary's mean, or the value itself."""
+    return value.get("mean") if isinstance(value, Mapping) else value
+
+
 def summary(numbers: Mapping[str, Any], out: Path) -> str:
     """The one-screen summary printed at the end of ``maples-drake evaluate``."""
     settings = numbers["evaluation"]
@@ -564,7 +575,9 @@ def summary(numbers: Mapping[str, Any], out: Path) -> str:
         header,
     ]
     for label, key, scale in SUMMARY_COLUMNS:
-        cells = "".join(f"{fmt(row.get(key), scale):>17}" for row in numbers["summary"].values())
+        cells = "".join(
+            f"{fmt(_point(row.get(key)), scale):>17}" for row in numbers["summary"].values()
+        )
         lines.append(f"{label:{width}}{cells}")
     for name, reason in settings["unavailable"].items():
         lines.append(f"not evaluated: {name} ({reason})")
@@ -585,12 +598,36 @@ def summary(numbers: Mapping[str, Any], out: Path) -> str:
 
 
 def _save(figure: Figure, path: Path) -> Path:
-    """Save ``figure`` as PNG at ``path`` atomically (temporary file + os.replace)."""
+    """Save ``figure`` as a palette PNG (:data:`FIGURE_COLOURS` colours, a third of the size of a
+    true-colour one for these line plots) at ``path`` atomically (temporary file + os.replace)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        figure.savefig(temporary, format="png", dpi=FIGURE_DPI)
+        buffer = io.BytesIO()
+        figure.savefig(buffer, format="png", dpi=FIGURE_DPI)
+        _palette(Image.open(buffer)).save(temporary, format="PNG", optimize=True)
+        os.chmod(temporary, 0o644)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _palette(image: Image.Image) -> Image.Image:
+    return image.convert("RGB").quantize(
+        FIGURE_COLOURS, Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
+    )
+
+
+def _compress(path: Path) -> Path:
+    """Rewrite a PNG of :mod:`maples_drake.figures` as a palette PNG, atomically."""
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with Image.open(path) as image:
+            _palette(image).save(temporary, format="PNG", optimize=True)
         os.chmod(temporary, 0o644)
         os.replace(temporary, path)
     except BaseException:
@@ -853,4 +890,7 @@ def write_figures(
     made["computation"].append(
         _computation_histogram(results, controllers, out / "fig10_computation_time.png")
     )
+    for path in (p for name in ("tracking", "packed") for p in made[name]):
+        if path.name.startswith(("fig2", "fig3", "fig4", "fig8")):  # drawn by figures
+            _compress(path)
     return {name: [p.name for p in paths] for name, paths in made.items()}
