@@ -2,8 +2,9 @@
 
 The bench is a registry of sections. Each section is a function ``(repeats) -> dict`` whose dict
 is merged into the JSON output under its own keys, plus a function that renders that part as
-text. Sections: ``"mpc"`` and ``"realtime_factor"`` (``{"policy"?, "mpc", "teleop", "blend"}``);
-later issues add more (``"policy_us"``) by registering them with :func:`bench_section`.
+text. Sections: ``"mpc"``, ``"realtime_factor"`` (``{"policy"?, "mpc", "teleop", "blend"}``) and
+``"policy"`` (``"policy_us"``, the torch forward, the controller step, data-generation throughput,
+training time); later issues add more by registering them with :func:`bench_section`.
 
 ``mpc``: for N = 20 and N = 50, each without and with an active table plane (the ``plane``
 example of :mod:`maples_drake.examples`, whose reference dips below the table), the median wall
@@ -270,6 +271,168 @@ def realtime_factor_section(repeats: int) -> dict[str, Any]:
     }
     if errors:
         part["realtime_factor_notes"] = errors
+    return part
+
+
+# ---------------------------------------------------------------------------------------------
+# The learned policy and its training data (issue 4)
+# ---------------------------------------------------------------------------------------------
+
+#: Demonstrations run in one lock-step batch for the data-generation figure.
+DATA_DEMOS = 256
+#: Forward calls per timed repeat of the policy figures (a single call is ~µs).
+POLICY_CALLS = 200
+
+
+def _render_policy(part: dict[str, Any]) -> str:
+    def us(value: float | None) -> str:
+        return "n/a" if value is None else f"{value:.2f} µs"
+
+    data = part["data_generation"]
+    training = part["policy_training"]
+    lines = [
+        f"MAPLES policy ({part['policy_settings']['weights']}; median per call)",
+        f"  numpy forward (9-128-3)      {us(part['policy_us'])}",
+        f"  torch forward                {us(part['policy_torch_us'])}",
+        f"  controller step in diagram   {us(part['policy_step_us'])}"
+        " (inputs read, forward, state written)",
+        f"Data generation (Algorithm 1, {data['demos']} demonstrations in lock-step):"
+        f" {data['solves_per_s']:.0f} MPC solves/s, {data['samples_per_s']:.0f} samples/s",
+    ]
+    if training.get("wall_time_s") is not None:
+        lines.append(
+            f"Training (from the shipped card): {training['wall_time_s']:.0f} s,"
+            f" {training.get('wall_time_with_evaluation_s', float('nan')):.0f} s with the gate"
+        )
+    lines.append(
+        f"paper: policy {PAPER_POLICY_MS:g} ms per step, data ≈ {PAPER_SOLVES_PER_S} solves/s"
+    )
+    for note in part.get("policy_notes", []):
+        lines.append(f"note: {note}")
+    return "\n".join(lines)
+
+
+#: The paper's policy time per step (Fig. 10), ms, and its MPC rate (1 / 43 ms), solves/s.
+PAPER_POLICY_MS = 0.6
+PAPER_SOLVES_PER_S = 23
+
+
+def _per_call_us(call: Callable[[], Any], repeats: int, calls: int = POLICY_CALLS) -> float:
+    """Median over ``repeats`` of the mean time of ``calls`` back-to-back calls, µs."""
+    for _ in range(calls):
+        call()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            call()
+        times.append((time.perf_counter() - start) / calls)
+    return 1e6 * statistics.median(times)
+
+
+@bench_section("policy", render=_render_policy)
+def policy_section(repeats: int) -> dict[str, Any]:
+    """``{"policy_us", "policy_torch_us", "policy_step_us", "data_generation", "policy_training"}``.
+
+    - ``policy_us``: :class:`~maples_drake.learning.policy.NumpyPolicy` on one 9-vector;
+    - ``policy_torch_us``: the same weights as a torch module (``no_grad``, a batch of one, one
+      intra-op thread);
+    - ``policy_step_us``: the :class:`~maples_drake.systems.maples_policy.MaplesPolicy` block's
+      whole periodic update inside the full default diagram (its inputs evaluated through the
+      diagram's caches, the forward, the state written), after one simulated second;
+    - ``data_generation``: :func:`~maples_drake.learning.data.generate_dataset` of
+      :data:`DATA_DEMOS` demonstrations in one lock-step batch (one batched AL-iLQR solve per
+      step), after a small warm-up batch;
+    - ``policy_training``: the documented training command's wall time, quoted from the shipped
+      policy's card (it is not re-run here).
+    """
+    from pydrake.systems.analysis import Simulator
+
+    from maples_drake.diagram import build_diagram
+    from maples_drake.learning.data import generate_dataset
+    from maples_drake.learning.policy import NumpyPolicy, PolicyWeights, load_policy, read_card
+    from maples_drake.scenario import Scenario
+    from maples_drake.systems.maples_policy import MaplesPolicy, shipped_policy_path
+
+    notes: list[str] = []
+    scenario = Scenario(name="pick_four_blocks")
+    try:
+        path = shipped_policy_path()
+        weights, card, label = load_policy(path), read_card(path), "shipped weights"
+    except (OSError, ValueError) as error:
+        rng = np.random.default_rng(0)
+        weights = PolicyWeights(
+            W1=rng.standard_normal((128, 9)),
+            b1=rng.standard_normal(128),
+            W2=0.01 * rng.standard_normal((3, 128)),
+            b2=np.zeros(3),
+        )
+        card, label = {}, "random weights"
+        notes.append(f"no shipped policy ({error}); timing random weights")
+
+    features = np.random.default_rng(1).normal(scale=0.05, size=9)
+    policy = NumpyPolicy(weights)
+    policy_us = _per_call_us(lambda: policy(features), repeats)
+
+    torch_us = None
+    try:
+        import torch
+
+        from maples_drake.learning.train import torch_module
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        module = torch_module(weights)
+        batch = torch.from_numpy(features[None].copy())  # (1, 9)
+        with torch.no_grad():
+            torch_us = _per_call_us(lambda: module(batch), repeats)
+        torch.set_num_threads(threads)
+    except ImportError as error:
+        notes.append(f"torch forward not timed: {error}")
+
+    block = MaplesPolicy(
+        weights=weights,
+        horizon=scenario.mpc.horizon,
+        period=scenario.control_period,
+        u_max=scenario.constraints.u_max,
+    )
+    maples = build_diagram(scenario, controller=block)
+    simulator = Simulator(maples.diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(1.0)
+    context = block.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    state = context.get_mutable_state()
+    step_us = _per_call_us(lambda: block._update(context, state), repeats)
+
+    generate_dataset(scenario, demos=8, seed=1, chunk=8)  # warm-up (compiled kernels, caches)
+    _, stats = generate_dataset(scenario, demos=DATA_DEMOS, seed=0, chunk=DATA_DEMOS)
+    training = card.get("training", {})
+    part: dict[str, Any] = {
+        "policy_us": policy_us,
+        "policy_torch_us": torch_us,
+        "policy_step_us": step_us,
+        "data_generation": {
+            "demos": stats["demos"],
+            "samples": stats["samples"],
+            "solves": stats["solves"],
+            "seconds": stats["seconds"],
+            "samples_per_s": stats["samples_per_s"],
+            "solves_per_s": stats["solves_per_s"],
+        },
+        "policy_training": {
+            "wall_time_s": training.get("wall_time_s"),
+            "wall_time_with_evaluation_s": training.get("wall_time_with_evaluation_s"),
+            "source": "shipped policy card" if training else None,
+        },
+        "policy_settings": {
+            "weights": label,
+            "timing": f"median over repeats of the mean of {POLICY_CALLS} calls, after warm-up",
+            "paper_policy_ms": PAPER_POLICY_MS,
+            "paper_solves_per_s": PAPER_SOLVES_PER_S,
+        },
+    }
+    if notes:
+        part["policy_notes"] = notes
     return part
 
 

@@ -33,12 +33,14 @@ def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray]) -> Path:
         if np.asarray(array).dtype.hasobject:
             raise ValueError(f"save_npz: array {name!r} has dtype object")
     path.parent.mkdir(parents=True, exist_ok=True)
+    mode = path.stat().st_mode & 0o777 if path.exists() else 0o644  # mkstemp would give 0600
     fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as file:
             np.savez(file, **{k: np.asarray(v) for k, v in arrays.items()})
             file.flush()
             os.fsync(file.fileno())
+        os.chmod(temporary, mode)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

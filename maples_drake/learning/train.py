@@ -74,11 +74,11 @@ class TrainConfig:
 
     seed: int = 0
     """The one seed: numpy (demonstrations, noise) and torch (initial weights, batches)."""
-    rounds: int = 120
+    rounds: int = 30
     """Algorithm 1 iterations; each draws ``demos_per_round`` demonstrations at once."""
-    demos_per_round: int = 128
+    demos_per_round: int = 96
     """Demonstrations run in lock-step per round (one batched MPC solve per time step)."""
-    steps_per_round: int = 150
+    steps_per_round: int = 200
     """Adam steps after each round's data (Algorithm 1 takes one per demonstration)."""
     batch_size: int = 1024
     """Samples per optimiser step, drawn uniformly from the replay buffer."""
@@ -177,14 +177,23 @@ class PolicyNet(nn.Module):
             )
 
 
+def torch_module(weights: PolicyWeights) -> nn.Sequential:
+    """The exported network as a torch module (float64): Linear(9, 128), activation,
+    Linear(128, 3)."""
+    hidden = nn.Linear(INPUT_SIZE, HIDDEN_SIZE, dtype=torch.float64)
+    out = nn.Linear(HIDDEN_SIZE, OUTPUT_SIZE, dtype=torch.float64)
+    with torch.no_grad():
+        hidden.weight.copy_(torch.from_numpy(np.array(weights.W1)))
+        hidden.bias.copy_(torch.from_numpy(np.array(weights.b1)))
+        out.weight.copy_(torch.from_numpy(np.array(weights.W2)))
+        out.bias.copy_(torch.from_numpy(np.array(weights.b2)))
+    activation = nn.Tanh() if weights.activation == "tanh" else nn.ReLU()
+    return nn.Sequential(hidden, activation, out).requires_grad_(False)
+
+
 def torch_forward(weights: PolicyWeights, features: torch.Tensor) -> torch.Tensor:
     """The exported network evaluated in torch: features (B, 9) → (B, 3)."""
-    W1, b1, W2, b2 = (
-        torch.tensor(np.asarray(a)) for a in (weights.W1, weights.b1, weights.W2, weights.b2)
-    )
-    h = features @ W1.T + b1
-    h = torch.tanh(h) if weights.activation == "tanh" else torch.relu(h)
-    return h @ W2.T + b2
+    return torch_module(weights)(features)
 
 
 def hamiltonian_loss(

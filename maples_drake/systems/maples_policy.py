@@ -10,6 +10,7 @@ Both have the common controller ports of :mod:`maples_drake.systems.controllers`
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,19 @@ class MaplesPolicy(Controller):
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         u = self._policy.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0])
         return u.copy(), None
+
+    def _update(self, context: Context, state: State) -> None:
+        """The base update, lean: only the first knot of the inputs is read and there is no
+        memory to carry (``compute_ms`` is the forward's wall time, as the base measures it)."""
+        x = self._x.Eval(context)
+        x_ref0 = self._x_ref.Eval(context)[:3]
+        u_ref0 = self._u_ref.Eval(context)[:3]
+        goal0 = self._goal.Eval(context)[:3]
+        start = time.perf_counter()
+        u = self.limit(self._policy.command(x, x_ref0, u_ref0, goal0))
+        elapsed = 1e3 * (time.perf_counter() - start)
+        state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
+        state.get_mutable_discrete_state(self._ms_index).SetFromVector([elapsed])
 
 
 class BehaviourController(AlIlqrMpc):
