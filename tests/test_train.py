@@ -190,3 +190,21 @@ def test_config_round_trips_through_a_dict():
     config = TrainConfig(seed=3, demo=DemoConfig(scale=(0.9, 1.1)))
     assert TrainConfig.from_dict(config.to_dict()) == config
     assert data.DemoConfig().scale == (0.6, 1.4)
+
+
+def test_train_command_writes_the_policy_and_rejects_bad_arguments(tmp_path, capsys):
+    from maples_drake.cli import main
+    from maples_drake.learning.policy import load_policy, read_card
+
+    out = tmp_path / "run"
+    export = tmp_path / "exported" / "p.npz"
+    argv = ["train", str(PICK), "--out", str(out), "--rounds", "1", "--demos-per-round", "4"]
+    argv += ["--steps-per-round", "2", "--no-gate", "--quiet", "--export", str(export)]
+    assert main(argv) == 0
+    assert "policy:" in capsys.readouterr().out
+    weights = load_policy(out / "maples_policy.npz")
+    np.testing.assert_array_equal(load_policy(export).W1, weights.W1)
+    assert read_card(export)["config"]["demos_per_round"] == 4
+    assert main(["train", str(PICK), "--rounds", "0", "--out", str(out)]) == 2
+    assert main(["train", str(PICK), "--minutes", "-1", "--out", str(out)]) == 2
+    assert "error" in capsys.readouterr().err
