@@ -200,6 +200,7 @@ def build_diagram(
             jerk_psd=scenario.estimator.jerk_psd,
             measurement_std=scenario.estimator.measurement_std,
             reference_model=scenario.estimator.reference_model,
+            lost_time_constant=scenario.estimator.lost_time_constant,
         ),
     )
     goal_weight = builder.AddNamedSystem(

@@ -177,6 +177,9 @@ class Estimator:
     reference_model: str = "constant_acceleration"
     """How the horizon is propagated: constant_acceleration (spec), constant_velocity or
     constant_position."""
+    lost_time_constant: float = 0.05
+    """While the operator's measurement is lost (NaN), the estimated velocity decays to zero with
+    this time constant (s): the reference stops where the operator was last seen."""
 
 
 @dataclass
@@ -436,6 +439,8 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         fail("operator.noise_std", f"must be ≥ 0, got {scenario.operator.noise_std}")
     if scenario.estimator.reference_model not in REFERENCE_MODELS:
         fail("estimator.reference_model", f"use one of {REFERENCE_MODELS}")
+    if not scenario.estimator.lost_time_constant > 0.0:
+        fail("estimator.lost_time_constant", "must be positive")
     for name in ("approach_time", "max_acceleration"):
         if not getattr(scenario.safety, name) > 0.0:
             fail(f"safety.{name}", f"must be positive, got {getattr(scenario.safety, name)}")

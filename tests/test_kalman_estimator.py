@@ -136,18 +136,43 @@ def test_noisy_motion_agrees_with_a_least_squares_fit():
     assert np.all(np.abs(coefficients - exact) <= 5.0 * sigma_ls[:, None])
 
 
-def test_lost_measurement_predicts_only():
-    dut = KalmanEstimator(horizon=N, reference_dt=DT_REF)
+def test_lost_measurement_predicts_with_decaying_velocity():
+    """A lost (NaN) measurement: the constant-acceleration prediction, then v and a scaled by
+    exp(−period/τ) so that the reference comes to rest."""
+    tau = 0.05
+    dut = KalmanEstimator(horizon=N, reference_dt=DT_REF, lost_time_constant=tau)
     context = dut.CreateDefaultContext()
     rng = np.random.default_rng(1)
     for _ in range(30):
         step(dut, context, P0 + 0.01 * rng.standard_normal(3))
     p, v, a = dut.GetOutputPort("operator_state").Eval(context).reshape(3, 3).copy()
     step(dut, context, np.full(3, np.nan))
-    expected = np.concatenate([p + v * PERIOD + 0.5 * a * PERIOD**2, v + a * PERIOD, a])
+    decay = np.exp(-PERIOD / tau)
+    expected = np.concatenate(
+        [p + v * PERIOD + 0.5 * a * PERIOD**2, decay * (v + a * PERIOD), decay * a]
+    )
     np.testing.assert_allclose(
         dut.GetOutputPort("operator_state").Eval(context), expected, rtol=0, atol=1e-15
     )
+    np.testing.assert_array_equal(dut.GetOutputPort("lost_measurements").Eval(context), [1, 1])
+
+
+def test_a_long_dropout_brings_the_reference_to_rest_and_it_recovers():
+    dut = KalmanEstimator(horizon=N, reference_dt=DT_REF)
+    context = dut.CreateDefaultContext()
+    for k in range(40):  # moving at 0.2 m/s along x
+        step(dut, context, P0 + np.array([0.2 * PERIOD * k, 0.0, 0.0]))
+    last_seen = P0 + np.array([0.2 * PERIOD * 39, 0.0, 0.0])
+    for _ in range(50):  # one second without measurements
+        step(dut, context, np.full(3, np.nan))
+    p, v, a = dut.GetOutputPort("operator_state").Eval(context).reshape(3, 3)
+    assert np.linalg.norm(v) < 1e-6 and np.linalg.norm(a) < 1e-6
+    assert np.linalg.norm(p - last_seen) < 0.02  # stops within the distance of a short glide
+    u_ref = dut.GetOutputPort("reference_velocities").Eval(context)
+    assert np.abs(u_ref).max() < 1e-6
+    np.testing.assert_array_equal(dut.GetOutputPort("lost_measurements").Eval(context), [1, 50])
+    step(dut, context, last_seen)  # measurements return
+    assert dut.GetOutputPort("lost_measurements").Eval(context)[0] == 0.0
 
 
 @pytest.mark.parametrize("model", ["constant_acceleration", "constant_velocity"])

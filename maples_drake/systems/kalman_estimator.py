@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
@@ -23,6 +25,9 @@ _FLAG = 0
 _X = slice(1, 1 + STATE_SIZE)
 _P = slice(1 + STATE_SIZE, 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE)
 _STATE_SIZE = 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE
+
+
+LOG = logging.getLogger("maples_drake.estimator")
 
 
 class KalmanEstimator(LeafSystem):
@@ -56,6 +61,7 @@ class KalmanEstimator(LeafSystem):
         - reference_positions
         - reference_velocities
         - operator_state
+        - lost_measurements
     """
 
     def __init__(
@@ -69,6 +75,7 @@ class KalmanEstimator(LeafSystem):
         initial_velocity_std: float = DEFAULT_INITIAL_VELOCITY_STD,
         initial_acceleration_std: float = DEFAULT_INITIAL_ACCELERATION_STD,
         reference_model: ReferenceModel = "constant_acceleration",
+        lost_time_constant: float = 0.05,
     ):
         """
         Args:
@@ -80,6 +87,9 @@ class KalmanEstimator(LeafSystem):
             initial_velocity_std: prior velocity std at initialisation, m/s.
             initial_acceleration_std: prior acceleration std at initialisation, m/s².
             reference_model: how the horizon is propagated (see ``reference.ReferenceModel``).
+            lost_time_constant: while measurements are lost (not finite), the estimated velocity
+                and acceleration decay to zero with this time constant (s), so the reference
+                comes to rest where the operator was last seen and the robot holds there.
         """
         super().__init__()
         if int(horizon) != horizon or horizon < 1:
@@ -101,7 +111,9 @@ class KalmanEstimator(LeafSystem):
         self._initial_covariance = initial_covariance(
             measurement_std, initial_velocity_std, initial_acceleration_std
         ).ravel()
+        self._lost_decay = float(np.exp(-self._period / lost_time_constant))
         self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
+        self._lost_index = self.DeclareDiscreteState(2)  # [lost now, updates with no measurement]
         # The horizon reference of the estimate, kept beside it (propagated once per update, and
         # output by Drake from the state, with no Python call per evaluation).
         x_ref, u_ref = self._propagate(np.zeros(STATE_SIZE))
@@ -118,6 +130,7 @@ class KalmanEstimator(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(update=self._initialize)
         self.DeclareStateOutputPort("reference_positions", self._x_ref_index)
         self.DeclareStateOutputPort("reference_velocities", self._u_ref_index)
+        self.DeclareStateOutputPort("lost_measurements", self._lost_index)
         self.DeclareVectorOutputPort(
             name="operator_state",
             size=STATE_SIZE,
@@ -172,12 +185,26 @@ class KalmanEstimator(LeafSystem):
         kf.x = state[_X]  # filterpy replaces (never mutates) x and P, so views are safe
         kf.P = state[_P].reshape(STATE_SIZE, STATE_SIZE)
         kf.predict()
+        lost = discrete_state.get_mutable_value(self._lost_index)
         if finite:
             kf.update(measurement, H=kf.H)  # passing H skips filterpy's reshape of z
+            x = kf.x
+            if lost[0]:
+                LOG.warning("t = %.2f s: operator measurements back", context.get_time())
+                lost[0] = 0.0
+        else:  # tracking lost: predict only, with velocity and acceleration decaying to rest
+            x = kf.x.copy()
+            x[3:] *= self._lost_decay
+            if not lost[0]:
+                LOG.warning(
+                    "t = %.2f s: operator measurement not finite; holding", context.get_time()
+                )
+                lost[0] = 1.0
+            lost[1] += 1.0
         out = discrete_state.get_mutable_value(self._state_index)  # (91,) pre-filled with state
-        out[_X] = kf.x
+        out[_X] = x
         out[_P] = kf.P.ravel()
-        self._store_reference(discrete_state, kf.x)
+        self._store_reference(discrete_state, x)
 
     # --- outputs ----------------------------------------------------------------------------
 
