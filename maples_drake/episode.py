@@ -97,7 +97,10 @@ class EpisodeLog:
             raise InputError("times must be strictly increasing", source="EpisodeLog", field="t")
         object.__setattr__(self, "t", t)
         for name in ("operator", "reference", "robot", "command"):
-            object.__setattr__(self, name, _as_float(getattr(self, name), name, (num_steps, 3)))
+            value = _as_float(
+                getattr(self, name), name, (num_steps, 3), allow_nan=name == "operator"
+            )
+            object.__setattr__(self, name, value)
         object.__setattr__(self, "weight", _as_float(self.weight, "weight", (num_steps,)))
         goals = _as_float(self.goals, "goals", ndim=2)
         if goals.shape[1] != 3 or len(goals) == 0:
@@ -140,7 +143,12 @@ class EpisodeLog:
 
 
 def _as_float(
-    value: object, name: str, shape: tuple[int, ...] | None = None, *, ndim: int | None = None
+    value: object,
+    name: str,
+    shape: tuple[int, ...] | None = None,
+    *,
+    ndim: int | None = None,
+    allow_nan: bool = False,
 ) -> np.ndarray:
     try:
         array = np.array(value, dtype=np.float64)
@@ -154,7 +162,10 @@ def _as_float(
         raise InputError(
             f"expected a {ndim}-d array, got shape {array.shape}", source="EpisodeLog", field=name
         )
-    if not np.all(np.isfinite(array)):
+    if allow_nan:  # NaN marks a lost measurement; infinity is still an error
+        if np.any(np.isinf(array)):
+            raise InputError("contains infinity", source="EpisodeLog", field=name)
+    elif not np.all(np.isfinite(array)):
         raise InputError("contains NaN or infinity", source="EpisodeLog", field=name)
     return array
 

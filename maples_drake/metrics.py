@@ -65,8 +65,11 @@ MOVING_SPEED_THRESHOLD_MPS = 0.05
 
 
 def intended_goal(log: EpisodeLog) -> int:
-    """Index of the goal nearest to the operator's final position."""
-    return int(np.argmin(log.operator_goal_distances()[-1]))
+    """Index of the goal nearest to the operator's final position (the last one measured: rows of
+    NaN are lost measurements)."""
+    distances = log.operator_goal_distances()
+    seen = np.flatnonzero(np.all(np.isfinite(log.operator), axis=1))
+    return int(np.argmin(distances[seen[-1] if len(seen) else -1]))
 
 
 def reached_goal(log: EpisodeLog, *, success_radius: float = SUCCESS_RADIUS_M) -> int | None:
@@ -103,7 +106,7 @@ def tracking_rmse_m(
 ) -> float | None:
     """RMS distance in metres between robot and operator over the steps with ``w > weight_threshold``
     (the robot is meant to follow the operator there); ``None`` if there is no such step."""
-    following = log.weight > weight_threshold  # (T,)
+    following = (log.weight > weight_threshold) & np.all(np.isfinite(log.operator), axis=1)
     if not np.any(following):
         return None
     squared = np.sum((log.robot[following] - log.operator[following]) ** 2, axis=-1)

@@ -169,20 +169,31 @@ def test_log_checks_shapes_and_names_the_field():
 
 
 def test_log_rejects_nan_and_unordered_times():
+    """NaN is an error everywhere but in the operator's measurement, where it marks a lost
+    measurement (infinity is an error there too)."""
     log = random_log(num_steps=5)
-    operator = log.operator.copy()
-    operator[2, 1] = np.nan
+    robot = log.robot.copy()
+    robot[2, 1] = np.nan
     fields = dict(
         t=log.t,
+        operator=log.operator,
         reference=log.reference,
-        robot=log.robot,
         command=log.command,
         weight=log.weight,
         goals=GOALS,
         dt=DT,
     )
-    with pytest.raises(InputError, match="field 'operator'.*NaN"):
-        EpisodeLog(operator=operator, **fields)
+    with pytest.raises(InputError, match="field 'robot'.*NaN"):
+        EpisodeLog(robot=robot, **fields)
+    operator = log.operator.copy()
+    operator[2, 1] = np.nan
+    lost = EpisodeLog(**dict(fields, robot=log.robot, operator=operator))
+    assert np.isnan(lost.operator[2, 1])
+    operator[2, 1] = np.inf
+    with pytest.raises(InputError, match="field 'operator'.*infinity"):
+        EpisodeLog(**dict(fields, robot=log.robot, operator=operator))
+    fields["robot"] = log.robot
+    del fields["operator"]
     fields["t"] = log.t[::-1]
     with pytest.raises(InputError, match="field 't'"):
         EpisodeLog(operator=log.operator, **fields)
