@@ -208,3 +208,11 @@ def test_train_command_writes_the_policy_and_rejects_bad_arguments(tmp_path, cap
     assert main(["train", str(PICK), "--rounds", "0", "--out", str(out)]) == 2
     assert main(["train", str(PICK), "--minutes", "-1", "--out", str(out)]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_corrupt_checkpoint_is_an_input_error(pick, tmp_path):
+    from maples_drake.errors import InputError
+
+    (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="checkpoint"):
+        train.train(pick, TrainConfig(), tmp_path, resume=True, progress=False)

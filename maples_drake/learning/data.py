@@ -45,7 +45,7 @@ import functools
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -270,7 +270,7 @@ def samples_from_solution(
         solution: their solution.
         u_max: the problems' speed limit (m/s) or None.
         demo, step: labels, (B,) or one for all.
-        with_hessian: also store ``V_{xx,1}`` (else zeros; it costs one more factorisation).
+        with_hessian: also store ``V_{xx,1}`` (else zeros).
 
     Returns:
         One sample per converged problem, in batch order.
@@ -577,7 +577,6 @@ class Rollout:
     unconverged: int = 0
     solve_seconds: float = 0.0
     seconds: float = 0.0
-    stats: dict[str, Any] = field(default_factory=dict)
 
 
 def _pad(demos: Sequence[Demonstration]) -> np.ndarray:

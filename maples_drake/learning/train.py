@@ -44,6 +44,7 @@ from maples_drake.learning.data import (
     DemoConfig,
     HamiltonianSamples,
     MpcSetup,
+    evaluate_point_mass,
     run_lockstep,
     sample_demonstrations,
 )
@@ -372,7 +373,15 @@ def train(
         torch.set_num_threads(threads)
 
 
-def _train(scenario, config, out_dir, resume, minutes, progress, export) -> TrainResult:
+def _train(
+    scenario: Scenario,
+    config: TrainConfig,
+    out_dir: str | Path,
+    resume: bool,
+    minutes: float | None,
+    progress: bool,
+    export: str | Path | None,
+) -> TrainResult:
     from tqdm import tqdm
 
     out = Path(out_dir)
@@ -380,12 +389,15 @@ def _train(scenario, config, out_dir, resume, minutes, progress, export) -> Trai
     checkpoint_path = out / CHECKPOINT
     state = None
     if resume:
-        if not checkpoint_path.is_file():
-            from maples_drake.errors import InputError
+        from maples_drake.errors import InputError
 
+        if not checkpoint_path.is_file():
             raise InputError("no checkpoint to resume from", source=checkpoint_path)
-        state = torch.load(checkpoint_path, weights_only=True)
-        config = TrainConfig.from_dict(json.loads(state["config"]))
+        try:  # weights_only: tensors and plain containers, never arbitrary objects
+            state = torch.load(checkpoint_path, weights_only=True)
+            config = TrainConfig.from_dict(json.loads(state["config"]))
+        except Exception as error:  # any unreadable checkpoint is bad input
+            raise InputError(f"unreadable checkpoint ({error})", source=checkpoint_path) from None
     config.validate()
     setup = MpcSetup.from_scenario(scenario)
     session_start = time.perf_counter()
@@ -466,7 +478,7 @@ def _train(scenario, config, out_dir, resume, minutes, progress, export) -> Trai
         total=config.rounds,
     )
     stopped_early = False
-    round_index = first_round
+    completed = first_round  # rounds finished, this session's included
     for round_index in bar:
         alpha = config.alpha(round_index)
         demos = sample_demonstrations(scenario, config.demos_per_round, rng, config.demo)
@@ -515,8 +527,6 @@ def _train(scenario, config, out_dir, resume, minutes, progress, export) -> Trai
         }
         if round_index % config.eval_every == 0 or last:
             row.update(heldout_figures(net, heldout))
-            from maples_drake.learning.data import evaluate_point_mass
-
             closed_loop = evaluate_point_mass(setup, heldout_demos, net.export().forward)
             row["pointmass_success_rate"] = closed_loop["success_rate"]
             row["pointmass_final_error_mm_median"] = 1e3 * closed_loop["final_error_m_median"]
@@ -526,6 +536,7 @@ def _train(scenario, config, out_dir, resume, minutes, progress, export) -> Trai
                 success=f"{closed_loop['success_rate']:.2f}",
             )
         log_rows.append(row)
+        completed = round_index + 1
         _write_log(out / LOG_CSV, _uniform(log_rows))
         if (round_index + 1) % config.checkpoint_every == 0 or last:
             save_checkpoint(round_index + 1)
@@ -543,7 +554,6 @@ def _train(scenario, config, out_dir, resume, minutes, progress, export) -> Trai
     weights = net.export()
     training_s = elapsed_before + time.perf_counter() - session_start
     final = heldout_figures(net, heldout)
-    from maples_drake.learning.data import evaluate_point_mass
 
     final["pointmass"] = evaluate_point_mass(setup, heldout_demos, weights.forward)
     card: dict[str, Any] = {
@@ -563,7 +573,7 @@ def _train(scenario, config, out_dir, resume, minutes, progress, export) -> Trai
             heldout_samples=len(heldout),
         ),
         "training": {
-            "rounds_done": round_index + 1 if not stopped_early else round_index + 1,
+            "rounds_done": completed,
             "rounds": config.rounds,
             "optimizer_steps": int(scheduler.last_epoch),
             "wall_time_s": training_s,
