@@ -186,3 +186,39 @@ def test_pick_scene_is_static():
     robot.add_pick_scene(plant)
     plant.Finalize()
     assert plant.num_positions() == 6  # only the arm moves
+
+
+def test_diagram_plant_shows_the_scene_as_world_geometry_with_nothing_to_collide():
+    """add_robot copies the scene's visual geometry onto the world body, at the scene's poses."""
+    from pydrake.geometry import Role
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from maples_drake.systems.robot_plant import add_robot
+
+    robot_plant = add_robot(DiagramBuilder())
+    plant, inspector = robot_plant.plant, robot_plant.scene_graph.model_inspector()
+    assert plant.num_bodies() == robot.make_ur5_kinematics_plant()[0].num_bodies()  # no scene
+    assert inspector.GetAllGeometryIds(Role.kProximity) == []
+    world = plant.GetBodyFrameIdOrThrow(plant.world_body().index())
+    shown = {
+        inspector.GetName(g): inspector.GetPoseInFrame(g).GetAsMatrix4()
+        for g in inspector.GetAllGeometryIds(Role.kIllustration)
+        if inspector.GetFrameId(g) == world
+    }
+
+    builder = DiagramBuilder()
+    scene_plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    scene = robot.add_pick_scene(scene_plant)
+    scene_plant.Finalize()
+    context = scene_plant.CreateDefaultContext()
+    expected = {}
+    for index in scene_plant.GetBodyIndices(scene):
+        body = scene_plant.get_body(index)
+        for g in scene_plant.GetVisualGeometriesForBody(body):
+            name = f"pick_scene::{body.name()}::{scene_graph.model_inspector().GetName(g)}"
+            X_WG = body.EvalPoseInWorld(context) @ scene_graph.model_inspector().GetPoseInFrame(g)
+            expected[name] = X_WG.GetAsMatrix4()
+    assert len(expected) >= 10 and shown.keys() == expected.keys()
+    for name, X_WG in expected.items():
+        np.testing.assert_allclose(shown[name], X_WG, atol=1e-15)
