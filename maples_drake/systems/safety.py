@@ -39,9 +39,16 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 LOG = logging.getLogger("maples_drake.safety")
 
 #: Indices of ``safety_counts``: steps with a non-finite command, speed clipped, a plane limit
-#: active, acceleration limited.
-NONFINITE, SPEED, PLANE, ACCELERATION = range(4)
-COUNT_NAMES = ("nonfinite_command", "speed_limited", "plane_limited", "acceleration_limited")
+#: active, acceleration limited, and a command out of range (beyond twice the speed limit: a
+#: controller fault rather than an ordinary saturation; it is clipped like any other).
+NONFINITE, SPEED, PLANE, ACCELERATION, OUT_OF_RANGE = range(5)
+COUNT_NAMES = (
+    "nonfinite_command",
+    "speed_limited",
+    "plane_limited",
+    "acceleration_limited",
+    "out_of_range_command",
+)
 
 
 def safe_command(
@@ -65,13 +72,15 @@ def safe_command(
             (m/s²). period: control period (s).
 
     Returns:
-        The safe command (3,) and which rules acted, a (4,) array of 0/1 in ``COUNT_NAMES`` order.
+        The safe command (3,) and which rules acted, an array of 0/1 in ``COUNT_NAMES`` order.
     """
-    acted = np.zeros(4)
+    acted = np.zeros(len(COUNT_NAMES))
     u = np.array(u_cmd, dtype=float)
     if not np.all(np.isfinite(u)):
         u = np.zeros(3)
         acted[NONFINITE] = 1.0
+    elif u_max is not None and np.abs(u).max() > 2.0 * u_max:
+        acted[OUT_OF_RANGE] = 1.0
     if u_max is not None:
         # Counted only beyond the solvers' tolerance: an MPC converged to 1e-6 still "acts".
         acted[SPEED] = float(np.any(np.abs(u) > u_max + 1e-6))
@@ -137,11 +146,14 @@ class SafetyStage(LeafSystem):
         )
         self._command = self.DeclareVectorInputPort("tool_velocity_command", 3)
         self._position = self.DeclareVectorInputPort("tool_position", 3)
-        self._state = self.DeclareDiscreteState(3 + 4 + 1)  # last command, counts, fault flag
+        C = len(COUNT_NAMES)
+        self._counts = slice(3, 3 + C)
+        self._flags = slice(3 + C, 5 + C)  # a fault going on: [non-finite, out of range]
+        self._state = self.DeclareDiscreteState(5 + C)  # last command, counts, fault flags
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort("safe_velocity_command", 3, self._calc_command)
         self.DeclareVectorOutputPort(
-            "safety_counts", 4, self._calc_counts, prerequisites_of_calc={self.xd_ticket()}
+            "safety_counts", C, self._calc_counts, prerequisites_of_calc={self.xd_ticket()}
         )
 
     def _apply(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
@@ -157,15 +169,18 @@ class SafetyStage(LeafSystem):
         output.SetFromVector(self._apply(context)[0])
 
     def _calc_counts(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[3:7])
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[self._counts])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         state = context.get_discrete_state(self._state).get_value()
         u, acted = self._apply(context)
-        fault = acted[NONFINITE] > 0.0
-        if fault and state[7] == 0.0:
-            LOG.warning("t = %.2f s: non-finite command; stopping smoothly", context.get_time())
-        elif not fault and state[7] == 1.0:
-            LOG.warning("t = %.2f s: command finite again; resuming", context.get_time())
-        new = np.concatenate([u, state[3:7] + acted, [float(fault)]])
+        faults = acted[[NONFINITE, OUT_OF_RANGE]]
+        was = state[self._flags]
+        t = context.get_time()
+        for kind, now, before in zip(("non-finite", "out-of-range"), faults, was, strict=True):
+            if now and not before:
+                LOG.warning("t = %.2f s: %s command; limiting it", t, kind)
+            elif before and not now:
+                LOG.warning("t = %.2f s: %s command ended; resuming", t, kind)
+        new = np.concatenate([u, state[self._counts] + acted, faults])
         discrete_state.get_mutable_vector(self._state).SetFromVector(new)
