@@ -242,7 +242,7 @@ def build_diagram(
         "reference": estimator.GetOutputPort("reference_positions"),
         "reference_velocity": estimator.GetOutputPort("reference_velocities"),
         "robot": robot.tool_position,
-        "command": command,
+        "command": safety.GetOutputPort("sent_velocity_command"),
         "weight": goal_weight.GetOutputPort("weight"),
         "controller_ms": block.GetOutputPort("compute_ms"),
         "stage_status": robot.status,
@@ -286,7 +286,7 @@ class SimulationResult:
     wall_time_s: float
     simulated_time_s: float
     stage_status: np.ndarray  # (T, 2) velocity stage [scale, stuck]
-    safety_counts: np.ndarray  # (T, 4) safety-stage interventions so far (see systems.safety)
+    safety_counts: np.ndarray  # (T, C) safety-stage interventions so far (see systems.safety)
 
     def safety_summary(self) -> dict[str, int]:
         """Episode totals of each kind of safety-stage intervention."""

@@ -66,3 +66,56 @@ def test_operator_dropout_stops_and_holds_the_robot_then_recovers() -> None:
     del context
     assert lost.HasOutputPort("lost_measurements")
     assert result.safety_counts[-1, NONFINITE] == 0  # the stop came from the reference, not NaN
+
+
+def _faulty(controller, start: float, stop: float, bad: np.ndarray):
+    """Makes the MAPLES policy's network output ``bad`` for start ≤ t < stop (a broken policy)."""
+    network = controller._policy
+    honest = network.command
+    clock = {"t": -controller.period}  # the first update is at t = 0
+
+    def command(*args):
+        clock["t"] += controller.period
+        u = honest(*args)
+        return bad.copy() if start <= clock["t"] < stop else u
+
+    network.command = command
+    return controller
+
+
+def _policy_episode(bad: np.ndarray, start: float = 0.8, stop: float = 1.4):
+    from maples_drake.diagram import make_controller
+
+    scenario = load_scenario(SCENARIO)
+    trajectory = make_operator_trajectory(scenario)
+    controller = _faulty(make_controller(scenario, "policy"), start, stop, bad)
+    maples = build_diagram(scenario, controller=controller)
+    result = simulate(maples, duration=trajectory.duration + 1.0)
+    goal = scenario.goal_positions()[
+        np.argmin(np.linalg.norm(scenario.goal_positions() - trajectory.positions[-1], axis=1))
+    ]
+    return scenario, result, goal
+
+
+def test_a_policy_that_outputs_nan_is_stopped_smoothly_and_recovers() -> None:
+    scenario, result, goal = _policy_episode(np.full(3, np.nan))
+    log = result.log
+    t = log.t
+    window = (t > 0.8 + 0.2) & (t < 1.4)
+    assert np.all(np.isfinite(log.command))
+    # Decelerating at no more than a_max, then holding.
+    step = np.linalg.norm(np.diff(log.command, axis=0), axis=1)
+    assert step.max() <= scenario.safety.max_acceleration * scenario.control_period + 1e-9
+    assert np.linalg.norm(log.command[window][-1]) < 1e-9
+    counts = result.safety_summary()
+    assert counts["nonfinite_command"] >= 25  # one per control period of the 0.6 s fault
+    assert np.linalg.norm(log.robot[-1] - goal) < scenario.success_radius  # recovered
+
+
+def test_a_policy_out_of_range_is_clipped_to_the_speed_limit_and_counted() -> None:
+    scenario, result, goal = _policy_episode(np.array([3.0, -4.0, -9.0]))
+    u_max = scenario.constraints.u_max
+    assert np.abs(result.log.command).max() <= u_max + 1e-12
+    assert result.log.robot[:, 2].min() >= 0.0  # the dive towards the table is stopped above it
+    assert result.safety_summary()["out_of_range_command"] >= 25
+    assert np.linalg.norm(result.log.robot[-1] - goal) < scenario.success_radius

@@ -72,7 +72,8 @@ class MaplesPolicy(Controller):
         u_ref0 = self._u_ref.Eval(context)[:3]
         goal0 = self._goal.Eval(context)[:3]
         start = time.perf_counter()
-        u = self.limit(self._policy.command(x, x_ref0, u_ref0, goal0))
+        # Not clipped here: the diagram's safety stage limits (and counts) out-of-range outputs.
+        u = self._policy.command(x, x_ref0, u_ref0, goal0)
         elapsed = 1e3 * (time.perf_counter() - start)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         state.get_mutable_discrete_state(self._ms_index).SetFromVector([elapsed])

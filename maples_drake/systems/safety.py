@@ -26,7 +26,11 @@ stage. Counters of each kind of intervention are on the ``safety_counts`` port, 
     - tool_position
     output_ports:
     - safe_velocity_command
+    - sent_velocity_command
     - safety_counts
+
+``safe_velocity_command`` is direct feedthrough (the velocity stage reads it at its update, no
+added delay); ``sent_velocity_command`` holds what was sent at the last update, for logs.
 """
 
 from __future__ import annotations
@@ -147,20 +151,21 @@ class SafetyStage(LeafSystem):
         self._command = self.DeclareVectorInputPort("tool_velocity_command", 3)
         self._position = self.DeclareVectorInputPort("tool_position", 3)
         C = len(COUNT_NAMES)
-        self._counts = slice(3, 3 + C)
-        self._flags = slice(3 + C, 5 + C)  # a fault going on: [non-finite, out of range]
-        self._state = self.DeclareDiscreteState(5 + C)  # last command, counts, fault flags
+        self._counts = slice(0, C)
+        self._flags = slice(C, C + 2)  # a fault going on: [non-finite, out of range]
+        self._sent = self.DeclareDiscreteState(3)  # the command sent this period
+        self._state = self.DeclareDiscreteState(C + 2)  # counts, fault flags
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort("safe_velocity_command", 3, self._calc_command)
+        self.DeclareStateOutputPort("sent_velocity_command", self._sent)
         self.DeclareVectorOutputPort(
             "safety_counts", C, self._calc_counts, prerequisites_of_calc={self.xd_ticket()}
         )
 
     def _apply(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        state = context.get_discrete_state(self._state).get_value()
         return safe_command(
             self._command.Eval(context),
-            state[:3],
+            context.get_discrete_state(self._sent).get_value(),
             self._position.Eval(context),
             **self._settings,
         )
@@ -172,6 +177,8 @@ class SafetyStage(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[self._counts])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        """Records the command that the velocity stage takes at this same instant (both see the
+        pre-update state), with the interventions it needed."""
         state = context.get_discrete_state(self._state).get_value()
         u, acted = self._apply(context)
         faults = acted[[NONFINITE, OUT_OF_RANGE]]
@@ -182,5 +189,6 @@ class SafetyStage(LeafSystem):
                 LOG.warning("t = %.2f s: %s command; limiting it", t, kind)
             elif before and not now:
                 LOG.warning("t = %.2f s: %s command ended; resuming", t, kind)
-        new = np.concatenate([u, state[self._counts] + acted, faults])
+        discrete_state.get_mutable_vector(self._sent).SetFromVector(u)
+        new = np.concatenate([state[self._counts] + acted, faults])
         discrete_state.get_mutable_vector(self._state).SetFromVector(new)
