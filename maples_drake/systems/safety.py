@@ -43,9 +43,10 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 LOG = logging.getLogger("maples_drake.safety")
 
 #: Indices of ``safety_counts``: steps with a non-finite command, speed clipped, a plane limit
-#: active, acceleration limited, and a command out of range (beyond twice the speed limit: a
-#: controller fault rather than an ordinary saturation; it is clipped like any other).
+#: active, acceleration limited, and a command out of range (beyond OUT_OF_RANGE_FACTOR times the
+#: speed limit: a controller fault rather than an ordinary saturation; clipped like any other).
 NONFINITE, SPEED, PLANE, ACCELERATION, OUT_OF_RANGE = range(5)
+OUT_OF_RANGE_FACTOR = 4.0
 COUNT_NAMES = (
     "nonfinite_command",
     "speed_limited",
@@ -83,7 +84,7 @@ def safe_command(
     if not np.all(np.isfinite(u)):
         u = np.zeros(3)
         acted[NONFINITE] = 1.0
-    elif u_max is not None and np.abs(u).max() > 2.0 * u_max:
+    elif u_max is not None and np.abs(u).max() > OUT_OF_RANGE_FACTOR * u_max:
         acted[OUT_OF_RANGE] = 1.0
     if u_max is not None:
         # Counted only beyond the solvers' tolerance: an MPC converged to 1e-6 still "acts".
