@@ -45,6 +45,46 @@ class ControllerInputs:
     goal_rotation: np.ndarray
 
 
+class _PortInputs(ControllerInputs):
+    """:class:`ControllerInputs` whose fields are read from the controller's input ports on first
+    use, during one update.
+
+    A controller that uses only some inputs (direct teleoperation needs ``x``, ``x_ref`` and
+    ``u_ref``) then costs no evaluation of the others (the goal weight's nearest goal and its
+    rotation, Python calculations upstream). Time spent evaluating is kept in ``eval_s`` so the
+    controller's ``compute_ms`` still excludes it. After :meth:`close` (the end of the update)
+    the context may have changed, so a field not yet read raises instead of reading it.
+    """
+
+    def __init__(self, controller: Controller, context: Context):  # no dataclass __init__
+        object.__setattr__(self, "_controller", controller)
+        object.__setattr__(self, "_context", context)
+        object.__setattr__(self, "_values", {})
+        object.__setattr__(self, "eval_s", 0.0)
+
+    def close(self) -> None:
+        object.__setattr__(self, "_context", None)
+
+    def _read(self, name: str) -> np.ndarray:
+        values = self._values
+        value = values.get(name)
+        if value is None:
+            if self._context is None:
+                raise RuntimeError(f"controller input {name!r} read after the update")
+            start = time.perf_counter()
+            value = self._controller._read_input(name, self._context)
+            object.__setattr__(self, "eval_s", self.eval_s + (time.perf_counter() - start))
+            values[name] = value
+        return value
+
+    x = property(lambda self: self._read("x"))
+    x_ref = property(lambda self: self._read("x_ref"))
+    u_ref = property(lambda self: self._read("u_ref"))
+    weight = property(lambda self: self._read("weight"))
+    goal = property(lambda self: self._read("goal"))
+    goal_rotation = property(lambda self: self._read("goal_rotation"))
+
+
 class Controller(LeafSystem):
     """Base of the controllers: the common ports and the periodic update (see module docstring).
 
@@ -76,6 +116,14 @@ class Controller(LeafSystem):
         self._weight = self.DeclareVectorInputPort("weight", N + 1)
         self._goal = self.DeclareVectorInputPort("nearest_goal", (N + 1) * 3)
         self._rotation = self.DeclareVectorInputPort("nearest_goal_rotation", (N + 1) * 9)
+        self._input_fields = {  # ControllerInputs field: (port, shape of the array)
+            "x": (self._x, None),
+            "x_ref": (self._x_ref, (N + 1, 3)),
+            "u_ref": (self._u_ref, (N, 3)),
+            "weight": (self._weight, None),
+            "goal": (self._goal, (N + 1, 3)),
+            "goal_rotation": (self._rotation, (N + 1, 3, 3)),
+        }
         self._command_index = self.DeclareDiscreteState(3)
         self._ms_index = self.DeclareDiscreteState(1)
         self._memory_index = self.DeclareAbstractState(AbstractValue.Make(None))
@@ -93,15 +141,21 @@ class Controller(LeafSystem):
 
     def read_inputs(self, context: Context) -> ControllerInputs:
         """The input ports as arrays."""
-        N = self._N
+        read = self._read_input
         return ControllerInputs(
-            x=self._x.Eval(context),
-            x_ref=self._x_ref.Eval(context).reshape(N + 1, 3),
-            u_ref=self._u_ref.Eval(context).reshape(N, 3),
-            weight=self._weight.Eval(context),
-            goal=self._goal.Eval(context).reshape(N + 1, 3),
-            goal_rotation=self._rotation.Eval(context).reshape(N + 1, 3, 3),
+            x=read("x", context),
+            x_ref=read("x_ref", context),
+            u_ref=read("u_ref", context),
+            weight=read("weight", context),
+            goal=read("goal", context),
+            goal_rotation=read("goal_rotation", context),
         )
+
+    def _read_input(self, name: str, context: Context) -> np.ndarray:
+        """One field of :class:`ControllerInputs` from its input port."""
+        port, shape = self._input_fields[name]
+        value = port.Eval(context)
+        return value if shape is None else value.reshape(shape)
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         """The tool velocity command (3,) and what to remember until the next update."""
@@ -112,12 +166,15 @@ class Controller(LeafSystem):
         return u if self._u_max is None else np.clip(u, -self._u_max, self._u_max)
 
     def _update(self, context: Context, state: State) -> None:
-        inputs = self.read_inputs(context)
+        # Inputs are read as the command uses them (see _PortInputs); compute_ms leaves the
+        # reading out, as when they were all read before the clock started.
+        inputs = _PortInputs(self, context)
         memory = context.get_abstract_state(self._memory_index).get_value()
         start = time.perf_counter()
         u, memory = self.command(inputs, memory)
         u = self.limit(np.asarray(u, dtype=float))
-        elapsed = 1e3 * (time.perf_counter() - start)
+        elapsed = 1e3 * (time.perf_counter() - start - inputs.eval_s)
+        inputs.close()
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         state.get_mutable_discrete_state(self._ms_index).SetFromVector([elapsed])
         state.get_mutable_abstract_state(self._memory_index).set_value(memory)
@@ -200,6 +257,34 @@ class LinearBlending(Controller):
         return (1.0 - c) * teleop + c * assist, None
 
 
+class SharedSolution(al_ilqr.BatchSolution):
+    """A :class:`~maples_drake.al_ilqr.BatchSolution` with read-only arrays, shared (not deep
+    copied) when a Drake state holding it is copied.
+
+    Drake copies a Python object in an abstract state with ``copy.deepcopy`` whenever the state is
+    copied, twice per unrestricted update; for a solution that is ~100 µs per MPC step. A solution
+    is a value nobody changes, so sharing it between copies is safe; its arrays are made read-only
+    to keep it so.
+    """
+
+    @classmethod
+    def of(cls, solution: al_ilqr.BatchSolution) -> SharedSolution:
+        if isinstance(solution, cls):
+            return solution
+        shared = object.__new__(cls)
+        for name, value in vars(solution).items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(shared, name, value)
+        return shared
+
+    def __deepcopy__(self, memo: dict) -> SharedSolution:
+        return self
+
+    def __copy__(self) -> SharedSolution:
+        return self
+
+
 class AlIlqrMpc(Controller):
     """The MAPLES optimal control problem solved by AL-iLQR at every update, warm-started from the
     shifted previous solution; the command is ``u*_0``.
@@ -244,6 +329,8 @@ class AlIlqrMpc(Controller):
         self._Q, self._R, self._P = (np.asarray(M, dtype=float) for M in (Q, R, P))
         self._constraints = constraints
         self._options = options or al_ilqr.SolverOptions()
+        self._metric_key: bytes | None = None
+        self._metric = np.empty((1, 0, 3, 3))
         N = self._N
         self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
         self._lam_index = self.DeclareDiscreteState(6)
@@ -254,8 +341,6 @@ class AlIlqrMpc(Controller):
 
     def problem(self, inputs: ControllerInputs) -> al_ilqr.ProblemBatch:
         """The MPC problem at these inputs (a batch of one)."""
-        R_star = inputs.goal_rotation
-        metric = np.swapaxes(R_star, -1, -2) @ self._P @ R_star
         return al_ilqr.ProblemBatch(
             dt=self._dt,
             x0=inputs.x[None],
@@ -263,18 +348,35 @@ class AlIlqrMpc(Controller):
             u_ref=inputs.u_ref[None],
             weight=inputs.weight[None],
             goal=inputs.goal[None],
-            goal_metric=metric[None],
+            goal_metric=self._goal_metric(inputs.goal_rotation),
             Q=self._Q,
             R=self._R,
             constraints=self._constraints,
         )
 
+    def _goal_metric(self, R_star: np.ndarray) -> np.ndarray:
+        """(1, N+1, 3, 3) ``R*ᵀ P R*`` per knot, remembered for the last rotations seen (they
+        change only when a knot's nearest goal does; a pure function of the input, so the memo
+        is safe across contexts). Read-only, as it is shared."""
+        key = R_star.tobytes()
+        if key != self._metric_key:
+            metric = (np.swapaxes(R_star, -1, -2) @ self._P @ R_star)[None]
+            metric.setflags(write=False)
+            self._metric, self._metric_key = metric, key
+        return self._metric
+
     def solve(self, inputs: ControllerInputs, memory: object) -> al_ilqr.BatchSolution:
+        """The solution at these inputs, warm-started from ``memory`` (the previous solution).
+
+        The solution is returned as a :class:`SharedSolution`, whose arrays are read-only, so
+        that keeping it in the abstract state costs no deep copy per update.
+        """
         warm = memory.shifted(self._dt) if isinstance(memory, al_ilqr.BatchSolution) else None
-        solution = al_ilqr.solve_batch(self.problem(inputs), self._options, warm)
+        problem = self.problem(inputs)
+        solution = al_ilqr.solve_batch(problem, self._options, warm)
         if solution.status[0] != al_ilqr.SolverStatus.CONVERGED and warm is not None:
-            solution = al_ilqr.solve_batch(self.problem(inputs), self._options)  # cold retry
-        return solution
+            solution = al_ilqr.solve_batch(problem, self._options)  # cold retry
+        return SharedSolution.of(solution)
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         solution = self.solve(inputs, memory)
