@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
@@ -176,7 +177,7 @@ class KalmanEstimator(LeafSystem):
             return
         state = context.get_discrete_state(self._state_index).get_value()  # (91,) read-only view
         measurement = self._measurement.Eval(context)
-        finite = np.isfinite(measurement).all()
+        finite = all(map(math.isfinite, measurement.tolist()))  # cheaper than numpy for 3
         if state[_FLAG] == 0.0:
             if finite:
                 self._reset(discrete_state, measurement)

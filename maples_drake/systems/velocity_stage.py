@@ -129,6 +129,7 @@ class DifferentialIkVelocityStage(LeafSystem):
         self._x_upper = np.concatenate(
             (plant.GetPositionUpperLimits(), plant.GetVelocityUpperLimits())
         )
+        self._x_limits = list(zip(self._x_lower.tolist(), self._x_upper.tolist(), strict=True))
         self._square = n == 6
         self._use_closed_form = use_closed_form
         self._status_ok = np.array([1.0, 0.0])
@@ -200,7 +201,9 @@ class DifferentialIkVelocityStage(LeafSystem):
         if info != 0:  # exactly singular
             return None
         x = np.concatenate((q + self._period * v, v))
-        if ((x >= self._x_lower) & (x <= self._x_upper)).all():
+        # The limit check in Python floats: a dozen comparisons, cheaper than four array passes.
+        limits = self._x_limits
+        if all(low <= value <= high for (low, high), value in zip(limits, x.tolist(), strict=True)):
             return x
         return None
 
@@ -210,25 +213,19 @@ class DifferentialIkVelocityStage(LeafSystem):
         q, v_last = x[:n], x[n:]
         if self._max_tracking_error is not None and self._measured.HasValue(context):
             q_measured = self._measured.Eval(context)
-            if np.abs(q - q_measured).max() > self._max_tracking_error:
+            if max(map(abs, (q - q_measured).tolist())) > self._max_tracking_error:
                 q = q_measured
         v_cmd = self._command.Eval(context)
 
         plant, plant_context = self._plant, self._plant_context
         plant.SetPositions(plant_context, q)
-        R_WT = self._frame_T.CalcPoseInWorld(plant_context).rotation().matrix()
-        E = self._R_WT_desired @ R_WT.T  # orientation error, ≈ I + [θ]× for a small rotation θ
+        R_WT = self._frame_T.CalcRotationMatrixInWorld(plant_context).matrix()
+        # Orientation error E = R_d R_WTᵀ ≈ I + [θ]× for a small rotation θ; its entries as
+        # Python floats (cheaper than numpy scalars for the few products below).
+        (_, e01, e02), (e10, _, e12), (e20, e21, _) = (self._R_WT_desired @ R_WT.T).tolist()
         k = 0.5 * self._k_R
-        V_WT = np.array(
-            [
-                k * (E[2, 1] - E[1, 2]),
-                k * (E[0, 2] - E[2, 0]),
-                k * (E[1, 0] - E[0, 1]),
-                v_cmd[0],
-                v_cmd[1],
-                v_cmd[2],
-            ]
-        )
+        v_x, v_y, v_z = v_cmd.tolist()
+        V_WT = np.array([k * (e21 - e12), k * (e02 - e20), k * (e10 - e01), v_x, v_y, v_z])
         J_WT = plant.CalcJacobianSpatialVelocity(
             plant_context,
             JacobianWrtVariable.kV,
