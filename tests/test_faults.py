@@ -119,3 +119,55 @@ def test_a_policy_out_of_range_is_clipped_to_the_speed_limit_and_counted() -> No
     assert result.log.robot[:, 2].min() >= 0.0  # the dive towards the table is stopped above it
     assert result.safety_summary()["out_of_range_command"] >= 25
     assert np.linalg.norm(result.log.robot[-1] - goal) < scenario.success_radius
+
+
+def test_a_failing_solver_holds_the_robot_then_recovers(monkeypatch) -> None:
+    """The AL-iLQR reports the iteration limit for 30 control steps mid-reach (a forced fault):
+    the MPC commands a hold, the safety stage decelerates, the failures are counted, and the reach
+    resumes when the solver converges again."""
+    import dataclasses
+
+    from maples_drake import al_ilqr
+    from maples_drake.diagram import make_controller
+    from maples_drake.systems import controllers
+
+    scenario = load_scenario(SCENARIO)
+    trajectory = make_operator_trajectory(scenario)
+    mpc = make_controller(scenario, "mpc")
+    steps = {"n": 0}
+    honest_problem, honest_solve = mpc.problem, al_ilqr.solve_batch
+
+    def problem(inputs):
+        steps["n"] += 1
+        return honest_problem(inputs)
+
+    def solve_batch(batch, options=None, warm_start=None):
+        solution = honest_solve(batch, options, warm_start)
+        if 40 <= steps["n"] < 70:  # t = 0.78 .. 1.38 s
+            status = np.array([al_ilqr.SolverStatus.ITERATION_LIMIT.value], dtype=object)
+            return dataclasses.replace(solution, status=status)
+        return solution
+
+    mpc.problem = problem
+    monkeypatch.setattr(controllers.al_ilqr, "solve_batch", solve_batch)
+    from pydrake.systems.analysis import Simulator
+
+    maples = build_diagram(scenario, controller=mpc)
+    simulator = Simulator(maples.diagram)
+    simulator.AdvanceTo(trajectory.duration + 1.0)
+    context = simulator.get_context()
+    t = maples.logs["robot"].FindLog(context).sample_times()
+    robot = maples.logs["robot"].FindLog(context).data().T
+    command = maples.logs["command"].FindLog(context).data().T
+    status = maples.logs["solver_status"].FindLog(context).data().T  # (T, 5)
+    step = np.linalg.norm(np.diff(command, axis=0), axis=1)
+    assert step.max() <= scenario.safety.max_acceleration * scenario.control_period + 1e-9
+    held = (t > 1.2) & (t < 1.38)
+    assert np.linalg.norm(command[held], axis=1).max() < 1e-9
+    assert np.ptp(robot[held], axis=0).max() < 3e-3
+    assert status[-1, 4] == 30  # every forced failure counted, and no other
+    assert np.all(status[(t > 1.45), 0] == 0)  # converging again
+    goal = scenario.goal_positions()[
+        np.argmin(np.linalg.norm(scenario.goal_positions() - trajectory.positions[-1], axis=1))
+    ]
+    assert np.linalg.norm(robot[-1] - goal) < scenario.success_radius  # recovered

@@ -17,6 +17,7 @@ Each command is limited to ``u_max`` per axis when one is given.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -26,6 +27,8 @@ from pydrake.systems.framework import Context, LeafSystem, State
 
 from maples_drake import al_ilqr
 from maples_drake.ocp import Constraints
+
+LOG = logging.getLogger("maples_drake.controllers")
 
 
 @dataclass(frozen=True)
@@ -290,8 +293,14 @@ class AlIlqrMpc(Controller):
     shifted previous solution; the command is ``u*_0``.
 
     Extra outputs for data generation: ``value_gradient`` ((N+1)·3, the costate ``V_x``),
-    ``speed_multipliers`` (6, ``λ_0`` of the speed box) and ``solver_status`` (4: status code
-    0 converged / 1 iteration limit / 2 not feasible, outer and inner iterations, max violation).
+    ``speed_multipliers`` (6, ``λ_0`` of the speed box) and ``solver_status`` (5: status code
+    0 converged / 1 iteration limit / 2 not feasible, outer and inner iterations, max violation,
+    and the number of failed solves so far).
+
+    A solve that does not converge (even after a cold retry) is a fault: the command is zero, so
+    the safety stage brings the robot to rest smoothly and it holds until the solver converges
+    again; the failure is counted in ``solver_status`` and logged (logger
+    ``maples_drake.controllers``) when it starts and when it ends.
 
     .. pydrake_system::
         name: AlIlqrMpc
@@ -334,7 +343,7 @@ class AlIlqrMpc(Controller):
         N = self._N
         self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
         self._lam_index = self.DeclareDiscreteState(6)
-        self._status_index = self.DeclareDiscreteState(4)
+        self._status_index = self.DeclareDiscreteState(5)
         self.DeclareStateOutputPort("value_gradient", self._vx_index)
         self.DeclareStateOutputPort("speed_multipliers", self._lam_index)
         self.DeclareStateOutputPort("solver_status", self._status_index)
@@ -380,6 +389,8 @@ class AlIlqrMpc(Controller):
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         solution = self.solve(inputs, memory)
+        if solution.status[0] != al_ilqr.SolverStatus.CONVERGED:
+            return np.zeros(3), solution  # hold (see the class docstring)
         return solution.u[0, 0], solution
 
     def _update(self, context: Context, state: State) -> None:
@@ -391,11 +402,18 @@ class AlIlqrMpc(Controller):
         state.get_mutable_discrete_state(self._lam_index).SetFromVector(
             solution.speed_multipliers[0, 0]
         )
+        code = self.STATUS_CODES[solution.status[0]]
+        before = context.get_discrete_state(self._status_index).get_value()
+        if code != 0 and before[0] == 0:
+            LOG.warning("t = %.2f s: AL-iLQR %s; holding", context.get_time(), solution.status[0])
+        elif code == 0 and before[0] != 0:
+            LOG.warning("t = %.2f s: AL-iLQR converges again; resuming", context.get_time())
         state.get_mutable_discrete_state(self._status_index).SetFromVector(
             [
-                self.STATUS_CODES[solution.status[0]],
+                code,
                 solution.outer_iterations[0],
                 solution.inner_iterations[0],
                 solution.max_violation[0],
+                before[4] + (code != 0),
             ]
         )
