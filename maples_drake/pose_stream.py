@@ -21,8 +21,10 @@ sample is at most ``timeout`` seconds old. A ramp ``r ∈ [0, 1]`` moves linearl
 and the robot's velocity command is multiplied by ``s = r² (3 − 2 r)`` (smoothstep: the speed
 falls and rises with zero slope at both ends). So after the last good sample at ``t_g`` the
 command is exactly zero from ``t_g + timeout + stop_time`` on (control updates on a grid of the
-control period ``h`` detect the loss up to ``h`` late and the ramp needs whole updates, hence
-"no later than ``t_g + timeout + stop_time + h``"); the robot then holds still. The ramp starts at
+control period ``h`` detect the loss up to ``h`` late and the ramp needs whole updates; the
+velocity stage takes the gated command at the next update, one more ``h``: hence "the command
+sent to the robot is zero no later than ``t_g + timeout + stop_time + 2h``"); the robot then holds
+still. The ramp starts at
 0, so the robot waits for the stream's first sample.
 
 Pure Python and numpy; the Drake adapter is :mod:`maples_drake.systems.udp_operator`.
@@ -191,6 +193,7 @@ def ramp_step(r: float, ok: bool, *, period: float, config: PoseStream) -> float
 
 
 def stop_deadline(config: PoseStream, period: float) -> float:
-    """Longest time (s) from the last good sample to an exactly zero command: the documented
-    ``timeout + stop_time + period`` (see the module docstring)."""
+    """Longest time (s) from the last good sample to an exactly zero gated command: the documented
+    ``timeout + stop_time + period`` (see the module docstring; the robot's velocity stage takes
+    it one period later)."""
     return config.timeout + config.stop_time + period

@@ -148,7 +148,9 @@ def test_dropout_stops_the_robot_smoothly_and_it_recovers(scenario):
     t = logs["command"].sample_times()
     speed = np.linalg.norm(logs["command"].data().T, axis=1)
     robot = logs["robot"].data().T
-    deadline = t_drop + stop_deadline(config, h)
+    # The log holds the command sent to the velocity stage, which takes the gated command at its
+    # next update: one period after the gate's own deadline.
+    deadline = t_drop + stop_deadline(config, h) + h
     moving = speed[(t > t_drop - 0.2) & (t <= t_drop)]
     assert moving.min() > 0.05  # mid-reach the robot was moving (m/s)
     stopped = (t >= deadline - 1e-9) & (t < t_resume)

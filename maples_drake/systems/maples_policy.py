@@ -72,8 +72,7 @@ class MaplesPolicy(Controller):
         u_ref0 = self._u_ref.Eval(context)[:3]
         goal0 = self._goal.Eval(context)[:3]
         start = time.perf_counter()
-        # Not clipped here: the diagram's safety stage limits (and counts) out-of-range outputs.
-        u = self._policy.command(x, x_ref0, u_ref0, goal0)
+        u = self.limit(self._policy.command(x, x_ref0, u_ref0, goal0))
         elapsed = 1e3 * (time.perf_counter() - start)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         state.get_mutable_discrete_state(self._ms_index).SetFromVector([elapsed])
@@ -203,7 +202,7 @@ def make_policy_controller(scenario: Scenario) -> MaplesPolicy:
         weights=load_policy(path),
         horizon=scenario.mpc.horizon,
         period=scenario.control_period,
-        u_max=scenario.constraints.u_max,
+        u_max=None,  # the diagram's safety stage limits (and counts) out-of-range outputs
     )
 
 
