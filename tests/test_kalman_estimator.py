@@ -177,7 +177,8 @@ def test_a_long_dropout_brings_the_reference_to_rest_and_it_recovers():
 
 @pytest.mark.parametrize("model", ["constant_acceleration", "constant_velocity"])
 def test_reference_outputs_are_the_propagated_estimate_after_every_update(model):
-    """The reference is kept in the state; it is always propagate_reference of the estimate."""
+    """The reference is kept in the state; it is propagate_reference of the estimate (computed as
+    one linear map, so to rounding)."""
     dut = KalmanEstimator(horizon=N, reference_dt=DT_REF, reference_model=model)
     context = dut.CreateDefaultContext()
     rng = np.random.default_rng(5)
@@ -186,11 +187,11 @@ def test_reference_outputs_are_the_propagated_estimate_after_every_update(model)
         step(dut, context, np.full(3, np.nan) if lost else P0 + 0.01 * rng.standard_normal(3))
         x = dut.GetOutputPort("operator_state").Eval(context)
         x_ref, u_ref = propagate_reference(x[:3], x[3:6], x[6:], N, DT_REF, model=model)
-        np.testing.assert_array_equal(
-            dut.GetOutputPort("reference_positions").Eval(context), x_ref.ravel()
+        np.testing.assert_allclose(
+            dut.GetOutputPort("reference_positions").Eval(context), x_ref.ravel(), atol=1e-15
         )
-        np.testing.assert_array_equal(
-            dut.GetOutputPort("reference_velocities").Eval(context), u_ref.ravel()
+        np.testing.assert_allclose(
+            dut.GetOutputPort("reference_velocities").Eval(context), u_ref.ravel(), atol=1e-15
         )
 
 

@@ -117,6 +117,11 @@ class KalmanEstimator(LeafSystem):
         self._lost_index = self.DeclareDiscreteState(2)  # [lost now, updates with no measurement]
         # The horizon reference of the estimate, kept beside it (propagated once per update, and
         # output by Drake from the state, with no Python call per evaluation).
+        # The propagation is linear in the estimate: [x_ref; u_ref] = M x, one product per update.
+        self._reference_map = np.column_stack(
+            [np.concatenate([r.ravel() for r in self._propagate(e)]) for e in np.eye(STATE_SIZE)]
+        )
+        self._x_ref_size = (self._horizon + 1) * 3
         x_ref, u_ref = self._propagate(np.zeros(STATE_SIZE))
         self._x_ref_index = self.DeclareDiscreteState(x_ref.ravel())
         self._u_ref_index = self.DeclareDiscreteState(u_ref.ravel())
@@ -168,9 +173,10 @@ class KalmanEstimator(LeafSystem):
         )
 
     def _store_reference(self, discrete_state: DiscreteValues, x: np.ndarray) -> None:
-        x_ref, u_ref = self._propagate(x)
-        discrete_state.set_value(self._x_ref_index, x_ref.ravel())
-        discrete_state.set_value(self._u_ref_index, u_ref.ravel())
+        """``propagate_reference`` of ``x`` (to rounding), as the product ``M x``."""
+        reference = self._reference_map @ x
+        discrete_state.set_value(self._x_ref_index, reference[: self._x_ref_size])
+        discrete_state.set_value(self._u_ref_index, reference[self._x_ref_size :])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         if context.get_time() < 0.5 * self._period:  # the event at t = 0: no filter step yet
