@@ -51,7 +51,7 @@ def test_read_inputs_gives_every_port_as_arrays():
     )
 
 
-def test_update_reads_only_the_inputs_the_command_uses():
+def test_update_reads_the_goal_weight_outputs_only_if_the_command_uses_them():
     dut = Recorder(horizon=N)
     context = dut.CreateDefaultContext()
     values = fix_inputs(dut, context, np.random.default_rng(1))

@@ -49,40 +49,40 @@ class ControllerInputs:
 
 
 class _PortInputs(ControllerInputs):
-    """:class:`ControllerInputs` whose fields are read from the controller's input ports on first
-    use, during one update.
+    """:class:`ControllerInputs` for one update: the tool position and the reference are read at
+    once, the goal weight's outputs (``weight``, ``goal``, ``goal_rotation``) on first use.
 
-    A controller that uses only some inputs (direct teleoperation needs ``x``, ``x_ref`` and
-    ``u_ref``) then costs no evaluation of the others (the goal weight's nearest goal and its
-    rotation, Python calculations upstream). Time spent evaluating is kept in ``eval_s`` so the
-    controller's ``compute_ms`` still excludes it. After :meth:`close` (the end of the update)
-    the context may have changed, so a field not yet read raises instead of reading it.
+    A controller that does not use the goal weight (direct teleoperation) then costs no
+    evaluation of its outputs (Python calculations upstream). Time spent evaluating them is kept
+    in ``eval_s`` so the controller's ``compute_ms`` still excludes it. After :meth:`close` (the
+    end of the update) the context may have changed, so one not read yet raises instead.
     """
 
     def __init__(self, controller: Controller, context: Context):  # no dataclass __init__
-        object.__setattr__(self, "_controller", controller)
-        object.__setattr__(self, "_context", context)
-        object.__setattr__(self, "_values", {})
-        object.__setattr__(self, "eval_s", 0.0)
+        read, set_ = controller._read_input, object.__setattr__
+        set_(self, "x", read("x", context))
+        set_(self, "x_ref", read("x_ref", context))
+        set_(self, "u_ref", read("u_ref", context))
+        set_(self, "_controller", controller)
+        set_(self, "_context", context)
+        set_(self, "_lazy", {})
+        set_(self, "eval_s", 0.0)
 
     def close(self) -> None:
         object.__setattr__(self, "_context", None)
 
     def _read(self, name: str) -> np.ndarray:
-        values = self._values
-        value = values.get(name)
+        lazy = self._lazy
+        value = lazy.get(name)
         if value is None:
             if self._context is None:
                 raise RuntimeError(f"controller input {name!r} read after the update")
             start = time.perf_counter()
             value = self._controller._read_input(name, self._context)
             object.__setattr__(self, "eval_s", self.eval_s + (time.perf_counter() - start))
-            values[name] = value
+            lazy[name] = value
         return value
 
-    x = property(lambda self: self._read("x"))
-    x_ref = property(lambda self: self._read("x_ref"))
-    u_ref = property(lambda self: self._read("u_ref"))
     weight = property(lambda self: self._read("weight"))
     goal = property(lambda self: self._read("goal"))
     goal_rotation = property(lambda self: self._read("goal_rotation"))
@@ -169,8 +169,8 @@ class Controller(LeafSystem):
         return u if self._u_max is None else np.clip(u, -self._u_max, self._u_max)
 
     def _update(self, context: Context, state: State) -> None:
-        # Inputs are read as the command uses them (see _PortInputs); compute_ms leaves the
-        # reading out, as when they were all read before the clock started.
+        # The goal weight's outputs are read as the command uses them (see _PortInputs);
+        # compute_ms leaves the reading out, as when all were read before the clock started.
         inputs = _PortInputs(self, context)
         memory = context.get_abstract_state(self._memory_index).get_value()
         start = time.perf_counter()
@@ -179,7 +179,7 @@ class Controller(LeafSystem):
         elapsed = 1e3 * (time.perf_counter() - start - inputs.eval_s)
         inputs.close()
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
-        state.get_mutable_discrete_state(self._ms_index).SetFromVector([elapsed])
+        state.get_mutable_discrete_state(self._ms_index).SetAtIndex(0, elapsed)
         state.get_mutable_abstract_state(self._memory_index).set_value(memory)
 
 
