@@ -274,11 +274,12 @@ class SharedSolution(al_ilqr.BatchSolution):
     def of(cls, solution: al_ilqr.BatchSolution) -> SharedSolution:
         if isinstance(solution, cls):
             return solution
-        shared = object.__new__(cls)
-        for name, value in vars(solution).items():
-            if isinstance(value, np.ndarray):
+        fields = vars(solution)
+        for value in fields.values():
+            if type(value) is np.ndarray:
                 value.setflags(write=False)
-            object.__setattr__(shared, name, value)
+        shared = object.__new__(cls)
+        vars(shared).update(fields)  # the same field values (a frozen dataclass has no setter)
         return shared
 
     def __deepcopy__(self, memo: dict) -> SharedSolution:
