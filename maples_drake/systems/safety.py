@@ -36,6 +36,7 @@ added delay); ``sent_velocity_command`` holds what was sent at the last update, 
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
@@ -79,44 +80,48 @@ def safe_command(
     Returns:
         The safe command (3,) and which rules acted, an array of 0/1 in ``COUNT_NAMES`` order.
     """
-    acted = np.zeros(len(COUNT_NAMES))
-    u = np.array(u_cmd, dtype=float)
-    if not np.all(np.isfinite(u)):
-        u = np.zeros(3)
+    # Python floats throughout: a handful of 3-vectors, where numpy's per-call cost dominates.
+    acted = [0.0] * len(COUNT_NAMES)
+    u = [float(v) for v in u_cmd]
+    if not all(math.isfinite(v) for v in u):
+        u = [0.0, 0.0, 0.0]
         acted[NONFINITE] = 1.0
-    elif u_max is not None and np.abs(u).max() > OUT_OF_RANGE_FACTOR * u_max:
+    elif u_max is not None and max(abs(v) for v in u) > OUT_OF_RANGE_FACTOR * u_max:
         acted[OUT_OF_RANGE] = 1.0
     if u_max is not None:
         # Counted only beyond the solvers' tolerance: an MPC converged to 1e-6 still "acts".
-        acted[SPEED] = float(np.any(np.abs(u) > u_max + 1e-6))
-        u = np.clip(u, -u_max, u_max)
-    u, plane = _limit_planes(u, x, plane_normals, plane_offsets, approach_time)
-    acted[PLANE] = plane
-    step = u - u_prev
+        acted[SPEED] = float(max(abs(v) for v in u) > u_max + 1e-6)
+        u = [min(max(v, -u_max), u_max) for v in u]
+    planes = [
+        ([float(c) for c in n], float(d)) for n, d in zip(plane_normals, plane_offsets, strict=True)
+    ]
+    x = [float(v) for v in x]
+    acted[PLANE] = _limit_planes(u, x, planes, approach_time)
+    previous = [float(v) for v in u_prev]
+    step = [a - b for a, b in zip(u, previous, strict=True)]
     limit = max_acceleration * period
-    norm = np.linalg.norm(step)
+    norm = math.sqrt(sum(v * v for v in step))
     if norm > limit:
-        u = u_prev + step * (limit / norm)
+        u = [p + v * (limit / norm) for p, v in zip(previous, step, strict=True)]
         acted[ACCELERATION] = 1.0
-        u, plane = _limit_planes(u, x, plane_normals, plane_offsets, approach_time)
-        acted[PLANE] = max(acted[PLANE], plane)
+        acted[PLANE] = max(acted[PLANE], _limit_planes(u, x, planes, approach_time))
         if u_max is not None:
-            u = np.clip(u, -u_max, u_max)
-    return u, acted
+            u = [min(max(v, -u_max), u_max) for v in u]
+    return np.array(u), np.array(acted)
 
 
-def _limit_planes(
-    u: np.ndarray, x: np.ndarray, normals: np.ndarray, offsets: np.ndarray, tau: float
-) -> tuple[np.ndarray, float]:
+def _limit_planes(u: list[float], x: list[float], planes: list, tau: float) -> float:
+    """Raises ``nᵀu`` to ``−max(nᵀx − d, 0)/τ`` for each plane, in place; 1.0 if any acted."""
     acted = 0.0
-    for n, d in zip(normals, offsets, strict=True):
-        clearance = float(n @ x - d)
+    for n, d in planes:
+        clearance = n[0] * x[0] + n[1] * x[1] + n[2] * x[2] - d
         bound = -max(clearance, 0.0) / tau  # least allowed nᵀu
-        speed = float(n @ u)
+        speed = n[0] * u[0] + n[1] * u[1] + n[2] * u[2]
         if speed < bound:
-            u = u + (bound - speed) * n
+            for k in range(3):
+                u[k] += (bound - speed) * n[k]
             acted = 1.0
-    return u, acted
+    return acted
 
 
 class SafetyStage(LeafSystem):
