@@ -19,14 +19,13 @@ from __future__ import annotations
 import bisect
 import csv
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import scipy.signal
 
+from maples_drake.episode import atomic_write_text
 from maples_drake.errors import InputError
 
 #: The exact CSV header (spec section 7).
@@ -270,28 +269,7 @@ def write_operator_csv(path: str | Path, trajectory: OperatorTrajectory) -> None
     lines = [",".join(CSV_HEADER)]
     data = np.column_stack([trajectory.t, trajectory.positions]).tolist()
     lines.extend(",".join(map(repr, row)) for row in data)
-    _write_atomically(path, "\n".join(lines) + "\n")
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and :func:`os.replace`."""
-    mode = path.stat().st_mode & 0o777 if path.exists() else 0o644
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8", newline="") as file:
-            file.write(text)
-            file.flush()
-            os.fsync(file.fileno())
-        os.chmod(temporary, mode)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
-# ---------------------------------------------------------------------------------------------
-# Synthetic human-like demonstrations
-# ---------------------------------------------------------------------------------------------
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def minimum_jerk(tau: np.ndarray) -> np.ndarray:
