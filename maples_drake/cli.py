@@ -150,7 +150,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from maples_drake.evaluation.report import safety_violations, summary
 
     out = args.out or ("out/evaluation_quick" if args.quick else "out/evaluation")
-    numbers, out = evaluate(out, quick=args.quick, workers=args.workers, ray_address=args.ray)
+    numbers, out = evaluate(
+        out, quick=args.quick, workers=args.workers, ray_address=args.ray, replay=args.replay
+    )
     print(summary(numbers, out))
     if safety_violations(numbers):
         print("maples-drake: safety check failed (see report.md)", file=sys.stderr)
@@ -273,6 +275,15 @@ def make_parser() -> argparse.ArgumentParser:
         "--workers", type=int, help="worker processes (default: every CPU of this process)"
     )
     evaluate.add_argument("--ray", metavar="ADDRESS", help="run on Ray (local, auto, ray://...)")
+    evaluate.add_argument(
+        "--replay",
+        action="append",
+        default=[],
+        metavar="SELECTOR",
+        help="also write a self-contained Meshcat replay of these episodes to OUT/replays/:"
+        " EXPERIMENT/CONTROLLER/INDEX (operator index), any part * (e.g. noise/mpc/3,"
+        " '*/policy/0' for the first of each experiment); repeatable",
+    )
     evaluate.set_defaults(run=_cmd_evaluate)
 
     soak = commands.add_parser("soak", help="hours of simulated teleoperation (a benchmark)")

@@ -4,6 +4,10 @@ The output directory gets ``metrics.json`` (spec section 8), ``trajectory.csv`` 
 the figures ``xy.png``, ``3d.png``, ``xyz_time.png``, ``goal_distances.png``, and with Meshcat a
 self-contained ``replay.html``. Every file is written atomically after the simulation has finished,
 so a failed run leaves no partial file.
+
+:func:`new_meshcat`, :func:`simulate_recording` and :func:`write_replay` are the one way a replay
+is made: ``simulate --html`` and ``evaluate --replay`` (re-running a chosen episode of the
+evaluation, :mod:`maples_drake.evaluation.replays`) both use them.
 """
 
 from __future__ import annotations
@@ -12,13 +16,45 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from maples_drake.diagram import SimulationResult, build_diagram, simulate
+from maples_drake.diagram import MaplesDiagram, SimulationResult, build_diagram, simulate
 from maples_drake.episode import TRAJECTORY_CSV, atomic_write_text, write_trajectory_csv
 from maples_drake.figures import save_episode_figures
 from maples_drake.metrics import METRICS_JSON, episode_metrics, write_metrics_json
 from maples_drake.operators import read_operator_csv
 from maples_drake.scenario import load_scenario
+
+if TYPE_CHECKING:
+    from pydrake.geometry import Meshcat
+
+
+def new_meshcat() -> Meshcat:
+    """A new Meshcat. Its server starts here, so only runs that show or record a scene start one
+    (pydrake is imported here too); it keeps running while a diagram that drew in it lives."""
+    from pydrake.geometry import Meshcat
+
+    return Meshcat()
+
+
+def simulate_recording(maples: MaplesDiagram, meshcat: Meshcat) -> SimulationResult:
+    """:func:`~maples_drake.diagram.simulate` with ``meshcat`` (the one ``maples`` was built with)
+    recording the whole episode; the recording is published as the meshcat's animation."""
+    meshcat.StartRecording()
+    try:
+        result = simulate(maples)
+    finally:
+        meshcat.StopRecording()
+    meshcat.PublishRecording()
+    return result
+
+
+def write_replay(meshcat: Meshcat, path: str | Path) -> Path:
+    """Writes ``meshcat``'s scene and animation as one self-contained HTML file (every script and
+    model inside; it opens from disk with no server) atomically at ``path``; returns ``path``."""
+    path = Path(path)
+    atomic_write_text(path, meshcat.StaticHtml())
+    return path
 
 
 def simulate_to_directory(
@@ -36,17 +72,11 @@ def simulate_to_directory(
     operator = read_operator_csv(operator_csv) if operator_csv else None
     name = controller or scenario.controller
     out = Path(out_dir) if out_dir else Path("out") / f"{scenario.name}_{name}"
-    viewer = None
-    if meshcat or html:
-        from pydrake.geometry import Meshcat
-
-        viewer = Meshcat()
-        if not quiet and meshcat:
-            print(f"Meshcat: {viewer.web_url()}", file=sys.stderr)
+    viewer = new_meshcat() if meshcat or html else None
+    if viewer is not None and not quiet and meshcat:
+        print(f"Meshcat: {viewer.web_url()}", file=sys.stderr)
     maples = build_diagram(scenario, controller=name, operator=operator, meshcat=viewer)
-    if viewer is not None:
-        viewer.StartRecording()
-    result = simulate(maples)
+    result = simulate(maples) if viewer is None else simulate_recording(maples, viewer)
     metrics = episode_metrics(result.log, success_radius=scenario.success_radius)
     metrics["realtime_factor"] = result.realtime_factor
     metrics["safety_interventions"] = result.safety_summary()
@@ -58,10 +88,7 @@ def simulate_to_directory(
     save_episode_figures(result.log, out, success_radius=scenario.success_radius)
     atomic_write_text(out / "scenario.json", json.dumps(dataclasses.asdict(scenario), indent=2))
     if viewer is not None:
-        viewer.StopRecording()
-        viewer.PublishRecording()
-        replay = Path(html) if html else out / "replay.html"
-        atomic_write_text(replay, viewer.StaticHtml())
+        write_replay(viewer, Path(html) if html else out / "replay.html")
     return result, metrics, out
 
 

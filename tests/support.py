@@ -1,10 +1,138 @@
 """Helpers shared by the live-input and replay tests (not a test module)."""
 
+import re
+import shutil
 import struct
+import subprocess
+from collections.abc import Sequence
 from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PICK = REPO / "diagrams" / "pick_four_blocks.yaml"
+
+# ---------------------------------------------------------------------------------------------
+# Replays in headless Chromium
+# ---------------------------------------------------------------------------------------------
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None,
+    reason="headless Chromium is not installed (Debian: apt-get install chromium; .ci/setup "
+    "installs it when run as root)",
+)
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",  # WebGL in software
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--host-resolver-rules=MAP * ~NOTFOUND",  # no network at all
+    "--virtual-time-budget=5000",
+]
+SEEK_SCRIPT = """
+<script>
+(function () {
+  function seek() {
+    if (typeof viewer === "undefined" || viewer.animator.actions.length === 0) {
+      setTimeout(seek, 50);
+      return;
+    }
+    viewer.animator.pause();
+    viewer.animator.seek(%(time)s);
+    for (const path of %(hide)s) {
+      viewer.handle_command({type: "set_property", path: path, property: "visible", value: false});
+    }
+    viewer.set_dirty();
+    document.title = "seeked";
+  }
+  window.addEventListener("load", function () { setTimeout(seek, 100); });
+})();
+</script>
+"""
+
+
+def external_references(page: str) -> list[str]:
+    """The tags of an HTML page that would fetch a script or style sheet from elsewhere."""
+    return re.findall(r"<script[^>]*\ssrc=[^>]*>|<link[^>]*\shref=[^>]*>", page, re.IGNORECASE)
+
+
+def seeked_copy(
+    html: Path, workdir: Path, *, time_s: float = 0.0, hide: Sequence[str] = ()
+) -> Path:
+    """A copy of the replay ``html`` in ``workdir`` that pauses its animation at ``time_s`` with
+    the scene paths ``hide`` hidden, once loaded."""
+    page = html.read_text()
+    script = SEEK_SCRIPT % {"time": float(time_s), "hide": list(hide)}
+    end = page.rfind("</body>")
+    copy = workdir / f"{html.stem}_{time_s:g}_{len(hide)}.html"
+    copy.write_text(page[:end] + script.replace("'", '"') + page[end:])
+    return copy
+
+
+def chromium_screenshot(page: Path, png: Path, *, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) RGB in [0, 1]: ``page`` rendered by one headless Chromium run, no network."""
+    profile = png.parent / f"profile_{png.stem}"
+    subprocess.run(
+        [CHROMIUM, *FLAGS, f"--window-size={width},{height}", f"--user-data-dir={profile}"]
+        + [f"--screenshot={png}", page.as_uri()],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    return matplotlib.image.imread(png)[..., :3]
+
+
+def screenshot(html: Path, workdir: Path, *, time_s: float = 0.0, hide=()) -> np.ndarray:
+    """(600, 800, 3) RGB in [0, 1] of ``html`` seeked to ``time_s`` with the paths ``hide``
+    hidden."""
+    copy = seeked_copy(html, workdir, time_s=time_s, hide=hide)
+    return chromium_screenshot(copy, copy.with_suffix(".png"), width=800, height=600)
+
+
+def screenshot_panels(
+    panels: Sequence[tuple[Path, float, Sequence[str]]],
+    workdir: Path,
+    *,
+    width: int = 640,
+    height: int = 480,
+) -> list[np.ndarray]:
+    """Several replays, each ``(html, time_s, hide)`` as in :func:`screenshot`, side by side in
+    iframes of one page, rendered by one Chromium run; returns each panel's (H, W, 3) pixels."""
+    frames = []
+    for k, (html, time_s, hide) in enumerate(panels):
+        copy = seeked_copy(html, workdir, time_s=time_s, hide=hide)
+        frames.append(
+            f'<iframe src="{copy.name}" style="position:absolute; left:{k * width}px; top:0;'
+            f' width:{width}px; height:{height}px; border:0"></iframe>'
+        )
+    page = workdir / "panels.html"
+    page.write_text(
+        '<!DOCTYPE html><html><body style="margin:0; overflow:hidden">'
+        + "".join(frames)
+        + "</body></html>"
+    )
+    image = chromium_screenshot(
+        page, workdir / "panels.png", width=width * len(panels), height=height
+    )
+    return [image[:height, k * width : (k + 1) * width] for k in range(len(panels))]
+
+
+def changed_fraction(a: np.ndarray, b: np.ndarray, threshold: float = 0.1) -> float:
+    """Fraction of pixels whose colour differs by more than ``threshold`` in some channel."""
+    return float(np.mean(np.max(np.abs(a - b), axis=-1) > threshold))
+
+
+# ---------------------------------------------------------------------------------------------
+# Meshcat messages
+# ---------------------------------------------------------------------------------------------
 
 
 def packb(value: object) -> bytes:

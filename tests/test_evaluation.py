@@ -1,5 +1,6 @@
 """The evaluation (issue 5): surrogate operators, the metrics it adds to spec section 8, the safety
-check, the rotated scene, the runner on Ray, and ``maples-drake evaluate --quick`` end to end.
+check, the rotated scene, the runner on Ray, and ``maples-drake evaluate --quick`` end to end,
+with the Meshcat replay of one chosen episode (``--replay``, issue 6).
 
 Spec section 8's own metrics are checked on hand-made trajectories in ``test_metrics.py``; here
 only what the evaluation adds (wrong goal, closed-loop cost, safety) is, the same way.
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.image import imread
+from support import changed_fraction, external_references, needs_chromium, screenshot_panels
 
 from maples_drake import metrics
 from maples_drake.episode import EpisodeLog
@@ -276,13 +278,19 @@ def test_runner_on_a_local_ray_instance_matches_running_here():
 # ---------------------------------------------------------------------------------------------
 
 
+REPLAY = "tracking/mpc/0"
+"""The episode ``quick_evaluation`` also writes a replay of."""
+
+
 @pytest.fixture(scope="module")
 def quick_evaluation(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("evaluation")
     command = [sys.executable, "-m", "maples_drake.cli", "evaluate", "--quick", "--out", str(out)]
+    command += ["--replay", REPLAY]
     done = subprocess.run(command, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "report:" in done.stdout and "safety: 0 failed checks" in done.stdout
+    assert f"replays: {out / 'replays'}/ (1: tracking_mpc_0.html)" in done.stdout
     return out
 
 
@@ -469,3 +477,101 @@ def test_evaluate_rejects_zero_workers(capsys):
 
     assert main(["evaluate", "--workers", "0", "--out", "unused"]) == 2
     assert "--workers must be >= 1" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# maples-drake evaluate --replay
+# ---------------------------------------------------------------------------------------------
+
+
+def test_replay_of_the_chosen_episode_is_written_self_contained_and_listed(quick_evaluation):
+    numbers = json.loads((quick_evaluation / "metrics.json").read_text())
+    (entry,) = numbers["evaluation"]["replays"]
+    assert entry["episode"] == REPLAY and entry["file"] == "replays/tracking_mpc_0.html"
+    assert [p.name for p in (quick_evaluation / "replays").iterdir()] == ["tracking_mpc_0.html"]
+    page = (quick_evaluation / entry["file"]).read_text()
+    assert external_references(page) == []  # every script inside: opens with no server
+    assert "](replays/tracking_mpc_0.html)" in (quick_evaluation / "report.md").read_text()
+
+
+def test_replay_is_the_sweeps_episode(quick_evaluation):
+    """The replay is a re-run in the evaluating process; the sweep ran the episode in a worker.
+    Their final tool positions agree, and the sweep's agrees with its own final goal error."""
+    numbers = json.loads((quick_evaluation / "metrics.json").read_text())
+    (entry,) = numbers["evaluation"]["replays"]
+    episodes = json.loads((quick_evaluation / "episodes.json").read_text())
+    (swept,) = [
+        r
+        for r in episodes
+        if f"{r['experiment']}/{r['controller']}/{r['operator_index']}" == REPLAY
+    ]
+    final = np.array(swept["final_robot_position_m"])
+    np.testing.assert_allclose(entry["final_robot_position_m"], final, rtol=0.0, atol=1e-12)
+    goal = GOALS[swept["intended_goal"]]
+    assert np.linalg.norm(final - goal) == pytest.approx(swept["final_goal_error_m"], rel=1e-12)
+
+
+@needs_chromium
+def test_replay_renders_and_the_robot_moves(quick_evaluation, tmp_path):
+    """One Chromium run, no network, no server (the evaluation has exited): an empty Meshcat
+    scene and the replay at 0 s and 2.5 s (MAPLES overlay hidden: only the robot can move)."""
+    from pydrake.geometry import Meshcat
+
+    empty = tmp_path / "empty.html"
+    empty.write_text(Meshcat().StaticHtml())
+    html = quick_evaluation / "replays" / "tracking_mpc_0.html"
+    blank, start, later = screenshot_panels(
+        [(empty, 0.0, ()), (html, 0.0, ["/maples"]), (html, 2.5, ["/maples"])], tmp_path
+    )
+    assert start.std() > 0.05  # not one flat colour
+    assert changed_fraction(start, blank) > 0.10  # robot, table, blocks, box cover the view
+    assert changed_fraction(start, later) > 0.003
+
+
+def test_replay_selectors_name_episodes_like_the_evaluation():
+    from maples_drake.evaluation.replays import episode_name, replay_path, select
+
+    planned = experiments.plan(("mpc", "teleop"), sizes=experiments.QUICK)
+
+    def names(*selectors: str) -> list[str]:
+        chosen = select(selectors, planned, controllers=("mpc", "teleop"), quick=True)
+        return [episode_name(spec) for spec in chosen]
+
+    assert names("noise/mpc/3") == ["noise/mpc/3"]
+    assert names("noise:teleop:1") == ["noise/teleop/1"]
+    assert names("noise/mpc") == ["noise/mpc/0"]
+    assert names("noise") == ["noise/mpc/0", "noise/teleop/0"]
+    assert names("noise/mpc/0", "noise") == ["noise/mpc/0", "noise/teleop/0"]  # each once
+    assert names("*/teleop") == [f"{e}/teleop/0" for e in experiments.EXPERIMENTS[:-1]]
+    assert names("rotated/mpc/*") == ["rotated/mpc/0", "rotated/mpc/1", "rotated/mpc/2"]
+    assert names("*/mpc/5") == ["surrogates/mpc/5"]  # only the experiments with operator 5
+    (spec,) = select(["novel/teleop/1"], planned, controllers=("mpc", "teleop"))
+    assert (spec.experiment, spec.controller, spec.operator_index) == ("novel", "teleop", 1)
+    assert replay_path(spec) == "replays/novel_teleop_1.html"
+    with pytest.raises(InputError, match="controller 'policy' is not evaluated: no file"):
+        select(
+            ["tracking/policy"], planned, controllers=("mpc",), unavailable={"policy": "no file"}
+        )
+
+
+@pytest.mark.parametrize(
+    ("selector", "message"),
+    [
+        ("nois/mpc/0", "unknown experiment 'nois' (choose from tracking, noise, novel,"),
+        ("noise/lqr/0", "unknown controller 'lqr' (choose from "),
+        ("noise/mpc/99", "operator index 99 out of range: noise has operators 0–3 with --quick"),
+        ("noise/mpc/0/1", "expected EXPERIMENT/CONTROLLER/INDEX"),
+    ],
+)
+def test_bad_replay_selector_is_refused_before_anything_runs(selector, message, tmp_path, capsys):
+    from maples_drake.cli import main
+
+    out = tmp_path / "evaluation"
+    argv = ["evaluate", "--quick", "--out", str(out), "--replay", REPLAY, "--replay", selector]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    (line,) = captured.err.strip().splitlines()  # one line: no progress bar, so no episode ran
+    assert line.startswith(f"maples-drake: error: arguments: --replay {selector!r}: ")
+    assert message in line
+    assert captured.out == ""
+    assert not out.exists()

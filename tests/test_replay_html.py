@@ -12,81 +12,14 @@ animation and seeks it to a chosen time before the screenshot:
 """
 
 import os
-import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import matplotlib.image
-import numpy as np
 import pytest
-from support import PICK
+from support import PICK, changed_fraction, external_references, needs_chromium, screenshot
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(
-    CHROMIUM is None,
-    reason="headless Chromium is not installed (Debian: apt-get install chromium; .ci/setup "
-    "installs it when run as root)",
-)
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--enable-unsafe-swiftshader",  # WebGL in software
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--host-resolver-rules=MAP * ~NOTFOUND",  # no network at all
-    "--window-size=800,600",
-    "--virtual-time-budget=5000",
-]
-SEEK_SCRIPT = """
-<script>
-(function () {
-  function seek() {
-    if (typeof viewer === "undefined" || viewer.animator.actions.length === 0) {
-      setTimeout(seek, 50);
-      return;
-    }
-    viewer.animator.pause();
-    viewer.animator.seek(%(time)s);
-    for (const path of %(hide)s) {
-      viewer.handle_command({type: "set_property", path: path, property: "visible", value: false});
-    }
-    viewer.set_dirty();
-    document.title = "seeked";
-  }
-  window.addEventListener("load", function () { setTimeout(seek, 100); });
-})();
-</script>
-"""
-
-
-def screenshot(html: Path, workdir: Path, *, time_s: float = 0.0, hide=()) -> np.ndarray:
-    """(H, W, 3) RGB in [0, 1] of ``html`` seeked to ``time_s`` with the paths ``hide`` hidden."""
-    page = html.read_text()
-    script = SEEK_SCRIPT % {"time": float(time_s), "hide": list(hide)}
-    end = page.rfind("</body>")
-    name = f"{html.stem}_{time_s:g}_{len(hide)}"
-    copy = workdir / f"{name}.html"
-    copy.write_text(page[:end] + script.replace("'", '"') + page[end:])
-    png = workdir / f"{name}.png"
-    profile = workdir / f"profile_{name}"
-    subprocess.run(
-        [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", f"--screenshot={png}", copy.as_uri()],
-        check=True,
-        capture_output=True,
-        timeout=120,
-    )
-    return matplotlib.image.imread(png)[..., :3]
-
-
-def changed_fraction(a: np.ndarray, b: np.ndarray, threshold: float = 0.1) -> float:
-    """Fraction of pixels whose colour differs by more than ``threshold`` in some channel."""
-    return float(np.mean(np.max(np.abs(a - b), axis=-1) > threshold))
+pytestmark = needs_chromium
 
 
 @pytest.fixture(scope="module")
@@ -115,9 +48,7 @@ def empty_scene(tmp_path_factory) -> Path:
 
 
 def test_replay_is_self_contained(replay):
-    page = replay.read_text()
-    assert not re.search(r"<script[^>]*\ssrc=", page, re.IGNORECASE)
-    assert not re.search(r"<link[^>]*\shref=", page, re.IGNORECASE)
+    assert external_references(replay.read_text()) == []
 
 
 def test_replay_renders_the_scene_and_the_robot_moves(replay, empty_scene, tmp_path):

@@ -27,8 +27,9 @@ The computation-time figure (Fig. 10) needs no episodes of its own: it pools the
 Besides spec section 8, each episode records ``wrong_goal`` (a goal reached, but not the intended
 one), ``closed_loop_cost`` (eq. 1's stage cost ``w‖x − x_d‖²_Q + (1 − w)‖x − g*‖²_P̃ +
 ‖u − u_d‖²_R`` summed over the episode's control steps, with ``x`` the measured tool, ``x_d`` and
-``u_d`` the Kalman reference, ``u`` the command: :mod:`maples_drake.ocp`'s functions) and the
-safety check of :func:`safety_check`.
+``u_d`` the Kalman reference, ``u`` the command: :mod:`maples_drake.ocp`'s functions),
+``final_robot_position_m`` (the measured tool at the end, W) and the safety check of
+:func:`safety_check`.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -54,6 +55,9 @@ from maples_drake.operators import (
     translate,
 )
 from maples_drake.scenario import Goal, Scenario, load_scenario
+
+if TYPE_CHECKING:
+    from pydrake.geometry import Meshcat
 
 EXPERIMENTS = ("tracking", "noise", "novel", "rotated", "surrogates", "packed", "computation")
 """Every experiment, in report order (``computation`` pools the others' timings)."""
@@ -478,8 +482,14 @@ def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
     }
 
 
-def run_episode(spec: EpisodeSpec) -> EpisodeResult:
-    """Builds the diagram of ``spec`` (its own, in this process), simulates it and measures it."""
+def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> EpisodeResult:
+    """Builds the diagram of ``spec`` (its own, in this process), simulates it and measures it.
+
+    With ``meshcat`` the diagram also draws into it and the episode is recorded as its animation
+    (:func:`maples_drake.runs.simulate_recording`; save it with
+    :func:`maples_drake.runs.write_replay`). The visualisers only publish, so the episode is the
+    same as without.
+    """
     from maples_drake.diagram import build_diagram, simulate
     from maples_drake.metrics import episode_metrics
 
@@ -490,8 +500,14 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
         controller=spec.controller,
         operator=spec.operator,
         robot_positions=None if spec.robot_positions is None else np.array(spec.robot_positions),
+        meshcat=meshcat,
     )
-    result = simulate(maples)
+    if meshcat is None:
+        result = simulate(maples)
+    else:
+        from maples_drake.runs import simulate_recording
+
+        result = simulate_recording(maples, meshcat)
     log = result.log
     metrics = episode_metrics(log, success_radius=scenario.success_radius)
     metrics.update(
@@ -501,6 +517,7 @@ def run_episode(spec: EpisodeSpec) -> EpisodeResult:
         target_goal=spec.target_goal,
         wrong_goal=wrong_goal(metrics),
         closed_loop_cost=closed_loop_cost(log, scenario),
+        final_robot_position_m=[float(v) for v in log.robot[-1]],
         realtime_factor=result.realtime_factor,
     )
     safety = safety_check(log, scenario)

@@ -10,12 +10,13 @@ import dataclasses
 import json
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from maples_drake.episode import atomic_write_text
 from maples_drake.errors import InputError
-from maples_drake.evaluation import experiments, report
+from maples_drake.evaluation import experiments, replays, report
 from maples_drake.evaluation.runner import run_episodes
 from maples_drake.metrics import write_metrics_json
 
@@ -33,11 +34,13 @@ def evaluate(
     ray_address: str | None = None,
     seed: int = 0,
     progress: bool = True,
+    replay: Sequence[str] = (),
 ) -> tuple[dict[str, Any], Path]:
     """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
 
     Writes ``metrics.json``, ``episodes.json`` (per-episode metrics and safety checks),
-    ``report.md`` and the figures, each atomically, after every episode has finished.
+    ``report.md``, the figures and the replays of ``replay``, each atomically, after every
+    episode has finished.
 
     Args:
         out: output directory (created).
@@ -47,6 +50,12 @@ def evaluate(
         ray_address: run the episodes on Ray instead (``"local"``, ``"auto"``, ``ray://…``).
         seed: the evaluation's one seed.
         progress: show a progress bar over episodes.
+        replay: ``--replay`` selectors (:mod:`~maples_drake.evaluation.replays`): these episodes
+            are run again here after the sweep with Meshcat recording, into ``out/replays/``.
+            Checked before any episode runs.
+
+    Raises:
+        InputError: bad ``workers`` or selector, before anything runs or is written.
     """
     start = time.perf_counter()
     out = Path(out)
@@ -57,6 +66,9 @@ def evaluate(
     controllers, unavailable = experiments.available_controllers()
     planned = experiments.plan(controllers, sizes=sizes, seed=seed)
     specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
+    chosen = replays.select(
+        replay, planned, controllers=controllers, unavailable=unavailable, quick=quick
+    )
     results = run_episodes(specs, workers=workers, ray_address=ray_address, progress=progress)
     runner = f"Ray at {ray_address}" if ray_address else f"{workers} worker process(es)"
     settings = {
@@ -75,6 +87,7 @@ def evaluate(
     figure_paths = report.write_figures(results, numbers, out)
     for name, paths in figure_paths.items():
         numbers["experiments"][name]["figures"] = paths
+    numbers["evaluation"]["replays"] = replays.record(chosen, results, out, progress=progress)
     numbers["evaluation"]["wall_time_s"] = time.perf_counter() - start
     write_metrics_json(out / "metrics.json", numbers)
     records = report.episode_records(results)

@@ -432,6 +432,7 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
         "assistance lowers it.",
         "",
     ]
+    lines += _replay_lines(settings.get("replays", []))
     safety = numbers["safety"]
     lines += [
         "## Safety check",
@@ -493,6 +494,28 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
         for path in figure_paths.get(name, []):
             lines += [f"![{Path(path).stem}]({path})", ""]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _replay_lines(replays: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The ``Replays`` section: a relative link per replay written (none: no section)."""
+    if not replays:
+        return []
+    lines = [
+        "## Replays",
+        "",
+        "Self-contained Meshcat replays (`--replay`): each opens in a browser from disk, with no "
+        "server; play, pause or scrub in its Animations panel. Each episode was run again with "
+        "Meshcat recording; the deviation is its final tool position's from the sweep's.",
+        "",
+    ]
+    for entry in replays:
+        name = CONTROLLER_NAMES.get(entry["controller"], entry["controller"])
+        lines.append(
+            f"- [{Path(entry['file']).name}]({entry['file']}): {entry['experiment']}, {name}, "
+            f"operator {entry['operator_index']} (deviation "
+            f"{fmt(entry['deviation_from_sweep_m'], 1e3)} mm)"
+        )
+    return lines + [""]
 
 
 def _intervention_lines(safety: Mapping[str, Any], controllers: Sequence[str]) -> list[str]:
@@ -589,6 +612,13 @@ def summary(numbers: Mapping[str, Any], out: Path) -> str:
         f" m/s, limit {fmt(safety['u_max_mps'])} m/s)"
     )
     lines.append(f"report: {out / 'report.md'}  metrics: {out / 'metrics.json'}")
+    replays = settings.get("replays", [])
+    if replays:
+        folder = Path(out) / Path(replays[0]["file"]).parent
+        names = ", ".join(Path(entry["file"]).name for entry in replays[:4])
+        if len(replays) > 4:
+            names += f", … {len(replays) - 4} more"
+        lines.append(f"replays: {folder}/ ({len(replays)}: {names})")
     return "\n".join(lines)
 
 
