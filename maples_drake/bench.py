@@ -198,7 +198,7 @@ def mpc_section(repeats: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 
 #: Episodes simulated per controller; the figure is their median.
-REALTIME_RUNS = 3
+REALTIME_RUNS = 5
 #: Controllers timed, in order; ``policy`` is left out while no policy controller can be built.
 REALTIME_CONTROLLERS = ("policy", "mpc", "teleop", "blend")
 

@@ -27,6 +27,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from maples_drake import al_ilqr
 from maples_drake.episode import EpisodeLog
+from maples_drake.ocp import select_goals
 from maples_drake.operators import OperatorTrajectory, read_operator_csv, synthetic_reach
 from maples_drake.robot import p_WT_HOME
 from maples_drake.scenario import Scenario
@@ -243,7 +244,6 @@ def build_diagram(
         "reference_velocity": estimator.GetOutputPort("reference_velocities"),
         "robot": robot.tool_position,
         "command": safety.GetOutputPort("sent_velocity_command"),
-        "weight": goal_weight.GetOutputPort("weight"),
         "controller_ms": block.GetOutputPort("compute_ms"),
         "stage_status": robot.status,
         "safety_counts": safety.GetOutputPort("safety_counts"),
@@ -300,6 +300,15 @@ class SimulationResult:
         return self.simulated_time_s / self.wall_time_s
 
 
+def episode_weight(scenario: Scenario, reference: np.ndarray) -> np.ndarray:
+    """(T,) the goal weight ``w_0`` of the logged operator references (T, 3): the goal weight
+    block's first output, recomputed from its input once per episode rather than logged per step
+    (the same function of the same numbers; a controller that never reads the weight, like direct
+    teleop, then costs nothing for it)."""
+    weights = scenario.weights
+    return select_goals(reference, scenario.goal_positions(), weights.alpha, weights.beta)[0]
+
+
 def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> SimulationResult:
     """Runs the diagram from its default state for ``duration`` (default: the scenario's)."""
     duration = duration if duration is not None else maples.duration()
@@ -319,7 +328,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         robot=data["robot"],
         command=data["command"],
         reference_velocity=data["reference_velocity"][:, :3],
-        weight=data["weight"][:, 0],
+        weight=episode_weight(maples.scenario, data["reference"][:, :3]),
         controller_ms=data["controller_ms"][:, 0],
         constraint_violation=_violation(maples.scenario, data["robot"]),
         goals=maples.scenario.goal_positions(),

@@ -17,15 +17,18 @@ Notation, fixed once for this module and the solver:
 
 Array functions accept any leading batch shape. The functions marked *array-API* are written with
 operators and ``xp.einsum`` only, so the same code runs on numpy arrays and torch tensors
-(``xp=numpy`` or ``xp=torch``). Nothing here imports Drake or torch.
+(``xp=numpy`` or ``xp=torch``). Nothing here imports Drake or torch; the per-step goal selection
+is compiled with numba, like the solver.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from types import ModuleType
 from typing import Any
 
+import numba
 import numpy as np
 
 Array = Any  # numpy.ndarray or torch.Tensor in the array-API functions
@@ -156,17 +159,50 @@ def select_goals(
 
     Returns:
         weight (...,) and goal_index (...,): ``w_min`` and ``argmin_j w(x_d, g_j)`` (the nearest
-        goal, since ``w`` increases with distance).
+        goal, since ``w`` increases with distance; the first of equally near ones).
     """
     x_ref = np.asarray(x_ref, dtype=float)
     goals = np.asarray(goal_positions, dtype=float)
-    if goals.ndim == 2:
-        offsets = x_ref[..., None, :] - goals  # (..., G, 3)
-    else:  # (B, G, 3) goals against (B, K, 3) references
-        offsets = x_ref[..., :, None, :] - goals[..., None, :, :]
-    squared = (offsets * offsets).sum(axis=-1)  # (..., G)
-    index = squared.argmin(axis=-1)
-    return goal_weight(np.sqrt(squared.min(axis=-1)), alpha, beta), index
+    if goals.ndim == 2:  # one goal set: every point against it
+        points = x_ref.reshape(1, -1, 3)
+        goal_sets = goals.reshape(1, -1, 3)
+    else:  # (..., G, 3) goals against (..., K, 3) references
+        lead = x_ref.shape[:-2]
+        points = x_ref.reshape(-1, x_ref.shape[-2], 3)
+        goal_sets = np.broadcast_to(goals, lead + goals.shape[-2:]).reshape(-1, goals.shape[-2], 3)
+    weight = np.empty(points.shape[:2])
+    index = np.empty(points.shape[:2], dtype=np.int64)
+    _nearest_goals(
+        np.ascontiguousarray(points),
+        np.ascontiguousarray(goal_sets),
+        float(alpha),
+        float(beta),
+        weight,
+        index,
+    )
+    return weight.reshape(x_ref.shape[:-1]), index.reshape(x_ref.shape[:-1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_goals(points, goal_sets, alpha, beta, weight, index):  # pragma: no cover - compiled
+    """:func:`select_goals` of points (B, K, 3) against goal sets (B, G, 3), into ``weight`` and
+    ``index`` (B, K), in one pass with no temporaries (the diagram evaluates it every control step,
+    where numpy's per-call cost dominated); :func:`goal_weight`'s tanh form of the nearest
+    distance."""
+    for b in range(points.shape[0]):
+        for k in range(points.shape[1]):
+            best = np.inf
+            arg = 0
+            for j in range(goal_sets.shape[1]):
+                dx = points[b, k, 0] - goal_sets[b, j, 0]
+                dy = points[b, k, 1] - goal_sets[b, j, 1]
+                dz = points[b, k, 2] - goal_sets[b, j, 2]
+                squared = dx * dx + dy * dy + dz * dz
+                if squared < best:
+                    best = squared
+                    arg = j
+            weight[b, k] = 0.5 * (1.0 + math.tanh(0.5 * (alpha * math.sqrt(best) - beta)))
+            index[b, k] = arg
 
 
 def stage_terms(

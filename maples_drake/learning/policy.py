@@ -111,47 +111,49 @@ class PolicyWeights:
 
 
 class NumpyPolicy:
-    """The lean single-step forward used at run time: preallocated buffers, five numpy calls.
+    """The lean single-step forward used at run time: preallocated buffers, three numpy calls.
 
+    The biases ride in the products: ``[W1 b1] [f; 1]`` and ``[W2 b2] [h; 1]`` (buffers whose last
+    entry stays 1), which equals ``W1 f + b1`` and ``W2 h + b2`` up to rounding.
     ``policy(features)`` returns the command (3,) for features (9,); the returned array is a
     buffer that the next call overwrites (copy it to keep it).
     """
 
     def __init__(self, weights: PolicyWeights):
         self.weights = weights
-        self._W1 = np.ascontiguousarray(weights.W1)
-        self._b1 = np.ascontiguousarray(weights.b1)
-        self._W2 = np.ascontiguousarray(weights.W2)
-        self._b2 = np.ascontiguousarray(weights.b2)
-        self._hidden = np.empty(HIDDEN_SIZE)  # (128,)
-        self._features = np.empty(INPUT_SIZE)  # (9,)
+        self._W1b = np.ascontiguousarray(np.column_stack([weights.W1, weights.b1]))  # (128, 10)
+        self._W2b = np.ascontiguousarray(np.column_stack([weights.W2, weights.b2]))  # (3, 129)
+        self._f1 = np.ones(INPUT_SIZE + 1)  # [f; 1]
+        self._h1 = np.ones(HIDDEN_SIZE + 1)  # [h; 1]
+        self._features = self._f1[:INPUT_SIZE]  # views, made once
+        self._hidden = self._h1[:HIDDEN_SIZE]
+        self._f_tracking, self._f_reference, self._f_goal = (self._f1[k : k + 3] for k in (0, 3, 6))
         self._u = np.empty(OUTPUT_SIZE)  # (3,)
-        self._activate = self._tanh if weights.activation == "tanh" else self._relu
-
-    def _tanh(self, h: np.ndarray) -> None:
-        np.tanh(h, out=h)
-
-    def _relu(self, h: np.ndarray) -> None:
-        np.maximum(h, 0.0, out=h)
+        self._activate = np.tanh if weights.activation == "tanh" else _relu
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
+        self._features[:] = features
+        return self._forward()
+
+    def _forward(self) -> np.ndarray:
         h, u = self._hidden, self._u
-        np.dot(self._W1, features, out=h)
-        np.add(h, self._b1, out=h)
-        self._activate(h)
-        np.dot(self._W2, h, out=u)
-        np.add(u, self._b2, out=u)
+        np.dot(self._W1b, self._f1, out=h)
+        self._activate(h, out=h)
+        np.dot(self._W2b, self._h1, out=u)
         return u
 
     def command(
         self, x: np.ndarray, x_ref0: np.ndarray, u_ref0: np.ndarray, goal0: np.ndarray
     ) -> np.ndarray:
         """The command (3,) at tool position x (3,) for the reference and goal at knot 0."""
-        f = self._features
-        np.subtract(x, x_ref0, out=f[0:3])
-        f[3:6] = u_ref0
-        np.subtract(x, goal0, out=f[6:9])
-        return self(f)
+        np.subtract(x, x_ref0, out=self._f_tracking)
+        self._f_reference[:] = u_ref0
+        np.subtract(x, goal0, out=self._f_goal)
+        return self._forward()
+
+
+def _relu(h: np.ndarray, out: np.ndarray) -> np.ndarray:
+    return np.maximum(h, 0.0, out=out)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -166,7 +166,10 @@ class Controller(LeafSystem):
 
     def limit(self, u: np.ndarray) -> np.ndarray:
         """Clips a command to the per-axis speed limit."""
-        return u if self._u_max is None else np.clip(u, -self._u_max, self._u_max)
+        if self._u_max is None:
+            return u
+        m = self._u_max  # Python floats: cheaper than np.clip for a 3-vector
+        return np.array([min(max(v, -m), m) for v in np.asarray(u, dtype=float).tolist()])
 
     def _update(self, context: Context, state: State) -> None:
         # The goal weight's outputs are read as the command uses them (see _PortInputs);
@@ -207,6 +210,22 @@ class DirectTeleop(Controller):
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         return inputs.u_ref[0] + self._gain * (inputs.x_ref[0] - inputs.x), None
+
+    def _update(self, context: Context, state: State) -> None:
+        """The base update, lean: only knot 0 is read, no memory, Python floats for a 3-vector
+        (the same arithmetic as :meth:`command`)."""
+        x = self._x.Eval(context).tolist()
+        x_ref0 = self._x_ref.Eval(context)[:3].tolist()
+        u_ref0 = self._u_ref.Eval(context)[:3].tolist()
+        start = time.perf_counter()
+        k = self._gain
+        u = [u_ref0[i] + k * (x_ref0[i] - x[i]) for i in range(3)]
+        m = self._u_max
+        if m is not None:
+            u = [min(max(v, -m), m) for v in u]
+        elapsed = 1e3 * (time.perf_counter() - start)
+        state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
+        state.get_mutable_discrete_state(self._ms_index).SetAtIndex(0, elapsed)
 
 
 class LinearBlending(Controller):

@@ -26,6 +26,8 @@ _FLAG = 0
 _X = slice(1, 1 + STATE_SIZE)
 _P = slice(1 + STATE_SIZE, 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE)
 _STATE_SIZE = 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE
+#: Discrete state group 2: [steady flag, K (9×3 row-major)], the gain once P has converged.
+_GAIN = slice(1, 1 + STATE_SIZE * 3)
 
 
 LOG = logging.getLogger("maples_drake.estimator")
@@ -45,10 +47,18 @@ class KalmanEstimator(LeafSystem):
     Simulator initialises the context, otherwise by the first periodic update. Before that the
     state is zero (the reference sits at the origin).
 
+    With a fixed period and noise model the covariance converges whatever the measurements (to
+    its floating-point fixed point in ~80 updates at the defaults). Once an update leaves ``P``
+    exactly unchanged, every further update would compute the same gain ``K``: it is kept in the
+    state and the updates use filterpy's ``predict_steadystate``/``update_steadystate`` with it,
+    the same arithmetic on ``x`` (bit for bit) without the covariance algebra, until a lost
+    measurement changes ``P`` again.
+
     Outputs depend on the discrete state only (no direct feedthrough), so a system that updates
     at the same instant sees the estimate of the previous period. The reference outputs are
-    discrete state too (groups 1 and 2, recomputed from the estimate by every update and by
-    initialization; group 0 is ``[initialised flag, x (9), P (9×9 row-major)]``):
+    discrete state too (groups 3 and 4, recomputed from the estimate by every update and by
+    initialization; group 0 is ``[initialised flag, x (9), P (9×9 row-major)]``, group 1
+    ``[lost now, updates with no measurement]``, group 2 ``[steady flag, K (9×3)]``):
 
     - ``reference_positions`` ((N+1)·3): ``x_{d,0..N}`` flattened row-major (m),
     - ``reference_velocities`` (N·3): ``u_{d,0..N−1}`` flattened row-major (m/s),
@@ -115,6 +125,7 @@ class KalmanEstimator(LeafSystem):
         self._lost_decay = float(np.exp(-self._period / lost_time_constant))
         self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
         self._lost_index = self.DeclareDiscreteState(2)  # [lost now, updates with no measurement]
+        self._steady_index = self.DeclareDiscreteState(1 + STATE_SIZE * 3)  # [steady, K]
         # The horizon reference of the estimate, kept beside it (propagated once per update, and
         # output by Drake from the state, with no Python call per evaluation).
         # The propagation is linear in the estimate: [x_ref; u_ref] = M x, one product per update.
@@ -165,6 +176,7 @@ class KalmanEstimator(LeafSystem):
         out[_X] = 0.0
         out[1:4] = measurement
         out[_P] = self._initial_covariance
+        discrete_state.get_mutable_value(self._steady_index)[0] = 0.0
         self._store_reference(discrete_state, out[_X])
 
     def _propagate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +202,16 @@ class KalmanEstimator(LeafSystem):
             return
         kf = self._filter
         kf.x = state[_X]  # filterpy replaces (never mutates) x and P, so views are safe
-        kf.P = state[_P].reshape(STATE_SIZE, STATE_SIZE)
+        steady = context.get_discrete_state(self._steady_index).get_value()
+        if finite and steady[0]:  # P converged: the constant gain, no covariance algebra
+            kf.K = steady[_GAIN].reshape(STATE_SIZE, 3)
+            kf.predict_steadystate()
+            kf.update_steadystate(measurement)
+            discrete_state.get_mutable_value(self._state_index)[_X] = kf.x
+            self._store_reference(discrete_state, kf.x)
+            return
+        P = state[_P]
+        kf.P = P.reshape(STATE_SIZE, STATE_SIZE)
         kf.predict()
         lost = discrete_state.get_mutable_value(self._lost_index)
         if finite:
@@ -199,7 +220,13 @@ class KalmanEstimator(LeafSystem):
             if lost[0]:
                 LOG.warning("t = %.2f s: operator measurements back", context.get_time())
                 lost[0] = 0.0
+            P_new = kf.P.ravel()
+            if np.array_equal(P_new, P):  # at the fixed point: K is final
+                out = discrete_state.get_mutable_value(self._steady_index)
+                out[0] = 1.0
+                out[_GAIN] = kf.K.ravel()
         else:  # tracking lost: predict only, with velocity and acceleration decaying to rest
+            discrete_state.get_mutable_value(self._steady_index)[0] = 0.0
             x = kf.x.copy()
             x[3:] *= self._lost_decay
             if not lost[0]:

@@ -107,6 +107,7 @@ class ToolSensor(LeafSystem):
         self._plant_context = plant.CreateDefaultContext()
         self._frame_T = plant.GetFrameByName(frame_name)
         nx = plant.num_multibody_states()
+        self._nq = plant.num_positions()
         self._state = self.DeclareVectorInputPort(name="plant_state", size=nx)
         self._position = self.DeclareVectorOutputPort(
             name="tool_position", size=3, calc=self._calc_position
@@ -124,15 +125,12 @@ class ToolSensor(LeafSystem):
     def get_tool_velocity_output_port(self) -> OutputPort:
         return self._velocity
 
-    def _set_state(self, context: Context) -> None:
-        self._plant.SetPositionsAndVelocities(self._plant_context, self._state.Eval(context))
-
     def _calc_position(self, context: Context, output) -> None:
-        self._set_state(context)
+        self._plant.SetPositions(self._plant_context, self._state.Eval(context)[: self._nq])
         output.SetFromVector(self._frame_T.CalcPoseInWorld(self._plant_context).translation())
 
     def _calc_velocity(self, context: Context, output) -> None:
-        self._set_state(context)
+        self._plant.SetPositionsAndVelocities(self._plant_context, self._state.Eval(context))
         V_WT = self._frame_T.CalcSpatialVelocityInWorld(self._plant_context)
         output.SetFromVector(V_WT.translational())
 

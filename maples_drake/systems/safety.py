@@ -80,9 +80,37 @@ def safe_command(
     Returns:
         The safe command (3,) and which rules acted, an array of 0/1 in ``COUNT_NAMES`` order.
     """
-    # Python floats throughout: a handful of 3-vectors, where numpy's per-call cost dominates.
+    u, acted = _safe_command(
+        np.asarray(u_cmd, dtype=float).tolist(),
+        np.asarray(u_prev, dtype=float).tolist(),
+        np.asarray(x, dtype=float).tolist(),
+        u_max,
+        _planes(plane_normals, plane_offsets),
+        float(approach_time),
+        float(max_acceleration) * float(period),
+    )
+    return np.array(u), np.array(acted)
+
+
+def _planes(normals: np.ndarray, offsets: np.ndarray) -> list[tuple[list[float], float]]:
+    """``[(n, d), ...]`` as Python floats."""
+    normals = np.asarray(normals, dtype=float).reshape(-1, 3)
+    offsets = np.asarray(offsets, dtype=float).reshape(-1)
+    return [(n, d) for n, d in zip(normals.tolist(), offsets.tolist(), strict=True)]
+
+
+def _safe_command(
+    u: list[float],
+    previous: list[float],
+    x: list[float],
+    u_max: float | None,
+    planes: list[tuple[list[float], float]],
+    approach_time: float,
+    step_limit: float,
+) -> tuple[list[float], list[float]]:
+    """:func:`safe_command` on Python floats (a handful of 3-vectors, where numpy's per-call cost
+    dominates); ``step_limit`` is ``a_max · period``. ``u`` is not modified."""
     acted = [0.0] * len(COUNT_NAMES)
-    u = [float(v) for v in u_cmd]
     if not all(math.isfinite(v) for v in u):
         u = [0.0, 0.0, 0.0]
         acted[NONFINITE] = 1.0
@@ -92,22 +120,18 @@ def safe_command(
         # Counted only beyond the solvers' tolerance: an MPC converged to 1e-6 still "acts".
         acted[SPEED] = float(max(abs(v) for v in u) > u_max + 1e-6)
         u = [min(max(v, -u_max), u_max) for v in u]
-    planes = [
-        ([float(c) for c in n], float(d)) for n, d in zip(plane_normals, plane_offsets, strict=True)
-    ]
-    x = [float(v) for v in x]
+    else:
+        u = list(u)
     acted[PLANE] = _limit_planes(u, x, planes, approach_time)
-    previous = [float(v) for v in u_prev]
     step = [a - b for a, b in zip(u, previous, strict=True)]
-    limit = max_acceleration * period
-    norm = math.sqrt(sum(v * v for v in step))
-    if norm > limit:
-        u = [p + v * (limit / norm) for p, v in zip(previous, step, strict=True)]
+    norm = math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+    if norm > step_limit:
+        u = [p + v * (step_limit / norm) for p, v in zip(previous, step, strict=True)]
         acted[ACCELERATION] = 1.0
         acted[PLANE] = max(acted[PLANE], _limit_planes(u, x, planes, approach_time))
         if u_max is not None:
             u = [min(max(v, -u_max), u_max) for v in u]
-    return np.array(u), np.array(acted)
+    return u, acted
 
 
 def _limit_planes(u: list[float], x: list[float], planes: list, tau: float) -> float:
@@ -146,55 +170,63 @@ class SafetyStage(LeafSystem):
             max_acceleration: a_max of the commanded tool velocity (m/s²).
         """
         super().__init__()
-        self._settings = dict(
-            u_max=u_max,
-            plane_normals=np.asarray(plane_normals, dtype=float).reshape(-1, 3),
-            plane_offsets=np.asarray(plane_offsets, dtype=float).reshape(-1),
-            approach_time=float(approach_time),
-            max_acceleration=float(max_acceleration),
-            period=float(period),
-        )
+        self._u_max = None if u_max is None else float(u_max)
+        self._planes = _planes(plane_normals, plane_offsets)
+        self._approach_time = float(approach_time)
+        self._step_limit = float(max_acceleration) * float(period)
+        # The output and the update at one instant see the same inputs; the rules run once for
+        # both (a pure function of the inputs, so the memo cannot mix contexts up).
+        self._memo_key: tuple | None = None
+        self._memo: tuple[list[float], list[float]] = ([], [])
         self._command = self.DeclareVectorInputPort("tool_velocity_command", 3)
         self._position = self.DeclareVectorInputPort("tool_position", 3)
         C = len(COUNT_NAMES)
-        self._counts = slice(0, C)
-        self._flags = slice(C, C + 2)  # a fault going on: [non-finite, out of range]
         self._sent = self.DeclareDiscreteState(3)  # the command sent this period
-        self._state = self.DeclareDiscreteState(C + 2)  # counts, fault flags
+        self._counts = self.DeclareDiscreteState(C)
+        self._flags = self.DeclareDiscreteState(2)  # a fault going on: [non-finite, out of range]
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort("safe_velocity_command", 3, self._calc_command)
         self.DeclareStateOutputPort("sent_velocity_command", self._sent)
-        self.DeclareVectorOutputPort(
-            "safety_counts", C, self._calc_counts, prerequisites_of_calc={self.xd_ticket()}
-        )
+        self.DeclareStateOutputPort("safety_counts", self._counts)
 
-    def _apply(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        return safe_command(
-            self._command.Eval(context),
-            context.get_discrete_state(self._sent).get_value(),
-            self._position.Eval(context),
-            **self._settings,
+    def _apply(self, context: Context) -> tuple[list[float], list[float]]:
+        key = (
+            tuple(self._command.Eval(context).tolist()),
+            tuple(context.get_discrete_state(self._sent).get_value().tolist()),
+            tuple(self._position.Eval(context).tolist()),
         )
+        if key != self._memo_key:
+            u_cmd, u_prev, x = key
+            self._memo = _safe_command(
+                list(u_cmd),
+                list(u_prev),
+                list(x),
+                self._u_max,
+                self._planes,
+                self._approach_time,
+                self._step_limit,
+            )
+            self._memo_key = key
+        return self._memo
 
     def _calc_command(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._apply(context)[0])
 
-    def _calc_counts(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[self._counts])
-
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         """Records the command that the velocity stage takes at this same instant (both see the
         pre-update state), with the interventions it needed."""
-        state = context.get_discrete_state(self._state).get_value()
         u, acted = self._apply(context)
-        faults = acted[[NONFINITE, OUT_OF_RANGE]]
-        was = state[self._flags]
-        t = context.get_time()
-        for kind, now, before in zip(("non-finite", "out-of-range"), faults, was, strict=True):
-            if now and not before:
-                LOG.warning("t = %.2f s: %s command; limiting it", t, kind)
-            elif before and not now:
-                LOG.warning("t = %.2f s: %s command ended; resuming", t, kind)
-        discrete_state.get_mutable_vector(self._sent).SetFromVector(u)
-        new = np.concatenate([state[self._counts] + acted, faults])
-        discrete_state.get_mutable_vector(self._state).SetFromVector(new)
+        faults = (acted[NONFINITE], acted[OUT_OF_RANGE])
+        was = context.get_discrete_state(self._flags).get_value().tolist()
+        if faults[0] != was[0] or faults[1] != was[1]:
+            t = context.get_time()
+            for kind, now, before in zip(("non-finite", "out-of-range"), faults, was, strict=True):
+                if now and not before:
+                    LOG.warning("t = %.2f s: %s command; limiting it", t, kind)
+                elif before and not now:
+                    LOG.warning("t = %.2f s: %s command ended; resuming", t, kind)
+            discrete_state.set_value(self._flags, faults)
+        discrete_state.set_value(self._sent, u)
+        if any(acted):
+            counts = context.get_discrete_state(self._counts).get_value()
+            discrete_state.set_value(self._counts, counts + acted)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from pydrake.math import RotationMatrix
 from pydrake.multibody.inverse_kinematics import (
@@ -12,7 +13,6 @@ from pydrake.multibody.inverse_kinematics import (
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import Context, DiscreteValues, InputPort, LeafSystem, OutputPort
-from scipy.linalg.lapack import dgesv
 
 from maples_drake.robot import R_WT_DOWN, TOOL_FRAME, make_ur5_kinematics_plant
 
@@ -129,11 +129,12 @@ class DifferentialIkVelocityStage(LeafSystem):
         self._x_upper = np.concatenate(
             (plant.GetPositionUpperLimits(), plant.GetVelocityUpperLimits())
         )
-        self._x_limits = list(zip(self._x_lower.tolist(), self._x_upper.tolist(), strict=True))
         self._square = n == 6
-        self._use_closed_form = use_closed_form
+        self._use_closed_form = use_closed_form and self._square
         self._status_ok = np.array([1.0, 0.0])
         self._p_TT = np.zeros(3)
+        self._V_WT = np.zeros(6)  # scratch of the update: target spatial velocity
+        self._x_next = np.zeros(2 * n)  # scratch of the update: [q + period v; v]
 
         q0 = (
             plant.GetDefaultPositions()
@@ -187,26 +188,6 @@ class DifferentialIkVelocityStage(LeafSystem):
                 self._desired_state_index, np.concatenate([q, np.zeros(self._n)])
             )
 
-    def _closed_form(self, q: np.ndarray, V_WT: np.ndarray, J_WT: np.ndarray) -> np.ndarray | None:
-        """``[q + period·v; v]`` for ``v = J⁻¹ V`` when J is square and v breaks no limit, else None.
-
-        For a square, invertible J, ``J v = α V`` fixes ``v = α J⁻¹ V`` and the differential-IK
-        program only maximises α ≤ 1 under the limits, so when ``J⁻¹ V`` is within them it IS the
-        program's solution (α = 1), found here in microseconds instead of a QP solve. Near a
-        singularity ``J⁻¹ V`` is large and breaks the speed limits, so the QP takes over.
-        """
-        if not self._square:
-            return None
-        _, _, v, info = dgesv(J_WT, V_WT)  # LAPACK LU solve, without numpy.linalg's overhead
-        if info != 0:  # exactly singular
-            return None
-        x = np.concatenate((q + self._period * v, v))
-        # The limit check in Python floats: a dozen comparisons, cheaper than four array passes.
-        limits = self._x_limits
-        if all(low <= value <= high for (low, high), value in zip(limits, x.tolist(), strict=True)):
-            return x
-        return None
-
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         n = self._n
         x = context.get_discrete_state(self._desired_state_index).get_value()
@@ -220,12 +201,6 @@ class DifferentialIkVelocityStage(LeafSystem):
         plant, plant_context = self._plant, self._plant_context
         plant.SetPositions(plant_context, q)
         R_WT = self._frame_T.CalcRotationMatrixInWorld(plant_context).matrix()
-        # Orientation error E = R_d R_WTᵀ ≈ I + [θ]× for a small rotation θ; its entries as
-        # Python floats (cheaper than numpy scalars for the few products below).
-        (_, e01, e02), (e10, _, e12), (e20, e21, _) = (self._R_WT_desired @ R_WT.T).tolist()
-        k = 0.5 * self._k_R
-        v_x, v_y, v_z = v_cmd.tolist()
-        V_WT = np.array([k * (e21 - e12), k * (e02 - e20), k * (e10 - e01), v_x, v_y, v_z])
         J_WT = plant.CalcJacobianSpatialVelocity(
             plant_context,
             JacobianWrtVariable.kV,
@@ -234,8 +209,22 @@ class DifferentialIkVelocityStage(LeafSystem):
             self._frame_W,
             self._frame_W,
         )
-        x_next = self._closed_form(q, V_WT, J_WT) if self._use_closed_form else None
-        if x_next is not None:
+        V_WT, x_next = self._V_WT, self._x_next
+        within_limits = _closed_form_step(
+            self._R_WT_desired,
+            R_WT,
+            self._k_R,
+            v_cmd,
+            J_WT,
+            q,
+            self._period,
+            self._x_lower,
+            self._x_upper,
+            self._use_closed_form,
+            V_WT,
+            x_next,
+        )
+        if within_limits:
             status = self._status_ok
         else:
             result = DoDifferentialInverseKinematics(q, v_last, V_WT, J_WT, self._params)
@@ -252,3 +241,68 @@ class DifferentialIkVelocityStage(LeafSystem):
             status = np.array([scale, stuck])
         discrete_state.set_value(self._desired_state_index, x_next)
         discrete_state.set_value(self._status_index, status)
+
+
+@numba.njit(cache=True, nogil=True)
+def _closed_form_step(
+    R_desired, R_WT, k_R, v_cmd, J, q, period, x_lower, x_upper, solve, V, x_next
+):  # pragma: no cover - compiled
+    """The update's arithmetic in one compiled call (numpy's per-call cost dominated it).
+
+    Writes the target ``V = [k_R · vee(R_d R_WTᵀ); v_cmd]`` (6,). Then, if ``solve``, solves
+    ``J v = V`` (LU with partial pivoting) and writes ``x_next = [q + period·v; v]``; returns
+    whether that ``v`` exists and keeps ``x_next`` within ``[x_lower, upper]`` (joint position and
+    speed limits). For a square, invertible J, ``J v = α V`` fixes ``v = α J⁻¹ V`` and the
+    differential-IK program only maximises α ≤ 1 under the limits, so when ``J⁻¹ V`` is within
+    them it IS the program's solution (α = 1). Near a singularity ``J⁻¹ V`` is large and breaks
+    the speed limits, so the QP takes over; False sends the update to the QP.
+    """
+    # Orientation error E = R_d R_WTᵀ ≈ I + [θ]× for a small rotation θ.
+    E = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = (
+                R_desired[i, 0] * R_WT[j, 0]
+                + R_desired[i, 1] * R_WT[j, 1]
+                + (R_desired[i, 2] * R_WT[j, 2])
+            )
+    half = 0.5 * k_R
+    V[0] = half * (E[2, 1] - E[1, 2])
+    V[1] = half * (E[0, 2] - E[2, 0])
+    V[2] = half * (E[1, 0] - E[0, 1])
+    V[3] = v_cmd[0]
+    V[4] = v_cmd[1]
+    V[5] = v_cmd[2]
+    if not solve:
+        return False
+    n = J.shape[0]
+    A = J.copy()
+    b = V.copy()
+    for k in range(n):
+        pivot = k
+        for i in range(k + 1, n):
+            if abs(A[i, k]) > abs(A[pivot, k]):
+                pivot = i
+        if A[pivot, k] == 0.0:  # exactly singular
+            return False
+        if pivot != k:
+            for j in range(n):
+                A[k, j], A[pivot, j] = A[pivot, j], A[k, j]
+            b[k], b[pivot] = b[pivot], b[k]
+        for i in range(k + 1, n):
+            f = A[i, k] / A[k, k]
+            for j in range(k, n):
+                A[i, j] -= f * A[k, j]
+            b[i] -= f * b[k]
+    for i in range(n - 1, -1, -1):
+        total = b[i]
+        for j in range(i + 1, n):
+            total -= A[i, j] * b[j]
+        b[i] = total / A[i, i]
+    for i in range(n):
+        x_next[i] = q[i] + period * b[i]
+        x_next[n + i] = b[i]
+    for i in range(2 * n):
+        if not x_lower[i] <= x_next[i] <= x_upper[i]:  # also False for NaN
+            return False
+    return True
