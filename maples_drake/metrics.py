@@ -21,6 +21,11 @@ Definitions (parameters in brackets, defaults in :func:`episode_metrics`):
   m/s, default 0.05: above the ~0.03 m/s that 1 mm of hand tremor puts into the Kalman velocity at rest] of ``cos(u_k, u_{d,k}) = u_kᵀu_{d,k} / (‖u_k‖ ‖u_{d,k}‖)``, taken as 0 where
   ``u_k = 0`` (the robot stands while the operator moves); in [−1, 1], dimensionless; ``None`` if
   the operator never moves or ``u_d`` was not recorded.
+- ``operator_agreement_following`` (not in spec 8; reported beside it) = the same mean over the
+  steps that also have ``w_k > w_track``: the agreement while the robot is meant to follow the
+  operator. Spec 8's agreement also counts the take-over near a goal, where an assisted robot
+  goes to the goal (or holds there) while the operator still moves: disagreement there is the
+  assistance itself, so it cannot show whether assistance follows the operator as well.
 - ``control_effort`` = ``Σ_k ‖u_k‖² dt``, m²/s (the integral of squared commanded speed; a
   constant speed v held for a duration D gives ``v² D``).
 - ``max_constraint_violation`` = ``max_k max(0, c_max,k)``, metres (0 when feasible throughout);
@@ -119,10 +124,31 @@ def operator_agreement(
     """Mean cosine between the command ``u`` and the operator velocity ``u_d`` over the steps with
     ``‖u_d‖ > speed_threshold`` (m/s); 0 at a step where ``u = 0``. ``None`` if there is no such
     step or ``u_d`` was not recorded."""
+    return _mean_cosine(log, speed_threshold, None)
+
+
+def operator_agreement_following(
+    log: EpisodeLog,
+    *,
+    speed_threshold: float = MOVING_SPEED_THRESHOLD_MPS,
+    weight_threshold: float = TRACKING_WEIGHT_THRESHOLD,
+) -> float | None:
+    """:func:`operator_agreement` over the steps where the robot is also meant to follow the
+    operator (``w > weight_threshold``, as :func:`tracking_rmse_m`): the agreement while the
+    operator is in control, before an assisted controller takes over near a goal. ``None`` if
+    there is no such step."""
+    return _mean_cosine(log, speed_threshold, weight_threshold)
+
+
+def _mean_cosine(
+    log: EpisodeLog, speed_threshold: float, weight_threshold: float | None
+) -> float | None:
     if log.reference_velocity is None:
         return None
     operator_speed = np.linalg.norm(log.reference_velocity, axis=-1)  # (T,)
     moving = operator_speed > speed_threshold
+    if weight_threshold is not None:
+        moving &= log.weight > weight_threshold
     if not np.any(moving):
         return None
     u = log.command[moving]  # (M, 3)
@@ -195,6 +221,9 @@ def episode_metrics(
         "time_to_goal_s": time_to_goal_s(log, success_radius=success_radius),
         "tracking_rmse_m": tracking_rmse_m(log, weight_threshold=tracking_weight_threshold),
         "operator_agreement": operator_agreement(log, speed_threshold=moving_speed_threshold),
+        "operator_agreement_following": operator_agreement_following(
+            log, speed_threshold=moving_speed_threshold, weight_threshold=tracking_weight_threshold
+        ),
         "control_effort": control_effort(log),
         "max_constraint_violation": max_constraint_violation(log),
         "controller_ms": controller_ms(log),
@@ -250,6 +279,7 @@ MEAN_METRICS = (
     "time_to_goal_s",
     "tracking_rmse_m",
     "operator_agreement",
+    "operator_agreement_following",
     "control_effort",
     "max_constraint_violation",
     "controller_ms.median",

@@ -105,7 +105,8 @@ def summary(metrics: dict, out: Path) -> str:
         f"  final goal error   {fmt(metrics['final_goal_error_m'], ' mm', 1e3)}",
         f"  time to goal       {fmt(metrics['time_to_goal_s'], ' s', digits=2)}",
         f"  tracking RMSE      {fmt(metrics['tracking_rmse_m'], ' mm', 1e3)}",
-        f"  operator agreement {fmt(metrics['operator_agreement'], '', digits=3)}",
+        f"  operator agreement {fmt(metrics['operator_agreement'], '', digits=3)}"
+        f" ({fmt(metrics.get('operator_agreement_following'), '', digits=3)} while following)",
         f"  controller step    {fmt(metrics['controller_ms']['median'], ' ms', digits=3)} median,"
         f" {fmt(metrics['controller_ms']['p99'], ' ms', digits=3)} p99",
         f"  real-time factor   {metrics['realtime_factor']:.1f}x",

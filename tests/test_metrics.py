@@ -189,6 +189,25 @@ def test_agreement_of_a_standing_robot_is_zero():
     assert metrics.operator_agreement(log) == 0.0
 
 
+def test_agreement_following_counts_only_the_steps_the_robot_follows():
+    """A robot that follows the operator (w > 0.9) and then, taken over, holds at the goal while
+    the operator still moves: spec 8's agreement counts the holding steps as 0, the following
+    variant only the first 100."""
+    u_d = operator_velocity()
+    command = u_d.copy()
+    command[100:] = 0.0  # holds at the goal
+    weight = np.ones(NUM_STEPS)
+    weight[100:] = 0.2  # taken over near the goal
+    log = make_log(goal_1_from(0), command=command, reference_velocity=u_d, weight=weight)
+    assert metrics.operator_agreement(log) == pytest.approx(100 / NUM_STEPS, abs=1e-12)
+    assert metrics.operator_agreement_following(log) == pytest.approx(1.0, abs=1e-12)
+    command[:100] *= -1.0  # going against the operator while meant to follow
+    log = make_log(goal_1_from(0), command=command, reference_velocity=u_d, weight=weight)
+    assert metrics.operator_agreement_following(log) == pytest.approx(-1.0, abs=1e-12)
+    log = make_log(goal_1_from(0), command=command, reference_velocity=u_d, weight=0.5 * weight)
+    assert metrics.operator_agreement_following(log) is None  # never meant to follow
+
+
 def test_agreement_is_none_without_operator_motion():
     log = make_log(goal_1_from(0), reference_velocity=np.zeros((NUM_STEPS, 3)))
     assert metrics.operator_agreement(log) is None

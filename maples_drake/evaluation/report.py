@@ -48,6 +48,7 @@ ROWS: tuple[tuple[str, str, float], ...] = (
     ("time to goal [s]", "time_to_goal_s", 1.0),
     ("tracking RMSE [mm]", "tracking_rmse_m", 1e3),
     ("operator agreement [–]", "operator_agreement", 1.0),
+    ("operator agreement, following [–]", "operator_agreement_following", 1.0),
     ("control effort [m²/s]", "control_effort", 1.0),
     ("closed-loop cost [–]", "closed_loop_cost", 1.0),
     ("closed-loop cost / MPC's [–]", "closed_loop_cost_vs_mpc", 1.0),
@@ -66,6 +67,7 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, float], ...] = (
     ("wrong goal, packed [%]", "wrong_goal_packed", 100.0),
     ("final error, median [mm]", "final_goal_error_median_m", 1e3),
     ("operator agreement [–]", "operator_agreement", 1.0),
+    ("agreement, following [–]", "operator_agreement_following", 1.0),
     ("cost / MPC's [–]", "closed_loop_cost_vs_mpc", 1.0),
     ("step, median [ms]", "step_median_ms", 1.0),
 )
@@ -299,7 +301,8 @@ def collect(
             row[f"success_{experiment}"] = rate
         row["wrong_goal_packed"] = experiments["packed"]["controllers"].get(c, {}).get("wrong_goal")
         row["final_goal_error_median_m"] = _median([r.metrics["final_goal_error_m"] for r in mine])
-        row["operator_agreement"] = _mean([r.metrics["operator_agreement"] for r in mine])
+        for key in ("operator_agreement", "operator_agreement_following"):
+            row[key] = _mean([r.metrics.get(key) for r in mine])
         row["closed_loop_cost_vs_mpc"] = _cost_ratio(results, c)
         row["step_median_ms"] = (
             experiments["computation"]["controllers"].get(c, {}).get("median_ms")
