@@ -66,6 +66,15 @@ def test_a_minimal_scenario_takes_the_defaults(tmp_path):
     assert load_scenario(path) == Scenario(name="minimal")
 
 
+def test_robot_settings_load_typed(tmp_path):
+    path = tmp_path / "robot.yaml"
+    path.write_text("robot:\n  plant_time_step: 0.01\n  stiffness: [1, 2, 3, 4, 5, 6]\n")
+    robot = load_scenario(path).robot
+    assert robot.plant_time_step == 0.01
+    assert robot.stiffness == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert robot.damping == Scenario().robot.damping
+
+
 def test_relative_operator_csv_is_relative_to_the_scenario_file(tmp_path):
     (tmp_path / "sub").mkdir()
     path = tmp_path / "sub" / "s.yaml"
@@ -120,6 +129,11 @@ BAD_SCENARIOS = {
     "string for a number": (_set("weights.alpha", "sixty"), "field 'weights.alpha'"),
     "string in a list of numbers": (_set("weights.Q", [100, "x", 100]), "field 'weights.Q[1]'"),
     "float for the horizon": (_set("mpc.horizon", 20.5), "field 'mpc.horizon'"),
+    "string for a robot setting": (
+        _set("robot.plant_time_step", "fast"),
+        "field 'robot.plant_time_step'",
+    ),
+    "unknown robot key": (_set("robot.gear_ratio", 2.0), "field 'robot.gear_ratio'"),
     "goal out of reach": (
         _set("goals", [{"position": [0.5, 0.0, 0.05]}, {"position": [1.2, 0.0, 0.1]}]),
         "field 'goals[1].position'",

@@ -18,7 +18,8 @@ rest, Drake 1.51's SAP solver fails to converge ("The SAP solver failed to conve
 error has decayed to ~1e-9.)
 """
 
-from __future__ import annotations
+# No ``from __future__ import annotations`` here: RobotConfig is the scenario's ``robot:`` section,
+# and Drake's yaml_load_typed reads the field types from real (not string) annotations.
 
 from dataclasses import dataclass, field
 
