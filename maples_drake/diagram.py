@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from maples_drake import al_ilqr
 from maples_drake.episode import EpisodeLog
@@ -128,6 +128,31 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
 
 
 @dataclass
+class DiagramLogs:
+    """The diagram's per-control-period log: the logged output ports, concatenated by one C++
+    ``Multiplexer`` into one ``VectorLogSink`` (one publish event per period, not one per port).
+
+    ``channels`` maps each name (``"operator"``, ``"robot"``, ``"command"``, ...) to its entries
+    of the logged vector."""
+
+    sink: VectorLogSink
+    channels: dict[str, slice]
+
+    def times(self, context: Context) -> np.ndarray:
+        """(T,) sample times (s) logged so far in the diagram's root ``context``."""
+        return self.sink.FindLog(context).sample_times()
+
+    def data(self, context: Context) -> dict[str, np.ndarray]:
+        """Each channel's samples so far, ``(T, size)`` (copies)."""
+        samples = self.sink.FindLog(context).data()  # (total size, T)
+        return {name: samples[entries].T.copy() for name, entries in self.channels.items()}
+
+    def clear(self, context: Context) -> None:
+        """Drops the samples logged so far (a long run logging in chunks)."""
+        self.sink.FindMutableLog(context).Clear()
+
+
+@dataclass
 class MaplesDiagram:
     """The built diagram and handles to its parts."""
 
@@ -137,7 +162,7 @@ class MaplesDiagram:
     robot: Robot
     controller: Controller
     controller_name: str
-    logs: dict[str, VectorLogSink] = field(default_factory=dict)
+    logs: DiagramLogs
 
     def duration(self) -> float:
         """Simulated time (s): the scenario's, or the operator trajectory's length."""
@@ -250,11 +275,16 @@ def build_diagram(
     }
     if block.HasOutputPort("solver_status"):  # the MPC: status code, iterations, violation
         logs["solver_status"] = block.GetOutputPort("solver_status")
-    sinks = {}
-    for key, port in logs.items():
-        sink = LogVectorOutput(port, builder, publish_period=period)
-        sink.set_name(f"log_{key}")
-        sinks[key] = sink
+    sizes = [port.size() for port in logs.values()]
+    mux = builder.AddNamedSystem("log_mux", Multiplexer(input_sizes=sizes))
+    for k, port in enumerate(logs.values()):
+        builder.Connect(port, mux.get_input_port(k))
+    sink = LogVectorOutput(mux.get_output_port(), builder, publish_period=period)
+    sink.set_name("log")
+    ends = np.cumsum(sizes).tolist()
+    channels = {
+        key: slice(end - size, end) for key, size, end in zip(logs, sizes, ends, strict=True)
+    }
     if meshcat is not None:
         from pydrake.visualization import AddDefaultVisualization
 
@@ -275,7 +305,9 @@ def build_diagram(
         )
     diagram = builder.Build()
     diagram.set_name(f"maples_{name}")
-    return MaplesDiagram(diagram, scenario, operator, robot, block, name, sinks)
+    return MaplesDiagram(
+        diagram, scenario, operator, robot, block, name, DiagramLogs(sink, channels)
+    )
 
 
 @dataclass
@@ -318,9 +350,8 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     simulator.Initialize()
     simulator.AdvanceTo(duration)
     wall = time.perf_counter() - start
-    data = {k: sink.FindLog(context).data().T for k, sink in maples.logs.items()}
-    t = maples.logs["robot"].FindLog(context).sample_times()
-    N = maples.scenario.mpc.horizon
+    data = maples.logs.data(context)
+    t = maples.logs.times(context)
     log = EpisodeLog(
         t=t,
         operator=data["operator"],
@@ -335,7 +366,6 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         dt=maples.scenario.control_period,
         controller=maples.controller_name,
     )
-    del N
     return SimulationResult(log, wall, duration, data["stage_status"], data["safety_counts"])
 
 

@@ -98,18 +98,18 @@ def soak_controller(
         start = time.perf_counter()
         simulator.AdvanceTo(clock)
         wall = time.perf_counter() - start
-        logs = {k: s.FindMutableLog(context) for k, s in maples.logs.items()}
-        t = logs["robot"].sample_times()
-        robot = logs["robot"].data().T
-        operator_now = logs["operator"].data().T
-        reference = logs["reference"].data().T[:, :3]
+        logs = maples.logs.data(context)
+        t = maples.logs.times(context)
+        robot = logs["robot"]
+        operator_now = logs["operator"]
+        reference = logs["reference"][:, :3]
         error = np.sqrt(np.mean(np.sum((reference - operator_now) ** 2, axis=1)))
         worst_violation = max(worst_violation, float(np.max(-robot[:, 2], initial=0.0)))
         if "solver_status" in logs:
-            failures += int(np.count_nonzero(logs["solver_status"].data()[0] != 0.0))
-        safety = logs["safety_counts"].data()
+            failures += int(np.count_nonzero(logs["solver_status"][:, 0] != 0.0))
+        safety = logs["safety_counts"]  # (T, C)
         if safety.size:
-            nonfinite = int(safety[0, -1])
+            nonfinite = int(safety[-1, 0])
         while reach_index < len(reaches) and reaches[reach_index][0] <= t[-1]:
             stop, goal = reaches[reach_index]
             k = int(np.searchsorted(t, stop) - 1)
@@ -124,8 +124,7 @@ def soak_controller(
                 "rss_mb": _rss_mb(),
             }
         )
-        for log in logs.values():
-            log.Clear()
+        maples.logs.clear(context)
     rss = [c["rss_mb"] for c in chunks]
     errors = [c["estimator_rms_m"] for c in chunks]
     third = max(1, len(errors) // 3)

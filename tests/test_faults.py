@@ -156,10 +156,10 @@ def test_a_failing_solver_holds_the_robot_then_recovers(monkeypatch) -> None:
     simulator = Simulator(maples.diagram)
     simulator.AdvanceTo(trajectory.duration + 1.0)
     context = simulator.get_context()
-    t = maples.logs["robot"].FindLog(context).sample_times()
-    robot = maples.logs["robot"].FindLog(context).data().T
-    command = maples.logs["command"].FindLog(context).data().T
-    status = maples.logs["solver_status"].FindLog(context).data().T  # (T, 5)
+    t = maples.logs.times(context)
+    logged = maples.logs.data(context)
+    robot, command = logged["robot"], logged["command"]
+    status = logged["solver_status"]  # (T, 5)
     step = np.linalg.norm(np.diff(command, axis=0), axis=1)
     assert step.max() <= scenario.safety.max_acceleration * scenario.control_period + 1e-9
     held = (t > 1.2) & (t < 1.38)

@@ -138,10 +138,11 @@ def test_keys_drive_the_cursor_and_the_robot_in_the_full_diagram(meshcat):
     press(meshcat, "KeyD", 8)  # -y, 8 cm
     simulator.AdvanceTo(1.5)
     context = simulator.get_context()
-    operator = maples.logs["operator"].FindLog(context).data()[:, -1]
+    logged = maples.logs.data(context)
+    operator = logged["operator"][-1]
     np.testing.assert_allclose(operator, START + [0.0, -0.08, 0.0], atol=1e-12)
     np.testing.assert_allclose(cursor_in_scene(meshcat), operator, atol=1e-12)
-    robot = maples.logs["robot"].FindLog(context).data()[:, -1]
+    robot = logged["robot"][-1]
     assert np.linalg.norm(robot - operator) < 0.01  # teleop follows the cursor
 
 

@@ -81,7 +81,7 @@ def run(scenario, schedule, duration):
         simulator.Initialize()
         simulator.AdvanceTo(duration)
         context = simulator.get_context()
-        logs = {k: sink.FindLog(context) for k, sink in maples.logs.items()}
+        logs = {"t": maples.logs.times(context), **maples.logs.data(context)}
         source_context = source.GetMyContextFromRoot(context)
         counts = {
             name: source.GetOutputPort(name).Eval(source_context)[0]
@@ -110,15 +110,15 @@ def test_reach_over_the_pose_stream(scenario):
     # The source applied every sample at its time: the logged operator is the trajectory, one
     # period late (a sink's publish at t sees the state before the updates at t; the source's
     # update at t applies the sample stamped t).
-    t_log = logs["operator"].sample_times()
-    operator = logs["operator"].data().T
+    t_log = logs["t"]
+    operator = logs["operator"]
     inside = t_log <= times[-1] + 1e-9
     k = np.maximum(np.floor(t_log[inside] / h + 1e-9) - 1, 0)
     expected = trajectory.position_at(trajectory.start_time + h * k)
     np.testing.assert_allclose(operator[inside], expected, atol=1e-12)
     assert counts == {"garbage_count": 0.0, "sample_count": len(times)}
     goal = pick_goals()[intended_goal_index(scenario)]
-    final = logs["robot"].data()[:, -1]
+    final = logs["robot"][-1]
     assert np.linalg.norm(final - goal) < SUCCESS_RADIUS
 
 
@@ -145,9 +145,9 @@ def test_dropout_stops_the_robot_smoothly_and_it_recovers(scenario):
     assert counts["garbage_count"] == len(garbage)
     assert counts["sample_count"] == len(before) + len(after)
 
-    t = logs["command"].sample_times()
-    speed = np.linalg.norm(logs["command"].data().T, axis=1)
-    robot = logs["robot"].data().T
+    t = logs["t"]
+    speed = np.linalg.norm(logs["command"], axis=1)
+    robot = logs["robot"]
     # The log holds the command sent to the velocity stage, which takes the gated command at its
     # next update: one period after the gate's own deadline.
     deadline = t_drop + stop_deadline(config, h) + h
