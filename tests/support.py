@@ -1,15 +1,19 @@
-"""Helpers shared by the live-input and replay tests (not a test module)."""
+"""Helpers shared by several test modules (not a test module): headless-Chromium replays, Meshcat
+messages, UR5 closed-form kinematics, spec section 8's metric keys, the first-stage Hamiltonian
+and tiny training runs."""
 
 import re
 import shutil
 import struct
 import subprocess
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib.image
 import numpy as np
 import pytest
+
+from maples_drake import ocp
 
 REPO = Path(__file__).resolve().parents[1]
 PICK = REPO / "diagrams" / "pick_four_blocks.yaml"
@@ -191,3 +195,114 @@ def position_in_scene(meshcat, path: str) -> list[float]:
 def cursor_in_scene(meshcat) -> list[float]:
     """Where the MAPLES overlay's operator cursor is in the Meshcat scene."""
     return position_in_scene(meshcat, "/maples/cursor")
+
+
+# ---------------------------------------------------------------------------------------------
+# UR5 closed-form kinematics
+# ---------------------------------------------------------------------------------------------
+
+# Universal Robots' published UR5 (CB3) standard DH table: d_i (m), a_i (m), α_i (rad). Written
+# from the table, independently of the URDF's link frames and of maples_drake: the answer the
+# Drake model is checked against.
+UR5_DH_D = np.array([0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823])
+UR5_DH_A = np.array([0.0, -0.425, -0.39225, 0.0, 0.0, 0.0])
+UR5_DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
+
+
+def dh_pose(q: np.ndarray) -> np.ndarray:
+    """4×4 ``X_0,6`` of the UR5 at joint positions ``q`` (6,) rad: the standard DH product
+    Π Rz(q_i) Tz(d_i) Tx(a_i) Rx(α_i); frame 0 is the base, frame 6 the tool flange (tool0)."""
+    X = np.eye(4)
+    for qi, d, a, alpha in zip(q, UR5_DH_D, UR5_DH_A, UR5_DH_ALPHA, strict=True):
+        ct, st, ca, sa = np.cos(qi), np.sin(qi), np.cos(alpha), np.sin(alpha)
+        X = X @ np.array(
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0.0, sa, ca, d],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+    return X
+
+
+def dh_tool_position(q: np.ndarray) -> np.ndarray:
+    """Tool position (3,) m in the base frame at joint positions ``q``: :func:`dh_pose`'s
+    translation."""
+    return dh_pose(q)[:3, 3]
+
+
+def dh_tool_velocity(q: np.ndarray, v: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """Tool linear velocity (3,) m/s for joint velocities ``v`` at ``q``: a central difference
+    of :func:`dh_tool_position` along ``v``."""
+    return (dh_tool_position(q + eps * v) - dh_tool_position(q - eps * v)) / (2 * eps)
+
+
+# ---------------------------------------------------------------------------------------------
+# Metrics
+# ---------------------------------------------------------------------------------------------
+
+#: The per-episode metric keys of spec section 8.
+SPEC_METRIC_KEYS = (
+    "intended_goal",
+    "reached_goal",
+    "success",
+    "final_goal_error_m",
+    "time_to_goal_s",
+    "tracking_rmse_m",
+    "operator_agreement",
+    "control_effort",
+    "max_constraint_violation",
+    "controller_ms",
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Optimal control and training
+# ---------------------------------------------------------------------------------------------
+
+
+def first_stage_hamiltonian(problem: ocp.Problem, solution) -> Callable[[np.ndarray], float]:
+    """``u ↦ H(x*_0, u)`` (numpy) built from a solution's first knot (spec section 5);
+    ``solution`` is an AL-iLQR ``Solution`` or a Drake ``ReferenceSolution``."""
+    terms = problem.stage_terms()
+
+    def H(u: np.ndarray) -> float:
+        return float(
+            ocp.hamiltonian(
+                u,
+                x=problem.x0,
+                x_ref=problem.x_ref[0],
+                u_ref=problem.u_ref[0],
+                weight=terms.weight[0],
+                goal=terms.goal[0],
+                goal_metric=terms.goal_metric[0],
+                value_gradient_next=solution.value_gradient[1],
+                speed_multipliers=solution.speed_multipliers[0],
+                state_constraint_term=0.0,
+                Q=problem.Q,
+                R=problem.R,
+                dt=problem.dt,
+                u_max=problem.constraints.u_max,
+            )
+        )
+
+    return H
+
+
+#: The tiny training run of the resume tests, which check that runs end with equal weights, not
+#: what they learn; each test adds its own ``rounds`` and ``checkpoint_every``.
+TINY_TRAINING = dict(
+    demos_per_round=4,
+    steps_per_round=5,
+    batch_size=64,
+    heldout_demos=4,
+    eval_every=100,
+    evaluate_diagram=False,
+)
+
+
+def assert_same_weights(a, b) -> None:
+    """Two policies' weights (``W1, b1, W2, b2``) are equal to the bit."""
+    for name in ("W1", "b1", "W2", "b2"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)

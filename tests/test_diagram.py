@@ -26,6 +26,7 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 import pytest
+from support import SPEC_METRIC_KEYS
 
 from maples_drake.diagram import (
     build_diagram,
@@ -49,18 +50,6 @@ SEEDS = range(16)
 #: Radius around a goal that counts as reached (spec section 8), m.
 SUCCESS_RADIUS = 0.01
 
-METRIC_KEYS = {
-    "intended_goal",
-    "reached_goal",
-    "success",
-    "final_goal_error_m",
-    "time_to_goal_s",
-    "tracking_rmse_m",
-    "operator_agreement",
-    "control_effort",
-    "max_constraint_violation",
-    "controller_ms",
-}
 TRAJECTORY_HEADER = "t,op_x,op_y,op_z,ref_x,ref_y,ref_z,robot_x,robot_y,robot_z,u_x,u_y,u_z,w"
 FIGURES = ("xy.png", "3d.png", "xyz_time.png", "goal_distances.png")
 
@@ -176,7 +165,7 @@ def test_simulate_with_operator_csv_writes_metrics_trajectory_and_figures(tmp_pa
     assert process.returncode == 0, process.stderr
 
     metrics = json.loads((out / "metrics.json").read_text())
-    assert METRIC_KEYS <= metrics.keys()
+    assert set(SPEC_METRIC_KEYS) <= metrics.keys()
     assert set(metrics["controller_ms"]) == {"median", "p99"}
     assert metrics["controller"] == "mpc"
     assert metrics["intended_goal"] == goal  # the CSV drove the operator, not the scenario

@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from support import first_stage_hamiltonian
 
 from maples_drake import ocp
 from maples_drake.drake_ocp import build_program, solve_with
@@ -319,25 +320,7 @@ def test_first_control_minimises_the_hamiltonian(name: str) -> None:
     # quadratic in u, so a central difference of it is its exact gradient.
     problem = example_problem(name, 20)
     dut = solve_with(problem)
-    terms = problem.stage_terms()
-
-    def hamiltonian(u):
-        return ocp.hamiltonian(
-            u,
-            x=problem.x0,
-            x_ref=problem.x_ref[0],
-            u_ref=problem.u_ref[0],
-            weight=terms.weight[0],
-            goal=terms.goal[0],
-            goal_metric=terms.goal_metric[0],
-            value_gradient_next=dut.value_gradient[1],
-            speed_multipliers=dut.speed_multipliers[0],
-            state_constraint_term=0.0,
-            Q=problem.Q,
-            R=problem.R,
-            dt=problem.dt,
-            u_max=problem.constraints.u_max,
-        )
+    hamiltonian = first_stage_hamiltonian(problem, dut)
 
     h = 1e-4
     gradient = [

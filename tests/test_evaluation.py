@@ -18,7 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.image import imread
-from support import changed_fraction, external_references, needs_chromium, screenshot_panels
+from support import (
+    SPEC_METRIC_KEYS,
+    changed_fraction,
+    external_references,
+    needs_chromium,
+    screenshot_panels,
+)
 
 from maples_drake import metrics
 from maples_drake.episode import EpisodeLog
@@ -309,19 +315,8 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
     episodes = json.loads((quick_evaluation / "episodes.json").read_text())
     assert len(episodes) == numbers["evaluation"]["episodes"] == numbers["safety"]["episodes"]
     for record in episodes:  # every spec-8 key, per episode
-        for key in (
-            "intended_goal",
-            "reached_goal",
-            "success",
-            "final_goal_error_m",
-            "time_to_goal_s",
-            "tracking_rmse_m",
-            "operator_agreement",
-            "control_effort",
-            "max_constraint_violation",
-            "controller_ms",
-        ):
-            assert key in record
+        for key in SPEC_METRIC_KEYS:
+            assert key in record, key
         assert record["intended_goal"] == record["target_goal"]
     assert numbers["safety"]["constraint_violations"] == 0
     assert numbers["safety"]["command_speed_violations"] == 0

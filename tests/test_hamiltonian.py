@@ -13,43 +13,17 @@ import functools
 import numpy as np
 import pytest
 import torch
+from support import first_stage_hamiltonian
 
 from maples_drake import ocp
 from maples_drake.al_ilqr import Solution, solve
 from maples_drake.drake_ocp import ReferenceSolution, solve_with
 from maples_drake.examples import EXAMPLES, example_problem
-from maples_drake.ocp import CONTROL_CONSTRAINT_JACOBIAN, Constraints, Problem
+from maples_drake.ocp import CONTROL_CONSTRAINT_JACOBIAN, Constraints
 
 # ---------------------------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------------------------
-
-
-def first_stage_hamiltonian(problem: Problem, solution: Solution | ReferenceSolution):
-    """``u ↦ H(x*_0, u)`` (numpy) built from a solution's first knot (spec section 5)."""
-    terms = problem.stage_terms()
-
-    def H(u: np.ndarray) -> float:
-        return float(
-            ocp.hamiltonian(
-                u,
-                x=problem.x0,
-                x_ref=problem.x_ref[0],
-                u_ref=problem.u_ref[0],
-                weight=terms.weight[0],
-                goal=terms.goal[0],
-                goal_metric=terms.goal_metric[0],
-                value_gradient_next=solution.value_gradient[1],
-                speed_multipliers=solution.speed_multipliers[0],
-                state_constraint_term=0.0,
-                Q=problem.Q,
-                R=problem.R,
-                dt=problem.dt,
-                u_max=problem.constraints.u_max,
-            )
-        )
-
-    return H
 
 
 def fd_gradient_and_hessian(f, u: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:

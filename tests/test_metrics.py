@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from support import SPEC_METRIC_KEYS
 
 from maples_drake import metrics
 from maples_drake.episode import EpisodeLog
@@ -244,19 +245,6 @@ def test_controller_ms_median_and_p99():
 # episode_metrics and metrics.json
 # ---------------------------------------------------------------------------------------------
 
-SPEC_KEYS = {
-    "intended_goal",
-    "reached_goal",
-    "success",
-    "final_goal_error_m",
-    "time_to_goal_s",
-    "tracking_rmse_m",
-    "operator_agreement",
-    "control_effort",
-    "max_constraint_violation",
-    "controller_ms",
-}
-
 
 def full_log() -> EpisodeLog:
     u_d = operator_velocity()
@@ -272,7 +260,7 @@ def full_log() -> EpisodeLog:
 
 def test_episode_metrics_is_json_ready_with_the_spec_keys():
     result = metrics.episode_metrics(full_log())
-    assert SPEC_KEYS <= result.keys()
+    assert set(SPEC_METRIC_KEYS) <= result.keys()
     assert result["success"] is True and result["reached_goal"] == 1
     assert result["time_to_goal_s"] == pytest.approx(2.0)
     assert result["controller_ms"] == {"median": 2.0, "p99": 2.0}

@@ -12,8 +12,8 @@ import textwrap
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
+from support import TINY_TRAINING, assert_same_weights
 
 from maples_drake.learning import train
 from maples_drake.learning.train import CHECKPOINT, TrainConfig
@@ -21,16 +21,7 @@ from maples_drake.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "diagrams" / "pick_four_blocks.yaml"
-TINY = dict(
-    rounds=6,
-    demos_per_round=4,
-    steps_per_round=5,
-    batch_size=64,
-    heldout_demos=4,
-    eval_every=100,
-    checkpoint_every=1,
-    evaluate_diagram=False,
-)
+TINY = dict(TINY_TRAINING, rounds=6, checkpoint_every=1)
 
 
 def test_a_killed_training_run_resumes_without_losing_samples(tmp_path) -> None:
@@ -81,8 +72,7 @@ def test_a_killed_training_run_resumes_without_losing_samples(tmp_path) -> None:
 
     resumed = train.train(scenario, TrainConfig(**TINY), run, resume=True, progress=False)
     assert resumed.card["training"]["complete"]
-    for name in ("W1", "b1", "W2", "b2"):
-        np.testing.assert_array_equal(getattr(resumed.weights, name), getattr(whole.weights, name))
+    assert_same_weights(resumed.weights, whole.weights)
     # Every sample of the completed rounds was kept: the resumed run's data equals the whole run's.
     assert samples_at_kill > 0
     timing = {"seconds", "solve_seconds", "solves_per_s", "samples_per_s"}

@@ -1,7 +1,7 @@
 """The shipped UR5 and pick scene against UR's published parameters and a closed-form DH product.
 
-The forward kinematics here is the standard Denavit-Hartenberg product written from the published
-table, independently of the URDF's link frames.
+The forward kinematics (``support.dh_pose``) is the standard Denavit-Hartenberg product written
+from the published table, independently of the URDF's link frames.
 """
 
 from __future__ import annotations
@@ -14,13 +14,11 @@ import pytest
 from pydrake.multibody.parsing import PackageMap, Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
+from support import dh_pose
 
 from maples_drake import robot
 
-# Universal Robots' published UR5 (CB3) standard DH table and link masses.
-DH_D = np.array([0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823])
-DH_A = np.array([0.0, -0.425, -0.39225, 0.0, 0.0, 0.0])
-DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
+# Universal Robots' published UR5 (CB3) link masses (the DH table is in support.py).
 LINK_MASSES = {
     "shoulder_link": 3.7,
     "upper_arm_link": 8.393,
@@ -30,22 +28,6 @@ LINK_MASSES = {
     "wrist_3_link": 0.1879,
 }
 MODELS = Path(__file__).resolve().parent.parent / "models"
-
-
-def dh_pose(q: np.ndarray) -> np.ndarray:
-    """4×4 ``X_0,6`` = Π Rz(q_i) Tz(d_i) Tx(a_i) Rx(α_i)."""
-    X = np.eye(4)
-    for qi, d, a, alpha in zip(q, DH_D, DH_A, DH_ALPHA, strict=True):
-        ct, st, ca, sa = np.cos(qi), np.sin(qi), np.cos(alpha), np.sin(alpha)
-        X = X @ np.array(
-            [
-                [ct, -st * ca, st * sa, a * ct],
-                [st, ct * ca, -ct * sa, a * st],
-                [0.0, sa, ca, d],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-    return X
 
 
 @pytest.fixture(scope="module")

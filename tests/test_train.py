@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from support import TINY_TRAINING, assert_same_weights
 
 from maples_drake.learning import data, train
 from maples_drake.learning.data import DemoConfig, MpcSetup, run_lockstep, sample_demonstrations
@@ -133,16 +134,7 @@ def test_translation_invariance(short_run, pick):
 
 
 def test_resume_continues_exactly(pick, tmp_path, monkeypatch):
-    tiny = dict(
-        rounds=3,
-        demos_per_round=4,
-        steps_per_round=5,
-        batch_size=64,
-        heldout_demos=4,
-        eval_every=100,
-        checkpoint_every=100,
-        evaluate_diagram=False,
-    )
+    tiny = dict(TINY_TRAINING, rounds=3, checkpoint_every=100)
     whole = train.train(pick, TrainConfig(**tiny), tmp_path / "whole", progress=False)
     stopped = train.train(
         pick, TrainConfig(**tiny), tmp_path / "split", progress=False, minutes=1e-9
@@ -153,8 +145,7 @@ def test_resume_continues_exactly(pick, tmp_path, monkeypatch):
         pick, TrainConfig(rounds=99), tmp_path / "split", progress=False, resume=True
     )  # the checkpoint's config wins
     assert resumed.card["training"]["complete"] and resumed.card["config"]["rounds"] == 3
-    for name in ("W1", "b1", "W2", "b2"):
-        np.testing.assert_array_equal(getattr(resumed.weights, name), getattr(whole.weights, name))
+    assert_same_weights(resumed.weights, whole.weights)
     assert len(resumed.log) == 3
     assert not [p for p in (tmp_path / "split").iterdir() if p.name.endswith(".tmp")]
 

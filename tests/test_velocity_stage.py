@@ -12,39 +12,15 @@ from pydrake.math import RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
+from support import dh_pose, dh_tool_velocity
 
 from maples_drake import robot
 from maples_drake.systems.robot_plant import RobotConfig, add_robot
 from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
 
-DH_D = np.array([0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823])
-DH_A = np.array([0.0, -0.425, -0.39225, 0.0, 0.0, 0.0])
-DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
 PERIOD = 0.02
 V_MAX = 3.15
 HOME = robot.UR5_HOME_POSITIONS
-
-
-def dh_pose(q: np.ndarray) -> np.ndarray:
-    """4×4 ``X_0,6`` = Π Rz(q_i) Tz(d_i) Tx(a_i) Rx(α_i)."""
-    X = np.eye(4)
-    for qi, d, a, alpha in zip(q, DH_D, DH_A, DH_ALPHA, strict=True):
-        ct, st, ca, sa = np.cos(qi), np.sin(qi), np.cos(alpha), np.sin(alpha)
-        X = X @ np.array(
-            [
-                [ct, -st * ca, st * sa, a * ct],
-                [st, ct * ca, -ct * sa, a * st],
-                [0, sa, ca, d],
-                [0, 0, 0, 1],
-            ]
-        )
-    return X
-
-
-def tool_velocity(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Tool linear velocity for joint velocity v at q, by central differences of the DH product."""
-    eps = 1e-6
-    return (dh_pose(q + eps * v)[:3, 3] - dh_pose(q - eps * v)[:3, 3]) / (2 * eps)
 
 
 def rotation_angle(R: np.ndarray) -> float:
@@ -86,7 +62,7 @@ def test_small_command_moves_the_tool_at_that_velocity(dut):
     context = dut.CreateDefaultContext()
     command = np.array([0.05, -0.03, 0.02])
     q0, q1, v, status = step(dut, context, command, q_d=HOME)
-    np.testing.assert_allclose(tool_velocity(q0, v), command, atol=1e-8)  # J(q0) v = command
+    np.testing.assert_allclose(dh_tool_velocity(q0, v), command, atol=1e-8)  # J(q0) v = command
     np.testing.assert_allclose(q1, q0 + PERIOD * v, atol=1e-15)
     # Over the whole update the integrated displacement matches to second order in the step.
     displacement = dh_pose(q1)[:3, 3] - dh_pose(q0)[:3, 3]
@@ -134,7 +110,7 @@ def test_too_fast_a_command_is_scaled_along_its_direction(dut):
     context = dut.CreateDefaultContext()
     command = np.array([2.0, -1.0, 0.5])  # needs joint speeds beyond 3.15 rad/s
     _, _, v, status = step(dut, context, command, q_d=HOME)
-    achieved = tool_velocity(HOME, v)
+    achieved = dh_tool_velocity(HOME, v)
     scale = np.linalg.norm(achieved) / np.linalg.norm(command)
     assert 0.1 < scale < 1.0
     np.testing.assert_allclose(achieved, scale * command, atol=1e-6)  # parallel, not larger
@@ -168,7 +144,7 @@ def test_pushing_a_stretched_arm_outwards_reports_stuck(use_closed_form):
     _, _, v, status = step(stage, context, [0.1, 0.0, 0.0], q_d=q_stretched)
     assert status[1] == 1.0
     assert status[0] < 0.01
-    assert np.linalg.norm(tool_velocity(q_stretched, v)) < 1e-3
+    assert np.linalg.norm(dh_tool_velocity(q_stretched, v)) < 1e-3
 
 
 def test_starts_from_the_measured_joints():
