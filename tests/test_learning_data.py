@@ -105,7 +105,7 @@ def test_loss_gradient_matches_finite_differences(rollout):
     net = PolicyNet("tanh", (0.1,) * 3 + (0.25,) * 3 + (0.1,) * 3, 0.25)
     loss = hamiltonian_loss(net, batch)
     loss.backward()
-    h = 1e-6
+    h = 1e-4  # central differences: rounding ~ eps·|loss|/h (the loss is ~60), truncation O(h²)
     for parameter in (net.hidden.weight, net.hidden.bias, net.out.weight):
         for index in [(0,) * parameter.dim(), tuple(s - 1 for s in parameter.shape)]:
             with torch.no_grad():
@@ -206,6 +206,66 @@ def test_demonstrations_end_near_their_translated_goals(pick):
     assert nearest.max() > 0.01 and nearest.max() < np.linalg.norm(config.translation) + 1e-9
     for d in demos:
         np.testing.assert_allclose(d.goal_rotation @ d.goal_rotation.T, np.eye(3), atol=1e-12)
+
+
+def test_goal_set_moves_with_the_demonstration(pick):
+    config = DemoConfig()
+    goals0 = pick.goal_positions()
+    assert np.all(pick.goal_rotations() == np.eye(3))  # so each demo's rotations are Rotᵀ
+    distances0 = np.linalg.norm(goals0[:, None] - goals0[None], axis=-1)
+    off = ~np.eye(len(goals0), dtype=bool)
+    for d in sample_demonstrations(pick, 30, np.random.default_rng(9), config):
+        goals, rotations = d.goal_set()
+        assert goals.shape == goals0.shape and rotations.shape == (len(goals0), 3, 3)
+        j = int(np.flatnonzero(np.all(goals == d.goal, axis=1))[0])  # its own goal is one of them
+        np.testing.assert_array_equal(rotations[j], d.goal_rotation)
+        # A similarity about the own goal: one scale, one rotation (the goal frames' own).
+        ratio = np.linalg.norm(goals[:, None] - goals[None], axis=-1)[off] / distances0[off]
+        scale = ratio.mean()
+        np.testing.assert_allclose(ratio, scale, rtol=1e-12)
+        assert config.scale[0] <= scale <= config.scale[1]
+        rotation = rotations[0].T
+        np.testing.assert_allclose(rotations, np.broadcast_to(rotation.T, rotations.shape))
+        expected = d.goal + scale * (goals0 - goals0[j]) @ rotation.T
+        np.testing.assert_allclose(goals, expected, rtol=0, atol=1e-12)
+    own = sample_demonstrations(pick, 3, np.random.default_rng(9), DemoConfig(goal_set="own"))
+    assert all(d.goals is None and len(d.goal_set()[0]) == 1 for d in own)
+    with pytest.raises(ValueError, match="goal_set"):
+        sample_demonstrations(pick, 1, np.random.default_rng(9), DemoConfig(goal_set="near"))
+
+
+def test_mpc_selects_the_goal_nearest_the_reference_when_passing_another(setup):
+    """A hand-made operator passes goal A (3 cm off) on its way to goal B and rests there."""
+    A, B = np.array([0.45, -0.10, 0.08]), np.array([0.45, 0.10, 0.08])
+    path = np.linspace([0.45, -0.30, 0.11], B + [0.0, -0.01, 0.0], 90)  # 0.2 m/s along y
+    positions = np.vstack([path, np.repeat(path[-1:], 60, axis=0)])
+    demo = data.Demonstration(
+        positions=positions,
+        goal=B,
+        goal_rotation=np.eye(3),
+        start=positions[0],
+        goals=np.stack([A, B]),
+        goal_rotations=np.stack([np.eye(3)] * 2),
+    )
+    result = run_lockstep(setup, [demo])
+    s = result.samples
+    assert result.unconverged == 0 and len(s) == len(positions)
+    distances = np.linalg.norm(s.x_ref0[:, None] - np.stack([A, B]), axis=-1)  # (S, 2)
+    nearest = np.stack([A, B])[np.argmin(distances, axis=1)]
+    np.testing.assert_array_equal(s.goal0, nearest)
+    expected_weight = 1.0 / (1.0 + np.exp(setup.beta - setup.alpha * distances.min(axis=1)))
+    np.testing.assert_allclose(s.weight0, expected_weight, rtol=1e-12)
+    assert np.any(np.all(s.goal0 == A, axis=1)) and np.any(np.all(s.goal0 == B, axis=1))
+    assert s.weight0[np.all(s.goal0 == A, axis=1)].min() < 0.5  # A's pull was on
+    np.testing.assert_allclose(newton_minimiser(s), s.u_star0, rtol=0, atol=1e-6)
+    assert np.linalg.norm(result.states[0, -1] - B) < 0.005  # and the MPC ends at B
+    # Its own goal alone: the same as a goal set of one.
+    alone = run_lockstep(setup, [dataclasses.replace(demo, goals=None, goal_rotations=None)])
+    one = run_lockstep(
+        setup, [dataclasses.replace(demo, goals=B[None], goal_rotations=np.eye(3)[None])]
+    )
+    np.testing.assert_array_equal(alone.states, one.states)
+    assert np.all(alone.samples.goal0 == B)
 
 
 # ---------------------------------------------------------------------------------------------

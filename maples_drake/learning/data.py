@@ -28,8 +28,13 @@ its solution into samples:
 
 Decisions where the paper and spec are silent:
 
-- Each demonstration's MPC problems use its own goal only (the paper trains "using only single
-  goal at a time"); at run time ``g*_0`` is the goal nearest the operator.
+- Each demonstration reaches for one goal (the paper trains "using only single goal at a time"),
+  but its MPC sees the scene's whole goal set, moved with the demonstration by the same scaling,
+  rotations and translation, and selects per knot the goal nearest the reference (spec 2), as the
+  MPC does at run time. The samples' ``g*_0`` is then the goal the run-time policy is given (the
+  one nearest ``x_{d,0}``), also while the reference passes another goal on its way, and the
+  samples teach what the MPC does there (``DemoConfig.goal_set``; ``"own"`` = its goal only).
+  Goals equally near (within :data:`GOAL_TIE_M`) go to the demonstration's own, else the first.
 - Demonstrations of different lengths advance together; a finished one holds its last position
   (the operator rests there), which adds samples of the robot settling on the goal.
 - A sample whose solve did not converge (after a cold retry) is not stored.
@@ -441,6 +446,20 @@ class Demonstration:
     goal: np.ndarray
     goal_rotation: np.ndarray
     start: np.ndarray
+    goals: np.ndarray | None = None
+    """(G, 3) the scene's goal set the MPC selects from (``goal`` among them), m; None = ``goal``
+    alone."""
+    goal_rotations: np.ndarray | None = None
+    """(G, 3, 3) their ``ᵍR_b`` (with ``goals``)."""
+
+    def goal_set(self) -> tuple[np.ndarray, np.ndarray]:
+        """(G, 3) goals and (G, 3, 3) rotations the MPC selects from (its own goal if none)."""
+        if self.goals is None:
+            return self.goal[None], self.goal_rotation[None]
+        return np.asarray(self.goals, dtype=float), np.asarray(self.goal_rotations, dtype=float)
+
+
+GOAL_SETS = ("all", "own")
 
 
 @dataclass(frozen=True)
@@ -471,6 +490,10 @@ class DemoConfig:
     """Translation of demonstration and goal: x, y from ±these, z from [0, this], m."""
     start_noise_std: float = 0.06
     """Algorithm 1's start noise: the robot starts at the first point plus N(0, σ²I), m."""
+    goal_set: str = "all"
+    """Goals the demonstration's MPC selects from, per knot the one nearest the reference:
+    ``"all"`` = every goal of the scenario, moved with the demonstration (scaled, rotated and
+    translated about its goal as the reach is); ``"own"`` = its own goal only."""
 
 
 def demonstration_from_trajectory(
@@ -504,7 +527,8 @@ def sample_demonstrations(
     Each: a goal drawn uniformly; a :func:`~maples_drake.operators.synthetic_reach` from the
     scenario's operator start (default the home tool position) with its parameters drawn from
     ``config``; then scaled about the goal, rotated about the vertical through it, tilted, and
-    translated together with the goal; the robot starts at the first point plus noise.
+    translated together with the goal (and with the other goals, for ``goal_set="all"``); the
+    robot starts at the first point plus noise.
     """
     from maples_drake.robot import p_WT_HOME
 
@@ -512,6 +536,8 @@ def sample_demonstrations(
     s = scenario.operator.synthetic
     home = np.array(s.start, dtype=float) if s.start else p_WT_HOME
     c = config
+    if c.goal_set not in GOAL_SETS:
+        raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}, got {c.goal_set!r}")
     demos = []
     for _ in range(count):
         j = int(rng.integers(len(goals)))
@@ -528,7 +554,8 @@ def sample_demonstrations(
             hold_time=rng.uniform(*c.hold_time),
             tremor_std=rng.uniform(*c.tremor_std),
         )
-        reach = scale_about_goal(reach, goal, rng.uniform(*c.scale))
+        scale = rng.uniform(*c.scale)
+        reach = scale_about_goal(reach, goal, scale)
         angle = math.radians(rng.uniform(-c.rotation_deg, c.rotation_deg))
         heading = rng.uniform(0.0, 2.0 * math.pi)
         tilt_axis = np.array([math.cos(heading), math.sin(heading), 0.0])
@@ -546,7 +573,12 @@ def sample_demonstrations(
             period=scenario.control_period,
         )
         start = demo.positions[0] + c.start_noise_std * rng.standard_normal(3)
-        demos.append(dataclasses.replace(demo, start=start))
+        demo = dataclasses.replace(demo, start=start)
+        if c.goal_set == "all":  # the scene moves as a whole: g + offset + Rot (s (g_i − g))
+            moved = goal + offset + (scale * (goals - goal)) @ rotation.T  # (G, 3)
+            moved[j] = demo.goal  # exactly the demonstration's goal
+            demo = dataclasses.replace(demo, goals=moved, goal_rotations=rotations @ rotation.T)
+        demos.append(demo)
     return demos
 
 
@@ -632,6 +664,53 @@ def _merge_lazy(whole: Callable, part: Callable, index: np.ndarray) -> np.ndarra
     return merged
 
 
+#: Goals nearer than the nearest plus this count as equally near (m): far above rounding, far below
+#: anything physical. Among equally near goals the demonstration's own is taken, else the first,
+#: so the choice does not depend on rounding (e.g. at the home pose, midway between two blocks) and
+#: translating a scene translates its rollouts exactly.
+GOAL_TIE_M = 1e-9
+
+
+def _goal_sets(setup: MpcSetup, demos: Sequence[Demonstration]) -> tuple[np.ndarray, np.ndarray]:
+    """(M, G, 3) goal sets and (M, G, 3, 3) metrics ``R_jᵀ P R_j`` of the demonstrations, each
+    one's own goal first (then the rest of its set, in order); a smaller set is padded with copies
+    of the own goal, which are never selected."""
+    sets = []
+    for d in demos:
+        goals, rotations = d.goal_set()
+        others = ~np.all(goals == d.goal, axis=1)
+        sets.append(
+            (
+                np.concatenate([d.goal[None], goals[others]]),
+                np.concatenate([d.goal_rotation[None], rotations[others]]),
+            )
+        )
+    G = max(len(goals) for goals, _ in sets)
+    goal_sets = np.empty((len(demos), G, 3))
+    rotation_sets = np.empty((len(demos), G, 3, 3))
+    for m, (d, (goals, rotations)) in enumerate(zip(demos, sets, strict=True)):
+        goal_sets[m], rotation_sets[m] = d.goal, d.goal_rotation
+        goal_sets[m, : len(goals)], rotation_sets[m, : len(goals)] = goals, rotations
+    metric_sets = np.swapaxes(rotation_sets, -1, -2) @ setup.P @ rotation_sets
+    return goal_sets, metric_sets
+
+
+def nearest_goals(references: np.ndarray, goal_sets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per reference point the index of the nearest goal of its set and the distance to it.
+
+    Args:
+        references: (M, K, 3) reference points.
+        goal_sets: (M, G, 3) goals, the demonstration's own first (:func:`_goal_sets`).
+
+    Returns:
+        index (M, K) and distance (M, K): the first goal within :data:`GOAL_TIE_M` of the nearest.
+    """
+    distances = np.linalg.norm(references[:, :, None] - goal_sets[:, None], axis=-1)  # (M, K, G)
+    near = distances <= distances.min(axis=-1, keepdims=True) + GOAL_TIE_M
+    index = np.argmax(near, axis=-1)  # the first True
+    return index, np.take_along_axis(distances, index[..., None], axis=-1)[..., 0]
+
+
 def run_lockstep(
     setup: MpcSetup,
     demos: Sequence[Demonstration],
@@ -654,7 +733,8 @@ def run_lockstep(
 
     Args:
         setup: the scenario's MPC.
-        demos: the demonstrations; each uses its own goal.
+        demos: the demonstrations; each one's MPC selects per knot the goal of its goal set
+            (:meth:`Demonstration.goal_set`) nearest the reference, as the policy's ``g*_0``.
         policy: batched policy (features (M, 9) → (M, 3)); required when ``alpha < 1``.
         alpha: the mixing weight of the MPC in [0, 1].
         step_noise_std: σ of the state noise per step, m.
@@ -666,18 +746,13 @@ def run_lockstep(
     start = time.perf_counter()
     if alpha < 1.0 and policy is None:
         raise ValueError("run_lockstep: a policy is needed when alpha < 1")
-    M, N = len(demos), setup.horizon
+    M = len(demos)
     positions = _pad(demos)  # (M, T, 3)
     T = positions.shape[1]
     x_ref, u_ref = operator_references(setup, positions)  # (M, T, N+1, 3), (M, T, N, 3)
-    goal = np.stack([d.goal for d in demos])  # (M, 3)
-    rotation = np.stack([d.goal_rotation for d in demos])  # (M, 3, 3)
-    metric = np.swapaxes(rotation, -1, -2) @ setup.P @ rotation  # (M, 3, 3)
-    distance = np.linalg.norm(x_ref - goal[:, None, None], axis=-1)  # (M, T, N+1)
-    weight = ocp.goal_weight(distance, setup.alpha, setup.beta)
-    goal_knots = np.broadcast_to(goal[:, None], (M, N + 1, 3))
-    metric_knots = np.broadcast_to(metric[:, None], (M, N + 1, 3, 3))
+    goal_sets, metric_sets = _goal_sets(setup, demos)  # (M, G, 3), (M, G, 3, 3)
     labels = np.arange(M) if demo_labels is None else np.asarray(demo_labels)
+    rows = np.arange(M)[:, None]  # (M, 1)
 
     x = np.stack([d.start for d in demos]).astype(float)  # (M, 3)
     states = np.empty((M, T + 1, 3))
@@ -688,15 +763,19 @@ def run_lockstep(
     solves, solve_seconds, unconverged = 0, 0.0, 0
     solve_mpc = record or alpha > 0.0
     for k in range(T):
+        # Eq. 2 per knot: the goal nearest the reference, its weight and metric.
+        nearest, distance = nearest_goals(x_ref[:, k], goal_sets)  # (M, N+1) each
+        weight = ocp.goal_weight(distance, setup.alpha, setup.beta)
+        goal_knots = goal_sets[rows, nearest]  # (M, N+1, 3)
         if solve_mpc:
             batch = al_ilqr.ProblemBatch(
                 dt=setup.dt,
                 x0=x,
                 x_ref=x_ref[:, k],
                 u_ref=u_ref[:, k],
-                weight=weight[:, k],
+                weight=weight,
                 goal=goal_knots,
-                goal_metric=metric_knots,
+                goal_metric=metric_sets[rows, nearest],  # (M, N+1, 3, 3)
                 Q=setup.Q,
                 R=setup.R,
                 constraints=setup.constraints,
@@ -721,7 +800,7 @@ def run_lockstep(
         if alpha >= 1.0:
             u = u_mpc
         else:
-            features = policy_features(x, x_ref[:, k, 0], u_ref[:, k, 0], goal)  # (M, 9)
+            features = policy_features(x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0])
             u_policy = setup.limit(policy(features))  # (M, 3)
             u = u_policy if alpha <= 0.0 else alpha * u_mpc + (1.0 - alpha) * u_policy
         x = x + setup.period * u

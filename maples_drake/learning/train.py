@@ -39,6 +39,7 @@ import torch
 from torch import nn
 
 from maples_drake.learning.data import (
+    GOAL_SETS,
     LABELS,
     SAMPLE_SHAPES,
     DemoConfig,
@@ -128,6 +129,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.activation must be one of {ACTIVATIONS}")
         if len(self.input_scale) != INPUT_SIZE or min(self.input_scale) <= 0.0:
             raise ValueError("TrainConfig.input_scale must be 9 positive numbers")
+        if self.demo.goal_set not in GOAL_SETS:
+            raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}")
         if self.rounds < 1 or self.demos_per_round < 1 or self.batch_size < 1:
             raise ValueError("TrainConfig: rounds, demos_per_round, batch_size must be >= 1")
 
