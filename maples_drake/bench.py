@@ -198,7 +198,7 @@ def mpc_section(repeats: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 
 #: Episodes simulated per controller; the figure is their median.
-REALTIME_RUNS = 5
+REALTIME_RUNS = 9
 #: Controllers timed, in order; ``policy`` is left out while no policy controller can be built.
 REALTIME_CONTROLLERS = ("policy", "mpc", "teleop", "blend")
 
@@ -281,7 +281,7 @@ def realtime_factor_section(repeats: int) -> dict[str, Any]:
 #: Demonstrations run in one lock-step batch for the data-generation figure.
 DATA_DEMOS = 256
 #: Forward calls per timed repeat of the policy figures (a single call is ~µs).
-POLICY_CALLS = 200
+POLICY_CALLS = 2000
 
 
 def _render_policy(part: dict[str, Any]) -> str:

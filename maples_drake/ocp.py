@@ -172,23 +172,27 @@ def select_goals(
         goal_sets = np.broadcast_to(goals, lead + goals.shape[-2:]).reshape(-1, goals.shape[-2], 3)
     weight = np.empty(points.shape[:2])
     index = np.empty(points.shape[:2], dtype=np.int64)
-    _nearest_goals(
+    select_goals_into(
         np.ascontiguousarray(points),
         np.ascontiguousarray(goal_sets),
         float(alpha),
         float(beta),
         weight,
         index,
+        np.empty(points.shape),
     )
     return weight.reshape(x_ref.shape[:-1]), index.reshape(x_ref.shape[:-1])
 
 
 @numba.njit(cache=True, nogil=True)
-def _nearest_goals(points, goal_sets, alpha, beta, weight, index):  # pragma: no cover - compiled
-    """:func:`select_goals` of points (B, K, 3) against goal sets (B, G, 3), into ``weight`` and
-    ``index`` (B, K), in one pass with no temporaries (the diagram evaluates it every control step,
-    where numpy's per-call cost dominated); :func:`goal_weight`'s tanh form of the nearest
-    distance."""
+def select_goals_into(
+    points, goal_sets, alpha, beta, weight, index, goal
+):  # pragma: no cover - compiled
+    """:func:`select_goals` of points (B, K, 3) against goal sets (B, G, 3) (C-contiguous
+    float64), written into ``weight``, ``index`` (B, K) and the selected goal positions ``goal``
+    (B, K, 3): one compiled pass with no temporaries, for the diagram's goal-weight block, which
+    evaluates it every control step (where numpy's per-call cost dominated).
+    :func:`goal_weight`'s tanh form of the nearest distance."""
     for b in range(points.shape[0]):
         for k in range(points.shape[1]):
             best = np.inf
@@ -203,6 +207,8 @@ def _nearest_goals(points, goal_sets, alpha, beta, weight, index):  # pragma: no
                     arg = j
             weight[b, k] = 0.5 * (1.0 + math.tanh(0.5 * (alpha * math.sqrt(best) - beta)))
             index[b, k] = arg
+            for i in range(3):
+                goal[b, k, i] = goal_sets[b, arg, i]
 
 
 def stage_terms(

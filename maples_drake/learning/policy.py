@@ -129,17 +129,18 @@ class NumpyPolicy:
         self._hidden = self._h1[:HIDDEN_SIZE]
         self._f_tracking, self._f_reference, self._f_goal = (self._f1[k : k + 3] for k in (0, 3, 6))
         self._u = np.empty(OUTPUT_SIZE)  # (3,)
+        self._layer1, self._layer2 = self._W1b.dot, self._W2b.dot
         self._activate = np.tanh if weights.activation == "tanh" else _relu
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
-        self._features[:] = features
+        np.copyto(self._features, features)
         return self._forward()
 
     def _forward(self) -> np.ndarray:
         h, u = self._hidden, self._u
-        np.dot(self._W1b, self._f1, out=h)
+        self._layer1(self._f1, out=h)  # bound ndarray.dot: no module lookup per call
         self._activate(h, out=h)
-        np.dot(self._W2b, self._h1, out=u)
+        self._layer2(self._h1, out=u)
         return u
 
     def command(

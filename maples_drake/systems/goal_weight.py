@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from maples_drake.ocp import select_goals
+from maples_drake.ocp import select_goals_into
 
 
 class GoalWeight(LeafSystem):
@@ -75,7 +75,10 @@ class GoalWeight(LeafSystem):
         self._beta = float(beta)
         self._knots = int(horizon) + 1
         self._memo_key: bytes | None = None
-        self._memo: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0, dtype=int))
+        self._goal_sets = np.ascontiguousarray(goals[None], dtype=float)  # (1, G, 3)
+        self._weight = np.empty((1, self._knots))  # eq. 2 of the last input, per knot
+        self._index = np.empty((1, self._knots), dtype=np.int64)
+        self._goal = np.empty((1, self._knots, 3))
 
         self._reference = self.DeclareVectorInputPort(
             name="reference_positions", size=self._knots * 3
@@ -96,26 +99,35 @@ class GoalWeight(LeafSystem):
         """(G, 3) goal positions, m."""
         return self._goals.copy()
 
-    def _select(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
+    def _select(self, context: Context) -> None:
         # The four outputs share one evaluation of eq. 2 per distinct input (a pure function of
-        # the input, so the memo cannot mix contexts up).
+        # the input, so the memo cannot mix contexts up), into this system's buffers.
         x_ref = self._reference.Eval(context)
         key = x_ref.tobytes()
         if key != self._memo_key:
-            self._memo_key = key
-            self._memo = select_goals(
-                x_ref.reshape(self._knots, 3), self._goals, self._alpha, self._beta
+            select_goals_into(
+                x_ref.reshape(1, self._knots, 3),
+                self._goal_sets,
+                self._alpha,
+                self._beta,
+                self._weight,
+                self._index,
+                self._goal,
             )
-        return self._memo
+            self._memo_key = key
 
     def _calc_weight(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._select(context)[0])
+        self._select(context)
+        output.set_value(self._weight[0])
 
     def _calc_nearest_goal(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._goals[self._select(context)[1]].ravel())
+        self._select(context)
+        output.set_value(self._goal.reshape(-1))
 
     def _calc_goal_index(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._select(context)[1].astype(float))
+        self._select(context)
+        output.set_value(self._index[0].astype(float))
 
     def _calc_rotation(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._rotations[self._select(context)[1]].ravel())
+        self._select(context)
+        output.set_value(self._rotations[self._index[0]].ravel())
