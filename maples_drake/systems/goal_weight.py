@@ -79,6 +79,7 @@ class GoalWeight(LeafSystem):
         self._weight = np.empty((1, self._knots))  # eq. 2 of the last input, per knot
         self._index = np.empty((1, self._knots), dtype=np.int64)
         self._goal = np.empty((1, self._knots, 3))
+        self._select_at(np.zeros((1, self._knots, 3)))  # numba loads the kernel now, not in a step
 
         self._reference = self.DeclareVectorInputPort(
             name="reference_positions", size=self._knots * 3
@@ -105,16 +106,19 @@ class GoalWeight(LeafSystem):
         x_ref = self._reference.Eval(context)
         key = x_ref.tobytes()
         if key != self._memo_key:
-            select_goals_into(
-                x_ref.reshape(1, self._knots, 3),
-                self._goal_sets,
-                self._alpha,
-                self._beta,
-                self._weight,
-                self._index,
-                self._goal,
-            )
+            self._select_at(x_ref.reshape(1, self._knots, 3))
             self._memo_key = key
+
+    def _select_at(self, points: np.ndarray) -> None:
+        select_goals_into(
+            points,
+            self._goal_sets,
+            self._alpha,
+            self._beta,
+            self._weight,
+            self._index,
+            self._goal,
+        )
 
     def _calc_weight(self, context: Context, output: BasicVector) -> None:
         self._select(context)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 from pydrake.math import RotationMatrix
@@ -157,6 +159,8 @@ class DifferentialIkVelocityStage(LeafSystem):
         )
         self.DeclareForcedDiscreteUpdateEvent(update=self._update)  # one update, on demand
         self.DeclareInitializationDiscreteUpdateEvent(update=self._initialize)
+        if self._use_closed_form:
+            _load_kernel()
 
     # Port accessors, Drake-style.
     def get_tool_velocity_command_input_port(self) -> InputPort:
@@ -241,6 +245,30 @@ class DifferentialIkVelocityStage(LeafSystem):
             status = np.array([scale, stuck])
         discrete_state.set_value(self._desired_state_index, x_next)
         discrete_state.set_value(self._status_index, status)
+
+
+@functools.cache
+def _load_kernel() -> None:
+    """Compiles (or loads from numba's cache) :func:`_closed_form_step` for the argument types of
+    the update (Drake returns rotation and Jacobian in Fortran order, ``q_d`` read-only), once
+    per process, when the first stage is built rather than inside the first simulated step."""
+    q = np.zeros(6)
+    q.setflags(write=False)
+    eye = np.asfortranarray(np.eye(6))
+    _closed_form_step(
+        np.eye(3),
+        np.asfortranarray(np.eye(3)),
+        1.0,
+        np.zeros(3),
+        eye,
+        q,
+        0.02,
+        np.full(12, -1.0),
+        np.full(12, 1.0),
+        True,
+        np.zeros(6),
+        np.zeros(12),
+    )
 
 
 @numba.njit(cache=True, nogil=True)
