@@ -367,6 +367,18 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     return lines
 
 
+def _controller_table(
+    first: str, controllers: Sequence[str], rows: Sequence[Sequence[str]]
+) -> list[str]:
+    """A table with a column per controller (display names), after a ``first`` column."""
+    return _table([first] + [CONTROLLER_NAMES.get(c, c) for c in controllers], rows)
+
+
+def _captioned(caption: str, table: list[str]) -> list[str]:
+    """``caption``, a blank line, ``table``, a blank line."""
+    return [caption, "", *table, ""]
+
+
 def summary_table(numbers: Mapping[str, Any]) -> list[str]:
     """The main table: one row per controller, the columns of :data:`SUMMARY_COLUMNS`."""
     rows = [
@@ -387,7 +399,7 @@ def experiment_table(entry: Mapping[str, Any], controllers: Sequence[str]) -> li
         rows.append(
             [label] + [_cell(_lookup(numbers[c], key), scale, episodes[c]) for c in present]
         )
-    return _table(["metric"] + [CONTROLLER_NAMES.get(c, c) for c in present], rows)
+    return _controller_table("metric", present, rows)
 
 
 def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: str) -> list[str]:
@@ -404,8 +416,7 @@ def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: st
             [group] + [fmt(entry["groups"][c].get(group, {}).get(key), scale) for c in present]
             for group in groups
         ]
-        lines += [f"{label} by {what}:", ""]
-        lines += _table([what] + [CONTROLLER_NAMES.get(c, c) for c in present], rows) + [""]
+        lines += _captioned(f"{label} by {what}:", _controller_table(what, present, rows))
     return lines
 
 
@@ -528,14 +539,10 @@ def _intervention_lines(safety: Mapping[str, Any], controllers: Sequence[str]) -
         return []
     kinds = sorted({kind for c in present for kind in counts[c]})
     rows = [[kind] + [str(counts[c].get(kind, 0)) for c in present] for kind in kinds]
-    return (
-        [
-            "Control steps at which the diagram's final safety stage changed the controller's "
-            "command (all episodes; an intervention is not a violation, it prevents one):",
-            "",
-        ]
-        + _table(["safety stage"] + [CONTROLLER_NAMES.get(c, c) for c in present], rows)
-        + [""]
+    return _captioned(
+        "Control steps at which the diagram's final safety stage changed the controller's "
+        "command (all episodes; an intervention is not a violation, it prevents one):",
+        _controller_table("safety stage", present, rows),
     )
 
 
@@ -548,14 +555,10 @@ def _invariance_lines(entry: Mapping[str, Any], controllers: Sequence[str]) -> l
         ["largest change of the final goal error [mm]"]
         + [fmt(entry["invariance"][c]["max_final_error_change_m"], 1e3) for c in present],
     ]
-    return (
-        [
-            "Invariance: each rotated episode's robot path, turned back by its angle, against the "
-            "same operator's unrotated episode.",
-            "",
-        ]
-        + _table(["invariance"] + [CONTROLLER_NAMES.get(c, c) for c in present], rows)
-        + [""]
+    return _captioned(
+        "Invariance: each rotated episode's robot path, turned back by its angle, against the "
+        "same operator's unrotated episode.",
+        _controller_table("invariance", present, rows),
     )
 
 
@@ -571,14 +574,10 @@ def _computation_lines(entry: Mapping[str, Any], controllers: Sequence[str]) -> 
             + [fmt(paper)]
         )
     header = ["controller", "steps", "median [ms]", "mean [ms]", "p99 [ms]", "max [ms]"]
-    return (
-        [
-            "Per control step, pooled over every episode above (in parallel workers, so on a "
-            "loaded machine).",
-            "",
-        ]
-        + _table(header + ["paper [ms]"], rows)
-        + [""]
+    return _captioned(
+        "Per control step, pooled over every episode above (in parallel workers, so on a "
+        "loaded machine).",
+        _table(header + ["paper [ms]"], rows),
     )
 
 
