@@ -161,6 +161,14 @@ def select_goals(
         weight (...,) and goal_index (...,): ``w_min`` and ``argmin_j w(x_d, g_j)`` (the nearest
         goal, since ``w`` increases with distance; the first of equally near ones).
     """
+    weight, index, _ = _select_goals(x_ref, goal_positions, alpha, beta)
+    return weight, index
+
+
+def _select_goals(
+    x_ref: np.ndarray, goal_positions: np.ndarray, alpha: float, beta: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`select_goals` plus the selected goal positions (..., 3)."""
     x_ref = np.asarray(x_ref, dtype=float)
     goals = np.asarray(goal_positions, dtype=float)
     if goals.ndim == 2:  # one goal set: every point against it
@@ -172,6 +180,7 @@ def select_goals(
         goal_sets = np.broadcast_to(goals, lead + goals.shape[-2:]).reshape(-1, goals.shape[-2], 3)
     weight = np.empty(points.shape[:2])
     index = np.empty(points.shape[:2], dtype=np.int64)
+    goal = np.empty(points.shape)
     select_goals_into(
         np.ascontiguousarray(points),
         np.ascontiguousarray(goal_sets),
@@ -179,9 +188,10 @@ def select_goals(
         float(beta),
         weight,
         index,
-        np.empty(points.shape),
+        goal,
     )
-    return weight.reshape(x_ref.shape[:-1]), index.reshape(x_ref.shape[:-1])
+    lead = x_ref.shape[:-1]
+    return weight.reshape(lead), index.reshape(lead), goal.reshape(x_ref.shape)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -227,14 +237,12 @@ def stage_terms(
         goal_rotations: (G, 3, 3) or (B, G, 3, 3).
         P: (3, 3) goal-frame weight.
     """
-    weight, index = select_goals(x_ref, goal_positions, alpha, beta)
-    goals = np.asarray(goal_positions, dtype=float)
+    weight, index, goal = _select_goals(x_ref, goal_positions, alpha, beta)
     rotations = np.asarray(goal_rotations, dtype=float)
     metrics = np.swapaxes(rotations, -1, -2) @ P @ rotations  # (.., G, 3, 3)
-    if goals.ndim == 2:
-        goal, metric = goals[index], metrics[index]
+    if np.ndim(goal_positions) == 2:
+        metric = metrics[index]
     else:
-        goal = np.take_along_axis(goals, index[..., None], axis=-2)
         metric = np.take_along_axis(metrics, index[..., None, None], axis=-3)
     return StageTerms(weight=weight, goal_index=index, goal=goal, goal_metric=metric)
 

@@ -279,7 +279,7 @@ def _closed_form_step(
 
     Writes the target ``V = [k_R · vee(R_d R_WTᵀ); v_cmd]`` (6,). Then, if ``solve``, solves
     ``J v = V`` (LU with partial pivoting) and writes ``x_next = [q + period·v; v]``; returns
-    whether that ``v`` exists and keeps ``x_next`` within ``[x_lower, upper]`` (joint position and
+    whether that ``v`` exists and keeps ``x_next`` within ``[x_lower, x_upper]`` (joint position and
     speed limits). For a square, invertible J, ``J v = α V`` fixes ``v = α J⁻¹ V`` and the
     differential-IK program only maximises α ≤ 1 under the limits, so when ``J⁻¹ V`` is within
     them it IS the program's solution (α = 1). Near a singularity ``J⁻¹ V`` is large and breaks
