@@ -268,34 +268,41 @@ def test_bad_arguments_are_rejected():
         KalmanEstimator(horizon=N, reference_dt=DT_REF, reference_model="jerk")
 
 
-def test_once_the_covariance_converges_the_estimate_is_still_plain_filterpys():
-    """Once P reaches its fixed point (~80 updates) the estimator switches to filterpy's
-    steady-state predict/update with the final gain; the estimate stays bit for bit that of a
-    plain filterpy filter doing the full predict/update every step, and a dropout returns it to
-    the full update."""
+@pytest.mark.parametrize(("period", "steady_before"), [(0.02, 100), (0.002, 600)])
+def test_once_the_covariance_converges_the_estimate_is_still_plain_filterpys(period, steady_before):
+    """Once P reaches its fixed point (~80 updates at 50 Hz) or, at 500 Hz, a rounding cycle of
+    two values (~490 updates), the estimator switches to filterpy's steady-state predict/update
+    with the final gain(s); the estimate stays bit for bit that of a plain filterpy filter doing
+    the full predict/update every step, and a dropout returns it to the full update."""
     from maples_drake.reference import initial_covariance, make_operator_filter
 
-    dut = KalmanEstimator(horizon=N, reference_dt=DT_REF)
+    dut = KalmanEstimator(horizon=N, reference_dt=DT_REF, period=period)
     context = dut.CreateDefaultContext()
     rng = np.random.default_rng(3)
-    t = PERIOD * np.arange(400)
+    t = period * np.arange(steady_before + 300)
     z = quadratic(t)[0] + rng.normal(scale=1e-3, size=(len(t), 3))
-    reference = make_operator_filter(PERIOD)  # the same defaults, never steady
+    reference = make_operator_filter(period)  # the same defaults, never steady
     reference.x = np.concatenate([z[0], np.zeros(6)])
     reference.P = initial_covariance()
+
+    def advance(measurement):
+        context.SetTime(context.get_time() + period)
+        dut.get_input_port().FixValue(context, measurement)
+        context.SetDiscreteState(dut.EvalUniquePeriodicDiscreteUpdate(context))
+
     context.SetTime(0.0)
     dut.get_input_port().FixValue(context, z[0])
     context.SetDiscreteState(dut.EvalUniquePeriodicDiscreteUpdate(context))  # t = 0: no-op
-    step(dut, context, z[0])  # the first update initialises from the measurement
+    advance(z[0])  # the first update initialises from the measurement
     steady_from = None
     for k in range(1, len(t)):
-        step(dut, context, z[k])
+        advance(z[k])
         reference.predict()
         reference.update(z[k])
         estimate = dut.GetOutputPort("operator_state").Eval(context)
         np.testing.assert_array_equal(estimate, reference.x)
         if steady_from is None and context.get_discrete_state(STEADY_GROUP).get_value()[0]:
             steady_from = k
-    assert steady_from is not None and steady_from < 100, steady_from
-    step(dut, context, np.full(3, np.nan))  # a lost measurement changes P: full updates again
+    assert steady_from is not None and steady_from < steady_before, steady_from
+    advance(np.full(3, np.nan))  # a lost measurement changes P: full updates again
     assert context.get_discrete_state(STEADY_GROUP).get_value()[0] == 0.0

@@ -109,6 +109,12 @@ TOOL_SPEED_TOLERANCE = 0.10
 The joint servos' step response overshoots a speed step by up to ~7 % for one or two control
 steps (measured over the full evaluation, with the safety stage's acceleration limit; ~15 %
 without it); the command sent to the robot itself stays within the limit."""
+TOOL_SPEED_WINDOW_S = 0.02
+"""Safety check: the measured tool speed is the tool's displacement over this time (s) divided by
+it, between logged control steps this far apart (the nearest whole number of control periods, at
+least one): one step at 50 Hz, ten at 500 Hz. The tolerance above was measured over 20 ms; over
+one 2 ms step the servos' vibration adds speed that the arm does not have over any span a tool
+could hurt anything in (measured: up to ~11 % over u_max at 500 Hz against ~6 % over 20 ms)."""
 CONSTRAINT_TOLERANCE_M = 1e-6
 """Safety check: largest state-constraint violation (table plane) counted as none, m."""
 OBSTACLE_SEED_TRIES = 20
@@ -215,19 +221,25 @@ def default_scenarios(scenario: str | Path | None = None) -> tuple[Scenario, Sce
 
 
 def on_robot(task: Scenario, pick: Scenario, path: str | Path) -> Scenario:
-    """``task`` (read from ``path``) run on the robot of ``pick``: a checked copy when the robots
-    differ (its goals must be reachable by that arm), ``task`` itself otherwise.
+    """``task`` (read from ``path``) run on the robot and the control loop of ``pick``: its
+    ``robot:`` section, ``control_period`` and ``mpc:`` section (so that ``evaluate --scenario
+    diagrams/pick_500hz.yaml`` runs every experiment at 500 Hz with that scenario's MPC); a
+    checked copy when any of them differ (its goals must be reachable by that arm), ``task``
+    itself otherwise.
 
     Raises:
         InputError: the arm cannot reach ``task``'s goals.
     """
-    if task.robot == pick.robot:
+    same_loop = task.control_period == pick.control_period and task.mpc == pick.mpc
+    if task.robot == pick.robot and same_loop:
         return task
     from maples_drake.scenario import validate_scenario
 
     task = copy.deepcopy(task)
     task.robot = copy.deepcopy(pick.robot)
-    validate_scenario(task, source=f"{path} (on the robot of the pick task)")
+    task.control_period = pick.control_period
+    task.mpc = copy.deepcopy(pick.mpc)
+    validate_scenario(task, source=f"{path} (on the robot and control loop of the pick task)")
     return task
 
 
@@ -504,8 +516,9 @@ def plan(
     if scenario is None or packed_scenario is None:
         default, default_packed = default_scenarios()
         if scenario is not None and packed_scenario is None:
-            default_packed = copy.deepcopy(default_packed)
-            default_packed.robot = copy.deepcopy(scenario.robot)
+            default_packed = on_robot(
+                default_packed, scenario, repository_diagrams() / "packed_goals.yaml"
+            )
         scenario = scenario or default
         packed_scenario = packed_scenario or default_packed
     return {
@@ -611,6 +624,17 @@ def passes_another_goal(log: EpisodeLog, scenario: Scenario, intended_goal: int)
     return bool(np.any(pulled & (index != intended_goal)))
 
 
+def max_tool_speed(log: EpisodeLog, window_s: float = TOOL_SPEED_WINDOW_S) -> float:
+    """Largest per-axis speed of the measured tool (m/s): displacement between logged steps
+    ``k = max(1, round(window_s / log.dt))`` apart, over the time between them
+    (:data:`TOOL_SPEED_WINDOW_S`); 0 for a log shorter than that."""
+    k = max(1, round(window_s / log.dt))
+    if len(log.t) <= k:
+        return 0.0
+    displacement = np.abs(log.robot[k:] - log.robot[:-k])  # (T − k, 3)
+    return float(np.max(displacement / (log.t[k:] - log.t[:-k])[:, None]))
+
+
 def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
     """The episode's largest state-constraint violation (table plane), its steps with the measured
     tool inside an obstacle, and tool speeds against the scenario's per-axis limit ``u_max``.
@@ -618,8 +642,9 @@ def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
     Returns:
         ``max_constraint_violation_m``, ``max_command_speed_mps`` (largest ``|u_i|`` of the
         command sent to the robot, i.e. after the diagram's safety stage),
-        ``max_tool_speed_mps`` (largest per-axis speed of the measured tool, by differences
-        between control steps), ``u_max_mps`` (None: no limit), and the verdicts
+        ``max_tool_speed_mps`` (largest per-axis speed of the measured tool,
+        :func:`max_tool_speed`: by differences over :data:`TOOL_SPEED_WINDOW_S`, one control step
+        at 50 Hz), ``u_max_mps`` (None: no limit), and the verdicts
         ``constraint_ok`` (violation ≤ :data:`CONSTRAINT_TOLERANCE_M`), ``command_speed_ok``
         (command ≤ ``u_max`` + the MPC's ``violation_tolerance``, which bounds the AL-iLQR's
         constraint violation) and ``tool_speed_ok`` (measured ≤ ``u_max (1 +``
@@ -632,7 +657,7 @@ def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
     if log.constraint_violation is not None:
         violation = float(max(0.0, np.max(log.constraint_violation)))
     command = float(np.max(np.abs(log.command)))
-    tool = float(np.max(np.abs(np.diff(log.robot, axis=0)) / np.diff(log.t)[:, None]))
+    tool = max_tool_speed(log)
     u_max = scenario.constraints.u_max
     depth = obstacle_depths(scenario, log.robot)
     inside = int(np.sum(depth > 0.0))

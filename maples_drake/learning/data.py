@@ -89,6 +89,7 @@ from maples_drake.reference import (
     make_operator_filter,
 )
 from maples_drake.scenario import Scenario
+from maples_drake.warm_start import WarmStartShift
 
 #: Per-sample arrays and their shapes (after the leading sample axis).
 SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
@@ -1029,6 +1030,7 @@ def run_lockstep(
     states[:, 0] = x
     parts: list[HamiltonianSamples] = []
     warm = None
+    shift = WarmStartShift(horizon=setup.horizon, dt=setup.dt, period=setup.period)
     solves, solve_seconds, unconverged, invalid = 0, 0.0, 0, 0
     solve_mpc = record or alpha > 0.0
     for k in range(T):
@@ -1053,7 +1055,7 @@ def run_lockstep(
             solution, count = solve_with_retry(batch, setup.options, warm)
             solve_seconds += time.perf_counter() - tic
             solves += count
-            warm = solution.shifted(setup.dt)
+            warm = shift(solution)  # by one control period (one knot when it is dt)
             if record:
                 part = samples_from_solution(
                     batch,

@@ -32,6 +32,7 @@ from pydrake.systems.framework import Context, LeafSystem, State
 
 from maples_drake import al_ilqr
 from maples_drake.ocp import Constraints
+from maples_drake.warm_start import WarmStartShift
 
 LOG = logging.getLogger("maples_drake.controllers")
 
@@ -384,7 +385,8 @@ _NO_RETRY = (al_ilqr.SolverStatus.CONVERGED, al_ilqr.SolverStatus.INVALID_INPUT)
 
 class AlIlqrMpc(Controller):
     """The MAPLES optimal control problem solved by AL-iLQR at every update, warm-started from the
-    shifted previous solution; the command is ``u*_0``.
+    previous solution advanced by one control period (which need not be the MPC's ``dt``); the
+    command is ``u*_0``.
 
     Extra outputs for data generation: ``value_gradient`` ((N+1)·3, the costate ``V_x``),
     ``speed_multipliers`` (6, ``λ_0`` of the speed box) and ``solver_status`` (6: status code
@@ -436,6 +438,7 @@ class AlIlqrMpc(Controller):
         self._Q, self._R, self._P = (np.asarray(M, dtype=float) for M in (Q, R, P))
         self._constraints = constraints
         self._options = options or al_ilqr.SolverOptions()
+        self._shift = WarmStartShift(horizon=horizon, dt=self._dt, period=period)
         N = self._N
         self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
         self._lam_index = self.DeclareDiscreteState(6)
@@ -464,12 +467,14 @@ class AlIlqrMpc(Controller):
         return (np.swapaxes(R_star, -1, -2) @ self._P @ R_star)[None]
 
     def solve(self, inputs: ControllerInputs, memory: object) -> al_ilqr.BatchSolution:
-        """The solution at these inputs, warm-started from ``memory`` (the previous solution).
+        """The solution at these inputs, warm-started from ``memory`` (the previous solution)
+        advanced by one control period (:class:`~maples_drake.warm_start.WarmStartShift`: one
+        knot when the period is ``dt``, else interpolated along the previous solution).
 
         The solution is returned as a :class:`SharedSolution`, whose arrays are read-only, so
         that keeping it in the abstract state costs no deep copy per update.
         """
-        warm = memory.shifted(self._dt) if isinstance(memory, al_ilqr.BatchSolution) else None
+        warm = self._shift(memory) if isinstance(memory, al_ilqr.BatchSolution) else None
         problem = self.problem(inputs)
         solution = al_ilqr.solve_batch(problem, self._options, warm)
         status = solution.status[0]

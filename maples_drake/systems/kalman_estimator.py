@@ -26,8 +26,15 @@ _FLAG = 0
 _X = slice(1, 1 + STATE_SIZE)
 _P = slice(1 + STATE_SIZE, 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE)
 _STATE_SIZE = 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE
-#: Discrete state group 2: [steady flag, K (9×3 row-major)], the gain once P has converged.
-_GAIN = slice(1, 1 + STATE_SIZE * 3)
+#: Discrete state group 2: [steady flag, K_next (9×3 row-major), K_after (9×3)], the gains once
+#: P has converged: the next update uses K_next, then the two swap (equal at a fixed point).
+_GAIN_SIZE = STATE_SIZE * 3
+_GAIN = slice(1, 1 + _GAIN_SIZE)
+_GAIN_AFTER = slice(1 + _GAIN_SIZE, 1 + 2 * _GAIN_SIZE)
+#: Discrete state group 5: [valid flag, P before the last full update (9×9), K of it (9×3)].
+_HISTORY_P = slice(1, 1 + STATE_SIZE * STATE_SIZE)
+_HISTORY_K = slice(1 + STATE_SIZE * STATE_SIZE, 1 + STATE_SIZE * STATE_SIZE + _GAIN_SIZE)
+_HISTORY_SIZE = 1 + STATE_SIZE * STATE_SIZE + _GAIN_SIZE
 
 
 LOG = logging.getLogger("maples_drake.estimator")
@@ -47,18 +54,22 @@ class KalmanEstimator(LeafSystem):
     Simulator initialises the context, otherwise by the first periodic update. Before that the
     state is zero (the reference sits at the origin).
 
-    With a fixed period and noise model the covariance converges whatever the measurements (to
-    its floating-point fixed point in ~80 updates at the defaults). Once an update leaves ``P``
-    exactly unchanged, every further update would compute the same gain ``K``: it is kept in the
-    state and the updates use filterpy's ``predict_steadystate``/``update_steadystate`` with it,
-    the same arithmetic on ``x`` (bit for bit) without the covariance algebra, until a lost
-    measurement changes ``P`` again.
+    With a fixed period and noise model the covariance converges whatever the measurements: at
+    the defaults to its floating-point fixed point in ~80 updates at 50 Hz, and at 500 Hz
+    (``period`` 2 ms) in ~490 updates to a rounding cycle of two values. Once an update leaves
+    ``P`` exactly unchanged, or equal to ``P`` two updates before, every further update would
+    compute the same gain ``K`` (at a fixed point) or alternate between the last two gains (in
+    the cycle): they are kept in the state and the updates use filterpy's
+    ``predict_steadystate``/``update_steadystate`` with them in turn, the same arithmetic on
+    ``x`` (bit for bit) without the covariance algebra, until a lost measurement changes ``P``
+    again.
 
     Outputs depend on the discrete state only (no direct feedthrough), so a system that updates
     at the same instant sees the estimate of the previous period. The reference outputs are
     discrete state too (groups 3 and 4, recomputed from the estimate by every update and by
     initialization; group 0 is ``[initialised flag, x (9), P (9×9 row-major)]``, group 1
-    ``[lost now, updates with no measurement]``, group 2 ``[steady flag, K (9×3)]``):
+    ``[lost now, updates with no measurement]``, group 2 ``[steady flag, K_next (9×3), K_after
+    (9×3)]``, group 5 ``[valid flag, P before the last full update (9×9), its gain K (9×3)]``):
 
     - ``reference_positions`` ((N+1)·3): ``x_{d,0..N}`` flattened row-major (m),
     - ``reference_velocities`` (N·3): ``u_{d,0..N−1}`` flattened row-major (m/s),
@@ -125,7 +136,7 @@ class KalmanEstimator(LeafSystem):
         self._lost_decay = float(np.exp(-self._period / lost_time_constant))
         self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
         self._lost_index = self.DeclareDiscreteState(2)  # [lost now, updates with no measurement]
-        self._steady_index = self.DeclareDiscreteState(1 + STATE_SIZE * 3)  # [steady, K]
+        self._steady_index = self.DeclareDiscreteState(1 + 2 * _GAIN_SIZE)  # [steady, K, K]
         # The horizon reference of the estimate, kept beside it (propagated once per update, and
         # output by Drake from the state, with no Python call per evaluation).
         # The propagation is linear in the estimate: [x_ref; u_ref] = M x, one product per update.
@@ -136,6 +147,7 @@ class KalmanEstimator(LeafSystem):
         x_ref, u_ref = self._propagate(np.zeros(STATE_SIZE))
         self._x_ref_index = self.DeclareDiscreteState(x_ref.ravel())
         self._u_ref_index = self.DeclareDiscreteState(u_ref.ravel())
+        self._history_index = self.DeclareDiscreteState(_HISTORY_SIZE)  # [valid, P, K] before
         self._measurement = self.DeclareVectorInputPort(name="operator_position", size=3)
         # Offset 0 like every other periodic event of the diagram, so that the simulator takes
         # one step per period: Drake computes event times as offset + k·period, and an offset of
@@ -177,6 +189,7 @@ class KalmanEstimator(LeafSystem):
         out[1:4] = measurement
         out[_P] = self._initial_covariance
         discrete_state.get_mutable_value(self._steady_index)[0] = 0.0
+        discrete_state.get_mutable_value(self._history_index)[0] = 0.0
         self._store_reference(discrete_state, out[_X])
 
     def _propagate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -203,11 +216,13 @@ class KalmanEstimator(LeafSystem):
         kf = self._filter
         kf.x = state[_X]  # filterpy replaces (never mutates) x and P, so views are safe
         steady = context.get_discrete_state(self._steady_index).get_value()
-        if finite and steady[0]:  # P converged: the constant gain, no covariance algebra
+        if finite and steady[0]:  # P converged: the final gains in turn, no covariance algebra
             kf.K = steady[_GAIN].reshape(STATE_SIZE, 3)
             kf.predict_steadystate()
             kf.update_steadystate(measurement)
             discrete_state.get_mutable_value(self._state_index)[_X] = kf.x
+            gains = discrete_state.get_mutable_value(self._steady_index)
+            gains[_GAIN], gains[_GAIN_AFTER] = steady[_GAIN_AFTER], steady[_GAIN]
             self._store_reference(discrete_state, kf.x)
             return
         P = state[_P]
@@ -220,13 +235,26 @@ class KalmanEstimator(LeafSystem):
             if lost[0]:
                 LOG.warning("t = %.2f s: operator measurements back", context.get_time())
                 lost[0] = 0.0
-            P_new = kf.P.ravel()
+            P_new, K_new = kf.P.ravel(), kf.K.ravel()
+            history = context.get_discrete_state(self._history_index).get_value()
             if np.array_equal(P_new, P):  # at the fixed point: K is final
                 out = discrete_state.get_mutable_value(self._steady_index)
                 out[0] = 1.0
-                out[_GAIN] = kf.K.ravel()
+                out[_GAIN] = out[_GAIN_AFTER] = K_new
+            elif history[0] and np.array_equal(P_new, history[_HISTORY_P]):
+                # A rounding cycle of two: the next update would start from the P the last one
+                # started from, so compute its gain again, and the one after that this one's.
+                out = discrete_state.get_mutable_value(self._steady_index)
+                out[0] = 1.0
+                out[_GAIN] = history[_HISTORY_K]
+                out[_GAIN_AFTER] = K_new
+            remembered = discrete_state.get_mutable_value(self._history_index)
+            remembered[0] = 1.0
+            remembered[_HISTORY_P] = P
+            remembered[_HISTORY_K] = K_new
         else:  # tracking lost: predict only, with velocity and acceleration decaying to rest
             discrete_state.get_mutable_value(self._steady_index)[0] = 0.0
+            discrete_state.get_mutable_value(self._history_index)[0] = 0.0
             x = kf.x.copy()
             x[3:] *= self._lost_decay
             if not lost[0]:
