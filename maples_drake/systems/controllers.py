@@ -22,6 +22,7 @@ scenario end in bit-identical Contexts and a cloned Context continues exactly as
 from __future__ import annotations
 
 import logging
+import math
 import time
 from array import array
 from dataclasses import dataclass
@@ -62,7 +63,11 @@ class StepTimer:
     Each update appends the simulation time it ran at and two durations (ms): ``compute``, the
     controller's own work (:meth:`Controller.command`, inputs already read), and ``step``, the
     whole periodic update as the simulator runs it — its inputs evaluated through the diagram
-    (upstream calculations included), the command, the limit and the state written.
+    (upstream calculations included), the command, the limit and the state written — and,
+    optionally, ``step_cpu``: the CPU time this thread spent in that whole update
+    (``time.thread_time``, ms; NaN when not recorded). A step whose wall time exceeds its CPU
+    time by much was not running all along: the operating system ran something else (the
+    step-time analysis of ``bench`` tells the two apart with it).
 
     It lives beside the Context on purpose: timing differs from run to run, and keeping it out of
     the state is what makes two runs of one scenario end in bit-identical Contexts. Updates of
@@ -74,14 +79,18 @@ class StepTimer:
         self._times = array("d")
         self._compute = array("d")
         self._step = array("d")
+        self._step_cpu = array("d")
 
-    def record(self, time_s: float, compute_ms: float, step_ms: float) -> None:
+    def record(
+        self, time_s: float, compute_ms: float, step_ms: float, step_cpu_ms: float = math.nan
+    ) -> None:
         self._times.append(time_s)
         self._compute.append(compute_ms)
         self._step.append(step_ms)
+        self._step_cpu.append(step_cpu_ms)
 
     def clear(self) -> None:
-        for values in (self._times, self._compute, self._step):
+        for values in (self._times, self._compute, self._step, self._step_cpu):
             del values[:]
 
     def __len__(self) -> int:
@@ -101,6 +110,11 @@ class StepTimer:
     def step_ms(self) -> np.ndarray:
         """(K,) the whole update, input evaluation included (ms)."""
         return np.array(self._step)
+
+    @property
+    def step_cpu_ms(self) -> np.ndarray:
+        """(K,) this thread's CPU time in the whole update (ms); NaN where not recorded."""
+        return np.array(self._step_cpu)
 
     def at(self, times: np.ndarray) -> np.ndarray:
         """(T,) for each of ``times`` (s, increasing), the compute time of the last update
@@ -239,9 +253,14 @@ class Controller(LeafSystem):
         return np.array([min(max(v, -m), m) for v in np.asarray(u, dtype=float).tolist()])
 
     def _timed_update(self, context: Context, state: State) -> None:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         compute_ms = self._update(context, state)
-        self.step_timer.record(context.get_time(), compute_ms, 1e3 * (time.perf_counter() - start))
+        self.step_timer.record(
+            context.get_time(),
+            compute_ms,
+            1e3 * (time.perf_counter() - start),
+            1e3 * (time.thread_time() - cpu),
+        )
 
     def _update(self, context: Context, state: State) -> float:
         """The periodic update; returns the compute time (ms) for the step timer."""
