@@ -250,9 +250,9 @@ def step_statistics(step_ms: np.ndarray) -> dict[str, float]:
 _FIRST_STEP_SCRIPT = """
 import json, sys
 from pydrake.systems.analysis import Simulator
+from maples_drake import bench
 from maples_drake.diagram import build_diagram
-from maples_drake.scenario import Scenario
-maples = build_diagram(Scenario(name="pick_four_blocks"), controller=sys.argv[1])
+maples = build_diagram(getattr(bench, sys.argv[2])(), controller=sys.argv[1])
 simulator = Simulator(maples.diagram)
 simulator.Initialize()
 simulator.AdvanceTo(0.5 * maples.scenario.control_period)  # the update at t = 0 only
@@ -260,14 +260,24 @@ print(json.dumps(float(maples.controller.step_timer.step_ms[0])))
 """
 
 
-def first_step_ms(controller: str) -> float:
+def default_scenario():
+    """The default scenario (:class:`~maples_drake.scenario.Scenario` defaults, which
+    ``diagrams/pick_four_blocks.yaml`` spells out)."""
+    from maples_drake.scenario import Scenario
+
+    return Scenario(name="pick_four_blocks")
+
+
+def first_step_ms(controller: str, scenario: str = "default_scenario") -> float:
     """The controller's first update (ms, inputs included) in a fresh Python process that has
-    just built the default diagram: what a cold start pays (imports and the diagram's build are
-    not timed; compiled kernels load from their on-disk cache at build)."""
+    just built the diagram of ``scenario`` (the name of a function of this module returning the
+    scenario: :func:`default_scenario`, :func:`scenario_500hz`, :func:`step_time_scenario`): what
+    a cold start pays (imports and the diagram's build are not timed; compiled kernels load from
+    their on-disk cache at build)."""
     import subprocess
 
     done = subprocess.run(
-        [sys.executable, "-c", _FIRST_STEP_SCRIPT, controller],
+        [sys.executable, "-c", _FIRST_STEP_SCRIPT, controller, scenario],
         capture_output=True,
         text=True,
         check=True,
@@ -301,44 +311,11 @@ def realtime_factor_section(
     Raises:
         InputError: a controller of ``controllers`` cannot be built.
     """
-    from maples_drake import controller_registry
-    from maples_drake.diagram import build_diagram, make_controller, simulate
-    from maples_drake.errors import InputError
-    from maples_drake.scenario import Scenario
-
     del repeats
-    scenario = Scenario(name="pick_four_blocks")
-    factors: dict[str, float | None] = {}
-    steps: dict[str, dict[str, float] | None] = {}
-    errors = []
-    episode_s = None
-    for name in controllers or controller_registry.names():
-        try:
-            make_controller(scenario, name)
-        except InputError as error:
-            if controllers:
-                raise
-            errors.append(f"{name} omitted: {error}")
-            continue
-        try:
-            simulate(build_diagram(scenario, controller=name))  # warm-up
-            results, step_ms = [], []
-            for _ in range(REALTIME_RUNS):
-                maples = build_diagram(scenario, controller=name)
-                results.append(simulate(maples))
-                timer = getattr(maples.controller, "step_timer", None)
-                if timer is not None:  # optional in the controller contract
-                    step_ms.append(timer.step_ms)
-            steps[name] = None
-            if step_ms:
-                steps[name] = {**step_statistics(np.concatenate(step_ms)), "first": None}
-                steps[name]["first"] = first_step_ms(name)
-        except Exception as error:  # another module's failure: report it, time the rest
-            factors[name] = None
-            errors.append(f"{name}: {error!r}")
-            continue
-        factors[name] = statistics.median(r.realtime_factor for r in results)
-        episode_s = results[0].simulated_time_s
+    scenario = default_scenario()
+    factors, steps, errors, episode_s = _realtime_factors(
+        scenario, controllers, REALTIME_RUNS, "default_scenario"
+    )
     part: dict[str, Any] = {
         "realtime_factor": factors,
         "controller_step_ms": steps,
@@ -358,6 +335,377 @@ def realtime_factor_section(
     if errors:
         part["realtime_factor_notes"] = errors
     return part
+
+
+def _realtime_factors(
+    scenario, controllers: Sequence[str] | None, runs: int, first_step_scenario: str
+) -> tuple[dict, dict, list, float | None]:
+    """``(factors, step statistics, notes, episode length)`` of ``scenario`` per controller: the
+    median real-time factor over ``runs`` fresh diagrams after a warm-up episode, and the
+    controller's full-step statistics with its first step in a fresh process (module-level
+    function ``first_step_scenario``; see :func:`first_step_ms`)."""
+    from maples_drake import controller_registry
+    from maples_drake.diagram import build_diagram, make_controller, simulate
+    from maples_drake.errors import InputError
+
+    factors: dict[str, float | None] = {}
+    steps: dict[str, dict[str, float] | None] = {}
+    errors: list[str] = []
+    episode_s = None
+    for name in controllers or controller_registry.names():
+        try:
+            make_controller(scenario, name)
+        except InputError as error:
+            if controllers:
+                raise
+            errors.append(f"{name} omitted: {error}")
+            continue
+        try:
+            simulate(build_diagram(scenario, controller=name))  # warm-up
+            results, step_ms = [], []
+            for _ in range(runs):
+                maples = build_diagram(scenario, controller=name)
+                results.append(simulate(maples))
+                timer = getattr(maples.controller, "step_timer", None)
+                if timer is not None:  # optional in the controller contract
+                    step_ms.append(timer.step_ms)
+            steps[name] = None
+            if step_ms:
+                steps[name] = {**step_statistics(np.concatenate(step_ms)), "first": None}
+                steps[name]["first"] = first_step_ms(name, first_step_scenario)
+        except Exception as error:  # another module's failure: report it, time the rest
+            factors[name] = None
+            errors.append(f"{name}: {error!r}")
+            continue
+        factors[name] = statistics.median(r.realtime_factor for r in results)
+        episode_s = results[0].simulated_time_s
+    return factors, steps, errors, episode_s
+
+
+# ---------------------------------------------------------------------------------------------
+# 500 Hz: the real-time factor and the distribution of step times (issue 15)
+# ---------------------------------------------------------------------------------------------
+
+#: Episodes of ``diagrams/pick_500hz.yaml`` per controller for its real-time factor (median).
+REALTIME_500HZ_RUNS = 3
+#: Control steps of the step-time figure, per controller (at least; 2 ms each).
+STEP_TIME_STEPS = 20_000
+#: A step whose wall time exceeds its CPU time by more than this waited for the CPU (ms).
+PREEMPTED_MS = 0.05
+#: Samples of the fixed workload that measures the machine's own timing noise.
+NOISE_FLOOR_SAMPLES = 20_000
+
+
+def scenario_500hz():
+    """``diagrams/pick_500hz.yaml``: the pick task with a 2 ms control loop."""
+    from maples_drake.evaluation.experiments import repository_diagrams
+    from maples_drake.scenario import load_scenario
+
+    return load_scenario(repository_diagrams() / "pick_500hz.yaml")
+
+
+def step_time_scenario():
+    """The 500 Hz pick task with the table and the 5 cm sphere of ``diagrams/obstacle.yaml``
+    (its operator start too): the scene of the step-time figure."""
+    import copy
+
+    from maples_drake.evaluation.experiments import default_obstacle_scenario
+
+    scenario = scenario_500hz()
+    obstacle = default_obstacle_scenario()
+    scenario.name = "pick_500hz_obstacle"
+    scenario.constraints.ellipsoids = copy.deepcopy(obstacle.constraints.ellipsoids)
+    scenario.operator.synthetic.start = list(obstacle.operator.synthetic.start)
+    return scenario
+
+
+def obstacle_round_trips(scenario, duration: float, seed: int = 0):
+    """An operator that reaches, again and again, from the scenario's start through its obstacle
+    to goal 1 (the obstacle scene's operator: nearly straight) and back, for ``duration`` s."""
+    from maples_drake.operators import OperatorTrajectory, synthetic_reach
+
+    rng = np.random.default_rng(seed)
+    start = np.array(scenario.operator.synthetic.start, dtype=float)
+    goal = scenario.goal_positions()[1]
+    times, points, here, clock = [np.zeros(1)], [start[None]], start, 0.0
+    while clock < duration:
+        for target in (goal, start):
+            reach = synthetic_reach(
+                here,
+                target,
+                rng=rng,
+                mean_speed=scenario.operator.synthetic.mean_speed,
+                stop_distance=(0.01, 0.04),
+                curvature=(0.0, 0.05),
+                lead_time=0.3,
+                hold_time=0.8,
+                tremor_std=scenario.operator.synthetic.tremor_std,
+                start_time=clock,
+            )
+            times.append(reach.t[1:])
+            points.append(reach.positions[1:])
+            clock, here = float(reach.t[-1]), reach.positions[-1].copy()
+    return OperatorTrajectory(np.concatenate(times), np.concatenate(points))
+
+
+def _render_realtime_500hz(part: dict[str, Any]) -> str:
+    settings = part["realtime_500hz_settings"]
+    lines = [
+        f"Real-time factor at 500 Hz ({settings['scenario']}; median of {settings['runs']}"
+        f" episodes of {settings['episode_s'] or float('nan'):.2f} s, after a warm-up episode;"
+        f" target ≥ {settings['target']:g}x)",
+        "  controller   real-time factor   step p50     p99      max   first step",
+    ]
+    steps = part["controller_step_ms_500hz"]
+    for name, factor in part["realtime_factor_500hz"].items():
+        step = steps.get(name) or {}
+
+        def ms(key: str, step: dict = step) -> str:
+            value = step.get(key)
+            return "    n/a" if value is None else f"{value:7.3f}"
+
+        lines.append(
+            f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.2f}x':>16}  "
+            f"{ms('p50')}  {ms('p99')}  {ms('max')}   {ms('first')} ms"
+        )
+    for error in part.get("realtime_500hz_notes", []):
+        lines.append(f"note: {error}")
+    return "\n".join(lines)
+
+
+@bench_section("realtime_500hz", render=_render_realtime_500hz, takes_controllers=True)
+def realtime_500hz_section(
+    repeats: int, controllers: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """``{"realtime_factor_500hz": {controller: factor}, "controller_step_ms_500hz": ...}``: as
+    the ``realtime_factor`` section, on ``diagrams/pick_500hz.yaml`` (2 ms control period and
+    plant step, seed 0) with :data:`REALTIME_500HZ_RUNS` episodes per controller.
+
+    Raises:
+        InputError: a controller of ``controllers`` cannot be built.
+    """
+    del repeats
+    scenario = scenario_500hz()
+    factors, steps, errors, episode_s = _realtime_factors(
+        scenario, controllers, REALTIME_500HZ_RUNS, "scenario_500hz"
+    )
+    part: dict[str, Any] = {
+        "realtime_factor_500hz": factors,
+        "controller_step_ms_500hz": steps,
+        "realtime_500hz_settings": {
+            "scenario": "diagrams/pick_500hz.yaml, seed 0",
+            "control_period_s": scenario.control_period,
+            "plant_time_step_s": scenario.robot.plant_time_step,
+            "episode_s": episode_s,
+            "runs": REALTIME_500HZ_RUNS,
+            "target": 2.0,
+        },
+    }
+    if errors:
+        part["realtime_500hz_notes"] = errors
+    return part
+
+
+def noise_floor_ms(samples: int = NOISE_FLOOR_SAMPLES) -> dict[str, float]:
+    """The machine's own timing noise: :func:`step_statistics` of the thread CPU time of one
+    fixed piece of work (ten forwards of a 9-128-3 tanh network on the same input) repeated
+    ``samples`` times. Whatever spread it shows beyond its median no code change removes."""
+    from maples_drake.learning.policy import NumpyPolicy, PolicyWeights
+
+    rng = np.random.default_rng(0)
+    policy = NumpyPolicy(
+        PolicyWeights(
+            W1=rng.standard_normal((128, 9)),
+            b1=np.zeros(128),
+            W2=rng.standard_normal((3, 128)),
+            b2=np.zeros(3),
+        )
+    )
+    features = np.full(9, 0.01)
+    times = np.empty(samples)
+    clock = time.thread_time
+    for k in range(samples):
+        start = clock()
+        for _ in range(10):
+            policy(features)
+        times[k] = clock() - start
+    return step_statistics(1e3 * times)
+
+
+class GcProbe:
+    """Every run of the cyclic garbage collector while installed (``gc.callbacks``): its
+    generation and pause (ms)."""
+
+    def __init__(self) -> None:
+        self.pauses: list[tuple[int, float]] = []
+        self._start = 0.0
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._start = time.perf_counter()
+        else:
+            self.pauses.append((int(info["generation"]), 1e3 * (time.perf_counter() - self._start)))
+
+    def __enter__(self) -> GcProbe:
+        import gc
+
+        gc.callbacks.append(self._callback)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import gc
+
+        gc.callbacks.remove(self._callback)
+
+    def summary(self) -> dict[str, Any]:
+        by_generation = [[p for g, p in self.pauses if g == k] for k in range(3)]
+        return {
+            "collections": [len(p) for p in by_generation],
+            "max_pause_ms": [max(p) if p else None for p in by_generation],
+            "total_pause_ms": float(sum(p for _, p in self.pauses)),
+        }
+
+
+def tail_attribution(step_ms: np.ndarray, step_cpu_ms: np.ndarray) -> dict[str, Any]:
+    """Where a run's slow steps came from: ``preempted_steps`` (wall − CPU > :data:`PREEMPTED_MS`:
+    the thread waited for the CPU), ``tail_steps`` (steps at or above the wall time's p99.9) and
+    ``tail_preempted`` (how many of those waited), and the CPU time's statistics alone."""
+    waited = (step_ms - step_cpu_ms) > PREEMPTED_MS
+    tail = step_ms >= np.percentile(step_ms, 99.9)
+    return {
+        "cpu": step_statistics(step_cpu_ms),
+        "preempted_steps": int(waited.sum()),
+        "tail_steps": int(tail.sum()),
+        "tail_preempted": int((tail & waited).sum()),
+    }
+
+
+def _render_step_times(part: dict[str, Any]) -> str:
+    settings = part["step_times_settings"]
+    floor = part["noise_floor_ms"]
+    lines = [
+        f"Controller step at 500 Hz with the table and an obstacle ({settings['scenario']};"
+        f" {settings['steps']} steps per run, {settings['operator']}): the block's whole update"
+        " in the diagram, inputs included (ms); 'cpu': the same steps' thread CPU time",
+        "  controller  run          p50     p99   p99.9     max | cpu p99.9    max | waited"
+        " (tail)  gc runs  first",
+    ]
+    for name, runs in part["step_times"].items():
+        if runs is None:
+            lines.append(f"  {name:<10}  n/a (no step timer)")
+            continue
+        for mode, run in runs["runs"].items():
+            wall, cpu = run["wall"], run["cpu"]
+            first = runs.get("first")
+            lines.append(
+                f"  {name:<10}  {mode:<10} {wall['p50']:7.3f} {wall['p99']:7.3f}"
+                f" {wall['p99.9']:7.3f} {wall['max']:7.3f} |   {cpu['p99.9']:7.3f} {cpu['max']:7.3f}"
+                f" | {run['preempted_steps']:5d} ({run['tail_preempted']}/{run['tail_steps']})"
+                f"  {sum(run['gc']['collections']):5d}"
+                f"  {'' if first is None or mode != 'default' else f'{first:.3f}'}"
+            )
+    lines.append(
+        f"  machine noise floor (a fixed 20 µs workload, thread CPU time): p50 {floor['p50']:.4f},"
+        f" p99.9 {floor['p99.9']:.4f}, max {floor['max']:.4f} ms"
+    )
+    lines.append(
+        "  targets: MPC p99.9 ≤ 1.0 ms, policy p99.9 ≤ 0.1 ms; 'waited': steps whose wall time"
+        f" exceeds their CPU time by > {PREEMPTED_MS} ms (tail: of the steps ≥ p99.9)"
+    )
+    for note in part.get("step_times_notes", []):
+        lines.append(f"note: {note}")
+    return "\n".join(lines)
+
+
+@bench_section("step_times", render=_render_step_times, takes_controllers=True)
+def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -> dict[str, Any]:
+    """``{"step_times": {controller: {"runs": {mode: ...}, "first": ms}}, "noise_floor_ms"}``.
+
+    Per controller (default: every controller of the registry), the block's full update
+    (:attr:`~maples_drake.systems.controllers.StepTimer.step_ms`) over at least
+    :data:`STEP_TIME_STEPS` control steps of :func:`step_time_scenario` (500 Hz, table and
+    obstacle) driven by :func:`obstacle_round_trips`, in one freshly built diagram after a
+    warm-up episode, twice in the same process: ``default`` (the collector as Python runs it)
+    and ``gc_paused`` (:func:`maples_drake.gc_pause.garbage_collector_paused` around the run).
+    Each run: :func:`step_statistics` of the wall times, :func:`tail_attribution` (CPU time,
+    steps that waited for the CPU) and the collector's runs (:class:`GcProbe`). ``first``: the
+    first update in a fresh process (:func:`first_step_ms` on this scene). ``noise_floor_ms``:
+    :func:`noise_floor_ms`.
+
+    Raises:
+        InputError: a controller of ``controllers`` cannot be built.
+    """
+    from pydrake.systems.analysis import Simulator
+
+    from maples_drake import controller_registry
+    from maples_drake.diagram import build_diagram, make_controller, simulate
+    from maples_drake.errors import InputError
+    from maples_drake.gc_pause import garbage_collector_paused
+    from maples_drake.systems.safety import OBSTACLE
+
+    del repeats
+    scenario = step_time_scenario()
+    duration = STEP_TIME_STEPS * scenario.control_period
+    operator = obstacle_round_trips(scenario, duration)
+    results: dict[str, Any] = {}
+    notes: list[str] = []
+    for name in controllers or controller_registry.names():
+        try:
+            make_controller(scenario, name)
+        except InputError as error:
+            if controllers:
+                raise
+            notes.append(f"{name} omitted: {error}")
+            continue
+        simulate(build_diagram(scenario, controller=name), duration=0.5)  # warm-up
+        runs: dict[str, Any] = {}
+        for mode in ("default", "gc_paused"):
+            maples = build_diagram(scenario, controller=name, operator=operator)
+            timer = getattr(maples.controller, "step_timer", None)
+            if timer is None:
+                break
+            simulator = Simulator(maples.diagram)
+            simulator.Initialize()
+            pause = garbage_collector_paused() if mode == "gc_paused" else _no_pause()
+            with pause as report, GcProbe() as probe:
+                simulator.AdvanceTo(duration)
+            step_ms, step_cpu_ms = timer.step_ms, timer.step_cpu_ms
+            safety = maples.diagram.GetSubsystemByName("safety")
+            sent = safety.GetOutputPort("safety_counts").Eval(
+                safety.GetMyContextFromRoot(simulator.get_context())
+            )
+            runs[mode] = {
+                "wall": step_statistics(step_ms),
+                **tail_attribution(step_ms, step_cpu_ms),
+                "gc": {**probe.summary(), "collected_after": report.get("collected")},
+                "obstacle_limited_steps": int(sent[OBSTACLE]),
+            }
+        results[name] = None if not runs else {"runs": runs, "first": None}
+        if runs:
+            results[name]["first"] = first_step_ms(name, "step_time_scenario")
+    part: dict[str, Any] = {
+        "step_times": results,
+        "noise_floor_ms": noise_floor_ms(),
+        "step_times_settings": {
+            "scenario": "diagrams/pick_500hz.yaml + the sphere of diagrams/obstacle.yaml",
+            "operator": "round trips through the sphere to block 1 and back",
+            "steps": int(round(duration / scenario.control_period)),
+            "preempted_ms": PREEMPTED_MS,
+        },
+    }
+    if notes:
+        part["step_times_notes"] = notes
+    return part
+
+
+class _no_pause:
+    """The collector left as it is (the ``default`` run)."""
+
+    def __enter__(self) -> dict[str, Any]:
+        return {"collected": None}
+
+    def __exit__(self, *exc) -> None:
+        return None
 
 
 # ---------------------------------------------------------------------------------------------
