@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from maples_drake import controller_registry
 from maples_drake.errors import InputError
@@ -97,6 +98,50 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         f" ({stats['driver']} driver), {stats['solves']} MPC solves in {stats['seconds']:.1f} s"
         f" = {stats['solves_per_s']:.0f} solves/s, {stats['samples_per_s']:.0f} samples/s;"
         f" dropped: {stats['unconverged']} unconverged, {stats['invalid_input']} invalid input"
+    )
+    return 0
+
+
+def _cmd_input_monitor(args: argparse.Namespace) -> int:
+    import hashlib
+    import shlex
+
+    from maples_drake.learning.data import HamiltonianSamples
+    from maples_drake.learning.monitor import CARD_FIELD, fit_monitor, write_to_card
+    from maples_drake.learning.policy import load_policy, read_card
+
+    if not 0.0 < args.quantile <= 1.0:
+        raise InputError(f"--quantile must be in (0, 1], got {args.quantile}", source="arguments")
+    if not args.margin >= 1.0:
+        raise InputError(f"--margin must be >= 1, got {args.margin}", source="arguments")
+    load_policy(args.policy)  # a valid policy file, or a clear error
+    card = read_card(args.policy)
+    scale = card.get("config", {}).get("input_scale")
+    if scale is None:
+        raise InputError("the policy card has no config.input_scale", source=args.policy)
+    samples = HamiltonianSamples.load(args.dataset)
+    digest = hashlib.sha256(Path(args.dataset).read_bytes()).hexdigest()
+    name = Path(args.dataset).name
+    command = shlex.join(
+        ["maples-drake", "input-monitor", Path(args.policy).name, "--dataset", name]
+        + ["--quantile", f"{args.quantile:g}", "--margin", f"{args.margin:g}"]
+    )
+    try:
+        monitor = fit_monitor(
+            samples.features(),
+            scale,
+            quantile=args.quantile,
+            margin=args.margin,
+            source=f"{command}: {len(samples)} samples of {name} (sha256 {digest})"
+            + (f"; {name}: {args.note}" if args.note else ""),
+        )
+    except ValueError as error:
+        raise InputError(str(error), source=args.dataset) from None
+    path = write_to_card(args.policy, monitor)
+    print(
+        f"{path}: {CARD_FIELD} from {len(samples)} samples: threshold d_max = "
+        f"{monitor.threshold:.3f} ({args.margin:g} x the {args.quantile:g} quantile); "
+        "the policy weights are unchanged"
     )
     return 0
 
@@ -334,6 +379,23 @@ def make_parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(run=_cmd_train)
+
+    input_monitor = commands.add_parser(
+        "input-monitor",
+        help="write the guarded policy's input monitor into a policy card, from a dataset",
+    )
+    input_monitor.add_argument("policy", help="POLICY.npz (its card POLICY.json is updated)")
+    input_monitor.add_argument(
+        "--dataset", required=True, help="DATASET.npz of `maples-drake generate` (its inputs)"
+    )
+    input_monitor.add_argument(
+        "--quantile", type=float, default=0.9999, help="quantile of the threshold (0.9999)"
+    )
+    input_monitor.add_argument(
+        "--margin", type=float, default=1.0, help="factor on that quantile (default 1)"
+    )
+    input_monitor.add_argument("--note", default="", help="how the dataset was made, recorded")
+    input_monitor.set_defaults(run=_cmd_input_monitor)
 
     export_policy = commands.add_parser(
         "export-policy", help="write a policy .npz as an ONNX graph (for a C++ controller)"

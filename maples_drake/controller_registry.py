@@ -49,6 +49,9 @@ tool_velocity_command      3     m/s   the command (required); the safety stage 
 solver_status              6     –     status code (0 = ok), outer and inner iterations, violation,
                                        failures and invalid inputs so far (optional; logged, as
                                        the MPC's)
+guard_status               6     –     fallback (0/1), out of distribution, unseen constraint near,
+                                       d / d_max, clearance (m), fallback steps so far (optional;
+                                       logged, as the guarded policy's)
 ========================== ===== ===== ============================================================
 
 The package's controllers update every ``scenario.control_period`` seconds at offset 0 and hold
@@ -117,6 +120,13 @@ OUTPUT_PORTS: tuple[PortSpec, ...] = (
 LOGGED_PORTS: tuple[PortSpec, ...] = (
     PortSpec(
         "solver_status", lambda N: 6, "6", "–", "solver status, iterations, violation, counts"
+    ),
+    PortSpec(
+        "guard_status",
+        lambda N: 6,
+        "6",
+        "–",
+        "fallback, out of distribution, constraint near, d/d_max, clearance, fallback steps",
     ),
 )
 """Optional outputs, logged when the block has them."""
@@ -218,6 +228,9 @@ class ControllerEntry:
     so that no worker is left with a long tail."""
     paper_step_ms: float | None = None
     """Time per control step the paper reports for it (Fig. 10: i7 laptop, Python 3.10), ms."""
+    compared_with: tuple[str, ...] = ()
+    """Controllers the report sets beside it in its own section (the guarded policy: the MPC it
+    falls back to and the plain policy)."""
 
 
 def _build_mpc(scenario: Scenario) -> System:
@@ -272,6 +285,32 @@ def _build_policy(scenario: Scenario) -> System:
     return make_policy_controller(scenario)  # InputError while no policy file is there
 
 
+def _build_guarded(scenario: Scenario) -> System:
+    from maples_drake.learning.monitor import InputMonitor
+    from maples_drake.learning.policy import card_path, read_card
+    from maples_drake.systems.guarded_policy import GuardedPolicy
+    from maples_drake.systems.maples_policy import make_policy_controller, policy_path
+
+    policy = make_policy_controller(scenario)  # InputError while no policy file is there
+    path = policy_path(scenario)
+    monitor = InputMonitor.from_card(read_card(path), source=card_path(path))
+    constraints = scenario.mpc_constraints()
+    first = 1 if scenario.constraints.table else 0  # the table comes first; the policy saw it
+    return GuardedPolicy(
+        weights=policy.weights,
+        monitor=monitor,
+        mpc=_build_mpc(scenario),
+        constraint_distance=scenario.guard.constraint_distance,
+        clear_time=scenario.guard.clear_time,
+        plane_normals=constraints.plane_normals[first:],
+        plane_offsets=constraints.plane_offsets[first:],
+        ellipsoid_centers=constraints.ellipsoid_centers,
+        ellipsoid_radii=constraints.ellipsoid_radii,
+        horizon=scenario.mpc.horizon,
+        period=scenario.control_period,
+    )
+
+
 CONTROLLERS: dict[str, ControllerEntry] = {
     entry.name: entry
     for entry in (
@@ -292,6 +331,15 @@ CONTROLLERS: dict[str, ControllerEntry] = {
             "the MAPLES optimal control problem solved by AL-iLQR every step",
             cost_rank=0,
             paper_step_ms=43.0,
+        ),
+        ControllerEntry(
+            "guarded",
+            "guarded policy",
+            "darkgreen",
+            _build_guarded,
+            "the MAPLES policy with a run-time monitor and the MPC as fallback (guard.*)",
+            cost_rank=1,
+            compared_with=("mpc", "policy"),
         ),
         ControllerEntry(
             "teleop",
@@ -503,6 +551,13 @@ def cost_rank(spec: str) -> int:
     """The evaluation's submission rank of a controller (:attr:`ControllerEntry.cost_rank`)."""
     found = CONTROLLERS.get(spec)
     return found.cost_rank if found is not None else -1
+
+
+def compared_with(spec: str) -> tuple[str, ...]:
+    """The controllers the report compares a controller with (:attr:`ControllerEntry.
+    compared_with`; none for a plug-in)."""
+    found = CONTROLLERS.get(spec)
+    return found.compared_with if found is not None else ()
 
 
 def paper_step_ms(spec: str) -> float | None:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -303,8 +303,9 @@ def build_diagram(
         "stage_status": robot.status,
         "safety_counts": safety.GetOutputPort("safety_counts"),
     }
-    if block.HasOutputPort("solver_status"):  # the MPC: status code, iterations, violation
-        logs["solver_status"] = block.GetOutputPort("solver_status")
+    for spec in controller_registry.LOGGED_PORTS:  # the MPC's solver_status, the guard's status
+        if block.HasOutputPort(spec.name):
+            logs[spec.name] = block.GetOutputPort(spec.name)
     if goal_source is not None or scenario.goals_move():  # the episode's goal path
         logs["goals"] = goals.GetOutputPort("goals")
     sizes = [port.size() for port in logs.values()]
@@ -350,6 +351,9 @@ class SimulationResult:
     simulated_time_s: float
     stage_status: np.ndarray  # (T, 2) velocity stage [scale, stuck]
     safety_counts: np.ndarray  # (T, C) safety-stage interventions so far (see systems.safety)
+    controller_logs: dict[str, np.ndarray] = field(default_factory=dict)
+    """(T, size) per logged optional controller output present (controller_registry's
+    LOGGED_PORTS: ``solver_status``, ``guard_status``), one row per logged control step."""
 
     def safety_summary(self) -> dict[str, int]:
         """Episode totals of each kind of safety-stage intervention."""
@@ -426,7 +430,10 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         controller=maples.controller_name,
         **goal_fields,
     )
-    return SimulationResult(log, wall, duration, data["stage_status"], data["safety_counts"])
+    logged = {s.name: data[s.name] for s in controller_registry.LOGGED_PORTS if s.name in data}
+    return SimulationResult(
+        log, wall, duration, data["stage_status"], data["safety_counts"], logged
+    )
 
 
 def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:

@@ -215,6 +215,20 @@ class Policy:
 
 
 @dataclass
+class Guard:
+    """The guarded policy (controller ``guarded``, :mod:`maples_drake.systems.guarded_policy`):
+    when the AL-iLQR MPC takes over from the MAPLES policy. The out-of-distribution threshold is
+    the policy card's (``input_monitor``)."""
+
+    constraint_distance: float = 0.10
+    """The MPC drives while the tool or the operator reference is within this distance (m) of a
+    constraint the policy was not trained with: an ellipsoid obstacle, a plane other than the
+    table. 0.1 m is 0.2 s at the 0.5 m/s speed limit."""
+    clear_time: float = 0.25
+    """The policy drives again only once the monitor has been clear for this long (s)."""
+
+
+@dataclass
 class Scenario:
     """Everything one simulated episode needs. Units are SI (m, s, rad unless named _deg)."""
 
@@ -241,6 +255,7 @@ class Scenario:
     teleop: Teleop = field(default_factory=Teleop)
     blend: Blend = field(default_factory=Blend)
     policy: Policy = field(default_factory=Policy)
+    guard: Guard = field(default_factory=Guard)
     robot: RobotConfig = field(default_factory=RobotConfig)
     pose_stream: PoseStream = field(default_factory=PoseStream)
     """The UDP operator pose stream of ``teleop --input udp`` (see maples_drake.pose_stream)."""
@@ -506,6 +521,9 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         )
     if not 0.0 <= scenario.safety.obstacle_margin < math.inf:
         fail("safety.obstacle_margin", f"must be ≥ 0, got {scenario.safety.obstacle_margin}")
+    for name in ("constraint_distance", "clear_time"):
+        if not getattr(scenario.guard, name) >= 0.0:
+            fail(f"guard.{name}", f"must be ≥ 0, got {getattr(scenario.guard, name)}")
     if scenario.duration < 0.0:
         fail("duration", f"must be ≥ 0, got {scenario.duration}")
     if not scenario.success_radius > 0.0:

@@ -677,6 +677,25 @@ def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
     }
 
 
+def guard_metrics(guard_status: np.ndarray) -> dict[str, Any]:
+    """An episode's figures of the guarded policy from its logged ``guard_status`` (T, 6) (one
+    row per control step, the first before any update): ``control_steps``, ``fallback_steps``
+    (the MPC drove), ``fallback_fraction``, ``fallback_entries`` (times the MPC took over),
+    ``flagged_out_of_distribution_steps`` and ``flagged_constraint_steps`` (the monitor's two
+    flags; a step may have both, and the fallback lasts ``guard.clear_time`` past them)."""
+    rows = np.asarray(guard_status, dtype=float)[1:]
+    fallback = rows[:, 0] > 0.5
+    entries = int(np.count_nonzero(np.diff(fallback.astype(int), prepend=0) == 1))
+    return {
+        "control_steps": len(rows),
+        "fallback_steps": int(fallback.sum()),
+        "fallback_fraction": float(fallback.mean()) if len(rows) else 0.0,
+        "fallback_entries": entries,
+        "flagged_out_of_distribution_steps": int(np.count_nonzero(rows[:, 1] > 0.5)),
+        "flagged_constraint_steps": int(np.count_nonzero(rows[:, 2] > 0.5)),
+    }
+
+
 def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> EpisodeResult:
     """Builds the diagram of ``spec`` (its own, in this process), simulates it and measures it.
 
@@ -716,6 +735,9 @@ def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> Episode
         final_robot_position_m=[float(v) for v in log.robot[-1]],
         realtime_factor=result.realtime_factor,
     )
+    guard = getattr(result, "controller_logs", {}).get("guard_status")
+    if guard is not None:  # the guarded policy (systems/guarded_policy.py)
+        metrics.update(guard_metrics(guard))
     safety = safety_check(log, scenario)
     if hasattr(result, "safety_summary"):  # the diagram's final safety stage, when it has one
         safety["safety_stage"] = result.safety_summary()

@@ -240,8 +240,47 @@ def _computation(results: Sequence[EpisodeResult]) -> dict[str, Any]:
             "median_ms": float(np.median(steps)),
             "mean_ms": float(np.mean(steps)),
             "p99_ms": float(np.percentile(steps, 99.0)),
+            "p99.9_ms": float(np.percentile(steps, 99.9)),
             "max_ms": float(np.max(steps)),
         }
+    return numbers
+
+
+def _guarded(results: Sequence[EpisodeResult], computation: Mapping[str, Any]) -> dict[str, Any]:
+    """The guarded policy's figures (issue 15), per controller with a guard (``fallback_steps`` in
+    its metrics): the share of control steps in fallback on the in-distribution experiments (all
+    but the obstacle) and on the obstacle experiment, and per step its compute time beside the
+    MPC's and the policy's (median and p99.9, :func:`_computation`)."""
+    numbers: dict[str, Any] = {}
+    for controller, mine in _by_controller(results).items():
+        guarded = [r for r in mine if "fallback_steps" in r.metrics]
+        if not guarded:
+            continue
+        entry: dict[str, Any] = {}
+        for part, episodes in (
+            ("in_distribution", [r for r in guarded if r.spec.experiment != "obstacle"]),
+            ("obstacle", [r for r in guarded if r.spec.experiment == "obstacle"]),
+        ):
+            steps = sum(r.metrics["control_steps"] for r in episodes)
+            fallback = sum(r.metrics["fallback_steps"] for r in episodes)
+            entry[part] = {
+                "episodes": len(episodes),
+                "control_steps": steps,
+                "fallback_steps": fallback,
+                "fallback_fraction": fallback / steps if steps else None,
+                "episodes_with_fallback": sum(r.metrics["fallback_steps"] > 0 for r in episodes),
+                "flagged_out_of_distribution_steps": sum(
+                    r.metrics["flagged_out_of_distribution_steps"] for r in episodes
+                ),
+                "flagged_constraint_steps": sum(
+                    r.metrics["flagged_constraint_steps"] for r in episodes
+                ),
+            }
+        entry["compute_ms"] = {
+            c: {k: computation.get(c, {}).get(k) for k in ("median_ms", "p99.9_ms")}
+            for c in (controller, *controller_registry.compared_with(controller))
+        }
+        numbers[controller] = entry
     return numbers
 
 
@@ -368,6 +407,7 @@ def collect(
         "summary": summary,
         "safety": _safety(results),
         "experiments": experiments,
+        "guarded": _guarded(results, experiments["computation"]["controllers"]),
     }
 
 
@@ -601,7 +641,69 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
                 ]
         for path in figure_paths.get(name, []):
             lines += [f"![{Path(path).stem}]({path})", ""]
+    lines += _guarded_lines(numbers)
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _guarded_lines(numbers: Mapping[str, Any]) -> list[str]:
+    """The guarded policy's section: fallback shares, the obstacle comparison, compute."""
+    guarded = numbers.get("guarded") or {}
+    if not guarded:
+        return []
+    obstacle = numbers["experiments"]["obstacle"]
+    lines = ["## Guarded policy: fallback to the MPC", ""]
+    for controller, entry in guarded.items():
+        label = controller_registry.label(controller)
+        inside, near = entry["in_distribution"], entry["obstacle"]
+        rows = [
+            [
+                part,
+                str(e["episodes"]),
+                str(e["control_steps"]),
+                fmt(None if e["fallback_fraction"] is None else 100 * e["fallback_fraction"]),
+                str(e["episodes_with_fallback"]),
+                str(e["flagged_out_of_distribution_steps"]),
+                str(e["flagged_constraint_steps"]),
+            ]
+            for part, e in (("in distribution (all but obstacle)", inside), ("obstacle", near))
+        ]
+        lines += _captioned(
+            f"{label}: the share of control steps in which the MPC drove (target ≤ 1 % in "
+            "distribution), and the steps the monitor flagged (input out of distribution; an "
+            "unseen constraint near).",
+            _table(
+                ["experiments", "episodes", "control steps", "fallback [%]"]
+                + ["episodes with fallback"]
+                + ["flagged: out of distribution", "flagged: constraint near"],
+                rows,
+            ),
+        )
+        compared = [c for c in entry["compute_ms"] if c in obstacle["controllers"]]
+        rows = []
+        for c in compared:
+            numbers_c = obstacle["controllers"][c]
+            check = obstacle.get("obstacle", {}).get(c, {})
+            compute = entry["compute_ms"].get(c, {})
+            rows.append(
+                [
+                    controller_registry.label(c),
+                    _cell(numbers_c.get("success"), 100.0, check.get("episodes", 0)),
+                    str(check.get("episodes_inside", "n/a")),
+                    fmt(check.get("min_clearance_m"), 1e3),
+                    fmt(compute.get("median_ms")),
+                    fmt(compute.get("p99.9_ms")),
+                ]
+            )
+        lines += _captioned(
+            "On the obstacle scenes, against the MPC and the plain policy; compute per control "
+            "step pooled over every episode of the evaluation.",
+            _table(
+                ["controller", "success, obstacle [%]", "episodes inside the obstacle"]
+                + ["closest to the surface [mm]", "step, median [ms]", "step, p99.9 [ms]"],
+                rows,
+            ),
+        )
+    return lines
 
 
 def _replay_lines(replays: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -684,10 +786,11 @@ def _computation_lines(entry: Mapping[str, Any], controllers: Sequence[str]) -> 
         paper = controller_registry.paper_step_ms(c)
         rows.append(
             [controller_registry.label(c), str(n["steps"])]
-            + [fmt(n[k]) for k in ("median_ms", "mean_ms", "p99_ms", "max_ms")]
+            + [fmt(n.get(k)) for k in ("median_ms", "mean_ms", "p99_ms", "p99.9_ms", "max_ms")]
             + [fmt(paper)]
         )
-    header = ["controller", "steps", "median [ms]", "mean [ms]", "p99 [ms]", "max [ms]"]
+    header = ["controller", "steps", "median [ms]", "mean [ms]", "p99 [ms]", "p99.9 [ms]"]
+    header += ["max [ms]"]
     untimed = [controller_registry.label(c) for c in controllers if c not in present]
     return _captioned(
         "Per control step, pooled over every episode above (in parallel workers, so on a "

@@ -39,6 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from maples_drake.learning import monitor
 from maples_drake.learning.data import (
     GOAL_SETS,
     LABELS,
@@ -60,6 +61,7 @@ from maples_drake.learning.policy import (
     INPUT_SIZE,
     OUTPUT_SIZE,
     PolicyWeights,
+    policy_features,
     save_policy,
 )
 from maples_drake.scenario import Scenario
@@ -654,6 +656,8 @@ def _train(
         },
         "evaluation": {"heldout": final},
     }
+    if buffer is not None and len(buffer) >= 10:  # the guarded policy's monitor (issue 15)
+        card[monitor.CARD_FIELD] = _input_monitor(buffer, config).to_card()
     policy_path = save_policy(out / POLICY_NPZ, weights, card)
     if config.evaluate_diagram and not stopped_early:
         card["evaluation"]["diagram_gate"] = _gate(weights, scenario, config)
@@ -664,6 +668,23 @@ def _train(
     if export is not None:
         save_policy(export, weights, card)
     return TrainResult(weights=weights, policy_path=policy_path, card=card, log=log_rows)
+
+
+def _input_monitor(buffer: ReplayBuffer, config: TrainConfig) -> monitor.InputMonitor:
+    """The guarded policy's input monitor (:mod:`maples_drake.learning.monitor`) from the policy
+    inputs of the replay buffer at the end of training: the newest ``replay_capacity`` samples,
+    those of the last rounds, where the behaviour policy is mostly the policy itself."""
+    rows = buffer.data[: buffer.size].numpy()
+
+    def column(name: str) -> np.ndarray:
+        return rows[:, buffer.layout[name][0]]
+
+    features = policy_features(column("x"), column("x_ref0"), column("u_ref0"), column("goal0"))
+    return monitor.fit_monitor(
+        features,
+        np.asarray(config.input_scale),
+        source=f"maples-drake train: the {buffer.size} samples of the replay buffer at the end",
+    )
 
 
 def _gate(weights: PolicyWeights, scenario: Scenario, config: TrainConfig) -> dict[str, Any]:

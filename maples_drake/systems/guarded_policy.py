@@ -1,0 +1,305 @@
+"""The guarded policy: the MAPLES policy, a run-time monitor, and the AL-iLQR MPC as fallback.
+
+Every update the monitor (:mod:`maples_drake.learning.monitor`) looks at the step:
+
+- **out of distribution**: the policy's input ``f = [x − x_{d,0}, u_{d,0}, x − g*_0]`` is
+  farther than the card's threshold from the training inputs (Mahalanobis distance in the
+  scaled input space, ``d > d_max``);
+- **unseen constraint near**: the tool ``x`` or the operator reference ``x_{d,0}`` is within
+  ``constraint_distance`` of a constraint the policy was not trained with (any ellipsoid
+  obstacle, any plane other than the table).
+
+Either flag puts the block in **fallback**: the MPC drives. It leaves fallback (the policy
+drives again) once the monitor has been clear for ``clear_time`` seconds without a break
+(hysteresis: a flag that flickers does not make the command switch back and forth every step).
+
+**The MPC solves only while it drives.** It starts cold when the fallback begins (the solver's
+own cold start: the operator's velocity rolled out from ``x``; 0.3–0.5 ms at N = 50 next to the
+obstacle, measured) and is warm-started from its previous step's solution for as long as the
+fallback lasts; when the policy takes over again the solution is dropped (by the next fallback it
+would be stale). So a policy step costs a policy step plus the monitor, and the fallback costs
+what the MPC costs. A solve that does not converge holds (zero command), as the MPC block does.
+
+**State.** Everything lives in the Context: the command (discrete), the MPC's solution and the
+fallback mode with the time the monitor became clear (the abstract state, one immutable
+:class:`GuardMemory`), and the outputs ``solver_status`` and ``guard_status`` (discrete). Two
+runs end in identical Contexts; a cloned Context continues as the original.
+
+Outputs beyond the common ``tool_velocity_command``:
+
+- ``solver_status`` (6): the MPC's (:class:`~maples_drake.systems.controllers.AlIlqrMpc`) for the
+  steps it solved; status 0 and no iterations on policy steps; the counts accumulate;
+- ``guard_status`` (6): ``[fallback (0/1), out of distribution (0/1), unseen constraint near
+  (0/1), d / d_max, clearance from the nearest unseen constraint (m; 1e3 without one), steps in
+  fallback so far]``.
+
+.. pydrake_system::
+    name: GuardedPolicy
+    input_ports:
+    - tool_position
+    - reference_positions
+    - reference_velocities
+    - weight
+    - nearest_goal
+    - nearest_goal_rotation
+    output_ports:
+    - tool_velocity_command
+    - solver_status
+    - guard_status
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import Context, State
+
+from maples_drake import al_ilqr
+from maples_drake.learning.monitor import InputMonitor
+from maples_drake.learning.policy import NumpyPolicy, PolicyWeights
+from maples_drake.systems.controllers import AlIlqrMpc, Controller, ControllerInputs
+
+#: Clearance reported on ``guard_status`` when there is no unseen constraint (m).
+NO_CONSTRAINT_CLEARANCE = 1e3
+#: Size of the ``guard_status`` output.
+GUARD_STATUS_SIZE = 6
+
+
+@dataclass(frozen=True)
+class GuardMemory:
+    """The guard's abstract state: immutable, so Drake's copies of the state share it.
+
+    Attributes:
+        fallback: whether the MPC drives.
+        clear_since: simulation time (s) from which the monitor has been clear while in
+            fallback; NaN while it is flagged or out of fallback.
+        solution: the MPC's solution of the last fallback step (None out of fallback).
+        fallback_steps: updates in fallback so far.
+        out_of_distribution, constraint_near: the monitor's flags at the last update.
+        distance: its ``d(f)`` then. clearance: the smallest clearance from an unseen
+            constraint then (m; ``inf`` without one).
+    """
+
+    fallback: bool = False
+    clear_since: float = math.nan
+    solution: al_ilqr.BatchSolution | None = None
+    fallback_steps: int = 0
+    out_of_distribution: bool = False
+    constraint_near: bool = False
+    distance: float = 0.0
+    clearance: float = math.inf
+
+    def __deepcopy__(self, memo: dict) -> GuardMemory:
+        return self
+
+    def __copy__(self) -> GuardMemory:
+        return self
+
+
+def hysteresis(
+    fallback: bool, clear_since: float, flagged: bool, time: float, clear_time: float
+) -> tuple[bool, float]:
+    """The fallback mode after one update: ``(fallback, clear_since)``.
+
+    Enter (or stay in) fallback whenever the step is flagged; out of fallback, stay out while it
+    is not; in fallback and clear, leave once it has been clear for ``clear_time`` seconds
+    (``time − clear_since ≥ clear_time``, ``clear_since`` the time of the first clear update).
+    """
+    if flagged:
+        return True, math.nan
+    if not fallback:
+        return False, math.nan
+    since = time if math.isnan(clear_since) else clear_since
+    if time - since >= clear_time - 1e-9:
+        return False, math.nan
+    return True, since
+
+
+class GuardedPolicy(Controller):
+    """The MAPLES policy with a run-time monitor and the AL-iLQR MPC as fallback (module
+    docstring).
+
+    .. pydrake_system::
+        name: GuardedPolicy
+        input_ports:
+        - tool_position
+        - reference_positions
+        - reference_velocities
+        - weight
+        - nearest_goal
+        - nearest_goal_rotation
+        output_ports:
+        - tool_velocity_command
+        - solver_status
+        - guard_status
+    """
+
+    def __init__(
+        self,
+        *,
+        weights: PolicyWeights,
+        monitor: InputMonitor,
+        mpc: AlIlqrMpc,
+        constraint_distance: float,
+        clear_time: float,
+        plane_normals: np.ndarray,
+        plane_offsets: np.ndarray,
+        ellipsoid_centers: np.ndarray,
+        ellipsoid_radii: np.ndarray,
+        horizon: int,
+        period: float = 0.02,
+    ):
+        """
+        Args:
+            weights: the policy network.
+            monitor: the out-of-distribution test (from the policy card).
+            mpc: the fallback controller, used as a law (its :meth:`AlIlqrMpc.solve`), not as
+                a block of the diagram; same horizon and period.
+            constraint_distance: clearance (m) from an unseen constraint below which the step is
+                flagged.
+            clear_time: how long the monitor must be clear before the policy drives again (s).
+            plane_normals, plane_offsets: (K, 3) unit normals and (K,) offsets of the planes the
+                policy never saw (``nᵀx ≥ d``; not the table).
+            ellipsoid_centers, ellipsoid_radii: (E, 3) each, the obstacles (m).
+            horizon: N. period: the control period (s).
+        """
+        super().__init__(horizon=horizon, period=period, u_max=None)  # the safety stage limits
+        if mpc.horizon != horizon or mpc.period != period:
+            raise ValueError("GuardedPolicy: the MPC must have the same horizon and period")
+        if not constraint_distance >= 0.0:
+            raise ValueError(
+                f"GuardedPolicy: constraint_distance must be >= 0, got {constraint_distance}"
+            )
+        if not clear_time >= 0.0:
+            raise ValueError(f"GuardedPolicy: clear_time must be >= 0, got {clear_time}")
+        self._network = NumpyPolicy(weights)
+        self._monitor = monitor
+        self._mpc = mpc
+        self._constraint_distance = float(constraint_distance)
+        self._clear_time = float(clear_time)
+        # d(f) = ‖L⁻¹(f/s − μ)‖ = ‖W f − c‖ with W = L⁻¹ diag(1/s), c = L⁻¹ μ (computed once).
+        inverse = np.linalg.inv(monitor.cholesky)
+        self._whiten = np.ascontiguousarray(inverse / monitor.input_scale[None, :])  # (9, 9)
+        self._centre = inverse @ monitor.mean  # (9,)
+        self._threshold = float(monitor.threshold)
+        self._features = np.empty(9)
+        self._whitened = np.empty(9)
+        self._planes = [
+            (n.tolist(), float(d))
+            for n, d in zip(
+                np.reshape(plane_normals, (-1, 3)), np.reshape(plane_offsets, -1), strict=True
+            )
+        ]
+        self._ellipsoids = [
+            (o.tolist(), (1.0 / r).tolist(), float(r.min()))
+            for o, r in zip(
+                np.reshape(ellipsoid_centers, (-1, 3)),
+                np.reshape(ellipsoid_radii, (-1, 3)),
+                strict=True,
+            )
+        ]
+        self._solver_status_index = self.DeclareDiscreteState(6)
+        self._guard_index = self.DeclareDiscreteState(GUARD_STATUS_SIZE)
+        self.DeclareStateOutputPort("solver_status", self._solver_status_index)
+        self.DeclareStateOutputPort("guard_status", self._guard_index)
+
+    @property
+    def monitor(self) -> InputMonitor:
+        return self._monitor
+
+    # --- the monitor ------------------------------------------------------------------------
+
+    def distance(self, x, x_ref0, u_ref0, goal0) -> float:
+        """``d(f)`` of the policy input at these (3,) vectors (the monitor's statistic)."""
+        f = self._features
+        np.subtract(x, x_ref0, out=f[0:3])
+        f[3:6] = u_ref0
+        np.subtract(x, goal0, out=f[6:9])
+        np.dot(self._whiten, f, out=self._whitened)
+        self._whitened -= self._centre
+        return math.sqrt(float(np.dot(self._whitened, self._whitened)))
+
+    def clearance(self, point: list[float]) -> float:
+        """The smallest clearance (m) of a point from the unseen constraints
+        (:func:`maples_drake.learning.monitor.unseen_constraint_clearance`, in Python floats)."""
+        best = math.inf
+        px, py, pz = point
+        for (nx, ny, nz), d in self._planes:
+            best = min(best, nx * px + ny * py + nz * pz - d)
+        for (ox, oy, oz), (ix, iy, iz), r_min in self._ellipsoids:
+            scaled = math.sqrt(
+                ((px - ox) * ix) ** 2 + ((py - oy) * iy) ** 2 + ((pz - oz) * iz) ** 2
+            )
+            best = min(best, (scaled - 1.0) * r_min)
+        return best
+
+    # --- the update -------------------------------------------------------------------------
+
+    def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        """The command and the new :class:`GuardMemory`: the guard's decision (module
+        docstring) and the monitor's readings."""
+        memory = memory if isinstance(memory, GuardMemory) else GuardMemory()
+        x, x_ref0, u_ref0 = inputs.x, inputs.x_ref[0], inputs.u_ref[0]
+        goal0 = inputs.goal[0]
+        distance = self.distance(x, x_ref0, u_ref0, goal0)
+        clearance = min(self.clearance(x.tolist()), self.clearance(x_ref0.tolist()))
+        out_of_distribution = not distance <= self._threshold  # NaN flags too
+        near = not clearance > self._constraint_distance
+        fallback, clear_since = hysteresis(
+            memory.fallback,
+            memory.clear_since,
+            out_of_distribution or near,
+            inputs.time,
+            self._clear_time,
+        )
+        solution = None
+        if fallback:
+            warm = memory.solution if memory.fallback else None  # cold at the start
+            solution = self._mpc.solve(inputs, warm)
+            converged = solution.status[0] == al_ilqr.SolverStatus.CONVERGED
+            u = solution.u[0, 0].copy() if converged else np.zeros(3)
+        else:
+            u = self._network.command(x, x_ref0, u_ref0, goal0).copy()
+        return u, GuardMemory(
+            fallback=fallback,
+            clear_since=clear_since,
+            solution=solution,
+            fallback_steps=memory.fallback_steps + fallback,
+            out_of_distribution=out_of_distribution,
+            constraint_near=near,
+            distance=distance,
+            clearance=clearance,
+        )
+
+    def _update(self, context: Context, state: State) -> float:
+        compute_ms = super()._update(context, state)
+        memory: GuardMemory = state.get_abstract_state(self._memory_index).get_value()
+        state.get_mutable_discrete_state(self._guard_index).SetFromVector(
+            [
+                float(memory.fallback),
+                float(memory.out_of_distribution),
+                float(memory.constraint_near),
+                memory.distance / self._threshold,
+                min(memory.clearance, NO_CONSTRAINT_CLEARANCE),
+                float(memory.fallback_steps),
+            ]
+        )
+        before = context.get_discrete_state(self._solver_status_index).get_value()
+        solution = memory.solution
+        if solution is None:
+            status = [0.0, 0.0, 0.0, 0.0, before[4], before[5]]
+        else:
+            code = AlIlqrMpc.STATUS_CODES[solution.status[0]]
+            invalid = solution.status[0] == al_ilqr.SolverStatus.INVALID_INPUT
+            status = [
+                code,
+                solution.outer_iterations[0],
+                solution.inner_iterations[0],
+                solution.max_violation[0],
+                before[4] + (code != 0),
+                before[5] + invalid,
+            ]
+        state.get_mutable_discrete_state(self._solver_status_index).SetFromVector(status)
+        return compute_ms
