@@ -71,7 +71,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
-    from maples_drake.learning.data import generate_dataset
+    from maples_drake.learning.generate import generate_dataset
     from maples_drake.learning.policy import load_policy
     from maples_drake.scenario import load_scenario
 
@@ -106,9 +106,9 @@ def _cmd_input_monitor(args: argparse.Namespace) -> int:
     import hashlib
     import shlex
 
-    from maples_drake.learning.data import HamiltonianSamples
     from maples_drake.learning.monitor import CARD_FIELD, fit_monitor, write_to_card
     from maples_drake.learning.policy import load_policy, read_card
+    from maples_drake.learning.samples import HamiltonianSamples
 
     if not 0.0 < args.quantile <= 1.0:
         raise InputError(f"--quantile must be in (0, 1], got {args.quantile}", source="arguments")
@@ -147,7 +147,7 @@ def _cmd_input_monitor(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from maples_drake.learning.data import load_recordings
+    from maples_drake.learning.demonstrations import load_recordings
     from maples_drake.learning.train import TrainConfig, train
     from maples_drake.scenario import load_scenario
 
@@ -244,8 +244,9 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from maples_drake.evaluation.markdown import summary
+    from maples_drake.evaluation.numbers import safety_violations
     from maples_drake.evaluation.pipeline import evaluate
-    from maples_drake.evaluation.report import safety_violations, summary
 
     out = args.out or ("out/evaluation_quick" if args.quick else "out/evaluation")
     numbers, out = evaluate(

@@ -234,13 +234,8 @@ class ControllerEntry:
 
 
 def _build_mpc(scenario: Scenario) -> System:
-    from maples_drake import al_ilqr
     from maples_drake.systems.controllers import AlIlqrMpc
 
-    options = al_ilqr.SolverOptions(
-        violation_tolerance=scenario.mpc.violation_tolerance,
-        max_outer_iterations=scenario.mpc.max_outer_iterations,
-    )
     return AlIlqrMpc(
         horizon=scenario.mpc.horizon,
         dt=scenario.mpc.dt,
@@ -248,7 +243,7 @@ def _build_mpc(scenario: Scenario) -> System:
         R=scenario.R(),
         P=scenario.P(),
         constraints=scenario.mpc_constraints(),
-        options=options,
+        options=scenario.solver_options(),
         period=scenario.control_period,
     )
 
@@ -280,24 +275,28 @@ def _build_blend(scenario: Scenario) -> System:
 
 
 def _build_policy(scenario: Scenario) -> System:
-    from maples_drake.systems.maples_policy import make_policy_controller
+    from maples_drake.systems.maples_policy import MaplesPolicy
 
-    return make_policy_controller(scenario)  # InputError while no policy file is there
+    return MaplesPolicy(
+        weights=scenario.policy.load(),  # InputError while no policy file is there
+        horizon=scenario.mpc.horizon,
+        period=scenario.control_period,
+        u_max=None,  # the diagram's safety stage limits (and counts) out-of-range outputs
+    )
 
 
 def _build_guarded(scenario: Scenario) -> System:
     from maples_drake.learning.monitor import InputMonitor
     from maples_drake.learning.policy import card_path, read_card
     from maples_drake.systems.guarded_policy import GuardedPolicy
-    from maples_drake.systems.maples_policy import make_policy_controller, policy_path
 
-    policy = make_policy_controller(scenario)  # InputError while no policy file is there
-    path = policy_path(scenario)
+    weights = scenario.policy.load()  # InputError while no policy file is there
+    path = scenario.policy.file()
     monitor = InputMonitor.from_card(read_card(path), source=card_path(path))
     constraints = scenario.mpc_constraints()
     first = 1 if scenario.constraints.table else 0  # the table comes first; the policy saw it
     return GuardedPolicy(
-        weights=policy.weights,
+        weights=weights,
         monitor=monitor,
         mpc=_build_mpc(scenario),
         constraint_distance=scenario.guard.constraint_distance,

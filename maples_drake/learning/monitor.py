@@ -233,7 +233,7 @@ def write_to_card(policy_path: str | Path, monitor: InputMonitor) -> Path:
         InputError: the policy file or its card is missing or unreadable, or the card's
             ``weights_sha256`` is not that of the weights file (the card is another policy's).
     """
-    from maples_drake.episode import atomic_write_text
+    from maples_drake.files import atomic_write_text
     from maples_drake.learning.policy import card_path, read_card
 
     policy_path = Path(policy_path)

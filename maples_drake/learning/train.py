@@ -27,8 +27,6 @@ import dataclasses
 import io
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,21 +37,17 @@ import numpy as np
 import torch
 from torch import nn
 
+from maples_drake.files import atomic_write, atomic_write_text
 from maples_drake.learning import monitor
-from maples_drake.learning.data import (
+from maples_drake.learning.demonstrations import (
     GOAL_SETS,
-    LABELS,
     MAX_GOAL_DISTANCE_M,
-    SAMPLE_SHAPES,
     DemoConfig,
-    HamiltonianSamples,
-    MpcSetup,
     Recording,
     draw_demonstrations,
-    evaluate_point_mass,
     load_recordings,
-    run_lockstep,
 )
+from maples_drake.learning.point_mass_driver import MpcSetup, evaluate_point_mass, run_lockstep
 from maples_drake.learning.policy import (
     ACTIVATIONS,
     HIDDEN_SIZE,
@@ -64,6 +58,7 @@ from maples_drake.learning.policy import (
     policy_features,
     save_policy,
 )
+from maples_drake.learning.samples import LABELS, SAMPLE_SHAPES, HamiltonianSamples
 from maples_drake.scenario import Scenario
 
 LOG_CSV = "log.csv"
@@ -311,21 +306,10 @@ class ReplayBuffer:
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
-    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as file:
-            torch.save(obj, file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda file: torch.save(obj, file), binary=True)
 
 
 def _write_log(path: Path, rows: list[dict[str, Any]]) -> None:
-    from maples_drake.episode import atomic_write_text
-
     if not rows:
         return
     text = io.StringIO()
@@ -392,7 +376,7 @@ def train(
             and the run can be resumed later. None = no budget.
         progress: show a tqdm bar.
         recordings: operator recordings to train on
-            (:func:`~maples_drake.learning.data.load_recordings`), mixed with synthetic reaches
+            (:func:`~maples_drake.learning.demonstrations.load_recordings`), mixed with synthetic reaches
             by ``config.synthetic_fraction``. With ``resume``: None = the checkpoint's, read
             again from their files (sha256 checked); given = they must be the checkpoint's
             (same contents, same order), else an :class:`InputError` naming the mismatch.
