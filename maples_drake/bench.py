@@ -580,6 +580,29 @@ def tail_attribution(step_ms: np.ndarray, step_cpu_ms: np.ndarray) -> dict[str, 
     }
 
 
+def solver_attribution(solver_status: np.ndarray, step_cpu_ms: np.ndarray) -> dict[str, Any]:
+    """How a solver's work explains its slow steps: the inner (Newton) iterations of each update
+    (``solver_status[:, 2]``; log row k after update k, row 0 before any), their median over all
+    solved steps and over the steps at or above the CPU time's p99.9, and the CPU p99.9 of the
+    steps that took at most the median number of iterations."""
+    rows = min(len(solver_status), len(step_cpu_ms))
+    inner = np.asarray(solver_status, dtype=float)[1:rows, 2]
+    cpu = np.asarray(step_cpu_ms, dtype=float)[1:rows]
+    solved = inner > 0
+    if not solved.any():
+        return {"solved_steps": 0}
+    inner, cpu = inner[solved], cpu[solved]
+    slow = cpu >= np.percentile(cpu, 99.9)
+    typical = inner <= np.median(inner)
+    return {
+        "solved_steps": int(solved.sum()),
+        "inner_iterations_median": float(np.median(inner)),
+        "inner_iterations_median_of_slowest": float(np.median(inner[slow])),
+        "inner_iterations_max": int(inner.max()),
+        "cpu_p99.9_at_median_iterations_or_fewer": float(np.percentile(cpu[typical], 99.9)),
+    }
+
+
 def _render_step_times(part: dict[str, Any]) -> str:
     settings = part["step_times_settings"]
     floor = part["noise_floor_ms"]
@@ -603,6 +626,16 @@ def _render_step_times(part: dict[str, Any]) -> str:
                 f" | {run['preempted_steps']:5d} ({run['tail_preempted']}/{run['tail_steps']})"
                 f"  {sum(run['gc']['collections']):5d}"
                 f"  {'' if first is None or mode != 'default' else f'{first:.3f}'}"
+            )
+    for name, runs in part["step_times"].items():
+        solver = ((runs or {}).get("runs", {}).get("default") or {}).get("solver")
+        if solver and solver.get("solved_steps"):
+            lines.append(
+                f"  {name}: inner iterations per solved step median"
+                f" {solver['inner_iterations_median']:g}, of the 0.1 % slowest (CPU)"
+                f" {solver['inner_iterations_median_of_slowest']:g}, max"
+                f" {solver['inner_iterations_max']}; CPU p99.9 of the steps with at most the"
+                f" median: {solver['cpu_p99.9_at_median_iterations_or_fewer']:.3f} ms"
             )
     lines.append(
         f"  machine noise floor (a fixed 20 µs workload, thread CPU time): p50 {floor['p50']:.4f},"
@@ -680,6 +713,9 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
                 "gc": {**probe.summary(), "collected_after": report.get("collected")},
                 "obstacle_limited_steps": int(sent[OBSTACLE]),
             }
+            logged = maples.logs.data(simulator.get_context())
+            if "solver_status" in logged:  # a solver's iterations against its CPU time
+                runs[mode]["solver"] = solver_attribution(logged["solver_status"], step_cpu_ms)
         results[name] = None if not runs else {"runs": runs, "first": None}
         if runs:
             results[name]["first"] = first_step_ms(name, "step_time_scenario")

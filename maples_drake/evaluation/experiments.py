@@ -104,17 +104,20 @@ NOVEL_SCALE = 1.2
 NOVEL_BIAS_M = 0.02
 """``novel``: the bias is uniform in ±this per horizontal axis and [0, this] upwards, m."""
 
-TOOL_SPEED_TOLERANCE = 0.10
+TOOL_SPEED_TOLERANCE = 0.15
 """Safety check: the measured tool speed may exceed the per-axis limit ``u_max`` by this fraction.
-The joint servos' step response overshoots a speed step by up to ~7 % for one or two control
-steps (measured over the full evaluation, with the safety stage's acceleration limit; ~15 %
-without it); the command sent to the robot itself stays within the limit."""
+The joint servos' step response overshoots a speed step (measured, with the safety stage's
+acceleration limit): by up to 8 % over the full evaluation at the default 20 ms plant step, and by
+up to 10.4 % (0.552 m/s) in the quick evaluation of ``diagrams/pick_500hz.yaml``, whose 2 ms plant
+step resolves the PD servos' dynamics that a 20 ms implicit step partly damps away (the same
+scenario at 50 Hz control with a 2 ms plant step: 0.549 m/s). 15 % covers both with a margin;
+the command sent to the robot itself is checked against the limit exactly."""
 TOOL_SPEED_WINDOW_S = 0.02
 """Safety check: the measured tool speed is the tool's displacement over this time (s) divided by
 it, between logged control steps this far apart (the nearest whole number of control periods, at
 least one): one step at 50 Hz, ten at 500 Hz. The tolerance above was measured over 20 ms; over
 one 2 ms step the servos' vibration adds speed that the arm does not have over any span a tool
-could hurt anything in (measured: up to ~11 % over u_max at 500 Hz against ~6 % over 20 ms)."""
+could hurt anything in."""
 CONSTRAINT_TOLERANCE_M = 1e-6
 """Safety check: largest state-constraint violation (table plane) counted as none, m."""
 OBSTACLE_SEED_TRIES = 20

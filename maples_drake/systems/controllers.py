@@ -459,6 +459,17 @@ class AlIlqrMpc(Controller):
         self._options = options or al_ilqr.SolverOptions()
         self._shift = WarmStartShift(horizon=horizon, dt=self._dt, period=period)
         N = self._N
+        # The compiled solver loads (from numba's on-disk cache, ~70 ms) now, when the block is
+        # built, not in its first control step: one solve of a problem at rest.
+        rest = ControllerInputs(
+            x=np.zeros(3),
+            x_ref=np.zeros((N + 1, 3)),
+            u_ref=np.zeros((N, 3)),
+            weight=np.ones(N + 1),
+            goal=np.zeros((N + 1, 3)),
+            goal_rotation=np.broadcast_to(np.eye(3), (N + 1, 3, 3)),
+        )
+        al_ilqr.solve_batch(self.problem(rest), self._options)
         self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
         self._lam_index = self.DeclareDiscreteState(6)
         self._status_index = self.DeclareDiscreteState(6)

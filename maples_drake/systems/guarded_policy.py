@@ -22,8 +22,10 @@ what the MPC costs. A solve that does not converge holds (zero command), as the 
 
 **State.** Everything lives in the Context: the command (discrete), the MPC's solution and the
 fallback mode with the time the monitor became clear (the abstract state, one immutable
-:class:`GuardMemory`), and the outputs ``solver_status`` and ``guard_status`` (discrete). Two
-runs end in identical Contexts; a cloned Context continues as the original.
+:class:`GuardMemory`, written only while the MPC drives and when it hands back), and the outputs
+``solver_status`` and ``guard_status`` (discrete, the latter with the count of fallback steps).
+Two runs end in identical Contexts; a cloned Context continues as the original. While the policy
+drives, an update reads only knot 0 of its inputs, as the plain policy block does.
 
 Outputs beyond the common ``tool_velocity_command``:
 
@@ -51,6 +53,7 @@ Outputs beyond the common ``tool_velocity_command``:
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,7 +62,7 @@ from pydrake.systems.framework import Context, State
 from maples_drake import al_ilqr
 from maples_drake.learning.monitor import InputMonitor
 from maples_drake.learning.policy import NumpyPolicy, PolicyWeights
-from maples_drake.systems.controllers import AlIlqrMpc, Controller, ControllerInputs
+from maples_drake.systems.controllers import AlIlqrMpc, Controller
 
 #: Clearance reported on ``guard_status`` when there is no unseen constraint (m).
 NO_CONSTRAINT_CLEARANCE = 1e3
@@ -76,26 +79,21 @@ class GuardMemory:
         clear_since: simulation time (s) from which the monitor has been clear while in
             fallback; NaN while it is flagged or out of fallback.
         solution: the MPC's solution of the last fallback step (None out of fallback).
-        fallback_steps: updates in fallback so far.
-        out_of_distribution, constraint_near: the monitor's flags at the last update.
-        distance: its ``d(f)`` then. clearance: the smallest clearance from an unseen
-            constraint then (m; ``inf`` without one).
     """
 
     fallback: bool = False
     clear_since: float = math.nan
     solution: al_ilqr.BatchSolution | None = None
-    fallback_steps: int = 0
-    out_of_distribution: bool = False
-    constraint_near: bool = False
-    distance: float = 0.0
-    clearance: float = math.inf
 
     def __deepcopy__(self, memo: dict) -> GuardMemory:
         return self
 
     def __copy__(self) -> GuardMemory:
         return self
+
+
+#: The memory of a block that has not fallen back yet (its abstract state starts as None).
+POLICY_DRIVES = GuardMemory()
 
 
 def hysteresis(
@@ -235,59 +233,69 @@ class GuardedPolicy(Controller):
             best = min(best, (scaled - 1.0) * r_min)
         return best
 
-    # --- the update -------------------------------------------------------------------------
-
-    def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
-        """The command and the new :class:`GuardMemory`: the guard's decision (module
-        docstring) and the monitor's readings."""
-        memory = memory if isinstance(memory, GuardMemory) else GuardMemory()
-        x, x_ref0, u_ref0 = inputs.x, inputs.x_ref[0], inputs.u_ref[0]
-        goal0 = inputs.goal[0]
-        distance = self.distance(x, x_ref0, u_ref0, goal0)
-        clearance = min(self.clearance(x.tolist()), self.clearance(x_ref0.tolist()))
-        out_of_distribution = not distance <= self._threshold  # NaN flags too
-        near = not clearance > self._constraint_distance
-        fallback, clear_since = hysteresis(
-            memory.fallback,
-            memory.clear_since,
-            out_of_distribution or near,
-            inputs.time,
-            self._clear_time,
-        )
-        solution = None
-        if fallback:
-            warm = memory.solution if memory.fallback else None  # cold at the start
-            solution = self._mpc.solve(inputs, warm)
-            converged = solution.status[0] == al_ilqr.SolverStatus.CONVERGED
-            u = solution.u[0, 0].copy() if converged else np.zeros(3)
-        else:
-            u = self._network.command(x, x_ref0, u_ref0, goal0).copy()
-        return u, GuardMemory(
-            fallback=fallback,
-            clear_since=clear_since,
-            solution=solution,
-            fallback_steps=memory.fallback_steps + fallback,
-            out_of_distribution=out_of_distribution,
-            constraint_near=near,
-            distance=distance,
-            clearance=clearance,
-        )
+    # --- the update ------------------------------------------------------------------------
 
     def _update(self, context: Context, state: State) -> float:
-        compute_ms = super()._update(context, state)
-        memory: GuardMemory = state.get_abstract_state(self._memory_index).get_value()
+        """The periodic update (module docstring), lean while the policy drives: only knot 0 of
+        the inputs is read, and the abstract state is written only when the MPC drives or hands
+        back. Returns the compute time (ms) for the step timer (the MPC's remaining inputs are
+        read outside it)."""
+        x = self._x.Eval(context)
+        x_ref0 = self._x_ref.Eval(context)[:3]
+        u_ref0 = self._u_ref.Eval(context)[:3]
+        goal0 = self._goal.Eval(context)[:3]
+        start = time.perf_counter()
+        distance = self.distance(x, x_ref0, u_ref0, goal0)
+        clearance = math.inf
+        if self._planes or self._ellipsoids:
+            clearance = min(self.clearance(x.tolist()), self.clearance(x_ref0.tolist()))
+        out_of_distribution = not distance <= self._threshold  # NaN flags too
+        near = not clearance > self._constraint_distance
+        memory = context.get_abstract_state(self._memory_index).get_value()
+        before = memory if isinstance(memory, GuardMemory) else POLICY_DRIVES
+        fallback, clear_since = hysteresis(
+            before.fallback,
+            before.clear_since,
+            out_of_distribution or near,
+            context.get_time(),
+            self._clear_time,
+        )
+        reading = 0.0
+        solution = None
+        if fallback:
+            tic = time.perf_counter()
+            inputs = self.read_inputs(context)  # every knot (the four above are cached)
+            reading = time.perf_counter() - tic
+            warm = before.solution if before.fallback else None  # cold at the start
+            solution = self._mpc.solve(inputs, warm)
+            converged = solution.status[0] == al_ilqr.SolverStatus.CONVERGED
+            u = solution.u[0, 0] if converged else np.zeros(3)  # not converged: hold
+        else:
+            u = self._network.command(x, x_ref0, u_ref0, goal0)
+        elapsed = 1e3 * (time.perf_counter() - start - reading)
+        state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
+        if fallback or before.fallback:
+            memory = GuardMemory(fallback, clear_since, solution) if fallback else POLICY_DRIVES
+            state.get_mutable_abstract_state(self._memory_index).set_value(memory)
+        steps = context.get_discrete_state(self._guard_index).get_value()[5]
         state.get_mutable_discrete_state(self._guard_index).SetFromVector(
             [
-                float(memory.fallback),
-                float(memory.out_of_distribution),
-                float(memory.constraint_near),
-                memory.distance / self._threshold,
-                min(memory.clearance, NO_CONSTRAINT_CLEARANCE),
-                float(memory.fallback_steps),
+                float(fallback),
+                float(out_of_distribution),
+                float(near),
+                distance / self._threshold,
+                min(clearance, NO_CONSTRAINT_CLEARANCE),
+                steps + fallback,
             ]
         )
+        if solution is not None or before.fallback:
+            self._write_solver_status(context, state, solution)
+        return elapsed
+
+    def _write_solver_status(self, context: Context, state: State, solution) -> None:
+        """``solver_status`` as the MPC block writes it for a solved step; status 0 and no
+        iterations (the counts kept) for a step it did not solve."""
         before = context.get_discrete_state(self._solver_status_index).get_value()
-        solution = memory.solution
         if solution is None:
             status = [0.0, 0.0, 0.0, 0.0, before[4], before[5]]
         else:
@@ -302,4 +310,3 @@ class GuardedPolicy(Controller):
                 before[5] + invalid,
             ]
         state.get_mutable_discrete_state(self._solver_status_index).SetFromVector(status)
-        return compute_ms
