@@ -313,7 +313,7 @@ def realtime_factor_section(
     """
     del repeats
     scenario = default_scenario()
-    factors, steps, errors, episode_s = _realtime_factors(
+    factors, steps, errors, episode_s, _ = _realtime_factors(
         scenario, controllers, REALTIME_RUNS, "default_scenario"
     )
     part: dict[str, Any] = {
@@ -339,16 +339,19 @@ def realtime_factor_section(
 
 def _realtime_factors(
     scenario, controllers: Sequence[str] | None, runs: int, first_step_scenario: str
-) -> tuple[dict, dict, list, float | None]:
-    """``(factors, step statistics, notes, episode length)`` of ``scenario`` per controller: the
-    median real-time factor over ``runs`` fresh diagrams after a warm-up episode, and the
-    controller's full-step statistics with its first step in a fresh process (module-level
-    function ``first_step_scenario``; see :func:`first_step_ms`)."""
+) -> tuple[dict, dict, list, float | None, dict]:
+    """``(factors, step statistics, notes, episode length, CPU factors)`` of ``scenario`` per
+    controller: the median real-time factor over ``runs`` fresh diagrams after a warm-up episode,
+    the controller's full-step statistics with its first step in a fresh process (module-level
+    function ``first_step_scenario``; see :func:`first_step_ms`), and the median of simulated
+    time over this thread's CPU time in the same runs (what the factor would be on a machine
+    whose other work never took the CPU)."""
     from maples_drake import controller_registry
     from maples_drake.diagram import build_diagram, make_controller, simulate
     from maples_drake.errors import InputError
 
     factors: dict[str, float | None] = {}
+    cpu_factors: dict[str, float | None] = {}
     steps: dict[str, dict[str, float] | None] = {}
     errors: list[str] = []
     episode_s = None
@@ -362,10 +365,12 @@ def _realtime_factors(
             continue
         try:
             simulate(build_diagram(scenario, controller=name))  # warm-up
-            results, step_ms = [], []
+            results, step_ms, cpu_s = [], [], []
             for _ in range(runs):
                 maples = build_diagram(scenario, controller=name)
+                cpu = time.thread_time()
                 results.append(simulate(maples))
+                cpu_s.append(time.thread_time() - cpu)
                 timer = getattr(maples.controller, "step_timer", None)
                 if timer is not None:  # optional in the controller contract
                     step_ms.append(timer.step_ms)
@@ -374,12 +379,15 @@ def _realtime_factors(
                 steps[name] = {**step_statistics(np.concatenate(step_ms)), "first": None}
                 steps[name]["first"] = first_step_ms(name, first_step_scenario)
         except Exception as error:  # another module's failure: report it, time the rest
-            factors[name] = None
+            factors[name] = cpu_factors[name] = None
             errors.append(f"{name}: {error!r}")
             continue
         factors[name] = statistics.median(r.realtime_factor for r in results)
+        cpu_factors[name] = statistics.median(
+            r.simulated_time_s / max(c, 1e-9) for r, c in zip(results, cpu_s, strict=True)
+        )
         episode_s = results[0].simulated_time_s
-    return factors, steps, errors, episode_s
+    return factors, steps, errors, episode_s, cpu_factors
 
 
 # ---------------------------------------------------------------------------------------------
@@ -454,18 +462,21 @@ def _render_realtime_500hz(part: dict[str, Any]) -> str:
         f"Real-time factor at 500 Hz ({settings['scenario']}; median of {settings['runs']}"
         f" episodes of {settings['episode_s'] or float('nan'):.2f} s, after a warm-up episode;"
         f" target ≥ {settings['target']:g}x)",
-        "  controller   real-time factor   step p50     p99      max   first step",
+        "  controller   real-time factor (CPU time)   step p50     p99      max   first step",
     ]
     steps = part["controller_step_ms_500hz"]
+    cpu_factors = part.get("realtime_factor_500hz_cpu", {})
     for name, factor in part["realtime_factor_500hz"].items():
         step = steps.get(name) or {}
+        cpu = cpu_factors.get(name)
 
         def ms(key: str, step: dict = step) -> str:
             value = step.get(key)
             return "    n/a" if value is None else f"{value:7.3f}"
 
         lines.append(
-            f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.2f}x':>16}  "
+            f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.2f}x':>16}"
+            f" {'(n/a)' if cpu is None else f'({cpu:.2f}x)':>10}  "
             f"{ms('p50')}  {ms('p99')}  {ms('max')}   {ms('first')} ms"
         )
     for error in part.get("realtime_500hz_notes", []):
@@ -486,11 +497,12 @@ def realtime_500hz_section(
     """
     del repeats
     scenario = scenario_500hz()
-    factors, steps, errors, episode_s = _realtime_factors(
+    factors, steps, errors, episode_s, cpu_factors = _realtime_factors(
         scenario, controllers, REALTIME_500HZ_RUNS, "scenario_500hz"
     )
     part: dict[str, Any] = {
         "realtime_factor_500hz": factors,
+        "realtime_factor_500hz_cpu": cpu_factors,
         "controller_step_ms_500hz": steps,
         "realtime_500hz_settings": {
             "scenario": "diagrams/pick_500hz.yaml, seed 0",
