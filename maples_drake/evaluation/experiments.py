@@ -685,7 +685,8 @@ def guard_metrics(guard_status: np.ndarray) -> dict[str, Any]:
     row per control step, the first before any update): ``control_steps``, ``fallback_steps``
     (the MPC drove), ``fallback_fraction``, ``fallback_entries`` (times the MPC took over),
     ``flagged_out_of_distribution_steps`` and ``flagged_constraint_steps`` (the monitor's two
-    flags; a step may have both, and the fallback lasts ``guard.clear_time`` past them)."""
+    flags; a step may have both, and the fallback lasts ``guard.clear_time`` past them) and
+    ``largest_distance_ratio`` (the largest ``d / d_max`` of the policy input)."""
     rows = np.asarray(guard_status, dtype=float)[1:]
     fallback = rows[:, 0] > 0.5
     entries = int(np.count_nonzero(np.diff(fallback.astype(int), prepend=0) == 1))
@@ -696,6 +697,7 @@ def guard_metrics(guard_status: np.ndarray) -> dict[str, Any]:
         "fallback_entries": entries,
         "flagged_out_of_distribution_steps": int(np.count_nonzero(rows[:, 1] > 0.5)),
         "flagged_constraint_steps": int(np.count_nonzero(rows[:, 2] > 0.5)),
+        "largest_distance_ratio": float(np.max(rows[:, 3])) if len(rows) else 0.0,
     }
 
 

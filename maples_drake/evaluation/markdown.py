@@ -299,6 +299,7 @@ def _guarded_lines(numbers: Mapping[str, Any]) -> list[str]:
                 str(e["episodes_with_fallback"]),
                 str(e["flagged_out_of_distribution_steps"]),
                 str(e["flagged_constraint_steps"]),
+                fmt(e.get("largest_distance_ratio")),
             ]
             for part, e in (
                 ("in distribution (all but obstacle)", entry["in_distribution"]),
@@ -307,12 +308,13 @@ def _guarded_lines(numbers: Mapping[str, Any]) -> list[str]:
         ]
         lines += _captioned(
             f"{label}: the share of control steps in which the MPC drove (target ≤ 1 % in "
-            "distribution), and the steps the monitor flagged (input out of distribution; an "
-            "unseen constraint near).",
+            "distribution), the steps the monitor flagged (input out of distribution; an "
+            "unseen constraint near), and the largest Mahalanobis distance of the policy input "
+            "over the threshold (> 1 is flagged).",
             _table(
                 ["experiments", "episodes", "control steps", "fallback [%]"]
                 + ["episodes with fallback", "flagged: out of distribution"]
-                + ["flagged: constraint near"],
+                + ["flagged: constraint near", "largest d / d_max"],
                 rows,
             ),
         )

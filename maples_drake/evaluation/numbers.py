@@ -220,6 +220,9 @@ def _guarded(results: Sequence[EpisodeResult], computation: Mapping[str, Any]) -
                 "flagged_constraint_steps": sum(
                     r.metrics["flagged_constraint_steps"] for r in episodes
                 ),
+                "largest_distance_ratio": max(
+                    (r.metrics["largest_distance_ratio"] for r in episodes), default=None
+                ),
             }
         entry["compute_ms"] = {
             c: {k: computation.get(c, {}).get(k) for k in ("median_ms", "p99.9_ms")}
