@@ -484,9 +484,9 @@ def test_report_numbers_are_the_ones_in_metrics_json(quick_evaluation):
                 stored = entry["controllers"][names[row[0]]]
                 assert int(row[1]) == stored["steps"]
                 for label, cell, key in zip(
-                    table[0][2:6],
-                    row[2:6],
-                    ("median_ms", "mean_ms", "p99_ms", "max_ms"),
+                    table[0][2:7],
+                    row[2:7],
+                    ("median_ms", "mean_ms", "p99_ms", "p99.9_ms", "max_ms"),
                     strict=True,
                 ):
                     _close(_cell_numbers(cell)[0], stored[key], label)
@@ -533,6 +533,25 @@ def test_report_numbers_are_the_ones_in_metrics_json(quick_evaluation):
     _close(
         float(rows["measured tool speed per axis [m/s]"][2]), safety["max_tool_speed_mps"], "[m/s]"
     )
+
+    # The guarded policy's section: fallback shares per part, then the obstacle comparison.
+    fallback, comparison = tables["Guarded policy: fallback to the MPC"][:2]
+    (guarded,) = numbers["guarded"].values()
+    for row, part in zip(fallback[1:], ("in_distribution", "obstacle"), strict=True):
+        stored = guarded[part]
+        assert [int(v) for v in row[1:3]] == [stored["episodes"], stored["control_steps"]]
+        _close(_cell_numbers(row[3])[0], stored["fallback_fraction"], "[%]")
+        assert [int(v) for v in row[4:7]] == [
+            stored["episodes_with_fallback"],
+            stored["flagged_out_of_distribution_steps"],
+            stored["flagged_constraint_steps"],
+        ]
+        checked += 4
+    for row in comparison[1:]:
+        compute = guarded["compute_ms"][names[row[0]]]
+        _close(_cell_numbers(row[4])[0], compute["median_ms"], "[ms]")
+        _close(_cell_numbers(row[5])[0], compute["p99.9_ms"], "[ms]")
+        checked += 2
     assert checked > 100
 
 
