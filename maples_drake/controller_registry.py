@@ -15,12 +15,12 @@ of a ``.py`` file (in a scenario file, relative to the scenario file). The calla
 attribute; otherwise the report names it by its ``MODULE:CALLABLE`` string. Python users can also
 hand :func:`maples_drake.diagram.build_diagram` a ready block (``controller=block``).
 
-The contract (:data:`INPUT_PORTS`, :data:`OUTPUT_PORTS`, :data:`LOGGED_PORTS`; sizes for the
-scenario's horizon N). A block is any pydrake ``System`` (normally a ``LeafSystem``; a
-``Diagram`` works too). Its input ports must each be one of the common inputs, by name and size;
-it declares only those it uses, and the builder connects each by name. It must have the output
-``tool_velocity_command``; the outputs of :data:`LOGGED_PORTS` are logged when present. Other
-outputs are allowed and left unconnected. All ports are vector-valued. A block that breaks the
+The contract (:data:`INPUT_PORTS`, :data:`OUTPUT_PORTS`, :data:`LOGGED_PORTS`, and in yaw mode
+:data:`YAW_INPUT_PORTS`, :data:`YAW_OUTPUT_PORTS`; sizes for the scenario's horizon N). A block
+is any pydrake ``System`` (normally a ``LeafSystem``; a ``Diagram`` works too). Its input ports
+must each be one of the common inputs, by name and size; it declares only those it uses, and the
+builder connects each by name. It must have the output ``tool_velocity_command``; the outputs of
+:data:`LOGGED_PORTS` are logged when present. Other outputs are allowed and left unconnected. All ports are vector-valued. A block that breaks the
 contract gets one :class:`~maples_drake.errors.InputError` naming the port and its expected size
 (:func:`check_block`).
 
@@ -39,6 +39,12 @@ reference_velocities     N·3       m/s   ``u_{d,0..N−1}``, the reference's ve
 weight                   N+1       –     goal weight ``w_i`` (eq. 2): 1 far from every goal
 nearest_goal             (N+1)·3   m     ``g*_i``, the goal nearest ``x_{d,i}``
 nearest_goal_rotation    (N+1)·9   –     its rotation ``R*_i = ᵍR_b``, row-major
+tool_yaw                 1         rad   yaw mode only: measured tool yaw ψ (:mod:`maples_drake.yaw`)
+reference_yaws           N+1       rad   yaw mode only: operator yaw reference ``ψ_{d,0..N}``
+                                         (unwrapped)
+reference_yaw_rates      N         rad/s yaw mode only: ``ω_{d,0..N−1}``
+nearest_goal_yaw         N+1       rad   yaw mode only: grasp yaw ψ_g of ``g*_i``
+nearest_goal_symmetry    N+1       –     yaw mode only: n-fold symmetry n of ``g*_i`` (a float)
 ======================== ========= ===== ============================================================
 
 ========================== ===== ===== ============================================================
@@ -49,10 +55,18 @@ tool_velocity_command      3     m/s   the command (required); the safety stage 
 solver_status              6     –     status code (0 = ok), outer and inner iterations, violation,
                                        failures and invalid inputs so far (optional; logged, as
                                        the MPC's)
+tool_yaw_rate_command      1     rad/s yaw mode, optional: the yaw-rate command ω about W z (the
+                                       safety stage and the velocity stage follow it); a block
+                                       without it leaves ω = 0 (the tool keeps its yaw)
 guard_status               6     –     fallback (0/1), out of distribution, unseen constraint near,
                                        d / d_max, clearance (m), fallback steps so far (optional;
                                        logged, as the guarded policy's)
 ========================== ===== ===== ============================================================
+
+Yaw mode (the scenario's ``yaw.enabled``): the builder also provides the inputs marked "yaw mode
+only" (a block declares those it uses) and connects ``tool_yaw_rate_command`` when the block has
+it. In a position-only scenario a block that declares a yaw input breaks the contract (the
+diagram has no yaw to give it); a ``tool_yaw_rate_command`` output is then left unconnected.
 
 The package's controllers update every ``scenario.control_period`` seconds at offset 0 and hold
 their command in their state (so the command does not depend on the inputs at the same instant);
@@ -96,6 +110,8 @@ class PortSpec:
     """The size as a formula in N (for messages and documentation)."""
     unit: str
     meaning: str
+    yaw: bool = False
+    """Provided (or connected) only in yaw mode (the scenario's ``yaw.enabled``)."""
 
 
 INPUT_PORTS: tuple[PortSpec, ...] = (
@@ -111,6 +127,19 @@ INPUT_PORTS: tuple[PortSpec, ...] = (
     ),
 )
 """The common inputs a controller block may declare; the builder connects each by name."""
+
+YAW_INPUT_PORTS: tuple[PortSpec, ...] = (
+    PortSpec("tool_yaw", lambda N: 1, "1", "rad", "measured tool yaw ψ", yaw=True),
+    PortSpec(
+        "reference_yaws", lambda N: N + 1, "N+1", "rad", "operator yaw reference ψ_d", yaw=True
+    ),
+    PortSpec("reference_yaw_rates", lambda N: N, "N", "rad/s", "reference yaw rates ω_d", yaw=True),
+    PortSpec("nearest_goal_yaw", lambda N: N + 1, "N+1", "rad", "grasp yaw ψ_g of g*", yaw=True),
+    PortSpec(
+        "nearest_goal_symmetry", lambda N: N + 1, "N+1", "–", "n-fold symmetry of g*", yaw=True
+    ),
+)
+"""The further inputs of yaw mode (the scenario's ``yaw.enabled``), connected by name likewise."""
 
 OUTPUT_PORTS: tuple[PortSpec, ...] = (
     PortSpec("tool_velocity_command", lambda N: 3, "3", "m/s", "tool velocity command u"),
@@ -131,6 +160,11 @@ LOGGED_PORTS: tuple[PortSpec, ...] = (
 )
 """Optional outputs, logged when the block has them."""
 
+YAW_OUTPUT_PORTS: tuple[PortSpec, ...] = (
+    PortSpec("tool_yaw_rate_command", lambda N: 1, "1", "rad/s", "yaw-rate command ω", yaw=True),
+)
+"""Optional outputs of yaw mode, connected (and logged after the safety stage) when present."""
+
 
 def _size(spec: PortSpec, N: int) -> str:
     """``3``, or ``(N+1)·3 = 63``."""
@@ -138,13 +172,16 @@ def _size(spec: PortSpec, N: int) -> str:
     return size if spec.size_text == size else f"{spec.size_text} = {size}"
 
 
-def check_block(block: object, horizon: int, *, origin: str | None = None) -> None:
+def check_block(
+    block: object, horizon: int, *, origin: str | None = None, yaw: bool = False
+) -> None:
     """Checks that ``block`` keeps the controller contract (module docstring) for ``horizon``.
 
     Args:
         block: the controller block.
         horizon: the scenario's horizon N (the ports' sizes depend on it).
         origin: where the block came from, for the message (default: its type's name).
+        yaw: whether the diagram is in yaw mode (provides the yaw inputs).
 
     Raises:
         InputError: naming the first port that breaks the contract and its expected size.
@@ -158,7 +195,7 @@ def check_block(block: object, horizon: int, *, origin: str | None = None) -> No
             source=origin,
         )
     N = int(horizon)
-    inputs = {spec.name: spec for spec in INPUT_PORTS}
+    inputs = {spec.name: spec for spec in (*INPUT_PORTS, *YAW_INPUT_PORTS)}
 
     def wanted(spec: PortSpec) -> str:
         return f"a vector of size {_size(spec, N)} ({spec.unit}, {spec.meaning})"
@@ -178,10 +215,19 @@ def check_block(block: object, horizon: int, *, origin: str | None = None) -> No
         port = block.get_input_port(i)
         spec = inputs.get(port.get_name())
         if spec is None:
-            common = ", ".join(f"{s.name} ({_size(s, N)})" for s in INPUT_PORTS)
+            common = ", ".join(
+                f"{s.name} ({_size(s, N)}{', yaw mode' if s.yaw else ''})"
+                for s in (*INPUT_PORTS, *YAW_INPUT_PORTS)
+            )
             raise InputError(
                 f"input port '{port.get_name()}' is not one the diagram provides;"
                 f" a controller block may declare only these inputs (N = {N}): {common}",
+                source=origin,
+            )
+        if spec.yaw and not yaw:
+            raise InputError(
+                f"input port '{spec.name}' is provided only in yaw mode (yaw.enabled: true);"
+                " this scenario is position-only",
                 source=origin,
             )
         check_port(port, spec, "input")
@@ -192,7 +238,7 @@ def check_block(block: object, horizon: int, *, origin: str | None = None) -> No
                 source=origin,
             )
         check_port(block.GetOutputPort(spec.name), spec, "output")
-    for spec in LOGGED_PORTS:
+    for spec in (*LOGGED_PORTS, *YAW_OUTPUT_PORTS):
         if block.HasOutputPort(spec.name):
             check_port(block.GetOutputPort(spec.name), spec, "output")
     timer = getattr(block, "step_timer", None)
@@ -251,11 +297,14 @@ def _build_mpc(scenario: Scenario) -> System:
 def _build_teleop(scenario: Scenario) -> System:
     from maples_drake.systems.controllers import DirectTeleop
 
+    yaw = scenario.yaw
     return DirectTeleop(
         horizon=scenario.mpc.horizon,
         gain=scenario.teleop.gain,
         period=scenario.control_period,
         u_max=scenario.constraints.u_max,
+        yaw_gain=yaw.teleop_gain if yaw.enabled else None,
+        omega_max=yaw.omega_max if yaw.enabled else None,
     )
 
 
@@ -271,6 +320,8 @@ def _build_blend(scenario: Scenario) -> System:
         max_confidence=b.max_confidence,
         period=scenario.control_period,
         u_max=scenario.constraints.u_max,
+        yaw_teleop_gain=scenario.yaw.teleop_gain if scenario.yaw.enabled else None,
+        omega_max=scenario.yaw.omega_max if scenario.yaw.enabled else None,
     )
 
 
@@ -345,7 +396,7 @@ CONTROLLERS: dict[str, ControllerEntry] = {
             "direct teleop",
             "tab:orange",
             _build_teleop,
-            "direct teleoperation, no assistance",
+            "direct teleoperation, no assistance (yaw too in yaw mode)",
             cost_rank=3,
         ),
         ControllerEntry(
@@ -353,7 +404,7 @@ CONTROLLERS: dict[str, ControllerEntry] = {
             "linear blending",
             "tab:purple",
             _build_blend,
-            "linear policy blending (Dragan & Srinivasa 2013)",
+            "linear policy blending (Dragan & Srinivasa 2013; yaw too in yaw mode)",
             cost_rank=2,
         ),
     )
@@ -599,5 +650,5 @@ def build_controller(scenario: Scenario, spec: str | None = None) -> System:
             raise InputError(
                 f"CALLABLE(scenario) raised {type(error).__name__}: {error}", source=spec
             ) from error
-    check_block(block, scenario.mpc.horizon, origin=spec)
+    check_block(block, scenario.mpc.horizon, origin=spec, yaw=scenario.yaw.enabled)
     return block

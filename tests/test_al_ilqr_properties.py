@@ -6,7 +6,7 @@
 - A NaN or infinity anywhere in the input gives ``invalid_input`` (the other problems of a batch
   are solved as if alone); a warm start holding one is ignored.
 - No history in the answer: a warm start from the previous MPC step, with whatever penalty it
-  carried, returns the same ``x*``, ``u*``, ``V_x``, ``V_xx`` as a cold solve.
+  carried, returns the same ``x*``, ``u*``, ``V_x``, ``V_xx`` (to 1e-8) as a cold solve.
 
 The tolerances, stated once. The solver's own check at exit is ``‖∇_z(J + λᵀc)‖_∞ ≤ 1e-8`` on the
 reduced gradient (u eliminated by the dynamics), ``max(c, 0) ≤ 1e-6``, ``|min(λ, −c)| ≤ 1e-6``
@@ -430,15 +430,11 @@ def test_a_warm_start_holding_nan_is_ignored(data) -> None:
 
 
 def assert_same_answer(warm: al_ilqr.Solution, cold: al_ilqr.Solution) -> None:
-    """x*, u* to 1e-8 (m, m/s); V_x and V_xx to 1e-8 of their largest entry (V_xx reaches 1e5:
-    the 2R/δt² terms), i.e. all to rounding of a 1e-8 agreement."""
-    np.testing.assert_allclose(warm.x, cold.x, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(warm.u, cold.u, rtol=0, atol=1e-8)
-    for name in ("value_gradient", "value_hessian"):
-        expected = getattr(cold, name)
-        scale = max(1.0, float(np.abs(expected).max()))
+    """x*, u*, V_x, V_xx to 1e-8 absolute (m, m/s, cost per m, cost per m²); observed: at most
+    ~1e-15 m in x, ~1e-13 in u, ~1e-11 in V_x, ~1e-9 in V_xx (entries up to 1e5)."""
+    for name in ("x", "u", "value_gradient", "value_hessian"):
         np.testing.assert_allclose(
-            getattr(warm, name), expected, rtol=0, atol=1e-8 * scale, err_msg=name
+            getattr(warm, name), getattr(cold, name), rtol=0, atol=1e-8, err_msg=name
         )
 
 
@@ -487,3 +483,26 @@ def test_a_warm_started_mpc_step_returns_what_a_cold_solve_returns(data) -> None
             event("ellipsoids: " + ("same local minimum" if same else "another local minimum"))
         if convex or same:
             assert_same_answer(warm, cold)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.02, 1e-300, 2.2e-311, math.nan, math.inf])
+def test_a_step_without_a_finite_inverse_square_is_invalid_input(dt: float) -> None:
+    # The Newton system divides by dt²: dt must be positive with 1/dt² finite (1e-300 underflows
+    # dt² to zero; the fuzz test found 2.2e-311, which used to raise ZeroDivisionError).
+    from maples_drake.examples import example_problem
+
+    assert_invalid(solve(replace(example_problem("plane"), dt=dt)))
+
+
+def test_the_kernels_status_codes_are_the_statuses_in_order() -> None:
+    from maples_drake import al_ilqr_kernels as kernels
+
+    codes = {
+        kernels.CONVERGED: SolverStatus.CONVERGED,
+        kernels.MAX_ITERATIONS: SolverStatus.MAX_ITERATIONS,
+        kernels.NOT_FEASIBLE: SolverStatus.NOT_FEASIBLE,
+        kernels.LINE_SEARCH_FAILED: SolverStatus.LINE_SEARCH_FAILED,
+        kernels.INVALID_INPUT: SolverStatus.INVALID_INPUT,
+        kernels.NUMERICAL_FAILURE: SolverStatus.NUMERICAL_FAILURE,
+    }
+    assert [codes[k] for k in sorted(codes)] == list(SolverStatus)

@@ -1,8 +1,12 @@
 """The operator driven live from the Meshcat page: keyboard, gamepad, or sliders."""
 
+import math
+
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from maples_drake.yaw import wrap
 
 #: (button label, keycode, axis, direction) of the six keyboard buttons. W/S move along ±x (away
 #: from / towards the base), A/D along ±y (left / right seen from behind the robot), E/Q up/down.
@@ -16,6 +20,14 @@ KEYS = (
 )
 #: Labels of the three position sliders (x, y, z).
 SLIDERS = ("operator x (m)", "operator y (m)", "operator z (m)")
+#: Yaw mode: (button label, keycode, direction) of the two yaw keys. Z turns the cursor
+#: counter-clockwise seen from above (+yaw about W z), C clockwise.
+YAW_KEYS = (
+    ("operator yaw + [Z]", "KeyZ", +1.0),
+    ("operator yaw - [C]", "KeyC", -1.0),
+)
+#: Yaw mode: the label of the yaw slider (degrees, the cursor's yaw wrapped to (−180, 180]).
+YAW_SLIDER = "operator yaw (deg)"
 
 # Discrete state layout: cursor (3), target (3), button clicks seen (6), slider values seen (3).
 _CURSOR = slice(0, 3)
@@ -33,11 +45,20 @@ def settings_problems(
     workspace_min: list[float],
     workspace_max: list[float],
     slider_step: float,
+    yaw_speed: float = 1.5,
+    key_yaw_step_deg: float = 5.0,
 ) -> list[tuple[str, str]]:
     """Problems with the settings of a :class:`MeshcatOperatorSource` as ``(argument, message)``
     pairs; empty when they are usable (the scenario's ``live_input`` check uses it too)."""
     problems = []
-    for name, value in (("speed", speed), ("key_step", key_step), ("slider_step", slider_step)):
+    positive = (
+        ("speed", speed),
+        ("key_step", key_step),
+        ("slider_step", slider_step),
+        ("yaw_speed", yaw_speed),
+        ("key_yaw_step_deg", key_yaw_step_deg),
+    )
+    for name, value in positive:
         if not value > 0.0:
             problems.append((name, f"must be positive, got {value}"))
     if not 0.0 <= gamepad_deadzone < 1.0:
@@ -69,6 +90,18 @@ def gamepad_velocity(axes: list[float], *, speed: float, deadzone: float) -> np.
     return speed * np.array([-stick(1), -stick(0), -stick(3)])
 
 
+def gamepad_yaw_rate(axes: list[float], *, speed: float, deadzone: float) -> float:
+    """Target yaw rate (rad/s, about W z) from a standard-mapping gamepad's axes: the right stick
+    left/right (axis 2, left negative) turns left (+yaw, counter-clockwise from above) / right,
+    with the deadzone of :func:`gamepad_velocity`."""
+    if len(axes) <= 2:
+        return 0.0
+    a = float(np.clip(axes[2], -1.0, 1.0))
+    if abs(a) <= deadzone:
+        return 0.0
+    return -speed * float(np.sign(a)) * (abs(a) - deadzone) / (1.0 - deadzone)
+
+
 class MeshcatOperatorSource(LeafSystem):
     """A cursor the person moves from the Meshcat page, as the operator's measured position.
 
@@ -90,10 +123,20 @@ class MeshcatOperatorSource(LeafSystem):
     the click counts and slider values already seen, so a new context starts fresh only if the
     controls are reset).
 
+    **Yaw mode** (``yaw=True``): the cursor also has a yaw (rad, about W z, 0 at start: the
+    robot's home yaw), turned the same way — two more keys, Z (+yaw, counter-clockwise seen from
+    above) and C (−yaw), ``key_yaw_step_deg`` per press (:data:`YAW_KEYS`); the gamepad's right
+    stick left/right at up to ``yaw_speed`` (:func:`gamepad_yaw_rate`); and a slider
+    (:data:`YAW_SLIDER`, degrees) — and the cursor's yaw follows its target at no more than
+    ``yaw_speed``. The target yaw is unbounded (it can turn past ±180°; the slider shows it
+    wrapped and sets the branch nearest the target). Output ``operator_yaw`` (1, rad): the
+    cursor's yaw wrapped to (−π, π].
+
     .. pydrake_system::
         name: MeshcatOperatorSource
         output_ports:
         - operator_position
+        - operator_yaw (yaw mode)
     """
 
     def __init__(
@@ -108,6 +151,9 @@ class MeshcatOperatorSource(LeafSystem):
         slider_step: float,
         period: float = 0.02,
         initial_position: np.ndarray | None = None,
+        yaw: bool = False,
+        yaw_speed: float = 1.5,
+        key_yaw_step_deg: float = 5.0,
     ):
         """
         Args:
@@ -120,6 +166,10 @@ class MeshcatOperatorSource(LeafSystem):
             slider_step: resolution of the position sliders (m).
             period: update period in seconds (the control period).
             initial_position: (3) starting cursor position, m (default: the home tool position).
+            yaw: yaw mode (the yaw keys, stick axis, slider and the ``operator_yaw`` output).
+            yaw_speed: yaw mode, top cursor yaw rate (rad/s); a full deflection of the right
+                stick's horizontal axis turns the target at this rate.
+            key_yaw_step_deg: yaw mode, how far one press of Z or C turns the target (degrees).
 
         Raises:
             ValueError: naming the first unusable argument (:func:`settings_problems`).
@@ -132,6 +182,8 @@ class MeshcatOperatorSource(LeafSystem):
             workspace_min=workspace_min,
             workspace_max=workspace_max,
             slider_step=slider_step,
+            yaw_speed=yaw_speed,
+            key_yaw_step_deg=key_yaw_step_deg,
         )
         if problems:
             name, message = problems[0]
@@ -171,6 +223,23 @@ class MeshcatOperatorSource(LeafSystem):
             self._calc_position,
             prerequisites_of_calc={self.xd_ticket()},
         )
+        self._yaw = bool(yaw)
+        if self._yaw:
+            self._yaw_speed = float(yaw_speed)
+            self._key_yaw_step = math.radians(key_yaw_step_deg)
+            for name, keycode, _ in YAW_KEYS:
+                meshcat.AddButton(name, keycode)
+            if YAW_SLIDER in meshcat.GetSliderNames():
+                meshcat.DeleteSlider(YAW_SLIDER)
+            slider = meshcat.AddSlider(YAW_SLIDER, -180.0, 180.0, 1.0, 0.0)
+            # [cursor yaw, target yaw (rad), clicks seen (2), slider value seen (deg)]
+            self._yaw_index = self.DeclareDiscreteState([0.0, 0.0, 0.0, 0.0, slider])
+            self.DeclareVectorOutputPort(
+                "operator_yaw",
+                1,
+                self._calc_yaw,
+                prerequisites_of_calc={self.xd_ticket()},
+            )
 
     def remove_controls(self) -> None:
         """Deletes this source's buttons and sliders from the Meshcat page."""
@@ -178,6 +247,10 @@ class MeshcatOperatorSource(LeafSystem):
             self._meshcat.DeleteButton(name, strict=False)
         for name in SLIDERS:
             self._meshcat.DeleteSlider(name, strict=False)
+        if self._yaw:
+            for name, *_ in YAW_KEYS:
+                self._meshcat.DeleteButton(name, strict=False)
+            self._meshcat.DeleteSlider(YAW_SLIDER, strict=False)
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         x = discrete_state.get_mutable_value(self._state_index)  # pre-filled with the state
@@ -211,6 +284,37 @@ class MeshcatOperatorSource(LeafSystem):
             step *= speed * h / distance
         x[_CURSOR] = x[_CURSOR] + step
         x[_TARGET] = target
+        if self._yaw:
+            self._update_yaw(discrete_state.get_mutable_value(self._yaw_index), gamepad)
+
+    def _update_yaw(self, y: np.ndarray, gamepad) -> None:
+        """The yaw part of the update (class docstring); ``y`` is the yaw state group."""
+        meshcat, h = self._meshcat, self._period
+        target = y[1]
+        for i, (name, _, direction) in enumerate(YAW_KEYS):
+            clicks = meshcat.GetButtonClicks(name)
+            presses = clicks - y[2 + i]
+            if presses < 0:  # the button was reset
+                presses = clicks
+            target += direction * self._key_yaw_step * presses
+            y[2 + i] = clicks
+        if gamepad.index is not None:
+            target += h * gamepad_yaw_rate(
+                gamepad.axes, speed=self._yaw_speed, deadzone=self._deadzone
+            )
+        value = meshcat.GetSliderValue(YAW_SLIDER)
+        if abs(value - y[4]) > 1e-12:  # dragged: that yaw, on the branch nearest the target
+            target += wrap(math.radians(value) - target)
+        shown = math.degrees(wrap(target))
+        if abs(shown - y[4]) >= 0.5:
+            y[4] = meshcat.SetSliderValue(YAW_SLIDER, shown)
+        step = target - y[0]
+        limit = self._yaw_speed * h
+        y[0] += min(max(step, -limit), limit)
+        y[1] = target
+
+    def _calc_yaw(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, wrap(context.get_discrete_state(self._yaw_index).get_value()[0]))
 
     def _calc_position(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[_CURSOR])
