@@ -78,6 +78,11 @@ class SolverStatus(enum.StrEnum):
       ``V_xx``, cost and violation are NaN and the multipliers zero.
     - ``numerical_failure``: valid input, but the iterates or the reported quantities came out
       non-finite (overflow, or a ``Q`` or ``P̃`` that is not positive semidefinite).
+    - ``deadline``: the time budget (:attr:`SolverOptions.time_budget_ms`) ran out first; the
+      answer is the iterate at that moment made to meet the planes and the speed box (each
+      control the closest one within the box whose next state meets every plane, rolled out
+      from ``x0``; ellipsoids are not guaranteed), with ``V_x``, ``V_xx`` and the multipliers
+      reported at it. Not a KKT point: a step whose budget ran out.
     """
 
     CONVERGED = "converged"
@@ -86,6 +91,7 @@ class SolverStatus(enum.StrEnum):
     LINE_SEARCH_FAILED = "line_search_failed"
     INVALID_INPUT = "invalid_input"
     NUMERICAL_FAILURE = "numerical_failure"
+    DEADLINE = "deadline"
 
 
 @dataclass(frozen=True)
@@ -108,6 +114,12 @@ class SolverOptions:
         penalty_max: cap on ``μ``.
         value_hessian_penalty: the fixed ``μ_V`` of the reported ``V_xx`` (module docstring), in
             cost per squared constraint unit.
+        time_budget_ms: wall-clock time (ms, from the start of the solve call) after which the
+            solver stops and returns its current iterate made feasible for the planes and the
+            speed box, with status ``deadline`` (checked before every outer iteration and Newton
+            step, so it may be passed by up to one of those, or one projection); None: no
+            budget. A budget makes results depend on the machine's speed, so a run with one is
+            not bit-reproducible; without one nothing changes.
     """
 
     violation_tolerance: float = 1e-6
@@ -119,6 +131,12 @@ class SolverOptions:
     penalty_scaling: float = 10.0
     penalty_max: float = 1e10
     value_hessian_penalty: float = 1000.0
+    time_budget_ms: float | None = None
+
+    def __post_init__(self) -> None:
+        budget = self.time_budget_ms
+        if budget is not None and not (budget > 0.0 and math.isfinite(budget)):
+            raise ValueError(f"SolverOptions: time_budget_ms must be positive, got {budget}")
 
 
 @dataclass(frozen=True)
@@ -415,7 +433,11 @@ def _run(
     )
     guess = kernels.Guess(_c(z0), _c(lam_s0), _c(lam_u0), _c(mu0))  # z, lam_s, lam_u, penalty
     chunks = 4 * numba.get_num_threads() if parallel else 0
-    kernels.solve(problems, constraints, _settings(options), guess, results, chunks=chunks)
+    settings = _settings(options)
+    if options.time_budget_ms is not None:  # an absolute time on the kernels' clock
+        budget_ns = int(1e6 * options.time_budget_ms)
+        settings = settings._replace(deadline_ns=time.clock_gettime_ns(_CLOCK) + budget_ns)
+    kernels.solve(problems, constraints, settings, guess, results, chunks=chunks)
     return BatchSolution(
         x=results.x,
         u=results.u,
@@ -448,7 +470,12 @@ def _settings(options: SolverOptions) -> kernels.Settings:
         penalty_max=float(options.penalty_max),
         value_hessian_penalty=float(options.value_hessian_penalty),
         ellipsoid_penalty_scale=ELLIPSOID_PENALTY_SCALE,
+        deadline_ns=-1,  # set per solve from time_budget_ms
+        clock_id=int(_CLOCK),
     )
+
+
+_CLOCK = time.CLOCK_MONOTONIC  # the clock of the time budget (the kernels read it too)
 
 
 _WARM: set = set()  # kernels (serial False, parallel True) already run in this process

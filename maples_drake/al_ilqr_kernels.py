@@ -37,9 +37,12 @@ and need no change. Outside this module the type needs its field in
 ``al_ilqr._run``, its reading in :mod:`maples_drake.problem_io` and the scenario, and its
 reference formulation in :mod:`maples_drake.drake_ocp`.
 
-**Dimensions and budgets.** The state dimension is :data:`NX` (every loop reads it); a solver
-time budget would be one more :class:`Settings` field, read where :func:`outer_loop` counts its
-iterations.
+**Dimensions and budgets.** The state dimension is :data:`NX` (every loop reads it). The time
+budget is :attr:`Settings.deadline_ns` (an absolute time on the monotonic clock, −1 for none),
+read by :func:`past_deadline` at the top of every outer iteration, Newton step and projection
+round and after each inner loop; when it has passed, :func:`outer_loop` ends with ``DEADLINE`` and
+:func:`feasible_rollout` makes the iterate meet the planes and the speed box. Without a budget
+the checks are one comparison each and nothing else changes (bit for bit).
 
 Shapes use ``B`` problems, horizon ``N``, ``K`` planes, ``E`` ellipsoids and ``S = K + E`` state
 constraints; every array is C-contiguous float64 (bool where said). Notation: ``z_j = x_{j+1}``
@@ -57,6 +60,10 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 # =============================================================================================
 # 1. Structures
@@ -81,6 +88,10 @@ class Settings(NamedTuple):
     penalty_max: float
     value_hessian_penalty: float
     ellipsoid_penalty_scale: float
+    deadline_ns: int
+    """The time budget's end on the clock ``clock_id`` (ns, :func:`monotonic_ns`); −1: none."""
+    clock_id: int
+    """The ``clock_gettime`` clock of ``deadline_ns`` (Python's ``time.CLOCK_MONOTONIC``)."""
 
 
 class Problems(NamedTuple):
@@ -646,9 +657,38 @@ def max_violation(cons, it):
 # 4. The augmented Lagrangian
 # =============================================================================================
 
+
+@intrinsic
+def monotonic_ns(typingctx, clock_id):
+    """``clock_gettime(clock_id)`` in ns (int64), called from compiled code by the C library's
+    symbol name (no address is baked in, so the on-disk cache stays valid; Linux and macOS: a
+    64-bit ``struct timespec``)."""
+    signature = types.int64(types.int64)
+
+    def codegen(context, builder, sig, args):
+        i64, i32 = ir.IntType(64), ir.IntType(32)
+        timespec = ir.LiteralStructType([i64, i64])  # tv_sec, tv_nsec
+        fnty = ir.FunctionType(i32, [i32, timespec.as_pointer()])
+        clock_gettime = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        ts = cgutils.alloca_once(builder, timespec)
+        builder.call(clock_gettime, [builder.trunc(args[0], i32), ts])
+        zero = ir.Constant(i32, 0)
+        seconds = builder.load(builder.gep(ts, [zero, zero]))
+        nanoseconds = builder.load(builder.gep(ts, [zero, ir.Constant(i32, 1)]))
+        return builder.add(builder.mul(seconds, ir.Constant(i64, 1_000_000_000)), nanoseconds)
+
+    return signature, codegen
+
+
+@inline
+def past_deadline(settings):
+    """Whether the time budget is spent (never without one: ``deadline_ns`` < 0)."""
+    return settings.deadline_ns >= 0 and monotonic_ns(settings.clock_id) >= settings.deadline_ns
+
+
 #: Status codes, in the order of :class:`maples_drake.al_ilqr.SolverStatus`.
 CONVERGED, MAX_ITERATIONS, NOT_FEASIBLE, LINE_SEARCH_FAILED = 0, 1, 2, 3
-INVALID_INPUT, NUMERICAL_FAILURE = 4, 5
+INVALID_INPUT, NUMERICAL_FAILURE, DEADLINE = 4, 5, 6
 
 PROJECTION_ROUNDS = 6  # active sets the projection tries at most
 PROJECTION_ADD = 1e-12  # a constraint left out of the projection's A that ends above this joins A
@@ -879,6 +919,8 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
     value = np.nan  # L_A at it, evaluated when first needed
     steps = 0
     for _ in range(settings.max_inner_iterations):
+        if past_deadline(settings):  # the outer loop ends with status DEADLINE
+            break
         newton_system(cost, cons, scale, it, lam, mu, curved, False, nw)
         if abs_max(nw.g) <= settings.stationarity_tolerance:
             break
@@ -1177,6 +1219,8 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
     factored = False
     rho_scale = 1.0
     while True:
+        if past_deadline(settings):  # out of time: no projection (the outer loop stops next)
+            return False
         knot, which, curved = active_rows(cons, on_s, on_u)
         count = knot.shape[0]
         if count == 0:
@@ -1271,11 +1315,18 @@ def outer_loop(cost, cons, settings, ws, mu):
     violation = 0.0
     line_search_failed = False
     for _ in range(settings.max_outer_iterations):
+        if past_deadline(settings):  # the time budget is spent: the iterate as it is
+            status = DEADLINE
+            break
         outer += 1
         steps, line_search_failed = inner_loop(
             cost, cons, scale, settings, it, ws.trial, lam, mu, ws.newton, ws.step
         )
         inner += steps
+        if past_deadline(settings):  # ran out in the inner loop: no projection, no check
+            status = DEADLINE
+            violation = max_violation(cons, it)
+            break
         update_multipliers(cons, scale, it, lam, mu)
         if S > 0 or box:
             activate(it.c_s, lam.s, it.act_s)
@@ -1404,6 +1455,71 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
 
 
 # ---------------------------------------------------------------------------------------------
+# The deadline's answer: the iterate made feasible for the planes and the speed box
+# ---------------------------------------------------------------------------------------------
+
+ROLLOUT_ITERATIONS = 200  # Dykstra sweeps per knot at most (R³, a box and K half-spaces)
+
+
+@jit
+def feasible_rollout(cost, cons, it):
+    """Makes the iterate ``it.z`` meet every plane and the speed box: from ``x0``, each control
+    is replaced by the closest one (Euclidean) to the iterate's ``u_j`` within the speed box
+    whose next state ``x_{j+1} = x_j + dt u`` meets every plane, ``nᵀ(x_j + dt u) ≥ d``, by
+    Dykstra's alternating projections (the box, then each half-space, with their corrections;
+    the exact projection onto the intersection in the limit), the box clipped exactly at the
+    end; then ``x_{j+1}`` is rolled out. ``u = 0`` meets them all whenever ``x_j`` does, so
+    from a feasible ``x0`` every knot is feasible (to rounding). Ellipsoids are left as they
+    are (not convex)."""
+    z, u = it.z, it.u
+    N = z.shape[0]
+    K = cons.normals.shape[0]
+    dt, x0 = cost.dt, cost.x0
+    u_max = cons.u_max
+    box = has_box(cons)
+    x = np.empty(NX)
+    y = np.empty(NX)
+    w = np.empty(NX)
+    previous = np.empty(NX)
+    corrections = np.zeros((K + 1, NX))
+    for i in range(NX):
+        x[i] = x0[i]
+    for j in range(N):
+        for i in range(NX):
+            y[i] = u[j, i]
+        corrections[:] = 0.0
+        for _ in range(ROLLOUT_ITERATIONS):
+            for i in range(NX):
+                previous[i] = y[i]
+            if box:
+                for i in range(NX):
+                    w[i] = y[i] + corrections[0, i]
+                    y[i] = min(max(w[i], -u_max), u_max)
+                    corrections[0, i] = w[i] - y[i]
+            for k in range(K):  # n·(x + dt y) ≥ d, i.e. (dt n)·y ≥ d − n·x
+                a_w, a_a, bound = 0.0, 0.0, cons.offsets[k]
+                for i in range(NX):
+                    w[i] = y[i] + corrections[k + 1, i]
+                    a_w += dt * cons.normals[k, i] * w[i]
+                    a_a += (dt * cons.normals[k, i]) ** 2
+                    bound -= cons.normals[k, i] * x[i]
+                shift = (bound - a_w) / a_a if a_w < bound else 0.0
+                for i in range(NX):
+                    y[i] = w[i] + shift * dt * cons.normals[k, i]
+                    corrections[k + 1, i] = w[i] - y[i]
+            moved = 0.0
+            for i in range(NX):
+                moved = nanmax(moved, abs(y[i] - previous[i]))
+            if moved <= 1e-15:
+                break
+        for i in range(NX):
+            if box:
+                y[i] = min(max(y[i], -u_max), u_max)
+            x[i] = x[i] + dt * y[i]
+            z[j, i] = x[i]
+
+
+# ---------------------------------------------------------------------------------------------
 # One problem, a range of a batch
 # ---------------------------------------------------------------------------------------------
 
@@ -1413,6 +1529,11 @@ def solve_one(cost, cons, settings, ws, mu, results, p):
     """AL-iLQR for one problem from the guess in ``ws.it.z``, ``ws.lam``; writes row p of
     ``results``."""
     status, outer, inner, mu, violation = outer_loop(cost, cons, settings, ws, mu)
+    if status == DEADLINE:  # the best iterate by then, made to meet the planes and the box
+        feasible_rollout(cost, cons, ws.it)
+        controls(cost, ws.it)
+        evaluate(cons, ws.it)
+        violation = max_violation(cons, ws.it)
     total, finite = report(
         cost,
         cons,
@@ -1545,7 +1666,7 @@ def solve_serial(
     normals, offsets, centers, radii, u_max,
     violation_tolerance, stationarity_tolerance, step_tolerance, max_outer_iterations,
     max_inner_iterations, penalty_initial, penalty_scaling, penalty_max, value_hessian_penalty,
-    ellipsoid_penalty_scale,
+    ellipsoid_penalty_scale, deadline_ns, clock_id,
     z, lam_s, lam_u, penalty,
     x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
     inner, penalty_out,
@@ -1566,6 +1687,8 @@ def solve_serial(
             penalty_max,
             value_hessian_penalty,
             ellipsoid_penalty_scale,
+            deadline_ns,
+            clock_id,
         ),  # fmt: skip
         Guess(z, lam_s, lam_u, penalty),
         Results(
@@ -1593,7 +1716,7 @@ def solve_parallel(
     normals, offsets, centers, radii, u_max,
     violation_tolerance, stationarity_tolerance, step_tolerance, max_outer_iterations,
     max_inner_iterations, penalty_initial, penalty_scaling, penalty_max, value_hessian_penalty,
-    ellipsoid_penalty_scale,
+    ellipsoid_penalty_scale, deadline_ns, clock_id,
     z, lam_s, lam_u, penalty,
     x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
     inner, penalty_out,
@@ -1611,7 +1734,8 @@ def solve_parallel(
                 normals, offsets, centers, radii, u_max,
                 violation_tolerance, stationarity_tolerance, step_tolerance,
                 max_outer_iterations, max_inner_iterations, penalty_initial, penalty_scaling,
-                penalty_max, value_hessian_penalty, ellipsoid_penalty_scale,
+                penalty_max, value_hessian_penalty, ellipsoid_penalty_scale, deadline_ns,
+                clock_id,
                 z, lam_s, lam_u, penalty,
                 x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation,
                 status, outer, inner, penalty_out,

@@ -402,6 +402,10 @@ STEP_TIME_STEPS = 20_000
 PREEMPTED_MS = 0.05
 #: Samples of the fixed workload that measures the machine's own timing noise.
 NOISE_FLOOR_SAMPLES = 20_000
+#: The solver's time budget of the step-time section's third run (``mpc.time_budget_ms``, ms).
+STEP_TIME_BUDGET_MS = 0.5
+#: Controllers that solve the MPC, timed a third time with :data:`STEP_TIME_BUDGET_MS`.
+BUDGETED_CONTROLLERS = ("mpc", "guarded")
 
 
 def scenario_500hz():
@@ -632,6 +636,8 @@ def _render_step_times(part: dict[str, Any]) -> str:
         for mode, run in runs["runs"].items():
             wall, cpu = run["wall"], run["cpu"]
             first = runs.get("first")
+            if mode == "budget":
+                mode = f"{STEP_TIME_BUDGET_MS:g} ms"
             lines.append(
                 f"  {name:<10}  {mode:<10} {wall['p50']:7.3f} {wall['p99']:7.3f}"
                 f" {wall['p99.9']:7.3f} {wall['max']:7.3f} |   {cpu['p99.9']:7.3f} {cpu['max']:7.3f}"
@@ -653,6 +659,13 @@ def _render_step_times(part: dict[str, Any]) -> str:
         f"  machine noise floor (a fixed 20 µs workload, thread CPU time): p50 {floor['p50']:.4f},"
         f" p99.9 {floor['p99.9']:.4f}, max {floor['max']:.4f} ms"
     )
+    for name, runs in part["step_times"].items():
+        budget = ((runs or {}).get("runs", {}).get("budget") or {}).get("deadline_steps")
+        if budget is not None:
+            lines.append(
+                f"  {name} with mpc.time_budget_ms = {STEP_TIME_BUDGET_MS:g}: {budget} steps"
+                " ran out of the budget (status deadline: the best iterate, feasible)"
+            )
     lines.append(
         "  targets: MPC p99.9 ≤ 1.0 ms, policy p99.9 ≤ 0.1 ms; 'waited': steps whose wall time"
         f" exceeds their CPU time by > {PREEMPTED_MS} ms (tail: of the steps ≥ p99.9)"
@@ -671,7 +684,9 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
     :data:`STEP_TIME_STEPS` control steps of :func:`step_time_scenario` (500 Hz, table and
     obstacle) driven by :func:`obstacle_round_trips`, in one freshly built diagram after a
     warm-up episode, twice in the same process: ``default`` (the collector as Python runs it)
-    and ``gc_paused`` (:func:`maples_drake.gc_pause.garbage_collector_paused` around the run).
+    and ``gc_paused`` (:func:`maples_drake.gc_pause.garbage_collector_paused` around the run),
+    and the MPC's controllers a third time, ``budget``: with ``mpc.time_budget_ms`` =
+    :data:`STEP_TIME_BUDGET_MS` (``deadline_steps``: how many ran out of it).
     Each run: :func:`step_statistics` of the wall times, :func:`tail_attribution` (CPU time,
     steps that waited for the CPU) and the collector's runs (:class:`GcProbe`). ``first``: the
     first update in a fresh process (:func:`first_step_ms` on this scene). ``noise_floor_ms``:
@@ -680,6 +695,8 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
     Raises:
         InputError: a controller of ``controllers`` cannot be built.
     """
+    import copy
+
     from pydrake.systems.analysis import Simulator
 
     from maples_drake import controller_registry
@@ -704,8 +721,15 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
             continue
         simulate(build_diagram(scenario, controller=name), duration=0.5)  # warm-up
         runs: dict[str, Any] = {}
-        for mode in ("default", "gc_paused"):
-            maples = build_diagram(scenario, controller=name, operator=operator)
+        modes = ["default", "gc_paused"]
+        if name in BUDGETED_CONTROLLERS:  # and with the solver's time budget
+            modes.append("budget")
+        for mode in modes:
+            timed = scenario
+            if mode == "budget":
+                timed = copy.deepcopy(scenario)
+                timed.mpc.time_budget_ms = STEP_TIME_BUDGET_MS
+            maples = build_diagram(timed, controller=name, operator=operator)
             timer = getattr(maples.controller, "step_timer", None)
             if timer is None:
                 break
@@ -728,6 +752,7 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
             logged = maples.logs.data(simulator.get_context())
             if "solver_status" in logged:  # a solver's iterations against its CPU time
                 runs[mode]["solver"] = solver_attribution(logged["solver_status"], step_cpu_ms)
+                runs[mode]["deadline_steps"] = int(logged["solver_status"][-1, 6])
         results[name] = None if not runs else {"runs": runs, "first": None}
         if runs:
             results[name]["first"] = first_step_ms(name, "step_time_scenario")

@@ -52,9 +52,9 @@ output port                size  unit  what
 ========================== ===== ===== ============================================================
 tool_velocity_command      3     m/s   the command (required); the safety stage and the velocity
                                        stage follow it
-solver_status              6     –     status code (0 = ok), outer and inner iterations, violation,
-                                       failures and invalid inputs so far (optional; logged, as
-                                       the MPC's)
+solver_status              7     –     status code (0 = ok), outer and inner iterations, violation,
+                                       failures, invalid inputs and deadline steps so far
+                                       (optional; logged, as the MPC's)
 tool_yaw_rate_command      1     rad/s yaw mode, optional: the yaw-rate command ω about W z (the
                                        safety stage and the velocity stage follow it); a block
                                        without it leaves ω = 0 (the tool keeps its yaw)
@@ -148,7 +148,7 @@ OUTPUT_PORTS: tuple[PortSpec, ...] = (
 
 LOGGED_PORTS: tuple[PortSpec, ...] = (
     PortSpec(
-        "solver_status", lambda N: 6, "6", "–", "solver status, iterations, violation, counts"
+        "solver_status", lambda N: 7, "7", "–", "solver status, iterations, violation, counts"
     ),
     PortSpec(
         "guard_status",

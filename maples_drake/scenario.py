@@ -95,6 +95,11 @@ class Mpc:
     """AL-iLQR stops when every constraint violation is below this."""
     max_outer_iterations: int = 30
     """AL-iLQR dual/penalty updates at most."""
+    time_budget_ms: float | None = None
+    """Wall-clock time per solve (ms) after which AL-iLQR returns its best iterate, made
+    feasible for the planes and the speed box (status ``deadline``, counted in
+    ``solver_status[6]``); null = no budget. A run with a budget is not bit-reproducible (what
+    the solver reaches in time depends on the machine), so it is off by default."""
 
 
 @dataclass
@@ -530,11 +535,13 @@ class Scenario:
         return np.diag(self.weights.P)
 
     def solver_options(self) -> al_ilqr.SolverOptions:
-        """The MPC's AL-iLQR settings (``mpc.violation_tolerance``, ``mpc.max_outer_iterations``;
-        the solver's defaults otherwise): the one place a scenario's solver options are made."""
+        """The MPC's AL-iLQR settings (``mpc.violation_tolerance``, ``mpc.max_outer_iterations``,
+        ``mpc.time_budget_ms``; the solver's defaults otherwise): the one place a scenario's
+        solver options are made."""
         return al_ilqr.SolverOptions(
             violation_tolerance=self.mpc.violation_tolerance,
             max_outer_iterations=self.mpc.max_outer_iterations,
+            time_budget_ms=self.mpc.time_budget_ms,
         )
 
     def mpc_constraints(self) -> Constraints:
@@ -705,6 +712,9 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
     for name in ("dt", "violation_tolerance"):
         if not getattr(scenario.mpc, name) > 0.0:
             fail(f"mpc.{name}", f"must be positive, got {getattr(scenario.mpc, name)}")
+    budget = scenario.mpc.time_budget_ms
+    if budget is not None and not budget > 0.0:
+        fail("mpc.time_budget_ms", f"must be positive or null (no budget), got {budget}")
     if not scenario.control_period > 0.0:
         fail("control_period", f"must be positive, got {scenario.control_period}")
     try:

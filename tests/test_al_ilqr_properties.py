@@ -504,5 +504,6 @@ def test_the_kernels_status_codes_are_the_statuses_in_order() -> None:
         kernels.LINE_SEARCH_FAILED: SolverStatus.LINE_SEARCH_FAILED,
         kernels.INVALID_INPUT: SolverStatus.INVALID_INPUT,
         kernels.NUMERICAL_FAILURE: SolverStatus.NUMERICAL_FAILURE,
+        kernels.DEADLINE: SolverStatus.DEADLINE,
     }
     assert [codes[k] for k in sorted(codes)] == list(SolverStatus)

@@ -159,7 +159,7 @@ def test_a_failing_solver_holds_the_robot_then_recovers(monkeypatch) -> None:
     t = maples.logs.times(context)
     logged = maples.logs.data(context)
     robot, command = logged["robot"], logged["command"]
-    status = logged["solver_status"]  # (T, 6)
+    status = logged["solver_status"]  # (T, 7)
     step = np.abs(np.diff(command, axis=0))  # per axis, as the safety stage limits it
     assert step.max() <= scenario.safety.max_acceleration * scenario.control_period + 1e-9
     held = (t > 1.2) & (t < 1.38)

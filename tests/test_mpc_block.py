@@ -67,7 +67,7 @@ def expected(problem):
 
 def test_solver_status_port_has_the_invalid_input_count(problem) -> None:
     dut = make_dut(problem)
-    assert dut.GetOutputPort("solver_status").size() == 6
+    assert dut.GetOutputPort("solver_status").size() == 7
 
 
 @pytest.mark.parametrize(
@@ -101,14 +101,15 @@ def test_a_non_finite_input_holds_and_is_counted_then_the_mpc_resumes(
     for k in (1, 2, 3):  # three updates with the bad input
         simulator.AdvanceTo((k + 0.5) * PERIOD)
         np.testing.assert_array_equal(command.Eval(context), np.zeros(3))  # hold
-        code, outer, inner, _, failures, invalid = status.Eval(context)
+        code, outer, inner, _, failures, invalid, deadlines = status.Eval(context)
+        assert deadlines == 0  # no time budget
         assert (code, outer, inner) == (INVALID_INPUT, 0, 0)  # nothing solved, no cold retry
         assert (failures, invalid) == (k, k)
 
     fix(dut, context, problem)  # finite again
     simulator.AdvanceTo(4.5 * PERIOD)
     np.testing.assert_allclose(command.Eval(context), expected.u[0], rtol=0, atol=1e-6)
-    code, *_, failures, invalid = status.Eval(context)
+    code, *_, failures, invalid, _ = status.Eval(context)
     assert (code, failures, invalid) == (0, 3, 3)
     np.testing.assert_allclose(
         dut.GetOutputPort("value_gradient").Eval(context),
@@ -143,7 +144,7 @@ def test_a_step_the_solver_cannot_solve_holds_and_is_counted_then_the_mpc_resume
     for k in (1, 2):
         simulator.AdvanceTo((k + 0.5) * PERIOD)
         np.testing.assert_array_equal(command.Eval(context), np.zeros(3))  # hold
-        code, outer, _, violation, failures, invalid = status.Eval(context)
+        code, outer, _, violation, failures, invalid, _ = status.Eval(context)
         assert code not in (0.0, INVALID_INPUT)  # solved, and not converged
         assert outer >= 1 and violation > 0.4  # it tried; knot 1 stays ≥ 0.49 m below
         assert (failures, invalid) == (k, 0)
@@ -151,5 +152,5 @@ def test_a_step_the_solver_cannot_solve_holds_and_is_counted_then_the_mpc_resume
     fix(dut, context, boxed)
     simulator.AdvanceTo(3.5 * PERIOD)
     np.testing.assert_allclose(command.Eval(context), expected.u[0], rtol=0, atol=1e-6)
-    code, *_, failures, invalid = status.Eval(context)
+    code, *_, failures, invalid, _ = status.Eval(context)
     assert (code, failures, invalid) == (0.0, 2, 0)

@@ -75,13 +75,13 @@ MAIN_CONTROLLER_OUTPUTS = {
         ("tool_velocity_command", 3),
         ("value_gradient", 63),
         ("speed_multipliers", 6),
-        ("solver_status", 6),
+        ("solver_status", 7),
     ],
     "teleop": [("tool_velocity_command", 3)],
     "blend": [("tool_velocity_command", 3)],
     "policy": [("tool_velocity_command", 3)],
 }
-MAIN_LOG_SIZES = [3, 63, 60, 3, 3, 2, 8]  # + solver_status (6) for the MPC
+MAIN_LOG_SIZES = [3, 63, 60, 3, 3, 2, 8]  # + solver_status (7) for the MPC
 MAIN_SYSTEMS = {
     "controller", "estimator", "goal_weight", "goals", "gravity_compensation", "joint_positions",
     "log", "log_mux", "operator", "plant", "safety", "scene_graph", "tool_sensor",
@@ -111,7 +111,7 @@ def test_position_only_diagrams_have_exactly_the_old_ports(controller):
         "outputs": MAIN_CONTROLLER_OUTPUTS[controller],
     }
     sizes = [size for _, size in ports(systems["log_mux"])["inputs"]]
-    assert sizes == MAIN_LOG_SIZES + ([6] if controller == "mpc" else [])
+    assert sizes == MAIN_LOG_SIZES + ([7] if controller == "mpc" else [])
 
 
 def yaw_scenario():

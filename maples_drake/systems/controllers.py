@@ -564,7 +564,51 @@ class SharedSolution(al_ilqr.BatchSolution):
 
 
 #: Statuses a cold retry cannot change: a solution, or input that is not finite.
-_NO_RETRY = (al_ilqr.SolverStatus.CONVERGED, al_ilqr.SolverStatus.INVALID_INPUT)
+_NO_RETRY = (
+    al_ilqr.SolverStatus.CONVERGED,
+    al_ilqr.SolverStatus.INVALID_INPUT,
+    al_ilqr.SolverStatus.DEADLINE,  # no time left for another solve
+)
+#: Statuses whose ``u*_0`` the MPC sends: a solution, or the best feasible iterate at the deadline.
+USABLE = (al_ilqr.SolverStatus.CONVERGED, al_ilqr.SolverStatus.DEADLINE)
+#: ``solver_status[0]`` of each :class:`~maples_drake.al_ilqr.SolverStatus`, in its order.
+STATUS_CODES = {s.value: i for i, s in enumerate(al_ilqr.SolverStatus)}
+#: Size of ``solver_status``: code, outer and inner iterations, violation, failures, invalid
+#: inputs, deadline steps (the counts so far).
+SOLVER_STATUS_SIZE = 7
+
+
+def solver_status_row(time_s: float, solution: al_ilqr.BatchSolution, before) -> list[float]:
+    """The ``solver_status`` after a solve (the MPC block's layout, :data:`SOLVER_STATUS_SIZE`),
+    from the one before it; logs (logger ``maples_drake.controllers``) when failures start and
+    end, and the 1st, 10th, 100th, … step that runs out of the time budget (such steps come
+    and go with the problem; the count is in ``solver_status[6]``)."""
+    status = solution.status[0]
+    code = STATUS_CODES[status]
+    usable = (0, STATUS_CODES[al_ilqr.SolverStatus.DEADLINE])
+    was = int(before[0])
+    if status == al_ilqr.SolverStatus.DEADLINE:
+        count = int(before[6]) + 1
+        if count == 10 ** round(math.log10(count)):
+            LOG.warning(
+                "t = %.2f s: AL-iLQR out of its time budget (%d steps so far); sending its best"
+                " iterate, feasible for the planes and the speed box",
+                time_s,
+                count,
+            )
+    elif status not in USABLE and was in usable:
+        LOG.warning("t = %.2f s: AL-iLQR %s; holding", time_s, status)
+    elif status in USABLE and was not in usable:
+        LOG.warning("t = %.2f s: AL-iLQR converges again; resuming", time_s)
+    return [
+        code,
+        solution.outer_iterations[0],
+        solution.inner_iterations[0],
+        solution.max_violation[0],
+        before[4] + (status not in USABLE),
+        before[5] + (status == al_ilqr.SolverStatus.INVALID_INPUT),
+        before[6] + (status == al_ilqr.SolverStatus.DEADLINE),
+    ]
 
 
 class AlIlqrMpc(Controller):
@@ -573,11 +617,16 @@ class AlIlqrMpc(Controller):
     command is ``u*_0``.
 
     Extra outputs for data generation: ``value_gradient`` ((N+1)·3, the costate ``V_x``),
-    ``speed_multipliers`` (6, ``λ_0`` of the speed box) and ``solver_status`` (6: status code
+    ``speed_multipliers`` (6, ``λ_0`` of the speed box) and ``solver_status`` (7: status code
     0 converged / 1 max iterations / 2 not feasible / 3 line search failed / 4 invalid input /
-    5 numerical failure (:class:`~maples_drake.al_ilqr.SolverStatus`, in order), outer and inner
-    iterations, max violation, the number of failed solves so far, and how many of those were
-    invalid input).
+    5 numerical failure / 6 deadline (:class:`~maples_drake.al_ilqr.SolverStatus`, in order),
+    outer and inner iterations, max violation, the number of failed solves so far, how many of
+    those were invalid input, and the number of steps that ran out of the time budget).
+
+    With a time budget (``options.time_budget_ms``) a solve that runs out of it returns its
+    best iterate made feasible for the planes and the speed box (status ``deadline``): the MPC
+    sends its ``u_0`` (no cold retry: there is no time left), counts the step in
+    ``solver_status[6]`` (not among the failures) and logs when such steps start and end.
 
     A solve that does not converge (even after a cold retry) is a fault: the command is zero, so
     the safety stage brings the robot to rest smoothly and it holds until the solver converges
@@ -603,7 +652,7 @@ class AlIlqrMpc(Controller):
         - solver_status
     """
 
-    STATUS_CODES = {s.value: i for i, s in enumerate(al_ilqr.SolverStatus)}
+    STATUS_CODES = STATUS_CODES
 
     def __init__(
         self,
@@ -637,7 +686,7 @@ class AlIlqrMpc(Controller):
         al_ilqr.solve_batch(self.problem(rest), self._options)
         self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
         self._lam_index = self.DeclareDiscreteState(6)
-        self._status_index = self.DeclareDiscreteState(6)
+        self._status_index = self.DeclareDiscreteState(SOLVER_STATUS_SIZE)
         self.DeclareStateOutputPort("value_gradient", self._vx_index)
         self.DeclareStateOutputPort("speed_multipliers", self._lam_index)
         self.DeclareStateOutputPort("solver_status", self._status_index)
@@ -679,7 +728,7 @@ class AlIlqrMpc(Controller):
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         solution = self.solve(inputs, memory)
-        if solution.status[0] != al_ilqr.SolverStatus.CONVERGED:
+        if solution.status[0] not in USABLE:
             return np.zeros(3), solution  # hold (see the class docstring)
         return solution.u[0, 0], solution
 
@@ -692,21 +741,8 @@ class AlIlqrMpc(Controller):
         state.get_mutable_discrete_state(self._lam_index).SetFromVector(
             solution.speed_multipliers[0, 0]
         )
-        code = self.STATUS_CODES[solution.status[0]]
-        invalid = solution.status[0] == al_ilqr.SolverStatus.INVALID_INPUT
         before = context.get_discrete_state(self._status_index).get_value()
-        if code != 0 and before[0] == 0:
-            LOG.warning("t = %.2f s: AL-iLQR %s; holding", context.get_time(), solution.status[0])
-        elif code == 0 and before[0] != 0:
-            LOG.warning("t = %.2f s: AL-iLQR converges again; resuming", context.get_time())
         state.get_mutable_discrete_state(self._status_index).SetFromVector(
-            [
-                code,
-                solution.outer_iterations[0],
-                solution.inner_iterations[0],
-                solution.max_violation[0],
-                before[4] + (code != 0),
-                before[5] + invalid,
-            ]
+            solver_status_row(context.get_time(), solution, before)
         )
         return compute_ms

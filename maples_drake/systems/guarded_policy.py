@@ -29,7 +29,7 @@ drives, an update reads only knot 0 of its inputs, as the plain policy block doe
 
 Outputs beyond the common ``tool_velocity_command``:
 
-- ``solver_status`` (6): the MPC's (:class:`~maples_drake.systems.controllers.AlIlqrMpc`) for the
+- ``solver_status`` (7): the MPC's (:class:`~maples_drake.systems.controllers.AlIlqrMpc`) for the
   steps it solved; status 0 and no iterations on policy steps; the counts accumulate;
 - ``guard_status`` (6): ``[fallback (0/1), out of distribution (0/1), unseen constraint near
   (0/1), d / d_max, clearance from the nearest unseen constraint (m; 1e3 without one), steps in
@@ -62,7 +62,13 @@ from pydrake.systems.framework import Context, State
 from maples_drake import al_ilqr
 from maples_drake.learning.monitor import InputMonitor
 from maples_drake.learning.policy import NumpyPolicy, PolicyWeights
-from maples_drake.systems.controllers import AlIlqrMpc, Controller
+from maples_drake.systems.controllers import (
+    SOLVER_STATUS_SIZE,
+    USABLE,
+    AlIlqrMpc,
+    Controller,
+    solver_status_row,
+)
 
 #: Clearance reported on ``guard_status`` when there is no unseen constraint (m).
 NO_CONSTRAINT_CLEARANCE = 1e3
@@ -198,7 +204,7 @@ class GuardedPolicy(Controller):
                 strict=True,
             )
         ]
-        self._solver_status_index = self.DeclareDiscreteState(6)
+        self._solver_status_index = self.DeclareDiscreteState(SOLVER_STATUS_SIZE)
         self._guard_index = self.DeclareDiscreteState(GUARD_STATUS_SIZE)
         self.DeclareStateOutputPort("solver_status", self._solver_status_index)
         self.DeclareStateOutputPort("guard_status", self._guard_index)
@@ -268,8 +274,8 @@ class GuardedPolicy(Controller):
             reading = time.perf_counter() - tic
             warm = before.solution if before.fallback else None  # cold at the start
             solution = self._mpc.solve(inputs, warm)
-            converged = solution.status[0] == al_ilqr.SolverStatus.CONVERGED
-            u = solution.u[0, 0] if converged else np.zeros(3)  # not converged: hold
+            usable = solution.status[0] in USABLE  # converged, or feasible at the deadline
+            u = solution.u[0, 0] if usable else np.zeros(3)  # a failure: hold, as the MPC
         else:
             u = self._network.command(x, x_ref0, u_ref0, goal0)
         elapsed = 1e3 * (time.perf_counter() - start - reading)
@@ -297,16 +303,7 @@ class GuardedPolicy(Controller):
         iterations (the counts kept) for a step it did not solve."""
         before = context.get_discrete_state(self._solver_status_index).get_value()
         if solution is None:
-            status = [0.0, 0.0, 0.0, 0.0, before[4], before[5]]
+            status = [0.0, 0.0, 0.0, 0.0, *before[4:]]
         else:
-            code = AlIlqrMpc.STATUS_CODES[solution.status[0]]
-            invalid = solution.status[0] == al_ilqr.SolverStatus.INVALID_INPUT
-            status = [
-                code,
-                solution.outer_iterations[0],
-                solution.inner_iterations[0],
-                solution.max_violation[0],
-                before[4] + (code != 0),
-                before[5] + invalid,
-            ]
+            status = solver_status_row(context.get_time(), solution, before)
         state.get_mutable_discrete_state(self._solver_status_index).SetFromVector(status)
