@@ -38,7 +38,8 @@ _STATE_SIZE = 1 + STATE_SIZE + STATE_SIZE * STATE_SIZE
 _GAIN_SIZE = STATE_SIZE * 3
 _GAIN = slice(1, 1 + _GAIN_SIZE)
 _GAIN_AFTER = slice(1 + _GAIN_SIZE, 1 + 2 * _GAIN_SIZE)
-#: Discrete state group 5: [valid flag, P before the last full update (9×9), K of it (9×3)].
+#: The last discrete state group (5, or 9 in yaw mode): [valid flag, P before the last full
+#: update (9×9), K of it (9×3)].
 _HISTORY_P = slice(1, 1 + STATE_SIZE * STATE_SIZE)
 _HISTORY_K = slice(1 + STATE_SIZE * STATE_SIZE, 1 + STATE_SIZE * STATE_SIZE + _GAIN_SIZE)
 _HISTORY_SIZE = 1 + STATE_SIZE * STATE_SIZE + _GAIN_SIZE
@@ -85,7 +86,8 @@ class KalmanEstimator(LeafSystem):
     discrete state too (groups 3 and 4, recomputed from the estimate by every update and by
     initialization; group 0 is ``[initialised flag, x (9), P (9×9 row-major)]``, group 1
     ``[lost now, updates with no measurement]``, group 2 ``[steady flag, K_next (9×3), K_after
-    (9×3)]``, group 5 ``[valid flag, P before the last full update (9×9), its gain K (9×3)]``):
+    (9×3)]``, and the last group (5; 9 in yaw mode) ``[valid flag, P before the last full update
+    (9×9), its gain K (9×3)]``):
 
     - ``reference_positions`` ((N+1)·3): ``x_{d,0..N}`` flattened row-major (m),
     - ``reference_velocities`` (N·3): ``u_{d,0..N−1}`` flattened row-major (m/s),
@@ -195,7 +197,6 @@ class KalmanEstimator(LeafSystem):
         x_ref, u_ref = self._propagate(np.zeros(STATE_SIZE))
         self._x_ref_index = self.DeclareDiscreteState(x_ref.ravel())
         self._u_ref_index = self.DeclareDiscreteState(u_ref.ravel())
-        self._history_index = self.DeclareDiscreteState(_HISTORY_SIZE)  # [valid, P, K] before
         self._measurement = self.DeclareVectorInputPort(name="operator_position", size=3)
         # Offset 0 like every other periodic event of the diagram, so that the simulator takes
         # one step per period: Drake computes event times as offset + k·period, and an offset of
@@ -222,6 +223,8 @@ class KalmanEstimator(LeafSystem):
                 initial_yaw_rate_std,
                 initial_yaw_acceleration_std,
             )
+        # Declared last, so that the other groups keep their numbers: [valid, P, K] before.
+        self._history_index = self.DeclareDiscreteState(_HISTORY_SIZE)
 
     def _declare_yaw(
         self, jerk_psd: float, measurement_std: float, rate_std: float, acceleration_std: float
