@@ -626,7 +626,7 @@ class AlIlqrMpc(Controller):
     With a time budget (``options.time_budget_ms``) a solve that runs out of it returns its
     best iterate made feasible for the planes and the speed box (status ``deadline``): the MPC
     sends its ``u_0`` (no cold retry: there is no time left), counts the step in
-    ``solver_status[6]`` (not among the failures) and logs when such steps start and end.
+    ``solver_status[6]`` (not among the failures) and logs the 1st, 10th, 100th, … of them.
 
     A solve that does not converge (even after a cold retry) is a fault: the command is zero, so
     the safety stage brings the robot to rest smoothly and it holds until the solver converges
