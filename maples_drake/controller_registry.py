@@ -282,6 +282,20 @@ class ControllerEntry:
 def _build_mpc(scenario: Scenario) -> System:
     from maples_drake.systems.controllers import AlIlqrMpc
 
+    if scenario.yaw.enabled:  # the 4-D MPC: position and yaw
+        from maples_drake.systems.yaw_mpc import AlIlqrYawMpc
+
+        return AlIlqrYawMpc(
+            horizon=scenario.mpc.horizon,
+            dt=scenario.mpc.dt,
+            Q=scenario.Q(),
+            R=scenario.R(),
+            P=scenario.P(),
+            constraints=scenario.mpc_constraints(),
+            yaw=scenario.yaw_weights(),
+            options=scenario.solver_options(),
+            period=scenario.control_period,
+        )
     return AlIlqrMpc(
         horizon=scenario.mpc.horizon,
         dt=scenario.mpc.dt,
@@ -326,10 +340,18 @@ def _build_blend(scenario: Scenario) -> System:
 
 
 def _build_policy(scenario: Scenario) -> System:
-    from maples_drake.systems.maples_policy import MaplesPolicy
+    from maples_drake.systems.maples_policy import MaplesPolicy, MaplesYawPolicy
 
+    weights = scenario.policy.load(yaw=scenario.yaw.enabled)  # InputError while no file is there
+    if weights.yaw:  # yaw mode (Policy.load refuses a yaw policy in a position-only scenario)
+        return MaplesYawPolicy(
+            weights=weights,
+            horizon=scenario.mpc.horizon,
+            period=scenario.control_period,
+            u_max=None,  # the diagram's safety stage limits (and counts) out-of-range outputs
+        )
     return MaplesPolicy(
-        weights=scenario.policy.load(),  # InputError while no policy file is there
+        weights=weights,
         horizon=scenario.mpc.horizon,
         period=scenario.control_period,
         u_max=None,  # the diagram's safety stage limits (and counts) out-of-range outputs
@@ -341,6 +363,12 @@ def _build_guarded(scenario: Scenario) -> System:
     from maples_drake.learning.policy import card_path, read_card
     from maples_drake.systems.guarded_policy import GuardedPolicy
 
+    if scenario.yaw.enabled:
+        raise InputError(
+            "the guarded policy is position-only (its monitor and fallback are the position"
+            " policy's and MPC's); use it in a scenario without yaw mode",
+            field="yaw.enabled",
+        )
     weights = scenario.policy.load()  # InputError while no policy file is there
     path = scenario.policy.file()
     monitor = InputMonitor.from_card(read_card(path), source=card_path(path))

@@ -33,6 +33,7 @@ from maples_drake.errors import InputError
 from maples_drake.goals import ConstantVelocityGoals, GoalMotion, GoalPaths, read_goals_csv
 from maples_drake.learning.policy import PolicyWeights, load_policy
 from maples_drake.ocp import Constraints
+from maples_drake.ocp_yaw import YawWeights
 from maples_drake.pose_stream import PoseStream
 from maples_drake.robot import Arm, load_arm, models_directory, pick_goals, table_plane
 
@@ -228,11 +229,14 @@ class Blend:
 
 SHIPPED_POLICY = Path("policy") / "maples_policy.npz"
 """The shipped policy, relative to :func:`maples_drake.robot.models_directory`."""
+SHIPPED_YAW_POLICY = Path("policy") / "maples_policy_yaw.npz"
+"""The shipped yaw policy (yaw mode), likewise."""
 
 
-def shipped_policy_path() -> Path:
-    """``models/policy/maples_policy.npz`` (found by :func:`maples_drake.robot.models_directory`)."""
-    return models_directory() / SHIPPED_POLICY
+def shipped_policy_path(yaw: bool = False) -> Path:
+    """``models/policy/maples_policy.npz`` (found by :func:`maples_drake.robot.models_directory`);
+    with ``yaw``, the yaw policy ``models/policy/maples_policy_yaw.npz``."""
+    return models_directory() / (SHIPPED_YAW_POLICY if yaw else SHIPPED_POLICY)
 
 
 @dataclass
@@ -272,27 +276,43 @@ class Policy:
     """The learned MAPLES policy."""
 
     path: str = ""
-    """Policy ``.npz``; empty = the shipped policy in ``models/``."""
+    """Policy ``.npz``; empty = the shipped policy in ``models/`` (in yaw mode the shipped yaw
+    policy, ``models/policy/maples_policy_yaw.npz``). In yaw mode a position-only policy file
+    runs too (the tool then keeps its yaw); a yaw policy needs yaw mode."""
 
-    def file(self) -> Path:
-        """``path``, or the shipped policy (:func:`shipped_policy_path`)."""
-        return Path(self.path) if self.path else shipped_policy_path()
+    def file(self, yaw: bool = False) -> Path:
+        """``path``, or the shipped policy (:func:`shipped_policy_path`; the yaw policy with
+        ``yaw``)."""
+        return Path(self.path) if self.path else shipped_policy_path(yaw)
 
-    def load(self) -> PolicyWeights:
+    def load(self, yaw: bool = False) -> PolicyWeights:
         """The weights of :meth:`file` (:func:`maples_drake.learning.policy.load_policy`).
+
+        Args:
+            yaw: the scenario is in yaw mode (``yaw.enabled``).
 
         Raises:
             InputError: the file is missing (naming ``policy.path`` when it was given) or invalid
-                (naming the file and array).
+                (naming the file and array), or a yaw policy is given for a position-only
+                scenario.
         """
-        path = self.file()
+        path = self.file(yaw)
+        field_name = "policy.path" if self.path else None
         if not path.is_file():
             raise InputError(
                 "policy file not found; train one with `maples-drake train` (see README)",
                 source=path,
-                field="policy.path" if self.path else None,
+                field=field_name,
             )
-        return load_policy(path)
+        weights = load_policy(path)
+        if weights.yaw and not yaw:
+            raise InputError(
+                "a yaw policy (12 inputs, 4 outputs) needs yaw mode (yaw.enabled: true); this"
+                " scenario is position-only",
+                source=path,
+                field=field_name,
+            )
+        return weights
 
 
 @dataclass
@@ -543,6 +563,12 @@ class Scenario:
             max_outer_iterations=self.mpc.max_outer_iterations,
             time_budget_ms=self.mpc.time_budget_ms,
         )
+
+    def yaw_weights(self) -> YawWeights:
+        """The yaw half of the MPC problem (``yaw.q``, ``yaw.p``, ``yaw.r`` and the yaw-rate box
+        ``yaw.omega_max``) in the solver's form (:mod:`maples_drake.ocp_yaw`)."""
+        y = self.yaw
+        return YawWeights(q=y.q, p=y.p, r=y.r, omega_max=y.omega_max)
 
     def mpc_constraints(self) -> Constraints:
         """The MPC's constraints in the solver's form."""
