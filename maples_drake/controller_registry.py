@@ -277,6 +277,8 @@ class ControllerEntry:
     compared_with: tuple[str, ...] = ()
     """Controllers the report sets beside it in its own section (the guarded policy: the MPC it
     falls back to and the plain policy)."""
+    yaw_mode: bool = True
+    """Whether it builds in a yaw-mode scenario (the yaw experiment runs only those that do)."""
 
 
 def _build_mpc(scenario: Scenario) -> System:
@@ -418,6 +420,7 @@ CONTROLLERS: dict[str, ControllerEntry] = {
             "the MAPLES policy with a run-time monitor and the MPC as fallback (guard.*)",
             cost_rank=1,
             compared_with=("mpc", "policy"),
+            yaw_mode=False,  # its monitor and fallback are the position-only policy's and MPC's
         ),
         ControllerEntry(
             "teleop",
@@ -451,6 +454,13 @@ PLUGIN_COLOURS = ("tab:red", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "
 def names() -> tuple[str, ...]:
     """The package's controller names, in table order."""
     return tuple(CONTROLLERS)
+
+
+def runs_in_yaw_mode(name: str) -> bool:
+    """Whether controller ``name`` builds in a yaw-mode scenario: a package controller as its
+    entry says, a plug-in (``MODULE:CALLABLE``) always (its builder decides)."""
+    entry = CONTROLLERS.get(name)
+    return entry is None or entry.yaw_mode
 
 
 def choices_text() -> str:

@@ -128,3 +128,19 @@ def test_no_other_module_lists_controller_names():
             if len(found) >= 2:
                 offenders.append(f"{path.relative_to(REPO)}:{node.lineno} {sorted(found)}")
     assert not offenders, offenders
+
+
+def test_the_yaw_experiment_runs_exactly_the_controllers_that_build_in_yaw_mode():
+    # Each entry's yaw_mode flag is what its builder does in a yaw-mode scenario; the yaw
+    # experiment plans episodes for those (and for plug-ins, whose builder decides) only.
+    yaw_scenario = experiments.default_yaw_scenario()
+    for name in controller_registry.names():
+        if controller_registry.runs_in_yaw_mode(name):
+            controller_registry.build_controller(yaw_scenario, name)
+        else:
+            with pytest.raises(InputError, match="yaw.enabled"):
+                controller_registry.build_controller(yaw_scenario, name)
+    assert not controller_registry.runs_in_yaw_mode("guarded")
+    assert controller_registry.runs_in_yaw_mode("some.module:factory")
+    specs = experiments.plan(("mpc", "guarded", "teleop"), sizes=experiments.QUICK)["yaw"]
+    assert {spec.controller for spec in specs} == {"mpc", "teleop"}

@@ -361,9 +361,12 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
     assert {"mpc", "teleop", "blend"} <= set(controllers)
     assert list(numbers["experiments"]) == list(experiments.EXPERIMENTS)
     for name, entry in numbers["experiments"].items():
-        assert list(entry["controllers"]) == list(controllers), name
+        expected = controllers
+        if name == "yaw":  # only the controllers that build in yaw mode (not the guarded policy)
+            expected = tuple(c for c in controllers if c != "guarded")
+        assert list(entry["controllers"]) == list(expected), name
         if name != "computation":
-            for c in controllers:
+            for c in expected:
                 assert entry["controllers"][c]["num_episodes"] == entry["operators"] > 0
     episodes = json.loads((quick_evaluation / "episodes.json").read_text())
     assert len(episodes) == numbers["evaluation"]["episodes"] == numbers["safety"]["episodes"]
@@ -670,7 +673,8 @@ def test_the_yaw_experiments_grasp_table_is_metrics_json(quick_evaluation):
     keys = {label: key for label, key, _ in markdown.GRASP_ROWS}
     scales = {"[%]": 100.0, "[°]": 1.0, "[s]": 1.0}
     controllers = [names[h] for h in grasp[0][1:]]
-    assert set(controllers) == set(numbers["evaluation"]["controllers"])
+    assert controllers == list(entry["controllers"])  # those that build in yaw mode
+    assert set(controllers) == set(numbers["evaluation"]["controllers"]) - {"guarded"}
     for row in grasp[1:]:
         scale = scales[re.search(r"\[[^\]]+\]$", row[0]).group(0)]
         for controller, cell in zip(controllers, row[1:], strict=True):

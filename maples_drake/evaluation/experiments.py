@@ -559,7 +559,9 @@ def yaw_operator(
 def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
     """``count`` operators of the yaw scenario (:func:`default_yaw_scenario`) to goal ``i mod G``,
     with the yaw inputs of :data:`YAW_INPUTS` in turn (:func:`yaw_operator`), seeds from
-    ``60 000 + seed``."""
+    ``60 000 + seed``. Controllers that do not build in yaw mode
+    (:func:`~maples_drake.controller_registry.runs_in_yaw_mode`: the guarded policy) are left out."""
+    controllers = tuple(c for c in controllers if controller_registry.runs_in_yaw_mode(c))
     goals = scenario.goal_positions()
     operators = []
     for i in range(count):
