@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
@@ -271,11 +271,22 @@ def drake_qp(target, u_prev, x, data, *, acceleration: bool, without=()) -> list
     return solutions
 
 
-def assert_matches(u: np.ndarray, solutions: list[np.ndarray], atol: float, what: str = ""):
-    """``u`` equals one of the solvers' solutions to ``atol`` (and one solver succeeded)."""
+def assert_matches(
+    u: np.ndarray, solutions: list[np.ndarray], atol: float, what: str = "", target=None
+):
+    """``u`` equals one of the solvers' solutions to ``atol`` (and one solver succeeded), or, with
+    ``target`` given, costs no more than the best of them (``‖u − target‖²``, to 1e-10; ``u``'s
+    feasibility is checked by the caller). The second case is a degenerate QP whose cost is flat
+    along the solvers' error: two nearly parallel active rows (a plane and a sphere touching it)
+    leave Clarabel and OSQP ~4e-6 off the minimiser at a cost 1.6e-11 above it; a feasible ``u``
+    at most as costly as theirs is the minimiser, since the cost is strongly convex."""
     assert solutions, f"no solver solved the QP {what}"
     errors = [float(np.max(np.abs(u - s))) for s in solutions]
-    assert min(errors) <= atol, (what, u, solutions)
+    if min(errors) <= atol or target is None:
+        assert min(errors) <= atol, (what, u, solutions)
+        return
+    best = min(float(np.sum((s - target) ** 2)) for s in solutions)
+    assert float(np.sum((u - target) ** 2)) <= best + 1e-10, (what, u, solutions)
 
 
 def assert_kkt(u, target, u_prev, x, data, *, acceleration: bool) -> None:
@@ -389,8 +400,29 @@ def assert_meets(u, u_prev, x, data, *, acceleration: bool) -> None:
 PROPERTY = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
+DEGENERATE = (
+    np.array([0.0, 0.0, -1.0]),
+    np.zeros(3),
+    np.zeros(3),
+    {
+        "u_max": None,
+        "plane_normals": np.array([[0.0, 0.0, 1.0]]),
+        "plane_offsets": np.array([0.0]),
+        "ellipsoid_centers": np.array([[0.0, 1e-6, -0.125]]),
+        "ellipsoid_radii": np.array([[0.125, 0.125, 0.125]]),
+        "obstacle_margin": 0.0,
+        "approach_time": 0.5,
+        "max_acceleration": None,
+        "period": 0.02,
+    },
+)
+"""A case hypothesis found: at the table, on a sphere that touches it from below, pushed down;
+the two active rows are 8e-6 rad apart and both solvers end ~4e-6 off the minimiser u = 0."""
+
+
 @PROPERTY
 @given(problems())
+@example(DEGENERATE)
 def test_sent_command_is_the_qp_solution_and_meets_every_constraint(problem) -> None:
     u_cmd, u_prev, x, data = problem
     u, acted = safe_command(u_cmd, u_prev, x, **data)
@@ -408,13 +440,14 @@ def test_sent_command_is_the_qp_solution_and_meets_every_constraint(problem) -> 
         assert dropped, margin  # no command meets all: the acceleration limit gives way
     assert_meets(u, u_prev, x, data, acceleration=not dropped)
     assert_kkt(u, target, u_prev, x, data, acceleration=not dropped)
-    assert_matches(u, drake_qp(target, u_prev, x, data, acceleration=not dropped), 1e-6)
+    qp = drake_qp(target, u_prev, x, data, acceleration=not dropped)
+    assert_matches(u, qp, 1e-6, target=target)
     # A rule that did not act can be left out without changing the answer.
     for index, kind in ((SPEED, "speed"), (ACCELERATION, "acceleration"), (PLANE, "plane"),
                         (OBSTACLE, "obstacle")):  # fmt: skip
         if not acted[index]:
             without = drake_qp(target, u_prev, x, data, acceleration=not dropped, without=(kind,))
-            assert_matches(u, without, 1e-5, f"without the {kind} constraints")
+            assert_matches(u, without, 1e-5, f"without the {kind} constraints", target)
 
 
 # ---------------------------------------------------------------------------------------------
