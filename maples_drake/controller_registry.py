@@ -85,7 +85,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from maples_drake.errors import InputError
 
@@ -281,24 +281,11 @@ class ControllerEntry:
     """Whether it builds in a yaw-mode scenario (the yaw experiment runs only those that do)."""
 
 
-def _build_mpc(scenario: Scenario) -> System:
-    from maples_drake.systems.controllers import AlIlqrMpc
-
-    if scenario.yaw.enabled:  # the 4-D MPC: position and yaw
-        from maples_drake.systems.yaw_mpc import AlIlqrYawMpc
-
-        return AlIlqrYawMpc(
-            horizon=scenario.mpc.horizon,
-            dt=scenario.mpc.dt,
-            Q=scenario.Q(),
-            R=scenario.R(),
-            P=scenario.P(),
-            constraints=scenario.mpc_constraints(),
-            yaw=scenario.yaw_weights(),
-            options=scenario.solver_options(),
-            period=scenario.control_period,
-        )
-    return AlIlqrMpc(
+def mpc_arguments(scenario: Scenario) -> dict[str, Any]:
+    """The keyword arguments of :class:`~maples_drake.systems.controllers.AlIlqrMpc` (and of the
+    blocks built on it) from ``scenario``: horizon, δt, the weights, the constraints, the solver's
+    options and the control period. The one place a scenario becomes an MPC."""
+    return dict(
         horizon=scenario.mpc.horizon,
         dt=scenario.mpc.dt,
         Q=scenario.Q(),
@@ -308,6 +295,16 @@ def _build_mpc(scenario: Scenario) -> System:
         options=scenario.solver_options(),
         period=scenario.control_period,
     )
+
+
+def _build_mpc(scenario: Scenario) -> System:
+    from maples_drake.systems.controllers import AlIlqrMpc
+
+    if scenario.yaw.enabled:  # the 4-D MPC: position and yaw
+        from maples_drake.systems.yaw_mpc import AlIlqrYawMpc
+
+        return AlIlqrYawMpc(yaw=scenario.yaw_weights(), **mpc_arguments(scenario))
+    return AlIlqrMpc(**mpc_arguments(scenario))
 
 
 def _build_teleop(scenario: Scenario) -> System:

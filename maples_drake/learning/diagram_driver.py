@@ -17,7 +17,7 @@ import time
 import numpy as np
 from pydrake.systems.framework import Context, State
 
-from maples_drake import al_ilqr
+from maples_drake import al_ilqr, controller_registry
 from maples_drake.diagram import build_diagram
 from maples_drake.learning.policy import NumpyPolicy, PolicyWeights
 from maples_drake.learning.samples import (
@@ -138,14 +138,7 @@ def make_behaviour_controller(
         noise_std=noise_std,
         noise_seed=noise_seed,
         u_max=scenario.constraints.u_max,
-        horizon=scenario.mpc.horizon,
-        dt=scenario.mpc.dt,
-        Q=scenario.Q(),
-        R=scenario.R(),
-        P=scenario.P(),
-        constraints=scenario.mpc_constraints(),
-        options=scenario.solver_options(),
-        period=scenario.control_period,
+        **controller_registry.mpc_arguments(scenario),
     )
 
 

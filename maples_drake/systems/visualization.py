@@ -29,6 +29,15 @@ When Meshcat records (``Meshcat.StartRecording``), the cursor, the dots, the goa
 visibility and their colours go into the animation too, so a saved replay (``Meshcat.StaticHtml``) shows them move and change.
 Meshcat animations cannot change a line's vertices, so replays show the trail as the dots only
 (the line is hidden in the animation).
+
+What the block keeps in ``self``: it has no outputs and no state, and draws on its Meshcat, an
+external scene that every context of the block shares (as Drake's own ``MeshcatVisualizer``
+does). It remembers what it last drew there — the trail's recent points, each goal's colour,
+position and visibility, the tool bar's colour — so that it sends Meshcat only what changed; the
+initialization event clears that memo. Nothing in a simulation reads it, so clones of a context
+and several simulators give the same results with or without the visualizer; two simulators
+drawing into one Meshcat at once draw one scene (run them with a Meshcat each). The trail's
+cadence comes from the context's time, not from a counter.
 """
 
 from __future__ import annotations
@@ -176,8 +185,8 @@ class MaplesVisualizer(LeafSystem):
             self._aligned: bool | None = None
         self.DeclareInitializationPublishEvent(self._initialize)
         self.DeclarePeriodicPublishEvent(self._period, 0.0, self._publish)
+        # The memo of what was drawn on the Meshcat (module docstring), reset at initialization.
         self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=self._dots)
-        self._step = 0
         self._colours: list[np.ndarray | None] = []
         self._shown: list[tuple[np.ndarray, bool] | None] = []  # goal position, visible
         meshcat.SetCameraPose(CAMERA_POSITION, CAMERA_TARGET)
@@ -190,7 +199,6 @@ class MaplesVisualizer(LeafSystem):
         m, t = self._meshcat, context.get_time()
         m.Delete(PREFIX)
         self._trail.clear()
-        self._step = 0
         self._colours = [None] * self._num_goals
         self._shown = [None] * self._num_goals
         for j in range(self._num_goals):
@@ -303,13 +311,13 @@ class MaplesVisualizer(LeafSystem):
             self._publish_yaw(context)
         # The trail: every step on the line, every few steps a dot (a ring of dot objects).
         tool = np.array(self._tool.Eval(context))
-        if self._step % self._steps_per_dot == 0:
-            k = (self._step // self._steps_per_dot) % self._dots
+        step = round(t / self._period)  # this publish's control step
+        if step % self._steps_per_dot == 0:
+            k = (step // self._steps_per_dot) % self._dots
             path = f"{PREFIX}/trail_dots/{k}"
             m.SetTransform(path, RigidTransform(tool), t)
             m.SetProperty(path, "visible", True, t)
             self._trail.append(tool)
-        self._step += 1
         vertices = np.array([*self._trail, tool]).T
         if vertices.shape[1] >= 2:
             m.SetLine(f"{PREFIX}/trail", vertices, 2.0, TRAIL_RGBA)
