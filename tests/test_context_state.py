@@ -3,8 +3,11 @@
 The properties a user relies on when cloning contexts, running several simulators of one diagram
 or rerunning a scenario:
 
-- two contexts of one diagram advanced interleaved give the same logs as each advanced alone;
-- a cloned context continues exactly as the original;
+- two contexts of one diagram advanced interleaved give the same logs as each advanced alone,
+  also when two threads advance them at once (no block shares working memory between contexts:
+  :mod:`maples_drake.systems.scratch`);
+- a cloned context continues exactly as the original (its working memory a copy that works:
+  the policy's forward, whose buffers are views of one another, is rebuilt, not copied);
 - two runs of the same scenario write bit-identical ``trajectory.csv`` files and end in identical
   Context state (timing is a log beside the Context, not state).
 
@@ -12,6 +15,8 @@ The reference for each is a separate, uninterrupted simulation of a freshly buil
 """
 
 import copy
+import sys
+import threading
 from dataclasses import replace
 
 import numpy as np
@@ -113,6 +118,52 @@ def test_two_contexts_interleaved_match_each_alone(scenario, controller):
     solo.AdvanceTo(DURATION)
     assert_same_logs(logged(maples, second.get_context()), logged(again, solo.get_context()))
     assert_same_state(second.get_context(), solo.get_context())
+
+
+@pytest.fixture
+def thread_switches_often():
+    """The interpreter hands the GIL between threads every microsecond (default 5 ms), so that
+    two simulations in two threads switch inside the blocks' calculations."""
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    yield
+    sys.setswitchinterval(before)
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_two_contexts_in_two_threads_match_each_alone(scenario, controller, thread_switches_often):
+    maples = build_diagram(scenario, controller=controller)
+    simulators = [Simulator(maples.diagram) for _ in range(2)]
+    plant = maples.robot.plant  # the second starts from other joints, as above
+    plant_context = plant.GetMyMutableContextFromRoot(simulators[1].get_mutable_context())
+    q = plant.GetPositions(plant_context)
+    plant.SetPositions(plant_context, q + 0.02)
+    errors = []
+
+    def run(simulator):
+        try:
+            simulator.Initialize()
+            simulator.AdvanceTo(DURATION)
+        except Exception as error:  # pragma: no cover - reported below
+            errors.append(error)
+
+    threads = [threading.Thread(target=run, args=(s,)) for s in simulators]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors, errors
+    reference, reference_context = alone(scenario, controller)
+    assert_same_logs(
+        logged(maples, simulators[0].get_context()), logged(reference, reference_context)
+    )
+    again = build_diagram(scenario, controller=controller)
+    solo = Simulator(again.diagram)
+    solo_plant_context = again.robot.plant.GetMyMutableContextFromRoot(solo.get_mutable_context())
+    again.robot.plant.SetPositions(solo_plant_context, q + 0.02)
+    solo.Initialize()
+    solo.AdvanceTo(DURATION)
+    assert_same_logs(logged(maples, simulators[1].get_context()), logged(again, solo.get_context()))
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)

@@ -68,28 +68,30 @@ def test_operator_dropout_stops_and_holds_the_robot_then_recovers() -> None:
     assert result.safety_counts[-1, NONFINITE] == 0  # the stop came from the reference, not NaN
 
 
-def _faulty(controller, start: float, stop: float, bad: np.ndarray):
-    """Makes the MAPLES policy's network output ``bad`` for start ≤ t < stop (a broken policy)."""
-    network = controller.network
-    honest = network.command
-    clock = {"t": -controller.period}  # the first update is at t = 0
+def _faulty(monkeypatch, period: float, start: float, stop: float, bad: np.ndarray) -> None:
+    """Makes the MAPLES policy's forward output ``bad`` for start ≤ t < stop (a broken policy):
+    the forward's class is patched, since each context of the block evaluates its own copy."""
+    from maples_drake.learning.policy import NumpyPolicy
 
-    def command(*args):
-        clock["t"] += controller.period
-        u = honest(*args)
+    honest = NumpyPolicy.command
+    clock = {"t": -period}  # the first update is at t = 0
+
+    def command(self, *args):
+        clock["t"] += period
+        u = honest(self, *args)
         return bad.copy() if start <= clock["t"] < stop else u
 
-    network.command = command
-    return controller
+    monkeypatch.setattr(NumpyPolicy, "command", command)
 
 
-def _policy_episode(bad: np.ndarray, start: float = 0.8, stop: float = 1.4):
+def _policy_episode(monkeypatch, bad: np.ndarray, start: float = 0.8, stop: float = 1.4):
     from maples_drake.diagram import make_controller
 
     scenario = load_scenario(SCENARIO)
     trajectory = make_operator_trajectory(scenario)
-    controller = _faulty(make_controller(scenario, "policy"), start, stop, bad)
+    controller = make_controller(scenario, "policy")
     maples = build_diagram(scenario, controller=controller)
+    _faulty(monkeypatch, controller.period, start, stop, bad)
     result = simulate(maples, duration=trajectory.duration + 1.0)
     goal = scenario.goal_positions()[
         np.argmin(np.linalg.norm(scenario.goal_positions() - trajectory.positions[-1], axis=1))
@@ -97,8 +99,8 @@ def _policy_episode(bad: np.ndarray, start: float = 0.8, stop: float = 1.4):
     return scenario, result, goal
 
 
-def test_a_policy_that_outputs_nan_is_stopped_smoothly_and_recovers() -> None:
-    scenario, result, goal = _policy_episode(np.full(3, np.nan))
+def test_a_policy_that_outputs_nan_is_stopped_smoothly_and_recovers(monkeypatch) -> None:
+    scenario, result, goal = _policy_episode(monkeypatch, np.full(3, np.nan))
     log = result.log
     t = log.t
     window = (t > 0.8 + 0.2) & (t < 1.4)
@@ -112,8 +114,8 @@ def test_a_policy_that_outputs_nan_is_stopped_smoothly_and_recovers() -> None:
     assert np.linalg.norm(log.robot[-1] - goal) < scenario.success_radius  # recovered
 
 
-def test_a_policy_out_of_range_is_clipped_to_the_speed_limit_and_counted() -> None:
-    scenario, result, goal = _policy_episode(np.array([3.0, -4.0, -9.0]))
+def test_a_policy_out_of_range_is_clipped_to_the_speed_limit_and_counted(monkeypatch) -> None:
+    scenario, result, goal = _policy_episode(monkeypatch, np.array([3.0, -4.0, -9.0]))
     u_max = scenario.constraints.u_max
     assert np.abs(result.log.command).max() <= u_max + 1e-12
     assert result.log.robot[:, 2].min() >= 0.0  # the dive towards the table is stopped above it

@@ -29,6 +29,7 @@ from maples_drake.learning.samples import (
 from maples_drake.operators import OperatorTrajectory
 from maples_drake.scenario import Scenario
 from maples_drake.systems.controllers import AlIlqrMpc, ControllerInputs
+from maples_drake.systems.scratch import declare_scratch
 
 
 class BehaviourController(AlIlqrMpc):
@@ -86,19 +87,35 @@ class BehaviourController(AlIlqrMpc):
         self._u_max = u_max
         self._alpha = float(alpha)
         self._policy = NumpyPolicy(policy) if policy is not None else None
+        """The policy's forward for :meth:`command`; in a simulation each context evaluates its
+        own copy (:mod:`maples_drake.systems.scratch`)."""
+        self._policies = declare_scratch(
+            self, lambda: NumpyPolicy(policy) if policy is not None else None, "the forward"
+        )
         self._noise_std = float(noise_std)
         self._noise_seed = int(noise_seed)
         self._mpc_index = self.DeclareDiscreteState(3)
         self.DeclareStateOutputPort("mpc_command", self._mpc_index)
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        return self._mix(self._policy, inputs, memory)
+
+    def command_in_context(
+        self, context: Context, inputs: ControllerInputs, memory: object
+    ) -> tuple[np.ndarray, object]:
+        return self._mix(self._policies.Eval(context), inputs, memory)
+
+    def _mix(
+        self, network: NumpyPolicy | None, inputs: ControllerInputs, memory: object
+    ) -> tuple[np.ndarray, object]:
+        """The mixed command with the policy forward ``network``, and the MPC's solution."""
         solution = self.solve(inputs, memory)
         u = solution.u[0, 0].copy()
         if solution.status[0] == al_ilqr.SolverStatus.INVALID_INPUT:
             u[:] = 0.0  # nothing was solved (a NaN or infinity in the inputs): hold, as the MPC
         if self._alpha < 1.0:
             u_policy = self.limit(
-                self._policy.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0])
+                network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0])
             )
             u = self._alpha * u + (1.0 - self._alpha) * u_policy
         if self._noise_std > 0.0:

@@ -173,6 +173,10 @@ class NumpyPolicy:
     ``policy(features)`` returns the command (3,) for features (9,); the returned array is a
     buffer that the next call overwrites (copy it to keep it). For the yaw policy: (4,) for (12,)
     (and :meth:`command_yaw`).
+
+    The buffers are working memory: one object must not be used by two threads at once, and a
+    block keeps one per Context (:mod:`maples_drake.systems.scratch`). A copy (``copy.deepcopy``,
+    as Drake clones a context) is a new forward of the same weights with buffers of its own.
     """
 
     def __init__(self, weights: PolicyWeights):
@@ -188,6 +192,10 @@ class NumpyPolicy:
         self._u = np.empty(outputs)  # (3,), the yaw policy's (4,)
         self._layer1, self._layer2 = self._W1b.dot, self._W2b.dot
         self._activate = np.tanh if weights.activation == "tanh" else _relu
+
+    def __deepcopy__(self, memo: dict) -> NumpyPolicy:
+        # The buffers are views of one another, which a member-wise deep copy would not keep.
+        return NumpyPolicy(self.weights)
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         np.copyto(self._features, features)

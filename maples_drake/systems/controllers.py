@@ -328,6 +328,14 @@ class Controller(LeafSystem):
         rad/s — and what to remember until the next update."""
         raise NotImplementedError
 
+    def command_in_context(
+        self, context: Context, inputs: ControllerInputs, memory: object
+    ) -> tuple[np.ndarray, object]:
+        """:meth:`command` as the periodic update calls it, in ``context``. A block whose law
+        needs working memory keeps it per context (:mod:`maples_drake.systems.scratch`) and
+        overrides this to use that context's; the default is :meth:`command`."""
+        return self.command(inputs, memory)
+
     def limit(self, u: np.ndarray) -> np.ndarray:
         """Clips a command to the per-axis speed limit."""
         if self._u_max is None:
@@ -357,7 +365,7 @@ class Controller(LeafSystem):
         inputs = _PortInputs(self, context)
         memory = context.get_abstract_state(self._memory_index).get_value()
         start = time.perf_counter()
-        u, memory = self.command(inputs, memory)
+        u, memory = self.command_in_context(context, inputs, memory)
         if self._yaw:  # the control (u, ω)
             control = np.asarray(u, dtype=float)
             omega = self.limit_yaw_rate(float(control[3]))

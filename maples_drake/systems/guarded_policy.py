@@ -69,6 +69,7 @@ from maples_drake.systems.controllers import (
     Controller,
     solver_status_row,
 )
+from maples_drake.systems.scratch import declare_scratch
 
 #: Clearance reported on ``guard_status`` when there is no unseen constraint (m).
 NO_CONSTRAINT_CLEARANCE = 1e3
@@ -178,7 +179,8 @@ class GuardedPolicy(Controller):
             )
         if not clear_time >= 0.0:
             raise ValueError(f"GuardedPolicy: clear_time must be >= 0, got {clear_time}")
-        self._network = NumpyPolicy(weights)
+        # The policy's forward, one per context (systems/scratch).
+        self._networks = declare_scratch(self, lambda: NumpyPolicy(weights), "the forward")
         self._monitor = monitor
         self._mpc = mpc
         self._constraint_distance = float(constraint_distance)
@@ -188,8 +190,6 @@ class GuardedPolicy(Controller):
         self._whiten = np.ascontiguousarray(inverse / monitor.input_scale[None, :])  # (9, 9)
         self._centre = inverse @ monitor.mean  # (9,)
         self._threshold = float(monitor.threshold)
-        self._features = np.empty(9)
-        self._whitened = np.empty(9)
         self._planes = [
             (n.tolist(), float(d))
             for n, d in zip(
@@ -217,13 +217,13 @@ class GuardedPolicy(Controller):
 
     def distance(self, x, x_ref0, u_ref0, goal0) -> float:
         """``d(f)`` of the policy input at these (3,) vectors (the monitor's statistic)."""
-        f = self._features
+        f = np.empty(9)
         np.subtract(x, x_ref0, out=f[0:3])
         f[3:6] = u_ref0
         np.subtract(x, goal0, out=f[6:9])
-        np.dot(self._whiten, f, out=self._whitened)
-        self._whitened -= self._centre
-        return math.sqrt(float(np.dot(self._whitened, self._whitened)))
+        whitened = np.dot(self._whiten, f)
+        whitened -= self._centre
+        return math.sqrt(float(np.dot(whitened, whitened)))
 
     def clearance(self, point: list[float]) -> float:
         """The smallest clearance (m) of a point from the unseen constraints
@@ -277,7 +277,7 @@ class GuardedPolicy(Controller):
             usable = solution.status[0] in USABLE  # converged, or feasible at the deadline
             u = solution.u[0, 0] if usable else np.zeros(3)  # a failure: hold, as the MPC
         else:
-            u = self._network.command(x, x_ref0, u_ref0, goal0)
+            u = self._networks.Eval(context).command(x, x_ref0, u_ref0, goal0)
         elapsed = 1e3 * (time.perf_counter() - start - reading)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         if fallback or before.fallback:

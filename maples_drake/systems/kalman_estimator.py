@@ -26,6 +26,7 @@ from maples_drake.reference import (
     propagate_reference,
     propagate_yaw_reference,
 )
+from maples_drake.systems.scratch import declare_scratch
 from maples_drake.yaw import TWO_PI, unwrap_turns
 
 # Layout of discrete state group 0 (the filter): [initialised flag, x (9), P (9×9 row-major)].
@@ -177,8 +178,14 @@ class KalmanEstimator(LeafSystem):
         self._reference_dt = float(reference_dt)
         self._period = float(period)
         self._model = reference_model
-        self._filter = make_operator_filter(
-            self._period, jerk_psd=jerk_psd, measurement_std=measurement_std
+        # filterpy's filter is working memory (x and P are loaded from the state at each update):
+        # one per context (systems/scratch).
+        self._filters = declare_scratch(
+            self,
+            lambda: make_operator_filter(
+                self._period, jerk_psd=jerk_psd, measurement_std=measurement_std
+            ),
+            "filterpy's filter",
         )
         self._initial_covariance = initial_covariance(
             measurement_std, initial_velocity_std, initial_acceleration_std
@@ -230,10 +237,13 @@ class KalmanEstimator(LeafSystem):
         self, jerk_psd: float, measurement_std: float, rate_std: float, acceleration_std: float
     ) -> None:
         """The yaw mode's filter, state, ports (class docstring)."""
-        self._yaw_filter = make_yaw_filter(
-            self._period, jerk_psd=jerk_psd, measurement_std=measurement_std
-        )
-        self._yaw_filter.inv = _inverse_1x1
+
+        def make_filter():
+            kf = make_yaw_filter(self._period, jerk_psd=jerk_psd, measurement_std=measurement_std)
+            kf.inv = _inverse_1x1
+            return kf
+
+        self._yaw_filters = declare_scratch(self, make_filter, "filterpy's yaw filter")
         self._initial_yaw_covariance = initial_yaw_covariance(
             measurement_std, rate_std, acceleration_std
         ).ravel()
@@ -311,7 +321,7 @@ class KalmanEstimator(LeafSystem):
             if finite:
                 self._reset(discrete_state, measurement)
             return
-        kf = self._filter
+        kf = self._filters.Eval(context)
         kf.x = state[_X]  # filterpy replaces (never mutates) x and P, so views are safe
         steady = context.get_discrete_state(self._steady_index).get_value()
         if finite and steady[0]:  # P converged: the final gains in turn, no covariance algebra
@@ -402,7 +412,7 @@ class KalmanEstimator(LeafSystem):
             return
         if initialization:
             return
-        kf = self._yaw_filter
+        kf = self._yaw_filters.Eval(context)
         kf.x = state[_YAW_X]
         steady = context.get_discrete_state(self._yaw_steady_index).get_value()
         if finite:

@@ -19,6 +19,7 @@ from pydrake.systems.framework import Context, State
 
 from maples_drake.learning.policy import NumpyPolicy, PolicyWeights
 from maples_drake.systems.controllers import Controller, ControllerInputs
+from maples_drake.systems.scratch import declare_scratch
 from maples_drake.yaw import grasp_yaw_error, wrap
 
 
@@ -50,7 +51,9 @@ class MaplesPolicy(Controller):
         """weights: the network (:func:`maples_drake.learning.policy.load_policy`)."""
         super().__init__(horizon=horizon, period=period, u_max=u_max)
         self.network = NumpyPolicy(weights)
-        """The forward the block evaluates (:class:`~maples_drake.learning.policy.NumpyPolicy`)."""
+        """The forward of :meth:`command` (:class:`~maples_drake.learning.policy.NumpyPolicy`);
+        in a simulation each context evaluates its own copy (:mod:`maples_drake.systems.scratch`)."""
+        self._networks = declare_scratch(self, lambda: NumpyPolicy(weights), "the forward")
 
     @property
     def weights(self) -> PolicyWeights:
@@ -67,8 +70,9 @@ class MaplesPolicy(Controller):
         x_ref0 = self._x_ref.Eval(context)[:3]
         u_ref0 = self._u_ref.Eval(context)[:3]
         goal0 = self._goal.Eval(context)[:3]
+        network = self._networks.Eval(context)
         start = time.perf_counter()
-        u = self.limit(self.network.command(x, x_ref0, u_ref0, goal0))
+        u = self.limit(network.command(x, x_ref0, u_ref0, goal0))
         elapsed = 1e3 * (time.perf_counter() - start)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         return elapsed
@@ -113,15 +117,27 @@ class MaplesYawPolicy(Controller):
             raise ValueError("MaplesYawPolicy: the weights are a position-only policy (9 inputs)")
         super().__init__(horizon=horizon, period=period, u_max=u_max, yaw=True, omega_max=omega_max)
         self.network = NumpyPolicy(weights)
-        """The forward the block evaluates (:class:`~maples_drake.learning.policy.NumpyPolicy`)."""
+        """The forward of :meth:`command` (:class:`~maples_drake.learning.policy.NumpyPolicy`);
+        in a simulation each context evaluates its own copy (:mod:`maples_drake.systems.scratch`)."""
+        self._networks = declare_scratch(self, lambda: NumpyPolicy(weights), "the forward")
 
     @property
     def weights(self) -> PolicyWeights:
         return self.network.weights
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        return self._control(self.network, inputs), None
+
+    def command_in_context(
+        self, context: Context, inputs: ControllerInputs, memory: object
+    ) -> tuple[np.ndarray, object]:
+        return self._control(self._networks.Eval(context), inputs), None
+
+    @staticmethod
+    def _control(network: NumpyPolicy, inputs: ControllerInputs) -> np.ndarray:
+        """(4,) ``(u, ω)`` of ``network`` at these inputs (a copy)."""
         psi = inputs.psi
-        control = self.network.command_yaw(
+        control = network.command_yaw(
             inputs.x,
             inputs.x_ref[0],
             inputs.u_ref[0],
@@ -130,4 +146,4 @@ class MaplesYawPolicy(Controller):
             float(inputs.omega_ref[0]),
             grasp_yaw_error(psi, float(inputs.goal_yaw[0]), float(inputs.goal_symmetry[0])),
         )
-        return control.copy(), None
+        return control.copy()

@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import GeometryInstance, SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import (
@@ -43,6 +44,7 @@ from pydrake.systems.framework import (
     InputPort,
     LeafSystem,
     OutputPort,
+    ValueProducer,
 )
 
 from maples_drake.robot import (
@@ -85,19 +87,27 @@ class ToolSensor(LeafSystem):
     ):
         """
         Args:
-            plant: the finalized plant whose state (q, v) arrives on ``plant_state``; this system
-                keeps its own Context of it.
+            plant: the finalized plant whose state (q, v) arrives on ``plant_state``; each
+                context of this system keeps its own Context of it (a cache entry).
             frame_name: the tool frame T.
             R_WT_home: the home tool orientation that yaw is measured from; declares the
                 ``tool_yaw`` output (yaw mode). None: no yaw output.
         """
         super().__init__()
         self._plant = plant
-        self._plant_context = plant.CreateDefaultContext()
         self._frame_T = plant.GetFrameByName(frame_name)
         nx = plant.num_multibody_states()
-        self._nq = plant.num_positions()
         self._state = self.DeclareVectorInputPort(name="plant_state", size=nx)
+        # The plant's context at the measured state, one per context of this system, set once
+        # per new state and shared by the outputs (with the plant's own kinematics caches).
+        self._kinematics = self.DeclareCacheEntry(
+            description="the plant's context at the measured state",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(plant.CreateDefaultContext()),
+                calc=self._calc_kinematics,
+            ),
+            prerequisites_of_calc={self._state.ticket()},
+        )
         self._position = self.DeclareVectorOutputPort(
             name="tool_position", size=3, calc=self._calc_position
         )
@@ -118,18 +128,19 @@ class ToolSensor(LeafSystem):
     def get_tool_velocity_output_port(self) -> OutputPort:
         return self._velocity
 
+    def _calc_kinematics(self, context: Context, value: AbstractValue) -> None:
+        self._plant.SetPositionsAndVelocities(value.get_mutable_value(), self._state.Eval(context))
+
     def _calc_position(self, context: Context, output) -> None:
-        self._plant.SetPositions(self._plant_context, self._state.Eval(context)[: self._nq])
-        output.SetFromVector(self._frame_T.CalcPoseInWorld(self._plant_context).translation())
+        plant_context = self._kinematics.Eval(context)
+        output.SetFromVector(self._frame_T.CalcPoseInWorld(plant_context).translation())
 
     def _calc_yaw(self, context: Context, output) -> None:
-        self._plant.SetPositions(self._plant_context, self._state.Eval(context)[: self._nq])
-        R_WT = self._frame_T.CalcRotationMatrixInWorld(self._plant_context).matrix()
+        R_WT = self._frame_T.CalcRotationMatrixInWorld(self._kinematics.Eval(context)).matrix()
         output.SetAtIndex(0, tool_yaw(R_WT, self._R_home))
 
     def _calc_velocity(self, context: Context, output) -> None:
-        self._plant.SetPositionsAndVelocities(self._plant_context, self._state.Eval(context))
-        V_WT = self._frame_T.CalcSpatialVelocityInWorld(self._plant_context)
+        V_WT = self._frame_T.CalcSpatialVelocityInWorld(self._kinematics.Eval(context))
         output.SetFromVector(V_WT.translational())
 
 

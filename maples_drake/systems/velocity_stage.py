@@ -20,6 +20,7 @@ from pydrake.systems.framework import Context, DiscreteValues, InputPort, LeafSy
 
 from maples_drake import yaw as yaw_math
 from maples_drake.robot import R_WT_DOWN, TOOL_FRAME, make_ur5_kinematics_plant
+from maples_drake.systems.scratch import declare_scratch
 
 _SOLUTION_FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
 
@@ -148,7 +149,13 @@ class DifferentialIkVelocityStage(LeafSystem):
         self._n = n
         self._period = period
         self._plant = plant
-        self._plant_context = plant.CreateDefaultContext()
+        # Per-context working memory of the update (systems/scratch): a plant context for the
+        # kinematics, the target spatial velocity and the next desired state.
+        self._scratch = declare_scratch(
+            self,
+            lambda: _Scratch(plant.CreateDefaultContext(), np.zeros(6), np.zeros(2 * n)),
+            "the update's plant context and buffers",
+        )
         self._frame_T = plant.GetFrameByName(frame_name)
         self._frame_W = plant.world_frame()
         self._k_R = float(orientation_gain)
@@ -177,8 +184,6 @@ class DifferentialIkVelocityStage(LeafSystem):
         self._use_closed_form = use_closed_form
         self._status_ok = np.array([1.0, 0.0])
         self._p_TT = np.zeros(3)
-        self._V_WT = np.zeros(6)  # scratch of the update: target spatial velocity
-        self._x_next = np.zeros(2 * n)  # scratch of the update: [q + period v; v]
 
         q0 = (
             plant.GetDefaultPositions()
@@ -253,10 +258,11 @@ class DifferentialIkVelocityStage(LeafSystem):
         """The held yaw ψ_d (rad) in ``context`` (yaw mode)."""
         return float(context.get_discrete_state(self._yaw_index).get_value()[0])
 
-    def _yaw_at(self, q: np.ndarray) -> float:
+    def _yaw_at(self, context: Context, q: np.ndarray) -> float:
         """The tool's yaw relative to ``R_WT_desired`` at joint positions ``q`` (rad)."""
-        self._plant.SetPositions(self._plant_context, q)
-        R_WT = self._frame_T.CalcRotationMatrixInWorld(self._plant_context).matrix()
+        plant_context = self._scratch.Eval(context).plant_context
+        self._plant.SetPositions(plant_context, q)
+        R_WT = self._frame_T.CalcRotationMatrixInWorld(plant_context).matrix()
         return yaw_math.tool_yaw(R_WT, self._R_WT_desired)
 
     def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
@@ -266,7 +272,7 @@ class DifferentialIkVelocityStage(LeafSystem):
                 self._desired_state_index, np.concatenate([q, np.zeros(self._n)])
             )
             if self._yaw_rate is not None:
-                discrete_state.set_value(self._yaw_index, [self._yaw_at(q)])
+                discrete_state.set_value(self._yaw_index, [self._yaw_at(context, q)])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         n = self._n
@@ -280,7 +286,8 @@ class DifferentialIkVelocityStage(LeafSystem):
                 restarted = True
         v_cmd = self._command.Eval(context)
 
-        plant, plant_context = self._plant, self._plant_context
+        scratch = self._scratch.Eval(context)
+        plant, plant_context = self._plant, scratch.plant_context
         plant.SetPositions(plant_context, q)
         R_WT = self._frame_T.CalcRotationMatrixInWorld(plant_context).matrix()
         R_desired, omega = self._R_WT_desired, 0.0
@@ -301,7 +308,7 @@ class DifferentialIkVelocityStage(LeafSystem):
             self._frame_W,
             self._frame_W,
         )
-        V_WT, x_next = self._V_WT, self._x_next
+        V_WT, x_next = scratch.V_WT, scratch.x_next
         if n == 6:
             within_limits = _closed_form_step(
                 R_desired,
@@ -357,6 +364,17 @@ class DifferentialIkVelocityStage(LeafSystem):
             discrete_state.set_value(
                 self._yaw_index, [yaw_math.wrap(psi_d + scale * omega * self._period)]
             )
+
+
+class _Scratch(typing.NamedTuple):
+    """One context's working memory of the update, each part written before it is read."""
+
+    plant_context: Context
+    """The kinematics plant's context at ``q_d``."""
+    V_WT: np.ndarray
+    """(6,) the target spatial velocity."""
+    x_next: np.ndarray
+    """(2n,) the next desired state ``[q + period v; v]``."""
 
 
 class _Nullspace(typing.NamedTuple):
