@@ -119,13 +119,18 @@ def machine_info() -> dict[str, Any]:
 MPC_HORIZONS = (20, 50)
 
 
+def _ms_cell(value: float | None) -> str:
+    """A median in ms, 8 wide, or n/a."""
+    return "     n/a" if value is None else f"{value:8.3f}"
+
+
+def _ratio_cell(a: float | None, b: float | None) -> str:
+    """``a / b``, 6 wide, or n/a."""
+    return "   n/a" if a is None or b is None or b == 0 else f"{a / b:6.2f}"
+
+
 def _render_mpc(part: dict[str, Any]) -> str:
-    def ms(value: float | None) -> str:
-        return "     n/a" if value is None else f"{value:8.3f}"
-
-    def ratio(a: float | None, b: float | None) -> str:
-        return "   n/a" if a is None or b is None or b == 0 else f"{a / b:6.2f}"
-
+    ms, ratio = _ms_cell, _ratio_cell
     lines = [
         "MPC step (median ms; Drake programs pre-built, only Solve timed)",
         "   N  plane  AL-iLQR  Clarabel      OSQP  AL/Clar  AL/OSQP",
@@ -200,12 +205,7 @@ def mpc_section(repeats: int) -> dict[str, Any]:
 
 
 def _render_mpc_yaw(part: dict[str, Any]) -> str:
-    def ms(value: float | None) -> str:
-        return "     n/a" if value is None else f"{value:8.3f}"
-
-    def ratio(a: float | None, b: float | None) -> str:
-        return "   n/a" if a is None or b is None or b == 0 else f"{a / b:6.2f}"
-
+    ms, ratio = _ms_cell, _ratio_cell
     lines = [
         "4-D MPC step, position and yaw (median ms; the joint 4-D program pre-built for Drake)",
         "   N  boxes      4-D  of it yaw  Clarabel      OSQP  4-D/Clar  4-D/OSQP",

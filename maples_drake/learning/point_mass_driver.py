@@ -269,21 +269,34 @@ def solve_with_retry(
     start did not converge (as the MPC controller does; not those whose input is invalid).
     Returns the merged solution and the number of problems solved in all."""
     solution = al_ilqr.solve_batch(batch, options, warm_start)
+    fields = ("x0", "x_ref", "u_ref", "weight", "goal", "goal_metric")
+    return _cold_retry(al_ilqr.solve_batch, batch, options, warm_start, solution, fields)
+
+
+def solve_yaw_with_retry(
+    batch: yaw_lq.YawBatch,
+    options: al_ilqr.SolverOptions,
+    warm_start: yaw_lq.YawWarmStart | None,
+) -> tuple[yaw_lq.YawBatchSolution, int]:
+    """:func:`~maples_drake.yaw_lq.solve_yaw_batch`, then a cold solve of the problems whose warm
+    start did not converge (not those whose input is invalid), like :func:`solve_with_retry`."""
+    solution = yaw_lq.solve_yaw_batch(batch, options, warm_start)
+    fields = ("psi0", "psi_ref", "omega_ref", "weight", "goal")
+    return _cold_retry(yaw_lq.solve_yaw_batch, batch, options, warm_start, solution, fields)
+
+
+def _cold_retry(solve: Callable, batch, options, warm_start, solution, fields: tuple[str, ...]):
+    """``solution`` with the problems whose warm start did not converge (not those whose input
+    is invalid) solved again cold by ``solve``; ``fields`` are the batch's per-problem arrays.
+    Returns the merged solution and the number of problems solved in all."""
     bad = (solution.status != al_ilqr.SolverStatus.CONVERGED.value) & (
         solution.status != al_ilqr.SolverStatus.INVALID_INPUT.value
     )
     if warm_start is None or not bad.any():
         return solution, batch.size
     index = np.flatnonzero(bad)
-    sub_batch = dataclasses.replace(
-        batch,
-        **{
-            name: getattr(batch, name)[index]
-            for name in ("x0", "x_ref", "u_ref", "weight", "goal", "goal_metric")
-        },
-    )
-    retry = al_ilqr.solve_batch(sub_batch, options)
-
+    sub_batch = dataclasses.replace(batch, **{name: getattr(batch, name)[index] for name in fields})
+    retry = solve(sub_batch, options)
     changes: dict[str, Any] = {"solve_ms": solution.solve_ms + retry.solve_ms}
     for item in dataclasses.fields(solution):
         value = getattr(solution, item.name)
@@ -295,39 +308,6 @@ def solve_with_retry(
             changes[item.name] = functools.partial(
                 _merge_lazy, value, getattr(retry, item.name), index
             )
-    merged_solution = dataclasses.replace(solution, **changes)
-    return merged_solution, batch.size + len(index)
-
-
-def solve_yaw_with_retry(
-    batch: yaw_lq.YawBatch,
-    options: al_ilqr.SolverOptions,
-    warm_start: yaw_lq.YawWarmStart | None,
-) -> tuple[yaw_lq.YawBatchSolution, int]:
-    """:func:`~maples_drake.yaw_lq.solve_yaw_batch`, then a cold solve of the problems whose warm
-    start did not converge (not those whose input is invalid), like :func:`solve_with_retry`."""
-    solution = yaw_lq.solve_yaw_batch(batch, options, warm_start)
-    bad = (solution.status != al_ilqr.SolverStatus.CONVERGED.value) & (
-        solution.status != al_ilqr.SolverStatus.INVALID_INPUT.value
-    )
-    if warm_start is None or not bad.any():
-        return solution, batch.size
-    index = np.flatnonzero(bad)
-    sub_batch = dataclasses.replace(
-        batch,
-        **{
-            name: getattr(batch, name)[index]
-            for name in ("psi0", "psi_ref", "omega_ref", "weight", "goal")
-        },
-    )
-    retry = yaw_lq.solve_yaw_batch(sub_batch, options)
-    changes: dict[str, Any] = {"solve_ms": solution.solve_ms + retry.solve_ms}
-    for item in dataclasses.fields(solution):
-        value = getattr(solution, item.name)
-        if isinstance(value, np.ndarray) and value.ndim and len(value) == batch.size:
-            merged = np.array(value)
-            merged[index] = getattr(retry, item.name)
-            changes[item.name] = merged
     return dataclasses.replace(solution, **changes), batch.size + len(index)
 
 
