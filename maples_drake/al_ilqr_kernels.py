@@ -1295,6 +1295,138 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
     return max_violation(cons, result) <= settings.violation_tolerance
 
 
+#: The fallback's rounds at most, per constraint row (``N (S + NB)`` rows): a primal active-set
+#: method adds or drops one constraint per round, and from the warm start few change.
+ACTIVE_SET_ROUNDS_PER_ROW = 4
+#: A working constraint's multiplier counts as negative below ``−this · stationarity_tolerance ·
+#: dt`` (rounding otherwise: it is clipped to 0, moving the KKT check's stationarity by at most
+#: this fraction of its tolerance per unit row).
+ACTIVE_SET_NEGATIVE = 1e-3
+#: A constraint whose value at the feasible start is above ``−this`` (m, m/s) starts in the
+#: working set (the rollout's clipped box rows sit at rounding level below 0).
+ACTIVE_SET_START = 1e-9
+
+
+@jit
+def active_set_qp(cost, cons, settings, ws):
+    """The fallback for linear constraints (planes and the speed box) when the augmented
+    Lagrangian ends unconverged: with ``J`` strictly convex in z (``R ≻ 0``), ``min J`` s.t.
+    ``c ≤ 0`` is a convex QP whose KKT point a primal active-set method (Nocedal & Wright,
+    *Numerical Optimization*, algorithm 16.3) reaches in finitely many rounds.
+
+    Start: the AL iterate ``ws.it`` made feasible by :func:`feasible_rollout` (feasible whenever
+    the problem is: from a feasible knot ``u = 0`` stays feasible, and the first knot's set is
+    convex), the working set W the constraints active there. Each round solves the equality QP
+    ``min J(z + Δ)`` s.t. ``c_W(z + Δ) = 0`` exactly on the block-tridiagonal structure (the
+    Schur complement of :func:`schur_multipliers`, as :func:`project` does; ``H = ∇²J`` factored
+    once), then steps as far along Δ as the constraints outside W allow: a blocking constraint
+    joins W; a full step lands on the equality QP's minimiser, whose multipliers are then final
+    if none is negative, else the most negative leaves W. At most
+    :data:`ACTIVE_SET_ROUNDS_PER_ROW` rounds per constraint row.
+
+    Returns (code, rounds): ``CONVERGED`` with ``ws.it`` and ``ws.lam`` set to the KKT point
+    (for the KKT check to confirm), ``DEADLINE`` with ``ws.it`` the last feasible iterate (whose
+    cost is at most the start's), or ``NOT_FEASIBLE`` (no feasible start, a singular system or
+    the rounds ran out: ``ws.it``, ``ws.lam`` untouched)."""
+    it, lam, nw, z = ws.it, ws.lam, ws.projection, ws.trial.z
+    N, S = it.c_s.shape
+    box = has_box(cons)
+    here = ws.trial
+    copy_iterate(it, here)
+    feasible_rollout(cost, cons, here)
+    controls(cost, here)
+    evaluate(cons, here)
+    if not max_violation(cons, here) <= settings.violation_tolerance:
+        return NOT_FEASIBLE, 0
+    on_s, on_u = here.act_s, here.act_u  # the working set W
+    for j in range(N):
+        for m in range(S):
+            on_s[j, m] = here.c_s[j, m] > -ACTIVE_SET_START
+        for m in range(NB):
+            on_u[j, m] = box and here.c_u[j, m] > -ACTIVE_SET_START
+    probe = iterate_scratch(N, S)  # z + Δ
+    h = np.empty((N, NX))
+    grad = np.empty(NX)
+    delta = ws.step
+    newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)
+    if not factor(nw):
+        return NOT_FEASIBLE, 0
+    negative_below = -ACTIVE_SET_NEGATIVE * settings.stationarity_tolerance * cost.dt
+    max_rounds = ACTIVE_SET_ROUNDS_PER_ROW * N * (S + NB) + 10
+    for rounds in range(1, max_rounds + 1):
+        if past_deadline(settings):
+            it.z[:] = z
+            return DEADLINE, rounds - 1
+        newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)  # ∇J at z (H as is)
+        block_solve(nw, nw.g, h)
+        knot, which, _ = active_rows(cons, on_s, on_u)
+        count = knot.shape[0]
+        C, value = active_jacobian(cost, cons, here, knot, which, grad)
+        ok, Y, multiplier = schur_multipliers(nw, C, value, knot, which, h, S)
+        if not ok:
+            return NOT_FEASIBLE, rounds
+        for j in range(N):
+            for i in range(NX):
+                acc = -h[j, i]
+                for a in range(count):
+                    acc -= multiplier[a] * Y[a, j, i]
+                delta[j, i] = acc
+                probe.z[j, i] = z[j, i] + acc
+        controls(cost, probe)
+        evaluate(cons, probe)
+        # The longest step in [0, 1] that keeps every constraint outside W feasible.
+        alpha = 1.0
+        block_j, block_m = -1, -1
+        for j in range(N):
+            for m in range(S + NB):
+                if m < S:
+                    if on_s[j, m]:
+                        continue
+                    c0, c1 = here.c_s[j, m], probe.c_s[j, m]
+                else:
+                    if not box or on_u[j, m - S]:
+                        continue
+                    c0, c1 = here.c_u[j, m - S], probe.c_u[j, m - S]
+                if c1 > 0.0 and c1 > c0:
+                    t = max(-c0, 0.0) / (c1 - c0)
+                    if t < alpha:
+                        alpha, block_j, block_m = t, j, m
+        for j in range(N):
+            for i in range(NX):
+                z[j, i] += alpha * delta[j, i]
+        controls(cost, here)
+        evaluate(cons, here)
+        if block_j >= 0:  # a constraint blocks the step: it joins W
+            if block_m < S:
+                on_s[block_j, block_m] = True
+            else:
+                on_u[block_j, block_m - S] = True
+            continue
+        # A full step: z minimises J on W's equality constraints, with these multipliers.
+        worst, worst_a = negative_below, -1
+        for a in range(count):
+            if multiplier[a] < worst:
+                worst, worst_a = multiplier[a], a
+        if worst_a >= 0:  # the most negative multiplier's constraint leaves W
+            j, m = knot[worst_a], which[worst_a]
+            if m < S:
+                on_s[j, m] = False
+            else:
+                on_u[j, m - S] = False
+            continue
+        it.z[:] = z
+        lam.s[:] = 0.0
+        lam.u[:] = 0.0
+        for a in range(count):
+            j, m = knot[a], which[a]
+            if m < S:
+                lam.s[j, m] = positive_part(multiplier[a])
+            else:
+                lam.u[j, m - S] = positive_part(multiplier[a])
+        return CONVERGED, rounds
+    return NOT_FEASIBLE, max_rounds
+
+
 @jit
 def outer_loop(cost, cons, settings, ws, mu):
     """The augmented-Lagrangian iterations from the guess in ``ws.it.z``, ``ws.lam`` (updated in
@@ -1307,6 +1439,7 @@ def outer_loop(cost, cons, settings, ws, mu):
     evaluate(cons, it)
     box = has_box(cons)
     S = num_state(cons)
+    linear = cons.centers.shape[0] == 0  # planes and the speed box only
     every = Iterate(it.z, it.u, it.c_s, it.c_u, ws.every_s, ws.every_u)
     status = MAX_ITERATIONS
     outer = 0
@@ -1351,6 +1484,20 @@ def outer_loop(cost, cons, settings, ws, mu):
             break
         last_violation = violation
         mu = min(settings.penalty_scaling * mu, settings.penalty_max)
+    if (status == MAX_ITERATIONS or status == NOT_FEASIBLE) and linear and (S > 0 or box):
+        # Linear constraints only: the active-set QP from the iterate (rare; nothing changes
+        # where the augmented Lagrangian converged).
+        outcome, rounds = active_set_qp(cost, cons, settings, ws)
+        inner += rounds
+        if outcome == DEADLINE:
+            status = DEADLINE
+        elif outcome == CONVERGED:
+            controls(cost, it)
+            evaluate(cons, it)
+            violation = max_violation(cons, it)
+            if kkt_check(cost, cons, settings, it, lam, every, ws.ones, ws.newton):
+                status = CONVERGED
+                line_search_failed = False
     if status == MAX_ITERATIONS and line_search_failed:
         status = LINE_SEARCH_FAILED
     return status, outer, inner, mu, violation
