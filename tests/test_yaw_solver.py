@@ -25,7 +25,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from maples_drake import al_ilqr, ocp
@@ -127,7 +127,12 @@ def pose_problems(draw, horizon: int | None = None) -> tuple[Problem, YawProblem
     table = draw(st.booleans())
     u_max = draw(st.one_of(st.none(), st.floats(0.15, 1.0)))
     omega_max = draw(st.one_of(st.none(), st.floats(0.3, 3.0)))
-    rng = np.random.default_rng(draw(seeds))
+    return pose_case(N, dt, table, u_max, omega_max, draw(seeds))
+
+
+def pose_case(N, dt, table, u_max, omega_max, seed) -> tuple[Problem, YawProblem]:
+    """The pair :func:`pose_problems` draws, from its drawn structure and seed."""
+    rng = np.random.default_rng(seed)
     problem = position_problem(rng, N, dt, table, u_max)
     return problem, yaw_half(rng, problem, omega_max)
 
@@ -307,6 +312,9 @@ def three_copies(yaw: YawProblem) -> Problem:
 
 @PROPERTY
 @given(pose_problems())
+# R ≈ 0.0037, the box binding on 15 of 18 stages: the augmented Lagrangian alone ended
+# not_feasible here; the active-set fallback finds the yaw solver's (and Clarabel's) answer.
+@example(pose_case(18, 0.05, False, None, 1.0, 21))
 def test_the_yaw_solver_equals_the_position_solver_on_three_copies(case) -> None:
     _, yaw = case
     copies = three_copies(yaw)
@@ -323,10 +331,7 @@ def test_the_yaw_solver_equals_the_position_solver_on_three_copies(case) -> None
         constraints=copies.constraints,
     )
     expected = al_ilqr.solve_batch(batch)[0]
-    # The position solver is the reference here only where it converged: on a few of these
-    # problems (N = 1, the box binding with a far-away grasp yaw) it ends in line_search_failed,
-    # where the yaw solver's answer is still Clarabel's (the joint-program test above).
-    assume(expected.converged)
+    assert expected.converged, expected.status
     dut = solve_yaw(yaw)
     assert dut.converged, dut.status
     for axis in range(3):

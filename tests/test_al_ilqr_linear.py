@@ -1,0 +1,132 @@
+"""AL-iLQR on problems with linear constraints only (planes, the speed box): every feasible one
+converges to its KKT point, whatever the control weight.
+
+The problems are the hard ones for the augmented Lagrangian: ``x0`` far from the reference, a
+speed box that binds over much of the horizon, planes through the reference (``x0`` strictly on
+their free side, so ``u = 0`` is feasible: every problem here is feasible), and ``R`` from 1e-3
+to 1e2 (a small ``R`` against a penalty ``μ ≥ 1e3`` on the box rows makes the inner Newton systems
+ill-conditioned; with only the augmented Lagrangian, 12 of 400 such MPC problems ended
+``not_feasible``). The KKT residual is computed here from the problem data
+(:func:`test_al_ilqr_properties.kkt_residual`), and on a subset the answer is Clarabel's, solved
+through Drake (:mod:`maples_drake.drake_ocp`). With one outer iteration allowed, the solver's
+active-set fallback does most of the work: the same guarantees hold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
+from test_al_ilqr_properties import (
+    DYNAMICS,
+    HOME,
+    PROPERTY,
+    STATIONARITY,
+    VIOLATION,
+    kkt_residual,
+    seeds,
+    unit,
+    weight_matrix,
+)
+
+from maples_drake import al_ilqr
+from maples_drake.al_ilqr import SolverOptions, SolverStatus
+from maples_drake.drake_ocp import solve_with
+from maples_drake.ocp import Constraints, Problem
+
+TABLE = np.array([0.0, 0.0, 1.0])
+
+
+@st.composite
+def linear_problems(draw, max_horizon: int = 40) -> Problem:
+    """A feasible problem with planes and/or a speed box: ``x0`` up to 0.3 m from a reference
+    moving at up to 0.5 m/s per axis, ``R = r · R₀`` with r log-uniform in [1e-3, 1e2] and R₀'s
+    eigenvalues in [1, 3], 0-2 planes (maybe the table ``z ≥ 0``) with ``x0`` 1 mm or more on
+    their free side, a box of 0.1-1 m/s (always one when there is no plane)."""
+    N = draw(st.integers(1, max_horizon))
+    dt = draw(st.floats(0.01, 0.05))
+    r = 10.0 ** draw(st.floats(-3.0, 2.0))
+    num_planes = draw(st.integers(0, 2))
+    table = draw(st.booleans())
+    u_max = draw(st.one_of(st.none(), st.floats(0.1, 1.0)))
+    if num_planes == 0 and u_max is None:
+        u_max = draw(st.floats(0.1, 1.0))
+    rng = np.random.default_rng(draw(seeds))
+    x0 = HOME + rng.uniform(-0.3, 0.3, 3)
+    x0[2] = abs(x0[2]) + 0.02
+    start = HOME + rng.uniform(-0.3, 0.3, 3)
+    start[2] = abs(start[2]) + 0.01
+    velocity = rng.uniform(-0.5, 0.5, 3)
+    x_ref = start + dt * np.arange(N + 1)[:, None] * velocity
+    u_ref = np.tile(velocity, (N, 1))
+    num_goals = int(rng.integers(1, 4))
+    goals = x_ref[rng.integers(0, N + 1, num_goals)] + rng.uniform(-0.05, 0.05, (num_goals, 3))
+    normals = np.array([unit(rng) for _ in range(num_planes)]).reshape(-1, 3)
+    if table and num_planes:
+        normals[0] = TABLE
+    offsets = np.einsum("kj,kj->k", normals, x_ref[rng.integers(1, N + 1, num_planes)])
+    offsets = np.minimum(offsets + rng.uniform(-0.03, 0.03, num_planes), normals @ x0 - 1e-3)
+    if table and num_planes:
+        offsets[0] = 0.0
+    return Problem(
+        dt=dt,
+        x0=x0,
+        x_ref=x_ref,
+        u_ref=u_ref,
+        goal_positions=goals,
+        goal_rotations=np.broadcast_to(np.eye(3), (num_goals, 3, 3)).copy(),
+        Q=weight_matrix(rng, 1.0, 300.0),
+        R=r * weight_matrix(rng, 1.0, 3.0),
+        P=weight_matrix(rng, 0.0, 300.0),
+        constraints=Constraints(plane_normals=normals, plane_offsets=offsets, u_max=u_max),
+    )
+
+
+def assert_kkt_point(problem: Problem, solution: al_ilqr.Solution) -> None:
+    assert solution.status == SolverStatus.CONVERGED, (solution.status, solution.max_violation)
+    residual = kkt_residual(problem, solution)
+    assert residual["stationarity"] <= STATIONARITY, residual
+    assert residual["primal"] <= VIOLATION, residual
+    assert residual["dual"] == 0.0, residual
+    assert residual["complementarity"] <= VIOLATION, residual
+    assert residual["dynamics"] <= DYNAMICS, residual
+
+
+def binding(solution: al_ilqr.Solution) -> str:
+    """How many constraints bind, roughly (for hypothesis' statistics)."""
+    active = int((solution.speed_multipliers > 0).sum() + (solution.plane_multipliers > 0).sum())
+    return "none" if active == 0 else "1-9" if active < 10 else "10+"
+
+
+@settings(PROPERTY, max_examples=300)
+@given(linear_problems())
+def test_every_feasible_problem_with_linear_constraints_converges_to_its_kkt_point(
+    problem,
+) -> None:
+    dut = al_ilqr.solve(problem)
+    event(f"binding: {binding(dut)}")
+    event(f"outer iterations: {'≤ 3' if dut.outer_iterations <= 3 else '> 3'}")
+    assert_kkt_point(problem, dut)
+
+
+@settings(PROPERTY, max_examples=150)
+@given(linear_problems())
+def test_the_active_set_fallback_alone_reaches_the_kkt_point(problem) -> None:
+    """One outer iteration: where the augmented Lagrangian has not converged by then, the
+    active-set QP from its iterate finishes the solve."""
+    dut = al_ilqr.solve(problem, SolverOptions(max_outer_iterations=1, penalty_initial=10.0))
+    event(f"binding: {binding(dut)}")
+    assert_kkt_point(problem, dut)
+
+
+@settings(PROPERTY, max_examples=25)
+@given(linear_problems(max_horizon=15))
+def test_the_answer_is_clarabels(problem) -> None:
+    dut = al_ilqr.solve(problem)
+    expected = solve_with(problem, "clarabel")
+    assert expected.success
+    assert dut.converged, dut.status
+    scale = 1.0 + np.abs(expected.u).max()
+    np.testing.assert_allclose(dut.u, expected.u, rtol=0, atol=1e-5 * scale)
+    np.testing.assert_allclose(dut.x, expected.x, rtol=0, atol=1e-7)
+    assert abs(dut.cost - expected.cost) <= 1e-7 * (1.0 + abs(expected.cost))
