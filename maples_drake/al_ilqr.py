@@ -19,6 +19,19 @@ converging steps with an ellipsoid's curvature), adding and dropping constraints
 and multiplier ask. For a problem without active constraints the first Newton step is the exact LQ
 solution (one iteration).
 
+**Linear constraints: a fallback that always finishes.** With planes and the speed box only the
+problem is a strictly convex QP (``R ≻ 0``). Where the augmented Lagrangian ends unconverged on one
+(``not_feasible``, ``max_iterations`` or ``line_search_failed``: seen with a small ``R`` against a
+box binding over most of the horizon, where the penalty on the box rows makes the Newton systems
+ill-conditioned and the projection's few rounds do not reach the active set), a primal active-set
+method (Nocedal & Wright, algorithm 16.3) starts from the iterate made feasible as the deadline's
+answer is: each round an exact equality-QP step on the block-tridiagonal structure, a blocking
+constraint joining the working set or the most negative multiplier's leaving it, until the
+multipliers are non-negative; then the KKT check below decides. A feasible such problem ends
+``converged`` (a primal active-set method terminates in finitely many rounds; the rounds are
+capped at 4 per constraint row, and the tests check it over generated problems); a problem the augmented Lagrangian solves never reaches the fallback, so its answer
+is unchanged. Its rounds count among the inner iterations.
+
 **"Converged" is checked, not inferred.** However the inner loop ended (gradient small, exact
 step, small step), the outer loop re-checks the KKT conditions of the original problem from
 scratch at the iterate it would return: ``‖∇_z (J + λᵀc)‖_∞ ≤ stationarity_tolerance`` (no penalty
@@ -68,7 +81,8 @@ class SolverStatus(enum.StrEnum):
 
     - ``converged``: the returned point passed the KKT check at exit (module docstring).
     - ``max_iterations``: the outer iterations ran out before the KKT check passed.
-    - ``not_feasible``: the penalty reached its cap and the violation stopped falling.
+    - ``not_feasible``: the penalty reached its cap and the violation stopped falling (with
+      planes and the speed box only: and the active-set fallback found no feasible point).
     - ``line_search_failed``: as ``max_iterations``, but the last inner loop ended because no
       step along the Newton direction decreased the merit function.
     - ``invalid_input``: a NaN or infinity in ``x0``, the reference, the goals, the goal metric,

@@ -13,8 +13,9 @@ Sections, one idea each:
    them.
 4. **The augmented Lagrangian**: :func:`outer_loop` (multipliers, penalty, projection, KKT
    check) around :func:`inner_loop` (Newton steps with a line search), :func:`project` (the
-   active-set projection), :func:`report` (costate, ``V_xx``, cost); :func:`solve_one`,
-   :func:`solve_range`.
+   active-set projection), :func:`active_set_qp` (the fallback for linear constraints when the
+   augmented Lagrangian ends unconverged), :func:`report` (costate, ``V_xx``, cost);
+   :func:`solve_one`, :func:`solve_range`.
 5. **Entry points**: :func:`solve` (Python) and the compiled :func:`solve_serial`,
    :func:`solve_parallel`.
 
@@ -39,10 +40,10 @@ reference formulation in :mod:`maples_drake.drake_ocp`.
 
 **Dimensions and budgets.** The state dimension is :data:`NX` (every loop reads it). The time
 budget is :attr:`Settings.deadline_ns` (an absolute time on the monotonic clock, −1 for none),
-read by :func:`past_deadline` at the top of every outer iteration, Newton step and projection
-round and after each inner loop; when it has passed, :func:`outer_loop` ends with ``DEADLINE`` and
-:func:`feasible_rollout` makes the iterate meet the planes and the speed box. Without a budget
-the checks are one comparison each and nothing else changes (bit for bit).
+read by :func:`past_deadline` at the top of every outer iteration, Newton step, projection round
+and active-set round and after each inner loop; when it has passed, :func:`outer_loop` ends with
+``DEADLINE`` and :func:`feasible_rollout` makes the iterate meet the planes and the speed box.
+Without a budget the checks are one comparison each and nothing else changes (bit for bit).
 
 Shapes use ``B`` problems, horizon ``N``, ``K`` planes, ``E`` ellipsoids and ``S = K + E`` state
 constraints; every array is C-contiguous float64 (bool where said). Notation: ``z_j = x_{j+1}``
@@ -1431,7 +1432,9 @@ def active_set_qp(cost, cons, settings, ws):
 def outer_loop(cost, cons, settings, ws, mu):
     """The augmented-Lagrangian iterations from the guess in ``ws.it.z``, ``ws.lam`` (updated in
     place) and penalty ``mu``: the inner loop, ``λ ← max(0, λ + μ s c)``, the projection, and the
-    KKT check that alone may end in ``converged``; ``μ ← min(φ μ, μ_max)`` otherwise.
+    KKT check that alone may end in ``converged``; ``μ ← min(φ μ, μ_max)`` otherwise. With
+    planes and the speed box only, an unconverged end (``MAX_ITERATIONS``, ``NOT_FEASIBLE``)
+    hands over to :func:`active_set_qp`, whose answer the KKT check then judges.
 
     Returns (status, outer iterations, inner steps, final μ, max violation)."""
     it, lam, scale = ws.it, ws.lam, ws.scale
@@ -1439,7 +1442,9 @@ def outer_loop(cost, cons, settings, ws, mu):
     evaluate(cons, it)
     box = has_box(cons)
     S = num_state(cons)
-    linear = cons.centers.shape[0] == 0  # planes and the speed box only
+    linear = True  # planes and the speed box only
+    for m in range(S):
+        linear &= not is_curved(cons, m)
     every = Iterate(it.z, it.u, it.c_s, it.c_u, ws.every_s, ws.every_u)
     status = MAX_ITERATIONS
     outer = 0

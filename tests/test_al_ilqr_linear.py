@@ -28,27 +28,35 @@ from test_al_ilqr_properties import (
     unit,
     weight_matrix,
 )
+from test_yaw_solver import pose_case, three_copies
 
 from maples_drake import al_ilqr
 from maples_drake.al_ilqr import SolverOptions, SolverStatus
 from maples_drake.drake_ocp import solve_with
 from maples_drake.ocp import Constraints, Problem
+from maples_drake.yaw_lq import solve_yaw
 
 TABLE = np.array([0.0, 0.0, 1.0])
 
 
 @st.composite
-def linear_problems(draw, max_horizon: int = 40) -> Problem:
+def linear_problems(
+    draw, max_horizon: int = 40, log_r: tuple[float, float] = (-3.0, 2.0), hard: bool = False
+) -> Problem:
     """A feasible problem with planes and/or a speed box: ``x0`` up to 0.3 m from a reference
-    moving at up to 0.5 m/s per axis, ``R = r · R₀`` with r log-uniform in [1e-3, 1e2] and R₀'s
-    eigenvalues in [1, 3], 0-2 planes (maybe the table ``z ≥ 0``) with ``x0`` 1 mm or more on
-    their free side, a box of 0.1-1 m/s (always one when there is no plane)."""
-    N = draw(st.integers(1, max_horizon))
+    moving at up to 0.5 m/s per axis, ``R = r · R₀`` with ``log10 r`` uniform in ``log_r`` and
+    R₀'s eigenvalues in [1, 3], 0-2 planes (maybe the table ``z ≥ 0``) with ``x0`` 1 mm or more
+    on their free side, a box of 0.1-1 m/s (always one when there is no plane). ``hard``: the
+    box always, 0.2-0.6 m/s, and N ≥ 10 (a box binding over much of the horizon)."""
+    N = draw(st.integers(10 if hard else 1, max_horizon))
     dt = draw(st.floats(0.01, 0.05))
-    r = 10.0 ** draw(st.floats(-3.0, 2.0))
+    r = 10.0 ** draw(st.floats(*log_r))
     num_planes = draw(st.integers(0, 2))
     table = draw(st.booleans())
-    u_max = draw(st.one_of(st.none(), st.floats(0.1, 1.0)))
+    if hard:
+        u_max = draw(st.floats(0.2, 0.6))
+    else:
+        u_max = draw(st.one_of(st.none(), st.floats(0.1, 1.0)))
     if num_planes == 0 and u_max is None:
         u_max = draw(st.floats(0.1, 1.0))
     rng = np.random.default_rng(draw(seeds))
@@ -110,6 +118,19 @@ def test_every_feasible_problem_with_linear_constraints_converges_to_its_kkt_poi
 
 
 @settings(PROPERTY, max_examples=150)
+@given(linear_problems(max_horizon=50, log_r=(-3.0, -2.0), hard=True))
+def test_a_small_control_weight_against_a_binding_box_converges_to_the_kkt_point(
+    problem,
+) -> None:
+    """R from 1e-3 to 1e-2 and a box binding over much of a horizon of 10-50 knots: where the
+    augmented Lagrangian alone ended not_feasible on about one problem in seven."""
+    dut = al_ilqr.solve(problem)
+    event(f"binding: {binding(dut)}")
+    event(f"outer iterations: {'≤ 3' if dut.outer_iterations <= 3 else '> 3'}")
+    assert_kkt_point(problem, dut)
+
+
+@settings(PROPERTY, max_examples=150)
 @given(linear_problems())
 def test_the_active_set_fallback_alone_reaches_the_kkt_point(problem) -> None:
     """One outer iteration: where the augmented Lagrangian has not converged by then, the
@@ -130,3 +151,35 @@ def test_the_answer_is_clarabels(problem) -> None:
     np.testing.assert_allclose(dut.u, expected.u, rtol=0, atol=1e-5 * scale)
     np.testing.assert_allclose(dut.x, expected.x, rtol=0, atol=1e-7)
     assert abs(dut.cost - expected.cost) <= 1e-7 * (1.0 + abs(expected.cost))
+
+
+def test_a_deadline_during_the_fallback_still_answers_feasibly() -> None:
+    """The case of the yaw test that needs the fallback (R ≈ 0.0037, the box binding on 15 of
+    18 stages; the augmented Lagrangian alone ended not_feasible), under budgets from 0.01 ms to
+    past its solve time: whenever the budget runs out (in the augmented Lagrangian or in the
+    active-set rounds) the answer meets the box; with enough time it is the unbudgeted answer,
+    the yaw solver's."""
+    _, yaw = pose_case(18, 0.05, False, None, 1.0, 21)
+    copies = three_copies(yaw)
+    batch = al_ilqr.ProblemBatch(
+        dt=copies.dt,
+        x0=copies.x0[None],
+        x_ref=copies.x_ref[None],
+        u_ref=copies.u_ref[None],
+        weight=yaw.weight[None],
+        goal=(yaw.goal[:, None] * np.ones(3))[None],
+        goal_metric=(yaw.weights.p * np.eye(3))[None, None].repeat(yaw.horizon + 1, 1),
+        Q=copies.Q,
+        R=copies.R,
+        constraints=copies.constraints,
+    )
+    free = al_ilqr.solve_batch(batch)[0]
+    assert free.converged, free.status
+    np.testing.assert_allclose(free.u[:, 0], solve_yaw(yaw).omega, rtol=0, atol=1e-7)
+    for budget in np.geomspace(0.01, 20.0 * (1.0 + free.solve_ms), 12):
+        dut = al_ilqr.solve_batch(batch, SolverOptions(time_budget_ms=float(budget)))[0]
+        assert dut.status in (SolverStatus.DEADLINE, SolverStatus.CONVERGED), dut.status
+        assert np.abs(dut.u).max() <= copies.constraints.u_max + 1e-9
+        np.testing.assert_allclose(dut.x[1:] - dut.x[:-1], copies.dt * dut.u, rtol=0, atol=1e-12)
+        if dut.converged:
+            np.testing.assert_array_equal(dut.u, free.u)
