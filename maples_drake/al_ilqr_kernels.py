@@ -1309,6 +1309,36 @@ ACTIVE_SET_START = 1e-9
 
 
 @jit
+def scaled_rollout(cost, cons, it):
+    """Makes ``it.z`` meet the planes and the box by shortening controls: from ``x0``, each
+    control clipped to the box is scaled by the largest ``t ∈ [0, 1]`` whose next state meets
+    every plane (an interval from 0, since ``u = 0`` meets them from a feasible knot), then
+    rolled out. Feasible whenever ``x0`` meets the planes (the start of :func:`active_set_qp`
+    where :func:`feasible_rollout`'s alternating projections end short of a corner)."""
+    z, u = it.z, it.u
+    N, K = z.shape[0], cons.normals.shape[0]
+    dt, x0, u_max = cost.dt, cost.x0, cons.u_max
+    x = np.empty(NX)
+    y = np.empty(NX)
+    for i in range(NX):
+        x[i] = x0[i]
+    for j in range(N):
+        for i in range(NX):
+            y[i] = min(max(u[j, i], -u_max), u_max)
+        t = 1.0
+        for k in range(K):  # n·(x + t dt y) − d ≥ 0 for t ∈ [0, t_k]
+            here, there = -cons.offsets[k], -cons.offsets[k]
+            for i in range(NX):
+                here += cons.normals[k, i] * x[i]
+                there += cons.normals[k, i] * (x[i] + dt * y[i])
+            if there < 0.0:
+                t = min(t, max(here, 0.0) / (here - there))
+        for i in range(NX):
+            x[i] = x[i] + dt * (t * y[i])
+            z[j, i] = x[i]
+
+
+@jit
 def active_set_qp(cost, cons, settings, ws):
     """The fallback for linear constraints (planes and the speed box) when the augmented
     Lagrangian ends unconverged: with ``J`` strictly convex in z (``R ≻ 0``), ``min J`` s.t.
@@ -1317,7 +1347,9 @@ def active_set_qp(cost, cons, settings, ws):
 
     Start: the AL iterate ``ws.it`` made feasible by :func:`feasible_rollout` (feasible whenever
     the problem is: from a feasible knot ``u = 0`` stays feasible, and the first knot's set is
-    convex), the working set W the constraints active there. Each round solves the equality QP
+    convex; but its alternating projections may end short, to a few 1e-6, in an acute corner of
+    planes), else by :func:`scaled_rollout` (feasible whenever ``x0`` is), the working set W the
+    constraints active there. Each round solves the equality QP
     ``min J(z + Δ)`` s.t. ``c_W(z + Δ) = 0`` exactly on the block-tridiagonal structure (the
     Schur complement of :func:`schur_multipliers`, as :func:`project` does; ``H = ∇²J`` factored
     once), then steps as far along Δ as the constraints outside W allow: a blocking constraint
@@ -1338,7 +1370,12 @@ def active_set_qp(cost, cons, settings, ws):
     controls(cost, here)
     evaluate(cons, here)
     if not max_violation(cons, here) <= settings.violation_tolerance:
-        return NOT_FEASIBLE, 0
+        copy_iterate(it, here)  # the iterate's controls shortened instead
+        scaled_rollout(cost, cons, here)
+        controls(cost, here)
+        evaluate(cons, here)
+        if not max_violation(cons, here) <= settings.violation_tolerance:
+            return NOT_FEASIBLE, 0
     on_s, on_u = here.act_s, here.act_u  # the working set W
     for j in range(N):
         for m in range(S):
