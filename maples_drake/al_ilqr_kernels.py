@@ -1304,8 +1304,10 @@ ACTIVE_SET_ROUNDS_PER_ROW = 4
 #: this fraction of its tolerance per unit row).
 ACTIVE_SET_NEGATIVE = 1e-3
 #: A constraint whose value at the feasible start is above ``−this`` (m, m/s) starts in the
-#: working set (the rollout's clipped box rows sit at rounding level below 0).
-ACTIVE_SET_START = 1e-9
+#: working set (the rollout's clipped box rows sit at rounding level below 0, and many others
+#: within a few 1e-7: left out, each would block the first steps at once, costing a round; in W,
+#: the first step moves them onto ``c = 0``, and along it they stay feasible).
+ACTIVE_SET_START = 1e-5
 
 
 @jit
