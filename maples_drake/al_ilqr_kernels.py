@@ -1310,6 +1310,75 @@ ACTIVE_SET_NEGATIVE = 1e-3
 ACTIVE_SET_START = 1e-5
 
 
+@inline
+def row_dot(cons, S, dt, j, m, v):
+    """``C_a · v`` for constraint row a = (knot j, index m) (a state constraint's gradient at
+    knot j, a box row ``±(v_j − v_{j−1})/dt``): linear constraints only."""
+    if m < S:
+        acc = 0.0
+        for i in range(NX):
+            acc -= cons.normals[m, i] * v[j, i]
+        return acc
+    axis = (m - S) % NX
+    sign = 1.0 if m - S < NX else -1.0
+    acc = v[j, axis]
+    if j > 0:
+        acc -= v[j - 1, axis]
+    return sign * acc / dt
+
+
+@jit
+def factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+    """Appends row (j, m) to the working set's factor: ``Y[count] = H⁻¹ C_aᵀ`` and the new row
+    of the Cholesky factor L of the Schur complement ``C_W H⁻¹ C_Wᵀ``. False (nothing appended)
+    when the row depends on the rows in the factor (pivot below 1e-12 of its diagonal)."""
+    rhs[:] = 0.0
+    if m < S:
+        for i in range(NX):
+            rhs[j, i] = -cons.normals[m, i]
+    else:
+        axis = (m - S) % NX
+        sign = 1.0 if m - S < NX else -1.0
+        rhs[j, axis] = sign / dt
+        if j > 0:
+            rhs[j - 1, axis] = -sign / dt
+    block_solve(nw, rhs, Y[count])
+    diagonal = row_dot(cons, S, dt, j, m, Y[count])
+    pivot = diagonal
+    for c in range(count):  # forward substitution: L[:count, :count] l = C_W H⁻¹ C_aᵀ
+        acc = row_dot(cons, S, dt, rows[c, 0], rows[c, 1], Y[count])
+        for k in range(c):
+            acc -= L[c, k] * L[count, k]
+        L[count, c] = acc / L[c, c]
+        pivot -= L[count, c] * L[count, c]
+    if not pivot > 1e-12 * diagonal:
+        return False
+    L[count, count] = np.sqrt(pivot)
+    rows[count, 0], rows[count, 1] = j, m
+    return True
+
+
+@jit
+def factor_delete(rows, Y, L, count, k):
+    """Removes row k of the factor (a rank-one update of the rows after it, then a shift)."""
+    for i in range(k + 1, count):  # L33 L33ᵀ + x xᵀ with x = L[k+1:, k]
+        a, x = L[i, i], L[i, k]
+        r = np.sqrt(a * a + x * x)
+        c, s = r / a, x / a
+        L[i, i] = r
+        for p in range(i + 1, count):
+            L[p, i] = (L[p, i] + s * L[p, k]) / c
+            L[p, k] = c * L[p, k] - s * L[p, i]
+    for r in range(k + 1, count):
+        for col in range(k):
+            L[r - 1, col] = L[r, col]
+        for col in range(k + 1, r + 1):
+            L[r - 1, col - 1] = L[r, col]
+        rows[r - 1, 0], rows[r - 1, 1] = rows[r, 0], rows[r, 1]
+        Y[r - 1] = Y[r]
+    L[count - 1, :count] = 0.0
+
+
 @jit
 def scaled_rollout(cost, cons, it):
     """Makes ``it.z`` meet the planes and the box by shortening controls: from ``x0``, each
@@ -1352,11 +1421,15 @@ def active_set_qp(cost, cons, settings, ws):
     convex; but its alternating projections may end short, to a few 1e-6, in an acute corner of
     planes), else by :func:`scaled_rollout` (feasible whenever ``x0`` is), the working set W the
     constraints active there. Each round solves the equality QP
-    ``min J(z + Δ)`` s.t. ``c_W(z + Δ) = 0`` exactly on the block-tridiagonal structure (the
-    Schur complement of :func:`schur_multipliers`, as :func:`project` does; ``H = ∇²J`` factored
-    once), then steps as far along Δ as the constraints outside W allow: a blocking constraint
-    joins W; a full step lands on the equality QP's minimiser, whose multipliers are then final
-    if none is negative, else the most negative leaves W. At most
+    ``min J(z + Δ)`` s.t. ``c_W(z + Δ) = 0`` exactly on the block-tridiagonal structure
+    (``H = ∇²J`` factored once; the Schur complement ``C_W H⁻¹ C_Wᵀ``, as in :func:`project`, but
+    its Cholesky factor and the ``H⁻¹ C_aᵀ`` kept from round to round and updated by
+    :func:`factor_append` and :func:`factor_delete`: a round costs O(|W|² + |W| N), not
+    O(|W|³)), then steps as far along Δ as the constraints outside W allow: a blocking
+    constraint joins W; a full step lands on the equality QP's minimiser, whose multipliers are
+    then final if none is negative, else the most negative leaves W. A row of W that depends on
+    the factor's rows (numerically; a degenerate vertex) waits outside the factor with
+    multiplier 0 and joins it after a later removal if it can. At most
     :data:`ACTIVE_SET_ROUNDS_PER_ROW` rounds per constraint row.
 
     Returns (code, rounds): ``CONVERGED`` with ``ws.it`` and ``ws.lam`` set to the KKT point
@@ -1386,25 +1459,54 @@ def active_set_qp(cost, cons, settings, ws):
             on_u[j, m] = box and here.c_u[j, m] > -ACTIVE_SET_START
     probe = iterate_scratch(N, S)  # z + Δ
     h = np.empty((N, NX))
-    grad = np.empty(NX)
     delta = ws.step
+    dt = cost.dt
     newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)
     if not factor(nw):
         return NOT_FEASIBLE, 0
-    negative_below = -ACTIVE_SET_NEGATIVE * settings.stationarity_tolerance * cost.dt
-    max_rounds = ACTIVE_SET_ROUNDS_PER_ROW * N * (S + NB) + 10
+    # W's rows in the factor (knot, index), their H⁻¹ C_aᵀ, the Schur complement's factor; W's
+    # rows that depend on those (numerically) wait outside the factor, "passive", multiplier 0.
+    capacity = N * (S + NB)
+    rows = np.empty((capacity, 2), dtype=np.int64)
+    Y = np.empty((capacity, N, NX))
+    L = np.zeros((capacity, capacity))
+    passive_s = np.zeros((N, S), dtype=np.bool_)
+    passive_u = np.zeros((N, NB), dtype=np.bool_)
+    rhs = np.empty((N, NX))
+    residual = np.empty(capacity)
+    multiplier = np.empty(capacity)
+    count = 0
+    for j in range(N):
+        for m in range(S + NB):
+            on = on_s[j, m] if m < S else on_u[j, m - S]
+            if on:
+                if factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+                    count += 1
+                elif m < S:
+                    passive_s[j, m] = True
+                else:
+                    passive_u[j, m - S] = True
+    negative_below = -ACTIVE_SET_NEGATIVE * settings.stationarity_tolerance * dt
+    max_rounds = ACTIVE_SET_ROUNDS_PER_ROW * capacity + 10
     for rounds in range(1, max_rounds + 1):
         if past_deadline(settings):
             it.z[:] = z
             return DEADLINE, rounds - 1
         newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)  # ∇J at z (H as is)
         block_solve(nw, nw.g, h)
-        knot, which, _ = active_rows(cons, on_s, on_u)
-        count = knot.shape[0]
-        C, value = active_jacobian(cost, cons, here, knot, which, grad)
-        ok, Y, multiplier = schur_multipliers(nw, C, value, knot, which, h, S)
-        if not ok:
-            return NOT_FEASIBLE, rounds
+        # ν = (C_W H⁻¹ C_Wᵀ)⁻¹ (c_W − C_W H⁻¹∇J), Δ = −H⁻¹(∇J + C_Wᵀ ν): onto c_W = 0.
+        for a in range(count):
+            j, m = rows[a, 0], rows[a, 1]
+            value = here.c_s[j, m] if m < S else here.c_u[j, m - S]
+            acc = value - row_dot(cons, S, dt, j, m, h)
+            for k in range(a):
+                acc -= L[a, k] * residual[k]
+            residual[a] = acc / L[a, a]
+        for a in range(count - 1, -1, -1):
+            acc = residual[a]
+            for k in range(a + 1, count):
+                acc -= L[k, a] * multiplier[k]
+            multiplier[a] = acc / L[a, a]
         for j in range(N):
             for i in range(NX):
                 acc = -h[j, i]
@@ -1437,6 +1539,12 @@ def active_set_qp(cost, cons, settings, ws):
         controls(cost, here)
         evaluate(cons, here)
         if block_j >= 0:  # a constraint blocks the step: it joins W
+            if factor_append(cons, S, dt, nw, rows, Y, L, count, block_j, block_m, rhs):
+                count += 1
+            elif block_m < S:
+                passive_s[block_j, block_m] = True
+            else:
+                passive_u[block_j, block_m - S] = True
             if block_m < S:
                 on_s[block_j, block_m] = True
             else:
@@ -1448,17 +1556,28 @@ def active_set_qp(cost, cons, settings, ws):
             if multiplier[a] < worst:
                 worst, worst_a = multiplier[a], a
         if worst_a >= 0:  # the most negative multiplier's constraint leaves W
-            j, m = knot[worst_a], which[worst_a]
+            j, m = rows[worst_a, 0], rows[worst_a, 1]
             if m < S:
                 on_s[j, m] = False
             else:
                 on_u[j, m - S] = False
+            factor_delete(rows, Y, L, count, worst_a)
+            count -= 1
+            for j in range(N):  # passive rows that no longer depend on the factor's join it
+                for m in range(S + NB):
+                    waiting = passive_s[j, m] if m < S else passive_u[j, m - S]
+                    if waiting and factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+                        count += 1
+                        if m < S:
+                            passive_s[j, m] = False
+                        else:
+                            passive_u[j, m - S] = False
             continue
         it.z[:] = z
         lam.s[:] = 0.0
         lam.u[:] = 0.0
         for a in range(count):
-            j, m = knot[a], which[a]
+            j, m = rows[a, 0], rows[a, 1]
             if m < S:
                 lam.s[j, m] = positive_part(multiplier[a])
             else:

@@ -183,3 +183,108 @@ def test_a_deadline_during_the_fallback_still_answers_feasibly() -> None:
         np.testing.assert_allclose(dut.x[1:] - dut.x[:-1], copies.dt * dut.u, rtol=0, atol=1e-12)
         if dut.converged:
             np.testing.assert_array_equal(dut.u, free.u)
+
+
+def dense_hessian(problem: Problem) -> np.ndarray:
+    """``∇²J`` in ``z = (x_1..x_N)`` (3N, 3N), written out from eq. 1 (unit goal weights' knots
+    and goal knots alike: ``2(wQ + (1 − w)P̃)`` per knot, ``2 Dᵀ (I ⊗ R) D / dt²`` with D the
+    knot differences, ``u_j = (x_{j+1} − x_j)/dt``)."""
+    N, dt = problem.horizon, problem.dt
+    terms = problem.stage_terms()
+    H = np.zeros((3 * N, 3 * N))
+    for j in range(N):
+        w = terms.weight[j + 1]
+        H[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] += 2 * (
+            w * problem.Q + (1 - w) * terms.goal_metric[j + 1]
+        )
+    D = np.zeros((3 * N, 3 * N))  # u = D z / dt (+ x0 terms)
+    for j in range(N):
+        D[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = np.eye(3)
+        if j > 0:
+            D[3 * j : 3 * j + 3, 3 * j - 3 : 3 * j] = -np.eye(3)
+    return H + 2 * D.T @ np.kron(np.eye(N), problem.R) @ D / dt**2
+
+
+def constraint_row(problem: Problem, j: int, m: int) -> np.ndarray:
+    """The row of ``∂c/∂z`` of constraint m (planes, then the six box rows) at knot j."""
+    N, K, dt = problem.horizon, problem.constraints.num_planes, problem.dt
+    row = np.zeros((N, 3))
+    if m < K:
+        row[j] = -problem.constraints.plane_normals[m]
+    else:
+        axis, sign = (m - K) % 3, (1.0 if m - K < 3 else -1.0)
+        row[j, axis] = sign / dt
+        if j > 0:
+            row[j - 1, axis] = -sign / dt
+    return row.ravel()
+
+
+@settings(PROPERTY, max_examples=30)
+@given(linear_problems(max_horizon=12, hard=True), st.data())
+def test_the_working_set_factor_is_the_schur_complements_cholesky_factor(problem, data) -> None:
+    """The fallback's incremental factor of ``C_W H⁻¹ C_Wᵀ`` through any sequence of rows added
+    and removed equals numpy's Cholesky factor of the matrix built densely; a row that depends
+    on those in the factor (here: one added twice) is refused."""
+    from maples_drake import al_ilqr_kernels as kernels
+
+    batch = al_ilqr.ProblemBatch.from_problems([problem])
+    N, K = problem.horizon, problem.constraints.num_planes
+    ws = kernels.workspace(N, K)
+    kernels.quadratic_cost(
+        kernels.Problems(
+            batch.x0, batch.x_ref, batch.u_ref, batch.weight, batch.goal, batch.goal_metric,
+            batch.Q, batch.R, float(batch.dt),
+        ),
+        0, ws.H, ws.b, ws.k,
+    )  # fmt: skip
+    cost = kernels.Cost(batch.x0[0], batch.u_ref[0], ws.H, ws.b, ws.k, batch.R, float(batch.dt))
+    c = problem.constraints
+    cons = kernels.ConstraintSet(
+        c.plane_normals.reshape(K, 3), c.plane_offsets.reshape(K), np.zeros((0, 3)),
+        np.zeros((0, 3)), float(c.u_max),
+    )  # fmt: skip
+    ws.it.z[:] = problem.x_ref[1:]
+    kernels.controls(cost, ws.it)
+    nw = ws.projection
+    kernels.newton_system(cost, cons, ws.ones, ws.it, ws.lam, 0.0, False, True, nw)
+    assert kernels.factor(nw)
+    H_inv = np.linalg.inv(dense_hessian(problem))
+    capacity = N * (K + 6)
+    rows = np.empty((capacity, 2), dtype=np.int64)
+    Y = np.empty((capacity, N, 3))
+    L = np.zeros((capacity, capacity))
+    rhs = np.empty((N, 3))
+    working: list[tuple[int, int]] = []
+    candidates = [(j, m) for j in range(N) for m in range(K + 6)]
+    for _ in range(data.draw(st.integers(1, 25))):
+        outside = [row for row in candidates if row not in working and row[1] - K not in (3, 4, 5)]
+        if working and (not outside or data.draw(st.booleans())):  # remove one
+            k = data.draw(st.integers(0, len(working) - 1))
+            kernels.factor_delete(rows, Y, L, len(working), k)
+            working.pop(k)
+        else:  # add one (upper box rows and planes only: never a row and its opposite)
+            j, m = data.draw(st.sampled_from(outside))
+            C = np.array([constraint_row(problem, *row) for row in [*working, (j, m)]])
+            independent = np.linalg.matrix_rank(C) == len(working) + 1
+            added = kernels.factor_append(
+                cons, K, problem.dt, nw, rows, Y, L, len(working), j, m, rhs
+            )
+            assert added == independent
+            if added:
+                working.append((j, m))
+            # the same row again depends on the rows in the factor
+            assert (
+                not kernels.factor_append(
+                    cons, K, problem.dt, nw, rows, Y, L, len(working), j, m, rhs
+                )
+                or not added
+            )
+        n = len(working)
+        assert [tuple(r) for r in rows[:n]] == working
+        if n:
+            C = np.array([constraint_row(problem, *row) for row in working])
+            expected = np.linalg.cholesky(C @ H_inv @ C.T)
+            np.testing.assert_allclose(
+                L[:n, :n], expected, rtol=1e-8, atol=1e-9 * np.abs(expected).max()
+            )
+            np.testing.assert_allclose(Y[:n].reshape(n, -1), C @ H_inv, rtol=1e-8, atol=1e-12)
