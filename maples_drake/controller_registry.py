@@ -85,7 +85,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from maples_drake.errors import InputError
 
@@ -277,26 +277,15 @@ class ControllerEntry:
     compared_with: tuple[str, ...] = ()
     """Controllers the report sets beside it in its own section (the guarded policy: the MPC it
     falls back to and the plain policy)."""
+    yaw_mode: bool = True
+    """Whether it builds in a yaw-mode scenario (the yaw experiment runs only those that do)."""
 
 
-def _build_mpc(scenario: Scenario) -> System:
-    from maples_drake.systems.controllers import AlIlqrMpc
-
-    if scenario.yaw.enabled:  # the 4-D MPC: position and yaw
-        from maples_drake.systems.yaw_mpc import AlIlqrYawMpc
-
-        return AlIlqrYawMpc(
-            horizon=scenario.mpc.horizon,
-            dt=scenario.mpc.dt,
-            Q=scenario.Q(),
-            R=scenario.R(),
-            P=scenario.P(),
-            constraints=scenario.mpc_constraints(),
-            yaw=scenario.yaw_weights(),
-            options=scenario.solver_options(),
-            period=scenario.control_period,
-        )
-    return AlIlqrMpc(
+def mpc_arguments(scenario: Scenario) -> dict[str, Any]:
+    """The keyword arguments of :class:`~maples_drake.systems.controllers.AlIlqrMpc` (and of the
+    blocks built on it) from ``scenario``: horizon, δt, the weights, the constraints, the solver's
+    options and the control period. The one place a scenario becomes an MPC."""
+    return dict(
         horizon=scenario.mpc.horizon,
         dt=scenario.mpc.dt,
         Q=scenario.Q(),
@@ -306,6 +295,16 @@ def _build_mpc(scenario: Scenario) -> System:
         options=scenario.solver_options(),
         period=scenario.control_period,
     )
+
+
+def _build_mpc(scenario: Scenario) -> System:
+    from maples_drake.systems.controllers import AlIlqrMpc
+
+    if scenario.yaw.enabled:  # the 4-D MPC: position and yaw
+        from maples_drake.systems.yaw_mpc import AlIlqrYawMpc
+
+        return AlIlqrYawMpc(yaw=scenario.yaw_weights(), **mpc_arguments(scenario))
+    return AlIlqrMpc(**mpc_arguments(scenario))
 
 
 def _build_teleop(scenario: Scenario) -> System:
@@ -418,6 +417,7 @@ CONTROLLERS: dict[str, ControllerEntry] = {
             "the MAPLES policy with a run-time monitor and the MPC as fallback (guard.*)",
             cost_rank=1,
             compared_with=("mpc", "policy"),
+            yaw_mode=False,  # its monitor and fallback are the position-only policy's and MPC's
         ),
         ControllerEntry(
             "teleop",
@@ -451,6 +451,13 @@ PLUGIN_COLOURS = ("tab:red", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "
 def names() -> tuple[str, ...]:
     """The package's controller names, in table order."""
     return tuple(CONTROLLERS)
+
+
+def runs_in_yaw_mode(name: str) -> bool:
+    """Whether controller ``name`` builds in a yaw-mode scenario: a package controller as its
+    entry says, a plug-in (``MODULE:CALLABLE``) always (its builder decides)."""
+    entry = CONTROLLERS.get(name)
+    return entry is None or entry.yaw_mode
 
 
 def choices_text() -> str:
