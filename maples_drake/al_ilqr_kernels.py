@@ -13,8 +13,9 @@ Sections, one idea each:
    them.
 4. **The augmented Lagrangian**: :func:`outer_loop` (multipliers, penalty, projection, KKT
    check) around :func:`inner_loop` (Newton steps with a line search), :func:`project` (the
-   active-set projection), :func:`report` (costate, ``V_xx``, cost); :func:`solve_one`,
-   :func:`solve_range`.
+   active-set projection), :func:`active_set_qp` (the fallback for linear constraints when the
+   augmented Lagrangian ends unconverged), :func:`report` (costate, ``V_xx``, cost);
+   :func:`solve_one`, :func:`solve_range`.
 5. **Entry points**: :func:`solve` (Python) and the compiled :func:`solve_serial`,
    :func:`solve_parallel`.
 
@@ -39,10 +40,10 @@ reference formulation in :mod:`maples_drake.drake_ocp`.
 
 **Dimensions and budgets.** The state dimension is :data:`NX` (every loop reads it). The time
 budget is :attr:`Settings.deadline_ns` (an absolute time on the monotonic clock, −1 for none),
-read by :func:`past_deadline` at the top of every outer iteration, Newton step and projection
-round and after each inner loop; when it has passed, :func:`outer_loop` ends with ``DEADLINE`` and
-:func:`feasible_rollout` makes the iterate meet the planes and the speed box. Without a budget
-the checks are one comparison each and nothing else changes (bit for bit).
+read by :func:`past_deadline` at the top of every outer iteration, Newton step, projection round
+and active-set round and after each inner loop; when it has passed, :func:`outer_loop` ends with
+``DEADLINE`` and :func:`feasible_rollout` makes the iterate meet the planes and the speed box.
+Without a budget the checks are one comparison each and nothing else changes (bit for bit).
 
 Shapes use ``B`` problems, horizon ``N``, ``K`` planes, ``E`` ellipsoids and ``S = K + E`` state
 constraints; every array is C-contiguous float64 (bool where said). Notation: ``z_j = x_{j+1}``
@@ -1295,11 +1296,303 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
     return max_violation(cons, result) <= settings.violation_tolerance
 
 
+#: The fallback's rounds at most, per constraint row (``N (S + NB)`` rows): a primal active-set
+#: method adds or drops one constraint per round, and from the warm start few change.
+ACTIVE_SET_ROUNDS_PER_ROW = 4
+#: A working constraint's multiplier counts as negative below ``−this · stationarity_tolerance ·
+#: dt`` (rounding otherwise: it is clipped to 0, moving the KKT check's stationarity by at most
+#: this fraction of its tolerance per unit row).
+ACTIVE_SET_NEGATIVE = 1e-3
+#: A constraint whose value at the feasible start is above ``−this`` (m, m/s) starts in the
+#: working set (the rollout's clipped box rows sit at rounding level below 0, and many others
+#: within a few 1e-7: left out, each would block the first steps at once, costing a round; in W,
+#: the first step moves them onto ``c = 0``, and along it they stay feasible).
+ACTIVE_SET_START = 1e-5
+
+
+@inline
+def row_dot(cons, S, dt, j, m, v):
+    """``C_a · v`` for constraint row a = (knot j, index m) (a state constraint's gradient at
+    knot j, a box row ``±(v_j − v_{j−1})/dt``): linear constraints only."""
+    if m < S:
+        acc = 0.0
+        for i in range(NX):
+            acc -= cons.normals[m, i] * v[j, i]
+        return acc
+    axis = (m - S) % NX
+    sign = 1.0 if m - S < NX else -1.0
+    acc = v[j, axis]
+    if j > 0:
+        acc -= v[j - 1, axis]
+    return sign * acc / dt
+
+
+@jit
+def factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+    """Appends row (j, m) to the working set's factor: ``Y[count] = H⁻¹ C_aᵀ`` and the new row
+    of the Cholesky factor L of the Schur complement ``C_W H⁻¹ C_Wᵀ``. False (nothing appended)
+    when the row depends on the rows in the factor (pivot below 1e-12 of its diagonal)."""
+    rhs[:] = 0.0
+    if m < S:
+        for i in range(NX):
+            rhs[j, i] = -cons.normals[m, i]
+    else:
+        axis = (m - S) % NX
+        sign = 1.0 if m - S < NX else -1.0
+        rhs[j, axis] = sign / dt
+        if j > 0:
+            rhs[j - 1, axis] = -sign / dt
+    block_solve(nw, rhs, Y[count])
+    diagonal = row_dot(cons, S, dt, j, m, Y[count])
+    pivot = diagonal
+    for c in range(count):  # forward substitution: L[:count, :count] l = C_W H⁻¹ C_aᵀ
+        acc = row_dot(cons, S, dt, rows[c, 0], rows[c, 1], Y[count])
+        for k in range(c):
+            acc -= L[c, k] * L[count, k]
+        L[count, c] = acc / L[c, c]
+        pivot -= L[count, c] * L[count, c]
+    if not pivot > 1e-12 * diagonal:
+        return False
+    L[count, count] = np.sqrt(pivot)
+    rows[count, 0], rows[count, 1] = j, m
+    return True
+
+
+@jit
+def factor_delete(rows, Y, L, count, k):
+    """Removes row k of the factor (a rank-one update of the rows after it, then a shift)."""
+    for i in range(k + 1, count):  # L33 L33ᵀ + x xᵀ with x = L[k+1:, k]
+        a, x = L[i, i], L[i, k]
+        r = np.sqrt(a * a + x * x)
+        c, s = r / a, x / a
+        L[i, i] = r
+        for p in range(i + 1, count):
+            L[p, i] = (L[p, i] + s * L[p, k]) / c
+            L[p, k] = c * L[p, k] - s * L[p, i]
+    for r in range(k + 1, count):
+        for col in range(k):
+            L[r - 1, col] = L[r, col]
+        for col in range(k + 1, r + 1):
+            L[r - 1, col - 1] = L[r, col]
+        rows[r - 1, 0], rows[r - 1, 1] = rows[r, 0], rows[r, 1]
+        Y[r - 1] = Y[r]
+    L[count - 1, :count] = 0.0
+
+
+@jit
+def scaled_rollout(cost, cons, it):
+    """Makes ``it.z`` meet the planes and the box by shortening controls: from ``x0``, each
+    control clipped to the box is scaled by the largest ``t ∈ [0, 1]`` whose next state meets
+    every plane (an interval from 0, since ``u = 0`` meets them from a feasible knot), then
+    rolled out. Feasible whenever ``x0`` meets the planes (the start of :func:`active_set_qp`
+    where :func:`feasible_rollout`'s alternating projections end short of a corner)."""
+    z, u = it.z, it.u
+    N, K = z.shape[0], cons.normals.shape[0]
+    dt, x0, u_max = cost.dt, cost.x0, cons.u_max
+    x = np.empty(NX)
+    y = np.empty(NX)
+    for i in range(NX):
+        x[i] = x0[i]
+    for j in range(N):
+        for i in range(NX):
+            y[i] = min(max(u[j, i], -u_max), u_max)
+        t = 1.0
+        for k in range(K):  # n·(x + t dt y) − d ≥ 0 for t ∈ [0, t_k]
+            here, there = -cons.offsets[k], -cons.offsets[k]
+            for i in range(NX):
+                here += cons.normals[k, i] * x[i]
+                there += cons.normals[k, i] * (x[i] + dt * y[i])
+            if there < 0.0:
+                t = min(t, max(here, 0.0) / (here - there))
+        for i in range(NX):
+            x[i] = x[i] + dt * (t * y[i])
+            z[j, i] = x[i]
+
+
+@jit
+def active_set_qp(cost, cons, settings, ws):
+    """The fallback for linear constraints (planes and the speed box) when the augmented
+    Lagrangian ends unconverged: with ``J`` strictly convex in z (``R ≻ 0``), ``min J`` s.t.
+    ``c ≤ 0`` is a convex QP whose KKT point a primal active-set method (Nocedal & Wright,
+    *Numerical Optimization*, algorithm 16.3) reaches in finitely many rounds.
+
+    Start: the AL iterate ``ws.it`` made feasible by :func:`feasible_rollout` (feasible whenever
+    the problem is: from a feasible knot ``u = 0`` stays feasible, and the first knot's set is
+    convex; but its alternating projections may end short, to a few 1e-6, in an acute corner of
+    planes), else by :func:`scaled_rollout` (feasible whenever ``x0`` is), the working set W the
+    constraints active there. Each round solves the equality QP
+    ``min J(z + Δ)`` s.t. ``c_W(z + Δ) = 0`` exactly on the block-tridiagonal structure
+    (``H = ∇²J`` factored once; the Schur complement ``C_W H⁻¹ C_Wᵀ``, as in :func:`project`, but
+    its Cholesky factor and the ``H⁻¹ C_aᵀ`` kept from round to round and updated by
+    :func:`factor_append` and :func:`factor_delete`: a round costs O(|W|² + |W| N), not
+    O(|W|³)), then steps as far along Δ as the constraints outside W allow: a blocking
+    constraint joins W; a full step lands on the equality QP's minimiser, whose multipliers are
+    then final if none is negative, else the most negative leaves W. A row of W that depends on
+    the factor's rows (numerically; a degenerate vertex) waits outside the factor with
+    multiplier 0 and joins it after a later removal if it can. At most
+    :data:`ACTIVE_SET_ROUNDS_PER_ROW` rounds per constraint row.
+
+    Returns (code, rounds): ``CONVERGED`` with ``ws.it`` and ``ws.lam`` set to the KKT point
+    (for the KKT check to confirm), ``DEADLINE`` with ``ws.it`` the last feasible iterate (whose
+    cost is at most the start's), or ``NOT_FEASIBLE`` (no feasible start, a singular system or
+    the rounds ran out: ``ws.it``, ``ws.lam`` untouched)."""
+    it, lam, nw, z = ws.it, ws.lam, ws.projection, ws.trial.z
+    N, S = it.c_s.shape
+    box = has_box(cons)
+    here = ws.trial
+    copy_iterate(it, here)
+    feasible_rollout(cost, cons, here)
+    controls(cost, here)
+    evaluate(cons, here)
+    if not max_violation(cons, here) <= settings.violation_tolerance:
+        copy_iterate(it, here)  # the iterate's controls shortened instead
+        scaled_rollout(cost, cons, here)
+        controls(cost, here)
+        evaluate(cons, here)
+        if not max_violation(cons, here) <= settings.violation_tolerance:
+            return NOT_FEASIBLE, 0
+    on_s, on_u = here.act_s, here.act_u  # the working set W
+    for j in range(N):
+        for m in range(S):
+            on_s[j, m] = here.c_s[j, m] > -ACTIVE_SET_START
+        for m in range(NB):
+            on_u[j, m] = box and here.c_u[j, m] > -ACTIVE_SET_START
+    probe = iterate_scratch(N, S)  # z + Δ
+    h = np.empty((N, NX))
+    delta = ws.step
+    dt = cost.dt
+    newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)
+    if not factor(nw):
+        return NOT_FEASIBLE, 0
+    # W's rows in the factor (knot, index), their H⁻¹ C_aᵀ, the Schur complement's factor; W's
+    # rows that depend on those (numerically) wait outside the factor, "passive", multiplier 0.
+    capacity = N * (S + NB)
+    rows = np.empty((capacity, 2), dtype=np.int64)
+    Y = np.empty((capacity, N, NX))
+    L = np.zeros((capacity, capacity))
+    passive_s = np.zeros((N, S), dtype=np.bool_)
+    passive_u = np.zeros((N, NB), dtype=np.bool_)
+    rhs = np.empty((N, NX))
+    residual = np.empty(capacity)
+    multiplier = np.empty(capacity)
+    count = 0
+    for j in range(N):
+        for m in range(S + NB):
+            on = on_s[j, m] if m < S else on_u[j, m - S]
+            if on:
+                if factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+                    count += 1
+                elif m < S:
+                    passive_s[j, m] = True
+                else:
+                    passive_u[j, m - S] = True
+    negative_below = -ACTIVE_SET_NEGATIVE * settings.stationarity_tolerance * dt
+    max_rounds = ACTIVE_SET_ROUNDS_PER_ROW * capacity + 10
+    for rounds in range(1, max_rounds + 1):
+        if past_deadline(settings):
+            it.z[:] = z
+            return DEADLINE, rounds - 1
+        newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)  # ∇J at z (H as is)
+        block_solve(nw, nw.g, h)
+        # ν = (C_W H⁻¹ C_Wᵀ)⁻¹ (c_W − C_W H⁻¹∇J), Δ = −H⁻¹(∇J + C_Wᵀ ν): onto c_W = 0.
+        for a in range(count):
+            j, m = rows[a, 0], rows[a, 1]
+            value = here.c_s[j, m] if m < S else here.c_u[j, m - S]
+            acc = value - row_dot(cons, S, dt, j, m, h)
+            for k in range(a):
+                acc -= L[a, k] * residual[k]
+            residual[a] = acc / L[a, a]
+        for a in range(count - 1, -1, -1):
+            acc = residual[a]
+            for k in range(a + 1, count):
+                acc -= L[k, a] * multiplier[k]
+            multiplier[a] = acc / L[a, a]
+        for j in range(N):
+            for i in range(NX):
+                acc = -h[j, i]
+                for a in range(count):
+                    acc -= multiplier[a] * Y[a, j, i]
+                delta[j, i] = acc
+                probe.z[j, i] = z[j, i] + acc
+        controls(cost, probe)
+        evaluate(cons, probe)
+        # The longest step in [0, 1] that keeps every constraint outside W feasible.
+        alpha = 1.0
+        block_j, block_m = -1, -1
+        for j in range(N):
+            for m in range(S + NB):
+                if m < S:
+                    if on_s[j, m]:
+                        continue
+                    c0, c1 = here.c_s[j, m], probe.c_s[j, m]
+                else:
+                    if not box or on_u[j, m - S]:
+                        continue
+                    c0, c1 = here.c_u[j, m - S], probe.c_u[j, m - S]
+                if c1 > 0.0 and c1 > c0:
+                    t = max(-c0, 0.0) / (c1 - c0)
+                    if t < alpha:
+                        alpha, block_j, block_m = t, j, m
+        for j in range(N):
+            for i in range(NX):
+                z[j, i] += alpha * delta[j, i]
+        controls(cost, here)
+        evaluate(cons, here)
+        if block_j >= 0:  # a constraint blocks the step: it joins W
+            if factor_append(cons, S, dt, nw, rows, Y, L, count, block_j, block_m, rhs):
+                count += 1
+            elif block_m < S:
+                passive_s[block_j, block_m] = True
+            else:
+                passive_u[block_j, block_m - S] = True
+            if block_m < S:
+                on_s[block_j, block_m] = True
+            else:
+                on_u[block_j, block_m - S] = True
+            continue
+        # A full step: z minimises J on W's equality constraints, with these multipliers.
+        worst, worst_a = negative_below, -1
+        for a in range(count):
+            if multiplier[a] < worst:
+                worst, worst_a = multiplier[a], a
+        if worst_a >= 0:  # the most negative multiplier's constraint leaves W
+            j, m = rows[worst_a, 0], rows[worst_a, 1]
+            if m < S:
+                on_s[j, m] = False
+            else:
+                on_u[j, m - S] = False
+            factor_delete(rows, Y, L, count, worst_a)
+            count -= 1
+            for j in range(N):  # passive rows that no longer depend on the factor's join it
+                for m in range(S + NB):
+                    waiting = passive_s[j, m] if m < S else passive_u[j, m - S]
+                    if waiting and factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+                        count += 1
+                        if m < S:
+                            passive_s[j, m] = False
+                        else:
+                            passive_u[j, m - S] = False
+            continue
+        it.z[:] = z
+        lam.s[:] = 0.0
+        lam.u[:] = 0.0
+        for a in range(count):
+            j, m = rows[a, 0], rows[a, 1]
+            if m < S:
+                lam.s[j, m] = positive_part(multiplier[a])
+            else:
+                lam.u[j, m - S] = positive_part(multiplier[a])
+        return CONVERGED, rounds
+    return NOT_FEASIBLE, max_rounds
+
+
 @jit
 def outer_loop(cost, cons, settings, ws, mu):
     """The augmented-Lagrangian iterations from the guess in ``ws.it.z``, ``ws.lam`` (updated in
     place) and penalty ``mu``: the inner loop, ``λ ← max(0, λ + μ s c)``, the projection, and the
-    KKT check that alone may end in ``converged``; ``μ ← min(φ μ, μ_max)`` otherwise.
+    KKT check that alone may end in ``converged``; ``μ ← min(φ μ, μ_max)`` otherwise. With
+    planes and the speed box only, an unconverged end (``MAX_ITERATIONS``, ``NOT_FEASIBLE``)
+    hands over to :func:`active_set_qp`, whose answer the KKT check then judges.
 
     Returns (status, outer iterations, inner steps, final μ, max violation)."""
     it, lam, scale = ws.it, ws.lam, ws.scale
@@ -1307,6 +1600,9 @@ def outer_loop(cost, cons, settings, ws, mu):
     evaluate(cons, it)
     box = has_box(cons)
     S = num_state(cons)
+    linear = True  # planes and the speed box only
+    for m in range(S):
+        linear &= not is_curved(cons, m)
     every = Iterate(it.z, it.u, it.c_s, it.c_u, ws.every_s, ws.every_u)
     status = MAX_ITERATIONS
     outer = 0
@@ -1351,6 +1647,20 @@ def outer_loop(cost, cons, settings, ws, mu):
             break
         last_violation = violation
         mu = min(settings.penalty_scaling * mu, settings.penalty_max)
+    if (status == MAX_ITERATIONS or status == NOT_FEASIBLE) and linear and (S > 0 or box):
+        # Linear constraints only: the active-set QP from the iterate (rare; nothing changes
+        # where the augmented Lagrangian converged).
+        outcome, rounds = active_set_qp(cost, cons, settings, ws)
+        inner += rounds
+        if outcome == DEADLINE:
+            status = DEADLINE
+        elif outcome == CONVERGED:
+            controls(cost, it)
+            evaluate(cons, it)
+            violation = max_violation(cons, it)
+            if kkt_check(cost, cons, settings, it, lam, every, ws.ones, ws.newton):
+                status = CONVERGED
+                line_search_failed = False
     if status == MAX_ITERATIONS and line_search_failed:
         status = LINE_SEARCH_FAILED
     return status, outer, inner, mu, violation
