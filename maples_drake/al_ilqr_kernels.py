@@ -1769,6 +1769,23 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
 # ---------------------------------------------------------------------------------------------
 
 ROLLOUT_ITERATIONS = 200  # Dykstra sweeps per knot at most (R³, a box and K half-spaces)
+DEADLINE_PLANE_TOLERANCE = 1e-12
+"""A deadline answer whose knots fall short of a plane by more than this (m; Dykstra's sweeps can
+end short in an acute corner of planes and the box) is made feasible by :func:`scaled_rollout`."""
+
+
+@jit
+def plane_shortfall(cons, it):
+    """The most by which a knot 1..N of ``it.z`` falls short of a plane, ``max(d − nᵀx, 0)`` (m)."""
+    z = it.z
+    worst = 0.0
+    for j in range(z.shape[0]):
+        for k in range(cons.normals.shape[0]):
+            clearance = -cons.offsets[k]
+            for i in range(NX):
+                clearance += cons.normals[k, i] * z[j, i]
+            worst = nanmax(worst, -clearance)
+    return worst
 
 
 @jit
@@ -1842,6 +1859,9 @@ def solve_one(cost, cons, settings, ws, mu, results, p):
     if status == DEADLINE:  # the best iterate by then, made to meet the planes and the box
         feasible_rollout(cost, cons, ws.it)
         controls(cost, ws.it)
+        if plane_shortfall(cons, ws.it) > DEADLINE_PLANE_TOLERANCE:  # short of a corner
+            scaled_rollout(cost, cons, ws.it)
+            controls(cost, ws.it)
         evaluate(cons, ws.it)
         violation = max_violation(cons, ws.it)
     total, finite = report(

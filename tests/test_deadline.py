@@ -68,6 +68,25 @@ def test_a_budget_too_small_to_converge_gives_a_feasible_deadline_answer(problem
     assert np.all(np.isfinite(answer.value_gradient)) and np.all(answer.state_multipliers >= 0)
 
 
+@settings(max_examples=150, deadline=None)
+@given(problem=problems(), seed=st.integers(0, 2**31 - 1), reach=st.floats(0.0, 0.3))
+def test_a_deadline_makes_any_iterate_feasible(problem, seed, reach):
+    """The iterate the budget ends on can be anything: a warm start of states scattered up to
+    ``reach`` (m) about ``x0``, through planes and beyond the box, is what a budget spent before
+    the first iteration returns, made feasible (the alternating projections, and where they
+    end short in a corner of planes and the box, the controls shortened)."""
+    rng = np.random.default_rng(seed)
+    N, S = len(problem.u_ref), problem.constraints.num_planes + problem.constraints.num_ellipsoids
+    guess = al_ilqr.WarmStart(
+        x=(problem.x0 + rng.uniform(-reach, reach, (N, 3)))[None],
+        state_multipliers=np.zeros((1, N, S)),
+        speed_multipliers=np.zeros((1, N, 6)),
+    )
+    answer = solve(problem, TINY, guess)
+    assert answer.status[0] == SolverStatus.DEADLINE
+    feasible(problem, answer.x[0], answer.u[0])
+
+
 @settings(max_examples=100, deadline=None)
 @given(problem=problems(), budget=st.floats(1e-4, 0.3))
 def test_a_budget_gives_a_feasible_deadline_answer_or_the_unbudgeted_one(problem, budget):
