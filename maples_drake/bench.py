@@ -972,7 +972,10 @@ def policy_section(repeats: int) -> dict[str, Any]:
     except ImportError as error:
         notes.append(f"torch forward not timed: {error}")
 
-    generate_dataset(scenario, demos=8, seed=1, chunk=8)  # warm-up (compiled kernels, caches)
+    # Warm-up: the serial and the parallel (batches of 64 or more) compiled kernels, which after
+    # a change of the kernels compile here (~15 s) and not inside the timed batch.
+    generate_dataset(scenario, demos=8, seed=1, chunk=8)
+    generate_dataset(scenario, demos=64, seed=1, chunk=64)
     _, stats = generate_dataset(scenario, demos=DATA_DEMOS, seed=0, chunk=DATA_DEMOS)
     training = card.get("training", {})
     part: dict[str, Any] = {
