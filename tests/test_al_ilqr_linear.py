@@ -28,7 +28,7 @@ from test_al_ilqr_properties import (
     unit,
     weight_matrix,
 )
-from test_yaw_solver import pose_case, three_copies
+from test_yaw_solver import pose_case, three_copies_batch
 
 from maples_drake import al_ilqr
 from maples_drake.al_ilqr import SolverOptions, SolverStatus
@@ -160,27 +160,15 @@ def test_a_deadline_during_the_fallback_still_answers_feasibly() -> None:
     active-set rounds) the answer meets the box; with enough time it is the unbudgeted answer,
     the yaw solver's."""
     _, yaw = pose_case(18, 0.05, False, None, 1.0, 21)
-    copies = three_copies(yaw)
-    batch = al_ilqr.ProblemBatch(
-        dt=copies.dt,
-        x0=copies.x0[None],
-        x_ref=copies.x_ref[None],
-        u_ref=copies.u_ref[None],
-        weight=yaw.weight[None],
-        goal=(yaw.goal[:, None] * np.ones(3))[None],
-        goal_metric=(yaw.weights.p * np.eye(3))[None, None].repeat(yaw.horizon + 1, 1),
-        Q=copies.Q,
-        R=copies.R,
-        constraints=copies.constraints,
-    )
+    batch = three_copies_batch(yaw)
     free = al_ilqr.solve_batch(batch)[0]
     assert free.converged, free.status
     np.testing.assert_allclose(free.u[:, 0], solve_yaw(yaw).omega, rtol=0, atol=1e-7)
     for budget in np.geomspace(0.01, 20.0 * (1.0 + free.solve_ms), 12):
         dut = al_ilqr.solve_batch(batch, SolverOptions(time_budget_ms=float(budget)))[0]
         assert dut.status in (SolverStatus.DEADLINE, SolverStatus.CONVERGED), dut.status
-        assert np.abs(dut.u).max() <= copies.constraints.u_max + 1e-9
-        np.testing.assert_allclose(dut.x[1:] - dut.x[:-1], copies.dt * dut.u, rtol=0, atol=1e-12)
+        assert np.abs(dut.u).max() <= batch.constraints.u_max + 1e-9
+        np.testing.assert_allclose(dut.x[1:] - dut.x[:-1], batch.dt * dut.u, rtol=0, atol=1e-12)
         if dut.converged:
             np.testing.assert_array_equal(dut.u, free.u)
 

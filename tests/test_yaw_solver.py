@@ -310,15 +310,11 @@ def three_copies(yaw: YawProblem) -> Problem:
     )
 
 
-@PROPERTY
-@given(pose_problems())
-# R ≈ 0.0037, the box binding on 15 of 18 stages: the augmented Lagrangian alone ended
-# not_feasible here; the active-set fallback finds the yaw solver's (and Clarabel's) answer.
-@example(pose_case(18, 0.05, False, None, 1.0, 21))
-def test_the_yaw_solver_equals_the_position_solver_on_three_copies(case) -> None:
-    _, yaw = case
+def three_copies_batch(yaw: YawProblem) -> al_ilqr.ProblemBatch:
+    """:func:`three_copies` as a batch of one for :func:`maples_drake.al_ilqr.solve_batch`, with
+    eq. 2's weight and the goal per knot of the yaw problem."""
     copies = three_copies(yaw)
-    batch = al_ilqr.ProblemBatch(
+    return al_ilqr.ProblemBatch(
         dt=copies.dt,
         x0=copies.x0[None],
         x_ref=copies.x_ref[None],
@@ -330,6 +326,16 @@ def test_the_yaw_solver_equals_the_position_solver_on_three_copies(case) -> None
         R=copies.R,
         constraints=copies.constraints,
     )
+
+
+@PROPERTY
+@given(pose_problems())
+# R ≈ 0.0037, the box binding on 15 of 18 stages: the augmented Lagrangian alone ended
+# not_feasible here; the active-set fallback finds the yaw solver's (and Clarabel's) answer.
+@example(pose_case(18, 0.05, False, None, 1.0, 21))
+def test_the_yaw_solver_equals_the_position_solver_on_three_copies(case) -> None:
+    _, yaw = case
+    batch = three_copies_batch(yaw)
     expected = al_ilqr.solve_batch(batch)[0]
     assert expected.converged, expected.status
     dut = solve_yaw(yaw)
