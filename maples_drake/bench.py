@@ -485,7 +485,7 @@ PREEMPTED_MS = 0.05
 #: Samples of the fixed workload that measures the machine's own timing noise.
 NOISE_FLOOR_SAMPLES = 20_000
 #: The solver's time budget of the step-time section's third run (``mpc.time_budget_ms``, ms).
-STEP_TIME_BUDGET_MS = 0.4
+STEP_TIME_BUDGET_MS = 0.3
 #: Controllers that solve the MPC, timed a third time with :data:`STEP_TIME_BUDGET_MS`.
 BUDGETED_CONTROLLERS = ("mpc", "guarded")
 
