@@ -1380,36 +1380,6 @@ def factor_delete(rows, Y, L, count, k):
 
 
 @jit
-def scaled_rollout(cost, cons, it):
-    """Makes ``it.z`` meet the planes and the box by shortening controls: from ``x0``, each
-    control clipped to the box is scaled by the largest ``t ∈ [0, 1]`` whose next state meets
-    every plane (an interval from 0, since ``u = 0`` meets them from a feasible knot), then
-    rolled out. Feasible whenever ``x0`` meets the planes (the start of :func:`active_set_qp`
-    where :func:`feasible_rollout`'s alternating projections end short of a corner)."""
-    z, u = it.z, it.u
-    N, K = z.shape[0], cons.normals.shape[0]
-    dt, x0, u_max = cost.dt, cost.x0, cons.u_max
-    x = np.empty(NX)
-    y = np.empty(NX)
-    for i in range(NX):
-        x[i] = x0[i]
-    for j in range(N):
-        for i in range(NX):
-            y[i] = min(max(u[j, i], -u_max), u_max)
-        t = 1.0
-        for k in range(K):  # n·(x + t dt y) − d ≥ 0 for t ∈ [0, t_k]
-            here, there = -cons.offsets[k], -cons.offsets[k]
-            for i in range(NX):
-                here += cons.normals[k, i] * x[i]
-                there += cons.normals[k, i] * (x[i] + dt * y[i])
-            if there < 0.0:
-                t = min(t, max(here, 0.0) / (here - there))
-        for i in range(NX):
-            x[i] = x[i] + dt * (t * y[i])
-            z[j, i] = x[i]
-
-
-@jit
 def active_set_qp(cost, cons, settings, ws):
     """The fallback for linear constraints (planes and the speed box) when the augmented
     Lagrangian ends unconverged: with ``J`` strictly convex in z (``R ≻ 0``), ``min J`` s.t.
@@ -1417,10 +1387,7 @@ def active_set_qp(cost, cons, settings, ws):
     *Numerical Optimization*, algorithm 16.3) reaches in finitely many rounds.
 
     Start: the AL iterate ``ws.it`` made feasible by :func:`feasible_rollout` (feasible whenever
-    the problem is: from a feasible knot ``u = 0`` stays feasible, and the first knot's set is
-    convex; but its alternating projections may end short, to a few 1e-6, in an acute corner of
-    planes), else by :func:`scaled_rollout` (feasible whenever ``x0`` is), the working set W the
-    constraints active there. Each round solves the equality QP
+    ``x0`` is), the working set W the constraints active there. Each round solves the equality QP
     ``min J(z + Δ)`` s.t. ``c_W(z + Δ) = 0`` exactly on the block-tridiagonal structure
     (``H = ∇²J`` factored once; the Schur complement ``C_W H⁻¹ C_Wᵀ``, as in :func:`project`, but
     its Cholesky factor and the ``H⁻¹ C_aᵀ`` kept from round to round and updated by
@@ -1445,12 +1412,7 @@ def active_set_qp(cost, cons, settings, ws):
     controls(cost, here)
     evaluate(cons, here)
     if not max_violation(cons, here) <= settings.violation_tolerance:
-        copy_iterate(it, here)  # the iterate's controls shortened instead
-        scaled_rollout(cost, cons, here)
-        controls(cost, here)
-        evaluate(cons, here)
-        if not max_violation(cons, here) <= settings.violation_tolerance:
-            return NOT_FEASIBLE, 0
+        return NOT_FEASIBLE, 0  # x0 itself is not feasible
     on_s, on_u = here.act_s, here.act_u  # the working set W
     for j in range(N):
         for m in range(S):
@@ -1769,23 +1731,10 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
 # ---------------------------------------------------------------------------------------------
 
 ROLLOUT_ITERATIONS = 200  # Dykstra sweeps per knot at most (R³, a box and K half-spaces)
-DEADLINE_PLANE_TOLERANCE = 1e-12
-"""A deadline answer whose knots fall short of a plane by more than this (m; Dykstra's sweeps can
-end short in an acute corner of planes and the box) is made feasible by :func:`scaled_rollout`."""
-
-
-@jit
-def plane_shortfall(cons, it):
-    """The most by which a knot 1..N of ``it.z`` falls short of a plane, ``max(d − nᵀx, 0)`` (m)."""
-    z = it.z
-    worst = 0.0
-    for j in range(z.shape[0]):
-        for k in range(cons.normals.shape[0]):
-            clearance = -cons.offsets[k]
-            for i in range(NX):
-                clearance += cons.normals[k, i] * z[j, i]
-            worst = nanmax(worst, -clearance)
-    return worst
+ROLLOUT_SHORTFALL = 1e-12
+"""A control whose next state still falls short of a plane by more than this after Dykstra's
+sweeps (m; they can end short in an acute corner of planes and the box) is shortened; below it
+the shortfall is rounding, and shortening would stop a knot that slides along a plane."""
 
 
 @jit
@@ -1795,9 +1744,11 @@ def feasible_rollout(cost, cons, it):
     whose next state ``x_{j+1} = x_j + dt u`` meets every plane, ``nᵀ(x_j + dt u) ≥ d``, by
     Dykstra's alternating projections (the box, then each half-space, with their corrections;
     the exact projection onto the intersection in the limit), the box clipped exactly at the
-    end; then ``x_{j+1}`` is rolled out. ``u = 0`` meets them all whenever ``x_j`` does, so
-    from a feasible ``x0`` every knot is feasible (to rounding). Ellipsoids are left as they
-    are (not convex)."""
+    end. Where the sweeps end short of a plane by more than :data:`ROLLOUT_SHORTFALL` (an acute
+    corner), the control is shortened by the largest ``t ∈ [0, 1]`` whose next state meets
+    every plane (the clearance is linear in t and ≥ 0 at t = 0). Then ``x_{j+1}`` is rolled
+    out. ``u = 0`` meets them all whenever ``x_j`` does, so from a feasible ``x0`` every knot
+    is feasible (to rounding). Ellipsoids are left as they are (not convex)."""
     z, u = it.z, it.u
     N = z.shape[0]
     K = cons.normals.shape[0]
@@ -1839,10 +1790,19 @@ def feasible_rollout(cost, cons, it):
                 moved = nanmax(moved, abs(y[i] - previous[i]))
             if moved <= 1e-15:
                 break
-        for i in range(NX):
-            if box:
+        if box:
+            for i in range(NX):
                 y[i] = min(max(y[i], -u_max), u_max)
-            x[i] = x[i] + dt * y[i]
+        t = 1.0
+        for k in range(K):  # n·(x + t dt y) − d ≥ 0 for t ∈ [0, t_k]
+            here, there = -cons.offsets[k], -cons.offsets[k]
+            for i in range(NX):
+                here += cons.normals[k, i] * x[i]
+                there += cons.normals[k, i] * (x[i] + dt * y[i])
+            if there < -ROLLOUT_SHORTFALL:
+                t = min(t, max(here, 0.0) / (here - there))
+        for i in range(NX):
+            x[i] = x[i] + dt * (t * y[i])
             z[j, i] = x[i]
 
 
@@ -1859,9 +1819,6 @@ def solve_one(cost, cons, settings, ws, mu, results, p):
     if status == DEADLINE:  # the best iterate by then, made to meet the planes and the box
         feasible_rollout(cost, cons, ws.it)
         controls(cost, ws.it)
-        if plane_shortfall(cons, ws.it) > DEADLINE_PLANE_TOLERANCE:  # short of a corner
-            scaled_rollout(cost, cons, ws.it)
-            controls(cost, ws.it)
         evaluate(cons, ws.it)
         violation = max_violation(cons, ws.it)
     total, finite = report(
