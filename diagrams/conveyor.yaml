@@ -1,9 +1,9 @@
 # Blocks on a conveyor: three goals 15 cm apart moving at 5 cm/s along +y (g(t) = position +
 # t · velocity). The synthetic operator reaches for the middle block and then follows it (its
-# reach is carried along with the block, maples_drake.operators.carry_with_goal); the goal weight
+# reach is carried along with the block, maples_drake.model.operators.carry_with_goal); the goal weight
 # and the MPC predict every block over the horizon at its constant velocity.
 # Units: metres, seconds, radians unless a name ends in _deg; every field is documented in
-# maples_drake/scenario.py.
+# maples_drake/assembly/scenario.py.
 name: conveyor
 goals:
   - position: [0.62, -0.30, 0.05]

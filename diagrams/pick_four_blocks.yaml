@@ -1,6 +1,6 @@
 # The paper's task (section IV-A): a teleoperator reaches for one of four blocks on the table.
 # Units: metres, seconds, radians unless a name ends in _deg. Every field is documented in
-# maples_drake/scenario.py; omitted fields take the defaults written there.
+# maples_drake/assembly/scenario.py; omitted fields take the defaults written there.
 name: pick_four_blocks
 goals: []                 # empty: the four block tops of models/scene/pick_scene.sdf
 weights:

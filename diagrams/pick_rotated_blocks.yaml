@@ -4,7 +4,7 @@
 # with no block. Yaw mode is on: the MPC is the 4-D one (position and yaw), the policy the yaw
 # policy (models/policy/maples_policy_yaw.npz), teleop and blending their yaw versions.
 # Units: metres, seconds, radians unless a name ends in _deg. Every field is documented in
-# maples_drake/scenario.py; omitted fields take the defaults written there.
+# maples_drake/assembly/scenario.py; omitted fields take the defaults written there.
 # The synthetic operator here gives no yaw input (the robot's yaw is then the operator's yaw
 # reference); `maples-drake evaluate` runs operators whose yaw is imprecise or absent on it.
 name: pick_rotated_blocks

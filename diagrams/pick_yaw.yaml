@@ -1,6 +1,6 @@
 # The pick task in yaw mode (README "Orientation (yaw)"): the four blocks with grasp yaws, the
 # tool turning about the vertical as well as moving. Units: metres, seconds, radians unless a
-# name ends in _deg. Every field is documented in maples_drake/scenario.py.
+# name ends in _deg. Every field is documented in maples_drake/assembly/scenario.py.
 # The synthetic operator here gives no yaw input (the robot's yaw is the operator's yaw
 # reference); drive the yaw with a recording (--operator-csv FILE with t,x,y,z,yaw) or live
 # (maples-drake teleop, keys Z/C).

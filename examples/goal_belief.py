@@ -53,7 +53,7 @@ others, which the package's scenario does not know, are this module's :class:`Go
 The block declares only the three common inputs it uses (``tool_position``,
 ``reference_positions``, ``reference_velocities``) and, besides the required
 ``tool_velocity_command``, an output ``goal_belief`` (G) for plots. It times its updates in a
-:class:`~maples_drake.systems.controllers.StepTimer` (optional in the contract; a profiler's log
+:class:`~maples_drake.systems.controllers.base.StepTimer` (optional in the contract; a profiler's log
 beside the Context, not simulation state), so the evaluation reports its step time.
 """
 
@@ -66,8 +66,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from maples_drake.scenario import Scenario
-from maples_drake.systems.controllers import StepTimer
+from maples_drake.assembly.scenario import Scenario
+from maples_drake.systems.controllers.base import StepTimer
 
 # ---------------------------------------------------------------------------------------------
 # The math (numpy only)

@@ -9,7 +9,7 @@ rows are active at the answer (the size of the projection's Schur complement)::
 
     .venv/bin/python -m examples.mpc_step_tail --seconds 12
 
-A diagnostic, outside the package: it wraps :func:`maples_drake.al_ilqr.solve_batch` for the
+A diagnostic, outside the package: it wraps :func:`maples_drake.solver.al_ilqr.solve_batch` for the
 run (the MPC block calls it through the module), and changes nothing else.
 """
 
@@ -23,13 +23,14 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from maples_drake import al_ilqr, bench
-from maples_drake.diagram import build_diagram, simulate
+from maples_drake.apps import bench
+from maples_drake.assembly.diagram import build_diagram, simulate
+from maples_drake.solver import al_ilqr
 
 
 @contextlib.contextmanager
 def recorded_solves() -> Iterator[list[dict]]:
-    """Every :func:`~maples_drake.al_ilqr.solve_batch` call inside the block, one dict each."""
+    """Every :func:`~maples_drake.solver.al_ilqr.solve_batch` call inside the block, one dict each."""
     records: list[dict] = []
     honest = al_ilqr.solve_batch
 

@@ -13,7 +13,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from maples_drake import ocp
+from maples_drake.solver import ocp
 
 REPO = Path(__file__).resolve().parents[1]
 PICK = REPO / "diagrams" / "pick_four_blocks.yaml"

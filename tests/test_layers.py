@@ -1,15 +1,15 @@
-"""The package's layers (README, "Architecture: layers and modules"): no upward import, no cycle.
+"""The package's layers (``maples_drake.LAYERS``): no upward import, no cycle.
 
-The README's table is the layer order: one row per module (``systems/controllers``) with its
-layer (``3 systems``). This test reads it, walks every ``import`` and ``from … import`` of every
-module of the package with ``ast`` (the ones inside functions too, which run later but are as much
-a dependency), and fails on
+``maples_drake/__init__.py`` names the layer order, one package per layer (``base`` …
+``apps``). This test reads that tuple from the source (without importing the package), walks every
+``import`` and ``from … import`` of every module with ``ast`` — those inside functions and under
+``if TYPE_CHECKING:`` too: a type-only import still ties the importer to the imported module's
+layer — and fails on
 
-- a module of the package missing from the table, or a row naming no module;
-- an upward import: a module importing a module of a higher layer;
-- a cycle: modules that import each other, directly or through others (within a layer too).
+- a module outside the layer packages (the package root holds only its ``__init__``);
+- an upward import: a module importing a module of a later package;
+- a cycle: modules that import each other, directly or through others (within a package too).
 
-Imports under ``if TYPE_CHECKING:`` name types for annotations and never run; they are left out.
 A ``from maples_drake.a import b`` is an import of ``a`` and, when ``b`` is a module, of ``a.b``;
 importing ``a.b`` also runs the package ``a``'s ``__init__``, which must then import nothing. The
 checks themselves are tried on made-up graphs, so that they are known to fail when they should.
@@ -18,20 +18,33 @@ checks themselves are tried on made-up graphs, so that they are known to fail wh
 from __future__ import annotations
 
 import ast
-import re
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "maples_drake"
-README = REPO / "README.md"
 
-ROW = re.compile(r"^\|\s*`(?P<module>[\w/]+)`\s*\|\s*(?P<rank>\d+)\s+(?P<layer>[^|]*?)\s*\|")
+
+def package_layers(init: Path = PACKAGE / "__init__.py") -> tuple[str, ...]:
+    """The ``LAYERS`` tuple of ``maples_drake/__init__.py``, read with ``ast``."""
+    for node in ast.parse(init.read_text()).body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "LAYERS" for t in node.targets
+        ):
+            return tuple(ast.literal_eval(node.value))
+    raise AssertionError(f"{init} defines no LAYERS tuple")
+
+
+def layer_of(module: str, layers: tuple[str, ...]) -> int | None:
+    """The rank of a module's top-level package (``systems/controllers/mpc`` -> rank of
+    ``systems``); None for the package root and modules outside every layer."""
+    top = module.split("/")[0]
+    return layers.index(top) if top in layers else None
 
 
 def module_name(path: Path, root: Path = PACKAGE) -> str:
-    """``maples_drake/systems/controllers.py`` -> ``systems/controllers``; a package's
+    """``maples_drake/systems/controllers/base.py`` -> ``systems/controllers``; a package's
     ``__init__.py`` -> the package (``examples``); ``maples_drake/__init__.py`` -> ``""``."""
     parts = list(path.relative_to(root).with_suffix("").parts)
     if parts[-1] == "__init__":
@@ -39,32 +52,16 @@ def module_name(path: Path, root: Path = PACKAGE) -> str:
     return "/".join(parts)
 
 
+LAYER_NAMES = package_layers()
+
+
 def package_modules() -> dict[str, Path]:
     return {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
 
 
-def readme_layers(text: str) -> dict[str, tuple[int, str]]:
-    """The architecture table: module -> (rank, layer name)."""
-    layers: dict[str, tuple[int, str]] = {}
-    for line in text.splitlines():
-        match = ROW.match(line)
-        if match:
-            module = match["module"]
-            assert module not in layers, f"README: {module} listed twice"
-            layers[module] = (int(match["rank"]), match["layer"])
-    return layers
-
-
-def _type_checking(node: ast.AST) -> bool:
-    test = node.test if isinstance(node, ast.If) else None
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
-    )
-
-
 def imports(path: Path, modules: set[str], root: Path = PACKAGE) -> list[tuple[str, int]]:
     """The package modules ``path`` (a file under ``root``) imports, each with its first line:
-    every import statement anywhere in the file, except under ``if TYPE_CHECKING:``."""
+    every import statement anywhere in the file, ``if TYPE_CHECKING:`` blocks included."""
     here = module_name(path, root)
     package = here.split("/") if path.name == "__init__.py" else here.split("/")[:-1]
     package = [p for p in package if p]
@@ -82,10 +79,6 @@ def imports(path: Path, modules: set[str], root: Path = PACKAGE) -> list[tuple[s
 
     def visit(node: ast.AST) -> None:
         for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.If) and _type_checking(child):
-                for other in child.orelse:
-                    visit(other)
-                continue
             if isinstance(child, ast.Import):
                 for alias in child.names:
                     add(alias.name, child.lineno)
@@ -162,8 +155,8 @@ def modules() -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def layers() -> dict[str, tuple[int, str]]:
-    return readme_layers(README.read_text())
+def layers() -> tuple[str, ...]:
+    return package_layers()
 
 
 @pytest.fixture(scope="module")
@@ -171,29 +164,26 @@ def graph(modules) -> dict[str, list[tuple[str, int]]]:
     return {name: imports(path, set(modules)) for name, path in modules.items()}
 
 
-def test_every_module_is_in_the_readme_table_and_every_row_is_a_module(modules, layers):
-    bare = {"", "systems", "learning", "evaluation", "tools"}  # docstring-only __init__ files
-    missing = sorted(set(modules) - set(layers) - bare)
-    gone = sorted(set(layers) - set(modules))
-    assert not missing, f"modules missing from the README's architecture table: {missing}"
-    assert not gone, f"README architecture rows naming no module: {gone}"
-    names = {}
-    for module, (rank, name) in layers.items():
-        assert names.setdefault(rank, name) == name, f"layer {rank} named twice: {module}"
-    assert sorted(names) == list(range(len(names))), f"layers are not numbered 0..n: {names}"
+def test_every_module_lives_in_a_layer_package_and_every_layer_is_a_package(modules, layers):
+    outside = sorted(m for m in modules if m and layer_of(m, layers) is None)
+    assert not outside, f"modules outside the layer packages {layers}: {outside}"
+    missing = [layer for layer in layers if layer not in modules]
+    assert not missing, f"LAYERS names packages that do not exist: {missing}"
+    assert len(set(layers)) == len(layers), f"a layer is listed twice: {layers}"
 
 
 def test_package_inits_import_nothing(modules, graph):
-    for name in ("", "systems", "learning", "evaluation", "tools"):
+    inits = ["", *LAYER_NAMES, "systems/controllers"]  # the folders that only say what is there
+    for name in inits:
         assert graph[name] == [], f"maples_drake/{name}/__init__.py imports {graph[name]}"
 
 
-def test_no_module_imports_a_higher_layer(modules, layers, graph):
-    rank = {m: layers[m][0] if m in layers else 0 for m in modules}
+def test_no_module_imports_a_later_layer(modules, layers, graph):
+    rank = {m: layer_of(m, layers) or 0 for m in modules}
     upward = upward_imports(graph, rank)
     lines = [
-        f"{m} (layer {layers[m][0]} {layers[m][1]}) imports {t} (layer {layers[t][0]}"
-        f" {layers[t][1]}) at line {line}"
+        f"{m} (layer {rank[m]} {layers[rank[m]]}) imports {t} (layer {rank[t]} {layers[rank[t]]})"
+        f" at line {line}"
         for m, t, line in upward
     ]
     assert not upward, "upward imports:\n" + "\n".join(lines)
@@ -204,42 +194,52 @@ def test_no_import_cycle(graph):
     assert not found, f"import cycles: {found}"
 
 
-def test_the_checks_catch_an_upward_import_a_cycle_and_imports_inside_functions(tmp_path):
+def test_the_checks_catch_an_upward_import_a_cycle_and_type_only_imports(tmp_path):
     """The walker and the two checks on made-up modules and graphs."""
     source = tmp_path / "maples_drake" / "systems" / "block.py"
     source.parent.mkdir(parents=True)
     source.write_text(
         "from typing import TYPE_CHECKING\n"
-        "from maples_drake.ocp import select_goals\n"
-        "from maples_drake import scenario\n"
-        "from .. import files\n"
+        "from maples_drake.solver.ocp import select_goals\n"
+        "from maples_drake.assembly import scenario\n"
+        "from ..base import files\n"
         "if TYPE_CHECKING:\n"
-        "    from maples_drake.diagram import MaplesDiagram\n"
+        "    from maples_drake.assembly.diagram import MaplesDiagram\n"
         "def later():\n"
         "    import maples_drake.learning.train\n"
     )
-    known = {"ocp", "scenario", "files", "diagram", "learning", "learning/train"}
+    known = {"solver/ocp", "assembly", "assembly/scenario", "base/files", "assembly/diagram"}
+    known |= {"learning", "learning/train"}
     found = imports(source, known, root=tmp_path / "maples_drake")
     assert sorted(found) == [
-        ("files", 4),
+        ("assembly", 3),
+        ("assembly/diagram", 6),
+        ("assembly/scenario", 3),
+        ("base/files", 4),
         ("learning", 8),
         ("learning/train", 8),
-        ("ocp", 2),
-        ("scenario", 3),
+        ("solver/ocp", 2),
     ]
-    rank = {"ocp": 1, "systems/block": 3, "scenario": 4, "files": 0, "learning/train": 5}
-    graph = {"systems/block": [(m, line) for m, line in found if m != "learning"]}
-    graph.update({m: [] for m in rank if m != "systems/block"})
+    layers = ("base", "solver", "systems", "assembly", "learning")
+    rank = {m: layer_of(m, layers) for m in known | {"systems/block"}}
+    assert rank["systems/block"] == 2 and rank["assembly/diagram"] == 3
+    graph = {"systems/block": found}
+    graph.update({m: [] for m in known})
     assert upward_imports(graph, rank) == [
-        ("systems/block", "scenario", 3),
+        ("systems/block", "assembly", 3),
+        ("systems/block", "assembly/scenario", 3),
+        ("systems/block", "assembly/diagram", 6),
+        ("systems/block", "learning", 8),
         ("systems/block", "learning/train", 8),
     ]
     assert cycles({"a": [("b", 1)], "b": [("c", 1)], "c": [("a", 1)], "d": [("a", 1)]}) == [
         ["a", "b", "c"]
     ]
     assert cycles({"a": [("b", 1)], "b": []}) == []
-    table = "| `ocp` | 1 pure math | x |\n| `systems/block` | 3 systems | y |\n| module | layer |\n"
-    assert readme_layers(table) == {"ocp": (1, "pure math"), "systems/block": (3, "systems")}
+    init = tmp_path / "init.py"
+    init.write_text('"""doc"""\nLAYERS = ("base", "solver")\n')
+    assert package_layers(init) == ("base", "solver")
+    assert layer_of("cli", layers) is None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -274,7 +274,7 @@ def private_uses(path: Path) -> list[tuple[int, str]]:
 
 
 def test_no_test_and_not_bench_uses_a_private_name_of_the_package(tmp_path):
-    files = sorted((REPO / "tests").glob("*.py")) + [PACKAGE / "bench.py"]
+    files = sorted((REPO / "tests").rglob("*.py")) + [PACKAGE / "apps" / "bench.py"]
     uses = [
         f"{path.relative_to(REPO)}:{line}: {name}"
         for path in files

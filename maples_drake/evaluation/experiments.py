@@ -35,14 +35,14 @@ The computation-time figure (Fig. 10) needs no episodes of its own: it pools the
 Another arm (``maples-drake evaluate --scenario S``, :func:`default_scenarios`): the experiments
 run on S's robot, goals and operator; ``packed`` runs ``diagrams/packed_goals.yaml``'s goals and
 operator on S's robot (its ``robot:`` section copied over), and fails with an
-:class:`~maples_drake.errors.InputError` naming that file if the arm cannot reach them. ``rotated``
+:class:`~maples_drake.base.errors.InputError` naming that file if the arm cannot reach them. ``rotated``
 turns the arm's start pose as :func:`rotated_home` says, and leaves out the angles at which the arm
 cannot start (its base joint cannot turn that far: the Panda's ±180°).
 
 Besides spec section 8, each episode records ``wrong_goal`` (a goal reached, but not the intended
 one), ``closed_loop_cost`` (eq. 1's stage cost ``w‖x − x_d‖²_Q + (1 − w)‖x − g*‖²_P̃ +
 ‖u − u_d‖²_R`` summed over the episode's control steps, with ``x`` the measured tool, ``x_d`` and
-``u_d`` the Kalman reference, ``u`` the command: :mod:`maples_drake.ocp`'s functions),
+``u_d`` the Kalman reference, ``u`` the command: :mod:`maples_drake.solver.ocp`'s functions),
 ``final_robot_position_m`` (the measured tool at the end, W) and the safety check of
 :func:`safety_check`.
 """
@@ -59,19 +59,20 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from maples_drake import controller_registry, ocp
-from maples_drake.episode import EpisodeLog
-from maples_drake.errors import InputError
+from maples_drake.assembly import controller_registry
+from maples_drake.assembly.scenario import Goal, Scenario, load_scenario
+from maples_drake.base.errors import InputError
+from maples_drake.base.yaw import nearest_grasp_yaw
 from maples_drake.evaluation.surrogates import SURROGATE_KINDS, surrogate_operator
-from maples_drake.operators import (
+from maples_drake.model.episode import EpisodeLog
+from maples_drake.model.operators import (
     OperatorTrajectory,
     axis_angle_rotation,
     rotate_about_goal,
     scale_about_goal,
     translate,
 )
-from maples_drake.scenario import Goal, Scenario, load_scenario
-from maples_drake.yaw import nearest_grasp_yaw
+from maples_drake.solver import ocp
 
 if TYPE_CHECKING:
     from pydrake.geometry import Meshcat
@@ -251,7 +252,7 @@ def on_robot(task: Scenario, pick: Scenario, path: str | Path) -> Scenario:
     same_loop = task.control_period == pick.control_period and task.mpc == pick.mpc
     if task.robot == pick.robot and same_loop:
         return task
-    from maples_drake.scenario import validate_scenario
+    from maples_drake.assembly.scenario import validate_scenario
 
     task = copy.deepcopy(task)
     task.robot = copy.deepcopy(pick.robot)
@@ -341,14 +342,14 @@ def rotated_home(angle_deg: float, scenario: Scenario | None = None) -> tuple[fl
     ``R_WT_home`` (the one the velocity stage holds, not turned); None when the arm cannot start
     there.
 
-    - When the first joint turns the arm about W's z axis (:meth:`~maples_drake.robot.Arm.
+    - When the first joint turns the arm about W's z axis (:meth:`~maples_drake.model.robot.Arm.
       base_yaw_joint`, the UR5's shoulder pan, the Panda's joint 1): it turns by θ; if that is
       beyond its limits (the Panda's base turns ±166°, so not by 180°), None. If the last joint
-      turns the tool about the vertical through its origin (:meth:`~maples_drake.robot.Arm.
+      turns the tool about the vertical through its origin (:meth:`~maples_drake.model.robot.Arm.
       tool_axis_joint`, the UR5's wrist 3, the Panda's joint 7) it turns back by θ, which restores
       the home orientation exactly (for the UR5 ``q1 + θ``, ``q6 + θ``); else, or if that is
       beyond its limits, the inverse kinematics of the turned pose from there.
-    - Otherwise, the inverse kinematics of the turned pose (:meth:`~maples_drake.robot.Arm.
+    - Otherwise, the inverse kinematics of the turned pose (:meth:`~maples_drake.model.robot.Arm.
       solve_ik`); None when it finds no solution within the limits.
     """
     arm = (scenario or Scenario()).robot.arm()
@@ -379,7 +380,7 @@ def rotated_home(angle_deg: float, scenario: Scenario | None = None) -> tuple[fl
 
 
 def _operator(scenario: Scenario) -> tuple[OperatorTrajectory, int]:
-    from maples_drake.diagram import intended_goal_index, make_operator_trajectory
+    from maples_drake.assembly.diagram import intended_goal_index, make_operator_trajectory
 
     return make_operator_trajectory(scenario), intended_goal_index(scenario)
 
@@ -560,7 +561,7 @@ def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int)
     """``count`` operators of the yaw scenario (:func:`default_yaw_scenario`) to goal ``i mod G``,
     with the yaw inputs of :data:`YAW_INPUTS` in turn (:func:`yaw_operator`), seeds from
     ``60 000 + seed``. Controllers that do not build in yaw mode
-    (:func:`~maples_drake.controller_registry.runs_in_yaw_mode`: the guarded policy) are left out."""
+    (:func:`~maples_drake.assembly.controller_registry.runs_in_yaw_mode`: the guarded policy) are left out."""
     controllers = tuple(c for c in controllers if controller_registry.runs_in_yaw_mode(c))
     goals = scenario.goal_positions()
     operators = []
@@ -632,7 +633,7 @@ def available_controllers(
         scenario: the scenario each controller is built from once (default: the pick task).
         requested: the controllers to run (``evaluate --controller``: registered names or
             plug-ins ``MODULE:CALLABLE``), in this order, each once. Default: every controller
-            of :mod:`maples_drake.controller_registry`, in its order.
+            of :mod:`maples_drake.assembly.controller_registry`, in its order.
 
     Without ``requested``, a controller whose construction raises :class:`InputError` (the
     learned policy before ``models/policy/maples_policy.npz`` is shipped) is left out and its
@@ -642,7 +643,7 @@ def available_controllers(
         InputError: a requested controller is unknown, cannot be loaded or built, or breaks the
             controller contract.
     """
-    from maples_drake.diagram import make_controller
+    from maples_drake.assembly.diagram import make_controller
 
     scenario = scenario or default_scenarios()[0]
     names, missing = [], {}
@@ -665,7 +666,7 @@ def available_controllers(
 
 def wrong_goal(metrics: dict[str, Any]) -> bool:
     """Whether an episode's robot ended at a goal (within the success radius) that the operator
-    did not intend: :func:`maples_drake.metrics.episode_metrics`' ``reached_goal`` is set and
+    did not intend: :func:`maples_drake.model.metrics.episode_metrics`' ``reached_goal`` is set and
     differs from its ``intended_goal``."""
     return (
         metrics["reached_goal"] is not None and metrics["reached_goal"] != metrics["intended_goal"]
@@ -697,7 +698,7 @@ def passes_another_goal(log: EpisodeLog, scenario: Scenario, intended_goal: int)
     the goal nearest the operator's reference ``x_{d,0}`` is another goal while its goal weight
     is below the tracking threshold (0.9, i.e. within ~14 cm of it with α = 60, β = 6). Such
     operators pass another goal on the way to their own; the cost split of the report uses it."""
-    from maples_drake.metrics import TRACKING_WEIGHT_THRESHOLD
+    from maples_drake.model.metrics import TRACKING_WEIGHT_THRESHOLD
 
     weights = scenario.weights
     weight, index = ocp.select_goals(
@@ -785,12 +786,12 @@ def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> Episode
     """Builds the diagram of ``spec`` (its own, in this process), simulates it and measures it.
 
     With ``meshcat`` the diagram also draws into it and the episode is recorded as its animation
-    (:func:`maples_drake.recording.simulate_recording`; save it with
-    :func:`maples_drake.recording.write_replay`). The visualisers only publish, so the episode is the
+    (:func:`maples_drake.assembly.recording.simulate_recording`; save it with
+    :func:`maples_drake.assembly.recording.write_replay`). The visualisers only publish, so the episode is the
     same as without.
     """
-    from maples_drake.diagram import build_diagram, simulate
-    from maples_drake.metrics import episode_metrics
+    from maples_drake.assembly.diagram import build_diagram, simulate
+    from maples_drake.model.metrics import episode_metrics
 
     scenario = spec.scenario
     start = time.perf_counter()
@@ -804,7 +805,7 @@ def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> Episode
     if meshcat is None:
         result = simulate(maples)
     else:
-        from maples_drake.recording import simulate_recording
+        from maples_drake.assembly.recording import simulate_recording
 
         result = simulate_recording(maples, meshcat)
     log = result.log
@@ -844,7 +845,7 @@ def warm_up(controllers: tuple[str, ...], scenario: Scenario | None = None) -> N
     """Builds and briefly simulates each controller once on ``scenario`` (default: the pick task),
     so that the first timed control step of a process does not pay for loading the compiled
     solver."""
-    from maples_drake.diagram import build_diagram, simulate
+    from maples_drake.assembly.diagram import build_diagram, simulate
 
     scenario = scenario or default_scenarios()[0]
     for name in controllers:

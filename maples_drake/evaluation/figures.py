@@ -1,8 +1,8 @@
 """The evaluation's figures: one PNG per figure of the paper's section IV, and a few more.
 
 Drawn with matplotlib's object interface on the Agg canvas (no pyplot state); the per-episode
-ones (paths, coordinates against time) by :mod:`maples_drake.figures`. Every figure is a palette
-PNG written atomically (:func:`maples_drake.files.atomic_write`).
+ones (paths, coordinates against time) by :mod:`maples_drake.model.episode_figures`. Every figure is a palette
+PNG written atomically (:func:`maples_drake.base.files.atomic_write`).
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ import numpy as np
 from matplotlib.figure import Figure
 from PIL import Image
 
-from maples_drake import controller_registry
-from maples_drake import figures as episode_figures
+from maples_drake.assembly import controller_registry
+from maples_drake.base.files import atomic_write
 from maples_drake.evaluation.experiments import EpisodeResult, obstacle_depths
 from maples_drake.evaluation.numbers import by_controller, recorded_steps
-from maples_drake.files import atomic_write
+from maples_drake.model import episode_figures
 
 FIGURE_DPI = 100
 FIGURE_COLOURS = 128
@@ -30,7 +30,7 @@ FIGURE_COLOURS = 128
 def _save(figure: Figure, path: Path) -> Path:
     """Save ``figure`` as a palette PNG (:data:`FIGURE_COLOURS` colours, a third of the size of a
     true-colour one for these line plots) at ``path`` atomically
-    (:func:`maples_drake.files.atomic_write`)."""
+    (:func:`maples_drake.base.files.atomic_write`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=FIGURE_DPI)
@@ -47,7 +47,7 @@ def _palette(image: Image.Image) -> Image.Image:
 
 
 def _compress(path: Path) -> Path:
-    """Rewrite a PNG of :mod:`maples_drake.figures` as a palette PNG, atomically."""
+    """Rewrite a PNG of :mod:`maples_drake.model.episode_figures` as a palette PNG, atomically."""
     with Image.open(path) as image:
         palette = _palette(image)
     return atomic_write(
@@ -354,6 +354,8 @@ def write_figures(
             _computation_histogram(results, controllers, out / "fig10_computation_time.png")
         )
     for path in (p for name in ("tracking", "packed") for p in made[name]):
-        if path.name.startswith(("fig2", "fig3", "fig4", "fig8")):  # drawn by maples_drake.figures
+        if path.name.startswith(
+            ("fig2", "fig3", "fig4", "fig8")
+        ):  # drawn by maples_drake.model.episode_figures
             _compress(path)
     return {name: [p.name for p in paths] for name, paths in made.items()}

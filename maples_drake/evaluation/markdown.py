@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from maples_drake import controller_registry
+from maples_drake.assembly import controller_registry
 from maples_drake.evaluation.experiments import EXPERIMENTS
 from maples_drake.evaluation.numbers import safety_violations
 from maples_drake.evaluation.surrogates import SURROGATES

@@ -1,7 +1,7 @@
 """The evaluation's numbers: ``metrics.json`` and ``episodes.json``.
 
 :func:`collect` turns the episode results into the numbers: every metric of spec section 8 per
-experiment and controller, by :func:`maples_drake.metrics.aggregate` (success and wrong-goal rates
+experiment and controller, by :func:`maples_drake.model.metrics.aggregate` (success and wrong-goal rates
 with Wilson intervals, means with percentile-bootstrap intervals, all 95 %), the closed-loop cost
 against the MPC's on the same operators, the rotated scenes against their unrotated twins, the
 computation time per control step and the safety checks. :mod:`~maples_drake.evaluation.markdown`
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake import controller_registry
+from maples_drake.assembly import controller_registry
 from maples_drake.evaluation.experiments import (
     CONSTRAINT_TOLERANCE_M,
     EXPERIMENTS,
@@ -26,8 +26,8 @@ from maples_drake.evaluation.experiments import (
     TOOL_SPEED_TOLERANCE,
     EpisodeResult,
 )
-from maples_drake.metrics import aggregate, bootstrap_interval, wilson_interval
-from maples_drake.operators import axis_angle_rotation
+from maples_drake.model.metrics import aggregate, bootstrap_interval, wilson_interval
+from maples_drake.model.operators import axis_angle_rotation
 
 NOT_IN_SUMMARY = ("obstacle", "yaw")
 """Experiments left out of the main table's pooled figures (reported in their own section)."""
@@ -119,7 +119,7 @@ def _controller_numbers(
 def _grasp_numbers(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Yaw mode's figures of some episodes: grasp success (within the success radius and the
     yaw tolerance of a grasp pose of the intended goal), the final yaw error and the time to
-    grasp (:mod:`maples_drake.metrics`)."""
+    grasp (:mod:`maples_drake.model.metrics`)."""
     yaw_errors = [m.get("final_yaw_error_deg") for m in episodes]
     return {
         "grasp_success": _rate([bool(m.get("grasp_success")) for m in episodes]),
@@ -219,7 +219,7 @@ def _guarded(results: Sequence[EpisodeResult], computation: Mapping[str, Any]) -
     """The guarded policy's figures (issue 15), per controller with a guard (``fallback_steps`` in
     its metrics): the share of control steps in fallback on the in-distribution experiments (all
     but the obstacle) and on the obstacle experiment, and per step its compute time beside the
-    controllers it is compared with (:func:`maples_drake.controller_registry.compared_with`;
+    controllers it is compared with (:func:`maples_drake.assembly.controller_registry.compared_with`;
     median and p99.9, :func:`_computation`)."""
     numbers: dict[str, Any] = {}
     for controller, mine in by_controller(results).items():

@@ -1,7 +1,7 @@
 """``maples-drake evaluate``: plan every experiment, run the episodes, write the report.
 
 Which controllers run is decided when the command runs (:func:`available_controllers`): every
-controller of :mod:`maples_drake.controller_registry` that can be built (the learned policy joins
+controller of :mod:`maples_drake.assembly.controller_registry` that can be built (the learned policy joins
 as soon as ``models/policy/maples_policy.npz`` is shipped, with no change here), or the ones
 ``--controller`` names, plug-ins ``MODULE:CALLABLE`` included.
 """
@@ -16,11 +16,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from maples_drake.errors import InputError
+from maples_drake.base.errors import InputError
+from maples_drake.base.files import atomic_write_text
 from maples_drake.evaluation import experiments, figures, markdown, numbers, replays
 from maples_drake.evaluation.runner import run_episodes
-from maples_drake.files import atomic_write_text
-from maples_drake.metrics import write_metrics_json
+from maples_drake.model.metrics import write_metrics_json
 
 
 def default_workers() -> int:

@@ -12,17 +12,17 @@ index is 0):
 - ``*/policy``: the first episode of every experiment with the MAPLES policy;
 - ``packed/*/*``: every episode of the packed-goals experiment;
 - ``packed/examples.goal_belief:make/0``: a plug-in controller, named whole (its ``:`` is not a
-  separator); its file name uses :func:`maples_drake.controller_registry.slug`.
+  separator); its file name uses :func:`maples_drake.assembly.controller_registry.slug`.
 
 :func:`select` resolves the selectors against the planned episodes before any episode runs, so a
 bad one (malformed, an unknown experiment or controller, a controller that cannot run here, an
-index out of range) is an :class:`~maples_drake.errors.InputError` and nothing is written. With a
+index out of range) is an :class:`~maples_drake.base.errors.InputError` and nothing is written. With a
 ``*`` experiment, experiments without the index are skipped. After the sweep, :func:`record` runs
 each chosen episode again in this process with a Meshcat recording it (the episodes are
 deterministic, and the visualisers only publish, so it is the same episode: its final tool
 position is compared with the sweep's) and writes ``OUT/replays/<experiment>_<controller>_<index>
-.html`` atomically, by :func:`maples_drake.recording.simulate_recording` and
-:func:`maples_drake.recording.write_replay`, the code ``simulate --html`` uses. Only then is a Meshcat
+.html`` atomically, by :func:`maples_drake.assembly.recording.simulate_recording` and
+:func:`maples_drake.assembly.recording.write_replay`, the code ``simulate --html`` uses. Only then is a Meshcat
 server started.
 """
 
@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from maples_drake import controller_registry
-from maples_drake.errors import InputError
+from maples_drake.assembly import controller_registry
+from maples_drake.base.errors import InputError
 from maples_drake.evaluation.experiments import (
     EpisodeResult,
     EpisodeSpec,
@@ -186,7 +186,7 @@ def record(
         ``operator_index``, ``file`` (relative to ``out``), the replay's and the sweep's
         ``final_robot_position_m`` and their distance ``deviation_from_sweep_m``.
     """
-    from maples_drake.recording import new_meshcat, write_replay
+    from maples_drake.assembly.recording import new_meshcat, write_replay
 
     out = Path(out)
     by_key = {result.spec.key: result for result in sweep}

@@ -21,8 +21,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 from tqdm import tqdm
 
-from maples_drake import controller_registry
-from maples_drake.errors import InputError
+from maples_drake.assembly import controller_registry
+from maples_drake.base.errors import InputError
 from maples_drake.evaluation.experiments import EpisodeResult, EpisodeSpec, run_episode, warm_up
 
 #: One thread per worker process: the episodes are the parallelism.

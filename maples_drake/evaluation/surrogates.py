@@ -1,6 +1,6 @@
 """Seeded surrogate operators, as the shared-autonomy literature uses them in place of people.
 
-Each surrogate is a human-like reach (:func:`maples_drake.operators.synthetic_reach`: minimum-jerk
+Each surrogate is a human-like reach (:func:`maples_drake.model.operators.synthetic_reach`: minimum-jerk
 along a gently curved path) from ``start`` towards ``goal`` that comes to rest a little off the
 goal, as people in VR do, changed in one way (Reddy et al. 2018 use "noisy" and "laggy" pilots;
 Dragan & Srinivasa 2013 and Javdani et al. 2015 hesitant and overshooting users):
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from maples_drake.operators import OperatorTrajectory, synthetic_reach
+from maples_drake.model.operators import OperatorTrajectory, synthetic_reach
 
 STOP_DISTANCE_M = (0.012, 0.038)
 """Range of the stop point's distance from the goal, m (inside the 1–4 cm people leave)."""

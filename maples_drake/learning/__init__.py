@@ -1,9 +1,5 @@
-"""Learning the MAPLES policy from the MPC's control Hamiltonian (paper III-C..E, spec section 5).
+"""Layer 6, learning the MAPLES policy from the MPC's control Hamiltonian (the paper's Algorithm 1).
 
-- :mod:`~maples_drake.learning.policy`: the 9 → 128 → 3 policy, its numpy forward, its files
-  (``.npz`` weights + JSON card) and the export to Drake's ``MultilayerPerceptron`` (no torch);
-  with :mod:`~maples_drake.learning.arrays` (checked ``.npz`` files) it sits in the pure layer,
-  below the systems, so the policy block can run it (see the README's architecture table).
 - :mod:`~maples_drake.learning.samples`: Hamiltonian samples, what a driver produced, and their
   dataset files.
 - :mod:`~maples_drake.learning.demonstrations`: Algorithm 1's demonstrations, synthetic reaches and
@@ -17,4 +13,7 @@
 - :mod:`~maples_drake.learning.train`: torch training by Algorithm 1 (imports torch).
 - :mod:`~maples_drake.learning.onnx_export`: the policy as an ONNX graph (torch, onnx; the
   ``onnx`` extra).
+
+The run-time policy (weights, forward, files, monitor) is :mod:`maples_drake.policy`. Imports
+``base`` through ``assembly``.
 """

@@ -47,8 +47,10 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.errors import InputError
-from maples_drake.operators import (
+from maples_drake.assembly.scenario import Scenario
+from maples_drake.base.errors import InputError
+from maples_drake.base.yaw import nearest_grasp_yaw, unwrap
+from maples_drake.model.operators import (
     OperatorTrajectory,
     axis_angle_rotation,
     minimum_jerk,
@@ -57,8 +59,6 @@ from maples_drake.operators import (
     synthetic_reach,
     translate,
 )
-from maples_drake.scenario import Scenario
-from maples_drake.yaw import nearest_grasp_yaw, unwrap
 
 
 @dataclass(frozen=True)
@@ -187,7 +187,7 @@ def sample_demonstrations(
 ) -> list[Demonstration]:
     """``count`` augmented synthetic reaches towards the scenario's goals.
 
-    Each: a goal drawn uniformly; a :func:`~maples_drake.operators.synthetic_reach` from the
+    Each: a goal drawn uniformly; a :func:`~maples_drake.model.operators.synthetic_reach` from the
     scenario's operator start (default the home tool position) with its parameters drawn from
     ``config``; then scaled about the goal, rotated about the vertical through it, tilted, and
     translated together with the goal (and with the other goals, for ``goal_set="all"``); the
@@ -434,7 +434,7 @@ def load_recordings(
 ) -> list[Recording]:
     """Read and check every recording before anything is trained or written.
 
-    Each file is read by :func:`~maples_drake.operators.read_operator_csv` (its checks and
+    Each file is read by :func:`~maples_drake.model.operators.read_operator_csv` (its checks and
     messages), must span at least one control period, and must end within ``max_goal_distance``
     (m) of a scenario goal; the nearest is its intended goal (spec 8).
 
@@ -448,7 +448,7 @@ def load_recordings(
     """
     import hashlib
 
-    from maples_drake.operators import read_operator_csv
+    from maples_drake.model.operators import read_operator_csv
 
     goals = scenario.goal_positions()
     period = scenario.control_period

@@ -3,7 +3,7 @@ Algorithm 1's mixing block.
 
 - :class:`BehaviourController`: the AL-iLQR MPC mixed with the policy, ``α u_mpc + (1 − α) π_θ``
   plus noise (paper eq. 7 / Algorithm 1), with the common controller ports of
-  :mod:`maples_drake.systems.controllers` (a controller block like the package's own);
+  :mod:`maples_drake.systems.controllers.base` (a controller block like the package's own);
 - :func:`make_behaviour_controller`: that block from a scenario;
 - :func:`run_diagram`: one episode of the full diagram with it, turned into Hamiltonian samples by
   :func:`~maples_drake.learning.samples.samples_from_solution` (the fast driver's code path).
@@ -17,18 +17,20 @@ import time
 import numpy as np
 from pydrake.systems.framework import Context, State
 
-from maples_drake import al_ilqr, controller_registry
-from maples_drake.diagram import build_diagram
-from maples_drake.learning.policy import NumpyPolicy, PolicyWeights
+from maples_drake.assembly import controller_registry
+from maples_drake.assembly.diagram import build_diagram
+from maples_drake.assembly.scenario import Scenario
 from maples_drake.learning.samples import (
     HamiltonianSamples,
     Rollout,
     count_invalid,
     samples_from_solution,
 )
-from maples_drake.operators import OperatorTrajectory
-from maples_drake.scenario import Scenario
-from maples_drake.systems.controllers import AlIlqrMpc, ControllerInputs
+from maples_drake.model.operators import OperatorTrajectory
+from maples_drake.policy.network import NumpyPolicy, PolicyWeights
+from maples_drake.solver import al_ilqr
+from maples_drake.systems.controllers.base import ControllerInputs
+from maples_drake.systems.controllers.mpc import AlIlqrMpc
 from maples_drake.systems.scratch import declare_scratch
 
 
@@ -147,7 +149,7 @@ def make_behaviour_controller(
     noise_std: float = 0.0,
     noise_seed: int = 0,
 ) -> BehaviourController:
-    """The scenario's MPC (as the controller registry builds it, :func:`maples_drake.diagram.make_controller`)
+    """The scenario's MPC (as the controller registry builds it, :func:`maples_drake.assembly.diagram.make_controller`)
     mixed with ``policy`` by ``alpha``."""
     return BehaviourController(
         policy=policy,

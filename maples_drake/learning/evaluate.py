@@ -3,7 +3,7 @@
 The gate (issue 4): in the full diagram (UR5, differential IK) the policy ends within
 ``success_radius`` (1 cm) of the intended goal in at least 15 of 16 seeds of the default scenario,
 and reaches the intended goal of the packed-goals scenario. The intended goal is the synthetic
-operator's goal (:func:`maples_drake.diagram.intended_goal_index`). No torch here.
+operator's goal (:func:`maples_drake.assembly.diagram.intended_goal_index`). No torch here.
 
 For a yaw policy (yaw mode, issue 14) the episodes run the yaw policy block on the yaw scenario
 and also report grasp success (within the radius and ``yaw.align_tolerance_deg`` of a grasp
@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.learning.policy import PolicyWeights
-from maples_drake.scenario import Scenario
+from maples_drake.assembly.scenario import Scenario
+from maples_drake.policy.network import PolicyWeights
 
 #: Seeds of the default scenario in the gate, and how many must succeed.
 GATE_SEEDS = tuple(range(16))
@@ -34,10 +34,10 @@ def diagram_episode(scenario: Scenario, weights: PolicyWeights) -> dict[str, Any
         ``seed``, ``intended_goal`` (the operator's goal), ``final_goal_error_m`` (robot's final
         distance to it), ``success`` (that distance ≤ the scenario's success radius),
         ``reached_goal`` (the goal within the radius, or None), ``realtime_factor``; for a yaw
-        policy also ``grasp_success`` and ``final_yaw_error_deg`` (:mod:`maples_drake.metrics`).
+        policy also ``grasp_success`` and ``final_yaw_error_deg`` (:mod:`maples_drake.model.metrics`).
     """
-    from maples_drake.diagram import build_diagram, intended_goal_index, simulate
-    from maples_drake.systems.maples_policy import MaplesPolicy, MaplesYawPolicy
+    from maples_drake.assembly.diagram import build_diagram, intended_goal_index, simulate
+    from maples_drake.systems.controllers.maples_policy import MaplesPolicy, MaplesYawPolicy
 
     if weights.yaw:
         block = MaplesYawPolicy(
@@ -70,7 +70,7 @@ def diagram_episode(scenario: Scenario, weights: PolicyWeights) -> dict[str, Any
         "realtime_factor": result.realtime_factor,
     }
     if weights.yaw:
-        from maples_drake.metrics import episode_metrics
+        from maples_drake.model.metrics import episode_metrics
 
         metrics = episode_metrics(
             result.log,

@@ -15,12 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from maples_drake.assembly.scenario import Scenario
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.diagram_driver import run_diagram
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
-from maples_drake.learning.policy import PolicyWeights
 from maples_drake.learning.samples import HamiltonianSamples, Rollout
-from maples_drake.scenario import Scenario
+from maples_drake.policy.network import PolicyWeights
 
 
 def generate_dataset(
@@ -56,7 +56,7 @@ def generate_dataset(
     if alpha < 1.0 and policy is None:
         raise ValueError("generate_dataset: alpha < 1 needs a policy")
     if driver == "diagram" and scenario.yaw.enabled:
-        from maples_drake.errors import InputError
+        from maples_drake.base.errors import InputError
 
         raise InputError(
             "the diagram data driver is position-only; in yaw mode use the fast driver (the"

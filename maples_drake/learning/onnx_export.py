@@ -1,13 +1,13 @@
 """ONNX export of the MAPLES policy, for a controller outside Python (issue 15 item 5).
 
 ``maples-drake export-policy POLICY.npz --onnx OUT.onnx`` writes the network of
-:mod:`maples_drake.learning.policy` as an ONNX graph of three nodes:
+:mod:`maples_drake.policy.network` as an ONNX graph of three nodes:
 
     features (batch, 9) ─▶ Gemm(W1, b1) ─▶ Tanh | Relu ─▶ Gemm(W2, b2) ─▶ command (batch, 3)
 
 - **Input** ``features``, shape ``(batch, 9)`` (``batch`` a dynamic axis): the raw SI errors
   ``[x − x_{d,0} (m), u_{d,0} (m/s), x − g*_0 (m)]`` in the world frame W, in the order of
-  :data:`~maples_drake.learning.policy.INPUT_NAMES`: ``x`` the measured tool position,
+  :data:`~maples_drake.policy.network.INPUT_NAMES`: ``x`` the measured tool position,
   ``x_{d,0}``/``u_{d,0}`` the operator reference (Kalman estimate) position and velocity now,
   ``g*_0`` the goal nearest to ``x_{d,0}``. No normalisation is left to the caller: training's
   input scale is folded into ``W1`` when the policy is saved.
@@ -48,8 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.errors import InputError
-from maples_drake.learning.policy import (
+from maples_drake.base.errors import InputError
+from maples_drake.policy.network import (
     HIDDEN_SIZE,
     INPUT_NAMES,
     INPUT_SIZE,
@@ -345,7 +345,7 @@ def export_policy(
             a yaw policy (not supported yet), or the ``onnx`` package is missing. Nothing is
             written then.
     """
-    from maples_drake.files import atomic_write_bytes
+    from maples_drake.base.files import atomic_write_bytes
 
     policy, out = Path(policy), Path(out)
     _check_output_path(out)

@@ -2,7 +2,7 @@
 step (Algorithm 1's inner loop, paper III-E).
 
 :func:`run_lockstep` advances M demonstrations together on the point-mass model of eq. 3 and solves
-all their MPC problems as one :func:`~maples_drake.al_ilqr.solve_batch` per time step,
+all their MPC problems as one :func:`~maples_drake.solver.al_ilqr.solve_batch` per time step,
 warm-started from the previous solution advanced by one control period, storing the samples
 (:func:`~maples_drake.learning.samples.samples_from_solution`); :func:`evaluate_point_mass` runs
 a policy alone the same way. :class:`MpcSetup` is what it takes from a scenario, and
@@ -24,8 +24,8 @@ Decisions where the paper and spec are silent:
   (:func:`yaw_references`; the same constant-acceleration model, initialised at rest at the first
   sample), and a demonstration without yaw input has, as at run time, the robot's current yaw at
   rest as its reference. Each step solves the position batch and the yaw batch
-  (:func:`maples_drake.yaw_lq.solve_yaw_batch`, branch fixed by
-  :func:`maples_drake.ocp_yaw.fix_branches` from each robot yaw, with the grasp yaw and symmetry
+  (:func:`maples_drake.solver.yaw_lq.solve_yaw_batch`, branch fixed by
+  :func:`maples_drake.solver.ocp_yaw.fix_branches` from each robot yaw, with the grasp yaw and symmetry
   of each knot's nearest goal): the 4-D MPC. The behaviour policy is the yaw policy (12 inputs,
   ``(u, ω)``).
 """
@@ -42,17 +42,16 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake import al_ilqr, ocp, yaw_lq
+from maples_drake.assembly.scenario import Scenario
+from maples_drake.base.yaw import grasp_yaw_error, wrap
 from maples_drake.learning.demonstrations import Demonstration, pad_positions
-from maples_drake.learning.policy import policy_features, yaw_features
 from maples_drake.learning.samples import (
     HamiltonianSamples,
     Rollout,
     count_invalid,
     samples_from_solution,
 )
-from maples_drake.ocp_yaw import YawWeights, fix_branches
-from maples_drake.reference import (
+from maples_drake.model.reference import (
     DEFAULT_JERK_PSD,
     DEFAULT_MEASUREMENT_STD,
     STATE_SIZE,
@@ -62,9 +61,10 @@ from maples_drake.reference import (
     make_operator_filter,
     make_yaw_filter,
 )
-from maples_drake.scenario import Scenario
-from maples_drake.warm_start import WarmStartShift
-from maples_drake.yaw import grasp_yaw_error, wrap
+from maples_drake.policy.network import policy_features, yaw_features
+from maples_drake.solver import al_ilqr, ocp, yaw_lq
+from maples_drake.solver.ocp_yaw import YawWeights, fix_branches
+from maples_drake.solver.warm_start import WarmStartShift
 
 # ---------------------------------------------------------------------------------------------
 # The MPC of a scenario
@@ -139,7 +139,7 @@ def filter_positions_batch(
     jerk_psd: float = DEFAULT_JERK_PSD,
     measurement_std: float = DEFAULT_MEASUREMENT_STD,
 ) -> np.ndarray:
-    """:func:`maples_drake.reference.filter_positions` for M operators at once.
+    """:func:`maples_drake.model.reference.filter_positions` for M operators at once.
 
     Every operator's filter has the same model and starts from the same covariance, and every
     measurement is finite, so their covariances and Kalman gains ``K_k`` are one sequence: it is
@@ -178,7 +178,7 @@ def operator_references(setup: MpcSetup, positions: np.ndarray) -> tuple[np.ndar
 
     Returns:
         x_ref (M, T, N+1, 3) and u_ref (M, T, N, 3): what
-        :func:`maples_drake.reference.propagate_reference` gives from the filter's estimate at
+        :func:`maples_drake.model.reference.propagate_reference` gives from the filter's estimate at
         each step, in closed form ``x_{d,i} = p + iδt v + ½ (iδt)² a``, ``u_{d,i} = v + iδt a``.
     """
     estimates = filter_positions_batch(
@@ -265,7 +265,7 @@ def solve_with_retry(
     options: al_ilqr.SolverOptions,
     warm_start: al_ilqr.WarmStart | None,
 ) -> tuple[al_ilqr.BatchSolution, int]:
-    """:func:`~maples_drake.al_ilqr.solve_batch`, then a cold solve of the problems whose warm
+    """:func:`~maples_drake.solver.al_ilqr.solve_batch`, then a cold solve of the problems whose warm
     start did not converge (as the MPC controller does; not those whose input is invalid).
     Returns the merged solution and the number of problems solved in all."""
     solution = al_ilqr.solve_batch(batch, options, warm_start)
@@ -278,7 +278,7 @@ def solve_yaw_with_retry(
     options: al_ilqr.SolverOptions,
     warm_start: yaw_lq.YawWarmStart | None,
 ) -> tuple[yaw_lq.YawBatchSolution, int]:
-    """:func:`~maples_drake.yaw_lq.solve_yaw_batch`, then a cold solve of the problems whose warm
+    """:func:`~maples_drake.solver.yaw_lq.solve_yaw_batch`, then a cold solve of the problems whose warm
     start did not converge (not those whose input is invalid), like :func:`solve_with_retry`."""
     solution = yaw_lq.solve_yaw_batch(batch, options, warm_start)
     fields = ("psi0", "psi_ref", "omega_ref", "weight", "goal")

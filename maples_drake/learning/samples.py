@@ -1,6 +1,6 @@
 """Hamiltonian samples: what one MPC solve leaves for training, and their dataset files.
 
-Notation as in :mod:`maples_drake.ocp`. A *sample* is one MPC solve at a state ``x``: everything
+Notation as in :mod:`maples_drake.solver.ocp`. A *sample* is one MPC solve at a state ``x``: everything
 the first-stage Hamiltonian
 
     ``H(x, u) = ℓ_0(x, u) + λ_0ᵀ c_0(u) + V_{x,1}ᵀ (x + δt u)``
@@ -22,7 +22,7 @@ diverged): the drivers count both (``Rollout.unconverged``, ``Rollout.invalid_in
 **Yaw mode** (issue 14): a sample of the 4-D MPC also carries the yaw arrays of
 :data:`YAW_SAMPLE_SHAPES` — the yaw ψ where it was solved and the first knot's yaw reference,
 rate reference and grasp-yaw branch γ_0, all in the solver's coordinate
-(:mod:`maples_drake.ocp_yaw`), the yaw costate ``V_{ψ,1}``, the yaw-rate multipliers, ``ω*_0``,
+(:mod:`maples_drake.solver.ocp_yaw`), the yaw costate ``V_{ψ,1}``, the yaw-rate multipliers, ``ω*_0``,
 ``V_{ψψ,1}`` and ``ψ*_1`` — and the yaw weights; the Hamiltonian is then the 4-D one,
 ``H_x(x, u) + ℓ^ψ_0(ψ, ω) + λ_{ω,0}ᵀ c_ω(ω) + V_{ψ,1} (ψ + δt ω)`` of a control ``(u, ω)``, and
 the features are the yaw policy's twelve. Position-only samples and datasets are as before (the
@@ -45,11 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake import al_ilqr, ocp, ocp_yaw, yaw_lq
-from maples_drake.errors import InputError
-from maples_drake.learning.arrays import load_npz, save_npz
-from maples_drake.learning.policy import policy_features, yaw_features
-from maples_drake.ocp_yaw import YawWeights
+from maples_drake.base.arrays import load_npz, save_npz
+from maples_drake.base.errors import InputError
+from maples_drake.policy.network import policy_features, yaw_features
+from maples_drake.solver import al_ilqr, ocp, ocp_yaw, yaw_lq
+from maples_drake.solver.ocp_yaw import YawWeights
 
 #: Per-sample arrays and their shapes (after the leading sample axis).
 SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
@@ -164,9 +164,9 @@ class HamiltonianSamples:
         return self.yaw_value_gradient1 + self.yaw_value_hessian1 * offset
 
     def hamiltonian(self, u: Any, *, xp: ModuleType = np, x: Any = None, psi: Any = None) -> Any:
-        """``H(x, u)`` (S,) for controls u (S, 3), via :func:`maples_drake.ocp.hamiltonian`; yaw
+        """``H(x, u)`` (S,) for controls u (S, 3), via :func:`maples_drake.solver.ocp.hamiltonian`; yaw
         mode: the 4-D ``H(x, ψ, u, ω)`` for controls (S, 4), the yaw part by
-        :func:`maples_drake.ocp_yaw.yaw_hamiltonian`.
+        :func:`maples_drake.solver.ocp_yaw.yaw_hamiltonian`.
 
         Args:
             u: (S, 3) controls (numpy or torch, like the samples); (S, 4) ``(u, ω)`` in yaw mode.
@@ -269,7 +269,7 @@ class HamiltonianSamples:
     # -- files --------------------------------------------------------------------------------
 
     def save(self, path: str | Path) -> Path:
-        """Write the samples as an ``.npz`` atomically (:func:`~maples_drake.learning.arrays.save_npz`)."""
+        """Write the samples as an ``.npz`` atomically (:func:`~maples_drake.base.arrays.save_npz`)."""
         arrays = {name: np.asarray(getattr(self, name)) for name in self.names()}
         arrays.update(
             dt=np.array(self.dt),

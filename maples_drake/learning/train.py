@@ -12,14 +12,14 @@ checkpoints, then :func:`train`, Algorithm 1 with the data generation vectorised
         steps_per_round times: θ ← Adam step on mean H(x, π_θ(f)) over a random batch
 
 The loss is the first-stage Hamiltonian of spec section 5 evaluated in torch by
-:func:`maples_drake.ocp.hamiltonian` (``xp=torch``) on stored samples; since H is quadratic in u
+:func:`maples_drake.solver.ocp.hamiltonian` (``xp=torch``) on stored samples; since H is quadratic in u
 with Hessian 2R, minimising it pulls π_θ to the MPC's u*_0 in the R-norm. The log (``log.csv``)
 has per round the training loss (mean H on the batches), the incurred Hamiltonian on held-back
 samples and its excess over the MPC's ``H(u*_0)``, and the point-mass closed-loop figures.
 Everything is float64.
 
 **Yaw mode** (a scenario with ``yaw.enabled``; issue 14): the same algorithm for the yaw policy
-(12 → 128 → 4, :mod:`maples_drake.learning.policy`): the demonstrations carry yaw
+(12 → 128 → 4, :mod:`maples_drake.policy.network`): the demonstrations carry yaw
 (:mod:`~maples_drake.learning.demonstrations`), the lock-step driver solves the 4-D MPC, the
 samples carry the yaw terms and the loss is the 4-D Hamiltonian ``H(x, ψ, π_θ(f))``, still
 quadratic in ``(u, ω)`` (Hessian ``diag(2R, 2r)``). The yaw inputs are scaled by
@@ -44,8 +44,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from maples_drake.files import atomic_write, atomic_write_text
-from maples_drake.learning import monitor
+from maples_drake.assembly.scenario import Scenario
+from maples_drake.base.files import atomic_write, atomic_write_text
 from maples_drake.learning.demonstrations import (
     GOAL_SETS,
     MAX_GOAL_DISTANCE_M,
@@ -55,7 +55,14 @@ from maples_drake.learning.demonstrations import (
     load_recordings,
 )
 from maples_drake.learning.point_mass_driver import MpcSetup, evaluate_point_mass, run_lockstep
-from maples_drake.learning.policy import (
+from maples_drake.learning.samples import (
+    LABELS,
+    SAMPLE_SHAPES,
+    YAW_SAMPLE_SHAPES,
+    HamiltonianSamples,
+)
+from maples_drake.policy import monitor
+from maples_drake.policy.network import (
     ACTIVATIONS,
     HIDDEN_SIZE,
     INPUT_NAMES,
@@ -66,13 +73,6 @@ from maples_drake.learning.policy import (
     policy_features,
     save_policy,
 )
-from maples_drake.learning.samples import (
-    LABELS,
-    SAMPLE_SHAPES,
-    YAW_SAMPLE_SHAPES,
-    HamiltonianSamples,
-)
-from maples_drake.scenario import Scenario
 
 LOG_CSV = "log.csv"
 CHECKPOINT = "checkpoint.pt"
@@ -465,7 +465,7 @@ def _train(
 ) -> TrainResult:
     from tqdm import tqdm
 
-    from maples_drake.errors import InputError
+    from maples_drake.base.errors import InputError
 
     # -- checks: nothing is written before all of them pass -----------------------------------
     out = Path(out_dir)
@@ -736,7 +736,7 @@ def _train(
 
 
 def _input_monitor(buffer: ReplayBuffer, config: TrainConfig) -> monitor.InputMonitor:
-    """The guarded policy's input monitor (:mod:`maples_drake.learning.monitor`) from the policy
+    """The guarded policy's input monitor (:mod:`maples_drake.policy.monitor`) from the policy
     inputs of the replay buffer at the end of training: the newest ``replay_capacity`` samples,
     those of the last rounds, where the behaviour policy is mostly the policy itself."""
     rows = buffer.data[: buffer.size].numpy()
@@ -753,8 +753,8 @@ def _input_monitor(buffer: ReplayBuffer, config: TrainConfig) -> monitor.InputMo
 
 
 def _gate(weights: PolicyWeights, scenario: Scenario, config: TrainConfig) -> dict[str, Any]:
+    from maples_drake.assembly.scenario import load_scenario
     from maples_drake.learning.evaluate import quality_gate
-    from maples_drake.scenario import load_scenario
 
     packed = None
     if config.packed_goals_scenario and Path(config.packed_goals_scenario).is_file():
@@ -774,7 +774,7 @@ def _resumed_recordings(
 ) -> list[Recording]:
     """The recordings a resumed run trains on: the checkpoint's, read again from their files when
     none are given; else the given ones, which must have the checkpoint's contents in its order."""
-    from maples_drake.errors import InputError
+    from maples_drake.base.errors import InputError
 
     if given is None:
         if not stored:

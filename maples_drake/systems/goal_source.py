@@ -4,16 +4,16 @@ from __future__ import annotations
 
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from maples_drake.goals import GOAL_ROW, ConstantVelocityGoals, GoalMotion, goals_vector
+from maples_drake.model.goals import GOAL_ROW, ConstantVelocityGoals, GoalMotion, goals_vector
 
 
 class GoalSource(LeafSystem):
     """Replays a goal motion: at simulation time ``t`` the output is the motion's goals at ``t``.
 
     Output ``goals`` (G·7): per goal slot ``[g_x, g_y, g_z, v_x, v_y, v_z, valid]`` (m, m/s, 1 or
-    0; the layout of :func:`maples_drake.goals.goals_vector`). The motion is one of
-    :mod:`maples_drake.goals`: :class:`~maples_drake.goals.ConstantVelocityGoals` (static goals
-    are the special case ``v = 0``) or :class:`~maples_drake.goals.GoalPaths` (a goal-path CSV,
+    0; the layout of :func:`maples_drake.model.goals.goals_vector`). The motion is one of
+    :mod:`maples_drake.model.goals`: :class:`~maples_drake.model.goals.ConstantVelocityGoals` (static goals
+    are the special case ``v = 0``) or :class:`~maples_drake.model.goals.GoalPaths` (a goal-path CSV,
     linear interpolation), or any object with ``num_goals``, ``is_static`` and ``at(t)``.
 
     The output is a function of time only, with no state (contexts are independent); for a static

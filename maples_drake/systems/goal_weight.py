@@ -7,7 +7,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
 
-from maples_drake.goals import GOAL_ROW, select_predicted_goals_into
+from maples_drake.model.goals import GOAL_ROW, select_predicted_goals_into
 
 
 class _Selection:
@@ -38,7 +38,7 @@ class GoalWeight(LeafSystem):
 
     - ``reference_positions`` ((N+1)·3): ``x_d`` row-major, m;
     - ``goals`` (G·7): per goal slot ``[g_x, g_y, g_z, v_x, v_y, v_z, valid]`` (m, m/s, 1 or 0;
-      :func:`maples_drake.goals.goals_vector`), from a
+      :func:`maples_drake.model.goals.goals_vector`), from a
       :class:`~maples_drake.systems.goal_source.GoalSource` or a perception system.
 
     Outputs (direct feedthrough of both inputs):
@@ -50,7 +50,7 @@ class GoalWeight(LeafSystem):
       (identity when no goal is valid).
 
     In yaw mode (``yaw=True``) two more outputs carry the grasp of ``g*_i``
-    (:mod:`maples_drake.yaw`):
+    (:mod:`maples_drake.base.yaw`):
 
     - ``nearest_goal_yaw`` (N+1): its grasp yaw ψ_g (rad; 0 when no goal is valid),
     - ``nearest_goal_symmetry`` (N+1): its n-fold symmetry n as a float (1 when no goal is valid).

@@ -8,7 +8,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from maples_drake.reference import (
+from maples_drake.base.yaw import TWO_PI, unwrap_turns
+from maples_drake.model.reference import (
     DEFAULT_INITIAL_ACCELERATION_STD,
     DEFAULT_INITIAL_VELOCITY_STD,
     DEFAULT_INITIAL_YAW_ACCELERATION_STD,
@@ -27,7 +28,6 @@ from maples_drake.reference import (
     propagate_yaw_reference,
 )
 from maples_drake.systems.scratch import declare_scratch
-from maples_drake.yaw import TWO_PI, unwrap_turns
 
 # Layout of discrete state group 0 (the filter): [initialised flag, x (9), P (9×9 row-major)].
 _FLAG = 0
@@ -63,12 +63,12 @@ class KalmanEstimator(LeafSystem):
 
     Every ``period`` seconds (first at ``t = period``; the event at ``t = 0`` does nothing) a
     discrete update runs filterpy's constant-acceleration Kalman filter
-    (:func:`maples_drake.reference.make_operator_filter`): predict over ``period``, then update with the ``operator_position`` measurement (predict only
+    (:func:`maples_drake.model.reference.make_operator_filter`): predict over ``period``, then update with the ``operator_position`` measurement (predict only
     when the measurement is not finite, e.g. tracking lost). The filter's mean and covariance live
     in the discrete state, so contexts are independent and simulations repeatable.
 
     The filter is initialised from the first measurement (at rest there, covariance
-    :func:`maples_drake.reference.initial_covariance`): by an initialization event when a
+    :func:`maples_drake.model.reference.initial_covariance`): by an initialization event when a
     Simulator initialises the context, otherwise by the first periodic update. Before that the
     state is zero (the reference sits at the origin).
 
@@ -94,17 +94,17 @@ class KalmanEstimator(LeafSystem):
     - ``reference_velocities`` (N·3): ``u_{d,0..N−1}`` flattened row-major (m/s),
     - ``operator_state`` (9): the estimate ``[p, v, a]`` (m, m/s, m/s²).
 
-    **Yaw mode** (``yaw=True``; conventions in :mod:`maples_drake.yaw`). Inputs
+    **Yaw mode** (``yaw=True``; conventions in :mod:`maples_drake.base.yaw`). Inputs
     ``operator_yaw`` (1, rad, any branch; NaN = no yaw input) and ``tool_yaw`` (1, rad, the
     robot's measured yaw); outputs ``reference_yaws`` (N+1, ``ψ_{d,0..N}``, rad) and
     ``reference_yaw_rates`` (N, ``ω_{d,0..N−1}``, rad/s), discrete state like the position's.
     Each update unwraps the measured yaw against the last unwrapped one
-    (``z + 2π m``, :func:`maples_drake.yaw.unwrap_turns`; the last unwrapped value lives in the
+    (``z + 2π m``, :func:`maples_drake.base.yaw.unwrap_turns`; the last unwrapped value lives in the
     Context) and runs a second filterpy filter on it, the same constant-acceleration model on one
-    axis (:func:`maples_drake.reference.make_yaw_filter`, with its own ``yaw_jerk_psd`` and
+    axis (:func:`maples_drake.model.reference.make_yaw_filter`, with its own ``yaw_jerk_psd`` and
     ``yaw_measurement_std``; initialised at rest at the first finite yaw, steady-state gain once
     its covariance has converged, exactly as the position's), propagated over the horizon like
-    the position (:func:`maples_drake.reference.propagate_yaw_reference`). The reference yaws are
+    the position (:func:`maples_drake.model.reference.propagate_yaw_reference`). The reference yaws are
     unwrapped (continuous; controllers take wrapped differences). Until the first finite yaw —
     with a 4-column CSV, always — there is no yaw input, and the yaw reference is the robot's
     yaw at rest: ``ψ_{d,i}`` = ``tool_yaw`` read at the update, ``ω_{d,i} = 0``. A yaw lost

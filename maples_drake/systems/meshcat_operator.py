@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from maples_drake.yaw import wrap
+from maples_drake.base.yaw import wrap
 
 #: (button label, keycode, axis, direction) of the six keyboard buttons. W/S move along ±x (away
 #: from / towards the base), A/D along ±y (left / right seen from behind the robot), E/Q up/down.
@@ -191,7 +191,7 @@ class MeshcatOperatorSource(LeafSystem):
         if not period > 0.0:
             raise ValueError(f"MeshcatOperatorSource: period must be positive, got {period}")
         if initial_position is None:
-            from maples_drake.robot import p_WT_HOME
+            from maples_drake.model.robot import p_WT_HOME
 
             initial_position = p_WT_HOME
         self._meshcat = meshcat

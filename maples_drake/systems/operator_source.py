@@ -1,4 +1,4 @@
-"""The operator: replays an :class:`~maples_drake.operators.OperatorTrajectory` as measurements."""
+"""The operator: replays an :class:`~maples_drake.model.operators.OperatorTrajectory` as measurements."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from maples_drake.operators import OperatorTrajectory
+from maples_drake.model.operators import OperatorTrajectory
 
 #: Noise is drawn in blocks of this many samples, each from its own (seed, block) generator; the
 #: output samples are computed in blocks of the same size.
@@ -33,7 +33,7 @@ class OperatorSource(LeafSystem):
 
     With ``yaw=True`` (yaw mode) it also outputs ``operator_yaw`` (1, rad, in (−π, π]): the
     trajectory's yaw at the same sample times (:meth:`OperatorTrajectory.yaw_at
-    <maples_drake.operators.OperatorTrajectory.yaw_at>`, the short way round between samples; no
+    <maples_drake.model.operators.OperatorTrajectory.yaw_at>`, the short way round between samples; no
     noise is added), NaN when the trajectory has no yaw (a 4-column CSV: no yaw input).
 
     .. pydrake_system::

@@ -7,10 +7,10 @@
                                    └───────────────────────────────────────────┤
                                                  tool_position, tool_velocity ◀─ ToolSensor
 
-The arm is a loaded and checked :class:`~maples_drake.robot.Arm` (:func:`maples_drake.robot.load_arm`;
+The arm is a loaded and checked :class:`~maples_drake.model.robot.Arm` (:func:`maples_drake.model.robot.load_arm`;
 the diagram builder passes the scenario's ``robot:`` model, the shipped UR5 by default), and every
 plant and servo setting is a plain argument of :func:`add_robot` (the scenario's
-:class:`~maples_drake.scenario.RobotConfig` holds them with their units). Its actuators are Drake PD-controlled
+:class:`~maples_drake.assembly.scenario.RobotConfig` holds them with their units). Its actuators are Drake PD-controlled
 actuators (``JointActuator.set_controller_gains``), which the SAP solver of the discrete plant
 integrates implicitly, so stiff gains are stable at a large plant time step. Like a real arm's
 controller, the servos also compensate the arm's weight: Drake's ``InverseDynamics`` in
@@ -47,7 +47,8 @@ from pydrake.systems.framework import (
     ValueProducer,
 )
 
-from maples_drake.robot import (
+from maples_drake.base.yaw import tool_yaw
+from maples_drake.model.robot import (
     TOOL_FRAME,
     Arm,
     add_arm,
@@ -55,7 +56,6 @@ from maples_drake.robot import (
     make_parser,
 )
 from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
-from maples_drake.yaw import tool_yaw
 
 
 class ToolSensor(LeafSystem):
@@ -64,7 +64,7 @@ class ToolSensor(LeafSystem):
     With ``R_WT_home`` given (yaw mode) it also outputs ``tool_yaw`` (1, rad, in (−π, π]): the
     robot's yaw ψ, the twist about W z of the rotation ``R_WT R_WT_homeᵀ`` from the home tool
     orientation to the measured one, ``atan2(R₁₀ − R₀₁, R₀₀ + R₁₁)``
-    (:func:`maples_drake.yaw.tool_yaw`); for a tool pointing down, as the velocity stage keeps it,
+    (:func:`maples_drake.base.yaw.tool_yaw`); for a tool pointing down, as the velocity stage keeps it,
     the angle by which the tool's x axis has turned about W z from home.
 
     .. pydrake_system::
@@ -229,7 +229,7 @@ def add_robot(
 
     Args:
         builder: the diagram builder.
-        arm: the loaded arm (:func:`maples_drake.robot.load_arm`).
+        arm: the loaded arm (:func:`maples_drake.model.robot.load_arm`).
         stiffness: (n,) PD proportional gains of the joint actuators (N m/rad).
         damping: (n,) PD derivative gains (N m s/rad).
         control_period: the velocity stage's update period (s), i.e. the controller period.
@@ -319,7 +319,7 @@ def add_scene_visuals(plant: MultibodyPlant, *, offset: np.ndarray | None = None
     kinematics and a share of the SAP problem (~14 % of the plant's instructions), so the scene is
     parsed into a scratch plant instead and its illustration (and perception) geometry copied onto
     the world body at the same world poses. The scene's frames (goals, table top) are read from
-    the file by :mod:`maples_drake.robot` as before.
+    the file by :mod:`maples_drake.model.robot` as before.
 
     Returns:
         The number of geometries added.

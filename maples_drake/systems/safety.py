@@ -72,7 +72,7 @@ stage. Counters of each kind of intervention are on the ``safety_counts`` port (
 :data:`ACTED_TOLERANCE` (its KKT multiplier, in m/s). A log line (logger ``maples_drake.safety``)
 reports each fault as it starts and ends.
 
-**Yaw mode** (``omega_max`` given; :mod:`maples_drake.yaw`). The yaw-rate command ω about W z
+**Yaw mode** (``omega_max`` given; :mod:`maples_drake.base.yaw`). The yaw-rate command ω about W z
 has its own rule, beside the QP above and independent of it (:func:`safe_yaw_rate`): it is
 clipped to the box ``|ω| ≤ ω_max`` (the scenario's ``yaw.omega_max``) and to its acceleration
 limit ``|ω − ω_prev| ≤ a_ψ · period`` (``yaw.max_angular_acceleration``; ω_prev the yaw rate sent

@@ -1,6 +1,6 @@
 """The operator from an external pose stream (UDP datagrams), and the command gate it drives.
 
-Format, garbage rules and the stop/resume ramp are documented in :mod:`maples_drake.pose_stream`.
+Format, garbage rules and the stop/resume ramp are documented in :mod:`maples_drake.model.pose_stream`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pydrake.systems.framework import (
     OutputPort,
 )
 
-from maples_drake.pose_stream import (
+from maples_drake.model.pose_stream import (
     BadDatagram,
     PoseStream,
     check,
@@ -110,7 +110,7 @@ class UdpOperatorSource(LeafSystem):
         if not period > 0.0:
             raise ValueError(f"UdpOperatorSource: period must be positive, got {period}")
         if initial_position is None:
-            from maples_drake.robot import p_WT_HOME
+            from maples_drake.model.robot import p_WT_HOME
 
             initial_position = p_WT_HOME
         self._config = config

@@ -18,8 +18,8 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import Context, DiscreteValues, InputPort, LeafSystem, OutputPort
 
-from maples_drake import yaw as yaw_math
-from maples_drake.robot import R_WT_DOWN, TOOL_FRAME, make_ur5_kinematics_plant
+from maples_drake.base import yaw as yaw_math
+from maples_drake.model.robot import R_WT_DOWN, TOOL_FRAME, make_ur5_kinematics_plant
 from maples_drake.systems.scratch import declare_scratch
 
 _SOLUTION_FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
@@ -36,7 +36,7 @@ class DifferentialIkVelocityStage(LeafSystem):
 
     - linear part ``v_cmd``, the ``tool_velocity_command`` (m/s, in W);
     - angular part ``ω = k_R · vee(R_d R_WTᵀ)``, a feedback term that holds the tool orientation at
-      ``R_d`` (default pointing down, :data:`maples_drake.robot.R_WT_DOWN`; the arm's home
+      ``R_d`` (default pointing down, :data:`maples_drake.model.robot.R_WT_DOWN`; the arm's home
       orientation in the diagram), gain ``k_R`` in 1/s.
 
     An arm with n > 6 joints is redundant: Drake's program then also minimises
@@ -115,7 +115,7 @@ class DifferentialIkVelocityStage(LeafSystem):
         """
         Args:
             plant: a finalized MultibodyPlant whose positions are all robot joints (nq == nv);
-                the UR5 alone (:func:`maples_drake.robot.make_ur5_kinematics_plant`) when
+                the UR5 alone (:func:`maples_drake.model.robot.make_ur5_kinematics_plant`) when
                 omitted. The stage keeps its own Context of it for kinematics. Joint position
                 and speed limits are read from the plant.
             frame_name: the tool frame T whose velocity is commanded.

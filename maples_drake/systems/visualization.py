@@ -15,7 +15,7 @@ diagram builder adds it when given a Meshcat). :class:`MaplesVisualizer` draws t
   ``/maples/trail_dots/<k>``: a ring of small dots dropped along the same path every
   ``trail_period`` seconds.
 
-In yaw mode (:class:`YawOverlay`; :mod:`maples_drake.yaw`) short bars show yaws, each from its
+In yaw mode (:class:`YawOverlay`; :mod:`maples_drake.base.yaw`) short bars show yaws, each from its
 point along the tool's x axis turned by that yaw (the direction the tool's x axis points at home,
 projected on the table, turned about W z):
 
@@ -51,8 +51,8 @@ from pydrake.geometry import Box, Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, OutputPort
 
-from maples_drake.goals import GOAL_ROW, split_goals_vector
-from maples_drake.yaw import grasp_yaw_error, grasp_yaws
+from maples_drake.base.yaw import grasp_yaw_error, grasp_yaws
+from maples_drake.model.goals import GOAL_ROW, split_goals_vector
 
 PREFIX = "/maples"
 

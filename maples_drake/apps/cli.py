@@ -1,0 +1,515 @@
+"""The ``maples-drake`` command line.
+
+Each subcommand parses its arguments here and calls one function of the library. Bad input raises
+:class:`maples_drake.base.errors.InputError`; it is printed as one line on stderr with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from maples_drake.assembly import controller_registry
+from maples_drake.base.errors import InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's own errors: one line, exit 2
+        raise InputError(message, source="arguments")
+
+
+def _controller(value: str) -> str:
+    """``--controller``'s type: a registered name or ``MODULE:CALLABLE`` (imported when used)."""
+    try:
+        return controller_registry.check_spec(value)
+    except InputError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _add_controller_argument(parser: argparse.ArgumentParser, what: str, *, many: bool) -> None:
+    """``--controller NAME|MODULE:CALLABLE`` (repeatable when ``many``), read from the registry."""
+    parser.add_argument(
+        "--controller",
+        type=_controller,
+        action="append" if many else "store",
+        default=None,
+        metavar="NAME|MODULE:CALLABLE",
+        help=f"{what}: {controller_registry.choices_text()}, where CALLABLE(scenario) returns the"
+        f" controller block ({controller_registry.help_text()})",
+    )
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from maples_drake.solver.problem_io import run_solve
+
+    return run_solve(args.problem)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from maples_drake.apps.bench import run_bench
+
+    return run_bench(
+        as_json=args.json, repeats=args.repeats, only=args.only, controllers=args.controller
+    )
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from maples_drake.apps.runs import simulate_to_directory, summary
+
+    _, metrics, out = simulate_to_directory(
+        args.scenario,
+        controller=args.controller,
+        operator_csv=args.operator_csv,
+        out_dir=args.out,
+        meshcat=args.meshcat,
+        html=args.html,
+    )
+    print(summary(metrics, out))
+    return 0
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from maples_drake.assembly.scenario import load_scenario
+    from maples_drake.learning.generate import generate_dataset
+    from maples_drake.policy.network import load_policy
+
+    if args.demos < 1:
+        raise InputError(f"--demos must be >= 1, got {args.demos}", source="arguments")
+    if not 0.0 <= args.alpha <= 1.0:
+        raise InputError(f"--alpha must be in [0, 1], got {args.alpha}", source="arguments")
+    if args.alpha < 1.0 and not args.policy:
+        raise InputError("--alpha < 1 needs --policy", source="arguments")
+    scenario = load_scenario(args.scenario)
+    samples, stats = generate_dataset(
+        scenario,
+        demos=args.demos,
+        seed=args.seed,
+        driver=args.driver,
+        alpha=args.alpha,
+        policy=load_policy(args.policy) if args.policy else None,
+        step_noise_std=args.noise,
+        progress=not args.quiet,
+    )
+    samples.save(args.out)
+    print(
+        f"{args.out}: {stats['samples']} samples from {stats['demos']} demonstrations"
+        f" ({stats['driver']} driver), {stats['solves']} MPC solves in {stats['seconds']:.1f} s"
+        f" = {stats['solves_per_s']:.0f} solves/s, {stats['samples_per_s']:.0f} samples/s;"
+        f" dropped: {stats['unconverged']} unconverged, {stats['invalid_input']} invalid input"
+    )
+    return 0
+
+
+def _cmd_input_monitor(args: argparse.Namespace) -> int:
+    import hashlib
+    import shlex
+
+    from maples_drake.learning.samples import HamiltonianSamples
+    from maples_drake.policy.monitor import CARD_FIELD, fit_monitor, write_to_card
+    from maples_drake.policy.network import load_policy, read_card
+
+    if not 0.0 < args.quantile <= 1.0:
+        raise InputError(f"--quantile must be in (0, 1], got {args.quantile}", source="arguments")
+    if not args.margin >= 1.0:
+        raise InputError(f"--margin must be >= 1, got {args.margin}", source="arguments")
+    load_policy(args.policy)  # a valid policy file, or a clear error
+    card = read_card(args.policy)
+    scale = card.get("config", {}).get("input_scale")
+    if scale is None:
+        raise InputError("the policy card has no config.input_scale", source=args.policy)
+    samples = HamiltonianSamples.load(args.dataset)
+    digest = hashlib.sha256(Path(args.dataset).read_bytes()).hexdigest()
+    name = Path(args.dataset).name
+    command = shlex.join(
+        ["maples-drake", "input-monitor", Path(args.policy).name, "--dataset", name]
+        + ["--quantile", f"{args.quantile:g}", "--margin", f"{args.margin:g}"]
+    )
+    try:
+        monitor = fit_monitor(
+            samples.features(),
+            scale,
+            quantile=args.quantile,
+            margin=args.margin,
+            source=f"{command}: {len(samples)} samples of {name} (sha256 {digest})"
+            + (f"; {name}: {args.note}" if args.note else ""),
+        )
+    except ValueError as error:
+        raise InputError(str(error), source=args.dataset) from None
+    path = write_to_card(args.policy, monitor)
+    print(
+        f"{path}: {CARD_FIELD} from {len(samples)} samples: threshold d_max = "
+        f"{monitor.threshold:.3f} ({args.margin:g} x the {args.quantile:g} quantile); "
+        "the policy weights are unchanged"
+    )
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from maples_drake.assembly.scenario import load_scenario
+    from maples_drake.learning.demonstrations import load_recordings
+    from maples_drake.learning.train import TrainConfig, train
+
+    fraction = args.synthetic_fraction
+    if fraction is not None and not 0.0 <= fraction <= 1.0:
+        raise InputError(
+            f"--synthetic-fraction must be in [0, 1], got {fraction}", source="arguments"
+        )
+    if fraction is not None and fraction < 1.0 and not args.demos and not args.resume:
+        raise InputError(
+            f"--synthetic-fraction {fraction:g} < 1 needs --demos (recordings for the rest)",
+            source="arguments",
+        )
+    if args.max_goal_distance is not None and not args.max_goal_distance > 0.0:
+        raise InputError(
+            f"--max-goal-distance must be positive, got {args.max_goal_distance}",
+            source="arguments",
+        )
+    scenario = load_scenario(args.scenario)
+    config = TrainConfig()
+    names = ("seed", "rounds", "demos_per_round", "steps_per_round", "synthetic_fraction")
+    for name in (*names, "max_goal_distance"):
+        if getattr(args, name) is not None:
+            setattr(config, name, getattr(args, name))
+    config.evaluate_diagram = not args.no_gate
+    try:
+        config.validate()
+    except ValueError as error:
+        raise InputError(str(error), source="arguments") from None
+    if args.minutes is not None and not args.minutes > 0.0:
+        raise InputError(f"--minutes must be positive, got {args.minutes}", source="arguments")
+    # Every recording is read and checked here, before train() writes anything.
+    recordings = None
+    if args.demos:
+        recordings = load_recordings(
+            args.demos, scenario, max_goal_distance=config.max_goal_distance
+        )
+    out = args.out or f"out/train_{scenario.name}"
+    result = train(
+        scenario,
+        config,
+        out,
+        resume=args.resume,
+        minutes=args.minutes,
+        progress=not args.quiet,
+        export=args.export,
+        recordings=recordings,
+    )
+    card = result.card
+    held = card["evaluation"]["heldout"]
+    lines = [
+        f"policy: {result.policy_path} (card {result.policy_path.with_suffix('.json')})",
+        f"  training {card['training']['wall_time_s']:.0f} s, rounds"
+        f" {card['training']['rounds_done']}/{card['training']['rounds']},"
+        f" {card['data']['samples']} samples at {card['data']['solves_per_s']:.0f} MPC solves/s",
+        f"  held-back: excess Hamiltonian {held['heldout_excess_hamiltonian']:.3g},"
+        f" command RMSE {1e3 * held['heldout_u_rmse']:.1f} mm/s, point-mass success"
+        f" {held['pointmass']['success_rate']:.2f}",
+    ]
+    used = card["demonstrations"]
+    if used["recordings"]:
+        lines.append(
+            f"  demonstrations: {used['recorded']} from {len(used['recordings'])} recordings,"
+            f" {used['synthetic']} synthetic (synthetic fraction {used['synthetic_fraction']:g})"
+        )
+    if "grasp_success_rate" in held["pointmass"]:  # a yaw policy
+        lines.append(
+            f"  held-back yaw: rate RMSE {held['heldout_omega_rmse']:.3g} rad/s, point-mass grasp"
+            f" success {held['pointmass']['grasp_success_rate']:.2f}"
+        )
+    gate = card["evaluation"].get("diagram_gate")
+    if gate is not None and gate.get("counts") == "grasp_success":  # a yaw policy
+        lines.append(
+            f"  diagram gate: {gate['default']['successes']}/{gate['default']['episodes']} seeds"
+            f" within 1 cm and {scenario.yaw.align_tolerance_deg:g}° of a grasp"
+            f" -> {'passed' if gate['passed'] else 'FAILED'}"
+        )
+    elif gate is not None:
+        packed = gate["packed_goals"]
+        lines.append(
+            f"  diagram gate: {gate['default']['successes']}/{gate['default']['episodes']} seeds"
+            f" within 1 cm, packed goals {'reached' if packed and packed['success'] else 'missed'}"
+            f" -> {'passed' if gate['passed'] else 'FAILED'}"
+        )
+    if args.export:
+        lines.append(f"  exported to {args.export}")
+    if not card["training"]["complete"]:
+        lines.append(f"  stopped by --minutes; continue with --resume --out {out}")
+    print("\n".join(lines))
+    return 0
+
+
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from maples_drake.apps.teleop import run_teleop
+
+    run_teleop(
+        args.scenario,
+        controller=args.controller,
+        duration=args.duration,
+        input_kind=args.input,
+        port=args.port,
+        html=args.html,
+    )
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from maples_drake.evaluation.markdown import summary
+    from maples_drake.evaluation.numbers import safety_violations
+    from maples_drake.evaluation.pipeline import evaluate
+
+    out = args.out or ("out/evaluation_quick" if args.quick else "out/evaluation")
+    numbers, out = evaluate(
+        out,
+        quick=args.quick,
+        workers=args.workers,
+        ray_address=args.ray,
+        replay=args.replay,
+        controllers=args.controller,
+        scenario=args.scenario,
+    )
+    print(summary(numbers, out))
+    if safety_violations(numbers):
+        print("maples-drake: safety check failed (see report.md)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_send_poses(args: argparse.Namespace) -> int:
+    from maples_drake.apps.send_poses import run
+
+    return run(args)
+
+
+def _checked(name: str) -> str:
+    try:
+        return controller_registry.check_spec(name)
+    except InputError as error:
+        raise InputError(str(error), source="arguments", field="--controllers") from None
+
+
+def _cmd_soak(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from maples_drake.assembly.scenario import load_scenario
+    from maples_drake.evaluation.soak import run_soak, summary
+
+    controllers = list(args.controller or [])
+    if args.controllers:
+        controllers += [_checked(name.strip()) for name in args.controllers.split(",")]
+    report = run_soak(
+        load_scenario(args.scenario),
+        hours=args.hours,
+        controllers=tuple(dict.fromkeys(controllers)) or None,
+        out=Path(args.out),
+    )
+    print(summary(report))
+    return 0
+
+
+def _cmd_export_policy(args: argparse.Namespace) -> int:
+    from maples_drake.learning.onnx_export import export_policy, summary
+
+    print(summary(export_policy(args.policy, args.onnx, float32=args.float32), args.policy))
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON (spec 7)")
+    solve.add_argument("problem", help="PROBLEM.json")
+    solve.set_defaults(run=_cmd_solve)
+
+    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario (spec 7)")
+    simulate.add_argument("scenario", help="SCENARIO.yaml")
+    _add_controller_argument(simulate, "the controller (default: the scenario's)", many=False)
+    simulate.add_argument("--operator-csv", help="operator trajectory CSV (t,x,y,z) to replay")
+    simulate.add_argument("--out", help="output directory (default out/<scenario>_<controller>)")
+    simulate.add_argument(
+        "--meshcat", action="store_true", help="show live in Meshcat, save replay"
+    )
+    simulate.add_argument("--html", help="write a self-contained Meshcat replay to this file")
+    simulate.set_defaults(run=_cmd_simulate)
+
+    generate = commands.add_parser(
+        "generate", help="Hamiltonian training data by Algorithm 1 (spec 5) into an .npz"
+    )
+    generate.add_argument("scenario", help="SCENARIO.yaml")
+    generate.add_argument("--out", required=True, help="DATASET.npz to write")
+    generate.add_argument("--demos", type=int, default=256, help="demonstrations (default 256)")
+    generate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    generate.add_argument(
+        "--driver",
+        choices=("fast", "diagram"),
+        default="fast",
+        help="batched point-mass loop (default) or the full Drake diagram",
+    )
+    generate.add_argument(
+        "--alpha", type=float, default=1.0, help="MPC share of the behaviour policy (default 1)"
+    )
+    generate.add_argument("--policy", help="policy .npz of the behaviour policy (alpha < 1)")
+    generate.add_argument(
+        "--noise", type=float, default=0.0, help="state noise per control step, m (default 0)"
+    )
+    generate.add_argument("--quiet", action="store_true", help="no progress bar")
+    generate.set_defaults(run=_cmd_generate)
+
+    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1 (spec 5)")
+    train.add_argument("scenario", help="SCENARIO.yaml")
+    train.add_argument("--out", help="run directory (default out/train_<scenario>)")
+    train.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    train.add_argument("--minutes", type=float, help="wall-time budget of this call")
+    train.add_argument("--seed", type=int, help="the run's one seed (default 0)")
+    train.add_argument("--rounds", type=int, help="Algorithm 1 rounds")
+    train.add_argument("--demos-per-round", type=int, help="demonstrations per round")
+    train.add_argument("--steps-per-round", type=int, help="optimiser steps per round")
+    train.add_argument("--export", help="also write the policy and its card here")
+    train.add_argument(
+        "--demos",
+        nargs="+",
+        metavar="PATH",
+        help="operator recordings to train on: CSV files (t,x,y,z) or folders of them (their *.csv)",
+    )
+    train.add_argument(
+        "--synthetic-fraction",
+        type=float,
+        metavar="F",
+        help="share of each round's demonstrations that are synthetic reaches, 0..1"
+        " (default 0 with --demos: recordings only; 1 without)",
+    )
+    train.add_argument(
+        "--max-goal-distance",
+        type=float,
+        metavar="M",
+        help="a recording must end within this many metres of a goal (default 0.1)",
+    )
+    train.add_argument(
+        "--no-gate", action="store_true", help="skip the full-diagram quality gate at the end"
+    )
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(run=_cmd_train)
+
+    input_monitor = commands.add_parser(
+        "input-monitor",
+        help="write the guarded policy's input monitor into a policy card, from a dataset",
+    )
+    input_monitor.add_argument("policy", help="POLICY.npz (its card POLICY.json is updated)")
+    input_monitor.add_argument(
+        "--dataset", required=True, help="DATASET.npz of `maples-drake generate` (its inputs)"
+    )
+    input_monitor.add_argument(
+        "--quantile", type=float, default=0.9999, help="quantile of the threshold (0.9999)"
+    )
+    input_monitor.add_argument(
+        "--margin", type=float, default=1.0, help="factor on that quantile (default 1)"
+    )
+    input_monitor.add_argument("--note", default="", help="how the dataset was made, recorded")
+    input_monitor.set_defaults(run=_cmd_input_monitor)
+
+    export_policy = commands.add_parser(
+        "export-policy", help="write a policy .npz as an ONNX graph (for a C++ controller)"
+    )
+    export_policy.add_argument("policy", help="POLICY.npz")
+    export_policy.add_argument(
+        "--onnx", required=True, metavar="OUT.onnx", help="ONNX file to write"
+    )
+    export_policy.add_argument(
+        "--float32", action="store_true", help="float32 graph (default float64, as numpy)"
+    )
+    export_policy.set_defaults(run=_cmd_export_policy)
+
+    teleop = commands.add_parser(
+        "teleop", help="drive the assisted robot live from the Meshcat page or a pose stream"
+    )
+    teleop.add_argument("scenario", help="SCENARIO.yaml")
+    _add_controller_argument(teleop, "the controller (default: the scenario's)", many=False)
+    teleop.add_argument(
+        "--duration", type=float, default=0.0, help="simulated seconds (default: until Ctrl-C)"
+    )
+    teleop.add_argument(
+        "--input",
+        choices=("meshcat", "udp"),
+        default="meshcat",
+        help="keyboard/gamepad/sliders in the Meshcat page, or a UDP pose stream",
+    )
+    teleop.add_argument("--port", type=int, help="UDP port of --input udp (default: scenario's)")
+    teleop.add_argument("--html", help="record the session as a self-contained replay here")
+    teleop.set_defaults(run=_cmd_teleop)
+
+    from maples_drake.apps.send_poses import add_arguments as add_send_poses_arguments
+
+    send_poses = commands.add_parser(
+        "send-poses", help="send an operator CSV as a UDP pose stream (loopback, for testing)"
+    )
+    add_send_poses_arguments(send_poses)
+    send_poses.set_defaults(run=_cmd_send_poses)
+
+    evaluate = commands.add_parser(
+        "evaluate", help="the paper's experiments with every controller: report.md, metrics.json"
+    )
+    evaluate.add_argument("--out", help="output directory (default out/evaluation[_quick])")
+    evaluate.add_argument("--quick", action="store_true", help="few episodes per experiment (CI)")
+    evaluate.add_argument(
+        "--scenario",
+        help="pick-task SCENARIO.yaml whose robot, goals and operator the experiments use"
+        " (default diagrams/pick_four_blocks.yaml; the packed goals run on its robot)",
+    )
+    evaluate.add_argument(
+        "--workers", type=int, help="worker processes (default: every CPU of this process)"
+    )
+    evaluate.add_argument("--ray", metavar="ADDRESS", help="run on Ray (local, auto, ray://...)")
+    evaluate.add_argument(
+        "--replay",
+        action="append",
+        default=[],
+        metavar="SELECTOR",
+        help="also write a self-contained Meshcat replay of these episodes to OUT/replays/:"
+        " EXPERIMENT/CONTROLLER/INDEX (operator index), any part * (e.g. noise/mpc/3,"
+        " '*/policy/0' for the first of each experiment); repeatable",
+    )
+    _add_controller_argument(
+        evaluate, "evaluate only these controllers, repeatable (default: every one)", many=True
+    )
+    evaluate.set_defaults(run=_cmd_evaluate)
+
+    soak = commands.add_parser("soak", help="hours of simulated teleoperation (a benchmark)")
+    soak.add_argument("scenario", help="SCENARIO.yaml")
+    soak.add_argument("--hours", type=float, default=1.0, help="simulated hours in all")
+    _add_controller_argument(
+        soak, "soak these controllers, repeatable (default: every one)", many=True
+    )
+    soak.add_argument(
+        "--controllers", help="the same as a comma-separated list (default: every controller)"
+    )
+    soak.add_argument("--out", default="out/soak.json", help="report file (JSON)")
+    soak.set_defaults(run=_cmd_soak)
+
+    bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.add_argument("--repeats", type=int, default=50, help="timed repeats per figure")
+    bench.add_argument(
+        "--only",
+        metavar="SECTION[,SECTION]",
+        help="run only these sections (mpc, realtime_factor, policy, ...); default: all",
+    )
+    _add_controller_argument(
+        bench, "time the real-time factor of these, repeatable (default: every one)", many=True
+    )
+    bench.set_defaults(run=_cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = make_parser().parse_args(argv)
+        return args.run(args)
+    except InputError as error:
+        print(f"maples-drake: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,664 @@
+"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.scenario.Scenario` (spec 6).
+
+::
+
+                               GoalSource (goals: static | constant velocity | CSV path)
+                                    ▼
+    OperatorSource ─▶ KalmanEstimator ─▶ GoalWeight ─▶ controller ─▶ DifferentialIkVelocityStage
+                                │                        ▲  (policy | mpc | teleop | blend)   │
+                                └────────────────────────┤                                    ▼
+                                        tool_position ◀──┴── ToolSensor ◀── MultibodyPlant (arm)
+
+In yaw mode (the scenario's ``yaw.enabled``; README "Orientation (yaw)") the same blocks carry
+the yaw too: the operator's yaw into the estimator (with the tool sensor's ``tool_yaw``), the
+goal weight's grasp yaws, the controller's yaw inputs and ``tool_yaw_rate_command`` (a constant 0
+when the block has none), the safety stage's yaw-rate rule and the velocity stage's turn.
+
+Everything the builder uses comes from the scenario; the controller block is picked by name from
+:mod:`maples_drake.assembly.controller_registry`, or is a user's (a plug-in ``MODULE:CALLABLE`` or a ready
+block), connected by the names of the input ports it declares.
+:func:`simulate` runs one episode and returns its :class:`~maples_drake.model.episode.EpisodeLog`;
+:func:`render_diagram_svg` draws the diagram's top level (``python -m maples_drake.assembly.diagram
+SCENARIO.yaml OUT.svg``, which needs Graphviz's ``dot``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem, System
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    LogVectorOutput,
+    Multiplexer,
+    VectorLogSink,
+)
+
+from maples_drake.assembly import controller_registry
+from maples_drake.assembly.scenario import Scenario
+from maples_drake.base.yaw import wrap
+from maples_drake.model.episode import EpisodeLog
+from maples_drake.model.goals import GOAL_ROW, select_predicted_goals_into, split_goals_vector
+from maples_drake.model.operators import (
+    OperatorTrajectory,
+    carry_with_goal,
+    read_operator_csv,
+    synthetic_reach,
+)
+from maples_drake.solver.ocp import select_goals
+from maples_drake.systems.controllers.base import StepTimer
+from maples_drake.systems.goal_source import GoalSource
+from maples_drake.systems.goal_weight import GoalWeight
+from maples_drake.systems.kalman_estimator import KalmanEstimator
+from maples_drake.systems.operator_source import OperatorSource
+from maples_drake.systems.robot_plant import Robot, add_robot
+from maples_drake.systems.safety import SafetyStage
+
+
+def make_controller(scenario: Scenario, name: str | None = None) -> System:
+    """The controller block ``name`` (default: the scenario's) configured from the scenario: a
+    controller of :mod:`maples_drake.assembly.controller_registry`, or a plug-in ``MODULE:CALLABLE``.
+
+    Raises:
+        InputError: an unknown name, a plug-in that cannot be loaded or breaks the controller
+            contract, or a controller that cannot be built (the policy without its file).
+    """
+    return controller_registry.build_controller(scenario, name)
+
+
+def make_safety_stage(scenario: Scenario) -> SafetyStage:
+    """The final safety stage, always on: the scenario's speed limit, planes (the table) and
+    ellipsoid obstacles, with its ``safety`` settings; in yaw mode also the yaw-rate box and its
+    acceleration limit (``yaw.omega_max``, ``yaw.max_angular_acceleration``)."""
+    constraints = scenario.mpc_constraints()
+    yaw = {}
+    if scenario.yaw.enabled:
+        yaw = dict(
+            omega_max=scenario.yaw.omega_max,
+            max_angular_acceleration=scenario.yaw.max_angular_acceleration,
+        )
+    return SafetyStage(
+        period=scenario.control_period,
+        u_max=constraints.u_max,
+        plane_normals=constraints.plane_normals,
+        plane_offsets=constraints.plane_offsets,
+        ellipsoid_centers=constraints.ellipsoid_centers,
+        ellipsoid_radii=constraints.ellipsoid_radii,
+        approach_time=scenario.safety.approach_time,
+        max_acceleration=scenario.safety.max_acceleration,
+        obstacle_margin=scenario.safety.obstacle_margin,
+        **yaw,
+    )
+
+
+def goal_grasps(scenario: Scenario, num_goals: int) -> tuple[np.ndarray, np.ndarray]:
+    """(G,) grasp yaws ψ_g (rad) and (G,) symmetries n of ``num_goals`` goal slots: the
+    scenario's when it has that many goals, else 0 and 1 (a goal source of another size)."""
+    yaws, symmetries = scenario.goal_yaws(), scenario.goal_symmetries()
+    if len(yaws) != num_goals:
+        return np.zeros(num_goals), np.ones(num_goals, dtype=int)
+    return yaws, symmetries
+
+
+def add_scenario_robot(
+    builder: DiagramBuilder, scenario: Scenario, *, initial_positions: np.ndarray | None = None
+) -> Robot:
+    """The scenario's arm (its ``robot:`` section) added by
+    :func:`~maples_drake.systems.robot_plant.add_robot`: the plant with its PD servos (the given
+    gains, else the defaults derived from the model), the velocity stage at the control period,
+    the tool sensor (in yaw mode, ``yaw.enabled``, with their yaw ports).
+
+    Raises:
+        InputError: a bad ``robot:`` setting (see :meth:`~maples_drake.assembly.scenario.RobotConfig.arm`).
+    """
+    config = scenario.robot
+    stiffness, damping = config.gains()
+    return add_robot(
+        builder,
+        arm=config.arm(),
+        stiffness=stiffness,
+        damping=damping,
+        control_period=scenario.control_period,
+        plant_time_step=config.plant_time_step,
+        orientation_gain=config.orientation_gain,
+        joint_centering_gain=config.joint_centering_gain,
+        max_tracking_error=config.max_tracking_error,
+        gravity_compensation=config.gravity_compensation,
+        include_scene=config.include_scene,
+        initial_positions=initial_positions,
+        yaw=scenario.yaw.enabled,
+    )
+
+
+def intended_goal_index(scenario: Scenario) -> int:
+    """The synthetic operator's goal: the scenario's, or drawn from its seed."""
+    goal = scenario.operator.synthetic.goal
+    if goal >= 0:
+        return goal
+    rng = np.random.default_rng([scenario.seed, 7])
+    return int(rng.integers(len(scenario.goal_positions())))
+
+
+def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
+    """The scenario's operator: its CSV, or a seeded synthetic reach from the home tool position.
+
+    With moving goals the synthetic reach is carried along with its goal
+    (:func:`~maples_drake.model.operators.carry_with_goal`): the operator reaches for the block, then
+    follows it; with static goals it is the static reach itself."""
+    if scenario.operator.csv:
+        return read_operator_csv(scenario.operator.csv)
+    s = scenario.operator.synthetic
+    start = np.array(s.start, dtype=float) if s.start else scenario.robot.home_tool_position()
+    index = intended_goal_index(scenario)
+    goal = scenario.goal_positions()[index]
+    reach = synthetic_reach(
+        start,
+        goal,
+        seed=scenario.seed,
+        mean_speed=s.mean_speed,
+        stop_distance=tuple(s.stop_distance),
+        curvature=tuple(s.curvature),
+        pauses=s.pauses,
+        lead_time=s.lead_time,
+        hold_time=s.hold_time,
+        tremor_std=s.tremor_std,
+    )
+    if not scenario.goals_move():
+        return reach
+    motion = scenario.goal_motion()
+    return carry_with_goal(
+        reach,
+        lambda t: np.array([motion.at(time)[0][index] for time in np.atleast_1d(t).tolist()]),
+        lead_time=s.lead_time,
+        hold_time=s.hold_time,
+    )
+
+
+def make_goal_source(scenario: Scenario) -> GoalSource:
+    """The scenario's goals at run time: static, at constant velocity, or along ``goals_csv``."""
+    return GoalSource(motion=scenario.goal_motion())
+
+
+@dataclass
+class DiagramLogs:
+    """The diagram's per-control-period log: the logged output ports, concatenated by one C++
+    ``Multiplexer`` into one ``VectorLogSink`` (one publish event per period, not one per port).
+
+    ``channels`` maps each name (``"operator"``, ``"robot"``, ``"command"``, ...) to its entries
+    of the logged vector. ``controller_ms`` is not logged from a port: the controller's wall time
+    per update is kept out of the Context (see :class:`~maples_drake.systems.controllers.base.StepTimer`)
+    and :meth:`data` places it at the log's times (NaN for a block without a step timer)."""
+
+    sink: VectorLogSink
+    channels: dict[str, slice]
+    step_timer: StepTimer | None = None
+
+    def times(self, context: Context) -> np.ndarray:
+        """(T,) sample times (s) logged so far in the diagram's root ``context``."""
+        return self.sink.FindLog(context).sample_times()
+
+    def data(self, context: Context) -> dict[str, np.ndarray]:
+        """Each channel's samples so far, ``(T, size)`` (copies)."""
+        samples = self.sink.FindLog(context).data()  # (total size, T)
+        data = {name: samples[entries].T.copy() for name, entries in self.channels.items()}
+        times = self.times(context)
+        timer = self.step_timer
+        data["controller_ms"] = (
+            timer.at(times) if timer is not None else np.full(len(times), np.nan)
+        )[:, None]
+        return data
+
+    def clear(self, context: Context) -> None:
+        """Drops the samples logged so far, and the step times (a long run logging in chunks)."""
+        self.sink.FindMutableLog(context).Clear()
+        if self.step_timer is not None:
+            self.step_timer.clear()
+
+
+@dataclass
+class MaplesDiagram:
+    """The built diagram and handles to its parts."""
+
+    diagram: Diagram
+    scenario: Scenario
+    operator: OperatorTrajectory
+    robot: Robot
+    controller: System
+    controller_name: str
+    logs: DiagramLogs
+
+    def duration(self) -> float:
+        """Simulated time (s): the scenario's, or the operator trajectory's length."""
+        return self.scenario.duration or self.operator.duration
+
+
+def build_diagram(
+    scenario: Scenario,
+    *,
+    controller: str | System | None = None,
+    operator: OperatorTrajectory | None = None,
+    meshcat=None,
+    operator_source: LeafSystem | None = None,
+    robot_positions: np.ndarray | None = None,
+    goal_source: LeafSystem | None = None,
+) -> MaplesDiagram:
+    """Builds the full diagram of spec section 6 from a scenario.
+
+    Args:
+        scenario: every tunable number.
+        controller: a controller name of :mod:`maples_drake.assembly.controller_registry` or a plug-in
+            ``MODULE:CALLABLE`` (default: the scenario's), or a ready-made block (e.g.
+            learning's mixing block, or a user's). The block's input ports are connected by
+            name; it must keep the controller contract (``controller_registry``'s docstring).
+        operator: an operator trajectory to replay instead of the scenario's.
+        meshcat: a ``pydrake.geometry.Meshcat`` to visualise in, or None (headless); the
+            scene also shows the goals, the operator's cursor, the robot's trail and the
+            goal weight (:mod:`maples_drake.systems.visualization`).
+        operator_source: a ready-made system with an ``operator_position`` output to use
+            instead of replaying ``operator`` (a live or streamed operator, e.g.
+            :class:`~maples_drake.systems.udp_operator.UdpOperatorSource`). If it also has a
+            ``command_scale`` output, a :class:`~maples_drake.systems.udp_operator.CommandGate`
+            scales the robot's velocity command by it.
+        robot_positions: (n,) the arm's initial joint positions (rad); its home configuration
+            when omitted.
+        goal_source: a ready-made system with a ``goals`` output (G·7: per goal slot position,
+            velocity, valid; :func:`maples_drake.model.goals.goals_vector`) to use instead of the
+            scenario's goals (:func:`make_goal_source`), e.g. a perception system. The goal
+            weight takes its G slots (with the scenario's goal rotations when the scenario has G
+            goals, identity otherwise); its output is logged into the episode's goal path.
+    """
+    yaw = scenario.yaw.enabled
+    if controller is None or isinstance(controller, str):
+        name = controller or scenario.controller
+        block_system = make_controller(scenario, name)  # checked against the contract
+    else:
+        block_system, name = controller, type(controller).__name__
+        controller_registry.check_block(block_system, scenario.mpc.horizon, yaw=yaw)
+    operator = operator or make_operator_trajectory(scenario)
+    period, N = scenario.control_period, scenario.mpc.horizon
+    builder = DiagramBuilder()
+    robot = add_scenario_robot(builder, scenario, initial_positions=robot_positions)
+    source = builder.AddNamedSystem(
+        "operator",
+        operator_source
+        or OperatorSource(
+            trajectory=operator,
+            period=period,
+            noise_std=scenario.operator.noise_std,
+            noise_seed=scenario.seed,
+            duration=scenario.duration or operator.duration,
+            yaw=yaw,
+        ),
+    )
+    yaw_settings = {}
+    if yaw:
+        yaw_settings = dict(
+            yaw=True,
+            yaw_jerk_psd=scenario.yaw.jerk_psd,
+            yaw_measurement_std=np.radians(scenario.yaw.measurement_std_deg),
+        )
+    estimator = builder.AddNamedSystem(
+        "estimator",
+        KalmanEstimator(
+            horizon=N,
+            reference_dt=scenario.mpc.dt,
+            period=period,
+            jerk_psd=scenario.estimator.jerk_psd,
+            measurement_std=scenario.estimator.measurement_std,
+            reference_model=scenario.estimator.reference_model,
+            lost_time_constant=scenario.estimator.lost_time_constant,
+            **yaw_settings,
+        ),
+    )
+    goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
+    num_goals = goals.GetOutputPort("goals").size() // GOAL_ROW
+    rotations = scenario.goal_rotations()
+    grasps = {}
+    if yaw:
+        goal_yaws, goal_symmetries = goal_grasps(scenario, num_goals)
+        grasps = dict(yaw=True, goal_yaws=goal_yaws, goal_symmetries=goal_symmetries)
+    goal_weight = builder.AddNamedSystem(
+        "goal_weight",
+        GoalWeight(
+            num_goals=num_goals,
+            goal_rotations=rotations if len(rotations) == num_goals else None,
+            alpha=scenario.weights.alpha,
+            beta=scenario.weights.beta,
+            horizon=N,
+            dt=scenario.mpc.dt,
+            **grasps,
+        ),
+    )
+    builder.Connect(goals.GetOutputPort("goals"), goal_weight.GetInputPort("goals"))
+    block = builder.AddNamedSystem("controller", block_system)
+    builder.Connect(
+        source.GetOutputPort("operator_position"), estimator.GetInputPort("operator_position")
+    )
+    builder.Connect(
+        estimator.GetOutputPort("reference_positions"),
+        goal_weight.GetInputPort("reference_positions"),
+    )
+    inputs = {  # the controller contract's common inputs (controller_registry.INPUT_PORTS)
+        "tool_position": robot.tool_position,
+        "reference_positions": estimator.GetOutputPort("reference_positions"),
+        "reference_velocities": estimator.GetOutputPort("reference_velocities"),
+        "weight": goal_weight.GetOutputPort("weight"),
+        "nearest_goal": goal_weight.GetOutputPort("nearest_goal"),
+        "nearest_goal_rotation": goal_weight.GetOutputPort("nearest_goal_rotation"),
+    }
+    if yaw:  # the yaw mode's operator yaw, tool yaw and their reference (README "Orientation")
+        if source.HasOutputPort("operator_yaw"):
+            operator_yaw = source.GetOutputPort("operator_yaw")
+        else:  # a live or streamed source without yaw: no yaw input
+            operator_yaw = builder.AddNamedSystem(
+                "no_operator_yaw", ConstantVectorSource([np.nan])
+            ).get_output_port()
+        builder.Connect(operator_yaw, estimator.GetInputPort("operator_yaw"))
+        builder.Connect(robot.tool_yaw, estimator.GetInputPort("tool_yaw"))
+        inputs.update(
+            tool_yaw=robot.tool_yaw,
+            reference_yaws=estimator.GetOutputPort("reference_yaws"),
+            reference_yaw_rates=estimator.GetOutputPort("reference_yaw_rates"),
+            nearest_goal_yaw=goal_weight.GetOutputPort("nearest_goal_yaw"),
+            nearest_goal_symmetry=goal_weight.GetOutputPort("nearest_goal_symmetry"),
+        )
+    for i in range(block.num_input_ports()):  # only those the block declares, by name
+        port = block.get_input_port(i)
+        builder.Connect(inputs[port.get_name()], port)
+    command = block.GetOutputPort("tool_velocity_command")
+    if source.HasOutputPort("command_scale"):  # a pose stream that can stop the robot
+        from maples_drake.systems.udp_operator import add_command_gate
+
+        command = add_command_gate(builder, command, source.GetOutputPort("command_scale"))
+    safety = builder.AddNamedSystem("safety", make_safety_stage(scenario))
+    builder.Connect(command, safety.GetInputPort("tool_velocity_command"))
+    builder.Connect(robot.tool_position, safety.GetInputPort("tool_position"))
+    command = safety.GetOutputPort("safe_velocity_command")
+    builder.Connect(command, robot.tool_velocity_command)
+    if yaw:
+        _connect_yaw_rate(builder, block, source, safety, robot)
+
+    logs = {
+        "operator": source.GetOutputPort("operator_position"),
+        "reference": estimator.GetOutputPort("reference_positions"),
+        "reference_velocity": estimator.GetOutputPort("reference_velocities"),
+        "robot": robot.tool_position,
+        "command": safety.GetOutputPort("sent_velocity_command"),
+        "stage_status": robot.status,
+        "safety_counts": safety.GetOutputPort("safety_counts"),
+    }
+    for spec in controller_registry.LOGGED_PORTS:  # the MPC's solver_status, the guard's status
+        if block.HasOutputPort(spec.name):
+            logs[spec.name] = block.GetOutputPort(spec.name)
+    if goal_source is not None or scenario.goals_move():  # the episode's goal path
+        logs["goals"] = goals.GetOutputPort("goals")
+    if yaw:
+        logs.update(
+            operator_yaw=operator_yaw,
+            reference_yaw=estimator.GetOutputPort("reference_yaws"),
+            robot_yaw=robot.tool_yaw,
+            yaw_rate=safety.GetOutputPort("sent_yaw_rate_command"),
+            yaw_safety_counts=safety.GetOutputPort("yaw_safety_counts"),
+        )
+    sizes = [port.size() for port in logs.values()]
+    mux = builder.AddNamedSystem("log_mux", Multiplexer(input_sizes=sizes))
+    for k, port in enumerate(logs.values()):
+        builder.Connect(port, mux.get_input_port(k))
+    sink = LogVectorOutput(mux.get_output_port(), builder, publish_period=period)
+    sink.set_name("log")
+    ends = np.cumsum(sizes).tolist()
+    channels = {
+        key: slice(end - size, end) for key, size, end in zip(logs, sizes, ends, strict=True)
+    }
+    if meshcat is not None:
+        from pydrake.visualization import AddDefaultVisualization
+
+        from maples_drake.systems.visualization import add_maples_visualization
+
+        AddDefaultVisualization(builder, meshcat=meshcat)
+        overlay = {}
+        if yaw:
+            from maples_drake.systems.visualization import YawOverlay
+
+            goal_yaws, goal_symmetries = goal_grasps(scenario, num_goals)
+            overlay = dict(
+                yaw=YawOverlay(
+                    goal_yaws=goal_yaws,
+                    goal_symmetries=goal_symmetries,
+                    align_tolerance=np.radians(scenario.yaw.align_tolerance_deg),
+                    zero_direction=YawOverlay.home_direction(robot.arm.R_WT_home.matrix()),
+                ),
+                operator_yaw=operator_yaw,
+                tool_yaw=robot.tool_yaw,
+            )
+        add_maples_visualization(
+            builder,
+            meshcat,
+            operator_position=source.GetOutputPort("operator_position"),
+            tool_position=robot.tool_position,
+            weight=goal_weight.GetOutputPort("weight"),
+            goal_index=goal_weight.GetOutputPort("goal_index"),
+            goals=goals.GetOutputPort("goals"),
+            horizon=N,
+            beta=scenario.weights.beta,
+            period=period,
+            **overlay,
+        )
+    diagram = builder.Build()
+    diagram.set_name(f"maples_{name}")
+    logs = DiagramLogs(sink, channels, getattr(block_system, "step_timer", None))
+    return MaplesDiagram(diagram, scenario, operator, robot, block, name, logs)
+
+
+def _connect_yaw_rate(builder: DiagramBuilder, block: System, source: System, safety, robot):
+    """Yaw mode: the block's ``tool_yaw_rate_command`` (a constant 0 for a block without one:
+    the tool keeps its yaw) through the stream's gate, if any, and the safety stage to the
+    velocity stage."""
+    if block.HasOutputPort("tool_yaw_rate_command"):
+        yaw_rate = block.GetOutputPort("tool_yaw_rate_command")
+    else:
+        yaw_rate = builder.AddNamedSystem(
+            "zero_yaw_rate", ConstantVectorSource([0.0])
+        ).get_output_port()
+    if source.HasOutputPort("command_scale"):
+        from maples_drake.systems.udp_operator import add_command_gate
+
+        yaw_rate = add_command_gate(
+            builder,
+            yaw_rate,
+            source.GetOutputPort("command_scale"),
+            name="yaw_rate_gate",
+            port_name="tool_yaw_rate_command",
+        )
+    builder.Connect(yaw_rate, safety.GetInputPort("tool_yaw_rate_command"))
+    builder.Connect(safety.GetOutputPort("safe_yaw_rate_command"), robot.tool_yaw_rate_command)
+
+
+@dataclass
+class SimulationResult:
+    """One simulated episode."""
+
+    log: EpisodeLog
+    wall_time_s: float
+    simulated_time_s: float
+    stage_status: np.ndarray  # (T, 2) velocity stage [scale, stuck]
+    safety_counts: np.ndarray  # (T, C) safety-stage interventions so far (see systems.safety)
+    yaw_safety_counts: np.ndarray | None = None  # (T, 3) yaw mode: the yaw-rate rule's counts
+    controller_logs: dict[str, np.ndarray] = field(default_factory=dict)
+    """(T, size) per logged optional controller output present (controller_registry's
+    LOGGED_PORTS: ``solver_status``, ``guard_status``), one row per logged control step."""
+
+    def safety_summary(self) -> dict[str, int]:
+        """Episode totals of each kind of safety-stage intervention (in yaw mode the yaw-rate
+        rule's too)."""
+        from maples_drake.systems.safety import COUNT_NAMES, YAW_COUNT_NAMES
+
+        final = self.safety_counts[-1] if len(self.safety_counts) else np.zeros(len(COUNT_NAMES))
+        summary = {name: int(value) for name, value in zip(COUNT_NAMES, final, strict=True)}
+        if self.yaw_safety_counts is not None and len(self.yaw_safety_counts):
+            final = self.yaw_safety_counts[-1]
+            summary.update(
+                {name: int(value) for name, value in zip(YAW_COUNT_NAMES, final, strict=True)}
+            )
+        return summary
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.simulated_time_s / self.wall_time_s
+
+
+def episode_weight(
+    scenario: Scenario, reference: np.ndarray, goals: np.ndarray | None = None
+) -> np.ndarray:
+    """(T,) the goal weight ``w_0`` of the logged operator references (T, 3): the goal weight
+    block's first output, recomputed from its input once per episode rather than logged per step
+    (the same function of the same numbers; a controller that never reads the weight, like direct
+    teleop, then costs nothing for it). ``goals``: the logged ``goals`` port (T, G·7) when the
+    goals change over time; ``None``: the scenario's static goals."""
+    weights = scenario.weights
+    if goals is None:
+        return select_goals(reference, scenario.goal_positions(), weights.alpha, weights.beta)[0]
+    steps = len(reference)
+    weight = np.empty((steps, 1))
+    select_predicted_goals_into(
+        np.ascontiguousarray(reference, dtype=float).reshape(steps, 1, 3),
+        np.ascontiguousarray(goals, dtype=float).reshape(steps, -1, GOAL_ROW),
+        scenario.mpc.dt,
+        weights.alpha,
+        weights.beta,
+        weight,
+        np.empty((steps, 1), dtype=np.int64),
+        np.empty((steps, 1, 3)),
+    )
+    return weight[:, 0]
+
+
+def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> SimulationResult:
+    """Runs the diagram from its default state for ``duration`` (default: the scenario's)."""
+    duration = duration if duration is not None else maples.duration()
+    simulator = Simulator(maples.diagram)
+    context = simulator.get_mutable_context()
+    maples.logs.clear(context)
+    start = time.perf_counter()
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - start
+    data = maples.logs.data(context)
+    t = maples.logs.times(context)
+    goals = data.get("goals")  # (T, G·7) when the goals change over time
+    if goals is None:
+        goal_fields = {"goals": maples.scenario.goal_positions()}
+    else:
+        positions, _, valid = split_goals_vector(goals)
+        path = positions.reshape(len(t), -1, 3)
+        goal_fields = {
+            "goals": path[-1],
+            "goal_path": path,
+            "goal_valid": valid.reshape(len(t), -1),
+        }
+    yaw_fields = {}
+    if "robot_yaw" in data:  # yaw mode (README "Orientation (yaw)")
+        num_goals = len(np.atleast_2d(goal_fields["goals"]))
+        goal_yaws, goal_symmetries = goal_grasps(maples.scenario, num_goals)
+        yaw_fields = dict(
+            operator_yaw=data["operator_yaw"][:, 0],
+            reference_yaw=wrap(data["reference_yaw"][:, 0]),
+            robot_yaw=data["robot_yaw"][:, 0],
+            yaw_rate_command=data["yaw_rate"][:, 0],
+            goal_yaws=goal_yaws,
+            goal_symmetry=goal_symmetries,
+        )
+    log = EpisodeLog(
+        t=t,
+        operator=data["operator"],
+        reference=data["reference"][:, :3],
+        robot=data["robot"],
+        command=data["command"],
+        reference_velocity=data["reference_velocity"][:, :3],
+        weight=episode_weight(maples.scenario, data["reference"][:, :3], goals),
+        controller_ms=data["controller_ms"][:, 0],
+        constraint_violation=_violation(maples.scenario, data["robot"]),
+        dt=maples.scenario.control_period,
+        controller=maples.controller_name,
+        **goal_fields,
+        **yaw_fields,
+    )
+    logged = {s.name: data[s.name] for s in controller_registry.LOGGED_PORTS if s.name in data}
+    return SimulationResult(
+        log,
+        wall,
+        duration,
+        data["stage_status"],
+        data["safety_counts"],
+        data.get("yaw_safety_counts"),
+        logged,
+    )
+
+
+def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:
+    """Per step, the largest violation of the scenario's state constraints by the tool (m)."""
+    from maples_drake.solver.ocp import state_constraints
+
+    c = state_constraints(scenario.mpc_constraints(), robot)
+    return np.maximum(c.max(axis=-1), 0.0) if c.shape[-1] else np.zeros(len(robot))
+
+
+def run_scenario_file(path: str | Path, **kwargs) -> SimulationResult:
+    """Loads a scenario file, builds the diagram and simulates it."""
+    from maples_drake.assembly.scenario import load_scenario
+
+    return simulate(build_diagram(load_scenario(path), **kwargs))
+
+
+def render_diagram_svg(maples: MaplesDiagram, path: str | Path) -> Path:
+    """Draws the diagram's top-level blocks and their ports as an SVG file; returns ``path``.
+
+    Uses ``Diagram.GetGraphvizString(max_depth=1)`` laid out by Graphviz's ``dot`` (through
+    pydot); raises ``RuntimeError`` when ``dot`` is not installed (``apt-get install graphviz``).
+    """
+    import shutil
+
+    import pydot
+
+    if shutil.which("dot") is None:
+        raise RuntimeError("render_diagram_svg needs Graphviz's 'dot' program on PATH")
+    (graph,) = pydot.graph_from_dot_data(maples.diagram.GetGraphvizString(max_depth=1))
+    path = Path(path)
+    path.write_bytes(graph.create_svg())
+    return path
+
+
+def _main(argv: list[str]) -> int:
+    """``python -m maples_drake.assembly.diagram SCENARIO.yaml OUT.svg [--controller NAME]``."""
+    import argparse
+
+    from maples_drake.assembly.scenario import load_scenario
+    from maples_drake.base.errors import InputError
+
+    parser = argparse.ArgumentParser(
+        prog="python -m maples_drake.assembly.diagram",
+        description="Draw a scenario's diagram as SVG.",
+    )
+    parser.add_argument("scenario", help="SCENARIO.yaml")
+    parser.add_argument("out", help="the SVG file to write")
+    parser.add_argument(
+        "--controller",
+        help="controller block to draw, a name or MODULE:CALLABLE (default: the scenario's)",
+    )
+    args = parser.parse_args(argv)
+    try:
+        maples = build_diagram(load_scenario(args.scenario), controller=args.controller)
+    except InputError as error:
+        print(f"maples_drake.assembly.diagram: error: {error}", file=sys.stderr)
+        return 2
+    print(render_diagram_svg(maples, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))

@@ -1,0 +1,354 @@
+"""The MAPLES policy (paper III-D, spec section 5): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
+
+Notation: ``x`` the measured tool position, ``x_{d,0}`` and ``u_{d,0}`` the operator reference at
+the first knot, ``g*_0`` the goal nearest to ``x_{d,0}`` (metres, m/s, world frame W). The inputs
+are the errors
+
+    ``f = [x̃, u_d, g̃] = [x − x_{d,0}, u_{d,0}, x − g*_0]``  (9,)
+
+so the policy is translation invariant by construction: shifting x, the operator and the goals by
+one constant leaves ``f`` unchanged. The network is fully connected with one hidden layer,
+``u = W2 tanh(W1 f + b1) + b2`` (W1 (128, 9), b1 (128,), W2 (3, 128), b2 (3,)).
+
+Activation: **tanh** (``relu`` is available). The MPC's command is a smooth function of the errors
+(the goal weight is a logistic of the operator's distance to the goal), so a smooth hidden layer
+fits it with few units and gives a command without kinks at the goal, where the robot spends the
+end of every episode; ReLU's piecewise-linear pieces would put small kinks there.
+
+Training normalises the inputs by a fixed scale; that scale is folded into ``W1`` when the weights
+are saved, so the stored network takes the raw errors in SI units.
+
+**The yaw policy** (yaw mode, issue 14): the same network with three more inputs and one more
+output, 12 → 128 → 4, ``(u, ω) = π_θ(f_ψ)`` with
+
+    ``f_ψ = [x − x_{d,0}, u_{d,0}, x − g*_0, wrap(ψ − ψ_{d,0}), ω_{d,0}, ψ ⊖ ψ_{g*,0}]``  (12,)
+
+(ψ the measured tool yaw, ``ψ_{d,0}``, ``ω_{d,0}`` the operator's yaw reference and rate,
+``ψ ⊖ ψ_{g*,0}`` the n-fold difference to the nearest grasp yaw of ``g*_0``; rad, rad/s;
+conventions of :mod:`maples_drake.base.yaw`): invariant under turning the yaw, the operator and the
+grasp yaws by one angle, as the position part is under translation. Its file has the format
+``maples-policy-yaw-1`` (W1 (128, 12), W2 (4, 128)); :func:`load_policy` reads both kinds and
+:attr:`PolicyWeights.yaw` says which it is.
+
+Files: the weights are plain arrays in an ``.npz`` (``W1, b1, W2, b2, activation, format``), read
+with ``allow_pickle=False`` and every shape checked; beside it a JSON card (same stem, ``.json``)
+records the training config, data, training time and evaluation figures. Nothing here imports
+torch: simulating with a trained policy needs numpy only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from maples_drake.base.arrays import load_npz, save_npz
+from maples_drake.base.errors import InputError
+
+INPUT_SIZE = 9
+HIDDEN_SIZE = 128
+OUTPUT_SIZE = 3
+ACTIVATIONS = ("tanh", "relu")
+#: Value of the ``format`` array of a policy file.
+POLICY_FORMAT = "maples-policy-1"
+#: Names of the nine inputs, in order.
+INPUT_NAMES = (
+    "x_err_x", "x_err_y", "x_err_z",  # x − x_{d,0}, m
+    "u_ref_x", "u_ref_y", "u_ref_z",  # u_{d,0}, m/s
+    "goal_err_x", "goal_err_y", "goal_err_z",  # x − g*_0, m
+)  # fmt: skip
+
+#: The yaw policy (module docstring): 12 inputs, 4 outputs ``(u, ω)``.
+YAW_INPUT_SIZE = 12
+YAW_OUTPUT_SIZE = 4
+#: Value of the ``format`` array of a yaw policy file.
+YAW_POLICY_FORMAT = "maples-policy-yaw-1"
+#: Names of the yaw policy's twelve inputs, in order.
+YAW_INPUT_NAMES = (
+    *INPUT_NAMES,
+    "yaw_err",  # wrap(ψ − ψ_{d,0}), rad
+    "yaw_rate_ref",  # ω_{d,0}, rad/s
+    "grasp_yaw_err",  # ψ ⊖ ψ_{g*,0}, rad
+)
+
+
+def _spec(inputs: int, outputs: int) -> dict[str, tuple[tuple[int, ...], str]]:
+    return {
+        "W1": ((HIDDEN_SIZE, inputs), "f"),
+        "b1": ((HIDDEN_SIZE,), "f"),
+        "W2": ((outputs, HIDDEN_SIZE), "f"),
+        "b2": ((outputs,), "f"),
+        "activation": ((), "U"),
+        "format": ((), "U"),
+    }
+
+
+_SPEC = _spec(INPUT_SIZE, OUTPUT_SIZE)
+_YAW_SPEC = _spec(YAW_INPUT_SIZE, YAW_OUTPUT_SIZE)
+
+
+def policy_features(x: Any, x_ref0: Any, u_ref0: Any, goal0: Any, xp: ModuleType = np) -> Any:
+    """``[x − x_{d,0}, u_{d,0}, x − g*_0]`` (..., 9) from (..., 3) arrays (numpy or torch)."""
+    return xp.concatenate([x - x_ref0, u_ref0, x - goal0], -1)
+
+
+def yaw_features(
+    yaw_error: Any, yaw_rate_ref: Any, grasp_yaw_error: Any, xp: ModuleType = np
+) -> Any:
+    """The yaw policy's last three inputs ``[wrap(ψ − ψ_{d,0}), ω_{d,0}, ψ ⊖ ψ_{g*,0}]`` (..., 3)
+    from (...,) arrays (numpy or torch); append them to :func:`policy_features`."""
+    return xp.stack([yaw_error, yaw_rate_ref, grasp_yaw_error], -1)
+
+
+@dataclass(frozen=True)
+class PolicyWeights:
+    """The network's parameters, in SI input units.
+
+    Attributes:
+        W1: (128, 9). b1: (128,). W2: (3, 128). b2: (3,). activation: "tanh" or "relu".
+        For the yaw policy (module docstring): W1 (128, 12), W2 (4, 128), b2 (4,).
+    """
+
+    W1: np.ndarray
+    b1: np.ndarray
+    W2: np.ndarray
+    b2: np.ndarray
+    activation: str = "tanh"
+
+    def __post_init__(self) -> None:
+        spec = _YAW_SPEC if np.shape(self.W1) == _YAW_SPEC["W1"][0] else _SPEC
+        for name, (shape, _) in spec.items():
+            if name in ("activation", "format"):
+                continue
+            value = np.array(getattr(self, name), dtype=float)
+            if value.shape != shape:
+                raise ValueError(f"PolicyWeights: {name} must be {shape}, got {value.shape}")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"PolicyWeights: activation must be one of {ACTIVATIONS}")
+
+    @property
+    def yaw(self) -> bool:
+        """Whether this is the yaw policy (12 → 128 → 4)."""
+        return self.W1.shape[1] == YAW_INPUT_SIZE
+
+    @property
+    def input_size(self) -> int:
+        return self.W1.shape[1]
+
+    @property
+    def output_size(self) -> int:
+        return self.W2.shape[0]
+
+    def forward(self, features: np.ndarray) -> np.ndarray:
+        """Commands (..., 3) for features (..., 9), vectorised over leading axes (the yaw
+        policy: (..., 4) ``(u, ω)`` for (..., 12))."""
+        hidden = features @ self.W1.T + self.b1  # (..., 128)
+        hidden = np.tanh(hidden) if self.activation == "tanh" else np.maximum(hidden, 0.0)
+        return hidden @ self.W2.T + self.b2  # (..., 3)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The file's arrays."""
+        return {
+            "W1": self.W1,
+            "b1": self.b1,
+            "W2": self.W2,
+            "b2": self.b2,
+            "activation": np.array(self.activation),
+            "format": np.array(YAW_POLICY_FORMAT if self.yaw else POLICY_FORMAT),
+        }
+
+
+class NumpyPolicy:
+    """The lean single-step forward used at run time: preallocated buffers, three numpy calls.
+
+    The biases ride in the products: ``[W1 b1] [f; 1]`` and ``[W2 b2] [h; 1]`` (buffers whose last
+    entry stays 1), which equals ``W1 f + b1`` and ``W2 h + b2`` up to rounding.
+    ``policy(features)`` returns the command (3,) for features (9,); the returned array is a
+    buffer that the next call overwrites (copy it to keep it). For the yaw policy: (4,) for (12,)
+    (and :meth:`command_yaw`).
+
+    The buffers are working memory: one object must not be used by two threads at once, and a
+    block keeps one per Context (:mod:`maples_drake.systems.scratch`). A copy (``copy.deepcopy``,
+    as Drake clones a context) is a new forward of the same weights with buffers of its own.
+    """
+
+    def __init__(self, weights: PolicyWeights):
+        self.weights = weights
+        inputs, outputs = weights.input_size, weights.output_size
+        self._W1b = np.ascontiguousarray(np.column_stack([weights.W1, weights.b1]))  # (128, 10)
+        self._W2b = np.ascontiguousarray(np.column_stack([weights.W2, weights.b2]))  # (3, 129)
+        self._f1 = np.ones(inputs + 1)  # [f; 1]
+        self._h1 = np.ones(HIDDEN_SIZE + 1)  # [h; 1]
+        self._features = self._f1[:inputs]  # views, made once
+        self._hidden = self._h1[:HIDDEN_SIZE]
+        self._f_tracking, self._f_reference, self._f_goal = (self._f1[k : k + 3] for k in (0, 3, 6))
+        self._u = np.empty(outputs)  # (3,), the yaw policy's (4,)
+        self._layer1, self._layer2 = self._W1b.dot, self._W2b.dot
+        self._activate = np.tanh if weights.activation == "tanh" else _relu
+
+    def __deepcopy__(self, memo: dict) -> NumpyPolicy:
+        # The buffers are views of one another, which a member-wise deep copy would not keep.
+        return NumpyPolicy(self.weights)
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        np.copyto(self._features, features)
+        return self._forward()
+
+    def _forward(self) -> np.ndarray:
+        h, u = self._hidden, self._u
+        self._layer1(self._f1, out=h)  # bound ndarray.dot: no module lookup per call
+        self._activate(h, out=h)
+        self._layer2(self._h1, out=u)
+        return u
+
+    def command(
+        self, x: np.ndarray, x_ref0: np.ndarray, u_ref0: np.ndarray, goal0: np.ndarray
+    ) -> np.ndarray:
+        """The command (3,) at tool position x (3,) for the reference and goal at knot 0."""
+        np.subtract(x, x_ref0, out=self._f_tracking)
+        self._f_reference[:] = u_ref0
+        np.subtract(x, goal0, out=self._f_goal)
+        return self._forward()
+
+    def command_yaw(
+        self,
+        x: np.ndarray,
+        x_ref0: np.ndarray,
+        u_ref0: np.ndarray,
+        goal0: np.ndarray,
+        yaw_error: float,
+        yaw_rate_ref: float,
+        grasp_yaw_error: float,
+    ) -> np.ndarray:
+        """The yaw policy's control ``(u, ω)`` (4,): the position errors as :meth:`command`, and
+        ``wrap(ψ − ψ_{d,0})``, ``ω_{d,0}``, ``ψ ⊖ ψ_{g*,0}`` (rad, rad/s)."""
+        np.subtract(x, x_ref0, out=self._f_tracking)
+        self._f_reference[:] = u_ref0
+        np.subtract(x, goal0, out=self._f_goal)
+        f = self._f1
+        f[9], f[10], f[11] = yaw_error, yaw_rate_ref, grasp_yaw_error
+        return self._forward()
+
+
+def _relu(h: np.ndarray, out: np.ndarray) -> np.ndarray:
+    return np.maximum(h, 0.0, out=out)
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------------------------
+
+
+def card_path(path: str | Path) -> Path:
+    """The JSON card beside a policy file: same stem, ``.json``."""
+    return Path(path).with_suffix(".json")
+
+
+def save_policy(
+    path: str | Path, weights: PolicyWeights, card: dict[str, Any] | None = None
+) -> Path:
+    """Write the weights (``.npz``) and, if given, the card (``.json``) atomically.
+
+    The card gets ``weights_sha256``, the SHA-256 of the written ``.npz``."""
+    from maples_drake.base.files import atomic_write_text
+
+    path = save_npz(path, weights.arrays())
+    if card is not None:
+        card = dict(card, weights_sha256=hashlib.sha256(path.read_bytes()).hexdigest())
+        atomic_write_text(card_path(path), json.dumps(card, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def load_policy(path: str | Path) -> PolicyWeights:
+    """Read a policy ``.npz``.
+
+    Raises:
+        InputError: naming the file and the array when the file is missing, corrupt, truncated,
+            not pickle-free, of another format, or an array has the wrong shape or a non-finite
+            value.
+    """
+    arrays = load_npz(path, _YAW_SPEC if _is_yaw_file(path) else _SPEC, what="policy")
+    if str(arrays["format"]) not in (POLICY_FORMAT, YAW_POLICY_FORMAT):
+        raise InputError(
+            f"unknown policy format {str(arrays['format'])!r} (expected {POLICY_FORMAT!r} or"
+            f" {YAW_POLICY_FORMAT!r})",
+            source=path,
+            field="format",
+        )
+    expected = YAW_POLICY_FORMAT if np.shape(arrays["W1"]) == _YAW_SPEC["W1"][0] else POLICY_FORMAT
+    if str(arrays["format"]) != expected:
+        raise InputError(
+            f"format {str(arrays['format'])!r} but the arrays of a {expected!r} policy",
+            source=path,
+            field="format",
+        )
+    activation = str(arrays["activation"])
+    if activation not in ACTIVATIONS:
+        raise InputError(
+            f"unknown activation {activation!r}; use one of {ACTIVATIONS}",
+            source=path,
+            field="activation",
+        )
+    return PolicyWeights(
+        W1=arrays["W1"], b1=arrays["b1"], W2=arrays["W2"], b2=arrays["b2"], activation=activation
+    )
+
+
+def _is_yaw_file(path: str | Path) -> bool:
+    """Whether ``path`` holds a yaw policy (its ``format`` array says so); False when it cannot
+    tell (``load_npz`` then names what is wrong with the file)."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return str(archive["format"]) == YAW_POLICY_FORMAT
+    except Exception:  # any unreadable file: the position spec's reading reports it
+        return False
+
+
+def read_card(path: str | Path) -> dict[str, Any]:
+    """The JSON card of a policy file (``{}`` when there is none)."""
+    card = card_path(path)
+    if not card.is_file():
+        return {}
+    try:
+        return json.loads(card.read_text())
+    except (OSError, ValueError) as error:
+        raise InputError(f"cannot read the policy card: {error}", source=card) from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Drake's native MultilayerPerceptron
+# ---------------------------------------------------------------------------------------------
+
+
+def to_multilayer_perceptron(weights: PolicyWeights):
+    """The same network as Drake's ``MultilayerPerceptron`` system (9 inputs, 3 outputs; the yaw
+    policy's 12 and 4).
+
+    A ``MultilayerPerceptron`` keeps its weights in the context's parameters, so this returns the
+    system and its parameter vector: ``mlp.SetParameters(context, parameters)`` loads them into
+    a context of it (``mlp.GetMyMutableContextFromRoot(root)`` inside a diagram).
+
+    Returns:
+        ``(mlp, parameters)``.
+    """
+    from pydrake.systems.primitives import MultilayerPerceptron, PerceptronActivationType
+
+    kind = {
+        "tanh": PerceptronActivationType.kTanh,
+        "relu": PerceptronActivationType.kReLU,
+    }[weights.activation]
+    layers = [weights.input_size, HIDDEN_SIZE, weights.output_size]
+    mlp = MultilayerPerceptron(layers=layers, activation_type=kind)
+    parameters = np.zeros(mlp.num_parameters())
+    mlp.SetWeights(parameters, 0, np.asfortranarray(weights.W1))
+    mlp.SetBiases(parameters, 0, weights.b1)
+    mlp.SetWeights(parameters, 1, np.asfortranarray(weights.W2))
+    mlp.SetBiases(parameters, 1, weights.b2)
+    return mlp, parameters

@@ -1,0 +1,2056 @@
+"""The compiled AL-iLQR behind :mod:`maples_drake.solver.al_ilqr` (which is the public API and documents
+the method and its guarantees): numba kernels that take a few named structures.
+
+Sections, one idea each:
+
+1. **Structures**: the named tuples the kernels take — :class:`Problems`, :class:`ConstraintSet`,
+   :class:`Settings`, :class:`Guess`, :class:`Results` for a batch, and per problem
+   :class:`Cost`, :class:`Iterate`, :class:`Multipliers`, :class:`Newton`, :class:`Workspace` —
+   and the dimensions :data:`NX` (the state) and :data:`NB` (speed-box rows).
+2. **Linear algebra**: small Cholesky factors, the block-tridiagonal factorisation that is the
+   Riccati recursion, a small dense solve, NaN-propagating reductions.
+3. **Constraints**: each constraint type's value, gradient and curvature, and the dispatch over
+   them.
+4. **The augmented Lagrangian**: :func:`outer_loop` (multipliers, penalty, projection, KKT
+   check) around :func:`inner_loop` (Newton steps with a line search), :func:`project` (the
+   active-set projection), :func:`active_set_qp` (the fallback for linear constraints when the
+   augmented Lagrangian ends unconverged), :func:`report` (costate, ``V_xx``, cost);
+   :func:`solve_one`, :func:`solve_range`.
+5. **Entry points**: :func:`solve` (Python) and the compiled :func:`solve_serial`,
+   :func:`solve_parallel`.
+
+All compiled code lives in this one file on purpose: numba's disk cache is invalidated when a
+function's own source file changes, not when a function it calls (in another file) does, so a
+kernel split over several files could run stale compiled callees after an edit.
+
+**Adding a state-constraint type** (say a cylinder ``c(x) ≤ 0``) touches section 3 and one
+structure: its value, gradient and curvature functions of one knot's state (as
+:func:`ellipsoid_value`, :func:`ellipsoid_gradient`, :func:`subtract_ellipsoid_curvature`), one
+branch in each dispatcher (:func:`state_value`, :func:`state_gradient`,
+:func:`subtract_state_curvature`, :func:`is_curved`), its penalty factor
+(:func:`penalty_scales`) and count (:func:`num_state`), and its arrays as fields of
+:class:`ConstraintSet` (so parameters of the entry points, and checked in
+:func:`valid_shared`). The Newton system, the
+projection (its rule: the constraint's row of ``C_A`` is its gradient, its curvature enters the
+Lagrangian's Hessian), the KKT check and the reporting reach constraints through the dispatchers
+and need no change. Outside this module the type needs its field in
+:class:`maples_drake.solver.ocp.Constraints` (and the numpy ``state_constraints``), its packing in
+``al_ilqr._run``, its reading in :mod:`maples_drake.solver.problem_io` and the scenario, and its
+reference formulation in :mod:`maples_drake.solver.drake_ocp`.
+
+**Dimensions and budgets.** The state dimension is :data:`NX` (every loop reads it). The time
+budget is :attr:`Settings.deadline_ns` (an absolute time on the monotonic clock, −1 for none),
+read by :func:`past_deadline` at the top of every outer iteration, Newton step, projection round
+and active-set round and after each inner loop; when it has passed, :func:`outer_loop` ends with
+``DEADLINE`` and :func:`feasible_rollout` makes the iterate meet the planes and the speed box.
+Without a budget the checks are one comparison each and nothing else changes (bit for bit).
+
+Shapes use ``B`` problems, horizon ``N``, ``K`` planes, ``E`` ellipsoids and ``S = K + E`` state
+constraints; every array is C-contiguous float64 (bool where said). Notation: ``z_j = x_{j+1}``
+(j = 0..N-1) are the unknowns, ``u_j = (z_j − z_{j−1})/dt`` with ``z_{−1} = x0``; ``c_s`` (N, S)
+the state constraints at knots 1..N, ``c_u`` (N, NB) the speed box; ``L_A = J + Σ λ c + ½ μ s c²``
+over the active terms, ``s`` the per-constraint penalty factors.
+
+Everything is compiled with :data:`jit` or :data:`inline` (no fastmath: IEEE arithmetic in
+source order, so results do not depend on how the code is arranged into functions).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+# =============================================================================================
+# 1. Structures
+# =============================================================================================
+
+#: State dimension: the tool position x ∈ R³ (and the control u ∈ R³, ``x⁺ = x + dt u``).
+NX = 3
+#: Speed-box rows per stage: ``[u − u_max, −u − u_max]``.
+NB = 2 * NX
+
+
+class Settings(NamedTuple):
+    """:class:`~maples_drake.solver.al_ilqr.SolverOptions` as the kernels read them (units there)."""
+
+    violation_tolerance: float
+    stationarity_tolerance: float
+    step_tolerance: float
+    max_outer_iterations: int
+    max_inner_iterations: int
+    penalty_initial: float
+    penalty_scaling: float
+    penalty_max: float
+    value_hessian_penalty: float
+    ellipsoid_penalty_scale: float
+    deadline_ns: int
+    """The time budget's end on the clock ``clock_id`` (ns, :func:`monotonic_ns`); −1: none."""
+    clock_id: int
+    """The ``clock_gettime`` clock of ``deadline_ns`` (Python's ``time.CLOCK_MONOTONIC``)."""
+
+
+class Problems(NamedTuple):
+    """B problems sharing ``dt``, ``Q``, ``R`` and the constraints.
+
+    Attributes:
+        x0: (B, NX). x_ref: (B, N+1, NX). u_ref: (B, N, NX). weight: (B, N+1).
+        goal: (B, N+1, NX). goal_metric: (B, N+1, NX, NX). Q, R: (NX, NX). dt: step (s).
+    """
+
+    x0: np.ndarray
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    weight: np.ndarray
+    goal: np.ndarray
+    goal_metric: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    dt: float
+
+
+class ConstraintSet(NamedTuple):
+    """The constraints every knot shares (spec section 2; section 3 evaluates them).
+
+    Attributes:
+        normals: (K, NX) and offsets: (K,) planes ``d − nᵀx ≤ 0``.
+        centers, radii: (E, NX) ellipsoids ``1 − ‖diag(1/r)(x − o)‖² ≤ 0``.
+        u_max: the speed box ``±u − u_max ≤ 0`` (m/s), ``inf`` for none.
+    """
+
+    normals: np.ndarray
+    offsets: np.ndarray
+    centers: np.ndarray
+    radii: np.ndarray
+    u_max: float
+
+
+class Guess(NamedTuple):
+    """Initial guesses, per problem: z (B, N, NX) states x_1..x_N, lam_s (B, N, S), lam_u
+    (B, N, NB) multipliers, penalty (B,) ``μ`` (NaN: start cold, rolling out ``u_ref``)."""
+
+    z: np.ndarray
+    lam_s: np.ndarray
+    lam_u: np.ndarray
+    penalty: np.ndarray
+
+
+class Results(NamedTuple):
+    """What the kernels write, per problem.
+
+    Attributes:
+        x: (B, N+1, NX). u: (B, N, NX). value_gradient: (B, N+1, NX).
+        value_hessian: (B, N+1, NX, NX). lam_s: (B, N+1, S) (zero at knot 0). lam_u: (B, N, NB).
+        cost, violation, penalty: (B,). status, outer, inner: (B,) int64 (status codes in
+        section 4).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    value_gradient: np.ndarray
+    value_hessian: np.ndarray
+    lam_s: np.ndarray
+    lam_u: np.ndarray
+    cost: np.ndarray
+    violation: np.ndarray
+    status: np.ndarray
+    outer: np.ndarray
+    inner: np.ndarray
+    penalty: np.ndarray
+
+
+class Cost(NamedTuple):
+    """One problem's cost (eq. 1) in the form the solver uses: per knot n the state terms
+    ``½ xᵀ H_n x − b_nᵀ x + k_n``, per stage j the control terms ``‖u_j − u_{d,j}‖²_R``.
+
+    Attributes:
+        x0: (NX,). u_ref: (N, NX). H: (N+1, NX, NX). b: (N+1, NX). k: (N+1,). R: (NX, NX).
+        dt: step (s).
+    """
+
+    x0: np.ndarray
+    u_ref: np.ndarray
+    H: np.ndarray
+    b: np.ndarray
+    k: np.ndarray
+    R: np.ndarray
+    dt: float
+
+
+class Iterate(NamedTuple):
+    """A point of the inner loop and what it evaluates to.
+
+    Attributes:
+        z: (N, NX) states x_1..x_N. u: (N, NX) controls ``(z_j − z_{j−1})/dt``.
+        c_s: (N, S) and c_u: (N, NB) constraint values (c_u zero without a box).
+        act_s: (N, S) and act_u: (N, NB) bool, the penalty terms active (``c ≥ 0`` or ``λ > 0``).
+    """
+
+    z: np.ndarray
+    u: np.ndarray
+    c_s: np.ndarray
+    c_u: np.ndarray
+    act_s: np.ndarray
+    act_u: np.ndarray
+
+
+class Newton(NamedTuple):
+    """The Newton system in z and its block Cholesky factors (scratch, reused).
+
+    Attributes:
+        g: (N, NX) gradient. D: (N, NX, NX) diagonal blocks. O: (max(N−1, 1), NX, NX),
+        ``O[j] = A[z_{j+1}, z_j]``. L, Sinv: (N, NX, NX) Schur complements' Cholesky factors and
+        inverses. W: (max(N−1, 1), NX, NX) ``S_{j+1}⁻¹ O_j``. g_u, h_u: (N, NX) the control
+        terms' gradient and diagonal Hessian. y: (N, NX), block: (NX, NX), column: (NX,)
+        scratch of the factorisation and the solves.
+    """
+
+    g: np.ndarray
+    D: np.ndarray
+    O: np.ndarray  # noqa: E741 - the off-diagonal blocks, as in the docstrings
+    L: np.ndarray
+    Sinv: np.ndarray
+    W: np.ndarray
+    g_u: np.ndarray
+    h_u: np.ndarray
+    y: np.ndarray
+    block: np.ndarray
+    column: np.ndarray
+
+
+class Multipliers(NamedTuple):
+    """λ of one problem: s (N, S) state constraints at knots 1..N, u (N, NB) the speed box."""
+
+    s: np.ndarray
+    u: np.ndarray
+
+
+class Workspace(NamedTuple):
+    """Every array one problem's solve uses (:func:`workspace` allocates it once per
+    range of a batch).
+
+    Attributes:
+        it, trial: the inner loop's iterate and line-search trial. lam: the multipliers.
+        nu, z_projected: the projection's result. newton, projection: their Newton systems.
+        step: (N, NX) the Newton step. every_s (N, S), every_u (N, NB): all True; ones (S,):
+        for the KKT check. scale: (S,) per-constraint penalty factors. rho: (S + NB,) the
+        projection's ρ. H (N+1, NX, NX), b (N+1, NX), k (N+1,): the problem's :class:`Cost`.
+    """
+
+    it: Iterate
+    trial: Iterate
+    lam: Multipliers
+    nu: Multipliers
+    newton: Newton
+    projection: Newton
+    step: np.ndarray
+    z_projected: np.ndarray
+    every_s: np.ndarray
+    every_u: np.ndarray
+    ones: np.ndarray
+    scale: np.ndarray
+    rho: np.ndarray
+    H: np.ndarray
+    b: np.ndarray
+    k: np.ndarray
+
+
+# =============================================================================================
+# 2. Linear algebra
+# =============================================================================================
+
+#: The compiler settings of every kernel: cached on disk, IEEE arithmetic, no GIL, and numpy's
+#: error model (a division by zero gives inf or NaN, which the checks report, instead of raising).
+jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+#: The same for the small functions called in the innermost loops, inlined where they are called
+#: (numba's IR inlining: no call, and no reference counting of the arrays passed).
+inline = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
+
+
+# ---------------------------------------------------------------------------------------------
+# Reductions that propagate NaN (Python's and numba's ``max(a, nan)`` return ``a``)
+# ---------------------------------------------------------------------------------------------
+
+
+@inline
+def nanmax(a, b):
+    """``max(a, b)`` that propagates NaN."""
+    if b > a or b != b:
+        return b
+    return a
+
+
+@inline
+def positive_part(t):
+    """``max(0, t)`` that propagates NaN."""
+    if t <= 0.0:
+        return 0.0
+    return t
+
+
+@jit
+def abs_max(a):
+    """``max |a|`` over a 2-D array, NaN-propagating."""
+    worst = 0.0
+    for j in range(a.shape[0]):
+        for i in range(a.shape[1]):
+            worst = nanmax(worst, abs(a[j, i]))
+    return worst
+
+
+@jit
+def all_finite(a):
+    """True when no entry of the (C-contiguous) array is NaN or infinite."""
+    for v in a.ravel():
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+# ---------------------------------------------------------------------------------------------
+# Small blocks
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def cholesky(A, L, j):
+    """``L[j] L[j]ᵀ = A`` for an NX×NX symmetric block A; False if A is not positive definite
+    (``L[j]`` is then partly written)."""
+    for k in range(NX):
+        d = A[k, k]
+        for m in range(k):
+            d -= L[j, k, m] * L[j, k, m]
+        if not d > 0.0:
+            return False
+        L[j, k, k] = np.sqrt(d)
+        for i in range(k + 1, NX):
+            acc = A[i, k]
+            for m in range(k):
+                acc -= L[j, i, m] * L[j, k, m]
+            L[j, i, k] = acc / L[j, k, k]
+        for i in range(k):
+            L[j, i, k] = 0.0
+    return True
+
+
+@inline
+def cholesky_solve(L, j, r, out):
+    """``out = (L[j] L[j]ᵀ)⁻¹ r`` for NX-vectors (out may alias r)."""
+    for i in range(NX):  # forward: L y = r (y kept in out)
+        acc = r[i]
+        for m in range(i):
+            acc -= L[j, i, m] * out[m]
+        out[i] = acc / L[j, i, i]
+    for i in range(NX - 1, -1, -1):  # back: Lᵀ x = y
+        acc = out[i]
+        for m in range(i + 1, NX):
+            acc -= L[j, m, i] * out[m]
+        out[i] = acc / L[j, i, i]
+
+
+@inline
+def dot_column(M, j, c, v, k):
+    """``Σ_m M[j, m, c] v[k, m]`` in order m = 0, 1, … (the first term starts the sum)."""
+    acc = M[j, 0, c] * v[k, 0]
+    for m in range(1, NX):
+        acc += M[j, m, c] * v[k, m]
+    return acc
+
+
+@inline
+def dot_row(M, j, i, v, k):
+    """``Σ_m M[j, i, m] v[k, m]`` in order m = 0, 1, …"""
+    acc = M[j, i, 0] * v[k, 0]
+    for m in range(1, NX):
+        acc += M[j, i, m] * v[k, m]
+    return acc
+
+
+# ---------------------------------------------------------------------------------------------
+# The block-tridiagonal system: the Riccati recursion
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def factor(newton):
+    """Block Cholesky of the block-tridiagonal matrix (``newton.D``, ``newton.O``), eliminating
+    the last knot first.
+
+    Writes ``L[j]``, the Cholesky factor of the Schur complement ``S_j = D_j − O_jᵀ S_{j+1}⁻¹ O_j``
+    (the Riccati recursion: S_j is the Hessian of knot j after eliminating the knots after it),
+    its inverse ``Sinv[j]``, and ``W[j] = S_{j+1}⁻¹ O_j``. False if the matrix is not positive
+    definite.
+    """
+    D, O, L, Sinv, W = newton.D, newton.O, newton.L, newton.Sinv, newton.W
+    S, col = newton.block, newton.column
+    N = D.shape[0]
+    for j in range(N - 1, -1, -1):
+        for r in range(NX):
+            for c in range(NX):
+                acc = D[j, r, c]
+                if j < N - 1:
+                    for m in range(NX):
+                        acc -= O[j, m, r] * W[j, m, c]
+                S[r, c] = acc
+        if not cholesky(S, L, j):
+            return False
+        for c in range(NX):
+            for i in range(NX):
+                col[i] = 0.0
+            col[c] = 1.0
+            cholesky_solve(L, j, col, col)
+            for r in range(NX):
+                Sinv[j, r, c] = col[r]
+        if j > 0:  # W[j-1] = S_j⁻¹ O[j-1]
+            for r in range(NX):
+                for c in range(NX):
+                    acc = 0.0
+                    for m in range(NX):
+                        acc += Sinv[j, r, m] * O[j - 1, m, c]
+                    W[j - 1, r, c] = acc
+    return True
+
+
+@jit
+def block_solve(newton, r, out):
+    """Solves the factored system for one right-hand side r (N, NX) into out (N, NX)."""
+    Sinv, W, O, y = newton.Sinv, newton.W, newton.O, newton.y
+    N = r.shape[0]
+    for i in range(NX):
+        y[N - 1, i] = dot_row(Sinv, N - 1, i, r, N - 1)
+    t = newton.column
+    for j in range(N - 2, -1, -1):
+        for c in range(NX):
+            t[c] = r[j, c] - dot_column(O, j, c, y, j + 1)
+        for i in range(NX):
+            acc = Sinv[j, i, 0] * t[0]
+            for m in range(1, NX):
+                acc += Sinv[j, i, m] * t[m]
+            y[j, i] = acc
+    for i in range(NX):
+        out[0, i] = y[0, i]
+    for j in range(N - 1):
+        for i in range(NX):
+            out[j + 1, i] = y[j + 1, i] - dot_row(W, j, i, out, j)
+
+
+@jit
+def dense_cholesky_solve(A, r, out):
+    """``out = A⁻¹ r`` for a small symmetric positive semidefinite matrix (A is overwritten).
+
+    A row whose pivot falls below 1e-12 of the largest diagonal entry depends (numerically) on
+    the rows before it: it is left out, with out = 0 there (for the projection: an active
+    constraint implied by the others keeps a zero multiplier). False on NaN or infinity."""
+    n = A.shape[0]
+    scale = 0.0
+    for i in range(n):
+        scale = nanmax(scale, abs(A[i, i]))
+    if not scale < np.inf:
+        return False
+    skip = np.zeros(n, dtype=np.bool_)
+    for k in range(n):
+        d = A[k, k]
+        for m in range(k):
+            d -= A[k, m] * A[k, m]
+        if d != d:
+            return False
+        if not d > 1e-12 * scale:
+            skip[k] = True
+            for m in range(k):
+                A[k, m] = 0.0
+            A[k, k] = 1.0
+            for i in range(k + 1, n):
+                A[i, k] = 0.0
+            continue
+        d = np.sqrt(d)
+        A[k, k] = d
+        for i in range(k + 1, n):
+            acc = A[i, k]
+            for m in range(k):
+                acc -= A[i, m] * A[k, m]
+            A[i, k] = acc / d
+    for i in range(n):
+        acc = 0.0 if skip[i] else r[i]
+        for m in range(i):
+            acc -= A[i, m] * out[m]
+        out[i] = acc / A[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = out[i]
+        for m in range(i + 1, n):
+            acc -= A[m, i] * out[m]
+        out[i] = acc / A[i, i]
+    return True
+
+
+# =============================================================================================
+# 3. Constraints
+# =============================================================================================
+
+# Each function takes the constraint set and the constraint's index, and the state as
+# ``z[j]`` (an array and a row: no array views in the innermost loops, whose reference counting
+# costs more than the arithmetic).
+
+# ---------------------------------------------------------------------------------------------
+# Planes: d − nᵀx ≤ 0
+# ---------------------------------------------------------------------------------------------
+
+
+@inline
+def plane_value(cons, k, z, j):
+    n = cons.normals
+    acc = n[k, 0] * z[j, 0]
+    for i in range(1, NX):
+        acc += n[k, i] * z[j, i]
+    return cons.offsets[k] - acc
+
+
+@inline
+def plane_gradient(cons, k, out):
+    for i in range(NX):
+        out[i] = -cons.normals[k, i]
+
+
+# ---------------------------------------------------------------------------------------------
+# Ellipsoids: 1 − ‖diag(1/r)(x − o)‖² ≤ 0
+# ---------------------------------------------------------------------------------------------
+
+
+@inline
+def ellipsoid_value(cons, e, z, j):
+    o, r = cons.centers, cons.radii
+    acc = 1.0
+    for i in range(NX):
+        s = (z[j, i] - o[e, i]) / r[e, i]
+        acc -= s * s
+    return acc
+
+
+@inline
+def ellipsoid_gradient(cons, e, z, j, out):
+    o, r = cons.centers, cons.radii
+    for i in range(NX):
+        out[i] = -2.0 * (z[j, i] - o[e, i]) / (r[e, i] * r[e, i])
+
+
+@inline
+def subtract_ellipsoid_curvature(cons, e, coef, D, j):
+    """``D[j] −= coef ∇²c`` with ``∇²c = −2 diag(1/r²)``, i.e. ``D_rr −= 2 coef / r_r²``."""
+    r = cons.radii
+    for i in range(NX):
+        D[j, i, i] -= 2.0 * coef / (r[e, i] * r[e, i])
+
+
+# ---------------------------------------------------------------------------------------------
+# Dispatch over the state constraints m = 0..S-1 (planes, then ellipsoids)
+# ---------------------------------------------------------------------------------------------
+
+
+@inline
+def num_state(cons):
+    """S, the number of state constraints."""
+    return cons.offsets.shape[0] + cons.centers.shape[0]
+
+
+@inline
+def has_box(cons):
+    return cons.u_max < np.inf
+
+
+@inline
+def state_value(cons, m, z, j):
+    """``c_m(z_j)``."""
+    K = cons.offsets.shape[0]
+    if m < K:
+        return plane_value(cons, m, z, j)
+    return ellipsoid_value(cons, m - K, z, j)
+
+
+@inline
+def state_gradient(cons, m, z, j, out):
+    """``∇c_m(z_j)`` into out (NX,)."""
+    K = cons.offsets.shape[0]
+    if m < K:
+        plane_gradient(cons, m, out)
+    else:
+        ellipsoid_gradient(cons, m - K, z, j, out)
+
+
+@inline
+def is_curved(cons, m):
+    """Whether ``c_m`` has curvature (is not linear in x)."""
+    return m >= cons.offsets.shape[0]
+
+
+@inline
+def subtract_state_curvature(cons, m, coef, D, j):
+    """``D[j] −= coef ∇²c_m`` on the NX×NX block j (nothing for a linear constraint)."""
+    K = cons.offsets.shape[0]
+    if m >= K:
+        subtract_ellipsoid_curvature(cons, m - K, coef, D, j)
+
+
+@jit
+def penalty_scales(cons, ellipsoid_penalty_scale, out):
+    """Per-constraint penalty factors (S,), in the ALTRO manner normalising ``μ ‖∇c‖²``: 1 for a
+    unit-normal plane, ``scale · min(r)² / 4`` for an ellipsoid (``‖∇c‖ ≈ 2/r`` on its surface)."""
+    K = cons.offsets.shape[0]
+    for m in range(K):
+        out[m] = 1.0
+    for e in range(cons.centers.shape[0]):
+        r = cons.radii[e]
+        out[K + e] = ellipsoid_penalty_scale * min(r[0], r[1], r[2]) ** 2 / 4.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Every constraint of a trajectory
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def evaluate(cons, it):
+    """The constraint values of the iterate ``it`` (its z and u) into ``it.c_s``, ``it.c_u``."""
+    z, u, c_s, c_u = it.z, it.u, it.c_s, it.c_u
+    N = z.shape[0]
+    S = num_state(cons)
+    u_max = cons.u_max
+    for j in range(N):
+        for m in range(S):
+            c_s[j, m] = state_value(cons, m, z, j)
+        if u_max < np.inf:
+            for i in range(NX):
+                c_u[j, i] = u[j, i] - u_max
+                c_u[j, NX + i] = -u[j, i] - u_max
+
+
+@jit
+def activate(c, lam, active):
+    """ALTRO: a penalty term acts where ``c ≥ 0`` or ``λ > 0``. Returns the number active."""
+    count = 0
+    for j in range(c.shape[0]):
+        for m in range(c.shape[1]):
+            on = c[j, m] >= 0.0 or lam[j, m] > 0.0
+            active[j, m] = on
+            count += on
+    return count
+
+
+@jit
+def max_violation(cons, it):
+    """Largest ``max(c, 0)`` of the iterate (NaN if any constraint value is NaN)."""
+    c_s, c_u = it.c_s, it.c_u
+    box = has_box(cons)
+    worst = 0.0
+    for j in range(c_s.shape[0]):
+        for m in range(c_s.shape[1]):
+            worst = nanmax(worst, c_s[j, m])
+        if box:
+            for m in range(NB):
+                worst = nanmax(worst, c_u[j, m])
+    return worst
+
+
+# =============================================================================================
+# 4. The augmented Lagrangian
+# =============================================================================================
+
+
+@intrinsic
+def monotonic_ns(typingctx, clock_id):
+    """``clock_gettime(clock_id)`` in ns (int64), called from compiled code by the C library's
+    symbol name (no address is baked in, so the on-disk cache stays valid; Linux and macOS: a
+    64-bit ``struct timespec``)."""
+    signature = types.int64(types.int64)
+
+    def codegen(context, builder, sig, args):
+        i64, i32 = ir.IntType(64), ir.IntType(32)
+        timespec = ir.LiteralStructType([i64, i64])  # tv_sec, tv_nsec
+        fnty = ir.FunctionType(i32, [i32, timespec.as_pointer()])
+        clock_gettime = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        ts = cgutils.alloca_once(builder, timespec)
+        builder.call(clock_gettime, [builder.trunc(args[0], i32), ts])
+        zero = ir.Constant(i32, 0)
+        seconds = builder.load(builder.gep(ts, [zero, zero]))
+        nanoseconds = builder.load(builder.gep(ts, [zero, ir.Constant(i32, 1)]))
+        return builder.add(builder.mul(seconds, ir.Constant(i64, 1_000_000_000)), nanoseconds)
+
+    return signature, codegen
+
+
+@inline
+def past_deadline(settings):
+    """Whether the time budget is spent (never without one: ``deadline_ns`` < 0)."""
+    return settings.deadline_ns >= 0 and monotonic_ns(settings.clock_id) >= settings.deadline_ns
+
+
+#: Status codes, in the order of :class:`maples_drake.solver.al_ilqr.SolverStatus`.
+CONVERGED, MAX_ITERATIONS, NOT_FEASIBLE, LINE_SEARCH_FAILED = 0, 1, 2, 3
+INVALID_INPUT, NUMERICAL_FAILURE, DEADLINE = 4, 5, 6
+
+PROJECTION_ROUNDS = 6  # active sets the projection tries at most
+PROJECTION_ADD = 1e-12  # a constraint left out of the projection's A that ends above this joins A
+
+
+# ---------------------------------------------------------------------------------------------
+# Scratch
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def newton_scratch(N):
+    M = max(N - 1, 1)
+    return Newton(
+        g=np.empty((N, NX)),
+        D=np.empty((N, NX, NX)),
+        O=np.empty((M, NX, NX)),
+        L=np.empty((N, NX, NX)),
+        Sinv=np.empty((N, NX, NX)),
+        W=np.empty((M, NX, NX)),
+        g_u=np.empty((N, NX)),
+        h_u=np.zeros((N, NX)),
+        y=np.empty((N, NX)),
+        block=np.empty((NX, NX)),
+        column=np.empty(NX),
+    )
+
+
+@jit
+def iterate_scratch(N, S):
+    return Iterate(
+        z=np.empty((N, NX)),
+        u=np.empty((N, NX)),
+        c_s=np.zeros((N, S)),
+        c_u=np.zeros((N, NB)),
+        act_s=np.zeros((N, S), dtype=np.bool_),
+        act_u=np.zeros((N, NB), dtype=np.bool_),
+    )
+
+
+@jit
+def workspace(N, S):
+    """Every array one problem's solve needs, allocated once per :func:`solve_range`."""
+    return Workspace(
+        it=iterate_scratch(N, S),
+        trial=iterate_scratch(N, S),
+        lam=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
+        nu=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
+        newton=newton_scratch(N),
+        projection=newton_scratch(N),
+        step=np.empty((N, NX)),
+        z_projected=np.empty((N, NX)),
+        every_s=np.ones((N, S), dtype=np.bool_),
+        every_u=np.ones((N, NB), dtype=np.bool_),
+        ones=np.ones(S),
+        scale=np.ones(S),
+        rho=np.empty(S + NB),
+        H=np.empty((N + 1, NX, NX)),
+        b=np.empty((N + 1, NX)),
+        k=np.empty(N + 1),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# The cost and the augmented Lagrangian
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def quadratic_cost(problems, p, H, b, k):
+    """The state cost of eq. 1 per knot as ``½ xᵀ H x − bᵀ x + k``: ``H = 2(w Q + (1 − w) P̃)``,
+    ``b = 2(w Q x_d + (1 − w) P̃ g*)``, ``k = w x_dᵀQx_d + (1−w) g*ᵀP̃g*`` (problem p)."""
+    x_ref, weight, goal, metric, Q = (
+        problems.x_ref[p],
+        problems.weight[p],
+        problems.goal[p],
+        problems.goal_metric[p],
+        problems.Q,
+    )
+    for n in range(x_ref.shape[0]):
+        w = weight[n]
+        acc = 0.0
+        for r in range(NX):
+            qx = 0.0
+            pg = 0.0
+            for c in range(NX):
+                q = w * Q[r, c]
+                pm = (1.0 - w) * metric[n, r, c]
+                H[n, r, c] = 2.0 * (q + pm)
+                qx += q * x_ref[n, c]
+                pg += pm * goal[n, c]
+            b[n, r] = 2.0 * (qx + pg)
+            acc += x_ref[n, r] * qx + goal[n, r] * pg
+        k[n] = acc
+
+
+@jit
+def controls(cost, it):
+    """``it.u`` from ``it.z``: ``u_j = (z_j − z_{j−1})/dt``, ``z_{−1} = x0``."""
+    z, u, x0, dt = it.z, it.u, cost.x0, cost.dt
+    for i in range(NX):
+        u[0, i] = (z[0, i] - x0[i]) / dt
+    for j in range(1, z.shape[0]):
+        for i in range(NX):
+            u[j, i] = (z[j, i] - z[j - 1, i]) / dt
+
+
+@jit
+def merit(cost, cons, scale, it, lam, mu):
+    """``L_A`` at the iterate, without the constant knot-0 term."""
+    z, u, c_s, c_u, act_s, act_u = it.z, it.u, it.c_s, it.c_u, it.act_s, it.act_u
+    H, b, R, u_ref = cost.H, cost.b, cost.R, cost.u_ref
+    N, S = c_s.shape
+    box = has_box(cons)
+    value = 0.0
+    for j in range(N):
+        for r in range(NX):
+            hz = 0.0
+            for c in range(NX):
+                hz += H[j + 1, r, c] * z[j, c]
+            value += z[j, r] * (0.5 * hz - b[j + 1, r])
+        for r in range(NX):
+            ru = 0.0
+            for c in range(NX):
+                ru += R[r, c] * (u[j, c] - u_ref[j, c])
+            value += (u[j, r] - u_ref[j, r]) * ru
+        for m in range(S):
+            if act_s[j, m]:
+                c = c_s[j, m]
+                value += c * (lam.s[j, m] + 0.5 * mu * scale[m] * c)
+        if box:
+            for m in range(NB):
+                if act_u[j, m]:
+                    c = c_u[j, m]
+                    value += c * (lam.u[j, m] + 0.5 * mu * c)
+    return value
+
+
+@jit
+def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
+    """Gradient ``nw.g`` (N, NX) of ``L_A`` over the terms ``it.act_*`` (or of J alone, with
+    ``cost_only``) and its Hessian blocks ``nw.D``, ``nw.O``.
+
+    Exact for linear constraints and the speed box; a curved constraint adds ``μ s ∇c∇cᵀ`` and,
+    with ``curvature``, ``(λ + μ s c) ∇²c`` (negative for an ellipsoid). With μ = 0 and every term
+    active, g is the gradient of the Lagrangian ``J + λᵀc``."""
+    z, u, c_s, c_u, act_s, act_u = it.z, it.u, it.c_s, it.c_u, it.act_s, it.act_u
+    H, b, R, u_ref, dt = cost.H, cost.b, cost.R, cost.u_ref, cost.dt
+    g, D, O, g_u, h_u, grad = nw.g, nw.D, nw.O, nw.g_u, nw.h_u, nw.column
+    N, S = c_s.shape
+    box = has_box(cons)
+    h_u[:] = 0.0
+    for j in range(N):
+        for r in range(NX):
+            acc = 0.0
+            for c in range(NX):
+                acc += 2.0 * R[r, c] * (u[j, c] - u_ref[j, c])
+            g_u[j, r] = acc
+        if box and not cost_only:
+            for i in range(NX):
+                if act_u[j, i]:
+                    g_u[j, i] += lam.u[j, i] + mu * c_u[j, i]
+                    h_u[j, i] += mu
+                if act_u[j, NX + i]:
+                    g_u[j, i] -= lam.u[j, NX + i] + mu * c_u[j, NX + i]
+                    h_u[j, i] += mu
+    for j in range(N):
+        for r in range(NX):
+            acc = -b[j + 1, r]
+            for c in range(NX):
+                acc += H[j + 1, r, c] * z[j, c]
+                D[j, r, c] = H[j + 1, r, c]
+            acc += g_u[j, r] / dt
+            if j + 1 < N:
+                acc -= g_u[j + 1, r] / dt
+            g[j, r] = acc
+        for r in range(NX):
+            for c in range(NX):
+                hu = 2.0 * R[r, c] + (h_u[j, r] if r == c else 0.0)
+                D[j, r, c] += hu / (dt * dt)
+                if j + 1 < N:
+                    hn = 2.0 * R[r, c] + (h_u[j + 1, r] if r == c else 0.0)
+                    D[j, r, c] += hn / (dt * dt)
+                    O[j, r, c] = -hn / (dt * dt)
+        if cost_only:
+            continue
+        for m in range(S):
+            if act_s[j, m]:
+                weight = mu * scale[m]
+                coef = lam.s[j, m] + weight * c_s[j, m]
+                state_gradient(cons, m, z, j, grad)
+                for r in range(NX):
+                    g[j, r] += coef * grad[r]
+                    for c in range(NX):
+                        D[j, r, c] += weight * grad[r] * grad[c]
+                if curvature:
+                    subtract_state_curvature(cons, m, coef, D, j)
+
+
+# ---------------------------------------------------------------------------------------------
+# The inner loop: Newton (iLQR) steps on L_A(·; λ, μ)
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def copy_iterate(source, target):
+    target.z[:] = source.z
+    target.u[:] = source.u
+    target.c_s[:] = source.c_s
+    target.c_u[:] = source.c_u
+    target.act_s[:] = source.act_s
+    target.act_u[:] = source.act_u
+
+
+@jit
+def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
+    """Newton steps on ``L_A`` from ``it`` (updated in place) with an Armijo backtracking line
+    search, until the gradient is below the stationarity tolerance, a step is exact (linear
+    constraints, the active set unchanged) or small, or the line search finds no decrease (the
+    iterate is kept). Returns (steps taken, whether the last line search failed); whether the
+    result is a solution is for the KKT check to say."""
+    curved = False
+    for m in range(num_state(cons)):
+        curved |= is_curved(cons, m)
+    N, S = it.c_s.shape
+    activate(it.c_s, lam.s, it.act_s)
+    activate(it.c_u, lam.u, it.act_u)
+    value = np.nan  # L_A at it, evaluated when first needed
+    steps = 0
+    for _ in range(settings.max_inner_iterations):
+        if past_deadline(settings):  # the outer loop ends with status DEADLINE
+            break
+        newton_system(cost, cons, scale, it, lam, mu, curved, False, nw)
+        if abs_max(nw.g) <= settings.stationarity_tolerance:
+            break
+        if not factor(nw):  # indefinite with a curved constraint's curvature: Gauss-Newton
+            newton_system(cost, cons, scale, it, lam, mu, False, False, nw)
+            if not factor(nw):  # indefinite cost (Q or P̃ not ⪰ 0): no step
+                return steps, True
+        block_solve(nw, nw.g, step)
+        slope = 0.0
+        for j in range(N):
+            for i in range(NX):
+                step[j, i] = -step[j, i]
+                slope += nw.g[j, i] * step[j, i]
+        alpha = 1.0
+        exact = False
+        accepted = False
+        for _ls in range(16):
+            for j in range(N):
+                for i in range(NX):
+                    trial.z[j, i] = it.z[j, i] + alpha * step[j, i]
+            controls(cost, trial)
+            evaluate(cons, trial)
+            activate(trial.c_s, lam.s, trial.act_s)
+            activate(trial.c_u, lam.u, trial.act_u)
+            if alpha == 1.0 and not curved:
+                same = True
+                for j in range(N):
+                    for m in range(S):
+                        same &= trial.act_s[j, m] == it.act_s[j, m]
+                    for m in range(NB):
+                        same &= trial.act_u[j, m] == it.act_u[j, m]
+                if same:  # piecewise quadratic and unchanged piece: the exact minimiser
+                    exact = True
+                    accepted = True
+                    break
+            if np.isnan(value):
+                value = merit(cost, cons, scale, it, lam, mu)
+            trial_value = merit(cost, cons, scale, trial, lam, mu)
+            if alpha == 1.0 and -slope <= 1e-12 * (1.0 + abs(value)) and trial_value < np.inf:
+                value = trial_value  # a decrease below the merit's rounding: the Newton step
+                accepted = True
+                break
+            if trial_value <= value + 1e-4 * alpha * slope:
+                value = trial_value
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:  # no decrease along the Newton direction: keep the iterate
+            return steps, True
+        copy_iterate(trial, it)
+        steps += 1
+        moved = 0.0
+        for j in range(N):
+            for i in range(NX):
+                moved = nanmax(moved, abs(alpha * step[j, i]))
+        if exact or moved <= settings.step_tolerance:
+            break
+    return steps, False
+
+
+# ---------------------------------------------------------------------------------------------
+# The outer loop: multipliers, projection, KKT check
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def update_multipliers(cons, scale, it, lam, mu):
+    """``λ ← max(0, λ + μ s c)`` (NaN-propagating)."""
+    box = has_box(cons)
+    N, S = it.c_s.shape
+    for j in range(N):
+        for m in range(S):
+            lam.s[j, m] = positive_part(lam.s[j, m] + mu * scale[m] * it.c_s[j, m])
+        if box:
+            for m in range(NB):
+                lam.u[j, m] = positive_part(lam.u[j, m] + mu * it.c_u[j, m])
+
+
+@jit
+def kkt_check(cost, cons, settings, it, lam, every, ones, nw):
+    """The KKT conditions of ``min J`` s.t. ``c ≤ 0`` at ``it`` with multipliers λ, re-checked
+    from scratch: primal feasibility ``max(c, 0) ≤ violation_tolerance``, dual feasibility
+    ``λ ≥ 0``, complementarity ``|min(λ, −c)| ≤ violation_tolerance``, and stationarity
+    ``‖∇_z (J + λᵀc)‖_∞ ≤ stationarity_tolerance`` (u eliminated by the dynamics; no penalty
+    term). Every comparison fails on NaN. ``every`` is ``it`` with every term active, ``ones``
+    unit penalty factors."""
+    c_s, c_u = it.c_s, it.c_u
+    N, S = c_s.shape
+    box = has_box(cons)
+    worst = 0.0
+    for j in range(N):
+        for m in range(S):
+            c, multiplier = c_s[j, m], lam.s[j, m]
+            if not multiplier >= 0.0:
+                return False
+            worst = nanmax(worst, c)
+            worst = nanmax(worst, abs(multiplier if multiplier < -c else -c))
+        if box:
+            for m in range(NB):
+                c, multiplier = c_u[j, m], lam.u[j, m]
+                if not multiplier >= 0.0:
+                    return False
+                worst = nanmax(worst, c)
+                worst = nanmax(worst, abs(multiplier if multiplier < -c else -c))
+    if not worst <= settings.violation_tolerance:
+        return False
+    newton_system(cost, cons, ones, every, lam, 0.0, False, False, nw)
+    return abs_max(nw.g) <= settings.stationarity_tolerance
+
+
+@inline
+def any_active(cons, on_s, on_u):
+    """Whether any constraint (any box row, with a box) is marked active."""
+    N, S = on_s.shape
+    box = has_box(cons)
+    for j in range(N):
+        for m in range(S):
+            if on_s[j, m]:
+                return True
+        if box:
+            for m in range(NB):
+                if on_u[j, m]:
+                    return True
+    return False
+
+
+@jit
+def active_rows(cons, on_s, on_u):
+    """The active constraints as rows: knot j and index (``< S`` a state constraint, ``S + i``
+    box row i), and whether any active constraint is curved."""
+    N, S = on_s.shape
+    box = has_box(cons)
+    count = 0
+    curved = False
+    for j in range(N):
+        for m in range(S):
+            count += on_s[j, m]
+            curved |= on_s[j, m] and is_curved(cons, m)
+        if box:
+            for m in range(NB):
+                count += on_u[j, m]
+    knot = np.empty(count, dtype=np.int64)
+    which = np.empty(count, dtype=np.int64)
+    n = 0
+    for j in range(N):
+        for m in range(S):
+            if on_s[j, m]:
+                knot[n], which[n] = j, m
+                n += 1
+        if box:
+            for m in range(NB):
+                if on_u[j, m]:
+                    knot[n], which[n] = j, S + m
+                    n += 1
+    return knot, which, curved
+
+
+@jit
+def active_jacobian(cost, cons, here, knot, which, grad):
+    """The rows of ``C_A = ∂c_A/∂z`` (count, N, NX) and ``c_A`` (count,) at ``here.z``: a state
+    constraint's gradient at its knot; a box row ``±1/dt`` at knots j and j−1."""
+    z, u, dt, u_max = here.z, here.u, cost.dt, cons.u_max
+    N, S = here.c_s.shape
+    count = knot.shape[0]
+    C = np.zeros((count, N, NX))
+    value = np.empty(count)
+    for a in range(count):
+        j, m = knot[a], which[a]
+        if m < S:
+            state_gradient(cons, m, z, j, grad)
+            for i in range(NX):
+                C[a, j, i] = grad[i]
+            value[a] = state_value(cons, m, z, j)
+        else:
+            axis = (m - S) % NX
+            sign = 1.0 if m - S < NX else -1.0
+            C[a, j, axis] = sign / dt
+            if j > 0:
+                C[a, j - 1, axis] = -sign / dt
+            value[a] = sign * u[j, axis] - u_max
+    return C, value
+
+
+@jit
+def add_curvature_and_rho(cons, rho, rho_scale, knot, which, C, curvature, S, nw):
+    """``H += Σ ν ∇²c`` of the active curved constraints and ``ρ C_AᵀC_A`` over every active row."""
+    for a in range(knot.shape[0]):
+        j, m = knot[a], which[a]
+        if m < S:
+            subtract_state_curvature(cons, m, curvature[j, m], nw.D, j)
+        weight = rho_scale * rho[m]
+        first = j - 1 if (m >= S and j > 0) else j
+        for j1 in range(first, j + 1):
+            for j2 in range(first, j + 1):
+                for r in range(NX):
+                    for c in range(NX):
+                        add = weight * C[a, j1, r] * C[a, j2, c]
+                        if j1 == j2:
+                            nw.D[j1, r, c] += add
+                        elif j1 == j and j2 == j - 1:
+                            nw.O[j2, r, c] += add
+
+
+@jit
+def schur_multipliers(nw, C, value, knot, which, h, S):
+    """The step's multipliers ν' from ``(C_A H⁻¹ C_Aᵀ) ν' = c_A − C_A H⁻¹∇J`` (H factored in
+    ``nw``, ``h = H⁻¹∇J``), and ``Y = H⁻¹ C_Aᵀ`` row by row. (ok, Y, ν')."""
+    count, N = C.shape[0], C.shape[1]
+    Y = np.empty((count, N, NX))
+    for a in range(count):
+        block_solve(nw, C[a], Y[a])  # H⁻¹ C_aᵀ
+    schur = np.empty((count, count))
+    residual = np.empty(count)
+    for a in range(count):  # each row of C_A touches knot j (and j-1 for the speed box)
+        j = knot[a]
+        first = j - 1 if (which[a] >= S and j > 0) else j
+        acc = value[a]
+        for jj in range(first, j + 1):
+            for i in range(NX):
+                acc -= C[a, jj, i] * h[jj, i]
+        residual[a] = acc
+        for c in range(count):
+            acc = 0.0
+            for jj in range(first, j + 1):
+                for i in range(NX):
+                    acc += C[a, jj, i] * Y[c, jj, i]
+            schur[a, c] = acc
+    multiplier = np.empty(count)
+    ok = dense_cholesky_solve(schur, residual, multiplier)
+    return ok, Y, multiplier
+
+
+@inline
+def true_multiplier(multiplier, rho, rho_scale, value, a, m, curved):
+    """ν of row a from the step's ν' (``ν = ν' − ρ c`` where ``ρ C_AᵀC_A`` was added)."""
+    return multiplier[a] - rho_scale * rho[m] * value[a] if curved else multiplier[a]
+
+
+@jit
+def add_violated(cons, result, on_s, on_u):
+    """Constraints left out of A that ``result`` violates (above :data:`PROJECTION_ADD`) join A.
+    Whether any did."""
+    N, S = on_s.shape
+    box = has_box(cons)
+    added = False
+    for j in range(N):
+        for m in range(S):
+            if not on_s[j, m] and result.c_s[j, m] > PROJECTION_ADD:
+                on_s[j, m] = True
+                added = True
+        if box:
+            for m in range(NB):
+                if not on_u[j, m] and result.c_u[j, m] > PROJECTION_ADD:
+                    on_u[j, m] = True
+                    added = True
+    return added
+
+
+@jit
+def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
+    """ALTRO's active-set projection: Newton's method on the KKT conditions of ``min J`` s.t.
+    ``c_A = 0`` over the active constraints A (``it.act_*``), with exact multipliers.
+
+    Each iteration solves ``H Δ + ∇J + C_Aᵀ ν = 0``, ``c_A + C_A Δ = 0`` by the Schur complement
+    ``C_A H⁻¹ C_Aᵀ`` (:func:`schur_multipliers`), H the Hessian of ``J + νᵀ c_A``: ``∇²J`` for
+    linear constraints and the speed box (one step lands on the exact KKT point); an active
+    curved constraint adds its curvature ``ν ∇²c`` (ν of the previous iteration, λ at first) and
+    ``ρ C_AᵀC_A`` (``rho`` per constraint), which keeps the blocks positive definite and changes
+    neither Δ nor ν (its multiplier ν' comes out as ``ν + ρ c``); then the iterations go on until
+    a step moves no state by more than ``step_tolerance`` (or stops shrinking, at rounding level).
+    Constraints whose ν comes out negative leave A, constraints the result violates join it, and
+    the step is solved again (at most :data:`PROJECTION_ROUNDS` active sets). True when the result
+    is feasible to ``violation_tolerance`` with ν ≥ 0; ``z_out`` and ``nu`` then hold it.
+    """
+    N, S = it.act_s.shape
+    if not any_active(cons, it.act_s, it.act_u):
+        return False
+    h = np.empty((N, NX))
+    u = np.empty((N, NX))
+    on_s = it.act_s.copy()
+    on_u = it.act_u.copy()
+    curvature = np.zeros((N, S))  # ν of the curved constraints, for their curvature term
+    for j in range(N):
+        for m in range(S):
+            if is_curved(cons, m):
+                curvature[j, m] = lam.s[j, m]
+    z_out[:] = it.z
+    zeros_s = np.zeros((N, S))
+    zeros_u = np.zeros((N, NB))
+    grad = np.empty(NX)
+    here = Iterate(z_out, u, zeros_s, zeros_u, on_s, on_u)  # the cost's Newton system at z_out
+    result = Iterate(z_out, u, np.empty((N, S)), np.empty((N, NB)), on_s, on_u)  # constraints
+    rounds = 0
+    newton = 0
+    previous_move = np.inf
+    factored = False
+    rho_scale = 1.0
+    while True:
+        if past_deadline(settings):  # out of time: no projection (the outer loop stops next)
+            return False
+        knot, which, curved = active_rows(cons, on_s, on_u)
+        count = knot.shape[0]
+        if count == 0:
+            return False
+        controls(cost, here)
+        C, value = active_jacobian(cost, cons, here, knot, which, grad)
+        if curved or not factored:  # H at z_out (for linear constraints: once)
+            newton_system(cost, cons, rho, here, lam, 0.0, False, True, nw)
+            if curved:
+                add_curvature_and_rho(cons, rho, rho_scale, knot, which, C, curvature, S, nw)
+            if not factor(nw):
+                if not curved or rho_scale >= 1e6:
+                    return False
+                rho_scale *= 100.0  # more of C_AᵀC_A: positive definite at a strict minimum
+                continue
+            block_solve(nw, nw.g, h)  # H⁻¹ ∇J
+            factored = True
+        ok, Y, multiplier = schur_multipliers(nw, C, value, knot, which, h, S)
+        if not ok:
+            return False
+        negative = False
+        for a in range(count):
+            j, m = knot[a], which[a]
+            if not true_multiplier(multiplier, rho, rho_scale, value, a, m, curved) >= 0.0:
+                negative = True
+                if m < S:
+                    on_s[j, m] = False
+                else:
+                    on_u[j, m - S] = False
+        if negative:
+            rounds += 1
+            if rounds >= PROJECTION_ROUNDS:
+                return False
+            continue
+        move = 0.0
+        for j in range(N):
+            for i in range(NX):
+                acc = -h[j, i]
+                for a in range(count):
+                    acc -= multiplier[a] * Y[a, j, i]
+                z_out[j, i] += acc
+                move = nanmax(move, abs(acc))
+        nu.s[:] = 0.0
+        nu.u[:] = 0.0
+        for a in range(count):
+            j, m = knot[a], which[a]
+            true_nu = true_multiplier(multiplier, rho, rho_scale, value, a, m, curved)
+            if m < S:
+                nu.s[j, m] = true_nu
+                curvature[j, m] = true_nu
+            else:
+                nu.u[j, m - S] = true_nu
+        if curved:
+            newton += 1
+            if not (
+                move <= settings.step_tolerance or (newton >= 3 and move > 0.5 * previous_move)
+            ):
+                if not move < np.inf or newton >= 12:
+                    return False
+                previous_move = move
+                continue  # the next Newton iteration
+        # The step is done (converged, or stalled at rounding level): constraints left out of A
+        # that it violates join A, and the step is solved again.
+        controls(cost, result)
+        evaluate(cons, result)
+        if not add_violated(cons, result, on_s, on_u) or rounds + 1 >= PROJECTION_ROUNDS:
+            break
+        rounds += 1
+        newton = 0
+        previous_move = np.inf
+        factored = False
+    return max_violation(cons, result) <= settings.violation_tolerance
+
+
+#: The fallback's rounds at most, per constraint row (``N (S + NB)`` rows): a primal active-set
+#: method adds or drops one constraint per round, and from the warm start few change.
+ACTIVE_SET_ROUNDS_PER_ROW = 4
+#: A working constraint's multiplier counts as negative below ``−this · stationarity_tolerance ·
+#: dt`` (rounding otherwise: it is clipped to 0, moving the KKT check's stationarity by at most
+#: this fraction of its tolerance per unit row).
+ACTIVE_SET_NEGATIVE = 1e-3
+#: A constraint whose value at the feasible start is above ``−this`` (m, m/s) starts in the
+#: working set (the rollout's clipped box rows sit at rounding level below 0, and many others
+#: within a few 1e-7: left out, each would block the first steps at once, costing a round; in W,
+#: the first step moves them onto ``c = 0``, and along it they stay feasible).
+ACTIVE_SET_START = 1e-5
+
+
+@inline
+def row_dot(cons, S, dt, j, m, v):
+    """``C_a · v`` for constraint row a = (knot j, index m) (a state constraint's gradient at
+    knot j, a box row ``±(v_j − v_{j−1})/dt``): linear constraints only."""
+    if m < S:
+        acc = 0.0
+        for i in range(NX):
+            acc -= cons.normals[m, i] * v[j, i]
+        return acc
+    axis = (m - S) % NX
+    sign = 1.0 if m - S < NX else -1.0
+    acc = v[j, axis]
+    if j > 0:
+        acc -= v[j - 1, axis]
+    return sign * acc / dt
+
+
+@jit
+def factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+    """Appends row (j, m) to the working set's factor: ``Y[count] = H⁻¹ C_aᵀ`` and the new row
+    of the Cholesky factor L of the Schur complement ``C_W H⁻¹ C_Wᵀ``. False (nothing appended)
+    when the row depends on the rows in the factor (pivot below 1e-12 of its diagonal)."""
+    rhs[:] = 0.0
+    if m < S:
+        for i in range(NX):
+            rhs[j, i] = -cons.normals[m, i]
+    else:
+        axis = (m - S) % NX
+        sign = 1.0 if m - S < NX else -1.0
+        rhs[j, axis] = sign / dt
+        if j > 0:
+            rhs[j - 1, axis] = -sign / dt
+    block_solve(nw, rhs, Y[count])
+    diagonal = row_dot(cons, S, dt, j, m, Y[count])
+    pivot = diagonal
+    for c in range(count):  # forward substitution: L[:count, :count] l = C_W H⁻¹ C_aᵀ
+        acc = row_dot(cons, S, dt, rows[c, 0], rows[c, 1], Y[count])
+        for k in range(c):
+            acc -= L[c, k] * L[count, k]
+        L[count, c] = acc / L[c, c]
+        pivot -= L[count, c] * L[count, c]
+    if not pivot > 1e-12 * diagonal:
+        return False
+    L[count, count] = np.sqrt(pivot)
+    rows[count, 0], rows[count, 1] = j, m
+    return True
+
+
+@jit
+def factor_delete(rows, Y, L, count, k):
+    """Removes row k of the factor (a rank-one update of the rows after it, then a shift)."""
+    for i in range(k + 1, count):  # L33 L33ᵀ + x xᵀ with x = L[k+1:, k]
+        a, x = L[i, i], L[i, k]
+        r = np.sqrt(a * a + x * x)
+        c, s = r / a, x / a
+        L[i, i] = r
+        for p in range(i + 1, count):
+            L[p, i] = (L[p, i] + s * L[p, k]) / c
+            L[p, k] = c * L[p, k] - s * L[p, i]
+    for r in range(k + 1, count):
+        for col in range(k):
+            L[r - 1, col] = L[r, col]
+        for col in range(k + 1, r + 1):
+            L[r - 1, col - 1] = L[r, col]
+        rows[r - 1, 0], rows[r - 1, 1] = rows[r, 0], rows[r, 1]
+        Y[r - 1] = Y[r]
+    L[count - 1, :count] = 0.0
+
+
+@jit
+def active_set_qp(cost, cons, settings, ws):
+    """The fallback for linear constraints (planes and the speed box) when the augmented
+    Lagrangian ends unconverged: with ``J`` strictly convex in z (``R ≻ 0``), ``min J`` s.t.
+    ``c ≤ 0`` is a convex QP whose KKT point a primal active-set method (Nocedal & Wright,
+    *Numerical Optimization*, algorithm 16.3) reaches in finitely many rounds.
+
+    Start: the AL iterate ``ws.it`` made feasible by :func:`feasible_rollout` (feasible whenever
+    ``x0`` is), the working set W the constraints active there. Each round solves the equality QP
+    ``min J(z + Δ)`` s.t. ``c_W(z + Δ) = 0`` exactly on the block-tridiagonal structure
+    (``H = ∇²J`` factored once; the Schur complement ``C_W H⁻¹ C_Wᵀ``, as in :func:`project`, but
+    its Cholesky factor and the ``H⁻¹ C_aᵀ`` kept from round to round and updated by
+    :func:`factor_append` and :func:`factor_delete`: a round costs O(|W|² + |W| N), not
+    O(|W|³)), then steps as far along Δ as the constraints outside W allow: a blocking
+    constraint joins W; a full step lands on the equality QP's minimiser, whose multipliers are
+    then final if none is negative, else the most negative leaves W. A row of W that depends on
+    the factor's rows (numerically; a degenerate vertex) waits outside the factor with
+    multiplier 0 and joins it after a later removal if it can. At most
+    :data:`ACTIVE_SET_ROUNDS_PER_ROW` rounds per constraint row.
+
+    Returns (code, rounds): ``CONVERGED`` with ``ws.it`` and ``ws.lam`` set to the KKT point
+    (for the KKT check to confirm), ``DEADLINE`` with ``ws.it`` the last feasible iterate (whose
+    cost is at most the start's), or ``NOT_FEASIBLE`` (no feasible start, a singular system or
+    the rounds ran out: ``ws.it``, ``ws.lam`` untouched)."""
+    it, lam, nw, z = ws.it, ws.lam, ws.projection, ws.trial.z
+    N, S = it.c_s.shape
+    box = has_box(cons)
+    here = ws.trial
+    copy_iterate(it, here)
+    feasible_rollout(cost, cons, here)
+    controls(cost, here)
+    evaluate(cons, here)
+    if not max_violation(cons, here) <= settings.violation_tolerance:
+        return NOT_FEASIBLE, 0  # x0 itself is not feasible
+    on_s, on_u = here.act_s, here.act_u  # the working set W
+    for j in range(N):
+        for m in range(S):
+            on_s[j, m] = here.c_s[j, m] > -ACTIVE_SET_START
+        for m in range(NB):
+            on_u[j, m] = box and here.c_u[j, m] > -ACTIVE_SET_START
+    probe = iterate_scratch(N, S)  # z + Δ
+    h = np.empty((N, NX))
+    delta = ws.step
+    dt = cost.dt
+    newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)
+    if not factor(nw):
+        return NOT_FEASIBLE, 0
+    # W's rows in the factor (knot, index), their H⁻¹ C_aᵀ, the Schur complement's factor; W's
+    # rows that depend on those (numerically) wait outside the factor, "passive", multiplier 0.
+    capacity = N * (S + NB)
+    rows = np.empty((capacity, 2), dtype=np.int64)
+    Y = np.empty((capacity, N, NX))
+    L = np.zeros((capacity, capacity))
+    passive_s = np.zeros((N, S), dtype=np.bool_)
+    passive_u = np.zeros((N, NB), dtype=np.bool_)
+    rhs = np.empty((N, NX))
+    residual = np.empty(capacity)
+    multiplier = np.empty(capacity)
+    count = 0
+    for j in range(N):
+        for m in range(S + NB):
+            on = on_s[j, m] if m < S else on_u[j, m - S]
+            if on:
+                if factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+                    count += 1
+                elif m < S:
+                    passive_s[j, m] = True
+                else:
+                    passive_u[j, m - S] = True
+    negative_below = -ACTIVE_SET_NEGATIVE * settings.stationarity_tolerance * dt
+    max_rounds = ACTIVE_SET_ROUNDS_PER_ROW * capacity + 10
+    for rounds in range(1, max_rounds + 1):
+        if past_deadline(settings):
+            it.z[:] = z
+            return DEADLINE, rounds - 1
+        newton_system(cost, cons, ws.ones, here, lam, 0.0, False, True, nw)  # ∇J at z (H as is)
+        block_solve(nw, nw.g, h)
+        # ν = (C_W H⁻¹ C_Wᵀ)⁻¹ (c_W − C_W H⁻¹∇J), Δ = −H⁻¹(∇J + C_Wᵀ ν): onto c_W = 0.
+        for a in range(count):
+            j, m = rows[a, 0], rows[a, 1]
+            value = here.c_s[j, m] if m < S else here.c_u[j, m - S]
+            acc = value - row_dot(cons, S, dt, j, m, h)
+            for k in range(a):
+                acc -= L[a, k] * residual[k]
+            residual[a] = acc / L[a, a]
+        for a in range(count - 1, -1, -1):
+            acc = residual[a]
+            for k in range(a + 1, count):
+                acc -= L[k, a] * multiplier[k]
+            multiplier[a] = acc / L[a, a]
+        for j in range(N):
+            for i in range(NX):
+                acc = -h[j, i]
+                for a in range(count):
+                    acc -= multiplier[a] * Y[a, j, i]
+                delta[j, i] = acc
+                probe.z[j, i] = z[j, i] + acc
+        controls(cost, probe)
+        evaluate(cons, probe)
+        # The longest step in [0, 1] that keeps every constraint outside W feasible.
+        alpha = 1.0
+        block_j, block_m = -1, -1
+        for j in range(N):
+            for m in range(S + NB):
+                if m < S:
+                    if on_s[j, m]:
+                        continue
+                    c0, c1 = here.c_s[j, m], probe.c_s[j, m]
+                else:
+                    if not box or on_u[j, m - S]:
+                        continue
+                    c0, c1 = here.c_u[j, m - S], probe.c_u[j, m - S]
+                if c1 > 0.0 and c1 > c0:
+                    t = max(-c0, 0.0) / (c1 - c0)
+                    if t < alpha:
+                        alpha, block_j, block_m = t, j, m
+        for j in range(N):
+            for i in range(NX):
+                z[j, i] += alpha * delta[j, i]
+        controls(cost, here)
+        evaluate(cons, here)
+        if block_j >= 0:  # a constraint blocks the step: it joins W
+            if factor_append(cons, S, dt, nw, rows, Y, L, count, block_j, block_m, rhs):
+                count += 1
+            elif block_m < S:
+                passive_s[block_j, block_m] = True
+            else:
+                passive_u[block_j, block_m - S] = True
+            if block_m < S:
+                on_s[block_j, block_m] = True
+            else:
+                on_u[block_j, block_m - S] = True
+            continue
+        # A full step: z minimises J on W's equality constraints, with these multipliers.
+        worst, worst_a = negative_below, -1
+        for a in range(count):
+            if multiplier[a] < worst:
+                worst, worst_a = multiplier[a], a
+        if worst_a >= 0:  # the most negative multiplier's constraint leaves W
+            j, m = rows[worst_a, 0], rows[worst_a, 1]
+            if m < S:
+                on_s[j, m] = False
+            else:
+                on_u[j, m - S] = False
+            factor_delete(rows, Y, L, count, worst_a)
+            count -= 1
+            for j in range(N):  # passive rows that no longer depend on the factor's join it
+                for m in range(S + NB):
+                    waiting = passive_s[j, m] if m < S else passive_u[j, m - S]
+                    if waiting and factor_append(cons, S, dt, nw, rows, Y, L, count, j, m, rhs):
+                        count += 1
+                        if m < S:
+                            passive_s[j, m] = False
+                        else:
+                            passive_u[j, m - S] = False
+            continue
+        it.z[:] = z
+        lam.s[:] = 0.0
+        lam.u[:] = 0.0
+        for a in range(count):
+            j, m = rows[a, 0], rows[a, 1]
+            if m < S:
+                lam.s[j, m] = positive_part(multiplier[a])
+            else:
+                lam.u[j, m - S] = positive_part(multiplier[a])
+        return CONVERGED, rounds
+    return NOT_FEASIBLE, max_rounds
+
+
+@jit
+def outer_loop(cost, cons, settings, ws, mu):
+    """The augmented-Lagrangian iterations from the guess in ``ws.it.z``, ``ws.lam`` (updated in
+    place) and penalty ``mu``: the inner loop, ``λ ← max(0, λ + μ s c)``, the projection, and the
+    KKT check that alone may end in ``converged``; ``μ ← min(φ μ, μ_max)`` otherwise. With
+    planes and the speed box only, an unconverged end (``MAX_ITERATIONS``, ``NOT_FEASIBLE``)
+    hands over to :func:`active_set_qp`, whose answer the KKT check then judges.
+
+    Returns (status, outer iterations, inner steps, final μ, max violation)."""
+    it, lam, scale = ws.it, ws.lam, ws.scale
+    controls(cost, it)
+    evaluate(cons, it)
+    box = has_box(cons)
+    S = num_state(cons)
+    linear = True  # planes and the speed box only
+    for m in range(S):
+        linear &= not is_curved(cons, m)
+    every = Iterate(it.z, it.u, it.c_s, it.c_u, ws.every_s, ws.every_u)
+    status = MAX_ITERATIONS
+    outer = 0
+    inner = 0
+    last_violation = np.inf
+    violation = 0.0
+    line_search_failed = False
+    for _ in range(settings.max_outer_iterations):
+        if past_deadline(settings):  # the time budget is spent: the iterate as it is
+            status = DEADLINE
+            break
+        outer += 1
+        steps, line_search_failed = inner_loop(
+            cost, cons, scale, settings, it, ws.trial, lam, mu, ws.newton, ws.step
+        )
+        inner += steps
+        if past_deadline(settings):  # ran out in the inner loop: no projection, no check
+            status = DEADLINE
+            violation = max_violation(cons, it)
+            break
+        update_multipliers(cons, scale, it, lam, mu)
+        if S > 0 or box:
+            activate(it.c_s, lam.s, it.act_s)
+            activate(it.c_u, lam.u, it.act_u)
+            if project(cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.projection):
+                it.z[:] = ws.z_projected
+                lam.s[:] = ws.nu.s
+                lam.u[:] = ws.nu.u
+                controls(cost, it)
+                evaluate(cons, it)
+                inner += 1
+        violation = max_violation(cons, it)
+        if kkt_check(cost, cons, settings, it, lam, every, ws.ones, ws.newton):
+            status = CONVERGED
+            break
+        if (
+            mu >= settings.penalty_max
+            and violation > settings.violation_tolerance
+            and violation > 0.5 * last_violation
+        ):
+            status = NOT_FEASIBLE
+            break
+        last_violation = violation
+        mu = min(settings.penalty_scaling * mu, settings.penalty_max)
+    if (status == MAX_ITERATIONS or status == NOT_FEASIBLE) and linear and (S > 0 or box):
+        # Linear constraints only: the active-set QP from the iterate (rare; nothing changes
+        # where the augmented Lagrangian converged).
+        outcome, rounds = active_set_qp(cost, cons, settings, ws)
+        inner += rounds
+        if outcome == DEADLINE:
+            status = DEADLINE
+        elif outcome == CONVERGED:
+            controls(cost, it)
+            evaluate(cons, it)
+            violation = max_violation(cons, it)
+            if kkt_check(cost, cons, settings, it, lam, every, ws.ones, ws.newton):
+                status = CONVERGED
+                line_search_failed = False
+    if status == MAX_ITERATIONS and line_search_failed:
+        status = LINE_SEARCH_FAILED
+    return status, outer, inner, mu, violation
+
+
+# ---------------------------------------------------------------------------------------------
+# What the solution reports
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out):
+    """The answer at the final iterate: states and controls, the costate ``V_{x,j+1} =
+    −∇_u L_j / dt`` (``V_{x,0} = ∇_x ℓ_0(x0) + V_{x,1}``), the cost-to-go Hessians ``V_xx``
+    of ``J + λᵀc + ½ μ_V Σ_{λ>0} s c²`` (Gauss-Newton for curved constraints; a function of
+    ``(x*, λ*)`` only), the multipliers, and the cost J of eq. 1 (returned), with whether every
+    reported number is finite."""
+    it, lam, nw, scale = ws.it, ws.lam, ws.newton, ws.scale
+    z, u = it.z, it.u
+    H, b, k, R, u_ref, x0, dt = cost.H, cost.b, cost.k, cost.R, cost.u_ref, cost.x0, cost.dt
+    N, S = it.c_s.shape
+    box = has_box(cons)
+    mu_value = settings.value_hessian_penalty
+    for j in range(N):
+        for r in range(NX):
+            acc = 0.0
+            for c in range(NX):
+                acc += 2.0 * R[r, c] * (u[j, c] - u_ref[j, c])
+            if box:
+                acc += lam.u[j, r] - lam.u[j, NX + r]
+            vx[j + 1, r] = -acc / dt
+    for r in range(NX):
+        acc = -b[0, r]
+        for c in range(NX):
+            acc += H[0, r, c] * x0[c]
+        vx[0, r] = acc + vx[1, r]
+    # Cost-to-go Hessians from the Schur complements at the solution: V_xx,j+1 = S_j − Hu_j/dt².
+    for j in range(N):
+        for m in range(S):
+            it.act_s[j, m] = lam.s[j, m] > 0.0
+        for m in range(NB):
+            it.act_u[j, m] = box and lam.u[j, m] > 0.0
+    newton_system(cost, cons, scale, it, lam, mu_value, False, False, nw)
+    factored = factor(nw)
+    L = nw.L
+    dt2 = dt * dt
+    M = nw.block
+    for j in range(N):
+        for r in range(NX):
+            for c in range(NX):
+                s = 0.0
+                for m in range(NX):
+                    s += L[j, r, m] * L[j, c, m]
+                hu = 2.0 * R[r, c]
+                if r == c and box:
+                    hu += mu_value * (it.act_u[j, r] + it.act_u[j, NX + r])
+                vxx[j + 1, r, c] = s - hu / dt2
+                if j == 0:
+                    M[r, c] = hu / dt2
+    # V_xx,0 = H_0 + M − M S_0⁻¹ M with M the first stage's control Hessian / dt².
+    col = nw.column
+    for c in range(NX):
+        for r in range(NX):
+            col[r] = M[r, c]
+        if factored:
+            cholesky_solve(L, 0, col, col)
+        for r in range(NX):
+            acc = H[0, r, c] + M[r, c]
+            for m in range(NX):
+                acc -= M[r, m] * col[m]
+            vxx[0, r, c] = acc
+    if not factored:  # not positive definite (Q or P̃ not ⪰ 0): no Hessian to report
+        vxx[:] = np.nan
+    # Cost J of eq. 1.
+    total = k[0]
+    for r in range(NX):
+        hx = 0.0
+        for c in range(NX):
+            hx += H[0, r, c] * x0[c]
+        total += x0[r] * (0.5 * hx - b[0, r])
+    for j in range(N):
+        total += k[j + 1]
+        for r in range(NX):
+            hz = 0.0
+            ru = 0.0
+            for c in range(NX):
+                hz += H[j + 1, r, c] * z[j, c]
+                ru += R[r, c] * (u[j, c] - u_ref[j, c])
+            total += z[j, r] * (0.5 * hz - b[j + 1, r]) + (u[j, r] - u_ref[j, r]) * ru
+    for j in range(N):
+        for m in range(S):
+            lam_s_out[j + 1, m] = lam.s[j, m]
+        if box:
+            for m in range(NB):
+                lam_u_out[j, m] = lam.u[j, m]
+    finite = np.isfinite(total) and all_finite(z) and all_finite(u) and all_finite(vx)
+    finite = finite and all_finite(vxx) and all_finite(lam.s) and all_finite(lam.u)
+    x_out[0] = x0
+    x_out[1:] = z
+    u_out[:] = u
+    return total, finite
+
+
+# ---------------------------------------------------------------------------------------------
+# The deadline's answer: the iterate made feasible for the planes and the speed box
+# ---------------------------------------------------------------------------------------------
+
+ROLLOUT_ITERATIONS = 200  # Dykstra sweeps per knot at most (R³, a box and K half-spaces)
+ROLLOUT_SHORTFALL = 1e-12
+"""A control whose next state still falls short of a plane by more than this after Dykstra's
+sweeps (m; they can end short in an acute corner of planes and the box) is shortened; below it
+the shortfall is rounding, and shortening would stop a knot that slides along a plane."""
+
+
+@jit
+def feasible_rollout(cost, cons, it):
+    """Makes the iterate ``it.z`` meet every plane and the speed box: from ``x0``, each control
+    is replaced by the closest one (Euclidean) to the iterate's ``u_j`` within the speed box
+    whose next state ``x_{j+1} = x_j + dt u`` meets every plane, ``nᵀ(x_j + dt u) ≥ d``, by
+    Dykstra's alternating projections (the box, then each half-space, with their corrections;
+    the exact projection onto the intersection in the limit), the box clipped exactly at the
+    end. Where the sweeps end short of a plane by more than :data:`ROLLOUT_SHORTFALL` (an acute
+    corner), the control is shortened by the largest ``t ∈ [0, 1]`` whose next state meets
+    every plane (the clearance is linear in t and ≥ 0 at t = 0). Then ``x_{j+1}`` is rolled
+    out. ``u = 0`` meets them all whenever ``x_j`` does, so from a feasible ``x0`` every knot
+    is feasible (to rounding). Ellipsoids are left as they are (not convex)."""
+    z, u = it.z, it.u
+    N = z.shape[0]
+    K = cons.normals.shape[0]
+    dt, x0 = cost.dt, cost.x0
+    u_max = cons.u_max
+    box = has_box(cons)
+    x = np.empty(NX)
+    y = np.empty(NX)
+    w = np.empty(NX)
+    previous = np.empty(NX)
+    corrections = np.zeros((K + 1, NX))
+    for i in range(NX):
+        x[i] = x0[i]
+    for j in range(N):
+        for i in range(NX):
+            y[i] = u[j, i]
+        corrections[:] = 0.0
+        for _ in range(ROLLOUT_ITERATIONS):
+            for i in range(NX):
+                previous[i] = y[i]
+            if box:
+                for i in range(NX):
+                    w[i] = y[i] + corrections[0, i]
+                    y[i] = min(max(w[i], -u_max), u_max)
+                    corrections[0, i] = w[i] - y[i]
+            for k in range(K):  # n·(x + dt y) ≥ d, i.e. (dt n)·y ≥ d − n·x
+                a_w, a_a, bound = 0.0, 0.0, cons.offsets[k]
+                for i in range(NX):
+                    w[i] = y[i] + corrections[k + 1, i]
+                    a_w += dt * cons.normals[k, i] * w[i]
+                    a_a += (dt * cons.normals[k, i]) ** 2
+                    bound -= cons.normals[k, i] * x[i]
+                shift = (bound - a_w) / a_a if a_w < bound else 0.0
+                for i in range(NX):
+                    y[i] = w[i] + shift * dt * cons.normals[k, i]
+                    corrections[k + 1, i] = w[i] - y[i]
+            moved = 0.0
+            for i in range(NX):
+                moved = nanmax(moved, abs(y[i] - previous[i]))
+            if moved <= 1e-15:
+                break
+        if box:
+            for i in range(NX):
+                y[i] = min(max(y[i], -u_max), u_max)
+        t = 1.0
+        for k in range(K):  # n·(x + t dt y) − d ≥ 0 for t ∈ [0, t_k]
+            here, there = -cons.offsets[k], -cons.offsets[k]
+            for i in range(NX):
+                here += cons.normals[k, i] * x[i]
+                there += cons.normals[k, i] * (x[i] + dt * y[i])
+            if there < -ROLLOUT_SHORTFALL:
+                t = min(t, max(here, 0.0) / (here - there))
+        for i in range(NX):
+            x[i] = x[i] + dt * (t * y[i])
+            z[j, i] = x[i]
+
+
+# ---------------------------------------------------------------------------------------------
+# One problem, a range of a batch
+# ---------------------------------------------------------------------------------------------
+
+
+@jit
+def solve_one(cost, cons, settings, ws, mu, results, p):
+    """AL-iLQR for one problem from the guess in ``ws.it.z``, ``ws.lam``; writes row p of
+    ``results``."""
+    status, outer, inner, mu, violation = outer_loop(cost, cons, settings, ws, mu)
+    if status == DEADLINE:  # the best iterate by then, made to meet the planes and the box
+        feasible_rollout(cost, cons, ws.it)
+        controls(cost, ws.it)
+        evaluate(cons, ws.it)
+        violation = max_violation(cons, ws.it)
+    total, finite = report(
+        cost,
+        cons,
+        settings,
+        ws,
+        results.x[p],
+        results.u[p],
+        results.value_gradient[p],
+        results.value_hessian[p],
+        results.lam_s[p],
+        results.lam_u[p],
+    )
+    if not (finite and np.isfinite(violation)):
+        status = NUMERICAL_FAILURE
+    results.cost[p] = total
+    results.violation[p] = violation
+    results.status[p] = status
+    results.outer[p] = outer
+    results.inner[p] = inner
+    results.penalty[p] = mu
+
+
+@jit
+def valid_shared(problems, cons):
+    """The data every problem of a batch shares is finite (``u_max`` may be +inf: no box), with
+    ``dt > 0`` (and ``1/dt²`` finite), positive radii and ``R`` positive definite."""
+    dt, u_max = problems.dt, cons.u_max
+    if not (dt > 0.0 and dt * dt > 0.0 and np.isfinite(dt) and np.isfinite(1.0 / (dt * dt))):
+        return False
+    if np.isnan(u_max) or u_max == -np.inf:
+        return False
+    if not (all_finite(problems.Q) and all_finite(problems.R) and all_finite(cons.normals)):
+        return False
+    if not (all_finite(cons.offsets) and all_finite(cons.centers) and all_finite(cons.radii)):
+        return False
+    for v in cons.radii.ravel():
+        if not v > 0.0:
+            return False
+    return cholesky(problems.R, np.empty((1, NX, NX)), 0)  # R ≻ 0
+
+
+@jit
+def valid_problem(problems, p):
+    """Problem p's own data is finite."""
+    valid = all_finite(problems.x0[p]) and all_finite(problems.x_ref[p])
+    valid = valid and all_finite(problems.u_ref[p]) and all_finite(problems.weight[p])
+    return valid and all_finite(problems.goal[p]) and all_finite(problems.goal_metric[p])
+
+
+@jit
+def valid_guess(guess, p):
+    """A usable initial guess: finite states and finite, non-negative multipliers."""
+    if not all_finite(guess.z[p]):
+        return False
+    for v in guess.lam_s[p].ravel():
+        if not (v >= 0.0 and v < np.inf):
+            return False
+    for v in guess.lam_u[p].ravel():
+        if not (v >= 0.0 and v < np.inf):
+            return False
+    return True
+
+
+@jit
+def mark_invalid(settings, results, p):
+    """Row p of ``results`` for a problem not solved (``invalid_input``): NaN answers."""
+    results.x[p] = np.nan
+    results.u[p] = np.nan
+    results.value_gradient[p] = np.nan
+    results.value_hessian[p] = np.nan
+    results.lam_s[p] = 0.0
+    results.lam_u[p] = 0.0
+    results.cost[p] = np.nan
+    results.violation[p] = np.nan
+    results.status[p] = INVALID_INPUT
+    results.outer[p] = 0
+    results.inner[p] = 0
+    results.penalty[p] = settings.penalty_initial
+
+
+@jit
+def solve_range(problems, cons, settings, guess, results, begin, end):
+    """Problems ``begin..end`` of the batch, one after another, sharing one workspace."""
+    N = problems.u_ref.shape[1]
+    S = num_state(cons)
+    ws = workspace(N, S)
+    penalty_scales(cons, settings.ellipsoid_penalty_scale, ws.scale)
+    ws.rho[:] = settings.penalty_initial  # the projection's ρ per constraint (and box row)
+    for m in range(S):
+        ws.rho[m] *= ws.scale[m]
+    shared = valid_shared(problems, cons)
+    dt = problems.dt
+    for p in range(begin, end):
+        if not (shared and valid_problem(problems, p)):  # nothing to solve
+            mark_invalid(settings, results, p)
+            continue
+        quadratic_cost(problems, p, ws.H, ws.b, ws.k)
+        cost = Cost(problems.x0[p], problems.u_ref[p], ws.H, ws.b, ws.k, problems.R, dt)
+        z = ws.it.z
+        z[:] = guess.z[p]
+        ws.lam.s[:] = guess.lam_s[p]
+        ws.lam.u[:] = guess.lam_u[p]
+        mu = guess.penalty[p]
+        if np.isnan(mu) or not valid_guess(guess, p):
+            # cold start: roll out the operator's velocity from x0
+            mu = settings.penalty_initial
+            ws.lam.s[:] = 0.0
+            ws.lam.u[:] = 0.0
+            x0, u_ref = problems.x0[p], problems.u_ref[p]
+            for i in range(NX):
+                z[0, i] = x0[i] + dt * u_ref[0, i]
+            for j in range(1, N):
+                for i in range(NX):
+                    z[j, i] = z[j - 1, i] + dt * u_ref[j, i]
+        solve_one(cost, cons, settings, ws, mu, results, p)
+
+
+# ---------------------------------------------------------------------------------------------
+# The compiled entry points
+# ---------------------------------------------------------------------------------------------
+# They take the fields of Problems, ConstraintSet, Settings, Guess and Results flattened, in
+# that order (:func:`solve` flattens them): numba's dispatcher
+# types named tuples of arrays about 3 µs slower per call than the same arrays (measured), a
+# tenth of a short MPC solve. Inside, everything takes the named structures.
+
+
+@jit
+def solve_serial(
+    x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt,
+    normals, offsets, centers, radii, u_max,
+    violation_tolerance, stationarity_tolerance, step_tolerance, max_outer_iterations,
+    max_inner_iterations, penalty_initial, penalty_scaling, penalty_max, value_hessian_penalty,
+    ellipsoid_penalty_scale, deadline_ns, clock_id,
+    z, lam_s, lam_u, penalty,
+    x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
+    inner, penalty_out,
+    begin, end,
+):  # fmt: skip
+    """Problems ``begin..end`` of the batch, one after another (see the section comment)."""
+    solve_range(
+        Problems(x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt),
+        ConstraintSet(normals, offsets, centers, radii, u_max),
+        Settings(
+            violation_tolerance,
+            stationarity_tolerance,
+            step_tolerance,
+            max_outer_iterations,
+            max_inner_iterations,
+            penalty_initial,
+            penalty_scaling,
+            penalty_max,
+            value_hessian_penalty,
+            ellipsoid_penalty_scale,
+            deadline_ns,
+            clock_id,
+        ),  # fmt: skip
+        Guess(z, lam_s, lam_u, penalty),
+        Results(
+            x,
+            u,
+            value_gradient,
+            value_hessian,
+            lam_s_out,
+            lam_u_out,
+            cost,
+            violation,
+            status,
+            outer,
+            inner,
+            penalty_out,
+        ),  # fmt: skip
+        begin,
+        end,
+    )
+
+
+@numba.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def solve_parallel(
+    x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt,
+    normals, offsets, centers, radii, u_max,
+    violation_tolerance, stationarity_tolerance, step_tolerance, max_outer_iterations,
+    max_inner_iterations, penalty_initial, penalty_scaling, penalty_max, value_hessian_penalty,
+    ellipsoid_penalty_scale, deadline_ns, clock_id,
+    z, lam_s, lam_u, penalty,
+    x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
+    inner, penalty_out,
+    chunks,
+):  # fmt: skip
+    """The batch in ``chunks`` ranges, each a :func:`solve_serial`, in parallel threads."""
+    B = x0.shape[0]
+    size = (B + chunks - 1) // chunks
+    for chunk in numba.prange(chunks):
+        begin = np.int64(chunk * size)
+        end = np.int64(min(B, begin + size))
+        if begin < end:
+            solve_serial(
+                x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt,
+                normals, offsets, centers, radii, u_max,
+                violation_tolerance, stationarity_tolerance, step_tolerance,
+                max_outer_iterations, max_inner_iterations, penalty_initial, penalty_scaling,
+                penalty_max, value_hessian_penalty, ellipsoid_penalty_scale, deadline_ns,
+                clock_id,
+                z, lam_s, lam_u, penalty,
+                x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation,
+                status, outer, inner, penalty_out,
+                begin, end,
+            )  # fmt: skip
+
+
+# =============================================================================================
+# 5. Entry points
+# =============================================================================================
+
+
+def solve(
+    problems: Problems,
+    constraints: ConstraintSet,
+    settings: Settings,
+    guess: Guess,
+    results: Results,
+    *,
+    chunks: int = 0,
+) -> None:
+    """Solves every problem of the batch into ``results`` (compiled; arrays C-contiguous float64,
+    ``Results.status``/``outer``/``inner`` int64).
+
+    Args:
+        chunks: 0 for one thread; else the number of ranges solved in parallel threads.
+    """
+    if chunks:
+        solve_parallel(*problems, *constraints, *settings, *guess, *results, chunks)
+    else:
+        solve_serial(*problems, *constraints, *settings, *guess, *results, 0, len(problems.x0))

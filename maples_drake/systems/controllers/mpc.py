@@ -1,0 +1,229 @@
+"""The AL-iLQR MPC as a controller block: one receding-horizon solve per control period."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import Context, State
+
+from maples_drake.solver import al_ilqr
+from maples_drake.solver.ocp import Constraints
+from maples_drake.solver.warm_start import WarmStartShift
+from maples_drake.systems.controllers.base import LOG, Controller, ControllerInputs
+
+
+class SharedSolution(al_ilqr.BatchSolution):
+    """A :class:`~maples_drake.solver.al_ilqr.BatchSolution` with read-only arrays, shared (not deep
+    copied) when a Drake state holding it is copied.
+
+    Drake copies a Python object in an abstract state with ``copy.deepcopy`` whenever the state is
+    copied, twice per unrestricted update; for a solution that is ~100 µs per MPC step. A solution
+    is a value nobody changes, so sharing it between copies is safe; its arrays are made read-only
+    to keep it so.
+    """
+
+    @classmethod
+    def of(cls, solution: al_ilqr.BatchSolution) -> SharedSolution:
+        if isinstance(solution, cls):
+            return solution
+        fields = vars(solution)
+        for value in fields.values():
+            if type(value) is np.ndarray:
+                value.setflags(write=False)
+        shared = object.__new__(cls)
+        vars(shared).update(fields)  # the same field values (a frozen dataclass has no setter)
+        return shared
+
+    def __deepcopy__(self, memo: dict) -> SharedSolution:
+        return self
+
+    def __copy__(self) -> SharedSolution:
+        return self
+
+
+#: Statuses a cold retry cannot change: a solution, or input that is not finite.
+_NO_RETRY = (
+    al_ilqr.SolverStatus.CONVERGED,
+    al_ilqr.SolverStatus.INVALID_INPUT,
+    al_ilqr.SolverStatus.DEADLINE,  # no time left for another solve
+)
+#: Statuses whose ``u*_0`` the MPC sends: a solution, or the best feasible iterate at the deadline.
+USABLE = (al_ilqr.SolverStatus.CONVERGED, al_ilqr.SolverStatus.DEADLINE)
+#: ``solver_status[0]`` of each :class:`~maples_drake.solver.al_ilqr.SolverStatus`, in its order.
+STATUS_CODES = {s.value: i for i, s in enumerate(al_ilqr.SolverStatus)}
+#: Size of ``solver_status``: code, outer and inner iterations, violation, failures, invalid
+#: inputs, deadline steps (the counts so far).
+SOLVER_STATUS_SIZE = 7
+
+
+def solver_status_row(time_s: float, solution: al_ilqr.BatchSolution, before) -> list[float]:
+    """The ``solver_status`` after a solve (the MPC block's layout, :data:`SOLVER_STATUS_SIZE`),
+    from the one before it; logs (logger ``maples_drake.controllers``) when failures start and
+    end, and the 1st, 10th, 100th, … step that runs out of the time budget (such steps come
+    and go with the problem; the count is in ``solver_status[6]``)."""
+    status = solution.status[0]
+    code = STATUS_CODES[status]
+    usable = (0, STATUS_CODES[al_ilqr.SolverStatus.DEADLINE])
+    was = int(before[0])
+    if status == al_ilqr.SolverStatus.DEADLINE:
+        count = int(before[6]) + 1
+        if count == 10 ** round(math.log10(count)):
+            LOG.warning(
+                "t = %.2f s: AL-iLQR out of its time budget (%d steps so far); sending its best"
+                " iterate, feasible for the planes and the speed box",
+                time_s,
+                count,
+            )
+    elif status not in USABLE and was in usable:
+        LOG.warning("t = %.2f s: AL-iLQR %s; holding", time_s, status)
+    elif status in USABLE and was not in usable:
+        LOG.warning("t = %.2f s: AL-iLQR converges again; resuming", time_s)
+    return [
+        code,
+        solution.outer_iterations[0],
+        solution.inner_iterations[0],
+        solution.max_violation[0],
+        before[4] + (status not in USABLE),
+        before[5] + (status == al_ilqr.SolverStatus.INVALID_INPUT),
+        before[6] + (status == al_ilqr.SolverStatus.DEADLINE),
+    ]
+
+
+class AlIlqrMpc(Controller):
+    """The MAPLES optimal control problem solved by AL-iLQR at every update, warm-started from the
+    previous solution advanced by one control period (which need not be the MPC's ``dt``); the
+    command is ``u*_0``.
+
+    Extra outputs for data generation: ``value_gradient`` ((N+1)·3, the costate ``V_x``),
+    ``speed_multipliers`` (6, ``λ_0`` of the speed box) and ``solver_status`` (7: status code
+    0 converged / 1 max iterations / 2 not feasible / 3 line search failed / 4 invalid input /
+    5 numerical failure / 6 deadline (:class:`~maples_drake.solver.al_ilqr.SolverStatus`, in order),
+    outer and inner iterations, max violation, the number of failed solves so far, how many of
+    those were invalid input, and the number of steps that ran out of the time budget).
+
+    With a time budget (``options.time_budget_ms``) a solve that runs out of it returns its
+    best iterate made feasible for the planes and the speed box (status ``deadline``): the MPC
+    sends its ``u_0`` (no cold retry: there is no time left), counts the step in
+    ``solver_status[6]`` (not among the failures) and logs the 1st, 10th, 100th, … of them.
+
+    A solve that does not converge (even after a cold retry) is a fault: the command is zero, so
+    the safety stage brings the robot to rest smoothly and it holds until the solver converges
+    again; the failure is counted in ``solver_status`` and logged (logger
+    ``maples_drake.controllers``) when it starts and when it ends. A step whose inputs hold a NaN
+    or infinity is not solved at all (``invalid_input``, no cold retry): it holds likewise and is
+    counted in both counters. Each solve starts from the penalty ``penalty_initial`` (the warm
+    start carries states and multipliers only), so no answer depends on earlier steps' penalty.
+
+    .. pydrake_system::
+        name: AlIlqrMpc
+        input_ports:
+        - tool_position
+        - reference_positions
+        - reference_velocities
+        - weight
+        - nearest_goal
+        - nearest_goal_rotation
+        output_ports:
+        - tool_velocity_command
+        - value_gradient
+        - speed_multipliers
+        - solver_status
+    """
+
+    STATUS_CODES = STATUS_CODES
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        dt: float,
+        Q: np.ndarray,
+        R: np.ndarray,
+        P: np.ndarray,
+        constraints: Constraints,
+        options: al_ilqr.SolverOptions | None = None,
+        period: float = 0.02,
+        yaw: bool = False,
+    ):
+        """yaw: declare the yaw ports (for the 4-D MPC, :mod:`maples_drake.systems.controllers.yaw_mpc`)."""
+        super().__init__(horizon=horizon, period=period, u_max=None, yaw=yaw)  # box: in the MPC
+        self._dt = float(dt)
+        self._Q, self._R, self._P = (np.asarray(M, dtype=float) for M in (Q, R, P))
+        self._constraints = constraints
+        self._options = options or al_ilqr.SolverOptions()
+        self._shift = WarmStartShift(horizon=horizon, dt=self._dt, period=period)
+        N = self._N
+        # The compiled solver loads (from numba's on-disk cache, ~70 ms) now, when the block is
+        # built, not in its first control step: one solve of a problem at rest.
+        rest = ControllerInputs(
+            x=np.zeros(3),
+            x_ref=np.zeros((N + 1, 3)),
+            u_ref=np.zeros((N, 3)),
+            weight=np.ones(N + 1),
+            goal=np.zeros((N + 1, 3)),
+            goal_rotation=np.broadcast_to(np.eye(3), (N + 1, 3, 3)),
+        )
+        al_ilqr.solve_batch(self.problem(rest), self._options)
+        self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
+        self._lam_index = self.DeclareDiscreteState(6)
+        self._status_index = self.DeclareDiscreteState(SOLVER_STATUS_SIZE)
+        self.DeclareStateOutputPort("value_gradient", self._vx_index)
+        self.DeclareStateOutputPort("speed_multipliers", self._lam_index)
+        self.DeclareStateOutputPort("solver_status", self._status_index)
+
+    def problem(self, inputs: ControllerInputs) -> al_ilqr.ProblemBatch:
+        """The MPC problem at these inputs (a batch of one)."""
+        return al_ilqr.ProblemBatch(
+            dt=self._dt,
+            x0=inputs.x[None],
+            x_ref=inputs.x_ref[None],
+            u_ref=inputs.u_ref[None],
+            weight=inputs.weight[None],
+            goal=inputs.goal[None],
+            goal_metric=self._goal_metric(inputs.goal_rotation),
+            Q=self._Q,
+            R=self._R,
+            constraints=self._constraints,
+        )
+
+    def _goal_metric(self, R_star: np.ndarray) -> np.ndarray:
+        """(1, N+1, 3, 3) ``R*ᵀ P R*`` per knot."""
+        return (np.swapaxes(R_star, -1, -2) @ self._P @ R_star)[None]
+
+    def solve(self, inputs: ControllerInputs, memory: object) -> al_ilqr.BatchSolution:
+        """The solution at these inputs, warm-started from ``memory`` (the previous solution)
+        advanced by one control period (:class:`~maples_drake.solver.warm_start.WarmStartShift`: one
+        knot when the period is ``dt``, else interpolated along the previous solution).
+
+        The solution is returned as a :class:`SharedSolution`, whose arrays are read-only, so
+        that keeping it in the abstract state costs no deep copy per update.
+        """
+        warm = self._shift(memory) if isinstance(memory, al_ilqr.BatchSolution) else None
+        problem = self.problem(inputs)
+        solution = al_ilqr.solve_batch(problem, self._options, warm)
+        status = solution.status[0]
+        if status not in _NO_RETRY and warm is not None:
+            solution = al_ilqr.solve_batch(problem, self._options)  # cold retry
+        return SharedSolution.of(solution)
+
+    def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
+        solution = self.solve(inputs, memory)
+        if solution.status[0] not in USABLE:
+            return np.zeros(3), solution  # hold (see the class docstring)
+        return solution.u[0, 0], solution
+
+    def _update(self, context: Context, state: State) -> float:
+        compute_ms = super()._update(context, state)
+        solution = state.get_abstract_state(self._memory_index).get_value()
+        state.get_mutable_discrete_state(self._vx_index).SetFromVector(
+            solution.value_gradient[0].ravel()
+        )
+        state.get_mutable_discrete_state(self._lam_index).SetFromVector(
+            solution.speed_multipliers[0, 0]
+        )
+        before = context.get_discrete_state(self._status_index).get_value()
+        state.get_mutable_discrete_state(self._status_index).SetFromVector(
+            solver_status_row(context.get_time(), solution, before)
+        )
+        return compute_ms

@@ -1,1 +1,0 @@
-"""Small helper programs (``python -m maples_drake.tools.<name>``)."""

@@ -1,0 +1,147 @@
+"""The controller registry is the only list of controllers (issue 11 item 2, issue 13).
+
+A controller added to :data:`maples_drake.assembly.controller_registry.CONTROLLERS` (here, for the test,
+``hold``: drive the tool to a fixed point) is at once a scenario's ``controller:``, a
+``--controller`` choice of every command, listed in their help, evaluated by ``evaluate``,
+labelled in the report, timed by ``bench`` and soaked by ``soak``; a controller taken out of it
+is none of these. Nothing else in the package lists controller names.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maples_drake.apps import bench, cli
+from maples_drake.assembly import controller_registry
+from maples_drake.assembly.scenario import Scenario, load_scenario, validate_scenario
+from maples_drake.base.errors import InputError
+from maples_drake.evaluation import experiments, markdown, numbers, soak
+from tests.assembly.test_controller_plugins import TARGET, HoldPoint
+
+REPO = Path(__file__).resolve().parents[2]
+PICK = REPO / "diagrams" / "pick_four_blocks.yaml"
+
+HOLD = controller_registry.ControllerEntry(
+    name="hold",
+    label="hold a point",
+    colour="tab:brown",
+    build=lambda scenario: HoldPoint(target=TARGET, gain=3.0, period=scenario.control_period),
+    description="drives the tool to a fixed point (a test controller)",
+)
+
+
+@pytest.fixture
+def with_hold(monkeypatch):
+    """The registry with ``hold`` added after the package's controllers."""
+    monkeypatch.setitem(controller_registry.CONTROLLERS, "hold", HOLD)
+
+
+@pytest.fixture
+def only_hold(monkeypatch):
+    """The registry with ``hold`` as its only controller."""
+    monkeypatch.setattr(controller_registry, "CONTROLLERS", {"hold": HOLD})
+
+
+COMMANDS_WITH_CONTROLLER = (
+    ["simulate", str(PICK)],
+    ["teleop", str(PICK)],
+    ["evaluate"],
+    ["soak", str(PICK)],
+    ["bench"],
+)
+
+
+def test_every_command_takes_and_lists_exactly_the_registered_controllers(with_hold, capsys):
+    parser = cli.make_parser()
+    for argv in COMMANDS_WITH_CONTROLLER:
+        args = parser.parse_args([*argv, "--controller", "hold"])
+        assert args.controller in ("hold", ["hold"]), argv
+        with pytest.raises(SystemExit):
+            parser.parse_args([argv[0], "--help"])
+        help_text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+        for name in controller_registry.names():
+            assert f"{name}:" in help_text, (argv, name)
+        assert HOLD.description in help_text
+
+
+def test_a_controller_taken_out_of_the_registry_is_rejected_everywhere(monkeypatch):
+    remaining = {k: v for k, v in controller_registry.CONTROLLERS.items() if k != "blend"}
+    monkeypatch.setattr(controller_registry, "CONTROLLERS", remaining)
+    parser = cli.make_parser()
+    for argv in COMMANDS_WITH_CONTROLLER:
+        with pytest.raises(InputError, match="unknown controller 'blend'"):
+            parser.parse_args([*argv, "--controller", "blend"])
+    with pytest.raises(InputError, match="field 'controller'.*unknown controller 'blend'"):
+        validate_scenario(Scenario(controller="blend"))
+    names, _ = experiments.available_controllers(load_scenario(PICK))
+    assert "blend" not in names
+
+
+def test_a_registered_controller_is_a_scenario_controller(with_hold):
+    validate_scenario(Scenario(controller="hold"))
+    with pytest.raises(InputError, match="unknown controller 'holdd'"):
+        validate_scenario(Scenario(controller="holdd"))
+
+
+def test_the_evaluation_runs_and_labels_the_registered_controllers(with_hold):
+    scenario = load_scenario(PICK)
+    names, unavailable = experiments.available_controllers(scenario)
+    assert list(names) == [n for n in controller_registry.names() if n not in unavailable]
+    assert names[-1] == "hold"
+    (spec,) = experiments.plan(("hold",), sizes=experiments.QUICK)["tracking"]
+    result = experiments.run_episode(spec)
+    assert np.linalg.norm(result.log.robot[-1] - TARGET) < 1e-3  # the registry's builder ran
+    collected = numbers.collect([result], controllers=("hold",), unavailable={}, settings={})
+    table = "\n".join(markdown.summary_table(collected))
+    assert "| hold a point |" in table
+    assert "hold a point" in markdown.summary(collected, Path("out"))
+
+
+def test_bench_and_soak_time_the_registered_controllers(only_hold, monkeypatch):
+    monkeypatch.setattr(bench, "REALTIME_RUNS", 1)
+    part = bench.realtime_factor_section(1)
+    assert list(part["realtime_factor"]) == ["hold"]
+    assert part["realtime_factor"]["hold"] > 0.0
+    result = soak.run_soak(Scenario(controller="hold"), hours=0.002)
+    assert [r["controller"] for r in result["controllers"]] == ["hold"]
+
+
+def test_no_other_module_lists_controller_names():
+    """No tuple, list, set or dict of two or more of the package's controller names outside the
+    registry (a lone name, like the MPC a data generator builds, is not a list)."""
+    names = {"policy", "mpc", "teleop", "blend"}
+    offenders = []
+    for path in (REPO / "maples_drake").rglob("*.py"):
+        if path.name == "controller_registry.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Tuple | ast.List | ast.Set):
+                items = node.elts
+            elif isinstance(node, ast.Dict):
+                items = [k for k in node.keys if k is not None]
+            else:
+                continue
+            found = {e.value for e in items if isinstance(e, ast.Constant) and e.value in names}
+            if len(found) >= 2:
+                offenders.append(f"{path.relative_to(REPO)}:{node.lineno} {sorted(found)}")
+    assert not offenders, offenders
+
+
+def test_the_yaw_experiment_runs_exactly_the_controllers_that_build_in_yaw_mode():
+    # Each entry's yaw_mode flag is what its builder does in a yaw-mode scenario; the yaw
+    # experiment plans episodes for those (and for plug-ins, whose builder decides) only.
+    yaw_scenario = experiments.default_yaw_scenario()
+    for name in controller_registry.names():
+        if controller_registry.runs_in_yaw_mode(name):
+            controller_registry.build_controller(yaw_scenario, name)
+        else:
+            with pytest.raises(InputError, match="yaw.enabled"):
+                controller_registry.build_controller(yaw_scenario, name)
+    assert not controller_registry.runs_in_yaw_mode("guarded")
+    assert controller_registry.runs_in_yaw_mode("some.module:factory")
+    specs = experiments.plan(("mpc", "guarded", "teleop"), sizes=experiments.QUICK)["yaw"]
+    assert {spec.controller for spec in specs} == {"mpc", "teleop"}

@@ -1,0 +1,343 @@
+"""Operator trajectories: CSV files, interpolation, synthetic reaches and augmentation."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from maples_drake.base.errors import InputError
+from maples_drake.model.operators import (
+    OperatorTrajectory,
+    axis_angle_rotation,
+    minimum_jerk,
+    read_operator_csv,
+    rotate_about_goal,
+    scale_about_goal,
+    synthetic_reach,
+    translate,
+    write_operator_csv,
+)
+
+START = np.array([0.40, -0.30, 0.30])
+GOAL = np.array([0.50, 0.20, 0.05])
+
+
+def small_trajectory():
+    return OperatorTrajectory(
+        t=[0.0, 0.1, 0.25, 0.4],
+        positions=[
+            [0.4, 0.0, 0.3],
+            [0.41, 0.02, 0.29],
+            [0.43, 0.05, 0.27],
+            [0.1 + 0.2, 1 / 3, 0.0],
+        ],
+    )
+
+
+# --- the trajectory --------------------------------------------------------------------------
+
+
+def test_position_at_interpolates_linearly_and_holds_the_ends():
+    trajectory = small_trajectory()
+    np.testing.assert_allclose(trajectory.position_at(0.05), [0.405, 0.01, 0.295], atol=1e-15)
+    np.testing.assert_allclose(
+        trajectory.position_at(0.2), [0.4233333333333333, 0.04, 0.2766666666666667], atol=1e-15
+    )
+    np.testing.assert_array_equal(trajectory.position_at(0.1), [0.41, 0.02, 0.29])
+    np.testing.assert_array_equal(trajectory.position_at(9.0), trajectory.positions[-1])
+    np.testing.assert_array_equal(trajectory.position_at(-1.0), trajectory.positions[0])
+    batch = trajectory.position_at(np.array([0.05, 9.0]))
+    assert batch.shape == (2, 3)
+    np.testing.assert_allclose(batch[0], [0.405, 0.01, 0.295], atol=1e-15)
+
+
+def test_position_at_of_one_time_is_bitwise_the_array_answer():
+    reach = synthetic_reach(START, GOAL, seed=4, lead_time=0.1)
+    times = np.concatenate(
+        [np.linspace(-0.5, reach.end_time + 0.5, 1001), reach.t, [reach.t[0], reach.t[-1]]]
+    )
+    batch = reach.position_at(times)
+    for t, expected in zip(times, batch, strict=True):
+        for scalar in (float(t), np.float64(t), np.array(t)):
+            position = reach.position_at(scalar)
+            assert position.shape == (3,)
+            np.testing.assert_array_equal(position, expected)
+    assert np.isnan(reach.position_at(math.nan)).all()
+
+
+def test_trajectory_is_immutable():
+    trajectory = small_trajectory()
+    with pytest.raises(ValueError):
+        trajectory.positions[0, 0] = 1.0
+
+
+@pytest.mark.parametrize(
+    ("t", "positions", "field"),
+    [
+        ([0.0, 0.1], [[0.0, 0.0, 0.0]], "positions"),
+        ([0.0], [[0.0, 0.0, 0.0]], "t"),
+        ([0.0, 0.0], [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]], "t"),
+        ([0.0, 0.1], [[0.0, np.nan, 0.0], [0.1, 0.0, 0.0]], "y"),
+        ([0.0, 0.1], [[0.0, 0.0, 0.0], [0.1, 0.0, 400.0]], "z"),
+    ],
+)
+def test_malformed_arrays_raise_input_error(t, positions, field):
+    with pytest.raises(InputError) as error:
+        OperatorTrajectory(t=t, positions=positions)
+    assert error.value.field == field
+
+
+# --- CSV files -------------------------------------------------------------------------------
+
+
+def test_csv_round_trip_is_exact(tmp_path):
+    path = tmp_path / "demo.csv"
+    trajectory = synthetic_reach(START, GOAL, seed=0)
+    write_operator_csv(path, trajectory)
+    assert path.read_text().splitlines()[0] == "t,x,y,z"
+    assert len(path.read_text().splitlines()) == len(trajectory.t) + 1
+    back = read_operator_csv(path)
+    np.testing.assert_array_equal(back.t, trajectory.t)
+    np.testing.assert_array_equal(back.positions, trajectory.positions)
+
+
+def test_csv_reader_accepts_blank_lines_and_spaces(tmp_path):
+    path = tmp_path / "spaced.csv"
+    path.write_text("t, x, y, z\n0, 0.1, 0.2, 0.3\n\n0.5, 0.2, 0.2, 0.3\n\n")
+    trajectory = read_operator_csv(path)
+    np.testing.assert_array_equal(trajectory.t, [0.0, 0.5])
+    np.testing.assert_array_equal(trajectory.positions[1], [0.2, 0.2, 0.3])
+
+
+GOOD_ROWS = "0.0,0.4,0.0,0.3\n0.1,0.41,0.01,0.3\n0.2,0.42,0.02,0.3\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "field", "words"),
+    [
+        ("", None, "empty"),
+        ("\n\n", None, "empty"),
+        ("time,x,y,z\n" + GOOD_ROWS, "header", "exactly 't,x,y,z'"),
+        ("t,y,x,z\n" + GOOD_ROWS, "header", "exactly"),
+        ("0.0,0.4,0.0,0.3\n" + GOOD_ROWS, "header", "exactly"),
+        ("t,x,y,z\n", "t", "at least 2"),
+        ("t,x,y,z\n0.0,0.4,0.0,0.3\n", "t", "at least 2"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.3,0.4,abc,0.3\n", "y", "line 5: not a number: 'abc'"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.3,0.4,,0.3\n", "y", "line 5: not a number"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.3,nan,0.0,0.3\n", "x", "line 5: not a finite"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.3,0.4,0.0,inf\n", "z", "line 5: not a finite"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.2,0.4,0.0,0.3\n", "t", "line 5: t = 0.2"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.15,0.4,0.0,0.3\n", "t", "strictly increasing"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.3,0.4,0.0\n", None, "line 5: expected 4 values"),
+        ("t,x,y,z\n0.0,400.0,0.0,300.0\n0.1,410.0,10.0,300.0\n", "x", "millimetres"),
+        ("t,x,y,z\n" + GOOD_ROWS + "0.3,0.4,0.0,-5.5\n", "z", "line 5: |z| = 5.5 > 5 m"),
+    ],
+)
+def test_bad_csv_raises_input_error_naming_file_and_field(tmp_path, text, field, words):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(InputError) as error:
+        read_operator_csv(path)
+    message = str(error.value)
+    assert message.startswith(f"{path}:")
+    assert "\n" not in message
+    assert words in message
+    assert error.value.field == field
+    if field is not None:
+        assert f"field '{field}'" in message
+
+
+def test_missing_csv_raises_input_error(tmp_path):
+    path = tmp_path / "nowhere.csv"
+    with pytest.raises(InputError, match="cannot read"):
+        read_operator_csv(path)
+
+
+def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    path = tmp_path / "demo.csv"
+    write_operator_csv(path, small_trajectory())
+    before = path.read_bytes()
+
+    def broken_replace(source, destination):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with pytest.raises(OSError, match="disk full"):
+        write_operator_csv(path, synthetic_reach(START, GOAL, seed=1))
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo.csv"]
+
+
+def test_invalid_trajectory_is_not_written(tmp_path):
+    path = tmp_path / "demo.csv"
+    trajectory = small_trajectory()
+    object.__setattr__(trajectory, "positions", trajectory.positions * 1000.0)  # bypass checks
+    with pytest.raises(InputError, match="millimetres"):
+        write_operator_csv(path, trajectory)
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- synthetic reaches -----------------------------------------------------------------------
+
+
+def speeds(trajectory):
+    """(T-1,) finite-difference speeds, m/s."""
+    steps = np.diff(trajectory.positions, axis=0)
+    return np.linalg.norm(steps, axis=1) / np.diff(trajectory.t)
+
+
+def test_minimum_jerk_profile():
+    np.testing.assert_array_equal(
+        minimum_jerk(np.array([-1.0, 0.0, 0.5, 1.0, 2.0])), [0.0, 0.0, 0.5, 1.0, 1.0]
+    )
+    tau = np.linspace(0.0, 1.0, 100001)
+    rate = np.gradient(minimum_jerk(tau), tau)
+    assert abs(rate.max() - 15.0 / 8.0) < 1e-6
+
+
+def test_seeded_reach_is_reproducible():
+    a = synthetic_reach(START, GOAL, seed=5, pauses=1)
+    b = synthetic_reach(START, GOAL, seed=5, pauses=1)
+    c = synthetic_reach(START, GOAL, seed=6, pauses=1)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.t, b.t)
+    assert a.positions.shape != c.positions.shape or not np.allclose(a.positions, c.positions)
+    via_rng = synthetic_reach(START, GOAL, rng=np.random.default_rng(5), pauses=1)
+    np.testing.assert_array_equal(via_rng.positions, a.positions)
+    with pytest.raises(ValueError, match="exactly one"):
+        synthetic_reach(START, GOAL)
+    with pytest.raises(ValueError, match="sample_rate > 0"):
+        synthetic_reach(START, GOAL, seed=1, sample_rate=0.0)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_reach_starts_at_start_and_stops_1_to_4_cm_from_the_goal(seed):
+    clean = synthetic_reach(START, GOAL, seed=seed, tremor_std=0.0, pauses=seed % 3)
+    np.testing.assert_array_equal(clean.positions[0], START)
+    final = np.linalg.norm(clean.positions[-1] - GOAL)
+    assert 0.01 <= final <= 0.04
+    assert (clean.positions[-1] - GOAL) @ (START - GOAL) >= 0.0  # stops short, on the start side
+    assert speeds(clean)[-10:].max() < 1e-12  # resting during the hold
+
+    noisy = synthetic_reach(START, GOAL, seed=seed, pauses=seed % 3)
+    np.testing.assert_array_equal(noisy.positions[0], START)
+    hold = noisy.t >= noisy.t[-1] - 0.3  # the last 0.3 s of the 0.5 s hold
+    rest = noisy.positions[hold].mean(axis=0)
+    assert 0.008 <= np.linalg.norm(rest - GOAL) <= 0.042  # tremor (1 mm) around 1-4 cm
+    drift = np.linalg.norm(noisy.positions[hold][-1] - noisy.positions[hold][0]) / 0.3
+    assert drift < 0.03  # m/s: at rest but for tremor
+
+
+def test_straight_reach_has_the_minimum_jerk_timing_and_peak_speed():
+    duration, rate = 2.0, 200.0
+    reach = synthetic_reach(
+        START,
+        GOAL,
+        seed=2,
+        duration=duration,
+        sample_rate=rate,
+        curvature=(0.0, 0.0),
+        tremor_std=0.0,
+        lead_time=0.25,
+        hold_time=0.5,
+    )
+    assert reach.t[-1] == pytest.approx(0.25 + duration + 0.5)
+    assert len(reach.t) == round((0.25 + duration + 0.5) * rate) + 1
+    distance = np.linalg.norm(reach.positions[-1] - START)
+    assert speeds(reach).max() == pytest.approx(1.875 * distance / duration, rel=1e-3)
+    halfway = reach.position_at(0.25 + duration / 2)  # minimum jerk is half way at half time
+    np.testing.assert_allclose(halfway, (START + reach.positions[-1]) / 2, atol=1e-12)
+    np.testing.assert_array_equal(reach.position_at(0.2), START)  # still during lead time
+
+
+def test_curved_reach_is_curved_and_its_speed_bounded():
+    duration, bump = 1.5, 0.2
+    reach = synthetic_reach(
+        START, GOAL, seed=4, duration=duration, curvature=(bump, bump), tremor_std=0.0
+    )
+    stop = reach.positions[-1]
+    chord = (stop - START) / np.linalg.norm(stop - START)
+    distance = np.linalg.norm(stop - START)
+    offsets = reach.positions - START
+    lateral = np.linalg.norm(offsets - np.outer(offsets @ chord, chord), axis=1)
+    assert lateral.max() == pytest.approx(bump * distance, rel=1e-3)  # 4 h s (1 − s) peaks at h
+    # |dp/ds| ≤ ‖chord‖ √(1 + 16 bump²) and ds/dt ≤ 15/(8 T).
+    assert speeds(reach).max() <= distance * math.sqrt(1 + 16 * bump**2) * 1.875 / duration
+
+
+def test_mean_speed_sets_the_duration():
+    reach = synthetic_reach(
+        START, GOAL, seed=3, mean_speed=0.2, curvature=(0.0, 0.0), tremor_std=0.0, hold_time=0.0
+    )
+    length = np.linalg.norm(reach.positions[-1] - START)
+    assert reach.duration == pytest.approx(length / 0.2, abs=1.0 / 90.0)
+
+
+def test_pauses_stop_the_hand_mid_reach():
+    reach = synthetic_reach(
+        START,
+        GOAL,
+        seed=8,
+        pauses=2,
+        pause_duration=(0.3, 0.3),
+        tremor_std=0.0,
+        hold_time=0.0,
+        sample_rate=100.0,
+    )
+    still = speeds(reach) < 1e-9
+    # Runs of rest strictly inside the reach: two pauses of 0.3 s (≈ 29 steps of 0.01 s each).
+    edges = np.flatnonzero(np.diff(still.astype(int)))
+    runs = [(a + 1, b + 1) for a, b in zip(edges[::2], edges[1::2], strict=False) if still[a + 1]]
+    long_runs = [b - a for a, b in runs if b - a >= 25]
+    assert len(long_runs) == 2
+    assert reach.duration > 0.6
+
+
+def test_tremor_is_about_a_millimetre_and_smooth():
+    clean = synthetic_reach(START, GOAL, seed=9, tremor_std=0.0, hold_time=20.0)
+    noisy = synthetic_reach(START, GOAL, seed=9, hold_time=20.0)
+    tremor = noisy.positions - clean.positions
+    stationary = tremor[len(tremor) // 4 :]
+    assert 0.0007 < stationary.std(axis=0).mean() < 0.0013
+    lag_one = np.mean(stationary[1:] * stationary[:-1]) / stationary.var()
+    assert lag_one > 0.9  # coloured, not white
+
+
+# --- augmentation ----------------------------------------------------------------------------
+
+
+def test_scale_about_goal():
+    trajectory = small_trajectory()
+    scaled = scale_about_goal(trajectory, GOAL, 1.5)
+    np.testing.assert_allclose(
+        scaled.positions - GOAL, 1.5 * (trajectory.positions - GOAL), atol=1e-15
+    )
+    np.testing.assert_array_equal(scaled.t, trajectory.t)
+    with pytest.raises(ValueError):
+        scale_about_goal(trajectory, GOAL, 0.0)
+
+
+def test_rotate_about_goal_about_the_vertical():
+    trajectory = OperatorTrajectory(t=[0.0, 1.0], positions=[GOAL + [0.1, 0.0, 0.02], GOAL])
+    rotated = rotate_about_goal(trajectory, GOAL, math.pi / 2)
+    np.testing.assert_allclose(rotated.positions[0], GOAL + [0.0, 0.1, 0.02], atol=1e-15)
+    np.testing.assert_allclose(rotated.positions[1], GOAL, atol=1e-15)
+    tilted = rotate_about_goal(trajectory, GOAL, math.pi / 2, axis=[2.0, 0.0, 0.0])
+    np.testing.assert_allclose(tilted.positions[0], GOAL + [0.1, -0.02, 0.0], atol=1e-15)
+
+
+def test_axis_angle_rotation_is_a_rotation():
+    R = axis_angle_rotation([1.0, 2.0, -0.5], 0.7)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-15)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R @ [1.0, 2.0, -0.5], [1.0, 2.0, -0.5], atol=1e-15)
+    assert np.trace(R) == pytest.approx(1 + 2 * math.cos(0.7))
+
+
+def test_translate():
+    trajectory = small_trajectory()
+    moved = translate(trajectory, [0.01, -0.02, 0.03])
+    np.testing.assert_allclose(
+        moved.positions, trajectory.positions + [0.01, -0.02, 0.03], atol=1e-15
+    )

@@ -1,0 +1,202 @@
+"""The ``MaplesPolicy`` controller block and the shipped policy (spec sections 5-6, issue 4).
+
+- ``dut = MaplesPolicy(...)`` with fixed inputs commands ``clip(π([x − x_d0, u_d0, x − g*0]))``,
+  the network written out independently here, and holds it for a period;
+- a scenario picks the shipped policy by name, or its own ``policy.path``; a missing or bad file
+  is an ``InputError`` naming it;
+- the shipped policy in the full diagram ends within 1 cm of the operator's goal in at least 15
+  of the 16 seeds of the default scenario and at the intended goal with packed goals (the goal
+  is the one the synthetic operator was built to reach, the distance computed from the log).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydrake.systems.analysis import Simulator
+
+from maples_drake.assembly.diagram import (
+    build_diagram,
+    intended_goal_index,
+    make_controller,
+    simulate,
+)
+from maples_drake.assembly.scenario import load_scenario, shipped_policy_path
+from maples_drake.base.errors import InputError
+from maples_drake.policy.network import PolicyWeights, card_path, load_policy
+from maples_drake.systems.controllers.maples_policy import MaplesPolicy
+
+REPO = Path(__file__).resolve().parents[2]
+PICK = REPO / "diagrams" / "pick_four_blocks.yaml"
+PACKED = REPO / "diagrams" / "packed_goals.yaml"
+SUCCESS_RADIUS = 0.01
+N = 20
+
+
+def random_weights(seed: int = 0) -> PolicyWeights:
+    rng = np.random.default_rng(seed)
+    return PolicyWeights(
+        W1=rng.standard_normal((128, 9)) * 5.0,
+        b1=rng.standard_normal(128),
+        W2=rng.standard_normal((3, 128)) * 0.1,
+        b2=rng.standard_normal(3) * 0.1,
+    )
+
+
+def fix_inputs(dut: MaplesPolicy, context, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    values = {
+        "tool_position": rng.normal(scale=0.3, size=3),
+        "reference_positions": rng.normal(scale=0.3, size=(N + 1) * 3),
+        "reference_velocities": rng.normal(scale=0.2, size=N * 3),
+        "weight": rng.uniform(size=N + 1),
+        "nearest_goal": rng.normal(scale=0.3, size=(N + 1) * 3),
+        "nearest_goal_rotation": np.tile(np.eye(3).ravel(), N + 1),
+    }
+    for name, value in values.items():
+        dut.GetInputPort(name).FixValue(context, value)
+    return values
+
+
+def expected_command(weights: PolicyWeights, v: dict[str, np.ndarray], u_max: float | None):
+    x = v["tool_position"]
+    f = np.concatenate(
+        [x - v["reference_positions"][:3], v["reference_velocities"][:3], x - v["nearest_goal"][:3]]
+    )
+    hidden = np.array([np.tanh(weights.W1[j] @ f + weights.b1[j]) for j in range(128)])
+    u = np.array([weights.W2[i] @ hidden + weights.b2[i] for i in range(3)])
+    return u if u_max is None else np.clip(u, -u_max, u_max)
+
+
+@pytest.mark.parametrize("u_max", [None, 0.05])
+def test_policy_block_commands_the_network_of_the_error_inputs(u_max):
+    weights = random_weights()
+    dut = MaplesPolicy(weights=weights, horizon=N, period=0.02, u_max=u_max)
+    context = dut.CreateDefaultContext()
+    values = fix_inputs(dut, context, np.random.default_rng(3))
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(0.01)  # the update at t = 0 has run
+    u = dut.GetOutputPort("tool_velocity_command").Eval(context)
+    np.testing.assert_allclose(u, expected_command(weights, values, u_max), rtol=0, atol=1e-12)
+    if u_max is not None:
+        assert np.abs(u).max() == pytest.approx(u_max)
+    assert len(dut.step_timer) == 1
+    assert 0.0 <= dut.step_timer.compute_ms[0] <= dut.step_timer.step_ms[0]
+    # Held until the next update, then recomputed from the new inputs.
+    dut.GetInputPort("tool_position").FixValue(context, np.zeros(3))
+    simulator.AdvanceTo(0.019)
+    np.testing.assert_array_equal(dut.GetOutputPort("tool_velocity_command").Eval(context), u)
+    simulator.AdvanceTo(0.021)
+    values["tool_position"] = np.zeros(3)
+    np.testing.assert_allclose(
+        dut.GetOutputPort("tool_velocity_command").Eval(context),
+        expected_command(weights, values, u_max),
+        atol=1e-12,
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    weights_seed=st.integers(0, 2**32 - 1),
+    inputs_seed=st.integers(0, 2**32 - 1),
+    activation=st.sampled_from(["tanh", "relu"]),
+    u_max=st.one_of(st.none(), st.floats(0.01, 1.0)),
+)
+def test_policy_block_is_the_network_for_any_weights_and_inputs(
+    weights_seed, inputs_seed, activation, u_max
+):
+    """The forward through the ports against the network written out unit by unit."""
+    weights = dataclasses.replace(random_weights(weights_seed), activation=activation)
+    dut = MaplesPolicy(weights=weights, horizon=N, period=0.02, u_max=u_max)
+    context = dut.CreateDefaultContext()
+    values = fix_inputs(dut, context, np.random.default_rng(inputs_seed))
+    Simulator(dut, context).AdvanceTo(0.01)
+    x = values["tool_position"]
+    f = np.concatenate(
+        [x - values["reference_positions"][:3], values["reference_velocities"][:3]]
+        + [x - values["nearest_goal"][:3]]
+    )
+    act = np.tanh if activation == "tanh" else (lambda z: max(z, 0.0))
+    hidden = [act(float(weights.W1[j] @ f + weights.b1[j])) for j in range(128)]
+    u = np.array([float(weights.W2[i] @ hidden + weights.b2[i]) for i in range(3)])
+    expected = u if u_max is None else np.clip(u, -u_max, u_max)
+    np.testing.assert_allclose(
+        dut.GetOutputPort("tool_velocity_command").Eval(context), expected, rtol=1e-12, atol=1e-12
+    )
+
+
+def test_scenario_picks_the_shipped_policy_or_its_own_file(tmp_path):
+    pick = load_scenario(PICK)
+    block = make_controller(pick, "policy")
+    shipped = load_policy(shipped_policy_path())
+    np.testing.assert_array_equal(block.weights.W1, shipped.W1)
+    maples = build_diagram(pick, controller="policy")
+    assert isinstance(maples.controller, MaplesPolicy)
+
+    from maples_drake.policy.network import save_policy
+
+    own = save_policy(tmp_path / "own.npz", random_weights(5))
+    mine = make_controller(
+        dataclasses.replace(pick, policy=dataclasses.replace(pick.policy, path=str(own))), "policy"
+    )
+    np.testing.assert_array_equal(mine.weights.W1, random_weights(5).W1)
+
+    for bad in (tmp_path / "absent.npz", tmp_path / "bad.npz"):
+        if bad.name == "bad.npz":
+            bad.write_bytes(b"not an npz")
+        scenario = dataclasses.replace(pick, policy=dataclasses.replace(pick.policy, path=str(bad)))
+        with pytest.raises(InputError, match=str(bad)):
+            make_controller(scenario, "policy")
+
+
+def test_shipped_policy_card_describes_the_shipped_file():
+    # What the card says of the file, recomputed from the file: its digest and its layer sizes.
+    import hashlib
+
+    card = json.loads(card_path(shipped_policy_path()).read_text())
+    weights = load_policy(shipped_policy_path())
+    assert card["architecture"]["layers"] == [
+        weights.W1.shape[1],
+        weights.W1.shape[0],
+        weights.W2.shape[0],
+    ]
+    assert card["architecture"]["activation"] == weights.activation
+    digest = hashlib.sha256(shipped_policy_path().read_bytes()).hexdigest()
+    assert card["weights_sha256"] == digest
+    assert card["training"]["complete"]
+
+
+# ---------------------------------------------------------------------------------------------
+# The quality gate of the shipped policy, in the full diagram
+# ---------------------------------------------------------------------------------------------
+
+
+def final_goal_error(scenario) -> tuple[float, np.ndarray]:
+    log = simulate(build_diagram(scenario, controller="policy")).log
+    goal = scenario.goal_positions()[intended_goal_index(scenario)]
+    return float(np.linalg.norm(log.robot[-1] - goal)), log.robot[-1]
+
+
+def test_shipped_policy_reaches_the_operators_goal_in_15_of_16_seeds():
+    # The card's gate figures, recomputed in today's diagram: they must still hold.
+    gate = json.loads(card_path(shipped_policy_path()).read_text())["evaluation"]["diagram_gate"]
+    pick = load_scenario(PICK)
+    errors = [final_goal_error(dataclasses.replace(pick, seed=seed))[0] for seed in range(16)]
+    successes = sum(e <= SUCCESS_RADIUS for e in errors)
+    assert successes >= 15 == gate["default"]["required"], [round(1e3 * e, 1) for e in errors]
+    assert successes >= gate["default"]["successes"] - 1
+    recorded = gate["default"]["final_goal_error_mm"]
+    assert abs(1e3 * np.median(errors) - recorded["median"]) <= 0.5
+
+
+def test_shipped_policy_picks_the_intended_goal_with_packed_goals():
+    packed = load_scenario(PACKED)
+    error, final = final_goal_error(packed)
+    assert error <= SUCCESS_RADIUS
+    others = np.delete(packed.goal_positions(), intended_goal_index(packed), axis=0)
+    assert np.linalg.norm(others - final, axis=-1).min() > SUCCESS_RADIUS

@@ -1,0 +1,157 @@
+"""The live operator (MeshcatOperatorSource) and ``teleop``: Meshcat input simulated through
+Meshcat's own websocket handler (the messages a browser sends for a key press, a slider drag and a
+gamepad), the cursor's motion compared with the documented rules worked out by hand."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+
+from maples_drake.apps.teleop import run_teleop
+from maples_drake.assembly.diagram import build_diagram
+from maples_drake.assembly.scenario import LiveInput, load_scenario
+from maples_drake.systems.meshcat_operator import (
+    KEYS,
+    SLIDERS,
+    MeshcatOperatorSource,
+    gamepad_velocity,
+)
+from tests.support import PICK, cursor_in_scene, packb
+
+H = 0.02
+START = np.array([0.45, 0.0, 0.30])
+CONFIG = LiveInput(speed=0.25, key_step=0.01, slider_step=0.005)
+SETTINGS = dataclasses.asdict(CONFIG)  # the source's plain arguments
+STEP = CONFIG.speed * H  # most the cursor moves per update, m
+KEY = {keycode: name for name, keycode, _, _ in KEYS}
+
+
+@pytest.fixture(scope="module")
+def meshcat():
+    return Meshcat()
+
+
+def press(meshcat: Meshcat, keycode: str, times: int = 1) -> None:
+    """What the page sends when the key bound to a button is pressed."""
+    for _ in range(times):
+        meshcat._InjectWebsocketMessage(packb({"type": "button", "name": KEY[keycode]}))
+
+
+def drag(meshcat: Meshcat, slider: str, value: float) -> None:
+    meshcat._InjectWebsocketMessage(packb({"type": "slider", "name": slider, "value": value}))
+
+
+def gamepad(meshcat: Meshcat, axes: list[float]) -> None:
+    message = {"index": 0, "button_values": [0.0] * 16, "axes": [float(a) for a in axes]}
+    meshcat._InjectWebsocketMessage(packb({"type": "gamepad", "name": "", "gamepad": message}))
+
+
+class Rig:
+    def __init__(self, meshcat: Meshcat):
+        meshcat.DeleteAddedControls()
+        self.meshcat = meshcat
+        self.dut = MeshcatOperatorSource(
+            meshcat=meshcat, **SETTINGS, period=H, initial_position=START
+        )
+        self.simulator = Simulator(self.dut)
+        self.simulator.Initialize()
+        self.k = -1
+
+    def update(self, n: int = 1) -> np.ndarray:
+        """Runs the next ``n`` control updates; returns the cursor after them."""
+        self.k += n
+        self.simulator.AdvanceTo((self.k + 0.5) * H)
+        return self.cursor()
+
+    def cursor(self) -> np.ndarray:
+        return self.dut.GetOutputPort("operator_position").Eval(self.simulator.get_context())
+
+
+def test_controls_and_start(meshcat):
+    rig = Rig(meshcat)
+    assert set(meshcat.GetButtonNames()) >= {name for name, *_ in KEYS}
+    assert set(meshcat.GetSliderNames()) >= set(SLIDERS)
+    assert [meshcat.GetSliderValue(s) for s in SLIDERS] == pytest.approx(START)
+    np.testing.assert_array_equal(rig.update(5), START)  # no input: the cursor rests
+
+
+def test_key_presses_move_the_cursor_at_the_speed_limit(meshcat):
+    rig = Rig(meshcat)
+    press(meshcat, "KeyW", 3)  # +x, 3 × 1 cm
+    for k in range(1, 9):
+        x = rig.update()
+        expected = START + [min(k * STEP, 0.03), 0.0, 0.0]
+        np.testing.assert_allclose(x, expected, atol=1e-12)
+    assert meshcat.GetSliderValue(SLIDERS[0]) == pytest.approx(0.48)  # the slider follows
+    press(meshcat, "KeyQ", 2)  # -z, 2 cm
+    press(meshcat, "KeyA")  # +y, 1 cm
+    x = rig.update(20)
+    np.testing.assert_allclose(x, START + [0.03, 0.01, -0.02], atol=1e-12)
+    # The diagonal move was velocity-limited too: one update moves at most speed × period.
+    press(meshcat, "KeyS", 5)
+    before = rig.cursor()
+    assert np.linalg.norm(rig.update() - before) == pytest.approx(STEP)
+
+
+def test_slider_drag_moves_the_cursor(meshcat):
+    rig = Rig(meshcat)
+    drag(meshcat, SLIDERS[2], 0.2)  # z from 0.30 to 0.20 m: 20 updates at 5 mm
+    for k in range(1, 25):
+        x = rig.update()
+        np.testing.assert_allclose(x, START + [0.0, 0.0, -min(k * STEP, 0.1)], atol=1e-12)
+
+
+def test_gamepad_stick_moves_the_cursor_and_the_box_holds_it(meshcat):
+    rig = Rig(meshcat)
+    gamepad(meshcat, [0.0, -1.0, 0.0, 0.0])  # left stick fully up: +x at the full speed
+    for k in range(1, 11):
+        np.testing.assert_allclose(rig.update(), START + [k * STEP, 0.0, 0.0], atol=1e-12)
+    gamepad(meshcat, [0.05, 0.0, 0.0, -0.05])  # inside the deadzone: rest
+    np.testing.assert_allclose(rig.update(5), START + [10 * STEP, 0.0, 0.0], atol=1e-12)
+    gamepad(meshcat, [0.0, 0.0, 0.0, -1.0])  # right stick up: +z until the box's top (0.6 m)
+    x = rig.update(100)
+    np.testing.assert_allclose(x, [START[0] + 10 * STEP, 0.0, CONFIG.workspace_max[2]], atol=1e-12)
+    gamepad(meshcat, [0.0, 0.0, 0.0, 0.0])
+
+
+def test_gamepad_velocity_mapping():
+    v = gamepad_velocity([0.0, -1.0, 0.0, 0.0], speed=0.2, deadzone=0.1)
+    np.testing.assert_allclose(v, [0.2, 0.0, 0.0])
+    v = gamepad_velocity([1.0, 0.0, 0.0, 1.0], speed=0.2, deadzone=0.1)
+    np.testing.assert_allclose(v, [0.0, -0.2, -0.2])
+    v = gamepad_velocity([0.55, 0.0, 0.0, 0.0], speed=0.2, deadzone=0.1)
+    np.testing.assert_allclose(v, [0.0, -0.2 * 0.45 / 0.9, 0.0])  # rescaled from the edge
+    np.testing.assert_array_equal(gamepad_velocity([0.09, -0.1], speed=0.2, deadzone=0.1), 0.0)
+    np.testing.assert_array_equal(gamepad_velocity([], speed=0.2, deadzone=0.1), 0.0)
+
+
+def test_keys_drive_the_cursor_and_the_robot_in_the_full_diagram(meshcat):
+    scenario = load_scenario(PICK)
+    meshcat.DeleteAddedControls()
+    source = MeshcatOperatorSource(meshcat=meshcat, **SETTINGS, period=scenario.control_period)
+    maples = build_diagram(scenario, controller="teleop", operator_source=source, meshcat=meshcat)
+    simulator = Simulator(maples.diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.2)
+    start_scene = cursor_in_scene(meshcat)
+    np.testing.assert_allclose(start_scene, START, atol=1e-12)
+    press(meshcat, "KeyD", 8)  # -y, 8 cm
+    simulator.AdvanceTo(1.5)
+    context = simulator.get_context()
+    logged = maples.logs.data(context)
+    operator = logged["operator"][-1]
+    np.testing.assert_allclose(operator, START + [0.0, -0.08, 0.0], atol=1e-12)
+    np.testing.assert_allclose(cursor_in_scene(meshcat), operator, atol=1e-12)
+    robot = logged["robot"][-1]
+    assert np.linalg.norm(robot - operator) < 0.01  # teleop follows the cursor
+
+
+def test_teleop_runs_in_real_time_and_writes_a_replay(meshcat, tmp_path):
+    meshcat.DeleteAddedControls()
+    html = tmp_path / "session.html"
+    result = run_teleop(PICK, duration=0.3, meshcat=meshcat, html=html, quiet=True)
+    assert result.simulated_time_s == pytest.approx(0.3)
+    np.testing.assert_allclose(result.tool_position, START, atol=2e-3)  # nobody moved
+    assert html.read_text().lstrip().lower().startswith("<!doctype html>")
