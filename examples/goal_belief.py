@@ -66,7 +66,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Scenario
 from maples_drake.systems.controllers.base import StepTimer
 
 # ---------------------------------------------------------------------------------------------
@@ -258,7 +259,7 @@ def make_with(config: GoalBeliefConfig) -> Callable[[Scenario], GoalBeliefAssist
     def make(scenario: Scenario) -> GoalBeliefAssistance:
         """Goal-belief assistance (Javdani et al. 2015 style), configured from the scenario."""
         return GoalBeliefAssistance(
-            goals=scenario.goal_positions(),
+            goals=arguments.goal_positions(scenario),
             horizon=scenario.mpc.horizon,
             rationality=config.rationality,
             teleop_gain=scenario.teleop.gain,

@@ -343,9 +343,9 @@ print(json.dumps(float(maples.controller.step_timer.step_ms[0])))
 
 
 def default_scenario():
-    """The default scenario (:class:`~maples_drake.assembly.scenario.Scenario` defaults, which
+    """The default scenario (:class:`~maples_drake.assembly.schema.Scenario` defaults, which
     ``diagrams/pick_four_blocks.yaml`` spells out)."""
-    from maples_drake.assembly.scenario import Scenario
+    from maples_drake.assembly.schema import Scenario
 
     return Scenario(name="pick_four_blocks")
 
@@ -375,7 +375,7 @@ def realtime_factor_section(
     ``controllers`` (default: every controller of :mod:`maples_drake.assembly.controller_registry`, in its
     order; plug-ins ``MODULE:CALLABLE`` too).
 
-    The default scenario (:class:`~maples_drake.assembly.scenario.Scenario` defaults, which
+    The default scenario (:class:`~maples_drake.assembly.schema.Scenario` defaults, which
     ``diagrams/pick_four_blocks.yaml`` spells out: seed 0, synthetic operator, control period
     0.02 s) with each controller: the median over :data:`REALTIME_RUNS` freshly built diagrams of
     simulated time / wall time of :func:`maples_drake.assembly.diagram.simulate` (``Simulator``
@@ -516,11 +516,12 @@ def step_time_scenario():
 def obstacle_round_trips(scenario, duration: float, seed: int = 0):
     """An operator that reaches, again and again, from the scenario's start through its obstacle
     to goal 1 (the obstacle scene's operator: nearly straight) and back, for ``duration`` s."""
+    from maples_drake.assembly import arguments
     from maples_drake.model.operators import OperatorTrajectory, synthetic_reach
 
     rng = np.random.default_rng(seed)
     start = np.array(scenario.operator.synthetic.start, dtype=float)
-    goal = scenario.goal_positions()[1]
+    goal = arguments.goal_positions(scenario)[1]
     times, points, here, clock = [np.zeros(1)], [start[None]], start, 0.0
     while clock < duration:
         for target in (goal, start):
@@ -932,9 +933,15 @@ def policy_section(repeats: int) -> dict[str, Any]:
     - ``policy_training``: the documented training command's wall time, quoted from the shipped
       policy's card (it is not re-run here).
     """
-    from maples_drake.assembly.scenario import Scenario, shipped_policy_path
+    from maples_drake.assembly.schema import Scenario
     from maples_drake.learning.generate import generate_dataset
-    from maples_drake.policy.network import NumpyPolicy, PolicyWeights, load_policy, read_card
+    from maples_drake.policy.network import (
+        NumpyPolicy,
+        PolicyWeights,
+        load_policy,
+        read_card,
+        shipped_policy_path,
+    )
 
     notes: list[str] = []
     scenario = Scenario(name="pick_four_blocks")

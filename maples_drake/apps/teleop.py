@@ -24,6 +24,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import MaplesDiagram, build_diagram
 from maples_drake.assembly.recording import write_replay
 from maples_drake.assembly.scenario import load_scenario
@@ -61,7 +62,7 @@ def make_live_source(scenario, kind: str, *, meshcat: Meshcat, port: int | None)
             workspace_max=live.workspace_max,
             slider_step=live.slider_step,
             period=scenario.control_period,
-            initial_position=scenario.robot.home_tool_position(),
+            initial_position=arguments.home_tool_position(scenario.robot),
             yaw=scenario.yaw.enabled,
             yaw_speed=live.yaw_speed,
             key_yaw_step_deg=live.key_yaw_step_deg,
@@ -78,7 +79,7 @@ def make_live_source(scenario, kind: str, *, meshcat: Meshcat, port: int | None)
             return UdpOperatorSource(
                 config=config,
                 period=scenario.control_period,
-                initial_position=scenario.robot.home_tool_position(),
+                initial_position=arguments.home_tool_position(scenario.robot),
                 yaw=scenario.yaw.enabled,
             )
         except OSError as error:

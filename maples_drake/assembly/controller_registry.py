@@ -85,14 +85,15 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from maples_drake.assembly import arguments
 from maples_drake.base.errors import InputError
 
 if TYPE_CHECKING:
     from pydrake.systems.framework import System
 
-    from maples_drake.assembly.scenario import Scenario
+    from maples_drake.assembly.schema import Scenario
 
 # ---------------------------------------------------------------------------------------------
 # The contract
@@ -281,30 +282,16 @@ class ControllerEntry:
     """Whether it builds in a yaw-mode scenario (the yaw experiment runs only those that do)."""
 
 
-def mpc_arguments(scenario: Scenario) -> dict[str, Any]:
-    """The keyword arguments of :class:`~maples_drake.systems.controllers.mpc.AlIlqrMpc` (and of the
-    blocks built on it) from ``scenario``: horizon, δt, the weights, the constraints, the solver's
-    options and the control period. The one place a scenario becomes an MPC."""
-    return dict(
-        horizon=scenario.mpc.horizon,
-        dt=scenario.mpc.dt,
-        Q=scenario.Q(),
-        R=scenario.R(),
-        P=scenario.P(),
-        constraints=scenario.mpc_constraints(),
-        options=scenario.solver_options(),
-        period=scenario.control_period,
-    )
-
-
 def _build_mpc(scenario: Scenario) -> System:
     from maples_drake.systems.controllers.mpc import AlIlqrMpc
 
     if scenario.yaw.enabled:  # the 4-D MPC: position and yaw
         from maples_drake.systems.controllers.yaw_mpc import AlIlqrYawMpc
 
-        return AlIlqrYawMpc(yaw=scenario.yaw_weights(), **mpc_arguments(scenario))
-    return AlIlqrMpc(**mpc_arguments(scenario))
+        return AlIlqrYawMpc(
+            yaw=arguments.yaw_weights(scenario), **arguments.mpc_arguments(scenario)
+        )
+    return AlIlqrMpc(**arguments.mpc_arguments(scenario))
 
 
 def _build_teleop(scenario: Scenario) -> System:
@@ -315,7 +302,7 @@ def _build_teleop(scenario: Scenario) -> System:
         horizon=scenario.mpc.horizon,
         gain=scenario.teleop.gain,
         period=scenario.control_period,
-        u_max=scenario.constraints.u_max,
+        u_max=arguments.command_limit(scenario),
         yaw_gain=yaw.teleop_gain if yaw.enabled else None,
         omega_max=yaw.omega_max if yaw.enabled else None,
     )
@@ -332,7 +319,7 @@ def _build_blend(scenario: Scenario) -> System:
         confidence_distance=b.confidence_distance,
         max_confidence=b.max_confidence,
         period=scenario.control_period,
-        u_max=scenario.constraints.u_max,
+        u_max=arguments.command_limit(scenario),
         yaw_teleop_gain=scenario.yaw.teleop_gain if scenario.yaw.enabled else None,
         omega_max=scenario.yaw.omega_max if scenario.yaw.enabled else None,
     )
@@ -341,8 +328,12 @@ def _build_blend(scenario: Scenario) -> System:
 def _build_policy(scenario: Scenario) -> System:
     from maples_drake.systems.controllers.maples_policy import MaplesPolicy, MaplesYawPolicy
 
-    weights = scenario.policy.load(yaw=scenario.yaw.enabled)  # InputError while no file is there
-    if weights.yaw:  # yaw mode (Policy.load refuses a yaw policy in a position-only scenario)
+    weights = arguments.policy_weights(
+        scenario.policy, yaw=scenario.yaw.enabled
+    )  # InputError while no file is there
+    if (
+        weights.yaw
+    ):  # yaw mode (arguments.policy_weights refuses a yaw policy in a position-only scenario)
         return MaplesYawPolicy(
             weights=weights,
             horizon=scenario.mpc.horizon,
@@ -368,10 +359,10 @@ def _build_guarded(scenario: Scenario) -> System:
             " policy's and MPC's); use it in a scenario without yaw mode",
             field="yaw.enabled",
         )
-    weights = scenario.policy.load()  # InputError while no policy file is there
-    path = scenario.policy.file()
+    weights = arguments.policy_weights(scenario.policy)  # InputError while no policy file is there
+    path = arguments.policy_file(scenario.policy)
     monitor = InputMonitor.from_card(read_card(path), source=card_path(path))
-    constraints = scenario.mpc_constraints()
+    constraints = arguments.mpc_constraints(scenario)
     first = 1 if scenario.constraints.table else 0  # the table comes first; the policy saw it
     return GuardedPolicy(
         weights=weights,

@@ -1,4 +1,4 @@
-"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.scenario.Scenario` (spec 6).
+"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.schema.Scenario` (spec 6).
 
 ::
 
@@ -39,8 +39,8 @@ from pydrake.systems.primitives import (
     VectorLogSink,
 )
 
-from maples_drake.assembly import controller_registry
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments, controller_registry
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.yaw import wrap
 from maples_drake.model.episode import EpisodeLog
 from maples_drake.model.goals import GOAL_ROW, select_predicted_goals_into, split_goals_vector
@@ -75,7 +75,7 @@ def make_safety_stage(scenario: Scenario) -> SafetyStage:
     """The final safety stage, always on: the scenario's speed limit, planes (the table) and
     ellipsoid obstacles, with its ``safety`` settings; in yaw mode also the yaw-rate box and its
     acceleration limit (``yaw.omega_max``, ``yaw.max_angular_acceleration``)."""
-    constraints = scenario.mpc_constraints()
+    constraints = arguments.mpc_constraints(scenario)
     yaw = {}
     if scenario.yaw.enabled:
         yaw = dict(
@@ -99,7 +99,7 @@ def make_safety_stage(scenario: Scenario) -> SafetyStage:
 def goal_grasps(scenario: Scenario, num_goals: int) -> tuple[np.ndarray, np.ndarray]:
     """(G,) grasp yaws ψ_g (rad) and (G,) symmetries n of ``num_goals`` goal slots: the
     scenario's when it has that many goals, else 0 and 1 (a goal source of another size)."""
-    yaws, symmetries = scenario.goal_yaws(), scenario.goal_symmetries()
+    yaws, symmetries = arguments.goal_yaws(scenario), arguments.goal_symmetries(scenario)
     if len(yaws) != num_goals:
         return np.zeros(num_goals), np.ones(num_goals, dtype=int)
     return yaws, symmetries
@@ -114,13 +114,13 @@ def add_scenario_robot(
     the tool sensor (in yaw mode, ``yaw.enabled``, with their yaw ports).
 
     Raises:
-        InputError: a bad ``robot:`` setting (see :meth:`~maples_drake.assembly.scenario.RobotConfig.arm`).
+        InputError: a bad ``robot:`` setting (see :func:`~maples_drake.assembly.arguments.arm`).
     """
     config = scenario.robot
-    stiffness, damping = config.gains()
+    stiffness, damping = arguments.servo_gains(config)
     return add_robot(
         builder,
-        arm=config.arm(),
+        arm=arguments.arm(config),
         stiffness=stiffness,
         damping=damping,
         control_period=scenario.control_period,
@@ -141,7 +141,7 @@ def intended_goal_index(scenario: Scenario) -> int:
     if goal >= 0:
         return goal
     rng = np.random.default_rng([scenario.seed, 7])
-    return int(rng.integers(len(scenario.goal_positions())))
+    return int(rng.integers(len(arguments.goal_positions(scenario))))
 
 
 def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
@@ -153,9 +153,11 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
     if scenario.operator.csv:
         return read_operator_csv(scenario.operator.csv)
     s = scenario.operator.synthetic
-    start = np.array(s.start, dtype=float) if s.start else scenario.robot.home_tool_position()
+    start = (
+        np.array(s.start, dtype=float) if s.start else arguments.home_tool_position(scenario.robot)
+    )
     index = intended_goal_index(scenario)
-    goal = scenario.goal_positions()[index]
+    goal = arguments.goal_positions(scenario)[index]
     reach = synthetic_reach(
         start,
         goal,
@@ -168,9 +170,9 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
         hold_time=s.hold_time,
         tremor_std=s.tremor_std,
     )
-    if not scenario.goals_move():
+    if not arguments.goals_move(scenario):
         return reach
-    motion = scenario.goal_motion()
+    motion = arguments.goal_motion(scenario)
     return carry_with_goal(
         reach,
         lambda t: np.array([motion.at(time)[0][index] for time in np.atleast_1d(t).tolist()]),
@@ -181,7 +183,7 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
 
 def make_goal_source(scenario: Scenario) -> GoalSource:
     """The scenario's goals at run time: static, at constant velocity, or along ``goals_csv``."""
-    return GoalSource(motion=scenario.goal_motion())
+    return GoalSource(motion=arguments.goal_motion(scenario))
 
 
 @dataclass
@@ -317,7 +319,7 @@ def build_diagram(
     )
     goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
     num_goals = goals.GetOutputPort("goals").size() // GOAL_ROW
-    rotations = scenario.goal_rotations()
+    rotations = arguments.goal_rotations(scenario)
     grasps = {}
     if yaw:
         goal_yaws, goal_symmetries = goal_grasps(scenario, num_goals)
@@ -395,7 +397,7 @@ def build_diagram(
     for spec in controller_registry.LOGGED_PORTS:  # the MPC's solver_status, the guard's status
         if block.HasOutputPort(spec.name):
             logs[spec.name] = block.GetOutputPort(spec.name)
-    if goal_source is not None or scenario.goals_move():  # the episode's goal path
+    if goal_source is not None or arguments.goals_move(scenario):  # the episode's goal path
         logs["goals"] = goals.GetOutputPort("goals")
     if yaw:
         logs.update(
@@ -522,7 +524,9 @@ def episode_weight(
     goals change over time; ``None``: the scenario's static goals."""
     weights = scenario.weights
     if goals is None:
-        return select_goals(reference, scenario.goal_positions(), weights.alpha, weights.beta)[0]
+        return select_goals(
+            reference, arguments.goal_positions(scenario), weights.alpha, weights.beta
+        )[0]
     steps = len(reference)
     weight = np.empty((steps, 1))
     select_predicted_goals_into(
@@ -552,7 +556,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     t = maples.logs.times(context)
     goals = data.get("goals")  # (T, G·7) when the goals change over time
     if goals is None:
-        goal_fields = {"goals": maples.scenario.goal_positions()}
+        goal_fields = {"goals": arguments.goal_positions(maples.scenario)}
     else:
         positions, _, valid = split_goals_vector(goals)
         path = positions.reshape(len(t), -1, 3)
@@ -604,7 +608,7 @@ def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:
     """Per step, the largest violation of the scenario's state constraints by the tool (m)."""
     from maples_drake.solver.ocp import state_constraints
 
-    c = state_constraints(scenario.mpc_constraints(), robot)
+    c = state_constraints(arguments.mpc_constraints(scenario), robot)
     return np.maximum(c.max(axis=-1), 0.0) if c.shape[-1] else np.zeros(len(robot))
 
 

@@ -59,8 +59,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from maples_drake.assembly import controller_registry
-from maples_drake.assembly.scenario import Goal, Scenario, load_scenario
+from maples_drake.assembly import arguments, controller_registry
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import Goal, Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import nearest_grasp_yaw
 from maples_drake.evaluation.surrogates import SURROGATE_KINDS, surrogate_operator
@@ -310,7 +311,7 @@ def with_operator(scenario: Scenario, *, seed: int, goal: int | None = None) -> 
 def home_start(scenario: Scenario) -> np.ndarray:
     """(3,) where the scenario's synthetic operator starts, m."""
     start = scenario.operator.synthetic.start
-    return np.array(start, dtype=float) if start else scenario.robot.home_tool_position()
+    return np.array(start, dtype=float) if start else arguments.home_tool_position(scenario.robot)
 
 
 def rotated_scenario(scenario: Scenario, angle_deg: float) -> Scenario:
@@ -319,9 +320,11 @@ def rotated_scenario(scenario: Scenario, angle_deg: float) -> Scenario:
     goals' grasp yaws (yaw mode; their symmetries are kept)."""
     rotation = axis_angle_rotation([0.0, 0.0, 1.0], math.radians(angle_deg))
     turned = copy.deepcopy(scenario)
-    positions = scenario.goal_positions()
+    positions = arguments.goal_positions(scenario)
     rpys = [g.rpy_deg for g in scenario.goals] or [[0.0, 0.0, 0.0]] * len(positions)
-    grasps = zip(np.degrees(scenario.goal_yaws()), scenario.goal_symmetries(), strict=True)
+    grasps = zip(
+        np.degrees(arguments.goal_yaws(scenario)), arguments.goal_symmetries(scenario), strict=True
+    )
     turned.goals = [
         Goal(
             position=[float(v) for v in rotation @ p],
@@ -352,7 +355,7 @@ def rotated_home(angle_deg: float, scenario: Scenario | None = None) -> tuple[fl
     - Otherwise, the inverse kinematics of the turned pose (:meth:`~maples_drake.model.robot.Arm.
       solve_ik`); None when it finds no solution within the limits.
     """
-    arm = (scenario or Scenario()).robot.arm()
+    arm = arguments.arm((scenario or Scenario()).robot)
     theta = math.radians(angle_deg)
     q = arm.home_positions.copy()
     yaw, tool = arm.base_yaw_joint(), arm.tool_axis_joint()
@@ -409,7 +412,7 @@ def tracking(scenario: Scenario, controllers: tuple[str, ...], count: int, seed:
 
 def noise(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
     """Noisy surrogates to goal ``i mod G``, scaled and rotated about the goal (paper IV-D)."""
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     start = home_start(scenario)
     operators = []
     for i in range(count):
@@ -427,7 +430,7 @@ def noise(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: in
 
 def novel(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
     """The scenario's operator to goal ``i mod G`` scaled by 1.2 about the goal plus a bias."""
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     operators = []
     for i in range(count):
         j = i % len(goals)
@@ -474,7 +477,7 @@ def rotated(
 
 def surrogates(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
     """``count`` operators of every surrogate kind, to goals in turn."""
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     start = home_start(scenario)
     operators = []
     for n, kind in enumerate(SURROGATE_KINDS):
@@ -495,7 +498,7 @@ def surrogates(scenario: Scenario, controllers: tuple[str, ...], count: int, see
 def packed(scenario: Scenario, controllers: tuple[str, ...], count: int):
     """The packed-goals scenario's operator, intended goal cycling from the scenario's own (the
     paper's case, the first episode) through the others, seeds from the scenario's."""
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     own = scenario.operator.synthetic.goal if scenario.operator.synthetic.goal >= 0 else 0
     operators = []
     for i in range(count):
@@ -550,7 +553,9 @@ def yaw_operator(
     if kind == "no yaw input":
         return reach
     grasp = float(
-        nearest_grasp_yaw(0.0, scenario.goal_yaws()[goal], scenario.goal_symmetries()[goal])
+        nearest_grasp_yaw(
+            0.0, arguments.goal_yaws(scenario)[goal], arguments.goal_symmetries(scenario)[goal]
+        )
     )
     direction = 1.0 if grasp >= 0.0 else -1.0
     end = grasp + (direction if kind == "over" else -direction) * offset
@@ -563,7 +568,7 @@ def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int)
     ``60 000 + seed``. Controllers that do not build in yaw mode
     (:func:`~maples_drake.assembly.controller_registry.runs_in_yaw_mode`: the guarded policy) are left out."""
     controllers = tuple(c for c in controllers if controller_registry.runs_in_yaw_mode(c))
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     operators = []
     for i in range(count):
         j = i % len(goals)
@@ -680,16 +685,23 @@ def closed_loop_cost(log: EpisodeLog, scenario: Scenario) -> float | None:
         return None
     terms = ocp.stage_terms(
         log.reference,
-        scenario.goal_positions(),
-        scenario.goal_rotations(),
-        scenario.P(),
+        arguments.goal_positions(scenario),
+        arguments.goal_rotations(scenario),
+        arguments.cost_matrices(scenario)[2],
         scenario.weights.alpha,
         scenario.weights.beta,
     )
     state = ocp.state_cost(
-        log.robot, log.reference, terms.weight, terms.goal, terms.goal_metric, scenario.Q()
+        log.robot,
+        log.reference,
+        terms.weight,
+        terms.goal,
+        terms.goal_metric,
+        arguments.cost_matrices(scenario)[0],
     )
-    control = ocp.control_cost(log.command, log.reference_velocity, scenario.R())
+    control = ocp.control_cost(
+        log.command, log.reference_velocity, arguments.cost_matrices(scenario)[1]
+    )
     return float(np.sum(state) + np.sum(control))
 
 
@@ -702,7 +714,7 @@ def passes_another_goal(log: EpisodeLog, scenario: Scenario, intended_goal: int)
 
     weights = scenario.weights
     weight, index = ocp.select_goals(
-        log.reference, scenario.goal_positions(), weights.alpha, weights.beta
+        log.reference, arguments.goal_positions(scenario), weights.alpha, weights.beta
     )[:2]
     pulled = weight < TRACKING_WEIGHT_THRESHOLD
     return bool(np.any(pulled & (index != intended_goal)))
@@ -742,7 +754,7 @@ def safety_check(log: EpisodeLog, scenario: Scenario) -> dict[str, Any]:
         violation = float(max(0.0, np.max(log.constraint_violation)))
     command = float(np.max(np.abs(log.command)))
     tool = max_tool_speed(log)
-    u_max = scenario.constraints.u_max
+    u_max = arguments.command_limit(scenario)
     depth = obstacle_depths(scenario, log.robot)
     inside = int(np.sum(depth > 0.0))
     deepest = float(np.max(depth)) if len(depth) else -np.inf

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from maples_drake.assembly import controller_registry
+from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.diagram import build_diagram
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.model.operators import OperatorTrajectory, synthetic_reach
 
 
@@ -34,9 +34,9 @@ def long_operator(
     """Chained reaches to random goals covering ``duration`` seconds; also the (end time, goal
     index) of each reach."""
     rng = np.random.default_rng(seed)
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     s = scenario.operator.synthetic
-    home = scenario.robot.home_tool_position()
+    home = arguments.home_tool_position(scenario.robot)
     times, points, reaches = [np.zeros(1)], [home[None]], []
     start, clock = home.copy(), 0.0
     while clock < duration:
@@ -87,7 +87,7 @@ def soak_controller(
     simulator = Simulator(maples.diagram)
     context = simulator.get_mutable_context()
     simulator.Initialize()
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     chunks, failures, nonfinite, worst_violation = [], 0, 0, 0.0
     reach_index, reached = 0, 0
     end = float(operator.t[-1])

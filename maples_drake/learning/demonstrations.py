@@ -47,7 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import nearest_grasp_yaw, unwrap
 from maples_drake.model.operators import (
@@ -193,9 +194,11 @@ def sample_demonstrations(
     translated together with the goal (and with the other goals, for ``goal_set="all"``); the
     robot starts at the first point plus noise.
     """
-    goals, rotations = scenario.goal_positions(), scenario.goal_rotations()
+    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
     s = scenario.operator.synthetic
-    home = np.array(s.start, dtype=float) if s.start else scenario.robot.home_tool_position()
+    home = (
+        np.array(s.start, dtype=float) if s.start else arguments.home_tool_position(scenario.robot)
+    )
     c = config
     if c.goal_set not in GOAL_SETS:
         raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}, got {c.goal_set!r}")
@@ -229,7 +232,7 @@ def scenario_grasps(scenario: Scenario) -> tuple[np.ndarray, np.ndarray] | None:
     """The scenario's (G,) grasp yaws (rad) and (G,) symmetries in yaw mode, else None."""
     if not scenario.yaw.enabled:
         return None
-    return scenario.goal_yaws(), scenario.goal_symmetries()
+    return arguments.goal_yaws(scenario), arguments.goal_symmetries(scenario)
 
 
 def add_synthetic_yaw(
@@ -450,7 +453,7 @@ def load_recordings(
 
     from maples_drake.model.operators import read_operator_csv
 
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     period = scenario.control_period
     recordings = []
     for path in recording_paths(paths):
@@ -484,7 +487,7 @@ def recording_demonstration(recording: Recording, scenario: Scenario) -> Demonst
     """A recording as it is, without augmentation: sampled every control period as the operator
     source samples it (:func:`demonstration_from_trajectory`), for its intended goal, the MPC
     selecting among all the scenario's goals; the robot starts at its first point."""
-    goals, rotations = scenario.goal_positions(), scenario.goal_rotations()
+    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
     j = recording.goal_index
     demo = demonstration_from_trajectory(
         recording.trajectory,
@@ -507,7 +510,7 @@ def recorded_demonstrations(
     """``count`` augmented demonstrations from recordings, taken in turn (round-robin from the
     ``first``-th use on), each with fresh augmentation (:func:`augment_demonstration`, the same
     as the synthetic reaches')."""
-    goals, rotations = scenario.goal_positions(), scenario.goal_rotations()
+    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
     if config.goal_set not in GOAL_SETS:
         raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}, got {config.goal_set!r}")
     grasps = scenario_grasps(scenario)

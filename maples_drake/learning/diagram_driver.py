@@ -17,9 +17,9 @@ import time
 import numpy as np
 from pydrake.systems.framework import Context, State
 
-from maples_drake.assembly import controller_registry
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import build_diagram
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.learning.samples import (
     HamiltonianSamples,
     Rollout,
@@ -156,8 +156,8 @@ def make_behaviour_controller(
         alpha=alpha,
         noise_std=noise_std,
         noise_seed=noise_seed,
-        u_max=scenario.constraints.u_max,
-        **controller_registry.mpc_arguments(scenario),
+        u_max=arguments.command_limit(scenario),
+        **arguments.mpc_arguments(scenario),
     )
 
 
@@ -211,7 +211,7 @@ def run_diagram(
         part = samples_from_solution(
             block.problem(inputs),
             solution,
-            u_max=scenario.constraints.u_max,
+            u_max=arguments.command_limit(scenario),
             demo=demo_label,
             step=k,
             with_hessian=with_hessian,

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Scenario
 from maples_drake.policy.network import PolicyWeights
 
 #: Seeds of the default scenario in the gate, and how many must succeed.
@@ -44,7 +45,7 @@ def diagram_episode(scenario: Scenario, weights: PolicyWeights) -> dict[str, Any
             weights=weights,
             horizon=scenario.mpc.horizon,
             period=scenario.control_period,
-            u_max=scenario.constraints.u_max,
+            u_max=arguments.command_limit(scenario),
             omega_max=scenario.yaw.omega_max,
         )
     else:
@@ -52,10 +53,10 @@ def diagram_episode(scenario: Scenario, weights: PolicyWeights) -> dict[str, Any
             weights=weights,
             horizon=scenario.mpc.horizon,
             period=scenario.control_period,
-            u_max=scenario.constraints.u_max,
+            u_max=arguments.command_limit(scenario),
         )
     result = simulate(build_diagram(scenario, controller=block))
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     final = result.log.robot[-1]
     distances = np.linalg.norm(goals - final, axis=-1)  # (G,)
     intended = intended_goal_index(scenario)

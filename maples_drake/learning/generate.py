@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.diagram_driver import run_diagram
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep

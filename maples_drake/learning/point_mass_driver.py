@@ -42,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.yaw import grasp_yaw_error, wrap
 from maples_drake.learning.demonstrations import Demonstration, pad_positions
 from maples_drake.learning.samples import (
@@ -103,17 +104,17 @@ class MpcSetup:
             period=scenario.control_period,
             dt=scenario.mpc.dt,
             horizon=scenario.mpc.horizon,
-            Q=scenario.Q(),
-            R=scenario.R(),
-            P=scenario.P(),
+            Q=arguments.cost_matrices(scenario)[0],
+            R=arguments.cost_matrices(scenario)[1],
+            P=arguments.cost_matrices(scenario)[2],
             alpha=scenario.weights.alpha,
             beta=scenario.weights.beta,
-            constraints=scenario.mpc_constraints(),
-            options=scenario.solver_options(),
+            constraints=arguments.mpc_constraints(scenario),
+            options=arguments.solver_options(scenario),
             reference_model=scenario.estimator.reference_model,
             jerk_psd=scenario.estimator.jerk_psd,
             measurement_std=scenario.estimator.measurement_std,
-            yaw=scenario.yaw_weights() if y.enabled else None,
+            yaw=arguments.yaw_weights(scenario) if y.enabled else None,
             yaw_jerk_psd=y.jerk_psd,
             yaw_measurement_std=math.radians(y.measurement_std_deg),
         )

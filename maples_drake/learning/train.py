@@ -44,7 +44,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.files import atomic_write, atomic_write_text
 from maples_drake.learning.demonstrations import (
     GOAL_SETS,
@@ -693,8 +694,8 @@ def _train(
                 " wrap(psi - psi_d0), omega_d0, psi (-) psi_g*0] (m, m/s, rad, rad/s)"
             ),
             "yaw": {
-                "weights": dataclasses.asdict(scenario.yaw_weights()),
-                "goal_symmetries": [int(n) for n in scenario.goal_symmetries()],
+                "weights": dataclasses.asdict(arguments.yaw_weights(scenario)),
+                "goal_symmetries": [int(n) for n in arguments.goal_symmetries(scenario)],
             },
         }
     card: dict[str, Any] = {

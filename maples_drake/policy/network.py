@@ -49,6 +49,7 @@ import numpy as np
 
 from maples_drake.base.arrays import load_npz, save_npz
 from maples_drake.base.errors import InputError
+from maples_drake.model.robot import models_directory
 
 INPUT_SIZE = 9
 HIDDEN_SIZE = 128
@@ -244,6 +245,19 @@ def _relu(h: np.ndarray, out: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # Files
 # ---------------------------------------------------------------------------------------------
+
+
+SHIPPED_POLICY = Path("policy") / "maples_policy.npz"
+"""The shipped policy, relative to :func:`maples_drake.model.robot.models_directory`."""
+SHIPPED_YAW_POLICY = Path("policy") / "maples_policy_yaw.npz"
+"""The shipped yaw policy (yaw mode), likewise."""
+
+
+def shipped_policy_path(yaw: bool = False) -> Path:
+    """``models/policy/maples_policy.npz`` (found by
+    :func:`maples_drake.model.robot.models_directory`); with ``yaw``, the yaw policy
+    ``models/policy/maples_policy_yaw.npz``."""
+    return models_directory() / (SHIPPED_YAW_POLICY if yaw else SHIPPED_POLICY)
 
 
 def card_path(path: str | Path) -> Path:

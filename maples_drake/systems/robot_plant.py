@@ -10,7 +10,7 @@
 The arm is a loaded and checked :class:`~maples_drake.model.robot.Arm` (:func:`maples_drake.model.robot.load_arm`;
 the diagram builder passes the scenario's ``robot:`` model, the shipped UR5 by default), and every
 plant and servo setting is a plain argument of :func:`add_robot` (the scenario's
-:class:`~maples_drake.assembly.scenario.RobotConfig` holds them with their units). Its actuators are Drake PD-controlled
+:class:`~maples_drake.assembly.schema.RobotConfig` holds them with their units). Its actuators are Drake PD-controlled
 actuators (``JointActuator.set_controller_gains``), which the SAP solver of the discrete plant
 integrates implicitly, so stiff gains are stable at a large plant time step. Like a real arm's
 controller, the servos also compensate the arm's weight: Drake's ``InverseDynamics`` in

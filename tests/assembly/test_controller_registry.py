@@ -17,7 +17,8 @@ import pytest
 
 from maples_drake.apps import bench, cli
 from maples_drake.assembly import controller_registry
-from maples_drake.assembly.scenario import Scenario, load_scenario, validate_scenario
+from maples_drake.assembly.scenario import load_scenario, validate_scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.evaluation import experiments, markdown, numbers, soak
 from tests.assembly.test_controller_plugins import TARGET, HoldPoint

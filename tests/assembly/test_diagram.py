@@ -27,6 +27,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import (
     build_diagram,
     intended_goal_index,
@@ -98,7 +99,7 @@ def test_teleop_ends_where_the_operator_stopped(pick):
     operator_stop = maples.operator.positions[-1]
     assert np.linalg.norm(log.robot[-1] - operator_stop) < 0.005
     # ... which is not the goal: the synthetic operator stops 1–4 cm short of it.
-    goal = pick.goal_positions()[intended_goal_index(pick)]
+    goal = arguments.goal_positions(pick)[intended_goal_index(pick)]
     assert np.linalg.norm(operator_stop - goal) > SUCCESS_RADIUS
 
 
@@ -113,7 +114,7 @@ def final_goal_errors(pick) -> dict[str, np.ndarray]:
     errors: dict[str, list[float]] = {"mpc": [], "teleop": []}
     for seed in SEEDS:
         scenario = dataclasses.replace(pick, seed=seed)
-        goal = scenario.goal_positions()[intended_goal_index(scenario)]
+        goal = arguments.goal_positions(scenario)[intended_goal_index(scenario)]
         for name, values in errors.items():
             log = simulate(build_diagram(scenario, controller=name)).log
             values.append(float(np.linalg.norm(log.robot[-1] - goal)))
@@ -139,7 +140,7 @@ def test_packed_goals_mpc_ends_at_the_goal_the_operator_stopped_nearest_to():
     scenario = load_scenario(PACKED)
     maples = build_diagram(scenario, controller="mpc")
     log = simulate(maples).log
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     nearest = int(np.argmin(np.linalg.norm(goals - maples.operator.positions[-1], axis=1)))
     assert nearest == scenario.operator.synthetic.goal
     assert np.linalg.norm(log.robot[-1] - goals[nearest]) <= scenario.success_radius

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import build_diagram, make_operator_trajectory, simulate
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.model.operators import OperatorTrajectory
@@ -56,8 +57,10 @@ def test_operator_dropout_stops_and_holds_the_robot_then_recovers() -> None:
     assert np.ptp(log.robot[held], axis=0).max() < 2e-3
     assert np.all(np.isfinite(log.command)) and np.all(np.isfinite(log.robot))
     # Recovery: the reach goes on to the goal once measurements return.
-    goal = scenario.goal_positions()[
-        np.argmin(np.linalg.norm(scenario.goal_positions() - trajectory.positions[-1], axis=1))
+    goal = arguments.goal_positions(scenario)[
+        np.argmin(
+            np.linalg.norm(arguments.goal_positions(scenario) - trajectory.positions[-1], axis=1)
+        )
     ]
     assert np.linalg.norm(log.robot[-1] - goal) < scenario.success_radius
     # The estimator counted the lost updates (one per control period of the window).
@@ -93,8 +96,10 @@ def _policy_episode(monkeypatch, bad: np.ndarray, start: float = 0.8, stop: floa
     maples = build_diagram(scenario, controller=controller)
     _faulty(monkeypatch, controller.period, start, stop, bad)
     result = simulate(maples, duration=trajectory.duration + 1.0)
-    goal = scenario.goal_positions()[
-        np.argmin(np.linalg.norm(scenario.goal_positions() - trajectory.positions[-1], axis=1))
+    goal = arguments.goal_positions(scenario)[
+        np.argmin(
+            np.linalg.norm(arguments.goal_positions(scenario) - trajectory.positions[-1], axis=1)
+        )
     ]
     return scenario, result, goal
 
@@ -169,7 +174,9 @@ def test_a_failing_solver_holds_the_robot_then_recovers(monkeypatch) -> None:
     assert np.ptp(robot[held], axis=0).max() < 3e-3
     assert status[-1, 4] == 30  # every forced failure counted, and no other
     assert np.all(status[(t > 1.45), 0] == 0)  # converging again
-    goal = scenario.goal_positions()[
-        np.argmin(np.linalg.norm(scenario.goal_positions() - trajectory.positions[-1], axis=1))
+    goal = arguments.goal_positions(scenario)[
+        np.argmin(
+            np.linalg.norm(arguments.goal_positions(scenario) - trajectory.positions[-1], axis=1)
+        )
     ]
     assert np.linalg.norm(robot[-1] - goal) < scenario.success_radius  # recovered

@@ -27,6 +27,7 @@ if str(REPO) not in sys.path:
 
 from examples import goal_belief  # noqa: E402  (the example lives outside the package)
 from maples_drake.apps.cli import main  # noqa: E402
+from maples_drake.assembly import arguments  # noqa: E402
 from maples_drake.assembly.diagram import build_diagram, intended_goal_index, simulate  # noqa: E402
 from maples_drake.assembly.scenario import load_scenario  # noqa: E402
 from maples_drake.evaluation import experiments  # noqa: E402
@@ -191,7 +192,9 @@ def test_the_example_reaches_the_operators_goal_among_packed_goals():
     scenario = load_scenario(PACKED)
     maples = build_diagram(scenario, controller=BY_FILE)
     result = simulate(maples)
-    goal = scenario.goal_positions()[scenario.operator.synthetic.goal]  # the operator's, by design
+    goal = arguments.goal_positions(scenario)[
+        scenario.operator.synthetic.goal
+    ]  # the operator's, by design
     assert np.linalg.norm(result.log.robot[-1] - goal) < scenario.success_radius
 
 

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from pydrake.systems.framework import LeafSystem
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import (
     build_diagram,
     intended_goal_index,
@@ -201,7 +202,9 @@ class AppearingGoal(LeafSystem):
 
 def test_a_users_goal_source_feeds_the_goal_weight():
     scenario = load_scenario(REPO / "diagrams" / "pick_four_blocks.yaml")
-    target = scenario.goal_positions()[intended_goal_index(scenario)]  # where the operator goes
+    target = arguments.goal_positions(scenario)[
+        intended_goal_index(scenario)
+    ]  # where the operator goes
     far = np.array([0.3, 0.4, 0.3])
     source = AppearingGoal(target, far, appear=1.0)
     log = simulate(build_diagram(scenario, controller="mpc", goal_source=source)).log

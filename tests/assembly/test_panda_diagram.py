@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from maples_drake.apps.cli import main
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import intended_goal_index, make_operator_trajectory
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.evaluation import experiments
@@ -33,7 +34,7 @@ def test_every_controller_reaches_the_goal_with_the_panda(scenario, controller, 
     assert main(["simulate", str(PANDA_PICK), "--controller", controller, "--out", str(out)]) == 0
     assert "panda_pick" in capsys.readouterr().out
     rows = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
-    goal = scenario.goal_positions()[intended_goal_index(scenario)]
+    goal = arguments.goal_positions(scenario)[intended_goal_index(scenario)]
     robot, operator = rows[-1, 7:10], rows[-1, 1:4]
     if controller == "teleop":
         np.testing.assert_allclose(robot, operator, atol=3e-3)

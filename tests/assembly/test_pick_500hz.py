@@ -11,7 +11,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from maples_drake.apps import bench
-from maples_drake.assembly import controller_registry
+from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.diagram import build_diagram, intended_goal_index, simulate
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.gc_pause import garbage_collector_paused
@@ -55,7 +55,7 @@ def test_the_assisted_controllers_reach_the_goal_at_500_hz(controller, seed):
     scenario = load_scenario(SCENARIO)
     scenario.seed = seed
     result = simulate(build_diagram(scenario, controller=controller))
-    goal = scenario.goal_positions()[intended_goal_index(scenario)]
+    goal = arguments.goal_positions(scenario)[intended_goal_index(scenario)]
     error = np.linalg.norm(result.log.robot[-1] - goal)
     assert error < scenario.success_radius, (controller, seed, error)
     assert len(result.log.t) == pytest.approx(result.simulated_time_s / 0.002 + 1, abs=1)

@@ -20,14 +20,10 @@ from hypothesis import strategies as st
 from pydrake.systems.framework import DiagramBuilder
 
 from maples_drake.apps.cli import main
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import add_scenario_robot
-from maples_drake.assembly.scenario import (
-    Goal,
-    RobotConfig,
-    Scenario,
-    load_scenario,
-    validate_scenario,
-)
+from maples_drake.assembly.scenario import load_scenario, validate_scenario
+from maples_drake.assembly.schema import Goal, RobotConfig, Scenario
 from maples_drake.base.errors import InputError
 from tests.support import PANDA_PICK, REPO, dh_pose, panda_dh_pose
 
@@ -60,11 +56,11 @@ def test_relative_model_path_is_relative_to_the_scenario_file(tmp_path):
     write_scenario(path, {"model": "../robots/arm.urdf", "home_positions": PANDA_HOME})
     robot = load_scenario(path).robot
     assert robot.model == str(model.resolve())
-    arm = robot.arm()
+    arm = arguments.arm(robot)
     assert (arm.base_frame, arm.tool_frame) == ("panda_link0", "panda_link8")  # root and end link
     assert arm.plant.num_actuators() == 7
     np.testing.assert_allclose(arm.p_WT_home, panda_dh_pose(PANDA_HOME)[:3, 3], atol=1e-12)
-    stiffness, damping = robot.gains()
+    stiffness, damping = arguments.servo_gains(robot)
     np.testing.assert_allclose(stiffness, arm.joint_inertias * 50.0**2)
     added = add_scenario_robot(DiagramBuilder(), Scenario(robot=robot))
     assert added.plant.num_actuators() == 7
@@ -105,11 +101,13 @@ def test_package_map_resolves_the_model_and_the_files_it_uses(tmp_path):
     shapes = [type(inspector.GetShape(g)).__name__ for g in inspector.GetGeometries(link0)]
     assert "Mesh" in shapes
     q = np.array(PANDA_HOME) + 0.1
-    np.testing.assert_allclose(robot.arm().tool_pose(q).GetAsMatrix4(), panda_dh_pose(q), atol=1e-9)
+    np.testing.assert_allclose(
+        arguments.arm(robot).tool_pose(q).GetAsMatrix4(), panda_dh_pose(q), atol=1e-9
+    )
 
 
 def test_default_robot_is_the_shipped_ur5():
-    arm = RobotConfig().arm()
+    arm = arguments.arm(RobotConfig())
     assert arm.is_shipped_ur5 and arm.num_joints == 6
     np.testing.assert_allclose(arm.p_WT_home, dh_pose(arm.home_positions)[:3, 3], atol=1e-12)
     np.testing.assert_array_equal(arm.scene_offset, 0.0)  # the scene where it always was
@@ -265,4 +263,4 @@ def test_a_goal_the_panda_cannot_reach_fails_naming_it(tmp_path):
 def test_shipped_panda_scenario_copy_loads_from_elsewhere(tmp_path):
     """The shipped scenario names its model by package URL, so a copy works anywhere."""
     shutil.copy(PANDA_PICK, tmp_path / "panda.yaml")
-    assert load_scenario(tmp_path / "panda.yaml").robot.arm().num_joints == 7
+    assert arguments.arm(load_scenario(tmp_path / "panda.yaml").robot).num_joints == 7

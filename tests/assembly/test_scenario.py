@@ -20,7 +20,9 @@ import numpy as np
 import pytest
 import yaml
 
-from maples_drake.assembly.scenario import Scenario, load_scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.operators import read_operator_csv
 
@@ -41,7 +43,7 @@ def test_pick_four_blocks_loads_and_is_the_default_scenario():
     scenario = load_scenario(PICK)
     assert scenario.name == "pick_four_blocks"
     assert scenario.controller == "mpc"
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     assert goals.shape == (4, 3)
     assert np.all(goals[:, 2] >= 0.0)  # on the table
     reach = np.linalg.norm(goals - [0.0, 0.0, 0.089159], axis=1)
@@ -54,7 +56,7 @@ def test_pick_four_blocks_loads_and_is_the_default_scenario():
 def test_packed_goals_loads_three_goals_five_centimetres_apart():
     scenario = load_scenario(PACKED)
     assert scenario.name == "packed_goals"
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     assert goals.shape == (3, 3)
     np.testing.assert_allclose(np.linalg.norm(np.diff(goals, axis=0), axis=1), 0.05, atol=1e-12)
     assert scenario.operator.synthetic.goal == 2

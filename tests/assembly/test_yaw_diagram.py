@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from maples_drake.apps.cli import main
-from maples_drake.assembly import controller_registry
+from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.diagram import build_diagram, make_operator_trajectory, simulate
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.yaw import grasp_yaw_error
@@ -161,7 +161,7 @@ def test_blending_turns_to_the_nearest_grasp_yaw_near_a_goal_and_teleop_keeps_it
     assert np.isnan(blend.operator_yaw).all()
     # Goal 0's grasp yaws are 20° + k·90°; the nearest to the start (0°) is 20°.
     assert math.degrees(blend.robot_yaw[-1]) == pytest.approx(20.0, abs=1.0)
-    far = np.linalg.norm(blend.reference - scenario.goal_positions()[0], axis=1) > 0.15
+    far = np.linalg.norm(blend.reference - arguments.goal_positions(scenario)[0], axis=1) > 0.15
     assert np.abs(np.degrees(blend.robot_yaw[far])).max() < 0.5  # no pull far from the goal
     teleop = simulate(build_diagram(scenario, controller="teleop")).log
     assert np.abs(np.degrees(teleop.robot_yaw)).max() < 0.5
@@ -179,5 +179,7 @@ def test_a_controller_without_a_yaw_rate_leaves_the_yaw_at_rest():
     log = result.log
     assert np.all(log.yaw_rate_command == 0.0)
     assert np.abs(np.degrees(log.robot_yaw)).max() < 0.5
-    assert np.linalg.norm(log.robot[-1] - scenario.goal_positions()[0]) < 0.01  # it still works
+    assert (
+        np.linalg.norm(log.robot[-1] - arguments.goal_positions(scenario)[0]) < 0.01
+    )  # it still works
     assert result.safety_summary()["nonfinite_yaw_rate"] == 0

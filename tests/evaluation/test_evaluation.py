@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from maples_drake.assembly import controller_registry
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments, controller_registry
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.evaluation import experiments, markdown
 from maples_drake.evaluation.surrogates import (
@@ -236,7 +236,7 @@ def test_safety_check_counts_speed_and_constraint_violations():
 def test_safety_check_counts_the_steps_inside_an_obstacle():
     """A sphere of radius 5 cm and an ellipsoid: depths and clearances by hand (exact for the
     sphere; the ellipsoid's along its shortest axis, where the bound is exact too)."""
-    from maples_drake.assembly.scenario import Ellipsoid
+    from maples_drake.assembly.schema import Ellipsoid
 
     scenario = Scenario()
     scenario.constraints.ellipsoids = [
@@ -263,7 +263,7 @@ def test_obstacle_operators_pass_through_the_obstacle():
         assert 0.04 <= min(sphere.radii) and max(sphere.radii) <= 0.06  # issue 12: 4–6 cm
         distance = np.linalg.norm(spec.operator.positions - sphere.center, axis=1)
         assert distance.min() < sphere.radii[0]  # the hand goes through it
-        goal = spec.scenario.goal_positions()[spec.target_goal]
+        goal = arguments.goal_positions(spec.scenario)[spec.target_goal]
         assert np.linalg.norm(goal - sphere.center) > sphere.radii[0] + 0.05  # goal well clear
 
 
@@ -288,7 +288,7 @@ def test_rotated_home_puts_the_tool_at_the_rotated_home_position(angle):
     c, s = math.cos(math.radians(angle)), math.sin(math.radians(angle))
     expected = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ p_WT_HOME
     np.testing.assert_allclose(tool, expected, atol=1e-9)
-    turned = scenario.goal_positions()
+    turned = arguments.goal_positions(scenario)
     np.testing.assert_allclose(
         np.linalg.norm(turned[:, :2], axis=1), np.linalg.norm(GOALS[:, :2], axis=1)
     )

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from maples_drake.assembly import arguments
 from maples_drake.base.yaw import grasp_yaw_error, nearest_grasp_yaw
 from maples_drake.evaluation import experiments
 
@@ -22,8 +23,8 @@ def planned():
 def test_the_rotated_blocks_are_turned_four_fold_blocks() -> None:
     scenario = experiments.default_yaw_scenario()
     assert scenario.yaw.enabled and scenario.name == "pick_rotated_blocks"
-    yaws = np.degrees(scenario.goal_yaws())
-    assert np.all(scenario.goal_symmetries() == 4)
+    yaws = np.degrees(arguments.goal_yaws(scenario))
+    assert np.all(arguments.goal_symmetries(scenario) == 4)
     assert np.all(np.abs(np.remainder(yaws, 90.0)) > 1.0)  # none at a multiple of 90°
 
 
@@ -37,7 +38,9 @@ def test_yaw_operators_stop_10_to_30_degrees_off_or_give_no_yaw_input(planned) -
             continue
         j = spec.target_goal
         grasp = float(
-            nearest_grasp_yaw(0.0, scenario.goal_yaws()[j], scenario.goal_symmetries()[j])
+            nearest_grasp_yaw(
+                0.0, arguments.goal_yaws(scenario)[j], arguments.goal_symmetries(scenario)[j]
+            )
         )
         final = float(spec.operator.yaw[-1])
         off = math.degrees(final - grasp)
@@ -46,7 +49,7 @@ def test_yaw_operators_stop_10_to_30_degrees_off_or_give_no_yaw_input(planned) -
         past = math.copysign(1.0, off) == math.copysign(1.0, grasp)
         assert past == (spec.group == "over")
         assert spec.operator.yaw[0] == 0.0  # starts at the robot's home yaw
-        off_grasp = abs(grasp_yaw_error(final, scenario.goal_yaws()[j], 4.0))
+        off_grasp = abs(grasp_yaw_error(final, arguments.goal_yaws(scenario)[j], 4.0))
         assert math.degrees(off_grasp) == pytest.approx(abs(off))  # still nearest that grasp yaw
     assert kinds == set(experiments.YAW_INPUTS)
 

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import torch
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.learning.demonstrations import (
@@ -233,7 +234,9 @@ def test_demonstrations_end_near_their_translated_goals(pick):
     offsets = np.stack([d.start - d.positions[0] for d in demos])
     assert 0.5 * config.start_noise_std < offsets.std() < 2 * config.start_noise_std
     # Translation moved the goals off the scenario's goal set (by at most the configured box).
-    nearest = np.min(np.linalg.norm(goals[:, None] - pick.goal_positions(), axis=-1), axis=1)
+    nearest = np.min(
+        np.linalg.norm(goals[:, None] - arguments.goal_positions(pick), axis=-1), axis=1
+    )
     assert nearest.max() > 0.01 and nearest.max() < np.linalg.norm(config.translation) + 1e-9
     for d in demos:
         np.testing.assert_allclose(d.goal_rotation @ d.goal_rotation.T, np.eye(3), atol=1e-12)
@@ -241,8 +244,8 @@ def test_demonstrations_end_near_their_translated_goals(pick):
 
 def test_goal_set_moves_with_the_demonstration(pick):
     config = DemoConfig()
-    goals0 = pick.goal_positions()
-    assert np.all(pick.goal_rotations() == np.eye(3))  # so each demo's rotations are Rotᵀ
+    goals0 = arguments.goal_positions(pick)
+    assert np.all(arguments.goal_rotations(pick) == np.eye(3))  # so each demo's rotations are Rotᵀ
     distances0 = np.linalg.norm(goals0[:, None] - goals0[None], axis=-1)
     off = ~np.eye(len(goals0), dtype=bool)
     for d in sample_demonstrations(pick, 30, np.random.default_rng(9), config):
@@ -343,7 +346,7 @@ def test_diagram_driver_with_the_mpc_reaches_the_goal(pick):
     from maples_drake.assembly.diagram import intended_goal_index
 
     result = run_diagram(pick)
-    goal = pick.goal_positions()[intended_goal_index(pick)]
+    goal = arguments.goal_positions(pick)[intended_goal_index(pick)]
     assert np.linalg.norm(result.states[0, -1] - goal) < 0.01
     # The samples' states are the measured tool positions the MPC was solved at.
     np.testing.assert_array_equal(result.samples.x, result.states[0, :-1])

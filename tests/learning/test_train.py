@@ -22,7 +22,9 @@ import numpy as np
 import pytest
 import torch
 
-from maples_drake.assembly.scenario import Goal, load_scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import Goal
 from maples_drake.learning import train
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
@@ -117,7 +119,7 @@ def test_translation_invariance(short_run, pick):
     shift = np.array([0.3, -0.2, 0.1])
     shifted = dataclasses.replace(
         pick,
-        goals=[Goal(position=list(g + shift)) for g in pick.goal_positions()],
+        goals=[Goal(position=list(g + shift)) for g in arguments.goal_positions(pick)],
         operator=dataclasses.replace(
             pick.operator,
             synthetic=dataclasses.replace(

@@ -24,6 +24,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.learning import train
@@ -64,7 +65,7 @@ def pick():
 @pytest.fixture(scope="module")
 def recordings_dir(pick, tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("recordings")
-    goals = pick.goal_positions()
+    goals = arguments.goal_positions(pick)
     for k, (j, rate) in enumerate(RECORDINGS):
         reach = synthetic_reach(HOME, goals[j], seed=10 + k, sample_rate=rate, hold_time=0.3)
         write_operator_csv(folder / f"reach_{k}.csv", reach)
@@ -239,7 +240,9 @@ GOALS = np.array([[0.4, -0.2, 0.05], [0.55, -0.08, 0.05], [0.55, 0.08, 0.05], [0
 @given(recordings())
 def test_a_recorded_demonstration_follows_the_recording(pick, tmp_path, recording):
     t, positions, j, n, t0 = recording
-    np.testing.assert_array_equal(pick.goal_positions(), GOALS)  # the scene the data assumes
+    np.testing.assert_array_equal(
+        arguments.goal_positions(pick), GOALS
+    )  # the scene the data assumes
     path = tmp_path / "recording.csv"
     write_operator_csv(path, OperatorTrajectory(t=t, positions=positions))
     (loaded,) = load_recordings([path], pick)
@@ -350,7 +353,7 @@ def test_resume_keeps_the_recordings_and_rejects_others(pick, recordings_dir, tm
 def test_resume_detects_a_recording_changed_since(pick, tmp_path):
     folder = tmp_path / "recs"
     folder.mkdir()
-    reach = synthetic_reach(HOME, pick.goal_positions()[1], seed=3, hold_time=0.2)
+    reach = synthetic_reach(HOME, arguments.goal_positions(pick)[1], seed=3, hold_time=0.2)
     write_operator_csv(folder / "a.csv", reach)
     loaded = load_recordings([folder], pick)
     tiny = TrainConfig(**dict(TINY_TRAINING, rounds=2))

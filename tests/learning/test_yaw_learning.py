@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.yaw import grasp_yaw_error, nearest_grasp_yaw
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
@@ -67,7 +68,7 @@ def test_synthetic_operators_turn_to_about_the_grasp_yaw_or_give_no_yaw_input() 
     config = DemoConfig()
     demos = sample_demonstrations(scenario(), 60, np.random.default_rng(1), config)
     absent = 0
-    goals = scenario().goal_yaws()
+    goals = arguments.goal_yaws(scenario())
     for demo in demos:
         assert abs(math.degrees(demo.start_yaw)) <= config.start_yaw_deg
         # The grasp yaws turned with the scene: every goal by the same angle.

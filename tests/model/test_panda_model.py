@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.multibody.tree import RevoluteJoint
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.model import robot
 from tests.support import PANDA_PICK, panda_dh_pose
@@ -30,7 +31,7 @@ MASSES = [4.970684, 0.646926, 3.228604, 3.587895, 1.225946, 1.666555, 0.735522]
 
 @pytest.fixture(scope="module")
 def panda() -> robot.Arm:
-    return load_scenario(PANDA_PICK).robot.arm()
+    return arguments.arm(load_scenario(PANDA_PICK).robot)
 
 
 def test_panda_loads_offline_from_its_package(panda):
@@ -79,7 +80,7 @@ def test_home_tool_position_is_the_forward_kinematics_of_any_home(tmp_path):
     data["goals"] = [{"position": [0.45, 0.1, 0.1]}]
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(data))
-    arm = load_scenario(path).robot.arm()
+    arm = arguments.arm(load_scenario(path).robot)
     X = panda_dh_pose(q)
     np.testing.assert_allclose(arm.p_WT_home, X[:3, 3], atol=1e-12)
     np.testing.assert_allclose(arm.R_WT_home.matrix(), X[:3, :3], atol=1e-12)
@@ -143,7 +144,7 @@ def test_default_gains_are_the_servo_law_of_the_home_inertias(panda, name):
 
 def test_each_block_is_reachable_with_the_flange_down(panda):
     """The IK of each goal at the home orientation, checked with the DH product."""
-    goals = load_scenario(PANDA_PICK).goal_positions()
+    goals = arguments.goal_positions(load_scenario(PANDA_PICK))
     np.testing.assert_allclose(goals, robot.pick_goals(), atol=1e-12)
     for goal in goals:
         q = panda.solve_ik(goal)

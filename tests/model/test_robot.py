@@ -177,7 +177,7 @@ def test_diagram_plant_shows_the_scene_as_world_geometry_with_nothing_to_collide
     from pydrake.systems.framework import DiagramBuilder
 
     from maples_drake.assembly.diagram import add_scenario_robot
-    from maples_drake.assembly.scenario import Scenario
+    from maples_drake.assembly.schema import Scenario
 
     robot_plant = add_scenario_robot(DiagramBuilder(), Scenario())
     plant, inspector = robot_plant.plant, robot_plant.scene_graph.model_inspector()

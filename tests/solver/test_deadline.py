@@ -14,8 +14,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import build_diagram, simulate
-from maples_drake.assembly.scenario import Scenario, validate_scenario
+from maples_drake.assembly.scenario import validate_scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.solver import al_ilqr
 from maples_drake.solver.al_ilqr import ProblemBatch, SolverOptions, SolverStatus, solve_batch
@@ -205,4 +207,4 @@ def test_the_scenario_field_is_checked():
     scenario.mpc.time_budget_ms = None
     validate_scenario(scenario)
     scenario.mpc.time_budget_ms = 0.5
-    assert scenario.solver_options().time_budget_ms == 0.5
+    assert arguments.solver_options(scenario).time_budget_ms == 0.5

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import (
@@ -205,10 +206,10 @@ def write(path: Path, text: str) -> Path:
 
 def test_scenario_goal_velocities_and_goals_csv(tmp_path):
     scenario = load_scenario(REPO / "diagrams" / "conveyor.yaml")
-    assert scenario.goals_move()
-    motion = scenario.goal_motion()
+    assert arguments.goals_move(scenario)
+    motion = arguments.goal_motion(scenario)
     np.testing.assert_array_equal(motion.velocities, [[0.0, 0.05, 0.0]] * 3)
-    assert not load_scenario(REPO / "diagrams" / "pick_four_blocks.yaml").goals_move()
+    assert not arguments.goals_move(load_scenario(REPO / "diagrams" / "pick_four_blocks.yaml"))
 
     (tmp_path / "paths").mkdir()
     write(
@@ -218,9 +219,11 @@ def test_scenario_goal_velocities_and_goals_csv(tmp_path):
     yaml = "goals_csv: paths/g.csv\ngoals:\n  - rpy_deg: [0, 0, 90]\n  - {}\n"
     scenario = load_scenario(write(tmp_path / "s.yaml", yaml))
     assert Path(scenario.goals_csv).is_absolute()  # relative to the scenario file
-    np.testing.assert_array_equal(scenario.goal_positions(), [[0.5, 0, 0.05], [0.4, 0, 0.05]])
-    assert scenario.goal_rotations().shape == (2, 3, 3)
-    p, v, valid = scenario.goal_motion().at(1.0)
+    np.testing.assert_array_equal(
+        arguments.goal_positions(scenario), [[0.5, 0, 0.05], [0.4, 0, 0.05]]
+    )
+    assert arguments.goal_rotations(scenario).shape == (2, 3, 3)
+    p, v, valid = arguments.goal_motion(scenario).at(1.0)
     np.testing.assert_allclose(p[0], [0.5, 0.05, 0.05])
     np.testing.assert_allclose(v[0], [0.0, 0.05, 0.0])
     assert valid.tolist() == [True, True]

@@ -18,7 +18,8 @@ from pydrake.systems.analysis import Simulator
 
 from maples_drake.assembly import controller_registry
 from maples_drake.assembly.diagram import build_diagram, simulate
-from maples_drake.assembly.scenario import Scenario, load_scenario, shipped_policy_path
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.evaluation.experiments import guard_metrics, obstacle_depths
 from maples_drake.policy.monitor import (
@@ -28,7 +29,7 @@ from maples_drake.policy.monitor import (
     unseen_constraint_clearance,
     write_to_card,
 )
-from maples_drake.policy.network import NumpyPolicy, load_policy, read_card
+from maples_drake.policy.network import NumpyPolicy, load_policy, read_card, shipped_policy_path
 from maples_drake.systems.controllers.guarded_policy import GuardedPolicy, hysteresis
 from tests.support import REPO
 

@@ -21,15 +21,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import (
     build_diagram,
     intended_goal_index,
     make_controller,
     simulate,
 )
-from maples_drake.assembly.scenario import load_scenario, shipped_policy_path
+from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
-from maples_drake.policy.network import PolicyWeights, card_path, load_policy
+from maples_drake.policy.network import PolicyWeights, card_path, load_policy, shipped_policy_path
 from maples_drake.systems.controllers.maples_policy import MaplesPolicy
 
 REPO = Path(__file__).resolve().parents[2]
@@ -178,7 +179,7 @@ def test_shipped_policy_card_describes_the_shipped_file():
 
 def final_goal_error(scenario) -> tuple[float, np.ndarray]:
     log = simulate(build_diagram(scenario, controller="policy")).log
-    goal = scenario.goal_positions()[intended_goal_index(scenario)]
+    goal = arguments.goal_positions(scenario)[intended_goal_index(scenario)]
     return float(np.linalg.norm(log.robot[-1] - goal)), log.robot[-1]
 
 
@@ -198,5 +199,5 @@ def test_shipped_policy_picks_the_intended_goal_with_packed_goals():
     packed = load_scenario(PACKED)
     error, final = final_goal_error(packed)
     assert error <= SUCCESS_RADIUS
-    others = np.delete(packed.goal_positions(), intended_goal_index(packed), axis=0)
+    others = np.delete(arguments.goal_positions(packed), intended_goal_index(packed), axis=0)
     assert np.linalg.norm(others - final, axis=-1).min() > SUCCESS_RADIUS

@@ -11,7 +11,8 @@ from pydrake.systems.analysis import Simulator
 
 from maples_drake.apps.teleop import run_teleop
 from maples_drake.assembly.diagram import build_diagram
-from maples_drake.assembly.scenario import LiveInput, load_scenario
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import LiveInput
 from maples_drake.systems.meshcat_operator import (
     KEYS,
     SLIDERS,

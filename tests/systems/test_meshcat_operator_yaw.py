@@ -10,7 +10,7 @@ import pytest
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
-from maples_drake.assembly.scenario import LiveInput
+from maples_drake.assembly.schema import LiveInput
 from maples_drake.model.goals import goals_vector
 from maples_drake.systems.meshcat_operator import (
     YAW_KEYS,

@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
+from maples_drake.assembly import arguments
 from maples_drake.systems import safety
 from maples_drake.systems.safety import (
     ACCELERATION,
@@ -635,7 +636,7 @@ def test_the_measured_arm_never_enters_the_obstacle_without_a_margin(speed) -> N
     (sphere,) = scenario.constraints.ellipsoids
     centre, radius = np.array(sphere.center), sphere.radii[0]
     start = np.array(scenario.operator.synthetic.start)
-    goal = scenario.goal_positions()[scenario.operator.synthetic.goal]
+    goal = arguments.goal_positions(scenario)[scenario.operator.synthetic.goal]
     along = (goal - start) / np.linalg.norm(goal - start)
     across = np.cross(along, [0.0, 0.0, 1.0])
     across /= np.linalg.norm(across)

@@ -16,8 +16,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import add_scenario_robot
-from maples_drake.assembly.scenario import RobotConfig, Scenario
+from maples_drake.assembly.schema import RobotConfig, Scenario
 from maples_drake.model import robot
 from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
 from tests.support import dh_pose, dh_tool_velocity, panda_dh_pose
@@ -214,7 +215,7 @@ def panda():
     from maples_drake.assembly.scenario import load_scenario
     from tests.support import PANDA_PICK
 
-    return load_scenario(PANDA_PICK).robot.arm()
+    return arguments.arm(load_scenario(PANDA_PICK).robot)
 
 
 def panda_stage(panda, **kwargs):

@@ -21,7 +21,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from maples_drake.assembly.diagram import add_scenario_robot
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.model import robot
 from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
 from tests.support import dh_pose

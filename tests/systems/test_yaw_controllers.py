@@ -21,7 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
-from maples_drake.assembly import controller_registry
+from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.policy.network import PolicyWeights, load_policy, save_policy
@@ -185,7 +185,7 @@ def test_the_registry_builds_the_yaw_blocks_in_yaw_mode() -> None:
 
 def test_a_yaw_policy_in_a_position_only_scenario_is_an_error_naming_the_file(tmp_path) -> None:
     scenario = load_scenario(REPO_DIAGRAMS)
-    path = scenario.policy.file(yaw=True)
+    path = arguments.policy_file(scenario.policy, yaw=True)
     position = replace(
         scenario, yaw=replace(scenario.yaw, enabled=False), policy=replace(scenario.policy)
     )
@@ -194,7 +194,7 @@ def test_a_yaw_policy_in_a_position_only_scenario_is_an_error_naming_the_file(tm
         controller_registry.build_controller(position, "policy")
     assert str(path) in str(error.value)
     # A position-only policy file still runs in yaw mode (the tool then keeps its yaw).
-    scenario.policy.path = str(position.policy.file().parent / "maples_policy.npz")
+    scenario.policy.path = str(arguments.policy_file(position.policy).parent / "maples_policy.npz")
     block = controller_registry.build_controller(scenario, "policy")
     assert isinstance(block, MaplesPolicy) and not block.HasOutputPort("tool_yaw_rate_command")
 
@@ -295,6 +295,6 @@ def test_yaw_policy_files_round_trip_and_keep_their_format(tmp_path) -> None:
         load_policy(tmp_path / "mixed.npz")
     with pytest.raises(ValueError, match="position-only"):
         MaplesYawPolicy(
-            weights=load_policy(load_scenario(REPO_DIAGRAMS).policy.file()),
+            weights=load_policy(arguments.policy_file(load_scenario(REPO_DIAGRAMS).policy)),
             horizon=3,
         )

@@ -4,7 +4,7 @@
 :mod:`maples_drake.policy.network` (torch is not needed to simulate), on the common controller
 ports of :mod:`maples_drake.systems.controllers.base`. The block is given the weights; reading a policy
 file (and saying what is wrong with it) is the scenario's and learning's job
-(:meth:`maples_drake.assembly.scenario.Policy.load`, :func:`maples_drake.policy.network.load_policy`).
+(:func:`maples_drake.assembly.arguments.policy_weights`, :func:`maples_drake.policy.network.load_policy`).
 :class:`MaplesYawPolicy` is the yaw policy (12 → 128 → 4, yaw mode). Algorithm 1's mixing block,
 the MPC mixed with the policy for generating data, is learning's:
 :class:`maples_drake.learning.diagram_driver.BehaviourController`.
