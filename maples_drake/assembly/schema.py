@@ -11,14 +11,14 @@ Goals default to the four blocks of the shipped pick scene; the table plane is t
 top. Matrices that are diagonal in practice (Q, R, P) are given as their diagonals.
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.math import RollPitchYaw
 
 from maples_drake.model.pose_stream import PoseStream
+
+# No `from __future__ import annotations` here: pydrake's yaml_load_typed reads the fields' real types.
 
 REFERENCE_MODELS = ("constant_acceleration", "constant_velocity", "constant_position")
 
