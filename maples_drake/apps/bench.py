@@ -31,6 +31,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -1011,19 +1012,50 @@ def policy_section(repeats: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 
 
+def render_markdown(output: dict[str, Any], parts: dict[str, dict[str, Any]], command: str) -> str:
+    """The tables bench prints, as a markdown page: one ``##`` heading per section (its name),
+    its text in a fenced block, under a line naming the command and the machine."""
+    info = output["machine"]
+    lines = [
+        "# maples-drake bench",
+        "",
+        f"Written by `{command}` on {info['platform']} ({info['cpu_count']} CPUs), "
+        f"Python {info['python']}, drake {info['drake']}, {output['repeats']} repeats.",
+    ]
+    for name, part in parts.items():
+        lines += ["", f"## {name}", "", "```text", SECTIONS[name].render(part), "```"]
+    return "\n".join(lines) + "\n"
+
+
+def _check_markdown_path(path: str) -> Path:
+    """``--markdown PATH``: checked before anything is timed (its folder must exist)."""
+    from maples_drake.base.errors import InputError
+
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(f"--markdown: {path} is a directory", source="arguments")
+    if not target.parent.is_dir():
+        raise InputError(f"--markdown: folder {target.parent} does not exist", source="arguments")
+    return target
+
+
 def run_bench(
     as_json: bool,
     repeats: int,
     only: str | None = None,
     controllers: Sequence[str] | None = None,
+    markdown: str | None = None,
 ) -> int:
-    """``maples-drake bench [--json] [--repeats R] [--only S,...] [--controller C ...]``: runs the
-    sections (every one, or those named), prints, returns 0. ``controllers`` go to the sections
-    that time controllers."""
+    """``maples-drake bench [--json] [--repeats R] [--only S,...] [--controller C ...]
+    [--markdown PATH]``: runs the sections (every one, or those named), prints, returns 0.
+    ``controllers`` go to the sections that time controllers; ``markdown`` also writes the
+    printed tables to that file (:func:`render_markdown`, atomically)."""
     from maples_drake.base.errors import InputError
+    from maples_drake.base.files import atomic_write_text
 
     if repeats < 1:
         raise InputError(f"--repeats must be ≥ 1, got {repeats}", source="arguments")
+    markdown_path = _check_markdown_path(markdown) if markdown else None
     names = list(SECTIONS) if not only else [n.strip() for n in only.split(",") if n.strip()]
     unknown = [n for n in names if n not in SECTIONS]
     if unknown or not names:
@@ -1052,4 +1084,16 @@ def run_bench(
             print()
             print(SECTIONS[name].render(part))
     sys.stdout.flush()
+    if markdown_path is not None:
+        command = "maples-drake bench" + "".join(
+            [f" --only {','.join(names)}" if only else "", f" --repeats {repeats}"]
+            + [f" --controller {c}" for c in controllers or ()]
+            + [f" --markdown {markdown}"]
+        )
+        try:
+            atomic_write_text(markdown_path, render_markdown(output, parts, command))
+        except OSError as error:
+            raise InputError(
+                f"--markdown: cannot write {markdown}: {error}", source="arguments"
+            ) from error
     return 0

@@ -51,7 +51,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from maples_drake.apps.bench import run_bench
 
     return run_bench(
-        as_json=args.json, repeats=args.repeats, only=args.only, controllers=args.controller
+        as_json=args.json,
+        repeats=args.repeats,
+        only=args.only,
+        controllers=args.controller,
+        markdown=args.markdown,
     )
 
 
@@ -490,6 +494,11 @@ def make_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=50, help="timed repeats per figure")
+    bench.add_argument(
+        "--markdown",
+        metavar="PATH",
+        help="also write the printed tables to this markdown file (e.g. docs/results/bench.md)",
+    )
     bench.add_argument(
         "--only",
         metavar="SECTION[,SECTION]",
