@@ -1,5 +1,5 @@
 """Helpers shared by several test modules (not a test module): headless-Chromium replays, Meshcat
-messages, UR5 and Panda closed-form kinematics, spec section 8's metric keys, the first-stage Hamiltonian
+messages, UR5 and Panda closed-form kinematics, the per-episode metric keys (docs/evaluation.md), the first-stage Hamiltonian
 and tiny training runs."""
 
 import re
@@ -273,7 +273,7 @@ def panda_dh_pose(q: np.ndarray) -> np.ndarray:
 # Metrics
 # ---------------------------------------------------------------------------------------------
 
-#: The per-episode metric keys of spec section 8.
+#: The per-episode metric keys (docs/evaluation.md, 'Metrics').
 SPEC_METRIC_KEYS = (
     "intended_goal",
     "reached_goal",
@@ -294,7 +294,7 @@ SPEC_METRIC_KEYS = (
 
 
 def first_stage_hamiltonian(problem: ocp.Problem, solution) -> Callable[[np.ndarray], float]:
-    """``u ↦ H(x*_0, u)`` (numpy) built from a solution's first knot (spec section 5);
+    """``u ↦ H(x*_0, u)`` (numpy) built from a solution's first knot (docs/solver.md, 'The Hamiltonian');
     ``solution`` is an AL-iLQR ``Solution`` or a Drake ``ReferenceSolution``."""
     terms = problem.stage_terms()
 

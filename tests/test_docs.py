@@ -57,3 +57,31 @@ def test_the_readme_gives_the_test_command_ci_runs():
     command = "bash .ci/setup && .venv/bin/python -m pytest -q"
     assert command in README.read_text(encoding="utf-8")
     assert command in (REPO / ".ci" / "run").read_text(encoding="utf-8")
+
+
+# A docstring or comment points at a page and a section: docs/solver.md, 'The problem'.
+SECTION_REFERENCE = re.compile(r"docs/([a-z_]+\.md)(?:, '([^']+)')?")
+
+
+def headings(page: Path) -> list[str]:
+    """The page's headings, without their ``#`` and backquotes."""
+    text = FENCE.sub("", page.read_text(encoding="utf-8"))
+    return [
+        line.lstrip("#").strip().replace("`", "")
+        for line in text.splitlines()
+        if line.startswith("#")
+    ]
+
+
+def test_every_section_the_code_points_at_exists():
+    wrong = []
+    for path in [*(REPO / "maples_drake").rglob("*.py"), *(REPO / "tests").rglob("*.py")]:
+        if path == Path(__file__).resolve():
+            continue
+        for page, section in SECTION_REFERENCE.findall(path.read_text(encoding="utf-8")):
+            target = REPO / "docs" / page
+            if not target.exists():
+                wrong.append(f"{path.relative_to(REPO)}: no page docs/{page}")
+            elif section and not any(h.startswith(section) for h in headings(target)):
+                wrong.append(f"{path.relative_to(REPO)}: no section '{section}' in docs/{page}")
+    assert not wrong, wrong

@@ -1,4 +1,4 @@
-"""``maples-drake bench``: the timing figures of spec section 9, all measured in one run.
+"""``maples-drake bench``: the timing figures (docs/deployment.md, 'Speed'), all measured in one run.
 
 The bench is a registry of sections. Each section is a function ``(repeats) -> dict`` whose dict
 is merged into the JSON output under its own keys, plus a function that renders that part as

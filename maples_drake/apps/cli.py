@@ -323,11 +323,11 @@ def make_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON (spec 7)")
+    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON")
     solve.add_argument("problem", help="PROBLEM.json")
     solve.set_defaults(run=_cmd_solve)
 
-    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario (spec 7)")
+    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario")
     simulate.add_argument("scenario", help="SCENARIO.yaml")
     _add_controller_argument(simulate, "the controller (default: the scenario's)", many=False)
     simulate.add_argument("--operator-csv", help="operator trajectory CSV (t,x,y,z) to replay")
@@ -339,7 +339,7 @@ def make_parser() -> argparse.ArgumentParser:
     simulate.set_defaults(run=_cmd_simulate)
 
     generate = commands.add_parser(
-        "generate", help="Hamiltonian training data by Algorithm 1 (spec 5) into an .npz"
+        "generate", help="Hamiltonian training data by Algorithm 1 into an .npz"
     )
     generate.add_argument("scenario", help="SCENARIO.yaml")
     generate.add_argument("--out", required=True, help="DATASET.npz to write")
@@ -361,7 +361,7 @@ def make_parser() -> argparse.ArgumentParser:
     generate.add_argument("--quiet", action="store_true", help="no progress bar")
     generate.set_defaults(run=_cmd_generate)
 
-    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1 (spec 5)")
+    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1")
     train.add_argument("scenario", help="SCENARIO.yaml")
     train.add_argument("--out", help="run directory (default out/train_<scenario>)")
     train.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
@@ -491,7 +491,7 @@ def make_parser() -> argparse.ArgumentParser:
     soak.add_argument("--out", default="out/soak.json", help="report file (JSON)")
     soak.set_defaults(run=_cmd_soak)
 
-    bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
+    bench = commands.add_parser("bench", help="timing figures measured in one run")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=50, help="timed repeats per figure")
     bench.add_argument(

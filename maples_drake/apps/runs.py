@@ -1,6 +1,6 @@
 """What ``maples-drake simulate`` does: one episode from a scenario file to an output directory.
 
-The output directory gets ``metrics.json`` (spec section 8), ``trajectory.csv`` (spec section 7),
+The output directory gets ``metrics.json`` (docs/evaluation.md, 'Metrics'), ``trajectory.csv`` (docs/evaluation.md, 'Files simulate writes'),
 the figures ``xy.png``, ``3d.png``, ``xyz_time.png``, ``goal_distances.png``, with goals that move
 ``goals.csv`` (the goals at every control step, in the goal-path CSV format that ``goals_csv``
 reads), and with Meshcat a self-contained ``replay.html``. Every file is written atomically after the simulation has finished,

@@ -1,7 +1,7 @@
 """Sends an operator CSV as a UDP pose stream, paced in real time: a stand-in for a VR bridge.
 
 ``maples-drake send-poses CSV [--port 5005] [--rate 50] [--speed 1] [--format json|binary]``
-(or ``python -m maples_drake.apps.send_poses``). The trajectory (spec section 7 CSV, ``t,x,y,z``)
+(or ``python -m maples_drake.apps.send_poses``). The trajectory (an operator CSV, ``t,x,y,z``, docs/live.md)
 is resampled at ``rate`` Hz by linear interpolation and each sample goes out as one datagram in
 the format of :mod:`maples_drake.model.pose_stream`, with ``t`` = the sample's time since the CSV's first
 row plus ``t0``. A CSV with a ``yaw`` column (``t,x,y,z,yaw``) sends the yaw too (interpolated

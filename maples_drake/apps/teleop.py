@@ -1,6 +1,6 @@
 """What ``maples-drake teleop`` does: a person drives the assisted UR5 live, in real time.
 
-The diagram is the simulation's (spec section 6) with a live operator source in place of the
+The diagram is the simulation's (docs/architecture.md, 'The diagram') with a live operator source in place of the
 replayed trajectory:
 
 - ``--input meshcat`` (default): :class:`~maples_drake.systems.meshcat_operator.MeshcatOperatorSource`,

@@ -1,4 +1,4 @@
-"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.scenario.Scenario` (spec 6).
+"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.scenario.Scenario` (docs/architecture.md, 'The diagram').
 
 ::
 
@@ -9,7 +9,7 @@
                                 └────────────────────────┤                                    ▼
                                         tool_position ◀──┴── ToolSensor ◀── MultibodyPlant (arm)
 
-In yaw mode (the scenario's ``yaw.enabled``; README "Orientation (yaw)") the same blocks carry
+In yaw mode (the scenario's ``yaw.enabled``; docs/orientation.md) the same blocks carry
 the yaw too: the operator's yaw into the estimator (with the tool sensor's ``tool_yaw``), the
 goal weight's grasp yaws, the controller's yaw inputs and ``tool_yaw_rate_command`` (a constant 0
 when the block has none), the safety stage's yaw-rate rule and the velocity stage's turn.
@@ -247,7 +247,7 @@ def build_diagram(
     robot_positions: np.ndarray | None = None,
     goal_source: LeafSystem | None = None,
 ) -> MaplesDiagram:
-    """Builds the full diagram of spec section 6 from a scenario.
+    """Builds the full diagram (docs/architecture.md, 'The diagram') from a scenario.
 
     Args:
         scenario: every tunable number.
@@ -351,7 +351,7 @@ def build_diagram(
         "nearest_goal": goal_weight.GetOutputPort("nearest_goal"),
         "nearest_goal_rotation": goal_weight.GetOutputPort("nearest_goal_rotation"),
     }
-    if yaw:  # the yaw mode's operator yaw, tool yaw and their reference (README "Orientation")
+    if yaw:  # the yaw mode's operator yaw, tool yaw and their reference (docs/orientation.md)
         if source.HasOutputPort("operator_yaw"):
             operator_yaw = source.GetOutputPort("operator_yaw")
         else:  # a live or streamed source without yaw: no yaw input
@@ -562,7 +562,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
             "goal_valid": valid.reshape(len(t), -1),
         }
     yaw_fields = {}
-    if "robot_yaw" in data:  # yaw mode (README "Orientation (yaw)")
+    if "robot_yaw" in data:  # yaw mode (docs/orientation.md)
         num_goals = len(np.atleast_2d(goal_fields["goals"]))
         goal_yaws, goal_symmetries = goal_grasps(maples.scenario, num_goals)
         yaw_fields = dict(

@@ -1,4 +1,4 @@
-"""The scenario: every number a user may tune, with its unit, loaded from YAML (spec section 7).
+"""The scenario: every number a user may tune, with its unit, loaded from YAML (docs/architecture.md, 'The diagram').
 
 A scenario is a typed dataclass tree read with pydrake's ``yaml_load_typed`` (unknown keys are
 rejected). :func:`load_scenario` adds the checks that the schema cannot express — goal inside the
@@ -126,7 +126,7 @@ class Ellipsoid:
 
 @dataclass
 class ConstraintSet:
-    """Constraints of the MPC (spec section 2)."""
+    """Constraints of the MPC (docs/solver.md, 'The problem')."""
 
     table: bool = True
     """Keep the tool above the table top (plus ``table_clearance``)."""
@@ -194,7 +194,7 @@ class Operator:
 
 @dataclass
 class Estimator:
-    """The constant-acceleration Kalman filter of the operator reference (spec section 3)."""
+    """The constant-acceleration Kalman filter of the operator reference (docs/solver.md, 'The operator reference')."""
 
     jerk_psd: float = 10.0
     """Process noise: spectral density of the operator's jerk (m²/s⁵)."""
@@ -243,11 +243,11 @@ def shipped_policy_path(yaw: bool = False) -> Path:
 @dataclass
 class Yaw:
     """Orientation-aware assistance: position plus yaw ψ about W z (:mod:`maples_drake.base.yaw` fixes
-    the conventions). Off by default: the position-only diagram of spec section 6, unchanged."""
+    the conventions). Off by default: the position-only diagram, unchanged."""
 
     enabled: bool = False
     """Yaw mode: the estimator, goal weight, controllers that support it, safety and velocity
-    stages and the logs carry the yaw too (README "Orientation (yaw)")."""
+    stages and the logs carry the yaw too (docs/orientation.md)."""
     q: float = 1.0
     """Operator yaw-tracking weight on ψ − ψ_d (1/rad²); Q's counterpart."""
     p: float = 2.0
@@ -301,7 +301,7 @@ class Policy:
         field_name = "policy.path" if self.path else None
         if not path.is_file():
             raise InputError(
-                "policy file not found; train one with `maples-drake train` (see README)",
+                "policy file not found; train one with `maples-drake train` (see docs/learning.md)",
                 source=path,
                 field=field_name,
             )
@@ -319,7 +319,7 @@ class Policy:
 @dataclass
 class RobotConfig:
     """The simulated arm and its joint servos (the scenario's ``robot:`` section). Every field has
-    its unit in its docstring; see the README's "Bring your own robot"."""
+    its unit in its docstring; see docs/robots.md."""
 
     model: str = ""
     """The arm's model: a URDF, SDF or MJCF file (absolute, or relative to the scenario file) or a
@@ -502,7 +502,7 @@ class Scenario:
     seed: int = 0
     """Seed of the synthetic operator and of the measurement noise."""
     success_radius: float = 0.01
-    """Radius (m) within which a goal counts as reached (spec section 8)."""
+    """Radius (m) within which a goal counts as reached (docs/evaluation.md, 'Metrics')."""
 
     # -- derived quantities ----------------------------------------------------------------
 

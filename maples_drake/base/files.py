@@ -7,7 +7,7 @@ any point (an exception in the writer, a full disk, Ctrl-C) leaves the previous 
 and no temporary behind. The new file gets an existing target's permissions, else the usual
 ``0666`` less the umask (``mkstemp``'s ``0600`` is not kept).
 
-This module imports nothing of the package: it is the lowest layer (see the README's
+This module imports nothing of the package: it is the lowest layer (see docs/architecture.md's
 architecture table).
 """
 

@@ -1,7 +1,7 @@
 """Yaw about the vertical: the conventions, wrapping, and the difference to a goal's grasp yaws.
 
 Pure math (numpy and Python floats; nothing here imports Drake). The conventions, fixed once for
-the whole package, as spec section 1 fixes those of position:
+the whole package, as docs/solver.md, 'Symbols and conventions', fixes those of position:
 
 - **Yaw** ``ψ`` (rad) is a rotation about W's z axis (up), right-handed: positive is
   counter-clockwise seen from above. The robot's yaw is that of its tool frame T *relative to the

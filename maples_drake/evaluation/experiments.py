@@ -3,7 +3,7 @@
 An experiment is a list of :class:`EpisodeSpec`: one operator trajectory (and scenario, and robot
 start) per *operator index*, repeated for every controller, so that the controllers are compared
 on exactly the same inputs. :func:`run_episode` simulates one spec in the full diagram and returns
-its spec-8 metrics, its log and its safety check; it is what the runner's worker processes call.
+its metrics (docs/evaluation.md, 'Metrics'), its log and its safety check; it is what the runner's worker processes call.
 
 ========== ============================================================================ ===========
 experiment  operators                                                                    paper
@@ -39,7 +39,7 @@ operator on S's robot (its ``robot:`` section copied over), and fails with an
 turns the arm's start pose as :func:`rotated_home` says, and leaves out the angles at which the arm
 cannot start (its base joint cannot turn that far: the Panda's ±180°).
 
-Besides spec section 8, each episode records ``wrong_goal`` (a goal reached, but not the intended
+Besides the metrics of docs/evaluation.md, each episode records ``wrong_goal`` (a goal reached, but not the intended
 one), ``closed_loop_cost`` (eq. 1's stage cost ``w‖x − x_d‖²_Q + (1 − w)‖x − g*‖²_P̃ +
 ‖u − u_d‖²_R`` summed over the episode's control steps, with ``x`` the measured tool, ``x_d`` and
 ``u_d`` the Kalman reference, ``u`` the command: :mod:`maples_drake.solver.ocp`'s functions),
@@ -207,7 +207,7 @@ class EpisodeResult:
 
     spec: EpisodeSpec
     metrics: dict[str, Any]
-    """Spec section 8 plus ``wrong_goal``, ``closed_loop_cost``, ``target_goal`` and the tags."""
+    """The metrics (docs/evaluation.md, 'Metrics') plus ``wrong_goal``, ``closed_loop_cost``, ``target_goal`` and the tags."""
     log: EpisodeLog
     safety: dict[str, Any]
     wall_time_s: float

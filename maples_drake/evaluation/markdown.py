@@ -229,7 +229,7 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
         "Rates over the named experiment; median final error, agreement and cost ratio over all "
         "of a controller's episodes but the obstacle experiment's, step time over all. Cost / "
         "MPC's: eq. 1's stage cost summed along the closed loop, over the MPC's on the same "
-        "operators. Operator agreement (spec 8) averages over the steps where the operator "
+        "operators. Operator agreement (docs/evaluation.md, 'Metrics') averages over the steps where the operator "
         "moves, including its slow final approach after an assisted robot has already reached "
         "the goal and holds there (cosine 0), so assistance lowers it.",
         "",

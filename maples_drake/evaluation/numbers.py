@@ -1,6 +1,6 @@
 """The evaluation's numbers: ``metrics.json`` and ``episodes.json``.
 
-:func:`collect` turns the episode results into the numbers: every metric of spec section 8 per
+:func:`collect` turns the episode results into the numbers: every metric of docs/evaluation.md, 'Metrics', per
 experiment and controller, by :func:`maples_drake.model.metrics.aggregate` (success and wrong-goal rates
 with Wilson intervals, means with percentile-bootstrap intervals, all 95 %), the closed-loop cost
 against the MPC's on the same operators, the rotated scenes against their unrotated twins, the

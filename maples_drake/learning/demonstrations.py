@@ -12,10 +12,10 @@ Decisions where the paper and spec are silent:
 - Each demonstration reaches for one goal (the paper trains "using only single goal at a time"),
   but its MPC sees the scene's whole goal set, moved with the demonstration by the same scaling,
   rotations and translation (``DemoConfig.goal_set``; ``"own"`` = its goal only), and selects per
-  knot the goal nearest the reference (spec 2), as the MPC does at run time
+  knot the goal nearest the reference (docs/solver.md, 'The problem'), as the MPC does at run time
   (:mod:`~maples_drake.learning.point_mass_driver`).
-- Recorded demonstrations (spec 7 CSVs at any sample rate) are read and checked by
-  :func:`load_recordings` before training: a recording's goal is spec 8's intended goal, the
+- Recorded demonstrations (operator CSVs at any sample rate, docs/live.md) are read and checked by
+  :func:`load_recordings` before training: a recording's goal is the metrics' intended goal, the
   scenario goal nearest its final position, and one ending more than ``max_goal_distance`` from
   every goal is an error naming the file (not skipped: a silently dropped file is a surprise). It
   is sampled every control period by :func:`demonstration_from_trajectory`, the operator source's
@@ -358,12 +358,12 @@ MAX_GOAL_DISTANCE_M = 0.10
 
 @dataclass(frozen=True)
 class Recording:
-    """An operator recording (spec 7 CSV) as training uses it.
+    """An operator recording (an operator CSV) as training uses it.
 
     Attributes:
         path: the file, as given. sha256: hex SHA-256 of its bytes.
         trajectory: its samples (any sample rate).
-        goal_index: its intended goal: the scenario goal nearest its final position (spec 8).
+        goal_index: its intended goal: the scenario goal nearest its final position (docs/evaluation.md, 'Metrics').
         goal_distance: distance of the final position from that goal, m.
     """
 
@@ -436,7 +436,7 @@ def load_recordings(
 
     Each file is read by :func:`~maples_drake.model.operators.read_operator_csv` (its checks and
     messages), must span at least one control period, and must end within ``max_goal_distance``
-    (m) of a scenario goal; the nearest is its intended goal (spec 8).
+    (m) of a scenario goal; the nearest is its intended goal (docs/evaluation.md, 'Metrics').
 
     Args:
         paths: files or folders (:func:`recording_paths`).

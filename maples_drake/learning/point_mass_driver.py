@@ -6,7 +6,7 @@ all their MPC problems as one :func:`~maples_drake.solver.al_ilqr.solve_batch` p
 warm-started from the previous solution advanced by one control period, storing the samples
 (:func:`~maples_drake.learning.samples.samples_from_solution`); :func:`evaluate_point_mass` runs
 a policy alone the same way. :class:`MpcSetup` is what it takes from a scenario, and
-:func:`operator_references` the Kalman reference of many operators at once (spec 3).
+:func:`operator_references` the Kalman reference of many operators at once (docs/solver.md, 'The operator reference').
 
 Decisions where the paper and spec are silent:
 
@@ -74,7 +74,7 @@ from maples_drake.solver.warm_start import WarmStartShift
 @dataclass(frozen=True)
 class MpcSetup:
     """What the data drivers take from a scenario: control period, MPC problem and solver, and
-    the operator-reference model (spec sections 2-4)."""
+    the operator-reference model (docs/solver.md)."""
 
     period: float
     dt: float
@@ -171,7 +171,7 @@ def filter_positions_batch(
 
 
 def operator_references(setup: MpcSetup, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman filter along each operator and the horizon reference at every step (spec 3).
+    """Kalman filter along each operator and the horizon reference at every step (docs/solver.md, 'The operator reference').
 
     Args:
         positions: (M, T, 3) operator measurements, one per control period.

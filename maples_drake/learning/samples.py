@@ -10,7 +10,7 @@ constraints contribute nothing at knot 0 (the solver's ``x_0`` is given, its mul
 zero), so ``λ_0`` is the speed box's six multipliers. ``argmin_u H = u*_0`` at every stored sample
 (the key identity, to solver tolerance). Samples also carry ``V_{xx,1}`` and ``x*_1`` for the
 optional re-centred costate ``V_{x,1} + V_{xx,1} (x⁺ − x*_1)``, ``x⁺ = x + δt u*_0`` at a state
-``x`` perturbed off the MPC path (spec section 5).
+``x`` perturbed off the MPC path (docs/solver.md, 'The Hamiltonian').
 
 Both data drivers (:mod:`~maples_drake.learning.point_mass_driver`,
 :mod:`~maples_drake.learning.diagram_driver`) turn a solved MPC problem into samples with
@@ -153,7 +153,7 @@ class HamiltonianSamples:
         return xp.concatenate([position, yaw], -1)
 
     def recentred_value_gradient(self, x: Any) -> Any:
-        """``V_{x,1} + V_{xx,1} (x + δt u*_0 − x*_1)`` (S, 3) at states x (S, 3) (spec section 5);
+        """``V_{x,1} + V_{xx,1} (x + δt u*_0 − x*_1)`` (S, 3) at states x (S, 3) (docs/solver.md, 'The Hamiltonian');
         at the stored states it is ``V_{x,1}`` itself."""
         offset = x + self.dt * self.u_star0 - self.x_star1  # (S, 3)
         return self.value_gradient1 + (self.value_hessian1 @ offset[..., None])[..., 0]
@@ -348,7 +348,7 @@ class HamiltonianSamples:
 
 def _is_yaw_dataset(path: str | Path) -> bool:
     """Whether ``path`` holds a yaw-mode dataset (its ``format`` array says so); False when it
-    cannot tell (the position spec's reading then names what is wrong with the file)."""
+    cannot tell (the position reader then names what is wrong with the file)."""
     try:
         with np.load(path, allow_pickle=False) as archive:
             return str(archive["format"]) == YAW_DATASET_FORMAT

@@ -1,4 +1,4 @@
-"""Training the MAPLES policy with the Hamiltonian loss by Algorithm 1 (paper III-C..E, spec 5).
+"""Training the MAPLES policy with the Hamiltonian loss by Algorithm 1 (paper III-C..E; docs/learning.md).
 
 Reads top to bottom: the config (every knob, seeds in one place), the network, the replay buffer,
 checkpoints, then :func:`train`, Algorithm 1 with the data generation vectorised:
@@ -11,7 +11,7 @@ checkpoints, then :func:`train`, Algorithm 1 with the data generation vectorised
         append their samples to the replay buffer
         steps_per_round times: θ ← Adam step on mean H(x, π_θ(f)) over a random batch
 
-The loss is the first-stage Hamiltonian of spec section 5 evaluated in torch by
+The loss is the first-stage Hamiltonian (docs/learning.md, 'The policy') evaluated in torch by
 :func:`maples_drake.solver.ocp.hamiltonian` (``xp=torch``) on stored samples; since H is quadratic in u
 with Hessian 2R, minimising it pulls π_θ to the MPC's u*_0 in the R-norm. The log (``log.csv``)
 has per round the training loss (mean H on the batches), the incurred Hamiltonian on held-back
@@ -124,7 +124,7 @@ class TrainConfig:
     """Algorithm 1's state noise per control step, m."""
     recentre_std: float = 0.0
     """If > 0, the loss is taken at states perturbed by N(0, σ²) (m) with the re-centred
-    costate ``V_x,1 + V_xx,1 (x⁺ − x*_1)`` (spec section 5); 0 = at the stored states."""
+    costate ``V_x,1 + V_xx,1 (x⁺ − x*_1)`` (docs/learning.md, 'The policy'); 0 = at the stored states."""
     heldout_demos: int = 96
     """Held-back demonstrations (own random stream): samples for the held-back Hamiltonian and
     closed-loop point-mass rollouts."""
@@ -143,7 +143,7 @@ class TrainConfig:
     (synthetic only), 0 with them (recordings only); a run stores the number it used."""
     max_goal_distance: float = MAX_GOAL_DISTANCE_M
     """A recording must end within this distance of a scenario goal, m; the nearest is the goal
-    it reached for (spec 8's intended goal). One that ends farther is an error naming the file."""
+    it reached for (its intended goal, docs/evaluation.md, 'Metrics'). One that ends farther is an error naming the file."""
     demo: DemoConfig = field(default_factory=DemoConfig)
     """How demonstrations are drawn and augmented."""
 
@@ -272,7 +272,7 @@ def torch_forward(weights: PolicyWeights, features: torch.Tensor) -> torch.Tenso
 def hamiltonian_loss(
     net: nn.Module, batch: HamiltonianSamples, *, recentre_std: float = 0.0, generator=None
 ) -> torch.Tensor:
-    """Mean of ``H(x, π_θ(f))`` over a batch of torch samples (spec section 5); yaw mode: the
+    """Mean of ``H(x, π_θ(f))`` over a batch of torch samples (docs/learning.md, 'The policy'); yaw mode: the
     4-D ``H(x, ψ, π_θ(f))`` (only the position is perturbed by ``recentre_std``)."""
     if recentre_std > 0.0:
         x = batch.x + recentre_std * torch.randn(

@@ -1,4 +1,4 @@
-"""One simulated episode, sampled once per control step, and its ``trajectory.csv`` (spec section 7).
+"""One simulated episode, sampled once per control step, and its ``trajectory.csv`` (docs/evaluation.md, 'Files simulate writes').
 
 Notation: ``T`` control steps of period ``dt`` seconds, ``G`` goals. Positions are in the world
 frame W in metres, velocities in m/s. Per step ``k`` the log holds the measured operator position,
@@ -12,7 +12,7 @@ valid at a step is infinitely far (never the nearest, never reached).
 has ``reference_velocity``, ``controller_ms`` and ``constraint_violation`` set to ``None`` (not
 recorded), and the metrics that need them report ``None``.
 
-In yaw mode (README "Orientation (yaw)", :mod:`maples_drake.base.yaw`) the log also carries, per step,
+In yaw mode (docs/orientation.md, :mod:`maples_drake.base.yaw`) the log also carries, per step,
 the operator's measured yaw (NaN: no yaw input), the reference yaw ``ψ_{d,0}``, the robot's
 measured tool yaw, all in (−π, π] rad, and the yaw-rate command sent (rad/s), plus each goal's
 grasp yaw and symmetry; ``trajectory.csv`` then has the columns :data:`YAW_COLUMNS` after the
@@ -54,7 +54,7 @@ TRAJECTORY_HEADER = (
     "u_z",
     "w",
 )
-"""Columns of ``trajectory.csv``, in order (spec section 7)."""
+"""Columns of ``trajectory.csv``, in order (docs/evaluation.md, 'Files simulate writes')."""
 
 YAW_COLUMNS = ("op_yaw", "ref_yaw", "robot_yaw", "omega")
 """Columns that yaw mode adds after :data:`TRAJECTORY_HEADER` (rad, rad, rad, rad/s)."""

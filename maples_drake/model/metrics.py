@@ -1,4 +1,4 @@
-"""Per-episode metrics (spec section 8) and their aggregate over episodes, as pure functions.
+"""Per-episode metrics (docs/evaluation.md, 'Metrics') and their aggregate over episodes, as pure functions.
 
 Notation: an :class:`~maples_drake.model.episode.EpisodeLog` of ``T`` control steps ``k`` at times
 ``t_k`` with period ``dt``; operator position ``o_k``, robot (``tool0``) position ``p_k``, commanded
@@ -24,9 +24,9 @@ Definitions (parameters in brackets, defaults in :func:`episode_metrics`):
   m/s, default 0.05: above the ~0.03 m/s that 1 mm of hand tremor puts into the Kalman velocity at rest] of ``cos(u_k, u_{d,k}) = u_kᵀu_{d,k} / (‖u_k‖ ‖u_{d,k}‖)``, taken as 0 where
   ``u_k = 0`` (the robot stands while the operator moves); in [−1, 1], dimensionless; ``None`` if
   the operator never moves or ``u_d`` was not recorded.
-- ``operator_agreement_following`` (not in spec 8; reported beside it) = the same mean over the
+- ``operator_agreement_following`` (reported beside the plain one) = the same mean over the
   steps that also have ``w_k > w_track``: the agreement while the robot is meant to follow the
-  operator. Spec 8's agreement also counts the take-over near a goal, where an assisted robot
+  operator. The plain agreement also counts the take-over near a goal, where an assisted robot
   goes to the goal (or holds there) while the operator still moves: disagreement there is the
   assistance itself, so it cannot show whether assistance follows the operator as well.
 - ``control_effort`` = ``Σ_k ‖u_k‖² dt``, m²/s (the integral of squared commanded speed; a
@@ -37,7 +37,7 @@ Definitions (parameters in brackets, defaults in :func:`episode_metrics`):
   (p99 by linear interpolation between order statistics); values ``None`` if not recorded.
 
 Yaw mode (a log with the yaw series and the goals' grasp yaws; :mod:`maples_drake.base.yaw`) adds,
-beside spec 8's metrics (which stay as they are):
+beside the position metrics (which stay as they are):
 
 - ``final_yaw_error_deg`` = ``|ψ_{T−1} ⊖ ψ_g|`` of the intended goal (n-fold: to its nearest
   grasp yaw), degrees.
@@ -73,7 +73,7 @@ METRICS_JSON = "metrics.json"
 """File name of the per-episode metrics inside an episode's output directory."""
 
 SUCCESS_RADIUS_M = 0.01
-"""Default success radius around a goal, metres (spec section 8)."""
+"""Default success radius around a goal, metres (docs/evaluation.md, 'Metrics')."""
 TRACKING_WEIGHT_THRESHOLD = 0.9
 """Default goal weight above which the robot is meant to follow the operator, dimensionless."""
 MOVING_SPEED_THRESHOLD_MPS = 0.05
@@ -268,7 +268,7 @@ def episode_metrics(
     moving_speed_threshold: float = MOVING_SPEED_THRESHOLD_MPS,
     align_tolerance_deg: float = ALIGN_TOLERANCE_DEG,
 ) -> dict[str, Any]:
-    """Every metric of spec section 8 for one episode, as a JSON-ready dict.
+    """Every metric (docs/evaluation.md, 'Metrics') for one episode, as a JSON-ready dict.
 
     Args:
         log: the episode.
@@ -278,7 +278,7 @@ def episode_metrics(
         align_tolerance_deg: yaw tolerance of a grasp, degrees (yaw mode only).
 
     Returns:
-        The keys of spec section 8 (plain ``int``, ``float``, ``bool`` or ``None``), plus
+        The keys of docs/evaluation.md, 'Metrics' (plain ``int``, ``float``, ``bool`` or ``None``), plus
         ``controller`` (the log's controller kind) and ``parameters`` (the three arguments, with
         their units in the key names). A yaw-mode log (with the goals' grasp yaws) also gets
         ``final_yaw_error_deg``, ``grasp_success`` and ``time_to_grasp_s`` (module docstring),

@@ -1,4 +1,4 @@
-"""Operator trajectories: the CSV format of spec section 7, synthetic demonstrations, augmentation.
+"""Operator trajectories: the CSV format (docs/live.md, 'Operator recordings'), synthetic demonstrations, augmentation.
 
 An operator trajectory is the operator's measured hand position over time, ``t: (T,)`` seconds,
 strictly increasing, and ``positions: (T, 3)`` metres in the world frame W, optionally with the
@@ -8,7 +8,7 @@ with the header ``t,x,y,z`` (no yaw input) or ``t,x,y,z,yaw`` and one row per sa
 Synthetic demonstrations imitate a person reaching for a goal in VR: a minimum-jerk reach along a
 gently curved path that stops 1-4 cm short of the goal (people stop near, not on, the target and
 let the assistance finish the job), optional hesitation pauses and a little tremor. They stand in
-for recorded demonstrations in tests, simulations and training data (spec section 5, Algorithm 1),
+for recorded demonstrations in tests, simulations and training data (Algorithm 1, docs/learning.md),
 which also uses the augmentation helpers at the end of this module (scaling and rotating about the
 goal, translating).
 
@@ -31,7 +31,7 @@ from maples_drake.base import yaw as yaw_math
 from maples_drake.base.errors import InputError
 from maples_drake.base.files import atomic_write_text
 
-#: The exact CSV header (spec section 7).
+#: The exact CSV header (docs/live.md, 'Operator recordings').
 CSV_HEADER = ("t", "x", "y", "z")
 #: The header of a recording that carries the operator's yaw too (radians, any branch).
 CSV_HEADER_YAW = ("t", "x", "y", "z", "yaw")
@@ -226,7 +226,7 @@ def _first(mask: np.ndarray) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# CSV files (spec section 7)
+# CSV files (docs/live.md, 'Operator recordings')
 # ---------------------------------------------------------------------------------------------
 
 

@@ -1,4 +1,4 @@
-"""The operator reference ``(x_d, u_d)`` of spec section 3, as pure math.
+"""The operator reference ``(x_d, u_d)`` (docs/solver.md, 'The operator reference'), as pure math.
 
 Notation, fixed once for this module:
 
@@ -33,9 +33,9 @@ import numpy as np
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
-#: How the horizon is propagated from the estimate (spec section 3 and its documented option):
-#: ``"constant_acceleration"`` is the spec's model; ``"constant_velocity"`` holds ``a`` at zero;
-#: ``"constant_position"`` holds ``x_{d,i} = p`` and ``u_{d,i} = 0`` (an operator at rest).
+#: How the horizon is propagated from the estimate (docs/solver.md, 'The operator reference'):
+#: ``"constant_acceleration"`` is the default model; ``"constant_velocity"`` holds ``a`` at
+#: zero; ``"constant_position"`` holds ``x_{d,i} = p`` and ``u_{d,i} = 0`` (an operator at rest).
 ReferenceModel = Literal["constant_acceleration", "constant_velocity", "constant_position"]
 REFERENCE_MODELS: tuple[str, ...] = get_args(ReferenceModel)
 
@@ -259,7 +259,7 @@ def propagate_reference(
     *,
     model: ReferenceModel = "constant_acceleration",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The horizon reference of spec section 3 from the estimate ``p, v, a``.
+    """The horizon reference (docs/solver.md, 'The operator reference') from the estimate ``p, v, a``.
 
     Args:
         p: (3,) position ``x_{d,0}``, m.

@@ -234,7 +234,7 @@ def drop_box_position(offset: np.ndarray | None = None) -> np.ndarray:
 def table_plane() -> tuple[np.ndarray, float]:
     """The table's top surface as ``(n, d)``: unit normal n (3,) and offset d (m).
 
-    Points above the table satisfy ``nᵀx ≥ d``, i.e. the spec's plane constraint ``d − nᵀx ≤ 0``.
+    Points above the table satisfy ``nᵀx ≥ d``, i.e. the MPC's plane constraint ``d − nᵀx ≤ 0``.
     """
     X_WS = _scene_frame_poses()["table_top"]
     n = X_WS.rotation().col(2).copy()

@@ -19,7 +19,7 @@ the training inputs' ellipsoid (a nearest-neighbour distance would see them, at 
 training set at run time).
 
 **Unseen constraints.** The policy was trained with the table plane and the speed box only (the
-Hamiltonian of spec 5 carries their multipliers). Any ellipsoid obstacle and any plane other than
+Hamiltonian (docs/solver.md, 'The Hamiltonian') carries their multipliers). Any ellipsoid obstacle and any plane other than
 the table is a constraint it never saw: :func:`unseen_constraint_clearance` is the smallest
 clearance of a point from them (a plane's ``nᵀx − d``; an ellipsoid's
 ``(‖diag(1/r)(x − o)‖ − 1) · min(r)``, a lower bound of the distance to its surface, exact for a
@@ -133,7 +133,7 @@ class InputMonitor:
         if entry is None:
             raise InputError(
                 f"the policy card has no '{CARD_FIELD}' (make it with `maples-drake"
-                " input-monitor POLICY.npz --dataset DATA.npz`, see README 'Deployment')",
+                " input-monitor POLICY.npz --dataset DATA.npz`, see docs/deployment.md, 'The guarded policy')",
                 source=source,
             )
         if not isinstance(entry, dict) or entry.get("format") != MONITOR_FORMAT:

@@ -1,4 +1,4 @@
-"""The MAPLES policy (paper III-D, spec section 5): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
+"""The MAPLES policy (paper III-D; docs/learning.md, 'The policy'): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
 
 Notation: ``x`` the measured tool position, ``x_{d,0}`` and ``u_{d,0}`` the operator reference at
 the first knot, ``g*_0`` the goal nearest to ``x_{d,0}`` (metres, m/s, world frame W). The inputs
@@ -307,7 +307,7 @@ def _is_yaw_file(path: str | Path) -> bool:
     try:
         with np.load(path, allow_pickle=False) as archive:
             return str(archive["format"]) == YAW_POLICY_FORMAT
-    except Exception:  # any unreadable file: the position spec's reading reports it
+    except Exception:  # any unreadable file: the position reader reports it
         return False
 
 

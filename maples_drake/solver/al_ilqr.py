@@ -1,4 +1,4 @@
-"""Augmented-Lagrangian iLQR for the MAPLES problem (spec section 4), exact and structure-exploiting.
+"""Augmented-Lagrangian iLQR for the MAPLES problem (docs/solver.md, 'AL-iLQR'), exact and structure-exploiting.
 
 Notation as in :mod:`maples_drake.solver.ocp`. The dynamics ``x_{i+1} = x_i + dt u_i`` have ``A = I`` and
 ``B = dt I``, so iLQR's backward/forward pass is a Newton step of the problem written in the states
@@ -250,7 +250,7 @@ class WarmStart:
 
 @dataclass(frozen=True)
 class Solution:
-    """The solver's answer for one problem (spec section 4).
+    """The solver's answer for one problem (docs/solver.md, 'AL-iLQR').
 
     Attributes:
         x: (N+1, 3) optimal states, ``x[0] = x0``. u: (N, 3) optimal controls.

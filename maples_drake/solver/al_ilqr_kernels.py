@@ -115,7 +115,7 @@ class Problems(NamedTuple):
 
 
 class ConstraintSet(NamedTuple):
-    """The constraints every knot shares (spec section 2; section 3 evaluates them).
+    """The constraints every knot shares (docs/solver.md, 'The problem'; section 3 below evaluates them).
 
     Attributes:
         normals: (K, NX) and offsets: (K,) planes ``d − nᵀx ≤ 0``.

@@ -3,9 +3,9 @@
 This is the independent answer that the AL-iLQR tests compare against and that ``bench`` times. It
 shares only the problem data and the goal-weight selection (:meth:`Problem.stage_terms`, eq. 2) with
 the solver; the cost, the dynamics and the constraints are written out again here, directly from
-spec section 2.
+docs/solver.md, 'The problem'.
 
-Notation (spec section 1): knots ``i = 0..N``, ``x_0`` fixed to ``problem.x0``.
+Notation (docs/solver.md, 'Symbols and conventions'): knots ``i = 0..N``, ``x_0`` fixed to ``problem.x0``.
 
 - Decision variables: ``x_1..x_N`` (N, 3) and ``u_0..u_{N-1}`` (N, 3).
 - Dynamics ``x_{i+1} − x_i − dt u_i = 0`` (``x_1 − dt u_0 = x_0``): N linear equalities of 3 rows.
@@ -16,7 +16,7 @@ Notation (spec section 1): knots ``i = 0..N``, ``x_0`` fixed to ``problem.x0``.
 - Planes ``nᵀx_i ≥ d`` (linear) and ellipsoids ``‖diag(1/r)(x_i − o)‖² ≥ 1`` (non-convex quadratic;
   IPOPT only) at knots 1..N; the speed box ``−u_max ≤ u_i ≤ u_max`` as bounding boxes on ``u``.
 
-Multipliers follow the solver's convention ``c ≤ 0``, ``λ ≥ 0`` (spec section 2): Drake reports
+Multipliers follow the solver's convention ``c ≤ 0``, ``λ ≥ 0`` (docs/solver.md, 'The problem'): Drake reports
 shadow prices (``∂J*/∂bound``), which for the lower bounds ``nᵀx ≥ d`` and ``‖·‖² ≥ 1`` are exactly
 ``λ``; a speed-box dual is split by sign into ``[u − u_max, −u − u_max]``. The costate ``V_x,i`` is
 the shadow price of the dynamics row that sets ``x_i`` (``i ≥ 1``), and
@@ -282,7 +282,7 @@ def make_solver(name: str, tight: bool = True) -> tuple[SolverInterface, SolverO
 
 
 def build_program(problem: Problem) -> OcpProgram:
-    """The problem of spec section 2 as a ``MathematicalProgram`` (see the module docstring)."""
+    """The problem (docs/solver.md, 'The problem') as a ``MathematicalProgram`` (see the module docstring)."""
     N, dt = problem.horizon, float(problem.dt)
     x0 = np.asarray(problem.x0, dtype=float)
     x_ref = np.asarray(problem.x_ref, dtype=float)

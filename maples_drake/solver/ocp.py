@@ -1,4 +1,4 @@
-"""The MAPLES optimal control problem (spec sections 1, 2 and 5) as pure array math.
+"""The MAPLES optimal control problem (docs/solver.md) as pure array math.
 
 Notation, fixed once for this module and the solver:
 
@@ -12,7 +12,7 @@ Notation, fixed once for this module and the solver:
   the terminal cost has no ``u`` term. We write ``P̃_i = R*_iᵀ P R*_i`` ("goal metric").
 - Constraints ``c ≤ 0``: planes ``d − nᵀx``, ellipsoids ``1 − ‖diag(1/r)(x − o)‖²`` (both on the
   state, at knots 1..N: ``x_0`` is given), and the speed box ``±u_k − u_max`` (on stages 0..N−1).
-- Hamiltonian of the first stage (eq. 4, spec section 5)
+- Hamiltonian of the first stage (eq. 4; docs/solver.md, 'The Hamiltonian')
   ``H(x, u) = ℓ_0(x, u) + λ_0ᵀ c_0(x, u) + V_{x,1}ᵀ (x + dt u)``.
 
 Array functions accept any leading batch shape. The functions marked *array-API* are written with
@@ -41,7 +41,7 @@ Array = Any  # numpy.ndarray or torch.Tensor in the array-API functions
 
 @dataclass(frozen=True)
 class Constraints:
-    """Optional constraints shared by every knot (spec section 2).
+    """Optional constraints shared by every knot (docs/solver.md, 'The problem').
 
     Attributes:
         plane_normals: (K, 3) unit normals ``n``; the feasible side is ``nᵀx ≥ d``.
@@ -76,7 +76,7 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Problem:
-    """One MPC problem of spec section 2, in the units of spec section 7.
+    """One MPC problem (docs/solver.md, 'The problem'), in the units of PROBLEM.json (docs/solver.md).
 
     Attributes:
         dt: step ``δt`` in seconds.
@@ -248,7 +248,7 @@ def stage_terms(
 
 
 # ---------------------------------------------------------------------------------------------
-# Cost and constraints (eq. 1, spec section 2)
+# Cost and constraints (eq. 1; docs/solver.md, 'The problem')
 # ---------------------------------------------------------------------------------------------
 
 
@@ -327,7 +327,7 @@ CONTROL_CONSTRAINT_JACOBIAN = np.concatenate([np.eye(3), -np.eye(3)])
 
 
 # ---------------------------------------------------------------------------------------------
-# The Hamiltonian of the first stage (eq. 4-6, spec section 5)
+# The Hamiltonian of the first stage (eq. 4-6; docs/solver.md, 'The Hamiltonian')
 # ---------------------------------------------------------------------------------------------
 
 

@@ -1,12 +1,12 @@
 """The yaw half of the MAPLES problem (issue 14): state ``(x, ψ)``, control ``(u, ω)``, pure math.
 
-Notation as in :mod:`maples_drake.solver.ocp` (spec section 1) for the position, and for the yaw:
+Notation as in :mod:`maples_drake.solver.ocp` (docs/solver.md, 'Symbols and conventions') for the position, and for the yaw:
 
 - ``ψ`` the tool yaw about W z (rad) and ``ω`` its rate (rad/s), in the conventions of
   :mod:`maples_drake.base.yaw` (right-handed about z, relative to the arm's home tool orientation).
   The state is ``(x, ψ) ∈ R⁴``, the control ``(u, ω) ∈ R⁴``, and ``ψ_{i+1} = ψ_i + δt ω_i``.
 - The operator's yaw reference ``ψ_{d,i}`` (knots 0..N) and rate ``ω_{d,i}`` (stages 0..N−1)
-  come from the estimator like ``x_d``, ``u_d`` (spec 3).
+  come from the estimator like ``x_d``, ``u_d`` (docs/solver.md, 'The operator reference').
 - Each goal g has a grasp yaw ``ψ_g`` and an n-fold symmetry n; ``ψ ⊖ ψ_g`` is the signed
   difference to the *nearest* of its grasp yaws ``ψ_g + k·2π/n``, in (−π/n, π/n]
   (:func:`maples_drake.base.yaw.grasp_yaw_error`). ``ψ_{g,i}`` and ``n_i`` are those of ``g*_i``, the

@@ -1,4 +1,4 @@
-"""PROBLEM.json (spec section 7): strict reading, writing, and ``maples-drake solve``.
+"""PROBLEM.json (docs/solver.md, 'PROBLEM.json and maples-drake solve'): strict reading, writing, and ``maples-drake solve``.
 
 Input keys (all required unless marked optional)::
 
@@ -15,7 +15,7 @@ Input keys (all required unless marked optional)::
                         ellipsoids[{center[3], radii[3]}] (optional, default []),
                         u_max (optional, m/s, > 0; absent or null: no speed box)}
 
-Decisions where the spec is silent:
+Decisions the file format leaves open:
 
 - Every number must be a finite JSON number (``NaN``/``Infinity``, booleans and numeric strings are
   rejected); ``horizon`` must be a JSON integer (``20.0`` is rejected).
@@ -356,7 +356,7 @@ def dumps_json(data: Any) -> str:
 
 
 def solution_to_json(solution: Any) -> dict[str, Any]:
-    """The spec 7 output object of a :class:`maples_drake.solver.al_ilqr.Solution`.
+    """The ``solve`` output object (docs/solver.md, 'PROBLEM.json and maples-drake solve') of a :class:`maples_drake.solver.al_ilqr.Solution`.
 
     Returns:
         ``{x, u, value_gradient, multipliers: {planes, ellipsoids, speed}, cost, max_violation,

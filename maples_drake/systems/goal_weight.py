@@ -1,4 +1,4 @@
-"""Goal weight and nearest goal along the reference horizon (paper eq. 2, spec section 2), for
+"""Goal weight and nearest goal along the reference horizon (paper eq. 2; docs/solver.md, 'The problem'), for
 goals given at run time and predicted over the horizon at constant velocity."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The operator-reference estimator (spec section 3): Kalman filter plus horizon propagation."""
+"""The operator-reference estimator (docs/solver.md, 'The operator reference'): Kalman filter plus horizon propagation."""
 
 from __future__ import annotations
 

@@ -27,11 +27,11 @@ table, in an obstacle) it may only move out or along. A constant scale of ``h`` 
 centre the quadratic ``h`` allows a radial approach speed of ``(ρ − r)(ρ + r) / (2ρτ)``: exactly the
 plane's ``clearance / τ`` at the surface, and up to half that further out (time constant between τ
 and 2τ), so the tool slows down a little earlier than with ``h = ρ/r − 1``. We keep the quadratic
-(the MPC's constraint, spec 2) because it is **convex**: its linearisation underestimates it, so
+(the MPC's constraint, docs/solver.md) because it is **convex**: its linearisation underestimates it, so
 for a tool that moves exactly as commanded over one period ``Δt < τ`` (the point-mass model),
 ``h(x + uΔt) ≥ h(x) + ∇hᵀu Δt ≥ (1 − Δt/τ) h(x) ≥ 0``: the discrete-time closed loop never enters
 an obstacle or crosses a plane (a plane's ``h`` is linear: equality). The measured arm lags and
-overshoots its command a little; ``obstacle_margin`` covers that (see the README's measurement).
+overshoots its command a little; ``obstacle_margin`` covers that (docs/safety.md, 'Margin').
 
 **Acceleration and feasibility.** ``u = 0`` meets the speed box and every barrier (their right
 sides are ``≤ 0``), so those constraints can always hold together; only the acceleration limit can

@@ -1,4 +1,4 @@
-"""The full diagram (spec section 6) and ``maples-drake simulate`` (spec sections 7 and 8).
+"""The full diagram (docs/architecture.md, 'The diagram') and ``maples-drake simulate`` (docs/evaluation.md, 'Files simulate writes' and 'Metrics').
 
 - every controller swapped in by name runs on the default scenario;
 - assistance does something: on 16 seeded synthetic operators (who stop 1–4 cm short of their
@@ -49,7 +49,7 @@ PACKED = REPO / "diagrams" / "packed_goals.yaml"
 CONTROLLER_TYPES = {"mpc": AlIlqrMpc, "teleop": DirectTeleop, "blend": LinearBlending}
 BLOCKS = ("operator", "estimator", "goal_weight", "controller", "velocity_stage", "plant")
 SEEDS = range(16)
-#: Radius around a goal that counts as reached (spec section 8), m.
+#: Radius around a goal that counts as reached (docs/evaluation.md, 'Metrics'), m.
 SUCCESS_RADIUS = 0.01
 
 TRAJECTORY_HEADER = "t,op_x,op_y,op_z,ref_x,ref_y,ref_z,robot_x,robot_y,robot_z,u_x,u_y,u_z,w"

@@ -7,7 +7,7 @@
 - The belief lives in the Context: two contexts of one block, driven in turn along different
   paths, each follow their own closed form.
 - Plugged into the full diagram (``--controller examples.goal_belief:make`` from the repository
-  root, as the README shows, and by file path), it ends at the operator's goal; the evaluation
+  root, as docs/controllers.md shows, and by file path), it ends at the operator's goal; the evaluation
   accepts it (``--controller``, replay selectors, spawned workers).
 """
 
@@ -175,7 +175,7 @@ def test_the_belief_lives_in_the_context():
 
 
 def test_simulate_with_the_example_from_the_repository_root(tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(REPO)  # the README's command, run where the README runs it
+    monkeypatch.chdir(REPO)  # docs/controllers.md's command, run where it runs
     out = tmp_path / "out"
     spec = "examples.goal_belief:make"
     assert main(["simulate", str(PICK), "--controller", spec, "--out", str(out)]) == 0

@@ -1,5 +1,5 @@
 """Moving goals end to end: the metrics against the goal where it is at each step, the operator
-who follows a moving block, and the conveyor scenario in closed loop (spec 8's metrics checked
+who follows a moving block, and the conveyor scenario in closed loop (the metrics checked
 against the closed-form goal path g(t) = g(0) + t·v, not against the code's own goal log)."""
 
 from __future__ import annotations

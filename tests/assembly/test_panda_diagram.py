@@ -27,7 +27,7 @@ def scenario():
 
 @pytest.mark.parametrize("controller", ["mpc", "policy", "blend", "teleop"])
 def test_every_controller_reaches_the_goal_with_the_panda(scenario, controller, tmp_path, capsys):
-    """The README's example for each controller: the assisting ones end within the success radius
+    """docs/robots.md's example for each controller: the assisting ones end within the success radius
     of the operator's goal; direct teleop ends where the operator stopped (1-4 cm short)."""
     out = tmp_path / controller
     assert main(["simulate", str(PANDA_PICK), "--controller", controller, "--out", str(out)]) == 0

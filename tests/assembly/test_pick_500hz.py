@@ -139,7 +139,7 @@ def test_the_step_timer_keeps_cpu_time_beside_wall_time():
 
 def test_bench_step_times_runs_on_the_500_hz_obstacle_scene(monkeypatch):
     """A shortened step-time section: 400 steps of teleop at 500 Hz with the table and the
-    sphere, both runs, with the figures the README quotes; the scene has the obstacle and the
+    sphere, both runs, with the figures docs/deployment.md describes; the scene has the obstacle and the
     operator passes through it."""
     monkeypatch.setattr(bench, "STEP_TIME_STEPS", 400)
     monkeypatch.setattr(bench, "NOISE_FLOOR_SAMPLES", 100)

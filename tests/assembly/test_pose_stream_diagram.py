@@ -32,7 +32,7 @@ from maples_drake.systems.udp_operator import UdpOperatorSource
 from tests.support import PICK
 
 LOOKAHEAD_S = 0.1
-SUCCESS_RADIUS = 0.01  # m, spec section 8
+SUCCESS_RADIUS = 0.01  # m, docs/evaluation.md, 'Metrics'
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Scenario YAML (spec section 7): the shipped files load; bad ones fail naming the field.
+"""Scenario YAML (docs/architecture.md, 'The diagram'): the shipped files load; bad ones fail naming the field.
 
 Every bad scenario and bad operator CSV is checked twice: through :func:`load_scenario` /
 :func:`read_operator_csv` (an :class:`InputError` naming the file and the field) and through
@@ -46,7 +46,7 @@ def test_pick_four_blocks_loads_and_is_the_default_scenario():
     assert np.all(goals[:, 2] >= 0.0)  # on the table
     reach = np.linalg.norm(goals - [0.0, 0.0, 0.089159], axis=1)
     assert np.all(reach < UR5_PUBLISHED_REACH_M)
-    # The README says omitted fields take the defaults of scenario.py: the file spells them out,
+    # docs/architecture.md: omitted fields take the defaults of scenario.py: the file spells them out,
     # so it must equal the dataclass defaults (bench times this scenario as Scenario()).
     assert dataclasses.replace(scenario, name="scenario") == Scenario()
 

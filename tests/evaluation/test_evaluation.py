@@ -1,8 +1,8 @@
-"""The evaluation (issue 5): surrogate operators, the metrics it adds to spec section 8, the safety
+"""The evaluation (issue 5): surrogate operators, the metrics it adds to docs/evaluation.md's, the safety
 check, the rotated scene, the runner on Ray, and ``maples-drake evaluate --quick`` end to end,
 with the Meshcat replay of one chosen episode (``--replay``, issue 6).
 
-Spec section 8's own metrics are checked on hand-made trajectories in ``test_metrics.py``; here
+The per-episode metrics are checked on hand-made trajectories in ``test_metrics.py``; here
 only what the evaluation adds (wrong goal, closed-loop cost, safety) is, the same way.
 """
 
@@ -145,7 +145,7 @@ def test_unknown_surrogate_is_refused():
 
 
 # ---------------------------------------------------------------------------------------------
-# What the evaluation adds to spec section 8
+# What the evaluation adds to docs/evaluation.md, 'Metrics'
 # ---------------------------------------------------------------------------------------------
 
 
@@ -379,7 +379,7 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
                 assert entry["controllers"][c]["num_episodes"] == entry["operators"] > 0
     episodes = json.loads((quick_evaluation / "episodes.json").read_text())
     assert len(episodes) == numbers["evaluation"]["episodes"] == numbers["safety"]["episodes"]
-    for record in episodes:  # every spec-8 key, per episode
+    for record in episodes:  # every metric key, per episode
         for key in SPEC_METRIC_KEYS:
             assert key in record, key
         assert record["intended_goal"] == record["target_goal"]

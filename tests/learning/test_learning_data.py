@@ -1,4 +1,4 @@
-"""Hamiltonian samples and their generation by Algorithm 1 (spec section 5, issue 4).
+"""Hamiltonian samples and their generation by Algorithm 1 (docs/learning.md, 'The policy', issue 4).
 
 Checked against independent answers:
 

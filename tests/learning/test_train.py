@@ -1,4 +1,4 @@
-"""Training by Algorithm 1 (spec section 5, issue 4).
+"""Training by Algorithm 1 (docs/learning.md, 'The policy', issue 4).
 
 - a short run (well under 60 s) lowers the mean Hamiltonian on held-back samples it never saw
   and its policy, alone, moves the point mass towards the goal;

@@ -1,4 +1,4 @@
-"""EpisodeLog, its recorder, and trajectory.csv (spec section 7)."""
+"""EpisodeLog, its recorder, and trajectory.csv (docs/evaluation.md, 'Files simulate writes')."""
 
 from __future__ import annotations
 

@@ -192,7 +192,7 @@ def test_agreement_of_a_standing_robot_is_zero():
 
 def test_agreement_following_counts_only_the_steps_the_robot_follows():
     """A robot that follows the operator (w > 0.9) and then, taken over, holds at the goal while
-    the operator still moves: spec 8's agreement counts the holding steps as 0, the following
+    the operator still moves: the plain agreement counts the holding steps as 0, the following
     variant only the first 100."""
     u_d = operator_velocity()
     command = u_d.copy()

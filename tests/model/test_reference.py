@@ -1,4 +1,4 @@
-"""The operator-reference math of spec section 3, against closed forms."""
+"""The operator-reference math (docs/solver.md, 'The operator reference'), against closed forms."""
 
 import numpy as np
 import pytest

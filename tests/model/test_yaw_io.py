@@ -247,7 +247,7 @@ def test_yaw_metrics_use_the_nearest_grasp_yaw_of_the_intended_goal():
     strict = metrics.episode_metrics(log, align_tolerance_deg=1.5)
     assert strict["grasp_success"] is False and strict["time_to_grasp_s"] is None
     assert strict["parameters"]["align_tolerance_deg"] == 1.5
-    # Spec 8's metrics are the position-only log's.
+    # The position metrics are the position-only log's.
     plain = EpisodeLog(
         t=log.t, operator=log.operator, reference=log.reference, robot=log.robot,
         command=log.command, weight=log.weight, goals=GOALS, dt=H, controller="teleop",

@@ -1,4 +1,4 @@
-"""The MAPLES policy network and its files (spec section 5, issue 4).
+"""The MAPLES policy network and its files (docs/learning.md, 'The policy', issue 4).
 
 - the numpy forward, the torch forward (training's module and the exported weights) and Drake's
   native ``MultilayerPerceptron`` give the same commands;

@@ -1,9 +1,9 @@
-"""AL-iLQR (spec section 4) against independent answers: Drake's solvers on the reference program
+"""AL-iLQR (docs/solver.md, 'AL-iLQR') against independent answers: Drake's solvers on the reference program
 (:mod:`maples_drake.solver.drake_ocp`), closed forms and finite differences.
 
 Nothing here compares the solver with its own output, except the warm-start tests, which compare
 a warm solve with a cold solve of the same problem (both checked against Clarabel elsewhere).
-The cost and the constraints used for the KKT checks are written out again from spec section 2.
+The cost and the constraints used for the KKT checks are written out again from docs/solver.md, 'The problem'.
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ from maples_drake.solver.examples import EXAMPLES, example_problem
 from maples_drake.solver.ocp import Constraints, Problem
 
 # ---------------------------------------------------------------------------------------------
-# Independent pieces: the cost of eq. 1 and the constraints, from the spec; cached Drake solves
+# Independent pieces: the cost of eq. 1 and the constraints, from docs/solver.md; cached Drake solves
 # ---------------------------------------------------------------------------------------------
 
 
 def spec_cost(problem: Problem, x: np.ndarray, u: np.ndarray) -> float:
-    """``Σ_{i<N} ℓ_i(x_i, u_i) + ℓ_N(x_N)`` of spec section 2, one knot at a time."""
+    """``Σ_{i<N} ℓ_i(x_i, u_i) + ℓ_N(x_N)`` (docs/solver.md, 'The problem'), one knot at a time."""
     total = 0.0
     for i, (x_i, x_d) in enumerate(zip(x, problem.x_ref, strict=True)):
         distances = np.linalg.norm(problem.goal_positions - x_d, axis=1)
@@ -221,7 +221,7 @@ def test_ellipsoid_solution_is_a_kkt_point() -> None:
     np.testing.assert_array_less(np.abs(lam * c), 1e-6)  # complementary slackness
 
     # Stationarity of J + Σ λ_i c_i(x_i) in the free variables x_1..x_N (u eliminated by the
-    # dynamics), by central differences of the spec's cost: exact for a quadratic up to rounding
+    # dynamics), by central differences of the cost (docs/solver.md): exact for a quadratic up to rounding
     # (~1e-9 at h = 1e-6); the solver's inner tolerance is 1e-8. The cost gradient itself is
     # O(10), so 1e-6 is a strict KKT test.
     def lagrangian(z: np.ndarray) -> float:
@@ -363,7 +363,7 @@ RECEDING["plane_and_loose_box"] = plane_and_loose_box
 @pytest.mark.parametrize("name", list(RECEDING))
 def test_receding_horizon_warm_start_equals_cold_solve(name: str) -> None:
     # MPC loop: step k solves the window [k, k+N] of a longer reference from x_0 = x*_1 of step
-    # k−1, warm-started from the previous solution shifted one step (spec section 4).
+    # k−1, warm-started from the previous solution shifted one step (docs/solver.md, 'AL-iLQR').
     N, steps = 20, 6
     long = RECEDING[name](N + steps)
     x0, previous = long.x0, None

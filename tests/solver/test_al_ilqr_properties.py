@@ -1,7 +1,7 @@
 """AL-iLQR's guarantees as properties over many generated problems (issue 12, items 2-4).
 
 - Whatever the problem and warm start, a solution reported ``converged`` is a KKT point of the
-  problem of spec section 2, by a residual computed here from the problem data alone (the cost
+  problem (docs/solver.md, 'The problem'), by a residual computed here from the problem data alone (the cost
   and constraints written out again, the costate taken as the dynamics' multipliers).
 - A NaN or infinity anywhere in the input gives ``invalid_input`` (the other problems of a batch
   are solved as if alone); a warm start holding one is ignored.
@@ -153,7 +153,7 @@ def kind(problem: Problem) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# The KKT residual, from the problem data (spec section 2)
+# The KKT residual, from the problem data (docs/solver.md, 'The problem')
 # ---------------------------------------------------------------------------------------------
 
 

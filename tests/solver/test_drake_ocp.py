@@ -1,6 +1,6 @@
 """The Drake reference formulation against a hand derivation and a dense numpy KKT solve.
 
-The KKT system here is built from spec section 2 directly (its own goal weights, its own cost and
+The KKT system here is built from docs/solver.md, 'The problem', directly (its own goal weights, its own cost and
 dynamics matrices), so it shares no code with :mod:`maples_drake.solver.drake_ocp`.
 """
 
@@ -316,7 +316,7 @@ def test_value_gradient_is_the_derivative_of_the_optimal_cost() -> None:
 
 @pytest.mark.parametrize("name", ["unconstrained", "plane", "speed_box"])
 def test_first_control_minimises_the_hamiltonian(name: str) -> None:
-    # Spec 5: argmin_u H(x_0, u) = u*_0 with H = ℓ_0 + λ_0ᵀc_0 + V_x,1ᵀ(x_0 + dt u). H is
+    # docs/solver.md, 'The Hamiltonian': argmin_u H(x_0, u) = u*_0 with H = ℓ_0 + λ_0ᵀc_0 + V_x,1ᵀ(x_0 + dt u). H is
     # quadratic in u, so a central difference of it is its exact gradient.
     problem = example_problem(name, 20)
     dut = solve_with(problem)

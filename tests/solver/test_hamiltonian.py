@@ -1,5 +1,5 @@
-"""The first-stage Hamiltonian (spec section 5) and the cost and constraint functions it is built
-from (spec section 2), against finite differences, closed forms and Drake's solutions.
+"""The first-stage Hamiltonian (docs/solver.md, 'The Hamiltonian') and the cost and constraint functions it is built
+from (docs/solver.md, 'The problem'), against finite differences, closed forms and Drake's solutions.
 
 The key identity: at the MPC optimum ``argmin_u H(x*_0, u) = u*_0``. The minimiser is found here
 independently of the solver's algebra: ``H`` is quadratic in ``u`` (plus the speed box's linear
@@ -127,7 +127,7 @@ def random_inputs(rng: np.random.Generator, batch: int, u_max: float | None) -> 
 
 
 def by_hand(u: np.ndarray, p: dict) -> np.ndarray:
-    """H of spec section 5 written out for one sample (no batch axis)."""
+    """H (docs/solver.md, 'The Hamiltonian') written out for one sample (no batch axis)."""
     dx, dg, du = p["x"] - p["x_ref"], p["x"] - p["goal"], u - p["u_ref"]
     w = p["weight"]
     value = w * dx @ p["Q"] @ dx + (1 - w) * dg @ p["goal_metric"] @ dg + du @ p["R"] @ du
@@ -195,7 +195,7 @@ def test_trajectory_cost_value_and_gradient(name: str) -> None:
     x = problem.x_ref + rng.normal(scale=0.02, size=problem.x_ref.shape)
     u = problem.u_ref + rng.normal(scale=0.1, size=problem.u_ref.shape)
 
-    # Closed form of spec section 2, goal by goal, with its own goal weights.
+    # Closed form (docs/solver.md, 'The problem'), goal by goal, with its own goal weights.
     value = 0.0
     gradient_x = np.zeros_like(x)
     for i, x_d in enumerate(problem.x_ref):

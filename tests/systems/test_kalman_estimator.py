@@ -1,4 +1,4 @@
-"""KalmanEstimator: the Drake system of spec section 3, against closed forms and a least-squares fit."""
+"""KalmanEstimator: the Drake system (docs/solver.md, 'The operator reference'), against closed forms and a least-squares fit."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The ``MaplesPolicy`` controller block and the shipped policy (spec sections 5-6, issue 4).
+"""The ``MaplesPolicy`` controller block and the shipped policy (docs/learning.md, 'The policy').
 
 - ``dut = MaplesPolicy(...)`` with fixed inputs commands ``clip(π([x − x_d0, u_d0, x − g*0]))``,
   the network written out independently here, and holds it for a period;

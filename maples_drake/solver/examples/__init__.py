@@ -1,8 +1,8 @@
-"""Example MPC problems (PROBLEM.json files of spec section 7 and the code that makes them).
+"""Example MPC problems (PROBLEM.json files, docs/solver.md, and the code that makes them).
 
 Every example is one control step of a UR5 tool reaching over a table, in the robot base frame W
 (metres, seconds; the table top is the plane ``z = 0``). The operator reference is a constant
-velocity ``v`` from ``x_{d,0}`` (the Kalman propagation of spec section 3 with zero acceleration):
+velocity ``v`` from ``x_{d,0}`` (the Kalman propagation of docs/solver.md, 'The operator reference', with zero acceleration):
 ``x_{d,i} = x_{d,0} + i dt v`` and ``u_{d,i} = v``.
 
 Shared weights, chosen so the problem is well scaled at 50 Hz:

@@ -1,4 +1,4 @@
-"""The controller block: one set of ports, four controllers (spec section 6).
+"""The controller block: one set of ports, four controllers (docs/architecture.md, 'The diagram').
 
 Every controller reads the measured tool position and what the estimator and the goal weight
 computed, and every ``period`` seconds writes a tool velocity command that it holds until the next

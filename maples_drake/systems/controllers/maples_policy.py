@@ -24,7 +24,7 @@ from maples_drake.systems.scratch import declare_scratch
 
 
 class MaplesPolicy(Controller):
-    """The learned MAPLES policy (spec section 5): a 9 → 128 → 3 network of the errors
+    """The learned MAPLES policy (docs/learning.md, 'The policy'): a 9 → 128 → 3 network of the errors
     ``[x − x_{d,0}, u_{d,0}, x − g*_0]``, evaluated in numpy; the command is clipped to ``u_max``.
 
     .. pydrake_system::
