@@ -108,7 +108,7 @@ class Ellipsoid:
 
 @dataclass
 class ConstraintSet:
-    """Constraints of the MPC (spec section 2)."""
+    """Constraints of the MPC (docs/solver.md, 'The problem')."""
 
     table: bool = True
     """Keep the tool above the table top (plus ``table_clearance``)."""
@@ -176,7 +176,8 @@ class Operator:
 
 @dataclass
 class Estimator:
-    """The constant-acceleration Kalman filter of the operator reference (spec section 3)."""
+    """The constant-acceleration Kalman filter of the operator reference (docs/solver.md, 'The
+    operator reference')."""
 
     jerk_psd: float = 10.0
     """Process noise: spectral density of the operator's jerk (m²/s⁵)."""
@@ -213,11 +214,11 @@ class Blend:
 @dataclass
 class Yaw:
     """Orientation-aware assistance: position plus yaw ψ about W z (:mod:`maples_drake.base.yaw` fixes
-    the conventions). Off by default: the position-only diagram of spec section 6, unchanged."""
+    the conventions). Off by default: the position-only diagram, unchanged."""
 
     enabled: bool = False
     """Yaw mode: the estimator, goal weight, controllers that support it, safety and velocity
-    stages and the logs carry the yaw too (README "Orientation (yaw)")."""
+    stages and the logs carry the yaw too (docs/orientation.md)."""
     q: float = 1.0
     """Operator yaw-tracking weight on ψ − ψ_d (1/rad²); Q's counterpart."""
     p: float = 2.0
@@ -255,7 +256,7 @@ class Policy:
 @dataclass
 class RobotConfig:
     """The simulated arm and its joint servos (the scenario's ``robot:`` section). Every field has
-    its unit in its docstring; see the README's "Bring your own robot"."""
+    its unit in its docstring; see docs/robots.md."""
 
     model: str = ""
     """The arm's model: a URDF, SDF or MJCF file (absolute, or relative to the scenario file) or a
@@ -396,4 +397,4 @@ class Scenario:
     seed: int = 0
     """Seed of the synthetic operator and of the measurement noise."""
     success_radius: float = 0.01
-    """Radius (m) within which a goal counts as reached (spec section 8)."""
+    """Radius (m) within which a goal counts as reached (docs/evaluation.md, 'Metrics')."""
