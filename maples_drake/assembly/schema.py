@@ -176,8 +176,9 @@ class Operator:
 
 @dataclass
 class Estimator:
-    """The constant-acceleration Kalman filter of the operator reference (docs/solver.md, 'The
-    operator reference')."""
+    """The constant-acceleration Kalman filter of the operator reference.
+
+    See docs/solver.md, 'The operator reference'."""
 
     jerk_psd: float = 10.0
     """Process noise: spectral density of the operator's jerk (m²/s⁵)."""
