@@ -337,3 +337,119 @@ def assert_same_weights(a, b) -> None:
     """Two policies' weights (``W1, b1, W2, b2``) are equal to the bit."""
     for name in ("W1", "b1", "W2", "b2"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+# ---------------------------------------------------------------------------------------------
+# ROS bags written with rosbags' own writers (tests of maples_drake.model.bags and the commands)
+# ---------------------------------------------------------------------------------------------
+
+#: The bag kinds :func:`write_pose_bag` writes: ROS 1, ROS 2 with sqlite3 storage, ROS 2 with MCAP.
+BAG_KINDS = ("ros1", "sqlite3", "mcap")
+#: A VR controller's topic name, as a lab's bridge publishes it.
+VR_TOPIC = "/vr/right_controller/pose"
+#: Header stamps of the test bags start here (a wall-clock time in 2023, ns).
+STAMP0_NS = 1_700_000_000_123_456_789
+
+
+def write_pose_bag(
+    path: Path,
+    t: np.ndarray,
+    positions: np.ndarray,
+    *,
+    kind: str,
+    msgtype: str = "geometry_msgs/msg/PoseStamped",
+    topic: str = VR_TOPIC,
+    quaternions: np.ndarray | None = None,
+    frame_id: str = "vr_world",
+    child_frame: str = "right_controller",
+    stamped: bool = True,
+    extra_topics: Sequence[tuple[str, str]] = (),
+) -> Path:
+    """A bag at ``path`` (ROS 1: the ``.bag`` file; ROS 2: the bag folder) holding one message per
+    sample on ``topic``: times ``t`` (T,) s after :data:`STAMP0_NS` as header stamps (zero stamps
+    when not ``stamped``, the times then only as receive times), ``positions`` (T, 3) and
+    ``quaternions`` (T, 4) x, y, z, w (default identity) in ``frame_id``. ``extra_topics``:
+    (topic, std_msgs/msg/String or similar type) pairs with one message each, to be listed."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    if kind == "ros1":
+        store = get_typestore(Stores.ROS1_NOETIC)
+        store.register(
+            get_types_from_msg(
+                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+            )
+        )
+        serialize = store.serialize_ros1
+    else:
+        store = get_typestore(Stores.ROS2_HUMBLE)
+        serialize = store.serialize_cdr
+    types = store.types
+    Time, Header = types["builtin_interfaces/msg/Time"], types["std_msgs/msg/Header"]
+    Point, Vector3 = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Vector3"]
+    Quaternion, Pose = types["geometry_msgs/msg/Quaternion"], types["geometry_msgs/msg/Pose"]
+    quaternions = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1)) if quaternions is None else quaternions
+
+    def header(stamp_ns: int, frame: str):
+        stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        fields = dict(stamp=stamp, frame_id=frame)
+        return Header(seq=0, **fields) if kind == "ros1" else Header(**fields)
+
+    def transform(stamp_ns: int, p, q):
+        Transform = types["geometry_msgs/msg/Transform"]
+        return types["geometry_msgs/msg/TransformStamped"](
+            header=header(stamp_ns, frame_id),
+            child_frame_id=child_frame,
+            transform=Transform(
+                translation=Vector3(x=p[0], y=p[1], z=p[2]), rotation=Quaternion(*q)
+            ),
+        )
+
+    def message(stamp_ns: int, p, q):
+        pose = Pose(position=Point(x=p[0], y=p[1], z=p[2]), orientation=Quaternion(*q))
+        if msgtype == "geometry_msgs/msg/PoseStamped":
+            return types[msgtype](header=header(stamp_ns, frame_id), pose=pose)
+        if msgtype == "nav_msgs/msg/Odometry":
+            Covariance = types["geometry_msgs/msg/PoseWithCovariance"]
+            Twist = types["geometry_msgs/msg/TwistWithCovariance"]
+            zero = Vector3(x=0.0, y=0.0, z=0.0)
+            return types[msgtype](
+                header=header(stamp_ns, frame_id),
+                child_frame_id=child_frame,
+                pose=Covariance(pose=pose, covariance=np.zeros(36)),
+                twist=Twist(
+                    twist=types["geometry_msgs/msg/Twist"](linear=zero, angular=zero),
+                    covariance=np.zeros(36),
+                ),
+            )
+        if msgtype == "geometry_msgs/msg/TransformStamped":
+            return transform(stamp_ns, p, q)
+        if msgtype == "tf2_msgs/msg/TFMessage":  # the operator's frame beside another one
+            other = transform(stamp_ns, [0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0])
+            other.child_frame_id = "head"
+            return types[msgtype](transforms=[other, transform(stamp_ns, p, q)])
+        return types[msgtype](data="x")  # a message not a pose (the tests' wrong type)
+
+    receive = [STAMP0_NS + round(float(s) * 1e9) for s in t]
+    writer = (
+        Writer1(path)
+        if kind == "ros1"
+        else Writer2(
+            path,
+            version=9,
+            storage_plugin=StoragePlugin.SQLITE3 if kind == "sqlite3" else StoragePlugin.MCAP,
+        )
+    )
+    with writer:
+        connection = writer.add_connection(topic, msgtype, typestore=store)
+        for k, stamp_ns in enumerate(receive):
+            q = [float(v) for v in quaternions[k]]
+            p = [float(v) for v in positions[k]]
+            msg = message(stamp_ns if stamped else 0, p, q)
+            writer.write(connection, stamp_ns, serialize(msg, msgtype))
+        for name, other_type in extra_topics:
+            extra = writer.add_connection(name, other_type, typestore=store)
+            writer.write(extra, receive[0], serialize(types[other_type](data="x"), other_type))
+    return path

@@ -161,6 +161,26 @@ class OperatorTrajectory:
         return OperatorTrajectory(t=self.t, positions=self.positions, yaw=yaw)
 
 
+def check_samples(
+    t: np.ndarray,
+    positions: np.ndarray,
+    *,
+    yaw: np.ndarray | None = None,
+    source: str | Path | None = None,
+) -> None:
+    """The checks of a trajectory's samples, for readers of other formats (ROS bags): ``t`` (T,)
+    strictly increasing and finite, ``positions`` (T, 3) finite metres (not millimetres),
+    ``T ≥ 2``, and ``yaw`` (T,) finite, if given.
+
+    Raises:
+        InputError: naming ``source``, the field and the first bad sample.
+    """
+    t = np.asarray(t, dtype=float)
+    _check_samples(t, np.asarray(positions, dtype=float), source=source)
+    if yaw is not None:
+        _check_yaw(np.asarray(yaw, dtype=float), len(t), source=source)
+
+
 def _check_yaw(yaw: np.ndarray, count: int, source: str | Path | None) -> None:
     """Raise :class:`InputError` unless ``yaw`` is (count,) finite radians."""
     if yaw.shape != (count,):
