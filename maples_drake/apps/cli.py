@@ -41,6 +41,24 @@ def _add_controller_argument(parser: argparse.ArgumentParser, what: str, *, many
     )
 
 
+def _add_bag_arguments(parser: argparse.ArgumentParser, what: str | None) -> None:
+    """``--operator-bag FILE`` (when ``what``), ``--topic T`` and ``--child-frame F``."""
+    if what is not None:
+        parser.add_argument("--operator-bag", metavar="BAG", help=f"operator recording: {what}")
+    parser.add_argument(
+        "--topic",
+        metavar="T",
+        help="the bag's topic of the operator pose (PoseStamped, TransformStamped, TFMessage or"
+        " Odometry), e.g. /vr/right_controller/pose",
+    )
+    parser.add_argument(
+        "--child-frame",
+        metavar="F",
+        help="the operator's child frame on a TFMessage topic (default: the scenario's"
+        " operator.child_frame)",
+    )
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     from maples_drake.solver.problem_io import run_solve
 
@@ -62,6 +80,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         args.scenario,
         controller=args.controller,
         operator_csv=args.operator_csv,
+        operator_bag=args.operator_bag,
+        topic=args.topic,
+        child_frame=args.child_frame,
         out_dir=args.out,
         meshcat=args.meshcat,
         html=args.html,
@@ -183,7 +204,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     recordings = None
     if args.demos:
         recordings = load_recordings(
-            args.demos, scenario, max_goal_distance=config.max_goal_distance
+            args.demos,
+            scenario,
+            max_goal_distance=config.max_goal_distance,
+            topic=args.topic,
+            child_frame=args.child_frame,
         )
     out = args.out or f"out/train_{scenario.name}"
     result = train(
@@ -327,6 +352,7 @@ def make_parser() -> argparse.ArgumentParser:
     simulate.add_argument("scenario", help="SCENARIO.yaml")
     _add_controller_argument(simulate, "the controller (default: the scenario's)", many=False)
     simulate.add_argument("--operator-csv", help="operator trajectory CSV (t,x,y,z) to replay")
+    _add_bag_arguments(simulate, "a ROS bag (.bag, ROS 2 folder, .db3, .mcap) to replay")
     simulate.add_argument("--out", help="output directory (default out/<scenario>_<controller>)")
     simulate.add_argument(
         "--meshcat", action="store_true", help="show live in Meshcat, save replay"
@@ -371,8 +397,10 @@ def make_parser() -> argparse.ArgumentParser:
         "--demos",
         nargs="+",
         metavar="PATH",
-        help="operator recordings to train on: CSV files (t,x,y,z) or folders of them (their *.csv)",
+        help="operator recordings to train on: CSV files (t,x,y,z), ROS bags (.bag, ROS 2"
+        " folders, .db3, .mcap; with --topic) or folders of them",
     )
+    _add_bag_arguments(train, None)
     train.add_argument(
         "--synthetic-fraction",
         type=float,

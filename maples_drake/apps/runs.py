@@ -20,9 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from maples_drake.assembly import controller_registry
-from maples_drake.assembly.diagram import SimulationResult, build_diagram, simulate
+from maples_drake.assembly.diagram import (
+    SimulationResult,
+    build_diagram,
+    read_scenario_bag,
+    simulate,
+)
 from maples_drake.assembly.recording import new_meshcat, simulate_recording, write_replay
 from maples_drake.assembly.scenario import load_scenario
+from maples_drake.base.errors import InputError
 from maples_drake.base.files import atomic_write_text
 from maples_drake.model.episode import TRAJECTORY_CSV, write_trajectory_csv
 from maples_drake.model.episode_figures import save_episode_figures
@@ -39,14 +45,30 @@ def simulate_to_directory(
     *,
     controller: str | None = None,
     operator_csv: str | Path | None = None,
+    operator_bag: str | Path | None = None,
+    topic: str | None = None,
+    child_frame: str | None = None,
     out_dir: str | Path | None = None,
     meshcat: bool = False,
     html: str | Path | None = None,
     quiet: bool = False,
 ) -> tuple[SimulationResult, dict, Path]:
-    """Simulates one episode and writes its outputs; returns the result, metrics and directory."""
+    """Simulates one episode and writes its outputs; returns the result, metrics and directory.
+
+    The operator is the scenario's, or the recording ``operator_csv``, or the ROS bag
+    ``operator_bag`` (its ``topic`` and ``child_frame``, read in the scenario's recording frame:
+    :func:`~maples_drake.assembly.diagram.read_scenario_bag`).
+    """
     scenario = load_scenario(scenario_path)
-    operator = read_operator_csv(operator_csv) if operator_csv else None
+    if operator_csv and operator_bag:
+        raise InputError("give --operator-csv or --operator-bag, not both", source="arguments")
+    if topic and not operator_bag:
+        raise InputError("--topic goes with --operator-bag", source="arguments")
+    operator = None
+    if operator_csv:
+        operator = read_operator_csv(operator_csv)
+    elif operator_bag:
+        operator = read_scenario_bag(scenario, operator_bag, topic=topic, child_frame=child_frame)
     name = controller or scenario.controller
     out = (
         Path(out_dir)

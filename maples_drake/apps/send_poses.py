@@ -1,7 +1,8 @@
 """Sends an operator CSV as a UDP pose stream, paced in real time: a stand-in for a VR bridge.
 
 ``maples-drake send-poses CSV [--port 5005] [--rate 50] [--speed 1] [--format json|binary]``
-(or ``python -m maples_drake.apps.send_poses``). The trajectory (spec section 7 CSV, ``t,x,y,z``)
+(or ``python -m maples_drake.apps.send_poses``; ``--operator-bag BAG --topic T`` sends a ROS bag's
+recording instead, in the recording frame of ``--scenario``). The trajectory (spec section 7 CSV, ``t,x,y,z``)
 is resampled at ``rate`` Hz by linear interpolation and each sample goes out as one datagram in
 the format of :mod:`maples_drake.model.pose_stream`, with ``t`` = the sample's time since the CSV's first
 row plus ``t0``. A CSV with a ``yaw`` column (``t,x,y,z,yaw``) sends the yaw too (interpolated
@@ -111,7 +112,22 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command-line arguments (shared with ``maples-drake send-poses``)."""
-    parser.add_argument("csv", help="operator trajectory CSV (t,x,y,z or t,x,y,z,yaw)")
+    parser.add_argument("csv", nargs="?", help="operator trajectory CSV (t,x,y,z or t,x,y,z,yaw)")
+    parser.add_argument(
+        "--operator-bag",
+        metavar="BAG",
+        help="send a ROS bag's recording instead (.bag, ROS 2 folder, .db3, .mcap; with --topic)",
+    )
+    parser.add_argument("--topic", metavar="T", help="the bag's topic of the operator pose")
+    parser.add_argument(
+        "--child-frame", metavar="F", help="the operator's child frame on a TFMessage topic"
+    )
+    parser.add_argument(
+        "--scenario",
+        metavar="SCENARIO.yaml",
+        help="with --operator-bag: the recording frame (operator.frame) and yaw mode from here"
+        " (default: the bag's frame is W, no yaw)",
+    )
     parser.add_argument("--host", default=LOOPBACK, help="receiver address (loopback only)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="receiver UDP port")
     parser.add_argument("--rate", type=float, default=50.0, help="samples per second (Hz)")
@@ -120,8 +136,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", choices=tuple(FORMATS), default="json", help="datagram format")
 
 
+def read_trajectory(args: argparse.Namespace) -> OperatorTrajectory:
+    """The recording the arguments name: the CSV, or the bag (``--operator-bag``, ``--topic``,
+    ``--child-frame``; the frame and yaw mode of ``--scenario``, else W and no yaw)."""
+    bag = getattr(args, "operator_bag", None)
+    if bool(args.csv) == bool(bag):
+        raise InputError("give an operator CSV or --operator-bag (one of them)", source="arguments")
+    if not bag:
+        if args.topic or args.scenario:
+            raise InputError("--topic and --scenario go with --operator-bag", source="arguments")
+        return read_operator_csv(Path(args.csv))
+    if not args.topic:
+        raise InputError("--operator-bag needs --topic", source="arguments")
+    if args.scenario:
+        from maples_drake.assembly.diagram import read_scenario_bag
+        from maples_drake.assembly.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        return read_scenario_bag(scenario, bag, topic=args.topic, child_frame=args.child_frame)
+    from maples_drake.model.bags import read_operator_bag
+
+    return read_operator_bag(bag, args.topic, child_frame=args.child_frame or "")
+
+
 def run(args: argparse.Namespace) -> int:
-    trajectory = read_operator_csv(Path(args.csv))
+    trajectory = read_trajectory(args)
     count = send_poses(
         trajectory,
         host=args.host,

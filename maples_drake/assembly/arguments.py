@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.schema import Policy, RobotConfig, Scenario
+from maples_drake.assembly.schema import Policy, RecordingFrame, RobotConfig, Scenario
 from maples_drake.base.errors import InputError
+from maples_drake.model.bags import FrameTransform
 from maples_drake.model.goals import ConstantVelocityGoals, GoalMotion, read_goals_csv
 from maples_drake.model.robot import Arm, load_arm, pick_goals, table_plane
 from maples_drake.policy.network import PolicyWeights, load_policy, shipped_policy_path
@@ -30,6 +31,16 @@ from maples_drake.solver.ocp_yaw import YawWeights
 # ---------------------------------------------------------------------------------------------
 # The robot
 # ---------------------------------------------------------------------------------------------
+
+
+def recording_frame(frame: RecordingFrame) -> FrameTransform:
+    """``operator.frame`` as the bag reader's :class:`~maples_drake.model.bags.FrameTransform`
+    (its rotation from ``quaternion_xyzw`` when given, else from ``rpy_deg``)."""
+    if frame.quaternion_xyzw:
+        return FrameTransform.from_quaternion(
+            frame.translation, frame.quaternion_xyzw, frame.frame_id
+        )
+    return FrameTransform.from_rpy(frame.translation, np.radians(frame.rpy_deg), frame.frame_id)
 
 
 def arm(robot: RobotConfig) -> Arm:

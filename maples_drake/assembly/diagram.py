@@ -41,6 +41,7 @@ from pydrake.systems.primitives import (
 
 from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.schema import Scenario
+from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import wrap
 from maples_drake.model.episode import EpisodeLog
 from maples_drake.model.goals import GOAL_ROW, select_predicted_goals_into, split_goals_vector
@@ -144,14 +145,47 @@ def intended_goal_index(scenario: Scenario) -> int:
     return int(rng.integers(len(arguments.goal_positions(scenario))))
 
 
+def read_scenario_bag(
+    scenario: Scenario,
+    path: str | Path | None = None,
+    *,
+    topic: str | None = None,
+    child_frame: str | None = None,
+) -> OperatorTrajectory:
+    """An operator recording from a ROS bag (:func:`maples_drake.model.bags.read_operator_bag`)
+    in the scenario's recording frame (``operator.frame``), with the yaw in yaw mode. ``path``,
+    ``topic`` and ``child_frame`` default to ``operator.bag``, ``operator.topic`` and
+    ``operator.child_frame``.
+
+    Raises:
+        InputError: no topic given, or the bag's (naming the file and topic).
+    """
+    from maples_drake.model.bags import read_operator_bag
+
+    operator = scenario.operator
+    topic = topic or operator.topic
+    if not topic:
+        raise InputError("a bag recording needs the topic of the operator pose", field="--topic")
+    return read_operator_bag(
+        path or operator.bag,
+        topic,
+        frame=arguments.recording_frame(operator.frame),
+        child_frame=child_frame or operator.child_frame,
+        yaw=scenario.yaw.enabled,
+    )
+
+
 def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
-    """The scenario's operator: its CSV, or a seeded synthetic reach from the home tool position.
+    """The scenario's operator: its CSV, its bag (:func:`read_scenario_bag`), or a seeded
+    synthetic reach from the home tool position.
 
     With moving goals the synthetic reach is carried along with its goal
     (:func:`~maples_drake.model.operators.carry_with_goal`): the operator reaches for the block, then
     follows it; with static goals it is the static reach itself."""
     if scenario.operator.csv:
         return read_operator_csv(scenario.operator.csv)
+    if scenario.operator.bag:
+        return read_scenario_bag(scenario)
     s = scenario.operator.synthetic
     start = (
         np.array(s.start, dtype=float) if s.start else arguments.home_tool_position(scenario.robot)

@@ -23,7 +23,13 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from maples_drake.assembly import arguments, controller_registry
-from maples_drake.assembly.schema import REFERENCE_MODELS, LiveInput, RobotConfig, Scenario
+from maples_drake.assembly.schema import (
+    REFERENCE_MODELS,
+    LiveInput,
+    Operator,
+    RobotConfig,
+    Scenario,
+)
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import GoalMotion, GoalPaths
 
@@ -74,6 +80,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise InputError(str(error).splitlines()[0], source=path) from None
     if scenario.operator.csv and not Path(scenario.operator.csv).is_absolute():
         scenario.operator.csv = str((path.parent / scenario.operator.csv).resolve())
+    if scenario.operator.bag and not Path(scenario.operator.bag).is_absolute():
+        scenario.operator.bag = str((path.parent / scenario.operator.bag).resolve())
     if scenario.goals_csv and not Path(scenario.goals_csv).is_absolute():
         scenario.goals_csv = str((path.parent / scenario.goals_csv).resolve())
     resolve_robot_paths(scenario.robot, path.parent)
@@ -147,6 +155,7 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         raise InputError(message, source=source, field=field_name)
 
     arm = _validate_robot(scenario, fail)
+    _validate_recording(scenario.operator, fail)
     for i, goal in enumerate(scenario.goals):
         if scenario.goals_csv:
             if goal.position or any(goal.velocity):
@@ -292,6 +301,26 @@ def _goal_samples(scenario: Scenario, motion: GoalMotion):
         end, _, _ = motion.at(scenario.duration)
         for i, g in enumerate(end):
             yield f"goals[{i}].velocity", f" (at t = {scenario.duration:g} s)", g
+
+
+def _validate_recording(
+    operator: Operator, fail: typing.Callable[[str, str], typing.NoReturn]
+) -> None:
+    """``operator.bag``'s companions: a topic, one recording only, a frame transform."""
+    if operator.bag and operator.csv:
+        fail("operator.bag", "give operator.csv or operator.bag, not both")
+    if operator.bag and not operator.topic:
+        fail("operator.topic", "operator.bag needs the topic of the operator pose")
+    frame = operator.frame
+    for name, value in (("translation", frame.translation), ("rpy_deg", frame.rpy_deg)):
+        if len(value) != 3 or not all(math.isfinite(v) for v in value):
+            fail(f"operator.frame.{name}", f"expected 3 finite numbers, got {value}")
+    q = frame.quaternion_xyzw
+    if q:
+        if len(q) != 4 or not all(math.isfinite(v) for v in q) or math.hypot(*q) < 1e-9:
+            fail("operator.frame.quaternion_xyzw", f"expected a non-zero (x, y, z, w), got {q}")
+        if any(frame.rpy_deg):
+            fail("operator.frame", "give rpy_deg or quaternion_xyzw, not both")
 
 
 def _validate_robot(scenario: Scenario, fail: typing.Callable[[str, str], typing.NoReturn]):

@@ -11,14 +11,14 @@ Goals default to the four blocks of the shipped pick scene; the table plane is t
 top. Matrices that are diagonal in practice (Q, R, P) are given as their diagonals.
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.math import RollPitchYaw
 
 from maples_drake.model.pose_stream import PoseStream
+
+# No `from __future__ import annotations` here: pydrake's yaml_load_typed reads the fields' real types.
 
 REFERENCE_MODELS = ("constant_acceleration", "constant_velocity", "constant_position")
 
@@ -162,12 +162,39 @@ class SyntheticOperator:
 
 
 @dataclass
+class RecordingFrame:
+    """Where a recording's frame F (a bag's ``frame_id``) sits in W: the fixed transform ``X_WF``,
+    ``p_W = R_WF p_F + t_WF`` (see :mod:`maples_drake.model.bags`)."""
+
+    frame_id: str = ""
+    """The recording frame's name; every sample must be in it. Empty = whatever one frame the
+    recording uses."""
+    translation: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """(3) ``t_WF``, F's origin in W (m)."""
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """Roll, pitch, yaw (degrees) of F in W, ``R_WF = R_z(yaw) R_y(pitch) R_x(roll)``."""
+    quaternion_xyzw: list[float] = field(default_factory=list)
+    """``R_WF`` as a quaternion (x, y, z, w), ROS order, instead of ``rpy_deg``; empty = use
+    ``rpy_deg``."""
+
+
+@dataclass
 class Operator:
     """Where the operator's positions come from."""
 
     csv: str = ""
     """Operator CSV (``t,x,y,z``); relative paths are relative to the scenario file. Empty = use
-    ``synthetic``."""
+    ``bag``, else ``synthetic``."""
+    bag: str = ""
+    """Operator recording as a ROS bag (ROS 1 ``.bag``, ROS 2 folder, ``.db3`` or ``.mcap``),
+    relative to the scenario file; needs ``topic``. Not with ``csv``."""
+    topic: str = ""
+    """The bag's topic of the operator pose (PoseStamped, TransformStamped, TFMessage or
+    Odometry)."""
+    child_frame: str = ""
+    """The operator's child frame on a TFMessage topic (checked on a TransformStamped one)."""
+    frame: RecordingFrame = field(default_factory=RecordingFrame)
+    """The bag's recording frame in W."""
     synthetic: SyntheticOperator = field(default_factory=SyntheticOperator)
     """The synthetic operator, used when ``csv`` is empty."""
     noise_std: float = 0.0

@@ -51,6 +51,7 @@ from maples_drake.assembly import arguments
 from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import nearest_grasp_yaw, unwrap
+from maples_drake.model.bags import is_bag
 from maples_drake.model.operators import (
     OperatorTrajectory,
     axis_angle_rotation,
@@ -375,6 +376,8 @@ class Recording:
     trajectory: OperatorTrajectory
     goal_index: int
     goal_distance: float
+    topic: str = ""
+    """The topic it was read from, for a ROS bag; empty for a CSV."""
 
     @property
     def rows(self) -> int:
@@ -396,12 +399,14 @@ class Recording:
             "steps": self.steps(period),
             "goal": self.goal_index,
             "goal_distance_m": self.goal_distance,
+            **({"topic": self.topic} if self.topic else {}),
         }
 
 
 def recording_paths(paths: Sequence[str | Path]) -> list[Path]:
-    """The CSV files named by ``paths``: each a file, or a folder meaning its ``*.csv`` (sorted,
-    not recursive), in the order given.
+    """The recordings named by ``paths``: each a file or a ROS 2 bag folder, or a folder meaning
+    its ``*.csv`` and bags (``*.bag``, ``*.db3``, ``*.mcap`` and ROS 2 bag folders; sorted, not
+    recursive), in the order given.
 
     Raises:
         InputError: naming the path for a missing path, a folder without CSV files, no paths at
@@ -411,10 +416,14 @@ def recording_paths(paths: Sequence[str | Path]) -> list[Path]:
         raise InputError("no recordings given", source="--demos")
     files: list[Path] = []
     for given in map(Path, paths):
-        if given.is_dir():
-            found = sorted(p for p in given.glob("*.csv") if p.is_file())
+        if given.is_dir() and is_bag(given):  # a ROS 2 bag folder is one recording
+            files.append(given)
+        elif given.is_dir():
+            found = sorted(
+                p for p in given.iterdir() if (p.is_file() and p.suffix == ".csv") or is_bag(p)
+            )
             if not found:
-                raise InputError("the folder holds no *.csv recordings", source=given)
+                raise InputError("the folder holds no *.csv recordings or bags", source=given)
             files.extend(found)
         elif given.is_file():
             files.append(given)
@@ -434,17 +443,23 @@ def load_recordings(
     scenario: Scenario,
     *,
     max_goal_distance: float = MAX_GOAL_DISTANCE_M,
+    topic: str | None = None,
+    child_frame: str | None = None,
 ) -> list[Recording]:
     """Read and check every recording before anything is trained or written.
 
-    Each file is read by :func:`~maples_drake.model.operators.read_operator_csv` (its checks and
-    messages), must span at least one control period, and must end within ``max_goal_distance``
-    (m) of a scenario goal; the nearest is its intended goal (spec 8).
+    Each CSV file is read by :func:`~maples_drake.model.operators.read_operator_csv`, each ROS
+    bag by :func:`~maples_drake.assembly.diagram.read_scenario_bag` (``topic`` and
+    ``child_frame``, in the scenario's recording frame; their checks and messages). Each must span
+    at least one control period and end within ``max_goal_distance`` (m) of a scenario goal; the
+    nearest is its intended goal (spec 8).
 
     Args:
         paths: files or folders (:func:`recording_paths`).
         scenario: the scenario trained on (goals, control period).
         max_goal_distance: the largest distance of a recording's end from its goal, m.
+        topic: the operator pose's topic in the bags (default: the scenario's
+            ``operator.topic``). child_frame: the operator's frame on a TFMessage topic.
 
     Raises:
         InputError: naming the file (and line and field, from the CSV reader) of the first bad one.
@@ -457,11 +472,21 @@ def load_recordings(
     period = scenario.control_period
     recordings = []
     for path in recording_paths(paths):
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        sha = hashlib.sha256()
         try:
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            for file in files:  # a ROS 2 bag folder: its files in order
+                sha.update(file.read_bytes())
         except OSError as error:
             raise InputError(f"cannot read the file: {error}", source=path) from None
-        trajectory = read_operator_csv(path)
+        digest = sha.hexdigest()
+        bag = is_bag(path)
+        if bag:
+            from maples_drake.assembly.diagram import read_scenario_bag
+
+            trajectory = read_scenario_bag(scenario, path, topic=topic, child_frame=child_frame)
+        else:
+            trajectory = read_operator_csv(path)
         if trajectory.duration < period - 1e-9:
             raise InputError(
                 f"spans {trajectory.duration:g} s, less than one control period ({period:g} s)",
@@ -479,7 +504,10 @@ def load_recordings(
                 "scenario's goals",
                 source=path,
             )
-        recordings.append(Recording(path, digest, trajectory, j, float(distances[j])))
+        used_topic = (topic or scenario.operator.topic) if bag else ""
+        recordings.append(
+            Recording(path, digest, trajectory, j, float(distances[j]), topic=used_topic)
+        )
     return recordings
 
 

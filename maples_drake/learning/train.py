@@ -781,7 +781,10 @@ def _resumed_recordings(
         if not stored:
             return []
         paths = [entry["path"] for entry in stored]
-        given = load_recordings(paths, scenario, max_goal_distance=config.max_goal_distance)
+        topic = next((entry["topic"] for entry in stored if entry.get("topic")), None)
+        given = load_recordings(
+            paths, scenario, max_goal_distance=config.max_goal_distance, topic=topic
+        )
 
     def names(items: Sequence[str]) -> str:
         return ", ".join(items) if items else "none"
