@@ -86,6 +86,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         out_dir=args.out,
         meshcat=args.meshcat,
         html=args.html,
+        mcap=args.mcap,
     )
     print(summary(metrics, out))
     return 0
@@ -358,6 +359,9 @@ def make_parser() -> argparse.ArgumentParser:
         "--meshcat", action="store_true", help="show live in Meshcat, save replay"
     )
     simulate.add_argument("--html", help="write a self-contained Meshcat replay to this file")
+    simulate.add_argument(
+        "--mcap", action="store_true", help="also write OUT/episode.mcap (for Foxglove)"
+    )
     simulate.set_defaults(run=_cmd_simulate)
 
     generate = commands.add_parser(

@@ -3,7 +3,8 @@
 The output directory gets ``metrics.json`` (spec section 8), ``trajectory.csv`` (spec section 7),
 the figures ``xy.png``, ``3d.png``, ``xyz_time.png``, ``goal_distances.png``, with goals that move
 ``goals.csv`` (the goals at every control step, in the goal-path CSV format that ``goals_csv``
-reads), and with Meshcat a self-contained ``replay.html``. Every file is written atomically after the simulation has finished,
+reads), with Meshcat a self-contained ``replay.html`` and with ``--mcap`` ``episode.mcap`` for Foxglove
+(:mod:`maples_drake.model.episode_mcap`). Every file is written atomically after the simulation has finished,
 so a failed run leaves no partial file.
 
 The replay is made by :mod:`maples_drake.assembly.recording` (as ``teleop --html`` and ``evaluate --replay``
@@ -28,10 +29,12 @@ from maples_drake.assembly.diagram import (
 )
 from maples_drake.assembly.recording import new_meshcat, simulate_recording, write_replay
 from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.files import atomic_write_text
 from maples_drake.model.episode import TRAJECTORY_CSV, write_trajectory_csv
 from maples_drake.model.episode_figures import save_episode_figures
+from maples_drake.model.episode_mcap import EPISODE_MCAP
 from maples_drake.model.goals import write_goals_csv
 from maples_drake.model.metrics import METRICS_JSON, episode_metrics, write_metrics_json
 from maples_drake.model.operators import read_operator_csv
@@ -51,6 +54,7 @@ def simulate_to_directory(
     out_dir: str | Path | None = None,
     meshcat: bool = False,
     html: str | Path | None = None,
+    mcap: bool = False,
     quiet: bool = False,
 ) -> tuple[SimulationResult, dict, Path]:
     """Simulates one episode and writes its outputs; returns the result, metrics and directory.
@@ -103,9 +107,31 @@ def simulate_to_directory(
         align_tolerance_deg=scenario.yaw.align_tolerance_deg,
     )
     atomic_write_text(out / "scenario.json", json.dumps(dataclasses.asdict(scenario), indent=2))
+    if mcap:
+        write_result_mcap(result, scenario, out / EPISODE_MCAP)
     if viewer is not None:
         write_replay(viewer, Path(html) if html else out / "replay.html")
     return result, metrics, out
+
+
+def write_result_mcap(result: SimulationResult, scenario: Scenario, path: str | Path) -> Path:
+    """``episode.mcap`` of a simulated episode (:mod:`maples_drake.model.episode_mcap`): its log,
+    the safety stage's counts and the scenario's ellipsoid obstacles."""
+    from maples_drake.model.episode_mcap import write_episode_mcap
+    from maples_drake.systems.safety import COUNT_NAMES
+
+    ellipsoids = scenario.constraints.ellipsoids
+    obstacles = (
+        np.array([e.center for e in ellipsoids], dtype=float).reshape(-1, 3),
+        np.array([e.radii for e in ellipsoids], dtype=float).reshape(-1, 3),
+    )
+    return write_episode_mcap(
+        result.log,
+        path,
+        safety_counts=result.safety_counts,
+        safety_names=COUNT_NAMES,
+        obstacles=obstacles,
+    )
 
 
 def summary(metrics: dict, out: Path) -> str:
