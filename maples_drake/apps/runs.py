@@ -3,7 +3,8 @@
 The output directory gets ``metrics.json`` (docs/evaluation.md, 'Metrics'), ``trajectory.csv`` (docs/evaluation.md, 'Files simulate writes'),
 the figures ``xy.png``, ``3d.png``, ``xyz_time.png``, ``goal_distances.png``, with goals that move
 ``goals.csv`` (the goals at every control step, in the goal-path CSV format that ``goals_csv``
-reads), and with Meshcat a self-contained ``replay.html``. Every file is written atomically after the simulation has finished,
+reads), with Meshcat a self-contained ``replay.html`` and with ``--mcap`` ``episode.mcap`` for Foxglove
+(:mod:`maples_drake.model.episode_mcap`). Every file is written atomically after the simulation has finished,
 so a failed run leaves no partial file.
 
 The replay is made by :mod:`maples_drake.assembly.recording` (as ``teleop --html`` and ``evaluate --replay``
@@ -20,12 +21,20 @@ from pathlib import Path
 import numpy as np
 
 from maples_drake.assembly import controller_registry
-from maples_drake.assembly.diagram import SimulationResult, build_diagram, simulate
+from maples_drake.assembly.diagram import (
+    SimulationResult,
+    build_diagram,
+    read_scenario_bag,
+    simulate,
+)
 from maples_drake.assembly.recording import new_meshcat, simulate_recording, write_replay
 from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import Scenario
+from maples_drake.base.errors import InputError
 from maples_drake.base.files import atomic_write_text
 from maples_drake.model.episode import TRAJECTORY_CSV, write_trajectory_csv
 from maples_drake.model.episode_figures import save_episode_figures
+from maples_drake.model.episode_mcap import EPISODE_MCAP
 from maples_drake.model.goals import write_goals_csv
 from maples_drake.model.metrics import METRICS_JSON, episode_metrics, write_metrics_json
 from maples_drake.model.operators import read_operator_csv
@@ -39,14 +48,31 @@ def simulate_to_directory(
     *,
     controller: str | None = None,
     operator_csv: str | Path | None = None,
+    operator_bag: str | Path | None = None,
+    topic: str | None = None,
+    child_frame: str | None = None,
     out_dir: str | Path | None = None,
     meshcat: bool = False,
     html: str | Path | None = None,
+    mcap: bool = False,
     quiet: bool = False,
 ) -> tuple[SimulationResult, dict, Path]:
-    """Simulates one episode and writes its outputs; returns the result, metrics and directory."""
+    """Simulates one episode and writes its outputs; returns the result, metrics and directory.
+
+    The operator is the scenario's, or the recording ``operator_csv``, or the ROS bag
+    ``operator_bag`` (its ``topic`` and ``child_frame``, read in the scenario's recording frame:
+    :func:`~maples_drake.assembly.diagram.read_scenario_bag`).
+    """
     scenario = load_scenario(scenario_path)
-    operator = read_operator_csv(operator_csv) if operator_csv else None
+    if operator_csv and operator_bag:
+        raise InputError("give --operator-csv or --operator-bag, not both", source="arguments")
+    if topic and not operator_bag:
+        raise InputError("--topic goes with --operator-bag", source="arguments")
+    operator = None
+    if operator_csv:
+        operator = read_operator_csv(operator_csv)
+    elif operator_bag:
+        operator = read_scenario_bag(scenario, operator_bag, topic=topic, child_frame=child_frame)
     name = controller or scenario.controller
     out = (
         Path(out_dir)
@@ -81,9 +107,31 @@ def simulate_to_directory(
         align_tolerance_deg=scenario.yaw.align_tolerance_deg,
     )
     atomic_write_text(out / "scenario.json", json.dumps(dataclasses.asdict(scenario), indent=2))
+    if mcap:
+        write_result_mcap(result, scenario, out / EPISODE_MCAP)
     if viewer is not None:
         write_replay(viewer, Path(html) if html else out / "replay.html")
     return result, metrics, out
+
+
+def write_result_mcap(result: SimulationResult, scenario: Scenario, path: str | Path) -> Path:
+    """``episode.mcap`` of a simulated episode (:mod:`maples_drake.model.episode_mcap`): its log,
+    the safety stage's counts and the scenario's ellipsoid obstacles."""
+    from maples_drake.model.episode_mcap import write_episode_mcap
+    from maples_drake.systems.safety import COUNT_NAMES
+
+    ellipsoids = scenario.constraints.ellipsoids
+    obstacles = (
+        np.array([e.center for e in ellipsoids], dtype=float).reshape(-1, 3),
+        np.array([e.radii for e in ellipsoids], dtype=float).reshape(-1, 3),
+    )
+    return write_episode_mcap(
+        result.log,
+        path,
+        safety_counts=result.safety_counts,
+        safety_names=COUNT_NAMES,
+        obstacles=obstacles,
+    )
 
 
 def summary(metrics: dict, out: Path) -> str:
