@@ -35,6 +35,7 @@ UR5's frame names:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -210,6 +211,7 @@ def _scene_frame_poses() -> dict[str, RigidTransform]:
     plant.Finalize()
     context = plant.CreateDefaultContext()
     names = ["table_top", "drop_box_opening"] + [f"block_{i}_top" for i in range(1, NUM_BLOCKS + 1)]
+    names += [f"block_{i}" for i in range(1, NUM_BLOCKS + 1)]  # the blocks' body frames (centres)
     return {name: plant.GetFrameByName(name).CalcPoseInWorld(context) for name in names}
 
 
@@ -223,6 +225,15 @@ def pick_goals(offset: np.ndarray | None = None) -> np.ndarray:
     poses = _scene_frame_poses()
     goals = np.array([poses[f"block_{i}_top"].translation() for i in range(1, NUM_BLOCKS + 1)])
     return goals if offset is None else goals + offset
+
+
+def block_centres(offset: np.ndarray | None = None) -> np.ndarray:
+    """(4, 3) the centres of the four blocks in W (m), in the order i = 1..4, moved by ``offset``
+    (3,) m: the grasp points of the pick task when the arm carries a gripper (its TCP between
+    the fingertips at a block's centre)."""
+    poses = _scene_frame_poses()
+    centres = np.array([poses[f"block_{i}"].translation() for i in range(1, NUM_BLOCKS + 1)])
+    return centres if offset is None else centres + offset
 
 
 def drop_box_position(offset: np.ndarray | None = None) -> np.ndarray:
@@ -585,6 +596,51 @@ def _load_arm(
         velocity_lower=plant.GetVelocityLowerLimits(),
         velocity_upper=plant.GetVelocityUpperLimits(),
         joint_inertias=np.diag(plant.CalcMassMatrix(context)).copy(),
+        plant=plant,
+    )
+
+
+TCP_FRAME = "gripper_tcp"
+"""The name of the frame that :func:`with_tool_point` adds on an arm's tool frame."""
+
+
+def with_tool_point(arm: Arm, X_TC: RigidTransform) -> Arm:
+    """The same arm with its tool point moved to ``C`` at ``X_TC`` in its tool frame T (a gripper's
+    TCP; cached per arm and pose).
+
+    The returned arm's kinematics plant has a frame :data:`TCP_FRAME` fixed to T at ``X_TC``, and
+    its ``tool_frame``, ``p_WT_home`` and ``R_WT_home`` are that frame's: everything that moves or
+    checks "the tool" (the velocity stage, inverse kinematics, the operator's start) then works on
+    the TCP. Joint limits, home positions and joint inertias are the arm's (the inertias without
+    the tool's mass, which the servos' gravity compensation carries in the simulation).
+    """
+    return _with_tool_point(arm, tuple(X_TC.GetAsMatrix34().ravel()))
+
+
+@functools.cache
+def _with_tool_point(arm: Arm, X_TC_34: tuple[float, ...]) -> Arm:
+    from pydrake.multibody.tree import FixedOffsetFrame
+
+    X_TC = RigidTransform(np.array(X_TC_34).reshape(3, 4))
+    plant = MultibodyPlant(time_step=0.0)
+    parser = make_parser(plant, dict(arm.packages))
+    is_url = "://" in arm.model
+    (instance,) = (
+        parser.AddModels(url=arm.model) if is_url else parser.AddModels(file_name=arm.model)
+    )
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(arm.base_frame, instance))
+    add_missing_actuators(plant, instance)
+    frame_T = plant.GetFrameByName(arm.tool_frame, instance)
+    plant.AddFrame(FixedOffsetFrame(TCP_FRAME, frame_T, X_TC, instance))
+    plant.Finalize()
+    plant.SetDefaultPositions(arm.home_positions)
+    context = plant.CreateDefaultContext()
+    X_WC = plant.GetFrameByName(TCP_FRAME, instance).CalcPoseInWorld(context)
+    return dataclasses.replace(
+        arm,
+        tool_frame=TCP_FRAME,
+        p_WT_home=X_WC.translation().copy(),
+        R_WT_home=X_WC.rotation(),
         plant=plant,
     )
 

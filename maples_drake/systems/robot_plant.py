@@ -36,7 +36,12 @@ from pydrake.multibody.plant import (
     MultibodyPlant,
     MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import JointActuatorIndex, ModelInstanceIndex, PdControllerGains
+from pydrake.multibody.tree import (
+    JointActuatorIndex,
+    ModelInstanceIndex,
+    PdControllerGains,
+    RigidBody,
+)
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import (
     Context,
@@ -46,15 +51,20 @@ from pydrake.systems.framework import (
     OutputPort,
     ValueProducer,
 )
+from pydrake.systems.primitives import MatrixGain
 
 from maples_drake.base.yaw import tool_yaw
+from maples_drake.model.gripper import Gripper, add_gripper
 from maples_drake.model.robot import (
+    PACKAGE_NAME,
     TOOL_FRAME,
     Arm,
     add_arm,
     add_pick_scene,
     make_parser,
+    with_tool_point,
 )
+from maples_drake.systems.gripper import GripperController
 from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
 
 
@@ -84,18 +94,25 @@ class ToolSensor(LeafSystem):
         plant: MultibodyPlant,
         frame_name: str = TOOL_FRAME,
         R_WT_home: RotationMatrix | np.ndarray | None = None,
+        model_instance: ModelInstanceIndex | None = None,
     ):
         """
         Args:
             plant: the finalized plant whose state (q, v) arrives on ``plant_state``; each
                 context of this system keeps its own Context of it (a cache entry).
-            frame_name: the tool frame T.
+            frame_name: the tool frame T (a gripper's TCP when the arm carries one).
             R_WT_home: the home tool orientation that yaw is measured from; declares the
                 ``tool_yaw`` output (yaw mode). None: no yaw output.
+            model_instance: the model instance that ``frame_name`` is looked up in; any when
+                omitted.
         """
         super().__init__()
         self._plant = plant
-        self._frame_T = plant.GetFrameByName(frame_name)
+        self._frame_T = (
+            plant.GetFrameByName(frame_name)
+            if model_instance is None
+            else plant.GetFrameByName(frame_name, model_instance)
+        )
         nx = plant.num_multibody_states()
         self._state = self.DeclareVectorInputPort(name="plant_state", size=nx)
         # The plant's context at the measured state, one per context of this system, set once
@@ -153,8 +170,37 @@ class Robot:
     instance: ModelInstanceIndex
     """The arm's model instance."""
     arm: Arm
+    """The arm as the controllers see it: with a gripper, its tool point is the gripper's TCP
+    (:func:`~maples_drake.model.robot.with_tool_point`)."""
     velocity_stage: DifferentialIkVelocityStage
     tool_sensor: ToolSensor
+    gripper: GripperController | None = None
+    """The gripper's controller when the arm carries a gripper; else None."""
+    gripper_instance: ModelInstanceIndex | None = None
+    """The gripper's model instance in the plant, or None."""
+    blocks: tuple[RigidBody, ...] = ()
+    """The free blocks' bodies, block 1..4 (a scene with free blocks); else empty."""
+
+    @property
+    def grip_command(self) -> InputPort | None:
+        """(1) the grip command, 0 open … 1 closed, with a gripper; else None."""
+        return None if self.gripper is None else self.gripper.GetInputPort("grip_command")
+
+    @property
+    def gripper_width(self) -> OutputPort | None:
+        """(1) the measured width between the fingertips (m), with a gripper; else None."""
+        return None if self.gripper is None else self.gripper.GetOutputPort("measured_width")
+
+    @property
+    def grip_force(self) -> OutputPort | None:
+        """(1) the measured grip force on each side (N), with a gripper; else None."""
+        return None if self.gripper is None else self.gripper.GetOutputPort("grip_force")
+
+    @property
+    def body_poses(self) -> OutputPort:
+        """The plant's body poses (``std::vector<RigidTransform>`` by body index): the free
+        blocks' poses are ``[block.index()]``."""
+        return self.plant.get_body_poses_output_port()
 
     @property
     def tool_velocity_command(self) -> InputPort:
@@ -224,6 +270,8 @@ def add_robot(
     include_scene: bool = True,
     initial_positions: np.ndarray | None = None,
     yaw: bool = False,
+    gripper: Gripper | None = None,
+    free_blocks: bool = False,
 ) -> Robot:
     """Adds the discrete arm plant (with the pick scene), the velocity stage and the tool sensor.
 
@@ -246,6 +294,14 @@ def add_robot(
             them.
         yaw: yaw mode: the velocity stage takes a ``tool_yaw_rate_command`` and the tool sensor
             outputs ``tool_yaw`` (both measured from the arm's home tool orientation).
+        gripper: a gripper to weld to the arm's tool frame
+            (:func:`maples_drake.model.gripper.add_gripper`), with its controller
+            (:class:`~maples_drake.systems.gripper.GripperController`, at the control period)
+            wired to the plant; the tool the velocity stage moves and the tool sensor measures
+            is then its TCP. None: no gripper.
+        free_blocks: the pick scene with its table and drop box as static collision geometry and
+            its four blocks as free bodies (:func:`add_scene_with_free_blocks`), instead of the
+            scene as visual geometry only (``include_scene``).
 
     Returns:
         The added systems; the caller connects ``tool_velocity_command`` and reads
@@ -255,14 +311,28 @@ def add_robot(
     # Unsampled output ports: the plant's step is then a plain discrete update and its outputs
     # (the diagram reads only the state) are computed from the current state, ~8 % fewer
     # instructions per step than keeping sampled results in an abstract state.
+    # With contact (a gripper, free blocks): Drake's preferred convex approximation of compliant
+    # contact, kLagged (Hunt & Crossley dissipation, no "gliding" of kSap's friction; kSap lets
+    # blocks resting on the table sink and jump at 20 ms). Without contact the arm keeps kSap, so
+    # a scenario without them runs as it always has. Both use the SAP solver (PD actuators,
+    # coupler constraints).
+    has_contact = gripper is not None or free_blocks
     plant_config = MultibodyPlantConfig(
         time_step=plant_time_step,
-        discrete_contact_approximation="sap",
+        discrete_contact_approximation="lagged" if has_contact else "sap",
+        contact_model="hydroelastic_with_fallback",
         use_sampled_output_ports=False,
     )
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     instance = add_arm(plant, arm, parser=make_parser(plant, dict(arm.packages)))
-    if include_scene:
+    gripper_instance = None
+    if gripper is not None:
+        frame_T = plant.GetFrameByName(arm.tool_frame, instance)
+        gripper_instance = add_gripper(plant, gripper, frame_T=frame_T)
+    blocks: tuple[RigidBody, ...] = ()
+    if free_blocks:
+        blocks = add_scene_with_free_blocks(plant, offset=arm.scene_offset)
+    elif include_scene:
         add_scene_visuals(plant, offset=arm.scene_offset)
     set_pd_gains(plant, instance, stiffness, damping)
     plant.Finalize()
@@ -273,14 +343,28 @@ def add_robot(
             InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
         )
         builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
-        builder.Connect(
-            gravity.get_output_port_generalized_force(), plant.get_actuation_input_port()
-        )
+        generalized_force = gravity.get_output_port_generalized_force()
+        if plant.num_actuated_dofs() != plant.num_velocities():  # free blocks: drop their forces
+            B = plant.MakeActuationMatrix()  # (nv, nu), a selection of the actuated velocities
+            select = builder.AddNamedSystem("actuated_gravity_forces", MatrixGain(B.T))
+            builder.Connect(generalized_force, select.get_input_port())
+            generalized_force = select.get_output_port()
+        builder.Connect(generalized_force, plant.get_actuation_input_port())
+
+    # The velocity stage moves (and the tool sensor measures) the TCP when the arm carries a
+    # gripper. The stage's kinematics plant must be the arm alone (its positions are the arm's
+    # joints): the simulated plant itself, unless it holds more (fingers, free blocks).
+    stage_plant = plant
+    if gripper is not None:
+        arm = with_tool_point(arm, gripper.X_AC)
+        stage_plant = arm.plant
+    elif plant.num_positions() != plant.num_positions(instance):
+        stage_plant = arm.plant
 
     stage = builder.AddNamedSystem(
         "velocity_stage",
         DifferentialIkVelocityStage(
-            plant=plant,
+            plant=stage_plant,
             frame_name=arm.tool_frame,
             period=control_period,
             orientation_gain=orientation_gain,
@@ -295,7 +379,10 @@ def add_robot(
     sensor = builder.AddNamedSystem(
         "tool_sensor",
         ToolSensor(
-            plant=plant, frame_name=arm.tool_frame, R_WT_home=arm.R_WT_home if yaw else None
+            plant=plant,
+            frame_name=arm.tool_frame if gripper is None else gripper.tcp_frame,
+            R_WT_home=arm.R_WT_home if yaw else None,
+            model_instance=instance if gripper is None else gripper_instance,
         ),
     )
     builder.Connect(
@@ -307,7 +394,25 @@ def add_robot(
     positions = builder.AddNamedSystem("joint_positions", _make_selector(2 * nq, list(range(nq))))
     builder.Connect(robot_state, positions.get_input_port())
     builder.Connect(positions.get_output_port(), stage.get_joint_position_measured_input_port())
-    return Robot(plant, scene_graph, instance, arm, stage, sensor)
+    controller = None
+    if gripper is not None:
+        controller = builder.AddNamedSystem(
+            "gripper", GripperController(gripper=gripper, period=control_period)
+        )
+        builder.Connect(
+            plant.get_state_output_port(gripper_instance), controller.GetInputPort("finger_state")
+        )
+        builder.Connect(
+            plant.get_net_actuation_output_port(gripper_instance),
+            controller.GetInputPort("finger_actuation"),
+        )
+        builder.Connect(
+            controller.GetOutputPort("finger_desired_state"),
+            plant.get_desired_state_input_port(gripper_instance),
+        )
+    return Robot(
+        plant, scene_graph, instance, arm, stage, sensor, controller, gripper_instance, blocks
+    )
 
 
 def add_scene_visuals(plant: MultibodyPlant, *, offset: np.ndarray | None = None) -> int:
@@ -353,10 +458,92 @@ def add_scene_visuals(plant: MultibodyPlant, *, offset: np.ndarray | None = None
     return count
 
 
+BLOCK_URL = f"package://{PACKAGE_NAME}/scene/block.sdf"
+"""One free block (0.05 m cube, 0.1 kg, compliant hydroelastic, friction 0.5)."""
+
+SCENE_FRICTION = 0.5
+"""Friction coefficient of the table and the drop box (wood, painted sheet metal) in the scene
+with free blocks."""
+
+
+def add_scene_with_free_blocks(
+    plant: MultibodyPlant, *, offset: np.ndarray | None = None
+) -> tuple[RigidBody, ...]:
+    """Adds the pick scene to ``plant`` (discrete, not finalized) for grasping: the table and the
+    drop box as static collision geometry (rigid hydroelastic, friction :data:`SCENE_FRICTION`)
+    fixed to the world body, and each block as a free body (:data:`BLOCK_URL`) resting where the
+    scene file's welded block stands, in its colour. Everything is moved by ``offset`` (3,) m.
+
+    The layout is read from ``pick_scene.sdf`` (as :func:`add_scene_visuals` reads it), so the
+    two scenes cannot drift apart.
+
+    Returns:
+        The blocks' bodies, block 1..4 (model instances ``block_1`` … ``block_4``).
+    """
+    from pydrake.geometry import (
+        AddContactMaterial,
+        AddRigidHydroelasticProperties,
+        ProximityProperties,
+    )
+    from pydrake.multibody.plant import CoulombFriction
+
+    builder = DiagramBuilder()
+    scratch, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    scene = add_pick_scene(scratch, parser=make_parser(scratch))
+    scratch.Finalize()
+    context = scratch.CreateDefaultContext()
+    inspector = scene_graph.model_inspector()
+    X_WO = RigidTransform(np.zeros(3) if offset is None else np.asarray(offset, dtype=float))
+    parser = make_parser(plant)
+    blocks = []
+    for body_index in scratch.GetBodyIndices(scene):
+        body = scratch.get_body(body_index)
+        X_WB = X_WO @ body.EvalPoseInWorld(context)
+        if body.name().startswith("block_"):
+            (instance,) = parser.AddModels(url=BLOCK_URL)
+            plant.RenameModelInstance(instance, body.name())
+            block = plant.GetBodyByName("block", instance)
+            plant.SetDefaultFloatingBaseBodyPose(block, X_WB)
+            _copy_visuals(plant, scratch, inspector, body, block, RigidTransform())
+            blocks.append(block)
+            continue
+        _copy_visuals(plant, scratch, inspector, body, plant.world_body(), X_WB)
+        for geometry in scratch.GetCollisionGeometriesForBody(body):
+            properties = ProximityProperties()
+            AddRigidHydroelasticProperties(properties)
+            AddContactMaterial(
+                friction=CoulombFriction(SCENE_FRICTION, SCENE_FRICTION), properties=properties
+            )
+            plant.RegisterCollisionGeometry(
+                plant.world_body(),
+                X_WB @ inspector.GetPoseInFrame(geometry),
+                inspector.GetShape(geometry),
+                f"pick_scene::{body.name()}::{inspector.GetName(geometry)}",
+                properties,
+            )
+    return tuple(blocks)
+
+
+def _copy_visuals(plant, scratch, inspector, body, target, X_target_body) -> None:
+    """Registers ``body``'s visual geometry (of ``scratch``) on ``target`` of ``plant``, at
+    ``X_target_body`` times its pose in ``body``."""
+    for geometry in scratch.GetVisualGeometriesForBody(body):
+        instance = GeometryInstance(
+            X_target_body @ inspector.GetPoseInFrame(geometry),
+            inspector.GetShape(geometry),
+            f"pick_scene::{body.name()}::{inspector.GetName(geometry)}",
+        )
+        illustration = inspector.GetIllustrationProperties(geometry)
+        if illustration is not None:
+            instance.set_illustration_properties(illustration)
+        perception = inspector.GetPerceptionProperties(geometry)
+        if perception is not None:
+            instance.set_perception_properties(perception)
+        plant.RegisterVisualGeometry(target, instance)
+
+
 def _make_selector(size: int, indices: list[int]):
     """A C++ MatrixGain picking ``indices`` out of a vector of ``size`` (no Python per step)."""
-    from pydrake.systems.primitives import MatrixGain
-
     D = np.zeros((len(indices), size))
     D[np.arange(len(indices)), indices] = 1.0
     return MatrixGain(D)
