@@ -144,6 +144,14 @@ def _load_gripper(
     ):
         if not (np.isfinite(value) and value > 0.0):
             raise InputError(f"must be a positive number, got {value}", field=field_name)
+    for name, folder in packages:
+        if not Path(folder).is_dir():
+            raise InputError(
+                f"package folder {folder} does not exist", field=f"gripper.packages.{name}"
+            )
+    if "://" not in model and not Path(model).is_file():
+        raise InputError(f"no model file {model}", field="gripper.model")
+
     is_shipped = model == ROBOTIQ_2F85_URL and not packages
     if is_shipped:
         attach_frame = attach_frame or ROBOTIQ_2F85_ATTACH_FRAME
@@ -156,14 +164,6 @@ def _load_gripper(
             raise InputError(
                 "name the frame (required for a model other than the shipped one)", field=field_name
             )
-    for name, folder in packages:
-        if not Path(folder).is_dir():
-            raise InputError(
-                f"package folder {folder} does not exist", field=f"gripper.packages.{name}"
-            )
-    if "://" not in model and not Path(model).is_file():
-        raise InputError(f"no model file {model}", field="gripper.model")
-
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
     instance = _parse(plant, model, dict(packages))
