@@ -5,7 +5,9 @@
 is resampled at ``rate`` Hz by linear interpolation and each sample goes out as one datagram in
 the format of :mod:`maples_drake.model.pose_stream`, with ``t`` = the sample's time since the CSV's first
 row plus ``t0``. A CSV with a ``yaw`` column (``t,x,y,z,yaw``) sends the yaw too (interpolated
-the short way round, radians): JSON ``"yaw"`` or the 40-byte binary format. Only loopback
+the short way round, radians): JSON ``"yaw"`` or the 40-byte binary format; a CSV with a ``grip``
+column (after the yaw, if any) sends the grip command too (each sample's, held: JSON ``"grip"``
+or the 48-byte binary format). Only loopback
 destinations are accepted: this is a test tool for one machine.
 """
 
@@ -55,6 +57,15 @@ def pose_yaws(trajectory: OperatorTrajectory, *, rate: float) -> np.ndarray | No
     return np.asarray(trajectory.yaw_at(trajectory.start_time + times), dtype=float)
 
 
+def pose_grips(trajectory: OperatorTrajectory, *, rate: float) -> np.ndarray | None:
+    """(K,) the trajectory's grip command at the times of :func:`pose_samples` (each the latest
+    sample's, :meth:`OperatorTrajectory.grip_at`), or None when it has no grip."""
+    if not trajectory.has_grip:
+        return None
+    times = np.arange(0.0, trajectory.duration + 1e-9, 1.0 / rate)
+    return np.asarray(trajectory.grip_at(trajectory.start_time + times), dtype=float)
+
+
 def send_poses(
     trajectory: OperatorTrajectory,
     *,
@@ -67,7 +78,7 @@ def send_poses(
     sleep: Callable[[float], None] = time.sleep,
     clock: Callable[[], float] = time.monotonic,
 ) -> int:
-    """Sends the trajectory (with its yaw, if it has one) as pose datagrams, paced at ``speed`` ×
+    """Sends the trajectory (with its yaw and grip, if it has them) as pose datagrams, paced at ``speed`` ×
     real time; returns the count.
 
     Args:
@@ -86,13 +97,16 @@ def send_poses(
     encode = FORMATS[fmt]
     times, positions = pose_samples(trajectory, rate=rate, t0=t0)
     yaws = pose_yaws(trajectory, rate=rate)
+    grips = pose_grips(trajectory, rate=rate)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         start = clock()
         for k, (t, p) in enumerate(zip(times, positions, strict=True)):
             wait = start + (t - t0) / speed - clock()
             if wait > 0.0:
                 sleep(wait)
-            tx.sendto(encode(t, p, None if yaws is None else float(yaws[k])), address)
+            yaw = None if yaws is None else float(yaws[k])
+            grip = None if grips is None else float(grips[k])
+            tx.sendto(encode(t, p, yaw, grip), address)
     return len(times)
 
 
@@ -111,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command-line arguments (shared with ``maples-drake send-poses``)."""
-    parser.add_argument("csv", help="operator trajectory CSV (t,x,y,z or t,x,y,z,yaw)")
+    parser.add_argument("csv", help="operator trajectory CSV (t,x,y,z[,yaw][,grip])")
     parser.add_argument("--host", default=LOOPBACK, help="receiver address (loopback only)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="receiver UDP port")
     parser.add_argument("--rate", type=float, default=50.0, help="samples per second (Hz)")

@@ -2,8 +2,10 @@
 
 An operator trajectory is the operator's measured hand position over time, ``t: (T,)`` seconds,
 strictly increasing, and ``positions: (T, 3)`` metres in the world frame W, optionally with the
-hand's yaw ``yaw: (T,)`` in radians about W z (:mod:`maples_drake.base.yaw`). On disk it is a CSV file
-with the header ``t,x,y,z`` (no yaw input) or ``t,x,y,z,yaw`` and one row per sample.
+hand's yaw ``yaw: (T,)`` in radians about W z (:mod:`maples_drake.base.yaw`), and optionally the
+grip command ``grip: (T,)``, 0 open … 1 closed, for an arm with a gripper. On disk it is a CSV file
+with the header ``t,x,y,z`` (no yaw input), ``t,x,y,z,yaw``, ``t,x,y,z,grip`` or
+``t,x,y,z,yaw,grip`` and one row per sample.
 
 Synthetic demonstrations imitate a person reaching for a goal in VR: a minimum-jerk reach along a
 gently curved path that stops 1-4 cm short of the goal (people stop near, not on, the target and
@@ -35,6 +37,10 @@ from maples_drake.base.files import atomic_write_text
 CSV_HEADER = ("t", "x", "y", "z")
 #: The header of a recording that carries the operator's yaw too (radians, any branch).
 CSV_HEADER_YAW = ("t", "x", "y", "z", "yaw")
+#: The headers of a recording with the grip command (0 open … 1 closed), after the yaw if any.
+CSV_HEADER_GRIP = ("t", "x", "y", "z", "grip")
+CSV_HEADER_YAW_GRIP = ("t", "x", "y", "z", "yaw", "grip")
+CSV_HEADERS = (CSV_HEADER, CSV_HEADER_YAW, CSV_HEADER_GRIP, CSV_HEADER_YAW_GRIP)
 
 #: Fewest samples a trajectory may have (linear interpolation needs two).
 MIN_SAMPLES = 2
@@ -58,14 +64,18 @@ class OperatorTrajectory:
         positions: (T, 3) operator positions in metres, world frame W.
         yaw: (T,) the operator's yaw about W z in radians (any branch: a recording may wrap at
             ±π), or ``None``: no yaw input (:meth:`yaw_at` is then NaN).
+        grip: (T,) the grip command, each in [0, 1] (0 open … 1 closed), or ``None``: no grip
+            input (:meth:`grip_at` is then NaN).
 
     Raises:
-        InputError: naming the field (``t``, ``positions`` or ``yaw``) when the data is malformed.
+        InputError: naming the field (``t``, ``positions``, ``yaw`` or ``grip``) when the data is
+            malformed.
     """
 
     t: np.ndarray
     positions: np.ndarray
     yaw: np.ndarray | None = None
+    grip: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = np.array(self.t, dtype=float)
@@ -87,11 +97,21 @@ class OperatorTrajectory:
             unwrapped = yaw_math.unwrap(yaw)
             unwrapped.setflags(write=False)
             object.__setattr__(self, "_unwrapped_yaw", unwrapped)
+        if self.grip is not None:
+            grip = np.array(self.grip, dtype=float)
+            _check_grip(grip, len(t), source=None)
+            grip.setflags(write=False)
+            object.__setattr__(self, "grip", grip)
 
     @property
     def has_yaw(self) -> bool:
         """Whether the trajectory carries the operator's yaw."""
         return self.yaw is not None
+
+    @property
+    def has_grip(self) -> bool:
+        """Whether the trajectory carries the grip command."""
+        return self.grip is not None
 
     @property
     def start_time(self) -> float:
@@ -152,13 +172,31 @@ class OperatorTrajectory:
             return math.nan if np.ndim(t) == 0 else np.full(np.shape(t), np.nan)
         return yaw_math.wrap(np.interp(t, self.t, self._unwrapped_yaw))
 
+    def grip_at(self, t: float | np.ndarray) -> float | np.ndarray:
+        """The grip command at time(s) ``t`` (0 open … 1 closed): the latest sample at or before
+        ``t`` (a command holds until the next one, as a button's state does; no blend between a
+        release and a press), the first sample before the trajectory. NaN (or all NaN) when the
+        trajectory has no grip.
+
+        Args:
+            t: scalar or (K,) times in seconds (the trajectory's own clock).
+        """
+        if self.grip is None:
+            return math.nan if np.ndim(t) == 0 else np.full(np.shape(t), np.nan)
+        k = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 1)
+        return float(self.grip[k]) if np.ndim(t) == 0 else self.grip[k]
+
     def with_positions(self, positions: np.ndarray) -> OperatorTrajectory:
-        """The same sample times (and yaw) with new (T, 3) positions."""
-        return OperatorTrajectory(t=self.t, positions=positions, yaw=self.yaw)
+        """The same sample times (and yaw and grip) with new (T, 3) positions."""
+        return OperatorTrajectory(t=self.t, positions=positions, yaw=self.yaw, grip=self.grip)
 
     def with_yaw(self, yaw: np.ndarray | None) -> OperatorTrajectory:
         """The same samples with a new (T,) yaw (rad), or none (``None``)."""
-        return OperatorTrajectory(t=self.t, positions=self.positions, yaw=yaw)
+        return OperatorTrajectory(t=self.t, positions=self.positions, yaw=yaw, grip=self.grip)
+
+    def with_grip(self, grip: np.ndarray | None) -> OperatorTrajectory:
+        """The same samples with a new (T,) grip command, or none (``None``)."""
+        return OperatorTrajectory(t=self.t, positions=self.positions, yaw=self.yaw, grip=grip)
 
 
 def _check_yaw(yaw: np.ndarray, count: int, source: str | Path | None) -> None:
@@ -171,6 +209,22 @@ def _check_yaw(yaw: np.ndarray, count: int, source: str | Path | None) -> None:
         row = _first(~np.isfinite(yaw))
         raise InputError(
             f"sample {row} is not finite ({float(yaw[row])})", source=source, field="yaw"
+        )
+
+
+def _check_grip(grip: np.ndarray, count: int, source: str | Path | None) -> None:
+    """Raise :class:`InputError` unless ``grip`` is (count,) finite values in [0, 1]."""
+    if grip.shape != (count,):
+        raise InputError(
+            f"must have shape ({count},) to match t, got {grip.shape}", source=source, field="grip"
+        )
+    bad = ~(np.isfinite(grip) & (grip >= 0.0) & (grip <= 1.0))
+    if np.any(bad):
+        row = _first(bad)
+        raise InputError(
+            f"sample {row} = {float(grip[row])} is outside [0, 1] (0 open … 1 closed)",
+            source=source,
+            field="grip",
         )
 
 
@@ -232,16 +286,17 @@ def _first(mask: np.ndarray) -> int:
 
 def read_operator_csv(path: str | Path) -> OperatorTrajectory:
     """Read an operator trajectory CSV: header ``t,x,y,z`` (seconds and metres; no yaw input) or
-    ``t,x,y,z,yaw`` (the operator's yaw about W z in radians, any branch).
+    ``t,x,y,z,yaw`` (the operator's yaw about W z in radians, any branch), each optionally with a
+    last column ``grip`` (the grip command, 0 open … 1 closed).
 
     Blank lines are skipped; whitespace around a value (or a UTF-8 byte-order mark) is ignored.
     Line numbers in error messages count the header as line 1.
 
     Raises:
         InputError: naming the file and the field (and line) for an unreadable or empty file, a
-            wrong header, a row without 4 (5) values, a non-numeric or non-finite value, times
-            that do not strictly increase, fewer than 2 rows, or coordinates beyond 5 m
-            (millimetres).
+            wrong header, a row without 4 (5, 6) values, a non-numeric or non-finite value, times
+            that do not strictly increase, fewer than 2 rows, coordinates beyond 5 m
+            (millimetres), or a grip outside [0, 1].
     """
     path = Path(path)
     try:
@@ -257,10 +312,11 @@ def read_operator_csv(path: str | Path) -> OperatorTrajectory:
         )
     number, header = rows[0]
     names = tuple(name.strip() for name in header)
-    if names not in (CSV_HEADER, CSV_HEADER_YAW):
+    if names not in CSV_HEADERS:
+        choices = [f"'{','.join(h)}'" for h in CSV_HEADERS]
         raise InputError(
-            f"line {number}: the header must be exactly '{','.join(CSV_HEADER)}' or "
-            f"'{','.join(CSV_HEADER_YAW)}', got '{','.join(header)}'",
+            f"line {number}: the header must be exactly {', '.join(choices[:-1])} or "
+            f"{choices[-1]}, got '{','.join(header)}'",
             source=path,
             field="header",
         )
@@ -308,13 +364,25 @@ def read_operator_csv(path: str | Path) -> OperatorTrajectory:
             source=path,
             field=name,
         )
-    yaw = data[:, 4] if len(names) == len(CSV_HEADER_YAW) else None
-    return OperatorTrajectory(t=data[:, 0], positions=data[:, 1:4], yaw=yaw)
+    yaw = data[:, names.index("yaw")] if "yaw" in names else None
+    grip = None
+    if "grip" in names:
+        grip = data[:, names.index("grip")]
+        outside = ~((grip >= 0.0) & (grip <= 1.0))
+        if np.any(outside):
+            k = _first(outside)
+            raise InputError(
+                f"line {line_numbers[k]}: grip = {float(grip[k])!r} is outside [0, 1] "
+                "(0 open … 1 closed)",
+                source=path,
+                field="grip",
+            )
+    return OperatorTrajectory(t=data[:, 0], positions=data[:, 1:4], yaw=yaw, grip=grip)
 
 
 def write_operator_csv(path: str | Path, trajectory: OperatorTrajectory) -> None:
-    """Write ``trajectory`` as an operator CSV (with a ``yaw`` column when it has a yaw),
-    atomically.
+    """Write ``trajectory`` as an operator CSV (with a ``yaw`` column when it has a yaw, then a
+    ``grip`` column when it has a grip), atomically.
 
     The rows go to a temporary file beside ``path`` that replaces ``path`` only once complete, so
     a failure leaves any previous file untouched and no partial file behind. Values are written
@@ -327,6 +395,9 @@ def write_operator_csv(path: str | Path, trajectory: OperatorTrajectory) -> None
     if trajectory.has_yaw:
         columns.append(trajectory.yaw)
         header = CSV_HEADER_YAW
+    if trajectory.has_grip:
+        columns.append(trajectory.grip)
+        header = (*header, "grip")
     lines = [",".join(header)]
     data = np.column_stack(columns).tolist()
     lines.extend(",".join(map(repr, row)) for row in data)

@@ -7,16 +7,20 @@ their first byte:
 - **JSON** (UTF-8 text starting with ``{``): ``{"t": 12.34, "p": [0.45, 0.0, 0.30]}``, optionally
   with the hand's yaw, ``{"t": 12.34, "p": [0.45, 0.0, 0.30], "yaw": 0.52}``. ``t`` is the
   sample time in seconds, ``p`` the position in metres in the world frame W (= the UR5 base
-  frame), ``yaw`` the yaw about W z in radians (:mod:`maples_drake.base.yaw`; any branch). Other keys
-  are ignored; ``"yaw": null`` is the same as no yaw.
+  frame), ``yaw`` the yaw about W z in radians (:mod:`maples_drake.base.yaw`; any branch), and
+  for an arm with a gripper optionally ``"grip": 0.8``, the grip command (0 open … 1 closed). Other
+  keys are ignored; ``"yaw": null`` (``"grip": null``) is the same as no yaw (no grip).
 - **binary**: exactly 32 bytes, four little-endian IEEE-754 doubles ``t, x, y, z`` (``struct``
-  format ``<d3d``), or exactly 40 bytes, ``t, x, y, z, yaw`` (``<d4d``). A valid binary sample
-  never starts with ``{`` *and* ends with ``}``, since that last byte would make ``z`` (``yaw``)
-  larger than 1e290.
+  format ``<d3d``), exactly 40 bytes, ``t, x, y, z, yaw`` (``<d4d``), or exactly 48 bytes,
+  ``t, x, y, z, yaw, grip`` (``<d5d``; a NaN yaw there means no yaw). A valid binary sample
+  never starts with ``{`` *and* ends with ``}``, since that last byte would make ``z`` (``yaw``,
+  ``grip``) larger than 1e290.
 
 A sample without a yaw means "no yaw input" (so does a NaN yaw); in yaw mode the operator's yaw is
-then NaN until a sample carries one. A sample is **garbage** (counted and ignored) when it does
-not decode, when ``t`` or ``p`` is not finite or ``yaw`` is infinite, when ``p`` lies outside the
+then NaN until a sample carries one. A sample without a grip (or with a NaN grip) leaves the grip
+command as it was (open until a sample carries one). A sample is **garbage** (counted and
+ignored) when it does not decode, when ``t`` or ``p`` is not finite or ``yaw`` is infinite, when
+``grip`` is infinite or outside [0, 1], when ``p`` lies outside the
 workspace box, or when its time breaks the order rule of the timing mode (see
 :class:`PoseStream`).
 
@@ -46,6 +50,9 @@ BINARY_FORMAT = struct.Struct("<d3d")
 """The binary datagram: little-endian doubles ``t, x, y, z`` (32 bytes)."""
 BINARY_FORMAT_YAW = struct.Struct("<d4d")
 """The binary datagram with a yaw: little-endian doubles ``t, x, y, z, yaw`` (40 bytes)."""
+BINARY_FORMAT_GRIP = struct.Struct("<d5d")
+"""The binary datagram with a grip: little-endian doubles ``t, x, y, z, yaw, grip`` (48 bytes;
+``yaw`` NaN for none)."""
 
 TIMING_MODES = ("arrival", "timestamp")
 
@@ -110,16 +117,27 @@ class BadDatagram(ValueError):
     """A datagram that is not a pose sample."""
 
 
-def encode_json(t: float, p: np.ndarray, yaw: float | None = None) -> bytes:
-    """One JSON datagram for the sample ``(t, p)``, with ``"yaw"`` when ``yaw`` (rad) is given."""
+def encode_json(
+    t: float, p: np.ndarray, yaw: float | None = None, grip: float | None = None
+) -> bytes:
+    """One JSON datagram for the sample ``(t, p)``, with ``"yaw"`` when ``yaw`` (rad) is given and
+    ``"grip"`` when ``grip`` (0 open … 1 closed) is."""
     sample = {"t": float(t), "p": [float(v) for v in p]}
     if yaw is not None:
         sample["yaw"] = float(yaw)
+    if grip is not None:
+        sample["grip"] = float(grip)
     return json.dumps(sample).encode()
 
 
-def encode_binary(t: float, p: np.ndarray, yaw: float | None = None) -> bytes:
-    """One binary datagram for the sample ``(t, p)``: 32 bytes, or 40 with ``yaw`` (rad)."""
+def encode_binary(
+    t: float, p: np.ndarray, yaw: float | None = None, grip: float | None = None
+) -> bytes:
+    """One binary datagram for the sample ``(t, p)``: 32 bytes, 40 with ``yaw`` (rad), 48 with
+    ``grip`` (and the yaw, NaN when none)."""
+    if grip is not None:
+        yaw = math.nan if yaw is None else float(yaw)
+        return BINARY_FORMAT_GRIP.pack(float(t), *(float(v) for v in p), yaw, float(grip))
     if yaw is None:
         return BINARY_FORMAT.pack(float(t), *(float(v) for v in p))
     return BINARY_FORMAT_YAW.pack(float(t), *(float(v) for v in p), float(yaw))
@@ -133,8 +151,18 @@ def decode(datagram: bytes) -> tuple[float, np.ndarray]:
 
 
 def decode_sample(datagram: bytes) -> tuple[float, np.ndarray, float]:
-    """``(t, p, yaw)`` of a datagram in either encoding, ``yaw`` NaN when the sample has none;
-    raises :class:`BadDatagram`.
+    """``(t, p, yaw)`` of a datagram in either encoding, ``yaw`` NaN when the sample has none (a
+    grip is decoded and dropped; see :func:`decode_command`); raises :class:`BadDatagram`.
+
+    Only the encoding is checked here (not finiteness or ranges; see :func:`check`).
+    """
+    t, p, yaw, _ = decode_command(datagram)
+    return t, p, yaw
+
+
+def decode_command(datagram: bytes) -> tuple[float, np.ndarray, float, float]:
+    """``(t, p, yaw, grip)`` of a datagram in either encoding, ``yaw`` and ``grip`` NaN when the
+    sample has none; raises :class:`BadDatagram`.
 
     Only the encoding is checked here (not finiteness or ranges; see :func:`check`).
     """
@@ -142,7 +170,7 @@ def decode_sample(datagram: bytes) -> tuple[float, np.ndarray, float]:
     if text.startswith(b"{") and text.endswith(b"}"):
         try:
             data = json.loads(text)
-            t, p, yaw = data["t"], data["p"], data.get("yaw")
+            t, p, yaw, grip = data["t"], data["p"], data.get("yaw"), data.get("grip")
             if isinstance(t, bool) or not isinstance(t, int | float):
                 raise TypeError("t")
             if not isinstance(p, list) or len(p) != 3:
@@ -151,17 +179,24 @@ def decode_sample(datagram: bytes) -> tuple[float, np.ndarray, float]:
                 raise TypeError("p")
             if yaw is not None and (isinstance(yaw, bool) or not isinstance(yaw, int | float)):
                 raise TypeError("yaw")
+            if grip is not None and (isinstance(grip, bool) or not isinstance(grip, int | float)):
+                raise TypeError("grip")
         except (ValueError, KeyError, TypeError, AttributeError) as error:
             raise BadDatagram(f"bad JSON sample: {error}") from None
-        return float(t), np.array(p, dtype=float), math.nan if yaw is None else float(yaw)
+        yaw = math.nan if yaw is None else float(yaw)
+        return float(t), np.array(p, dtype=float), yaw, math.nan if grip is None else float(grip)
     if len(datagram) == BINARY_FORMAT.size:
         t, x, y, z = BINARY_FORMAT.unpack(datagram)
-        return t, np.array([x, y, z]), math.nan
+        return t, np.array([x, y, z]), math.nan, math.nan
     if len(datagram) == BINARY_FORMAT_YAW.size:
         t, x, y, z, yaw = BINARY_FORMAT_YAW.unpack(datagram)
-        return t, np.array([x, y, z]), yaw
+        return t, np.array([x, y, z]), yaw, math.nan
+    if len(datagram) == BINARY_FORMAT_GRIP.size:
+        t, x, y, z, yaw, grip = BINARY_FORMAT_GRIP.unpack(datagram)
+        return t, np.array([x, y, z]), yaw, grip
     raise BadDatagram(
-        f"neither a JSON sample nor {BINARY_FORMAT.size} or {BINARY_FORMAT_YAW.size} binary bytes"
+        f"neither a JSON sample nor {BINARY_FORMAT.size}, {BINARY_FORMAT_YAW.size} or "
+        f"{BINARY_FORMAT_GRIP.size} binary bytes"
     )
 
 
@@ -174,14 +209,16 @@ def check(
     last_t: float,
     last_good_time: float,
     yaw: float = math.nan,
+    grip: float = math.nan,
 ) -> str | None:
-    """Why the decoded sample ``(t, p[, yaw])`` is garbage, or None when it is good.
+    """Why the decoded sample ``(t, p[, yaw, grip])`` is garbage, or None when it is good.
 
     Args:
         t, p: the sample. config: the stream's rules. now: simulation time (s).
         last_t: time of the last accepted sample (``-inf`` when none, or when the order rule was
             reset). last_good_time: simulation time when the last good sample applied.
         yaw: the sample's yaw (rad), NaN for none.
+        grip: the sample's grip command, NaN for none.
     """
     if not math.isfinite(t):
         return "t not finite"
@@ -189,6 +226,8 @@ def check(
         return "p not finite"
     if math.isinf(yaw):
         return "yaw not finite"
+    if not math.isnan(grip) and not 0.0 <= grip <= 1.0:
+        return "grip outside [0, 1]"
     if np.any(p < config.workspace_min) or np.any(p > config.workspace_max):
         return "p outside the workspace"
     if not t > last_t:

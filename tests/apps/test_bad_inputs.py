@@ -153,6 +153,17 @@ CASES = [
     csv_case("csv one row", "t,x,y,z\n0.0,0.45,0.0,0.3\n", "t"),
     csv_case("csv text value", "t,x,y,z\n0.0,0.45,abc,0.3\n1.0,0.4,0.1,0.2\n", "y"),
     csv_case("csv short row", "t,x,y,z\n0.0,0.45,0.0\n1.0,0.4,0.1,0.2\n", "line 2"),
+    csv_case(
+        "csv grip above 1",
+        "t,x,y,z,grip\n0.0,0.45,0.0,0.3,0\n1.0,0.4,0.1,0.2,1.5\n",
+        "'grip': line 3",
+    ),
+    csv_case(
+        "csv grip negative after yaw",
+        "t,x,y,z,yaw,grip\n0.0,0.45,0.0,0.3,0.1,-0.2\n1.0,0.4,0.1,0.2,0.1,1\n",
+        "'grip': line 2",
+    ),
+    csv_case("csv grip NaN", "t,x,y,z,grip\n0.0,0.45,0.0,0.3,nan\n1.0,0.4,0.1,0.2,1\n", "'grip'"),
     # scenario YAML
     yaml_case("yaml unknown key", "controler: mpc\n", "controler"),
     yaml_case("yaml unknown nested key", "mpc:\n  horizn: 20\n", "mpc.horizn"),

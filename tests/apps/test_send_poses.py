@@ -9,7 +9,7 @@ from maples_drake.apps.cli import main
 from maples_drake.apps.send_poses import check_loopback, send_poses
 from maples_drake.base.errors import InputError
 from maples_drake.model.operators import OperatorTrajectory, write_operator_csv
-from maples_drake.model.pose_stream import decode
+from maples_drake.model.pose_stream import decode, decode_command
 
 H = 0.02
 
@@ -78,3 +78,17 @@ def test_command_line(receiver, tmp_path, capsys):
     assert len(receive(receiver, 26)) == 26
     assert f"sent 26 poses to 127.0.0.1:{port}" in capsys.readouterr().out
     assert main(["send-poses", str(csv), "--host", "8.8.8.8"]) == 2
+
+
+@pytest.mark.parametrize("fmt", ["json", "binary"])
+def test_a_csv_with_a_grip_sends_the_grip(receiver, fmt, tmp_path):
+    n = 6
+    grip = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 0.5])
+    sent = trajectory(n).with_grip(grip)
+    fake = FakeTime()
+    port = receiver.getsockname()[1]
+    count = send_poses(sent, port=port, fmt=fmt, sleep=fake.sleep, clock=fake.clock)
+    assert count == n
+    samples = [decode_command(receiver.recv(65536)) for _ in range(n)]
+    np.testing.assert_array_equal([s[3] for s in samples], grip)
+    assert all(np.isnan(s[2]) for s in samples)  # no yaw in, none out

@@ -112,7 +112,8 @@ def test_both_formats_carry_an_optional_yaw():
         b'{"t": 1, "p": [0, 0, 0], "yaw": true}',
         b'{"t": 1, "p": [0, 0, 0], "yaw": [1]}',
         b"\x00" * 36,
-        b"\x00" * 48,
+        b"\x00" * 44,
+        b"\x00" * 56,  # (48 bytes is the sample with a grip)
     ],
 )
 def test_malformed_yaw_datagrams_are_bad(datagram):
