@@ -18,10 +18,18 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.schema import Policy, RobotConfig, Scenario
+from maples_drake.assembly.schema import GripperConfig, Policy, RobotConfig, Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import ConstantVelocityGoals, GoalMotion, read_goals_csv
-from maples_drake.model.robot import Arm, load_arm, pick_goals, table_plane
+from maples_drake.model.gripper import Gripper, load_gripper
+from maples_drake.model.robot import (
+    Arm,
+    block_centres,
+    load_arm,
+    pick_goals,
+    table_plane,
+    with_tool_point,
+)
 from maples_drake.policy.network import PolicyWeights, load_policy, shipped_policy_path
 from maples_drake.solver import al_ilqr
 from maples_drake.solver.ocp import Constraints
@@ -45,6 +53,34 @@ def arm(robot: RobotConfig) -> Arm:
         tool_frame=robot.tool_frame,
         home_positions=robot.home_positions,
     )
+
+
+def gripper(config: GripperConfig | None) -> Gripper | None:
+    """The loaded and checked gripper of a ``gripper:`` section, or None without one.
+
+    Raises:
+        InputError: naming the ``gripper.*`` field (see
+            :func:`maples_drake.model.gripper.load_gripper`).
+    """
+    if config is None:
+        return None
+    return load_gripper(
+        config.model,
+        packages=config.packages,
+        attach_frame=config.attach_frame,
+        tcp_frame=config.tcp_frame,
+        max_width=config.max_width,
+        max_force=config.max_force,
+        speed=config.speed,
+    )
+
+
+def tool_arm(scenario: Scenario) -> Arm:
+    """The arm as the controllers see it: its tool point the gripper's TCP when the scenario has a
+    gripper (:func:`maples_drake.model.robot.with_tool_point`), else the arm itself."""
+    loaded = gripper(scenario.gripper)
+    the_arm = arm(scenario.robot)
+    return the_arm if loaded is None else with_tool_point(the_arm, loaded.X_AC)
 
 
 def home_tool_position(robot: RobotConfig) -> np.ndarray:
@@ -84,7 +120,10 @@ def goal_positions(scenario: Scenario) -> np.ndarray:
     if scenario.goals_csv:
         return goal_motion(scenario).first_positions()
     if not scenario.goals:
-        return pick_goals(arm(scenario.robot).scene_offset)
+        offset = arm(scenario.robot).scene_offset
+        # With a gripper the goals are grasp points: the TCP between the fingertips at a block's
+        # centre; without one, the tool touches the block's top face.
+        return pick_goals(offset) if scenario.gripper is None else block_centres(offset)
     return np.array([g.position for g in scenario.goals], dtype=float)
 
 
@@ -127,14 +166,17 @@ def cost_matrices(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 def mpc_constraints(scenario: Scenario) -> Constraints:
     """The MPC's constraints in the solver's form: the table plane (raised by
-    ``constraints.table_clearance``) first when on, then the planes (normalised), the ellipsoids
-    and the speed box ``u_max``."""
+    ``constraints.table_clearance``, and with a gripper by how far its fingertips reach beyond
+    the TCP, so that they stay off the table) first when on, then the planes (normalised), the
+    ellipsoids and the speed box ``u_max``."""
     c = scenario.constraints
     normals, offsets = [], []
     if c.table:
         n, d = table_plane()
         normals.append(n)
-        offsets.append(d + c.table_clearance)
+        loaded = gripper(scenario.gripper)
+        reach = 0.0 if loaded is None else loaded.fingertip_reach
+        offsets.append(d + c.table_clearance + reach)
     for plane in c.planes:
         n = np.asarray(plane.normal, dtype=float)
         norm = np.linalg.norm(n)

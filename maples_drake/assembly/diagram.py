@@ -121,6 +121,8 @@ def add_scenario_robot(
     return add_robot(
         builder,
         arm=arguments.arm(config),
+        gripper=arguments.gripper(scenario.gripper),
+        free_blocks=config.free_blocks,
         stiffness=stiffness,
         damping=damping,
         control_period=scenario.control_period,
@@ -154,7 +156,7 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
         return read_operator_csv(scenario.operator.csv)
     s = scenario.operator.synthetic
     start = (
-        np.array(s.start, dtype=float) if s.start else arguments.home_tool_position(scenario.robot)
+        np.array(s.start, dtype=float) if s.start else arguments.tool_arm(scenario).p_WT_home.copy()
     )
     index = intended_goal_index(scenario)
     goal = arguments.goal_positions(scenario)[index]
@@ -179,6 +181,21 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
         lead_time=s.lead_time,
         hold_time=s.hold_time,
     )
+
+
+def make_grip_source(operator: OperatorTrajectory) -> System:
+    """The grip command for an arm with a gripper: the operator trajectory's grip channel (each
+    sample held, on the operator source's clock: simulation time 0 is the first sample), or open
+    (0) when the operator gives none. (The live sources' grip, from the pose stream or the
+    Meshcat keys, is not wired yet.)"""
+    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    if not operator.has_grip:
+        return ConstantVectorSource([0.0])
+    times = operator.t - operator.start_time
+    values = operator.grip[None, :]
+    return TrajectorySource(PiecewisePolynomial.ZeroOrderHold(times, values))
 
 
 def make_goal_source(scenario: Scenario) -> GoalSource:
@@ -285,6 +302,11 @@ def build_diagram(
     period, N = scenario.control_period, scenario.mpc.horizon
     builder = DiagramBuilder()
     robot = add_scenario_robot(builder, scenario, initial_positions=robot_positions)
+    if robot.grip_command is not None:
+        builder.Connect(
+            builder.AddNamedSystem("grip_command", make_grip_source(operator)).get_output_port(),
+            robot.grip_command,
+        )
     source = builder.AddNamedSystem(
         "operator",
         operator_source

@@ -77,6 +77,8 @@ def load_scenario(path: str | Path) -> Scenario:
     if scenario.goals_csv and not Path(scenario.goals_csv).is_absolute():
         scenario.goals_csv = str((path.parent / scenario.goals_csv).resolve())
     resolve_robot_paths(scenario.robot, path.parent)
+    if scenario.gripper is not None:  # the same path rules as robot.model
+        resolve_robot_paths(scenario.gripper, path.parent)
     if ":" in scenario.controller:  # a plug-in's .py file is relative to the scenario file
         try:
             scenario.controller = controller_registry.relative_to(scenario.controller, path.parent)
@@ -302,6 +304,10 @@ def _validate_robot(scenario: Scenario, fail: typing.Callable[[str, str], typing
         arm = arguments.arm(r)
     except InputError as error:
         fail(error.field or "robot", str(error).split(": ", 1)[1] if error.field else str(error))
+    try:
+        arguments.gripper(scenario.gripper)
+    except InputError as error:
+        fail(error.field or "gripper", str(error).split(": ", 1)[1] if error.field else str(error))
     n, names = arm.num_joints, ", ".join(arm.joint_names)
     for name in ("stiffness", "damping"):
         gains = getattr(r, name)

@@ -307,6 +307,11 @@ class RobotConfig:
     """Whether to add the pick scene (table, blocks, drop box) to the plant, as visual geometry
     fixed to the world (see :func:`add_scene_visuals`)."""
 
+    free_blocks: bool = False
+    """The pick scene for grasping: the table and drop box as static collision geometry and the
+    four blocks as free bodies (0.05 m cubes, 0.1 kg, friction 0.5) that a gripper can pick up,
+    instead of the visual-only scene (``include_scene``). See docs/pick_and_place.md."""
+
     orientation_gain: float = 5.0
     """Velocity stage: gain of the feedback that holds the tool at its home orientation (1/s)."""
 
@@ -357,6 +362,39 @@ class Guard:
 
 
 @dataclass
+class GripperConfig:
+    """A parallel-jaw gripper welded to the arm's tool frame (the scenario's ``gripper:``
+    section; absent = no gripper). With a gripper the controllers move its TCP: the goals are
+    grasp points (the blocks' centres, for the default goals) and the table plane keeps the
+    fingertips off the table. See docs/pick_and_place.md."""
+
+    model: str = ""
+    """The gripper's model: a URDF, SDF or MJCF file (absolute, or relative to the scenario file)
+    or a ``package://NAME/...`` URL, with exactly two prismatic finger joints whose positions
+    are each finger's travel from closed (m). Empty = the shipped Robotiq 2F-85
+    (``package://maples_drake_models/gripper/robotiq_2f85.sdf``)."""
+
+    packages: dict[str, str] = field(default_factory=dict)
+    """``package://`` folders for ``model``: package name → folder (as ``robot.packages``)."""
+
+    attach_frame: str = ""
+    """The gripper's frame welded to the arm's tool frame. Empty = ``gripper_base`` (the shipped
+    model only)."""
+
+    tcp_frame: str = ""
+    """The tool centre point between the fingertips. Empty = ``tcp`` (the shipped model only)."""
+
+    max_width: float = 0.085
+    """Width between the fingertips fully open (m); the 2F-85's stroke is 0.085 m."""
+
+    max_force: float = 100.0
+    """Grip force limit of each finger (N); the 2F-85 grips with 20-235 N."""
+
+    speed: float = 0.1
+    """Rate at which the fingers' width set point moves (m/s); the 2F-85: 0.02-0.15 m/s."""
+
+
+@dataclass
 class Scenario:
     """Everything one simulated episode needs. Units are SI (m, s, rad unless named _deg)."""
 
@@ -387,6 +425,8 @@ class Scenario:
     """Yaw mode (off by default)."""
     guard: Guard = field(default_factory=Guard)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    gripper: GripperConfig | None = None
+    """A gripper on the arm's tool frame (its section's fields); absent (None) = no gripper."""
     pose_stream: PoseStream = field(default_factory=PoseStream)
     """The UDP operator pose stream of ``teleop --input udp`` (see maples_drake.model.pose_stream)."""
     live_input: LiveInput = field(default_factory=LiveInput)
