@@ -217,21 +217,6 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
     )
 
 
-def make_grip_source(operator: OperatorTrajectory) -> System:
-    """The grip command for an arm with a gripper: the operator trajectory's grip channel (each
-    sample held, on the operator source's clock: simulation time 0 is the first sample), or open
-    (0) when the operator gives none. (The live sources' grip, from the pose stream or the
-    Meshcat keys, is not wired yet.)"""
-    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
-    from pydrake.trajectories import PiecewisePolynomial
-
-    if not operator.has_grip:
-        return ConstantVectorSource([0.0])
-    times = operator.t - operator.start_time
-    values = operator.grip[None, :]
-    return TrajectorySource(PiecewisePolynomial.ZeroOrderHold(times, values))
-
-
 def make_goal_source(scenario: Scenario) -> GoalSource:
     """The scenario's goals at run time: static, at constant velocity, or along ``goals_csv``."""
     return GoalSource(motion=arguments.goal_motion(scenario))
@@ -336,11 +321,6 @@ def build_diagram(
     period, N = scenario.control_period, scenario.mpc.horizon
     builder = DiagramBuilder()
     robot = add_scenario_robot(builder, scenario, initial_positions=robot_positions)
-    if robot.grip_command is not None:
-        builder.Connect(
-            builder.AddNamedSystem("grip_command", make_grip_source(operator)).get_output_port(),
-            robot.grip_command,
-        )
     source = builder.AddNamedSystem(
         "operator",
         operator_source

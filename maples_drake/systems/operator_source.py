@@ -36,11 +36,17 @@ class OperatorSource(LeafSystem):
     <maples_drake.model.operators.OperatorTrajectory.yaw_at>`, the short way round between samples; no
     noise is added), NaN when the trajectory has no yaw (a 4-column CSV: no yaw input).
 
+    A trajectory with a grip channel (the operator CSV's ``grip`` column) also gives
+    ``grip_command`` (1, 0 open … 1 closed): the latest grip sample at the same sample times
+    (:meth:`OperatorTrajectory.grip_at <maples_drake.model.operators.OperatorTrajectory.grip_at>`,
+    held, never blended), for the arm's gripper and the pick-and-place phase.
+
     .. pydrake_system::
         name: OperatorSource
         output_ports:
         - operator_position
         - operator_yaw (yaw mode)
+        - grip_command (with a grip channel)
     """
 
     def __init__(
@@ -90,6 +96,14 @@ class OperatorSource(LeafSystem):
                 name="operator_yaw",
                 size=1,
                 calc=self._calc_yaw,
+                prerequisites_of_calc={self.time_ticket()},
+            )
+
+        if trajectory.has_grip:
+            self.DeclareVectorOutputPort(
+                name="grip_command",
+                size=1,
+                calc=self._calc_grip,
                 prerequisites_of_calc={self.time_ticket()},
             )
 
@@ -149,3 +163,7 @@ class OperatorSource(LeafSystem):
 
     def _calc_yaw(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, self.yaw_sample(self.sample_index(context.get_time())))
+
+    def _calc_grip(self, context: Context, output: BasicVector) -> None:
+        k = self.sample_index(context.get_time())
+        output.SetAtIndex(0, float(self._trajectory.grip_at(self._trajectory.start_time + k * self._period)))
