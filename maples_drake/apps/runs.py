@@ -24,6 +24,7 @@ from maples_drake.assembly import controller_registry
 from maples_drake.assembly.diagram import (
     SimulationResult,
     build_diagram,
+    episode_pick_and_place,
     read_scenario_bag,
     simulate,
 )
@@ -38,6 +39,7 @@ from maples_drake.model.episode_mcap import EPISODE_MCAP
 from maples_drake.model.goals import write_goals_csv
 from maples_drake.model.metrics import METRICS_JSON, episode_metrics, write_metrics_json
 from maples_drake.model.operators import read_operator_csv
+from maples_drake.model.pick_and_place import OBJECTS_CSV, ObjectLog, write_objects_csv
 
 GOALS_CSV = "goals.csv"
 """File name of the goal path of an episode whose goals move (``t,goal,x,y,z``)."""
@@ -92,10 +94,17 @@ def simulate_to_directory(
     metrics["realtime_factor"] = result.realtime_factor
     metrics["safety_interventions"] = result.safety_summary()
     metrics["scenario"] = scenario.name
+    pick = episode_pick_and_place(result.log, scenario)
+    if pick is not None:
+        metrics["pick_and_place"] = pick
 
     out.mkdir(parents=True, exist_ok=True)
     write_metrics_json(out / METRICS_JSON, metrics)
     write_trajectory_csv(result.log, out / TRAJECTORY_CSV)
+    if result.log.objects is not None:
+        log = result.log
+        objects = ObjectLog(log.t, log.object_names, log.objects, log.object_yaws)
+        write_objects_csv(out / OBJECTS_CSV, objects)
     if result.log.goals_move:
         log = result.log
         valid = log.goal_valid if log.goal_valid is not None else np.ones(log.goal_path.shape[:2])

@@ -32,6 +32,8 @@ from maples_drake.model.gripper import Gripper, load_gripper
 from maples_drake.model.robot import (
     Arm,
     block_centres,
+    drop_box_inside,
+    drop_box_position,
     load_arm,
     pick_goals,
     table_plane,
@@ -168,6 +170,43 @@ def goal_symmetries(scenario: Scenario) -> np.ndarray:
 def goals_move(scenario: Scenario) -> bool:
     """Whether the goal set changes over time (moving goals or a goal-path CSV)."""
     return bool(scenario.goals_csv) or any(any(g.velocity) for g in scenario.goals)
+
+
+def pick_and_place_phases(scenario: Scenario) -> bool:
+    """Whether the goal set follows the task's phase: a gripper, free blocks and
+    ``pick_and_place.phases``."""
+    return (
+        scenario.gripper is not None
+        and scenario.robot.free_blocks
+        and scenario.pick_and_place.phases
+    )
+
+
+#: Default place goal: this far (m) above the drop box opening's centre, so that a held 5 cm
+#: block (its centre at the TCP) clears the box's walls.
+PLACE_HEIGHT_ABOVE_BOX = 0.05
+
+
+def place_goals(scenario: Scenario) -> np.ndarray:
+    """(P, 3) where a held block goes (m, W): ``place_goals``, or above the drop box opening."""
+    if scenario.place_goals:
+        return np.array(scenario.place_goals, dtype=float).reshape(-1, 3)
+    offset = arm(scenario.robot).scene_offset
+    return (drop_box_position(offset) + [0.0, 0.0, PLACE_HEIGHT_ABOVE_BOX])[None]
+
+
+def place_region(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` corners (m, W) of the box in which a released block counts as placed:
+    the drop box's inside for the default place goal; else a 0.18 m square column under the
+    first place goal, from the table up to 5 cm above it."""
+    offset = arm(scenario.robot).scene_offset
+    if not scenario.place_goals:
+        return drop_box_inside(offset)
+    goal = place_goals(scenario)[0]
+    half = np.array([0.09, 0.09, 0.0])
+    lower, upper = goal - half, goal + half + [0.0, 0.0, 0.05]
+    lower[2] = float(offset[2])
+    return lower, upper
 
 
 # ---------------------------------------------------------------------------------------------

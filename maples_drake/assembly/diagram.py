@@ -31,7 +31,14 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem, System
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    OutputPort,
+    System,
+)
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
@@ -59,6 +66,7 @@ from maples_drake.systems.kalman_estimator import KalmanEstimator
 from maples_drake.systems.operator_source import OperatorSource
 from maples_drake.systems.robot_plant import Robot, add_robot
 from maples_drake.systems.safety import SafetyStage
+from maples_drake.systems.task_phase import ObjectPositionSource, PickPlacePhase
 
 
 def make_controller(scenario: Scenario, name: str | None = None) -> System:
@@ -217,6 +225,54 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
     )
 
 
+def block_indices(robot: Robot) -> list[int]:
+    """The free blocks' body indices in the plant, block 1 first."""
+    return [int(body.index()) for body in robot.blocks]
+
+
+def add_pick_place_phase(
+    builder: DiagramBuilder, scenario: Scenario, robot: Robot, grip: OutputPort
+) -> PickPlacePhase:
+    """Adds the pick-and-place goal source (named ``goals``): a
+    :class:`~maples_drake.systems.task_phase.PickPlacePhase` on the gripper's measured width, the
+    grip command and the TCP, fed the blocks' positions by an
+    :class:`~maples_drake.systems.task_phase.ObjectPositionSource` (``perception``: the
+    scenario's ``pick_and_place`` noise and latency, seeded by ``seed``)."""
+    settings = scenario.pick_and_place
+    period = scenario.control_period
+    perception = builder.AddNamedSystem(
+        "perception",
+        ObjectPositionSource(
+            body_indices=block_indices(robot),
+            period=period,
+            latency_steps=settings.perception_latency_steps,
+            noise_std=settings.perception_noise_std,
+            seed=scenario.seed,
+        ),
+    )
+    builder.Connect(robot.body_poses, perception.GetInputPort("body_poses"))
+    phase = builder.AddNamedSystem(
+        "goals",
+        PickPlacePhase(
+            num_objects=len(robot.blocks),
+            place_goals=arguments.place_goals(scenario),
+            period=period,
+            closed_width=0.0,
+            width_margin=settings.width_margin,
+            settle_time=settings.settle_time,
+            grasp_radius=settings.grasp_radius,
+            place_region=arguments.place_region(scenario),
+        ),
+    )
+    builder.Connect(
+        perception.GetOutputPort("object_positions"), phase.GetInputPort("object_positions")
+    )
+    builder.Connect(robot.tool_position, phase.GetInputPort("tool_position"))
+    builder.Connect(robot.gripper_width, phase.GetInputPort("gripper_width"))
+    builder.Connect(grip, phase.GetInputPort("grip_command"))
+    return phase
+
+
 def make_goal_source(scenario: Scenario) -> GoalSource:
     """The scenario's goals at run time: static, at constant velocity, or along ``goals_csv``."""
     return GoalSource(motion=arguments.goal_motion(scenario))
@@ -353,7 +409,24 @@ def build_diagram(
             **yaw_settings,
         ),
     )
-    goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
+    grip = None  # the grip command, 0 open … 1 closed (with a gripper)
+    if robot.grip_command is not None:
+        if source.HasOutputPort("grip_command"):
+            grip = source.GetOutputPort("grip_command")
+        else:  # an operator without a grip channel: the gripper stays open
+            grip = builder.AddNamedSystem("no_grip", ConstantVectorSource([0.0])).get_output_port()
+        builder.Connect(grip, robot.grip_command)
+    objects = None  # the free bodies' true positions, logged (objects.csv, the metrics)
+    if robot.blocks:
+        objects = builder.AddNamedSystem(
+            "objects", ObjectPositionSource(body_indices=block_indices(robot), period=period)
+        )
+        builder.Connect(robot.body_poses, objects.GetInputPort("body_poses"))
+    phased = goal_source is None and arguments.pick_and_place_phases(scenario)
+    if phased:  # pick and place: the goal set follows the task's phase
+        goals = add_pick_place_phase(builder, scenario, robot, grip)
+    else:
+        goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
     num_goals = goals.GetOutputPort("goals").size() // GOAL_ROW
     rotations = arguments.goal_rotations(scenario)
     grasps = {}
@@ -433,8 +506,17 @@ def build_diagram(
     for spec in controller_registry.LOGGED_PORTS:  # the MPC's solver_status, the guard's status
         if block.HasOutputPort(spec.name):
             logs[spec.name] = block.GetOutputPort(spec.name)
-    if goal_source is not None or arguments.goals_move(scenario):  # the episode's goal path
+    if goal_source is not None or phased or arguments.goals_move(scenario):  # the goal path
         logs["goals"] = goals.GetOutputPort("goals")
+    if grip is not None:
+        logs.update(grip=grip, gripper_width=robot.gripper_width)
+    if objects is not None:
+        logs.update(
+            objects=objects.GetOutputPort("object_positions"),
+            object_yaws=objects.GetOutputPort("object_yaws"),
+        )
+    if phased:
+        logs["phase"] = goals.GetOutputPort("phase")
     if yaw:
         logs.update(
             operator_yaw=operator_yaw,
@@ -613,6 +695,20 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
             goal_yaws=goal_yaws,
             goal_symmetry=goal_symmetries,
         )
+    pick_fields = {}
+    if "grip" in data:  # a gripper
+        pick_fields.update(grip=data["grip"][:, 0], gripper_width=data["gripper_width"][:, 0])
+    if "objects" in data:  # free bodies
+        robot = maples.robot
+        pick_fields.update(
+            objects=data["objects"].reshape(len(t), -1, 3),
+            object_yaws=data["object_yaws"],
+            object_names=tuple(
+                robot.plant.GetModelInstanceName(body.model_instance()) for body in robot.blocks
+            ),
+        )
+    if "phase" in data:
+        pick_fields["phase"] = data["phase"]
     log = EpisodeLog(
         t=t,
         operator=data["operator"],
@@ -627,6 +723,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         controller=maples.controller_name,
         **goal_fields,
         **yaw_fields,
+        **pick_fields,
     )
     logged = {s.name: data[s.name] for s in controller_registry.LOGGED_PORTS if s.name in data}
     return SimulationResult(
@@ -638,6 +735,32 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         data.get("yaw_safety_counts"),
         logged,
     )
+
+
+def episode_pick_and_place(log: EpisodeLog, scenario: Scenario) -> dict | None:
+    """The pick-and-place metrics of an episode with free bodies and a gripper
+    (:func:`maples_drake.model.pick_and_place.pick_and_place_metrics`, the place region of
+    :func:`~maples_drake.assembly.arguments.place_region`), plus the phase block's own counts
+    when it ran; None for an episode without them."""
+    from maples_drake.model.pick_and_place import ObjectLog, pick_and_place_metrics
+    from maples_drake.systems.task_phase import PHASE_NAMES
+
+    if log.objects is None or log.grip is None:
+        return None
+    objects = ObjectLog(log.t, log.object_names, log.objects, log.object_yaws)
+    metrics = pick_and_place_metrics(
+        objects,
+        grip=log.grip,
+        place_region=arguments.place_region(scenario),
+        command=log.command,
+        weight0=log.weight,
+    )
+    if log.phase is not None:  # what the assistance saw, from the gripper's measurement
+        last = log.phase[-1]
+        metrics["phase_counts"] = {
+            name: int(value) for name, value in zip(PHASE_NAMES[2:], last[2:], strict=True)
+        }
+    return metrics
 
 
 def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:

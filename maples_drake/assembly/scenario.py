@@ -260,6 +260,7 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
     if not scenario.success_radius > 0.0:
         fail("success_radius", f"must be positive, got {scenario.success_radius}")
     _validate_yaw(scenario, fail)
+    _validate_pick_and_place(scenario, fail)
     for name, message in scenario.pose_stream.validate():
         fail(f"pose_stream.{name}", message)
     for name, message in live_input_problems(scenario.live_input):
@@ -358,3 +359,32 @@ def _validate_robot(scenario: Scenario, fail: typing.Callable[[str, str], typing
             f"must be ≥ 0 with orientation_gain × control_period < 1, got {r.orientation_gain}",
         )
     return arm
+
+
+def _validate_pick_and_place(
+    scenario: Scenario, fail: typing.Callable[[str, str], typing.NoReturn]
+) -> None:
+    """``place_goals`` (three numbers each, above the table, within the tool's reach) and the
+    ``pick_and_place:`` section."""
+    tool_arm = None
+    for i, goal in enumerate(scenario.place_goals):
+        name = f"place_goals[{i}]"
+        if len(goal) != 3:
+            fail(name, f"expected 3 numbers (x, y, z in m), got {len(goal)}")
+        if goal[2] <= 0.0:
+            fail(name, f"{list(goal)} is inside the table (z must be above the table top, z = 0)")
+        tool_arm = tool_arm or arguments.tool_arm(scenario)
+        if tool_arm.solve_ik(np.asarray(goal, dtype=float)) is None:
+            fail(
+                name,
+                f"{list(goal)} is out of the arm's reach: no joint positions within the joint"
+                " limits put the tool there at its home orientation",
+            )
+    p = scenario.pick_and_place
+    for name in ("width_margin", "settle_time", "perception_noise_std"):
+        if not getattr(p, name) >= 0.0:
+            fail(f"pick_and_place.{name}", f"must be ≥ 0, got {getattr(p, name)}")
+    if not p.grasp_radius > 0.0:
+        fail("pick_and_place.grasp_radius", f"must be positive, got {p.grasp_radius}")
+    if p.perception_latency_steps < 0:
+        fail("pick_and_place.perception_latency_steps", "must be ≥ 0")

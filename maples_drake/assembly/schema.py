@@ -424,6 +424,34 @@ class GripperConfig:
 
 
 @dataclass
+class PickAndPlace:
+    """Assistance through a pick-and-place task's phases (the scenario's ``pick_and_place:``
+    section; it acts only with a ``gripper:`` and ``robot.free_blocks``). While the operator
+    reaches, the goals are the blocks left to pick, where they lie now; once the gripper's own
+    width measurement says a block is held, the goals are ``place_goals`` and the held block is
+    out of the set; after the release the blocks left are the goals again. See
+    docs/pick_and_place.md."""
+
+    phases: bool = True
+    """Switch the goal set with the task's phase (false: the blocks are the goals throughout,
+    as in a reach)."""
+    width_margin: float = 0.004
+    """A measured finger width above fully closed plus this (m), once the fingers have had
+    ``settle_time`` to close, means something is held."""
+    settle_time: float = 0.6
+    """How long the grip command must have been closing before the width is read (s): the
+    fingers' travel at ``gripper.speed`` (0.085 m at 0.1 m/s is 0.85 s; a 5 cm block is met after
+    about 0.35 s)."""
+    grasp_radius: float = 0.05
+    """The held block is the one nearest the TCP within this distance (m)."""
+    perception_noise_std: float = 0.0
+    """Standard deviation (m) of the noise on each block position the assistance sees (a stand-in
+    for perception; seeded by ``seed``)."""
+    perception_latency_steps: int = 0
+    """The block positions the assistance sees are this many control periods old."""
+
+
+@dataclass
 class Scenario:
     """Everything one simulated episode needs. Units are SI (m, s, rad unless named _deg)."""
 
@@ -436,6 +464,11 @@ class Scenario:
     :mod:`maples_drake.model.goals`); relative paths are relative to the scenario file. When given, it
     is the goal set: ``goals`` is then empty or lists one entry per goal index with only its
     ``rpy_deg`` (and in yaw mode ``yaw_deg``, ``symmetry``). Empty = the goals of ``goals``."""
+    place_goals: list[list[float]] = field(default_factory=list)
+    """Pick and place: where a held block is to go, (x, y, z) of the TCP in W (m), each reachable
+    and above the table; empty = 5 cm above the centre of the drop box's opening (the block then
+    clears the box's walls). Used with ``pick_and_place.phases``."""
+    pick_and_place: PickAndPlace = field(default_factory=PickAndPlace)
     weights: Weights = field(default_factory=Weights)
     mpc: Mpc = field(default_factory=Mpc)
     constraints: ConstraintSet = field(default_factory=ConstraintSet)

@@ -59,6 +59,9 @@ TRAJECTORY_HEADER = (
 YAW_COLUMNS = ("op_yaw", "ref_yaw", "robot_yaw", "omega")
 """Columns that yaw mode adds after :data:`TRAJECTORY_HEADER` (rad, rad, rad, rad/s)."""
 
+GRIP_COLUMNS = ("grip", "gripper_width")
+"""Columns that a gripper adds last (the grip command 0 … 1, the measured finger width in m)."""
+
 
 # ---------------------------------------------------------------------------------------------
 # The episode log
@@ -118,6 +121,19 @@ class EpisodeLog:
     """(G,) each goal's grasp yaw ψ_g, rad (``None``: unknown, no yaw metrics)."""
     goal_symmetry: np.ndarray | None = None
     """(G,) each goal's n-fold grasp symmetry (with ``goal_yaws``; integers ≥ 1)."""
+    grip: np.ndarray | None = None
+    """(T,) with a gripper: the operator's grip command, 0 open … 1 closed; ``None`` without."""
+    gripper_width: np.ndarray | None = None
+    """(T,) with a gripper: the measured width between the fingertips, m."""
+    objects: np.ndarray | None = None
+    """(T, B, 3) with free bodies (the pick-and-place scene): each body's position in W, m."""
+    object_yaws: np.ndarray | None = None
+    """(T, B) their yaws about W z, rad."""
+    object_names: tuple[str, ...] = ()
+    """The B free bodies' names (model instance names), for ``objects.csv``."""
+    phase: np.ndarray | None = None
+    """(T, 7) with the pick-and-place phase: its ``phase`` output (phase code, held object, and
+    the counts of grasps, releases, drops, closes on nothing and objects placed)."""
 
     def __post_init__(self) -> None:
         t = _as_float(self.t, "t", ndim=1)
@@ -169,6 +185,35 @@ class EpisodeLog:
                 )
             object.__setattr__(self, "goal_valid", valid)
         self._check_yaw(num_steps, len(goals))
+        self._check_pick(num_steps)
+
+    def _check_pick(self, num_steps: int) -> None:
+        if (self.grip is None) != (self.gripper_width is None):
+            raise InputError(
+                "grip and gripper_width go together", source="EpisodeLog", field="grip"
+            )
+        for name in ("grip", "gripper_width"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _as_float(getattr(self, name), name, (num_steps,)))
+        if (self.objects is None) != (self.object_yaws is None):
+            raise InputError(
+                "objects and object_yaws go together", source="EpisodeLog", field="objects"
+            )
+        if self.objects is not None:
+            objects = _as_float(self.objects, "objects", ndim=3)
+            count = objects.shape[1]
+            if objects.shape != (num_steps, count, 3) or len(self.object_names) != count:
+                raise InputError(
+                    f"expected (T, B, 3) with one name per object, got {objects.shape} and"
+                    f" {len(self.object_names)} names",
+                    source="EpisodeLog",
+                    field="objects",
+                )
+            object.__setattr__(self, "objects", objects)
+            yaws = _as_float(self.object_yaws, "object_yaws", (num_steps, count))
+            object.__setattr__(self, "object_yaws", yaws)
+        if self.phase is not None:
+            object.__setattr__(self, "phase", _as_float(self.phase, "phase", (num_steps, 7)))
 
     def _check_yaw(self, num_steps: int, num_goals: int) -> None:
         yaw_series = ("operator_yaw", "reference_yaw", "robot_yaw", "yaw_rate_command")
@@ -364,8 +409,9 @@ class EpisodeRecorder:
 
 def trajectory_header(log: EpisodeLog) -> tuple[str, ...]:
     """The columns of ``log``'s ``trajectory.csv``: :data:`TRAJECTORY_HEADER`, then in yaw mode
-    :data:`YAW_COLUMNS`."""
-    return TRAJECTORY_HEADER + YAW_COLUMNS if log.has_yaw else TRAJECTORY_HEADER
+    :data:`YAW_COLUMNS`, then with a gripper :data:`GRIP_COLUMNS`."""
+    header = TRAJECTORY_HEADER + YAW_COLUMNS if log.has_yaw else TRAJECTORY_HEADER
+    return header + GRIP_COLUMNS if log.grip is not None else header
 
 
 def trajectory_table(log: EpisodeLog) -> np.ndarray:
@@ -374,6 +420,8 @@ def trajectory_table(log: EpisodeLog) -> np.ndarray:
     columns = [log.t, log.operator, log.reference, log.robot, log.command, log.weight]
     if log.has_yaw:
         columns += [log.operator_yaw, log.reference_yaw, log.robot_yaw, log.yaw_rate_command]
+    if log.grip is not None:
+        columns += [log.grip, log.gripper_width]
     return np.column_stack(columns)
 
 
@@ -433,9 +481,15 @@ def read_trajectory_csv(
     except OSError as error:
         raise InputError(f"cannot read ({error.strerror})", source=path) from None
     yaw_header = ",".join(TRAJECTORY_HEADER + YAW_COLUMNS)
-    if header not in (",".join(TRAJECTORY_HEADER), yaw_header):
+    allowed = [
+        ",".join(columns)
+        for base in (TRAJECTORY_HEADER, TRAJECTORY_HEADER + YAW_COLUMNS)
+        for columns in (base, base + GRIP_COLUMNS)
+    ]
+    if header not in allowed:
         raise InputError(
-            f"expected {','.join(TRAJECTORY_HEADER)!r} or {yaw_header!r}, got {header!r}",
+            f"expected {','.join(TRAJECTORY_HEADER)!r} or {yaw_header!r} (each optionally with"
+            f" ',{','.join(GRIP_COLUMNS)}'), got {header!r}",
             source=path,
             field="header",
         )
@@ -473,8 +527,11 @@ def read_trajectory_csv(
             raise InputError("one row: the control period dt must be given", source=path)
         dt = float(np.median(np.diff(t)))
     yaw = {}
-    if len(names) > len(TRAJECTORY_HEADER):
-        yaw = dict(
+    if "grip" in names:
+        k = names.index("grip")
+        yaw.update(grip=table[:, k], gripper_width=table[:, k + 1])
+    if "op_yaw" in names:
+        yaw.update(
             operator_yaw=table[:, 14],
             reference_yaw=table[:, 15],
             robot_yaw=table[:, 16],

@@ -16,7 +16,8 @@ assistance's own phase estimate, so that they can judge it. Per object:
 - **peak_contact_force_before_close** (N): the largest finger–object contact force while the grip
   command was open — the fingers bumping the object before they were told to close (clumsiness).
 
-Per episode: ``task_time`` (when the last object was placed; NaN unless all were) and
+Per episode: ``task_time`` (when the last object was placed; None unless all were; a time
+of an object that was not picked or placed is None too, ``null`` in ``metrics.json``) and
 ``takeover_jump`` (m/s): the largest change of the command between two control steps within
 ``jump_window`` of a moment the assistance takes over or lets go (the goal weight ``w_0``
 crossing ½), beside ``median_jump``, the median change over the whole episode, for scale.
@@ -169,8 +170,8 @@ def pick_and_place_metrics(
                 "picked": picked,
                 "placed": placed,
                 "dropped": drops,
-                "time_to_pick": float(t[picks[0][0]]) if picked else math.nan,
-                "time_to_place": float(t[runs[-1][0]]) if placed else math.nan,
+                "time_to_pick": float(t[picks[0][0]]) if picked else None,
+                "time_to_place": float(t[runs[-1][0]]) if placed else None,
                 "peak_contact_force_before_close": force,
             }
         )
@@ -182,7 +183,7 @@ def pick_and_place_metrics(
         "task_time": (
             max(o["time_to_place"] for o in per_object)
             if all(o["placed"] for o in per_object)
-            else math.nan
+            else None
         ),
     }
     if command is not None and weight0 is not None and T > 1:

@@ -242,6 +242,20 @@ def drop_box_position(offset: np.ndarray | None = None) -> np.ndarray:
     return position if offset is None else position + offset
 
 
+#: Half the drop box's inside width (m): 0.20 m outside, 0.01 m walls (models/scene/pick_scene.sdf).
+DROP_BOX_INSIDE_HALF_WIDTH = 0.09
+
+
+def drop_box_inside(offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` corners (m, W) of the drop box's inside, from the table top to the
+    opening, moved by ``offset`` (3,) m: a block whose centre is in there is in the box."""
+    opening = drop_box_position(offset)
+    half = np.array([DROP_BOX_INSIDE_HALF_WIDTH, DROP_BOX_INSIDE_HALF_WIDTH, 0.0])
+    lower = opening - half
+    lower[2] = 0.0 if offset is None else float(offset[2])
+    return lower, opening + half
+
+
 def table_plane() -> tuple[np.ndarray, float]:
     """The table's top surface as ``(n, d)``: unit normal n (3,) and offset d (m).
 

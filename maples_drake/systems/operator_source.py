@@ -166,4 +166,6 @@ class OperatorSource(LeafSystem):
 
     def _calc_grip(self, context: Context, output: BasicVector) -> None:
         k = self.sample_index(context.get_time())
-        output.SetAtIndex(0, float(self._trajectory.grip_at(self._trajectory.start_time + k * self._period)))
+        output.SetAtIndex(
+            0, float(self._trajectory.grip_at(self._trajectory.start_time + k * self._period))
+        )

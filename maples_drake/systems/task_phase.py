@@ -24,8 +24,11 @@ The grasp rule (all from measurements):
   phase stays *reach*, and it is not an error;
 - *dropped* when, while holding, the width falls to ``closed_width + width_margin`` with the
   command still closing (the object slipped out): counted, back to *reach*;
-- *released* when the command opens while holding: back to *reach*; an object released inside
-  the ``place_region`` box counts as placed and leaves the goal set while it stays there.
+- *released* when the command opens while holding: back to *reach*.
+
+An object that lies in the ``place_region`` box and is not held counts as placed and is out of
+the goal set while it stays there (one released above the box counts once it has fallen in; one
+knocked out of it is a goal again, where it now lies).
 """
 
 from __future__ import annotations
@@ -166,8 +169,6 @@ class PickPlacePhase(LeafSystem):
             x[2] = np.nan
             if phase == HOLD:  # released
                 releases += 1
-                if held >= 0 and self._placed_now(objects[held]):
-                    x[8 + held] = 1.0
                 phase, held = REACH, -1
         else:
             if np.isnan(x[2]):
@@ -187,10 +188,10 @@ class PickPlacePhase(LeafSystem):
                 drops += 1
                 phase, held = REACH, -1
                 x[2] = np.inf
-        # An object counts as placed while it stays in the place region (knocked out: a goal again).
+        # An object counts as placed while it lies in the place region and is not held (one
+        # released above the box counts once it has fallen in; knocked out: a goal again).
         for i in range(B):
-            if x[8 + i] and not self._placed_now(objects[i]):
-                x[8 + i] = 0.0
+            x[8 + i] = float(i != held and self._placed_now(objects[i]))
         x[0], x[1] = phase, held
         x[3:7] = grasps, releases, drops, empty
         x[7] = float(np.sum(x[8:]))

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -47,10 +45,10 @@ def test_picked_placed_dropped_and_their_times():
     a, b, c = m["objects"]
     assert a["picked"] and a["placed"] and a["dropped"] == 0
     assert a["time_to_pick"] == pytest.approx(1.0) and a["time_to_place"] == pytest.approx(3.0)
-    assert not b["picked"] and not b["placed"] and math.isnan(b["time_to_pick"])
+    assert not b["picked"] and not b["placed"] and b["time_to_pick"] is None
     assert c["picked"] and not c["placed"] and c["dropped"] == 1
     assert (m["picked"], m["placed"], m["dropped"]) == (2, 1, 1)
-    assert math.isnan(m["task_time"])  # not every block was placed
+    assert m["task_time"] is None  # not every block was placed
 
 
 def test_a_release_on_the_table_is_not_a_drop_and_all_placed_gives_the_task_time():

@@ -1,0 +1,110 @@
+"""Pick and place through the whole diagram: a scripted operator reaches a free block, closes the
+gripper, carries it over the drop box and opens; the goal set follows the phase that the
+gripper's own width measurement shows, and the files and metrics record the task."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from maples_drake.apps.cli import main
+from maples_drake.assembly import arguments
+from maples_drake.assembly.diagram import build_diagram, episode_pick_and_place, simulate
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.model.operators import OperatorTrajectory, write_operator_csv
+from maples_drake.model.pick_and_place import read_objects_csv
+from maples_drake.systems.task_phase import HOLD, REACH
+from tests.support import REPO
+
+SCENARIO = REPO / "diagrams" / "pick_gripper.yaml"
+CLOSE, OPEN = 3.3, 7.9  # when the scripted operator closes and opens the gripper (s)
+
+
+def scripted_pick(scenario) -> OperatorTrajectory:
+    """Home → above block 1 → down to its centre → close → lift 15 cm → over the place goal →
+    open → up, as waypoints at 100 Hz (the grip held between samples)."""
+    block = arguments.goal_positions(scenario)[0]
+    place = arguments.place_goals(scenario)[0]
+    home = arguments.tool_arm(scenario).p_WT_home
+    low = block + [0.0, 0.0, 0.005]
+    way = [
+        (0.0, home, 0.0),
+        (1.5, block + [0.0, 0.0, 0.10], 0.0),
+        (2.5, low, 0.0),
+        (CLOSE, low, 1.0),
+        (4.5, low, 1.0),
+        (5.5, block + [0.0, 0.0, 0.15], 1.0),
+        (7.0, place + [0.0, 0.0, 0.01], 1.0),
+        (OPEN, place, 0.0),
+        (9.0, place + [0.0, 0.0, 0.05], 0.0),
+    ]
+    t = np.arange(0.0, 9.0, 0.01)
+    times = [w[0] for w in way]
+    positions = np.stack([np.interp(t, times, [w[1][i] for w in way]) for i in range(3)], axis=1)
+    grip = np.where((t >= CLOSE) & (t < OPEN), 1.0, 0.0)
+    return OperatorTrajectory(t=t, positions=positions, grip=grip)
+
+
+@pytest.fixture(scope="module")
+def run():
+    scenario = load_scenario(SCENARIO)
+    scenario.duration = 10.0
+    operator = scripted_pick(scenario)
+    result = simulate(build_diagram(scenario, controller="mpc", operator=operator))
+    return scenario, operator, result
+
+
+def test_the_block_is_picked_carried_and_placed_with_the_mpc(run):
+    scenario, _, result = run
+    metrics = episode_pick_and_place(result.log, scenario)
+    first = metrics["objects"][0]
+    assert first["picked"] and first["placed"] and first["dropped"] == 0
+    assert CLOSE < first["time_to_pick"] < OPEN < first["time_to_place"]
+    others = result.log.objects[:, 1:]  # the blocks nobody touched did not move
+    assert np.abs(others - others[0]).max() < 1e-4
+    assert metrics["phase_counts"] == {
+        "grasps": 1,
+        "releases": 1,
+        "drops": 0,
+        "empty_closes": 0,
+        "placed": 1,
+    }
+
+
+def test_the_goal_set_is_the_blocks_then_the_box_then_the_blocks_left(run):
+    scenario, _, result = run
+    log = result.log
+    B = len(log.object_names)
+    phase = log.phase[:, 0]
+    holding = np.flatnonzero(phase == HOLD)
+    assert len(holding) and log.t[holding[0]] > CLOSE  # from the width, after the fingers settled
+    assert log.t[holding[-1]] < OPEN + 2 * scenario.control_period
+    # Before the grasp: the blocks; while held: the place goal only; at the end: blocks 2-4.
+    before = log.goal_valid[holding[0] - 1]
+    during = log.goal_valid[holding[len(holding) // 2]]
+    after = log.goal_valid[-1]
+    assert before.tolist() == [True] * B + [False]
+    assert during.tolist() == [False] * B + [True]
+    assert after.tolist() == [False] + [True] * (B - 1) + [False]
+    assert phase[-1] == REACH
+    # While held the nearest goal the controller is given is the place goal.
+    np.testing.assert_allclose(log.goal_path[holding[5], B], arguments.place_goals(scenario)[0])
+    # The gripper's measured width stopped at the block's size while holding (not closed).
+    assert np.all(log.gripper_width[holding] > 0.04)
+
+
+def test_simulate_writes_grip_columns_objects_csv_and_the_pick_and_place_metrics(run, tmp_path):
+    scenario, operator, result = run
+    csv = tmp_path / "operator.csv"
+    write_operator_csv(csv, operator)
+    out = tmp_path / "out"
+    assert main(["simulate", str(SCENARIO), "--operator-csv", str(csv), "--out", str(out)]) == 0
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["grip", "gripper_width"]
+    objects = read_objects_csv(out / "objects.csv")
+    assert objects.names == tuple(result.log.object_names)
+    assert len(objects.t) == len((out / "trajectory.csv").read_text().splitlines()) - 1
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["pick_and_place"]["picked"] == 1
