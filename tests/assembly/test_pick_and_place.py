@@ -108,3 +108,23 @@ def test_simulate_writes_grip_columns_objects_csv_and_the_pick_and_place_metrics
     assert len(objects.t) == len((out / "trajectory.csv").read_text().splitlines()) - 1
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["pick_and_place"]["picked"] == 1
+
+
+@pytest.mark.parametrize(
+    ("place", "message"),
+    [
+        ("[[0.1, -0.45]]", "expected 3 numbers"),
+        ("[[0.1, -0.45, -0.02]]", "inside the table"),
+        ("[[2.0, 0.0, 0.3]]", "out of the arm's reach"),
+    ],
+)
+def test_a_bad_place_goal_is_one_line_naming_the_field_and_nothing_is_written(
+    tmp_path, capsys, place, message
+):
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO.read_text() + f"place_goals: {place}\n")
+    out = tmp_path / "out"
+    assert main(["simulate", str(scenario), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "place_goals[0]" in err and message in err
+    assert str(scenario) in err and not out.exists()
