@@ -59,6 +59,7 @@ from maples_drake.model.operators import (
     synthetic_reach,
 )
 from maples_drake.solver.ocp import select_goals
+from maples_drake.systems.contact_monitor import GripperContactForces
 from maples_drake.systems.controllers.base import StepTimer
 from maples_drake.systems.goal_source import GoalSource
 from maples_drake.systems.goal_weight import GoalWeight
@@ -422,6 +423,20 @@ def build_diagram(
             "objects", ObjectPositionSource(body_indices=block_indices(robot), period=period)
         )
         builder.Connect(robot.body_poses, objects.GetInputPort("body_poses"))
+    contact = None  # the gripper's contact force on each block (clumsiness before a close)
+    if robot.blocks and robot.gripper_instance is not None:
+        plant = robot.plant
+        contact = builder.AddNamedSystem(
+            "gripper_contact",
+            GripperContactForces(
+                plant=plant,
+                gripper_bodies=[int(b) for b in plant.GetBodyIndices(robot.gripper_instance)],
+                object_bodies=block_indices(robot),
+            ),
+        )
+        builder.Connect(
+            plant.get_contact_results_output_port(), contact.GetInputPort("contact_results")
+        )
     phased = goal_source is None and arguments.pick_and_place_phases(scenario)
     if phased:  # pick and place: the goal set follows the task's phase
         goals = add_pick_place_phase(builder, scenario, robot, grip)
@@ -517,6 +532,8 @@ def build_diagram(
         )
     if phased:
         logs["phase"] = goals.GetOutputPort("phase")
+    if contact is not None:
+        logs["gripper_contact"] = contact.GetOutputPort("forces")
     if yaw:
         logs.update(
             operator_yaw=operator_yaw,
@@ -709,6 +726,8 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         )
     if "phase" in data:
         pick_fields["phase"] = data["phase"]
+    if "gripper_contact" in data:
+        pick_fields["gripper_contact"] = data["gripper_contact"]
     log = EpisodeLog(
         t=t,
         operator=data["operator"],
@@ -752,6 +771,7 @@ def episode_pick_and_place(log: EpisodeLog, scenario: Scenario) -> dict | None:
         objects,
         grip=log.grip,
         place_region=arguments.place_region(scenario),
+        finger_forces=log.gripper_contact,
         command=log.command,
         weight0=log.weight,
     )

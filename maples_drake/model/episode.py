@@ -131,6 +131,9 @@ class EpisodeLog:
     """(T, B) their yaws about W z, rad."""
     object_names: tuple[str, ...] = ()
     """The B free bodies' names (model instance names), for ``objects.csv``."""
+    gripper_contact: np.ndarray | None = None
+    """(T, B) with a gripper and free bodies: the magnitude of the gripper's contact force on
+    each body, N."""
     phase: np.ndarray | None = None
     """(T, 7) with the pick-and-place phase: its ``phase`` output (phase code, held object, and
     the counts of grasps, releases, drops, closes on nothing and objects placed)."""
@@ -214,6 +217,10 @@ class EpisodeLog:
             object.__setattr__(self, "object_yaws", yaws)
         if self.phase is not None:
             object.__setattr__(self, "phase", _as_float(self.phase, "phase", (num_steps, 7)))
+        if self.gripper_contact is not None:
+            shape = (num_steps, len(self.object_names))
+            contact = _as_float(self.gripper_contact, "gripper_contact", shape)
+            object.__setattr__(self, "gripper_contact", contact)
 
     def _check_yaw(self, num_steps: int, num_goals: int) -> None:
         yaw_series = ("operator_yaw", "reference_yaw", "robot_yaw", "yaw_rate_command")

@@ -13,8 +13,10 @@ assistance's own phase estimate, so that they can judge it. Per object:
   ``time_to_place`` is when that last stay began.
 - **dropped**: after it was picked, it fell back below the lift height outside the place region
   while the grip command was still closed (it slipped out); the count of such falls.
-- **peak_contact_force_before_close** (N): the largest finger–object contact force while the grip
-  command was open — the fingers bumping the object before they were told to close (clumsiness).
+- **peak_contact_force_before_close** (N): the largest gripper–object contact force while the
+  grip command was open and had been for at least ``open_time`` (the fingers' travel: a grasp
+  being let go is not counted) — the gripper bumping the object before it was told to close
+  (clumsiness).
 
 Per episode: ``task_time`` (when the last object was placed; None unless all were; a time
 of an object that was not picked or placed is None too, ``null`` in ``metrics.json``) and
@@ -120,6 +122,7 @@ def pick_and_place_metrics(
     rest_speed: float = 0.01,
     grip_threshold: float = 0.5,
     jump_window: float = 0.1,
+    open_time: float = 1.0,
 ) -> dict:
     """The episode's pick-and-place metrics (the module docstring defines each).
 
@@ -142,6 +145,13 @@ def pick_and_place_metrics(
         dt = np.diff(t)[:, None]
         speed[:-1] = np.linalg.norm(np.diff(p, axis=0), axis=2) / dt  # forward differences
         speed[-1] = speed[-2]
+    settled_open = ~closed  # open, and not within open_time of the last close
+    last_closed = -np.inf
+    for k in range(T):
+        if closed[k]:
+            last_closed = t[k]
+        elif t[k] - last_closed < open_time:
+            settled_open[k] = False
     per_object = []
     for b in range(B):
         picks = [(s, e) for s, e in _runs(lifted[:, b]) if t[e - 1] - t[s] >= lift_time - 1e-9]
@@ -162,7 +172,7 @@ def pick_and_place_metrics(
                         drops += 1
         force = None
         if finger_forces is not None:
-            open_forces = np.asarray(finger_forces, dtype=float)[~closed, b]
+            open_forces = np.asarray(finger_forces, dtype=float)[settled_open, b]
             force = float(open_forces.max()) if len(open_forces) else 0.0
         per_object.append(
             {

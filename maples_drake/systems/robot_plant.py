@@ -321,7 +321,9 @@ def add_robot(
         time_step=plant_time_step,
         discrete_contact_approximation="lagged" if has_contact else "sap",
         contact_model="hydroelastic_with_fallback",
-        use_sampled_output_ports=False,
+        # With contact the gripper's contact forces are logged: sampled results are the last
+        # step's, read for free, where unsampled ones would solve the contact problem again.
+        use_sampled_output_ports=has_contact,
     )
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     instance = add_arm(plant, arm, parser=make_parser(plant, dict(arm.packages)))

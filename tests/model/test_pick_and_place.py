@@ -66,7 +66,8 @@ def test_contact_force_before_the_close_and_the_takeover_jump():
     objects, grip = episode()
     forces = np.zeros((len(T), 3))
     forces[T < 0.9, 0] = np.linspace(0.0, 4.0, int(np.sum(T < 0.9)))  # bumps before closing
-    forces[(T >= 0.9) & (T < 2.9), 0] = 100.0  # the grasp itself: not clumsiness
+    forces[(T >= 0.9) & (T < 3.5), 0] = 100.0  # the grasp and its release: not clumsiness
+    forces[T >= 4.0, 1] = 2.5  # a bump long after the release: clumsiness
     command = np.zeros((len(T), 3))
     command[T >= 2.0, 0] = 0.1  # 0.1 m/s step at t = 2.0 s
     command[T >= 4.0, 1] = 0.3  # a larger step far from any crossing
@@ -75,7 +76,8 @@ def test_contact_force_before_the_close_and_the_takeover_jump():
         objects, grip=grip, place_region=BOX, finger_forces=forces, command=command, weight0=weight
     )
     assert m["objects"][0]["peak_contact_force_before_close"] == pytest.approx(4.0)
-    assert m["objects"][1]["peak_contact_force_before_close"] == 0.0
+    assert m["objects"][1]["peak_contact_force_before_close"] == pytest.approx(2.5)
+    assert m["objects"][2]["peak_contact_force_before_close"] == 0.0
     assert m["takeover_jump"] == pytest.approx(0.1)
     assert m["median_jump"] == 0.0
 
