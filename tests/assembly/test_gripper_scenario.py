@@ -6,10 +6,10 @@ import pytest
 
 from maples_drake.apps.cli import main
 from maples_drake.assembly import arguments
-from maples_drake.assembly.diagram import make_grip_source
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.model.operators import OperatorTrajectory
 from maples_drake.model.robot import block_centres, pick_goals
+from maples_drake.systems.operator_source import OperatorSource
 from tests.support import REPO
 
 PICK_GRIPPER = REPO / "diagrams" / "pick_gripper.yaml"
@@ -26,17 +26,20 @@ def test_with_a_gripper_the_goals_are_the_block_centres_and_the_plane_guards_the
     np.testing.assert_allclose(home, [0.45, 0.0, 0.30 - 0.145], atol=1e-12)
 
 
-def test_the_grip_source_holds_the_operators_samples():
+def test_the_operator_source_holds_the_grip_samples_on_its_clock():
+    """Simulation time 0 is the trajectory's first sample; each grip sample is held (sampled at
+    the period, never blended); a trajectory without grip has no grip port (the gripper stays
+    open: the diagram feeds it 0)."""
     operator = OperatorTrajectory(
         t=[2.0, 2.5, 3.0], positions=np.zeros((3, 3)) + [0.45, 0, 0.3], grip=[0.0, 1.0, 1.0]
     )
-    source = make_grip_source(operator)
+    source = OperatorSource(trajectory=operator, period=0.02)
     context = source.CreateDefaultContext()
-    for t, expected in ((0.0, 0.0), (0.49, 0.0), (0.5, 1.0), (0.9, 1.0)):
+    port = source.GetOutputPort("grip_command")
+    for t, expected in ((0.0, 0.0), (0.49, 0.0), (0.5, 1.0), (0.9, 1.0), (5.0, 1.0)):
         context.SetTime(t)
-        assert source.get_output_port().Eval(context)[0] == expected
-    no_grip = make_grip_source(operator.with_grip(None))
-    assert no_grip.get_output_port().Eval(no_grip.CreateDefaultContext())[0] == 0.0
+        assert port.Eval(context)[0] == expected
+    assert not OperatorSource(trajectory=operator.with_grip(None)).HasOutputPort("grip_command")
 
 
 @pytest.mark.parametrize(
