@@ -19,6 +19,12 @@ Decisions where the paper and spec are silent:
 - Demonstrations of different lengths advance together; a finished one holds its last position
   (the operator rests there, :func:`~maples_drake.learning.demonstrations.pad_positions`), which
   adds samples of the robot settling on the goal.
+- **A demonstration's run does not depend on its batch**: its samples, states and commands are
+  bit for bit the same alone or beside any others, with any number of numba threads. Nothing it
+  computes reads another row: the filters and the policy's forward use
+  :func:`~maples_drake.base.rowwise.row_products` (BLAS's ``@`` gives a row bits that depend on
+  the other rows), and the solver solves each problem on its own. Across machines (another CPU,
+  BLAS or numpy build) the results agree to rounding, not bit for bit.
 - **Yaw mode** (``MpcSetup.yaw`` set, from a scenario with ``yaw.enabled``): the point mass
   also turns, ``ψ ← ψ + period ω``; the operator's yaw goes through the estimator's yaw filter
   (:func:`yaw_references`; the same constant-acceleration model, initialised at rest at the first
@@ -43,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from maples_drake.assembly.scenario import Scenario
+from maples_drake.base.rowwise import row_products
 from maples_drake.base.yaw import grasp_yaw_error, wrap
 from maples_drake.learning.demonstrations import Demonstration, pad_positions
 from maples_drake.learning.samples import (
@@ -164,9 +171,9 @@ def filter_positions_batch(
     for k in range(1, T):
         kf.predict()
         kf.update(np.zeros(3), H=H)  # the gain does not depend on the measurement
-        predicted = states[:, k - 1] @ F.T  # (M, 9)
+        predicted = row_products(states[:, k - 1], F)  # (M, 9)
         innovation = positions[:, k] - predicted[:, :3]  # (M, 3)
-        states[:, k] = predicted + innovation @ kf.K.T
+        states[:, k] = predicted + row_products(innovation, kf.K)
     return states
 
 
@@ -222,7 +229,7 @@ def filter_yaws_batch(
     for k in range(1, T):
         kf.predict()
         kf.update(np.zeros(1), H=kf.H)
-        predicted = states[:, k - 1] @ F.T  # (M, 3)
+        predicted = row_products(states[:, k - 1], F)  # (M, 3)
         innovation = yaws[:, k] - predicted[:, 0]  # (M,)
         states[:, k] = predicted + innovation[:, None] * kf.K[:, 0]
     return states

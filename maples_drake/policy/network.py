@@ -49,6 +49,7 @@ import numpy as np
 
 from maples_drake.base.arrays import load_npz, save_npz
 from maples_drake.base.errors import InputError
+from maples_drake.base.rowwise import row_products
 
 INPUT_SIZE = 9
 HIDDEN_SIZE = 128
@@ -148,10 +149,14 @@ class PolicyWeights:
 
     def forward(self, features: np.ndarray) -> np.ndarray:
         """Commands (..., 3) for features (..., 9), vectorised over leading axes (the yaw
-        policy: (..., 4) ``(u, ω)`` for (..., 12))."""
-        hidden = features @ self.W1.T + self.b1  # (..., 128)
+        policy: (..., 4) ``(u, ω)`` for (..., 12)).
+
+        Each row on its own (:func:`~maples_drake.base.rowwise.row_products`, not BLAS): a row's
+        command does not depend on the other rows, so a demonstration of the lock-step drivers
+        runs bit for bit the same in any batch."""
+        hidden = row_products(features, self.W1) + self.b1  # (..., 128)
         hidden = np.tanh(hidden) if self.activation == "tanh" else np.maximum(hidden, 0.0)
-        return hidden @ self.W2.T + self.b2  # (..., 3)
+        return row_products(hidden, self.W2) + self.b2  # (..., 3)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The file's arrays."""

@@ -161,12 +161,18 @@ def test_batched_filter_and_reference_equal_filterpy_and_propagate_reference(set
 
 
 def test_solving_together_equals_solving_each_alone(setup, demos, rollout):
+    # Bit for bit: nothing a demonstration computes depends on the other rows of its batch (the
+    # filter and the policy use row_products, not BLAS; each problem is solved on its own).
     for m in (0, 3):
         alone = run_lockstep(setup, demos[m : m + 1])  # its own length: no padding
         T = alone.states.shape[1]
-        np.testing.assert_allclose(alone.states[0], rollout.states[m, :T], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(alone.states[0], rollout.states[m, :T])
         mine = rollout.samples.take(rollout.samples.demo == m)
-        np.testing.assert_allclose(alone.samples.u_star0, mine.u_star0[: T - 1], rtol=0, atol=1e-9)
+        for name in alone.samples.array_names():
+            if name not in ("demo", "step"):
+                np.testing.assert_array_equal(
+                    getattr(alone.samples, name), getattr(mine, name)[: T - 1], err_msg=name
+                )
 
 
 def test_the_mpc_drives_the_point_mass_to_the_goal(rollout, demos):
@@ -215,7 +221,11 @@ def test_a_diverging_policy_drops_its_samples_and_counts_them(setup, demos):
         assert np.all(np.isfinite(getattr(s, name))), name
     healthy = run_lockstep(setup, [demos[0], demos[2]], policy=weights.forward, alpha=0.5)
     mine = s.take(s.demo != broken)
-    np.testing.assert_array_equal(mine.u_star0, healthy.samples.u_star0)
+    for name in s.array_names():  # bit for bit, on any CPU (row_products; see the test above)
+        if name != "demo":
+            np.testing.assert_array_equal(
+                getattr(mine, name), getattr(healthy.samples, name), err_msg=name
+            )
 
 
 def test_pure_policy_rollout_solves_nothing(setup, demos):
