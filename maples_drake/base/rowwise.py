@@ -4,8 +4,8 @@ numpy's ``a @ b`` hands the product to BLAS, and a row of the result then depend
 rows: OpenBLAS computes the rows that fill one of its register blocks and the rows left over with
 different instruction sequences (a different order of the multiply-adds, fused or not), so
 ``(A @ B)[0]`` and ``(A[:2] @ B)[0]`` may differ in the last bit, by how many rows there are and
-on which CPU (measured on an AMD EPYC: 1e-16 per product, 1e-14 after a lock-step rollout; an
-Intel CPU's kernels happened to agree). :func:`row_products` computes each row on its own: the
+on which CPU (measured on an AMD EPYC: 1e-16 per product, 1e-14 after a lock-step rollout; on an
+Intel CPU the same rollouts had agreed). :func:`row_products` computes each row on its own: the
 elementwise products (IEEE operations, rounded one by one) summed along the row by numpy's
 pairwise sum, whose order depends on the row's length alone. A row's result is then the same
 whatever else is in the batch, with any number of threads, and on any CPU.

@@ -30,6 +30,7 @@ from hypothesis.extra.numpy import arrays
 
 from maples_drake.solver import al_ilqr
 from maples_drake.solver.al_ilqr import ProblemBatch, SolverStatus, WarmStart, solve, solve_batch
+from maples_drake.solver.examples import example_problem
 from maples_drake.solver.ocp import Constraints, Problem
 
 PROPERTY = settings(
@@ -303,6 +304,55 @@ def test_problems_with_no_feasible_point_are_never_reported_converged(data) -> N
         SolverStatus.LINE_SEARCH_FAILED,
     )
     assert solution.max_violation >= least_violation - 1e-9
+
+
+#: Options that stop the iterations short: one to three Newton steps per outer iteration, one to
+#: three outer iterations, or Newton steps ended early by a loose step tolerance.
+SHORT = st.builds(
+    al_ilqr.SolverOptions,
+    max_inner_iterations=st.integers(1, 3),
+    max_outer_iterations=st.integers(1, 3),
+    step_tolerance=st.sampled_from([1e-12, 1e-6, 1e-4]),
+)
+
+
+@MANY
+@given(st.data())
+def test_an_iterate_stopped_short_is_not_reported_converged(data) -> None:
+    # Stopped after a few Newton steps (or a few multiplier updates), the iterate is usually near
+    # a KKT point but not at it: the stationarity test of the solver's KKT check is what keeps it
+    # from being reported converged. Loosened a thousandfold, that test lets such iterates through
+    # (residuals of 1e-7 to 1e-5 here), and this property fails.
+    problem = data.draw(problems(ellipsoid_offset=data.draw(st.sampled_from([0.0, 0.5]))))
+    # Curved constraints: with planes and the box only the active-set QP takes over an
+    # unconverged end and lands on the exact KKT point.
+    assume(problem.constraints.num_ellipsoids > 0)
+    options = data.draw(SHORT)
+    solution = solve(problem, options)
+    if solution.status == SolverStatus.CONVERGED:
+        event("converged")
+    assert_kkt_if_converged(problem, solution)
+
+
+@pytest.mark.parametrize(
+    ("horizon", "inner", "outer", "step_tolerance"),
+    [(20, 3, 2, 1e-6), (20, 5, 1, 1e-4), (50, 5, 2, 1e-4)],
+)
+def test_the_example_obstacle_stopped_short_is_feasible_but_not_converged(
+    horizon, inner, outer, step_tolerance
+) -> None:
+    # The shipped obstacle example after a few Newton steps: feasible and complementary (residuals
+    # computed here ≤ 1e-6) but not stationary (1e-7 to 8e-6): only the KKT check's stationarity
+    # test can refuse it, and a thousandfold looser one would not.
+    problem = example_problem("ellipsoid", horizon)
+    options = al_ilqr.SolverOptions(
+        max_inner_iterations=inner, max_outer_iterations=outer, step_tolerance=step_tolerance
+    )
+    solution = solve(problem, options)
+    residual = kkt_residual(problem, solution)
+    assert residual["primal"] <= VIOLATION and residual["complementarity"] <= VIOLATION
+    assert 5 * STATIONARITY < residual["stationarity"] < 1e-5, residual
+    assert solution.status == SolverStatus.MAX_ITERATIONS
 
 
 @PROPERTY
