@@ -7,15 +7,20 @@ figure per controller of :mod:`maples_drake.assembly.controller_registry`, or of
 ``"policy"`` (``"policy_us"``, the torch forward, the controller step, data-generation throughput,
 training time); later issues add more by registering them with :func:`bench_section`.
 
-``mpc``: for N = 20 and N = 50, each without and with an active table plane (the ``plane``
-example of :mod:`maples_drake.solver.examples`, whose reference dips below the table), the median wall
-time over ``repeats`` of
+``mpc``: the instances of :data:`MPC_INSTANCES` (N = 20 and 50; free, the table plane of the
+``plane`` example of :mod:`maples_drake.solver.examples` (whose reference dips below the table),
+the table and a speed box, and the ``ellipsoid`` obstacle), the median wall time over
+``repeats`` of
 
 - ``al_ilqr_ms``: one MPC step, :func:`maples_drake.solver.al_ilqr.solve` from a cold start (the whole
   call: what a controller pays per step);
 - ``clarabel_ms`` / ``osqp_ms``: ``solver.Solve(prog)`` on the same problem built once by
   :mod:`maples_drake.solver.drake_ocp` (program construction is not timed), with Drake's default solver
-  settings.
+  settings;
+- ``peer_ms``: DAQP, PIQP, ProxQP and OSQP through their own APIs on the condensed QP in u
+  (:mod:`maples_drake.apps.bench_peers`: built and set up outside the timer, cold solves), with
+  each answer's distance from Clarabel's at tight tolerance (``peer_vs_clarabel_max_du``). The
+  obstacle is not convex: AL-iLQR alone.
 
 Every timed figure is preceded by warm-up calls. ``null`` marks a figure that could not be taken
 (e.g. the solver raised); ``errors`` says why.
@@ -133,14 +138,29 @@ def _render_mpc(part: dict[str, Any]) -> str:
     ms, ratio = _ms_cell, _ratio_cell
     lines = [
         "MPC step (median ms; Drake programs pre-built, only Solve timed)",
-        "   N  plane  AL-iLQR  Clarabel      OSQP  AL/Clar  AL/OSQP",
+        "   N  instance    AL-iLQR  Clarabel      OSQP  AL/Clar  AL/OSQP",
     ]
     for row in part["mpc"]:
         lines.append(
-            f"{row['horizon']:4d}  {'yes' if row['constrained'] else ' no':>5}"
+            f"{row['horizon']:4d}  {row['instance']:<10}"
             f" {ms(row['al_ilqr_ms'])}  {ms(row['clarabel_ms'])}  {ms(row['osqp_ms'])}"
             f"   {ratio(row['al_ilqr_ms'], row['clarabel_ms'])}   "
             f"{ratio(row['al_ilqr_ms'], row['osqp_ms'])}"
+        )
+    lines += [
+        "",
+        "Against QP solvers through their own APIs (median ms; the condensed QP in u built and set",
+        "up outside the timer, every solve cold; ratio = AL-iLQR / peer, < 1: AL-iLQR faster)",
+        "   N  instance    AL-iLQR"
+        + "".join(f"  {name:>8}" for name in PEER_COLUMNS)
+        + "".join(f"  {'/' + name:>7}" for name in PEER_COLUMNS),
+    ]
+    for row in part["mpc"]:
+        peers = row.get("peer_ms", {})
+        lines.append(
+            f"{row['horizon']:4d}  {row['instance']:<10} {ms(row['al_ilqr_ms'])}"
+            + "".join(f"  {ms(peers.get(name))}" for name in PEER_COLUMNS)
+            + "".join(f"   {ratio(row['al_ilqr_ms'], peers.get(name))}" for name in PEER_COLUMNS)
         )
     lines.append(f"paper: AL-iLQR ≈ {PAPER_AL_ILQR_MS:g} ms per step (i7 laptop, Python 3.10)")
     for error in part.get("errors", []):
@@ -148,132 +168,106 @@ def _render_mpc(part: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-@bench_section("mpc", render=_render_mpc)
-def mpc_section(repeats: int) -> dict[str, Any]:
-    """``{"mpc": [{horizon, constrained, al_ilqr_ms, clarabel_ms, osqp_ms, ...}], ...}``."""
-    from maples_drake.solver import al_ilqr
-    from maples_drake.solver.drake_ocp import build_program, make_solver
+#: The ``mpc`` instances: (horizon, name). ``box+table``: the table plane and a 0.25 m/s speed
+#: box; ``obstacle``: the ``ellipsoid`` example (not convex: no QP solver takes it).
+MPC_INSTANCES = ((20, "free"), (20, "box+table"), (20, "obstacle"), (50, "free"), (50, "table"))
+PEER_COLUMNS = ("clarabel", "daqp", "piqp", "proxqp", "osqp")
+
+
+def mpc_instance(horizon: int, name: str):
+    """The problem of one ``mpc`` row (:data:`MPC_INSTANCES`)."""
+    from dataclasses import replace
+
     from maples_drake.solver.examples import example_problem
 
-    rows, errors = [], []
-    for horizon in MPC_HORIZONS:
-        for constrained in (False, True):
-            problem = example_problem("plane", horizon, constrained)
-            row: dict[str, Any] = {"horizon": horizon, "constrained": constrained}
-            try:
-                solution = al_ilqr.solve(problem)
-                row["al_ilqr_ms"] = median_ms(lambda p=problem: al_ilqr.solve(p), repeats)
-            except Exception as error:  # the solver is another module's; report, don't die
-                row["al_ilqr_ms"] = None
-                errors.append(f"AL-iLQR N={horizon} constrained={constrained}: {error!r}")
-                solution = None
+    if name == "free":
+        return example_problem("plane", horizon, constrained=False)
+    if name == "table":
+        return example_problem("plane", horizon)
+    if name == "box+table":
+        problem = example_problem("plane", horizon)
+        return replace(problem, constraints=replace(problem.constraints, u_max=0.25))
+    if name == "obstacle":
+        return example_problem("ellipsoid", horizon)
+    raise ValueError(f"unknown mpc instance {name!r}")
 
-            program = build_program(problem)
-            results = {}
-            for name in ("clarabel", "osqp"):
-                solver, options = make_solver(name, tight=False)
-                results[name] = solver.Solve(program.prog, None, options)
-                row[f"{name}_ms"] = median_ms(
-                    lambda s=solver, o=options, p=program.prog: s.Solve(p, None, o), repeats
-                )
-                if not results[name].is_success():
-                    status = results[name].get_solution_result().name
-                    errors.append(f"{name} N={horizon} constrained={constrained}: {status}")
-            # Knots where the table binds (within 1 µm), and how far AL-iLQR's answer is from
-            # Clarabel's (m/s): a check that both solved the same problem.
-            x = program.states(results["clarabel"])
-            c = problem.constraints
-            slack = c.plane_offsets - x[1:] @ c.plane_normals.T  # (N, K), ≤ 0 when feasible
-            row["active_planes"] = int((slack > -1e-6).sum())
+
+@bench_section("mpc", render=_render_mpc)
+def mpc_section(repeats: int) -> dict[str, Any]:
+    """``{"mpc": [{horizon, instance, constrained, al_ilqr_ms, clarabel_ms, osqp_ms, peer_ms,
+    peer_vs_clarabel_max_du, ...}], ...}``; ``peer_ms`` holds the QP solvers called through their
+    own APIs (:mod:`maples_drake.apps.bench_peers`) and Clarabel's Drake figure again."""
+    from maples_drake.apps.bench_peers import condensed_qp, peer_solvers
+    from maples_drake.solver import al_ilqr
+    from maples_drake.solver.drake_ocp import build_program, make_solver
+
+    rows, errors = [], []
+    for horizon, instance in MPC_INSTANCES:
+        problem = mpc_instance(horizon, instance)
+        constrained = not problem.constraints.empty
+        row: dict[str, Any] = {"horizon": horizon, "instance": instance, "constrained": constrained}
+        try:
+            solution = al_ilqr.solve(problem)
+            row["al_ilqr_ms"] = median_ms(lambda p=problem: al_ilqr.solve(p), repeats)
+        except Exception as error:  # the solver is another module's; report, don't die
+            row["al_ilqr_ms"] = None
+            errors.append(f"AL-iLQR N={horizon} {instance}: {error!r}")
+            solution = None
+        c = problem.constraints
+        if c.num_ellipsoids:  # not convex: AL-iLQR alone
+            row["clarabel_ms"] = row["osqp_ms"] = None
+            row["peer_ms"] = {}
             if solution is not None:
                 row["al_ilqr_status"] = str(solution.status)
-                du = np.abs(solution.u - program.controls(results["clarabel"])).max()
-                row["al_ilqr_vs_clarabel_max_du"] = float(du)
             rows.append(row)
+            continue
+        program = build_program(problem)
+        results = {}
+        for name in ("clarabel", "osqp"):
+            solver, options = make_solver(name, tight=False)
+            results[name] = solver.Solve(program.prog, None, options)
+            row[f"{name}_ms"] = median_ms(
+                lambda s=solver, o=options, p=program.prog: s.Solve(p, None, o), repeats
+            )
+            if not results[name].is_success():
+                status = results[name].get_solution_result().name
+                errors.append(f"{name} N={horizon} {instance}: {status}")
+        # The reference answer: Clarabel at tight tolerance.
+        solver, options = make_solver("clarabel", tight=True)
+        reference = program.controls(solver.Solve(program.prog, None, options))
+        x = program.states(results["clarabel"])
+        slack = c.plane_offsets - x[1:] @ c.plane_normals.T  # (N, K), ≤ 0 when feasible
+        active = int((slack > -1e-6).sum())
+        if c.has_speed_box:
+            active += int((np.abs(reference) > c.u_max - 1e-6).sum())
+        row["active_rows"] = active
+        row["active_planes"] = int((slack > -1e-6).sum())
+        if solution is not None:
+            row["al_ilqr_status"] = str(solution.status)
+            row["al_ilqr_vs_clarabel_max_du"] = float(np.abs(solution.u - reference).max())
+        peers, missing = peer_solvers(condensed_qp(problem))
+        errors += [note for note in missing if note not in errors]
+        row["peer_ms"] = {"clarabel": row["clarabel_ms"]}
+        row["peer_vs_clarabel_max_du"] = {}
+        for name, solve in peers.items():
+            try:
+                z = solve()
+                row["peer_ms"][name] = median_ms(solve, repeats)
+                du = np.abs(z.reshape(-1, 3) - reference).max()
+                row["peer_vs_clarabel_max_du"][name] = float(du)
+            except Exception as error:  # a peer's failure is a note, not the bench's end
+                row["peer_ms"][name] = None
+                errors.append(f"{name} N={horizon} {instance}: {error!r}")
+        rows.append(row)
     part: dict[str, Any] = {
         "mpc": rows,
         "mpc_settings": {
-            "problem": "examples.plane (table plane z >= 0), dt = 0.02 s",
+            "problem": "examples.plane (table plane z >= 0), dt = 0.02 s; box+table adds a "
+            "0.25 m/s speed box; obstacle is examples.ellipsoid",
             "timing": f"median of repeats after {WARMUP} warm-up calls",
             "drake_solver_options": "Drake defaults",
+            "peers": "condensed QP in u, set up outside the timer, cold solves, tolerance 1e-9",
             "paper_al_ilqr_ms": PAPER_AL_ILQR_MS,
-        },
-    }
-    if errors:
-        part["errors"] = errors
-    return part
-
-
-def _render_mpc_yaw(part: dict[str, Any]) -> str:
-    ms, ratio = _ms_cell, _ratio_cell
-    lines = [
-        "4-D MPC step, position and yaw (median ms; the joint 4-D program pre-built for Drake)",
-        "   N  boxes      4-D  of it yaw  Clarabel      OSQP  4-D/Clar  4-D/OSQP",
-    ]
-    for row in part["mpc_yaw"]:
-        lines.append(
-            f"{row['horizon']:4d}  {'yes' if row['constrained'] else ' no':>5}"
-            f" {ms(row['pose_ms'])}   {ms(row['yaw_ms'])}  {ms(row['clarabel_ms'])}"
-            f"  {ms(row['osqp_ms'])}    {ratio(row['pose_ms'], row['clarabel_ms'])}"
-            f"    {ratio(row['pose_ms'], row['osqp_ms'])}"
-        )
-    for error in part.get("errors", []):
-        lines.append(f"note: {error}")
-    return "\n".join(lines)
-
-
-@bench_section("mpc_yaw", render=_render_mpc_yaw)
-def mpc_yaw_section(repeats: int) -> dict[str, Any]:
-    """``{"mpc_yaw": [{horizon, constrained, pose_ms, yaw_ms, clarabel_ms, osqp_ms, ...}]}``:
-    the 4-D MPC step of yaw mode (issue 14) for N = 20 and 50, without and with its
-    constraints (the table plane of the ``plane`` example and the yaw-rate box, both binding):
-    ``pose_ms`` the whole 4-D solve (:func:`maples_drake.solver.yaw_lq.solve_pose`: AL-iLQR's position
-    solve and the yaw solve), ``yaw_ms`` the yaw solve alone, and the joint 4-D program
-    (:mod:`maples_drake.solver.drake_ocp_yaw`, built once) solved by Clarabel and OSQP with Drake's
-    default settings, in the same run. With the branch fixed the 4-D problem is a convex QP, so
-    these are its references (as for the position rows); IPOPT, the reference for a non-convex
-    yaw term, is not timed: with Drake's default (limited-memory Hessian) settings it took
-    88–1660 ms on these QPs and stopped short on one of them."""
-    from maples_drake.solver import yaw_lq
-    from maples_drake.solver.drake_ocp import make_solver
-    from maples_drake.solver.drake_ocp_yaw import build_pose_program
-    from maples_drake.solver.examples import example_problem, example_yaw_problem
-
-    rows, errors = [], []
-    for horizon in MPC_HORIZONS:
-        for constrained in (False, True):
-            problem = example_problem("plane", horizon, constrained)
-            yaw = example_yaw_problem(problem, rate_box=constrained)
-            row: dict[str, Any] = {"horizon": horizon, "constrained": constrained}
-            solution = yaw_lq.solve_pose(problem, yaw)
-            row["pose_ms"] = median_ms(lambda p=problem, y=yaw: yaw_lq.solve_pose(p, y), repeats)
-            row["yaw_ms"] = median_ms(lambda y=yaw: yaw_lq.solve_yaw(y), repeats)
-            row["status"] = str(solution.status)
-            row["active_rate_bounds"] = int(np.count_nonzero(solution.yaw.rate_multipliers))
-            program = build_pose_program(problem, yaw)
-            for name in ("clarabel", "osqp"):
-                solver, options = make_solver(name, tight=False)
-                result = solver.Solve(program.prog, None, options)
-                row[f"{name}_ms"] = median_ms(
-                    lambda s=solver, o=options, p=program.prog: s.Solve(p, None, o), repeats
-                )
-                if not result.is_success():
-                    errors.append(
-                        f"{name} N={horizon} constrained={constrained}: "
-                        f"{result.get_solution_result().name}"
-                    )
-                else:  # a check that both solved the same problem (rad/s and m/s)
-                    reference = program.extract(result)
-                    row[f"vs_{name}_max_du"] = float(np.abs(solution.u - reference.u).max())
-            rows.append(row)
-    part: dict[str, Any] = {
-        "mpc_yaw": rows,
-        "mpc_yaw_settings": {
-            "problem": "examples.plane with examples.example_yaw_problem (the yaw reference"
-            " 0.5 rad ahead, turning at 1 rad/s; yaw-rate box 2 rad/s when constrained), dt ="
-            " 0.02 s",
-            "timing": f"median of repeats after {WARMUP} warm-up calls",
-            "drake_solver_options": "Drake defaults",
         },
     }
     if errors:
