@@ -453,3 +453,35 @@ def write_pose_bag(
             extra = writer.add_connection(name, other_type, typestore=store)
             writer.write(extra, receive[0], serialize(types[other_type](data="x"), other_type))
     return path
+
+
+# Pick and place: a scripted operator that picks block 1 and places it above the drop box.
+CLOSE, OPEN = 3.3, 7.9  # when the scripted operator closes and opens the gripper (s)
+
+
+def scripted_pick(scenario):
+    """An OperatorTrajectory: home → above block 1 → down to its centre → close → lift 15 cm →
+    over the place goal → open → up, as waypoints at 100 Hz (the grip held between samples)."""
+    from maples_drake.assembly import arguments
+    from maples_drake.model.operators import OperatorTrajectory
+
+    block = arguments.goal_positions(scenario)[0]
+    place = arguments.place_goals(scenario)[0]
+    home = arguments.tool_arm(scenario).p_WT_home
+    low = block + [0.0, 0.0, 0.005]
+    way = [
+        (0.0, home, 0.0),
+        (1.5, block + [0.0, 0.0, 0.10], 0.0),
+        (2.5, low, 0.0),
+        (CLOSE, low, 1.0),
+        (4.5, low, 1.0),
+        (5.5, block + [0.0, 0.0, 0.15], 1.0),
+        (7.0, place + [0.0, 0.0, 0.01], 1.0),
+        (OPEN, place, 0.0),
+        (9.0, place + [0.0, 0.0, 0.05], 0.0),
+    ]
+    t = np.arange(0.0, 9.0, 0.01)
+    times = [w[0] for w in way]
+    positions = np.stack([np.interp(t, times, [w[1][i] for w in way]) for i in range(3)], axis=1)
+    grip = np.where((t >= CLOSE) & (t < OPEN), 1.0, 0.0)
+    return OperatorTrajectory(t=t, positions=positions, grip=grip)

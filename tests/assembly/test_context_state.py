@@ -27,7 +27,7 @@ from maples_drake.assembly import controller_registry
 from maples_drake.assembly.diagram import build_diagram, simulate
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.model.episode import write_trajectory_csv
-from tests.support import PICK
+from tests.support import PICK, REPO, scripted_pick
 
 CONTROLLERS = controller_registry.names()  # every controller of the package
 DURATION = 1.6  # s: the robot is well on its way (the reach starts after a 0.3 s rest)
@@ -49,7 +49,10 @@ def state_of(context) -> list[np.ndarray]:
     parts += [discrete.get_vector(i).CopyToVector() for i in range(discrete.num_groups())]
     abstract = context.get_abstract_state()
     for i in range(abstract.size()):
-        value = abstract.get_value(i).get_value()
+        try:
+            value = abstract.get_value(i).get_value()
+        except RuntimeError:  # a C++-only value: the plant's last-step memory (sampled ports),
+            continue  # a function of the discrete state compared above
         if value is None:
             continue
         if hasattr(value, "__dataclass_fields__"):
@@ -248,3 +251,38 @@ def test_step_times_are_logged_beside_the_context(scenario, controller):
     k = np.round(result.log.t / period).astype(int)
     assert k[0] == 0 and np.isnan(result.log.controller_ms[0])
     np.testing.assert_array_equal(result.log.controller_ms[1:], timer.compute_ms[k[1:] - 1])
+
+
+@pytest.mark.parametrize("controller", ["mpc", "policy"])
+def test_the_pick_and_place_scene_keeps_all_its_state_in_the_context(controller):
+    """The gripper, the free blocks, the phase block and perception: a context advanced
+    interleaved with another, and a clone taken mid-grasp, continue exactly as a run alone."""
+    scenario = load_scenario(REPO / "diagrams" / "pick_gripper.yaml")
+    scenario = replace(
+        scenario,
+        pick_and_place=replace(scenario.pick_and_place, perception_noise_std=0.001),
+    )
+    operator = scripted_pick(scenario)
+    duration, chunk = 4.8, 0.4  # past the grasp (the command closes at 3.3 s)
+    maples = build_diagram(scenario, controller=controller, operator=operator)
+    first, second = Simulator(maples.diagram), Simulator(maples.diagram)
+    first.Initialize()
+    second.Initialize()
+    t = 0.0
+    while t < duration - 1e-9:
+        t = min(duration, t + chunk)
+        first.AdvanceTo(t)
+        second.AdvanceTo(min(duration, t + 0.13))  # the other context a little ahead
+        if abs(t - 3.6) < 1e-9:
+            clone = first.get_context().Clone()
+    reference = build_diagram(scenario, controller=controller, operator=operator)
+    solo = Simulator(reference.diagram)
+    solo.Initialize()
+    solo.AdvanceTo(duration)
+    assert_same_logs(logged(maples, first.get_context()), logged(reference, solo.get_context()))
+    assert_same_state(first.get_context(), solo.get_context())
+    assert maples.logs.data(first.get_context())["phase"][-1][0] == 1.0  # holding the block
+    continued = Simulator(maples.diagram, clone)
+    continued.Initialize(InitializeParams(suppress_initialization_events=True))
+    continued.AdvanceTo(duration)
+    assert_same_state(continued.get_context(), solo.get_context())

@@ -13,38 +13,12 @@ from maples_drake.apps.cli import main
 from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import build_diagram, episode_pick_and_place, simulate
 from maples_drake.assembly.scenario import load_scenario
-from maples_drake.model.operators import OperatorTrajectory, write_operator_csv
+from maples_drake.model.operators import write_operator_csv
 from maples_drake.model.pick_and_place import read_objects_csv
 from maples_drake.systems.task_phase import HOLD, REACH
-from tests.support import REPO
+from tests.support import CLOSE, OPEN, REPO, scripted_pick
 
 SCENARIO = REPO / "diagrams" / "pick_gripper.yaml"
-CLOSE, OPEN = 3.3, 7.9  # when the scripted operator closes and opens the gripper (s)
-
-
-def scripted_pick(scenario) -> OperatorTrajectory:
-    """Home → above block 1 → down to its centre → close → lift 15 cm → over the place goal →
-    open → up, as waypoints at 100 Hz (the grip held between samples)."""
-    block = arguments.goal_positions(scenario)[0]
-    place = arguments.place_goals(scenario)[0]
-    home = arguments.tool_arm(scenario).p_WT_home
-    low = block + [0.0, 0.0, 0.005]
-    way = [
-        (0.0, home, 0.0),
-        (1.5, block + [0.0, 0.0, 0.10], 0.0),
-        (2.5, low, 0.0),
-        (CLOSE, low, 1.0),
-        (4.5, low, 1.0),
-        (5.5, block + [0.0, 0.0, 0.15], 1.0),
-        (7.0, place + [0.0, 0.0, 0.01], 1.0),
-        (OPEN, place, 0.0),
-        (9.0, place + [0.0, 0.0, 0.05], 0.0),
-    ]
-    t = np.arange(0.0, 9.0, 0.01)
-    times = [w[0] for w in way]
-    positions = np.stack([np.interp(t, times, [w[1][i] for w in way]) for i in range(3)], axis=1)
-    grip = np.where((t >= CLOSE) & (t < OPEN), 1.0, 0.0)
-    return OperatorTrajectory(t=t, positions=positions, grip=grip)
 
 
 @pytest.fixture(scope="module")
