@@ -438,10 +438,9 @@ class PickAndPlace:
     width_margin: float = 0.004
     """A measured finger width above fully closed plus this (m), once the fingers have had
     ``settle_time`` to close, means something is held."""
-    settle_time: float = 0.6
-    """How long the grip command must have been closing before the width is read (s): the
-    fingers' travel at ``gripper.speed`` (0.085 m at 0.1 m/s is 0.85 s; a 5 cm block is met after
-    about 0.35 s)."""
+    settle_time: float = 0.2
+    """How long the grip command must have been closing before the width is read (s); then the
+    width is read once the fingers have stopped moving."""
     grasp_radius: float = 0.05
     """The held block is the one nearest the TCP within this distance (m)."""
     perception_noise_std: float = 0.0

@@ -17,11 +17,12 @@ The grasp rule (all from measurements):
 
 - *closing*: the grip command is at least ``grip_threshold`` (0.5: the command runs from 0 open
   to 1 closed);
-- *holding* once the command has been closing for ``settle_time`` and the measured width stays
-  above ``closed_width + width_margin`` — the fingers stopped short of closed, on something.
+- *holding* once the command has been closing for ``settle_time``, the fingers have stopped (the
+  width changed by at most ``still_width`` in one update) and the width is above
+  ``closed_width + width_margin`` — the fingers stopped short of closed, on something.
   The held object is the one nearest the tool centre point, if it is within ``grasp_radius``;
-- *closed on nothing* when, after ``settle_time``, the width is at or below that: counted, the
-  phase stays *reach*, and it is not an error;
+- *closed on nothing* when, after ``settle_time``, the fingers stopped at or below that width:
+  counted, the phase stays *reach*, and it is not an error;
 - *dropped* when, while holding, the width falls to ``closed_width + width_margin`` with the
   command still closing (the object slipped out): counted, back to *reach*;
 - *released* when the command opens while holding: back to *reach*.
@@ -64,7 +65,7 @@ class PickPlacePhase(LeafSystem):
       and the counts of grasps, releases, drops, closes on nothing and objects placed.
 
     The state (discrete, updated every ``period`` s) holds the phase, the held object, the time
-    the command started closing, the counters and one "placed" flag per object: a cloned Context
+    the command started closing, the counters, one "placed" flag per object and the last width: a cloned Context
     continues exactly, and two Contexts never share anything.
 
     .. pydrake_system::
@@ -91,6 +92,7 @@ class PickPlacePhase(LeafSystem):
         grip_threshold: float = 0.5,
         grasp_radius: float = 0.05,
         place_region: tuple[np.ndarray, np.ndarray] | None = None,
+        still_width: float = 0.0005,
     ):
         """
         Args:
@@ -107,6 +109,8 @@ class PickPlacePhase(LeafSystem):
                 centre point (m); none beyond it.
             place_region: ``(lower, upper)`` corners (m, W) of the box in which a released object
                 counts as placed; None = within ``grasp_radius`` of a place goal.
+            still_width: the fingers have stopped when the width changed by at most this much
+                (m) since the last update; the width is read only then.
         """
         super().__init__()
         place_goals = np.asarray(place_goals, dtype=float).reshape(-1, 3)
@@ -120,6 +124,7 @@ class PickPlacePhase(LeafSystem):
         self._settle = float(settle_time)
         self._threshold = float(grip_threshold)
         self._radius = float(grasp_radius)
+        self._still = float(still_width)
         self._region = None
         if place_region is not None:
             lower, upper = (np.asarray(c, dtype=float).reshape(3) for c in place_region)
@@ -132,6 +137,7 @@ class PickPlacePhase(LeafSystem):
         # State: [phase, held, closing_since (NaN = open), 5 counters, placed flags (B)].
         initial = np.concatenate([[REACH, -1.0, np.nan], np.zeros(5), np.zeros(B)])
         self._state = self.DeclareDiscreteState(initial)
+        self._last_width = self.DeclareDiscreteState([np.nan])  # the width one update ago
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "goals",
@@ -163,6 +169,8 @@ class PickPlacePhase(LeafSystem):
         width = float(self._width.Eval(context)[0])
         closing = float(self._grip.Eval(context)[0]) >= self._threshold
         t = context.get_time()
+        previous = float(context.get_discrete_state(self._last_width).value()[0])
+        discrete.get_mutable_vector(self._last_width).SetAtIndex(0, width)
         phase, held = x[0], int(x[1])
         grasps, releases, drops, empty, _ = x[3:8]
         if not closing:
@@ -173,7 +181,7 @@ class PickPlacePhase(LeafSystem):
         else:
             if np.isnan(x[2]):
                 x[2] = t
-            settled = t - x[2] >= self._settle - 1e-12
+            settled = t - x[2] >= self._settle - 1e-12 and abs(width - previous) <= self._still
             if phase == REACH and settled and np.isfinite(x[2]):
                 if width > self._closed:
                     distances = np.linalg.norm(objects - tool, axis=1)

@@ -102,3 +102,17 @@ def test_a_bad_place_goal_is_one_line_naming_the_field_and_nothing_is_written(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "place_goals[0]" in err and message in err
     assert str(scenario) in err and not out.exists()
+
+
+def test_a_close_on_nothing_closes_the_gripper_fully_and_is_reported_not_held():
+    scenario = load_scenario(SCENARIO)
+    scenario.duration = 3.0
+    reach = scripted_pick(scenario)
+    grip = np.where((reach.t >= 0.5) & (reach.t < 2.5), 1.0, 0.0)  # closes in the air
+    operator = reach.with_grip(grip)
+    log = simulate(build_diagram(scenario, controller="teleop", operator=operator)).log
+    assert log.gripper_width[np.searchsorted(log.t, 2.4)] < 1e-3  # fully closed, on nothing
+    assert np.all(log.phase[:, 0] == REACH)
+    metrics = episode_pick_and_place(log, scenario)
+    assert metrics["phase_counts"]["empty_closes"] == 1
+    assert metrics["phase_counts"]["grasps"] == 0 and metrics["picked"] == 0

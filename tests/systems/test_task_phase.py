@@ -202,3 +202,17 @@ def test_bad_arguments_are_refused(bad):
     args = dict(num_objects=2, place_goals=BOX, period=PERIOD, closed_width=0.0) | bad
     with pytest.raises(ValueError):
         PickPlacePhase(**args)
+
+
+def test_the_width_is_read_only_once_the_fingers_have_stopped():
+    b = Bench(settle_time=0.04)
+    b.set(tool=BLOCKS[0], grip=1.0, width=0.085)
+    b.run(1)
+    for width in np.arange(0.083, 0.05, -0.002):  # closing at 0.1 m/s: 2 mm per period
+        b.set(width=float(width))
+        b.run(1)
+        assert b.phase()["phase"] == REACH  # still moving: not read, however wide
+    b.set(width=0.0505)  # stopped on the block (0.5 mm in the last period)
+    b.run(1)
+    b.run(1)
+    assert b.phase()["phase"] == HOLD and b.phase()["held"] == 0
