@@ -206,13 +206,17 @@ def test_bad_arguments_are_refused(bad):
 
 def test_the_width_is_read_only_once_the_fingers_have_stopped():
     b = Bench(settle_time=0.04)
-    b.set(tool=BLOCKS[0], grip=1.0, width=0.085)
-    b.run(1)
-    for width in np.arange(0.083, 0.05, -0.002):  # closing at 0.1 m/s: 2 mm per period
-        b.set(width=float(width))
-        b.run(1)
-        assert b.phase()["phase"] == REACH  # still moving: not read, however wide
-    b.set(width=0.0505)  # stopped on the block (0.5 mm in the last period)
-    b.run(1)
-    b.run(1)
-    assert b.phase()["phase"] == HOLD and b.phase()["held"] == 0
+    b.set(tool=BLOCKS[0], grip=1.0)
+
+    def step(width: float) -> float:  # exactly one update of the block, a period later
+        b.set(width=width)
+        b.context.SetDiscreteState(b.dut.EvalUniquePeriodicDiscreteUpdate(b.context))
+        b.context.SetTime(b.context.get_time() + PERIOD)
+        return b.phase()["phase"]
+
+    assert step(0.085) == REACH
+    for width in (0.083, 0.081, 0.079, 0.077):  # closing at 0.1 m/s: 2 mm per period
+        assert step(width) == REACH  # still moving: not read, however wide
+    assert step(0.0505) == REACH  # met the block: 26.5 mm in the last period
+    assert step(0.0505) == HOLD  # stopped: read
+    assert b.phase()["held"] == 0  # block 0, under the tool
