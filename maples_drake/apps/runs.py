@@ -28,9 +28,13 @@ from maples_drake.assembly.diagram import (
     read_scenario_bag,
     simulate,
 )
-from maples_drake.assembly.recording import new_meshcat, simulate_recording, write_replay
+from maples_drake.assembly.recording import (
+    new_meshcat,
+    simulate_recording,
+    write_replay,
+    write_result_mcap,
+)
 from maples_drake.assembly.scenario import load_scenario
-from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.files import atomic_write_text
 from maples_drake.model.episode import TRAJECTORY_CSV, write_trajectory_csv
@@ -121,26 +125,6 @@ def simulate_to_directory(
     if viewer is not None:
         write_replay(viewer, Path(html) if html else out / "replay.html")
     return result, metrics, out
-
-
-def write_result_mcap(result: SimulationResult, scenario: Scenario, path: str | Path) -> Path:
-    """``episode.mcap`` of a simulated episode (:mod:`maples_drake.model.episode_mcap`): its log,
-    the safety stage's counts and the scenario's ellipsoid obstacles."""
-    from maples_drake.model.episode_mcap import write_episode_mcap
-    from maples_drake.systems.safety import COUNT_NAMES
-
-    ellipsoids = scenario.constraints.ellipsoids
-    obstacles = (
-        np.array([e.center for e in ellipsoids], dtype=float).reshape(-1, 3),
-        np.array([e.radii for e in ellipsoids], dtype=float).reshape(-1, 3),
-    )
-    return write_episode_mcap(
-        result.log,
-        path,
-        safety_counts=result.safety_counts,
-        safety_names=COUNT_NAMES,
-        obstacles=obstacles,
-    )
 
 
 def summary(metrics: dict, out: Path) -> str:

@@ -517,6 +517,7 @@ def build_diagram(
         "command": safety.GetOutputPort("sent_velocity_command"),
         "stage_status": robot.status,
         "safety_counts": safety.GetOutputPort("safety_counts"),
+        "joints": robot.robot_state,  # [q; v] of the arm: episode.mcap draws its links from q
     }
     for spec in controller_registry.LOGGED_PORTS:  # the MPC's solver_status, the guard's status
         if block.HasOutputPort(spec.name):
@@ -688,7 +689,23 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     simulator.AdvanceTo(duration)
     wall = time.perf_counter() - start
     data = maples.logs.data(context)
-    t = maples.logs.times(context)
+    return simulation_result(
+        maples, data, maples.logs.times(context), wall_time_s=wall, simulated_time_s=duration
+    )
+
+
+def simulation_result(
+    maples: MaplesDiagram,
+    data: dict[str, np.ndarray],
+    t: np.ndarray,
+    *,
+    wall_time_s: float,
+    simulated_time_s: float,
+) -> SimulationResult:
+    """The :class:`SimulationResult` of the logged samples of a run of ``maples``: ``data``
+    (:meth:`DiagramLogs.data`, each channel (T, size)) at the times ``t`` (T,). :func:`simulate`
+    builds its result so, and so does a live run that drains its log in chunks (``teleop``)."""
+    wall, duration = wall_time_s, simulated_time_s
     goals = data.get("goals")  # (T, G·7) when the goals change over time
     if goals is None:
         goal_fields = {"goals": arguments.goal_positions(maples.scenario)}
@@ -738,6 +755,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         weight=episode_weight(maples.scenario, data["reference"][:, :3], goals),
         controller_ms=data["controller_ms"][:, 0],
         constraint_violation=_violation(maples.scenario, data["robot"]),
+        joint_positions=data["joints"][:, : maples.robot.arm.num_joints],
         dt=maples.scenario.control_period,
         controller=maples.controller_name,
         **goal_fields,

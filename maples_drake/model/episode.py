@@ -137,6 +137,10 @@ class EpisodeLog:
     phase: np.ndarray | None = None
     """(T, 7) with the pick-and-place phase: its ``phase`` output (phase code, held object, and
     the counts of grasps, releases, drops, closes on nothing and objects placed)."""
+    joint_positions: np.ndarray | None = None
+    """(T, n) the arm's measured joint positions (rad; the plant's position order), or ``None``
+    if not recorded. Not written to ``trajectory.csv``; ``episode.mcap`` draws the arm's links
+    from them (:mod:`maples_drake.model.episode_mcap`)."""
 
     def __post_init__(self) -> None:
         t = _as_float(self.t, "t", ndim=1)
@@ -189,6 +193,15 @@ class EpisodeLog:
             object.__setattr__(self, "goal_valid", valid)
         self._check_yaw(num_steps, len(goals))
         self._check_pick(num_steps)
+        if self.joint_positions is not None:
+            joints = _as_float(self.joint_positions, "joint_positions", ndim=2)
+            if len(joints) != num_steps:
+                raise InputError(
+                    f"expected {num_steps} rows, got {joints.shape}",
+                    source="EpisodeLog",
+                    field="joint_positions",
+                )
+            object.__setattr__(self, "joint_positions", joints)
 
     def _check_pick(self, num_steps: int) -> None:
         if (self.grip is None) != (self.gripper_width is None):

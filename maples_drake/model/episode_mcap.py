@@ -12,7 +12,7 @@ topic               schema                     per control step
 /operator/pose      foxglove.PoseInFrame       the measured operator position (and yaw)
 /reference/pose     foxglove.PoseInFrame       the Kalman reference ``x_{d,0}`` (and ψ_{d,0})
 /tool/pose          foxglove.PoseInFrame       the measured ``tool0`` position (and tool yaw)
-/tf                 foxglove.FrameTransform    ``world`` → ``tool0`` (the same pose, as a frame)
+/tf                 foxglove.FrameTransform    ``world`` → each link of the arm (else ``tool0``)
 /command            maples.Command             the commanded velocity u (m/s; yaw rate rad/s)
 /goal_weight        maples.GoalWeight          w_0 (1 follow the operator, 0 go to the goal)
 /goals              foxglove.SceneUpdate       a cube per goal (once, or per step if they move)
@@ -23,6 +23,10 @@ topic               schema                     per control step
 
 The orientation of a pose is the yaw about W z (identity without yaw mode); the pose positions are
 the log's float64 values exactly (JSON numbers are written as Python's shortest round-trip repr).
+Given the arm's link poses (:func:`maples_drake.model.robot.link_poses` of the logged joint
+positions), ``/tf`` carries one transform ``world`` → link per link and step, with the link's full
+orientation, so that Foxglove draws the arm's frames (and a URDF layer the arm); without them it
+carries ``world`` → ``tool0`` at the measured tool position and yaw.
 The file is written atomically: a failure leaves no partial file.
 """
 
@@ -178,6 +182,19 @@ def frame_transform(ns: int, child: str, position: Sequence[float], yaw: float) 
     }
 
 
+def link_transform(ns: int, child: str, pose: Sequence[float]) -> dict[str, Any]:
+    """A ``foxglove.FrameTransform`` of link ``child`` in ``world``: ``pose`` (7,) its position
+    (m) then its quaternion ``w, x, y, z``."""
+    w, x, y, z = (float(v) for v in pose[3:7])
+    return {
+        "timestamp": _stamp(ns),
+        "parent_frame_id": WORLD,
+        "child_frame_id": child,
+        "translation": _vec(pose[:3]),
+        "rotation": {"x": x, "y": y, "z": z, "w": w},
+    }
+
+
 def _entity(ns: int, name: str, kind: str, primitives: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "timestamp": _stamp(ns),
@@ -223,6 +240,8 @@ def episode_messages(
     safety_names: Sequence[str] = (),
     obstacles: tuple[np.ndarray, np.ndarray] | None = None,
     steps: range | None = None,
+    links: tuple[Sequence[str], np.ndarray] | None = None,
+    start_ns: int = 0,
 ):
     """The episode's messages in time order: ``(topic, log time ns, message dict)``.
 
@@ -232,13 +251,17 @@ def episode_messages(
         safety_names: the C names of those counts.
         obstacles: (centers (K, 3), radii (K, 3)) of the ellipsoid obstacles, m, or None.
         steps: only these steps (the live stream's newest); default all.
+        links: (the L link names, (T, L, 7) their poses in W per step: position m, quaternion
+            ``w, x, y, z``), as :func:`maples_drake.model.robot.link_poses` gives them, or None.
+        start_ns: added to every time (the live stream: the wall-clock time of t = 0, ns since
+            the Unix epoch); 0: the episode's own time.
     """
     yaw = log.has_yaw
     steps = range(log.num_steps) if steps is None else steps
     grip = getattr(log, "grip", None)  # a gripper's channels, when the log carries them
     width = getattr(log, "gripper_width", None)
     for k in steps:
-        ns = round(float(log.t[k]) * 1e9)
+        ns = start_ns + round(float(log.t[k]) * 1e9)
         op_yaw = float(log.operator_yaw[k]) if yaw else 0.0
         ref_yaw = float(log.reference_yaw[k]) if yaw else 0.0
         tool_yaw = float(log.robot_yaw[k]) if yaw else 0.0
@@ -253,7 +276,11 @@ def episode_messages(
         yield "/operator/pose", ns, pose_in_frame(ns, log.operator[k], op_yaw)
         yield "/reference/pose", ns, pose_in_frame(ns, log.reference[k], ref_yaw)
         yield "/tool/pose", ns, pose_in_frame(ns, log.robot[k], tool_yaw)
-        yield "/tf", ns, frame_transform(ns, "tool0", log.robot[k], tool_yaw)
+        if links is None:
+            yield "/tf", ns, frame_transform(ns, "tool0", log.robot[k], tool_yaw)
+        else:
+            for name, pose in zip(links[0], links[1][k], strict=True):
+                yield "/tf", ns, link_transform(ns, name, pose)
         command = {"timestamp": _stamp(ns), "velocity": _vec(log.command[k])}
         if yaw:
             command["yaw_rate"] = float(log.yaw_rate_command[k])
@@ -274,6 +301,7 @@ def write_episode_mcap(
     safety_counts: np.ndarray | None = None,
     safety_names: Sequence[str] = (),
     obstacles: tuple[np.ndarray, np.ndarray] | None = None,
+    links: tuple[Sequence[str], np.ndarray] | None = None,
 ) -> Path:
     """Write the episode as an MCAP file (module docstring) at ``path``, atomically; returns it.
 
@@ -283,7 +311,11 @@ def write_episode_mcap(
 
     messages = list(
         episode_messages(
-            log, safety_counts=safety_counts, safety_names=safety_names, obstacles=obstacles
+            log,
+            safety_counts=safety_counts,
+            safety_names=safety_names,
+            obstacles=obstacles,
+            links=links,
         )
     )
     used = list(dict.fromkeys(topic for topic, _, _ in messages))

@@ -48,7 +48,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import PackageMap, Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import Context
 
 from maples_drake.base.errors import InputError
@@ -458,6 +458,36 @@ class Arm:
 @functools.cache
 def _plant_context(arm: Arm) -> Context:
     return arm.plant.CreateDefaultContext()
+
+
+def link_poses(arm: Arm, joint_positions: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+    """The pose in W of every link of ``arm`` at each of ``joint_positions``, by forward
+    kinematics of the arm's own plant (base welded at W, as in the diagram).
+
+    Args:
+        arm: the arm.
+        joint_positions: (T, n) joint positions in the arm's position order (rad).
+
+    Returns:
+        The L link (body) names, and (T, L, 7) their poses: position (m) then the quaternion
+        ``w, x, y, z`` of ``R_WL``.
+    """
+    plant = arm.plant
+    q = np.asarray(joint_positions, dtype=float)
+    if q.ndim != 2 or q.shape[1] != plant.num_positions():
+        raise InputError(
+            f"expected (T, {plant.num_positions()}), got {q.shape}", field="joint_positions"
+        )
+    bodies = [plant.get_body(BodyIndex(b)) for b in range(1, plant.num_bodies())]  # 0: world
+    context = plant.CreateDefaultContext()
+    poses = np.empty((len(q), len(bodies), 7))
+    for k, q_k in enumerate(q):
+        plant.SetPositions(context, q_k)
+        for j, body in enumerate(bodies):
+            X_WL = plant.EvalBodyPoseInWorld(context, body)
+            poses[k, j, :3] = X_WL.translation()
+            poses[k, j, 3:] = X_WL.rotation().ToQuaternion().wxyz()
+    return tuple(b.name() for b in bodies), poses
 
 
 def _position_joints(plant: MultibodyPlant) -> list:

@@ -98,8 +98,11 @@ def test_the_poses_are_trajectory_csvs(episode):
     u = np.array([[m["velocity"][k] for k in "xyz"] for _, m in messages["/command"]])
     np.testing.assert_array_equal(u, np.column_stack([table[f"u_{k}"] for k in "xyz"]))
     np.testing.assert_array_equal([m["w"] for _, m in messages["/goal_weight"]], table["w"])
-    tf = np.array([[m["translation"][k] for k in "xyz"] for _, m in messages["/tf"]])
-    np.testing.assert_array_equal(tf, np.column_stack([table[f"robot_{k}"] for k in "xyz"]))
+    tool0 = [m for _, m in messages["/tf"] if m["child_frame_id"] == "tool0"]
+    tf = np.array([[m["translation"][k] for k in "xyz"] for m in tool0])
+    # the link's pose by forward kinematics of the logged joints, the tool sensor's measurement
+    robot = np.column_stack([table[f"robot_{k}"] for k in "xyz"])
+    np.testing.assert_allclose(tf, robot, rtol=0.0, atol=1e-12)
 
 
 def test_the_scene_and_the_safety_counts(episode):
@@ -118,3 +121,44 @@ def test_the_scene_and_the_safety_counts(episode):
     last = messages["/safety"][-1][1]["counts"]
     assert set(last) == set(COUNT_NAMES)
     assert last == metrics["safety_interventions"]
+
+
+def test_the_tf_tree_has_every_link_of_the_arm(episode):
+    """``/tf`` holds world → link for each ``<link>`` of the arm's URDF at every step; each link
+    is a rigid body (the distance between a joint's parent and child links never changes), and
+    the tool keeps the orientation the velocity stage holds (pointing down, as at home)."""
+    import xml.etree.ElementTree as ElementTree
+
+    from maples_drake.model.robot import models_directory
+
+    messages, _ = read_mcap(episode / "episode.mcap")
+    urdf = ElementTree.parse(models_directory() / "ur5" / "ur5.urdf").getroot()
+    links = {link.get("name") for link in urdf.findall("link")} - {"world"}
+    steps = len(messages["/tool/pose"])
+    by_link = {}
+    for ns, m in messages["/tf"]:
+        assert m["parent_frame_id"] == "world"
+        by_link.setdefault(m["child_frame_id"], []).append((ns, m))
+    assert set(by_link) == links
+    position = {
+        name: np.array([[m["translation"][k] for k in "xyz"] for _, m in stream])
+        for name, stream in by_link.items()
+    }
+    for stream in by_link.values():
+        assert len(stream) == steps
+    for joint in urdf.findall("joint"):
+        parent, child = joint.find("parent").get("link"), joint.find("child").get("link")
+        if parent not in links:
+            continue
+        offset = np.linalg.norm(np.array(joint.find("origin").get("xyz").split(), float))
+        distance = np.linalg.norm(position[child] - position[parent], axis=1)
+        np.testing.assert_allclose(distance, offset, atol=1e-9)
+    assert np.ptp(position["wrist_3_link"], axis=0).max() > 0.05  # the arm moved
+    for _, m in by_link["tool0"]:
+        r = m["rotation"]
+        quaternion = np.array([r["w"], r["x"], r["y"], r["z"]])
+        assert abs(np.linalg.norm(quaternion) - 1.0) < 1e-12
+        # the tool's z axis, R_WT e_z, points down (W -z) within a degree
+        w, x, y, z = quaternion
+        z_axis = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        assert z_axis[2] < -np.cos(np.radians(1.0))
