@@ -280,6 +280,8 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         input_kind=args.input,
         port=args.port,
         html=args.html,
+        mcap=args.mcap,
+        foxglove_port=args.foxglove_port if args.foxglove else None,
     )
     return 0
 
@@ -473,6 +475,20 @@ def make_parser() -> argparse.ArgumentParser:
     )
     teleop.add_argument("--port", type=int, help="UDP port of --input udp (default: scenario's)")
     teleop.add_argument("--html", help="record the session as a self-contained replay here")
+    teleop.add_argument(
+        "--mcap", metavar="FILE", help="also write the session as an episode.mcap here (Foxglove)"
+    )
+    teleop.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="also stream the live loop to Foxglove (WebSocket on 127.0.0.1; needs foxglove-sdk)",
+    )
+    teleop.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=8765,
+        help="port of --foxglove (default 8765; 0: any free port, printed)",
+    )
     teleop.set_defaults(run=_cmd_teleop)
 
     from maples_drake.apps.send_poses import add_arguments as add_send_poses_arguments

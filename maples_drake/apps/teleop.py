@@ -27,6 +27,7 @@ from pydrake.systems.framework import LeafSystem
 from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import MaplesDiagram, build_diagram
 from maples_drake.assembly.recording import write_replay
+from maples_drake.apps.teleop_outputs import TeleopOutputs
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import split_goals_vector
@@ -100,6 +101,8 @@ def run_teleop(
     realtime_rate: float = 1.0,
     meshcat: Meshcat | None = None,
     quiet: bool = False,
+    mcap: str | Path | None = None,
+    foxglove_port: int | None = None,
 ) -> TeleopResult:
     """Runs a live teleoperation session; returns where the robot ended.
 
@@ -114,6 +117,10 @@ def run_teleop(
         realtime_rate: simulator pace, × wall-clock time.
         meshcat: a Meshcat to use (default: a new one; its URL is printed).
         quiet: print nothing.
+        mcap: also write the session as ``episode.mcap`` here at the end
+            (:mod:`maples_drake.apps.teleop_outputs`).
+        foxglove_port: also stream the live loop to Foxglove on ``127.0.0.1:foxglove_port``
+            (0: a free port), as :mod:`maples_drake.apps.teleop_outputs` says; None: no stream.
     """
     if duration < 0.0:
         raise InputError(f"must be ≥ 0, got {duration}", field="duration")
@@ -122,10 +129,12 @@ def run_teleop(
     scenario = load_scenario(scenario_path)
     meshcat = meshcat or Meshcat()
     source = make_live_source(scenario, input_kind, meshcat=meshcat, port=port)
+    outputs = None
     try:
         maples = build_diagram(
             scenario, controller=controller, operator_source=source, meshcat=meshcat
         )
+        outputs = TeleopOutputs(maples, mcap=mcap, foxglove_port=foxglove_port)
         if not quiet:
             print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
             if input_kind == "meshcat":
@@ -140,6 +149,7 @@ def run_teleop(
                     f"Listening for poses on udp://{source.config.host}:{source.port}; Ctrl-C ends.",
                     file=sys.stderr,
                 )
+            outputs.announce()
         if html:
             meshcat.StartRecording()
         simulator = Simulator(maples.diagram)
@@ -150,13 +160,17 @@ def run_teleop(
             while duration == 0.0 or context.get_time() < duration - 1e-9:
                 end = context.get_time() + CHUNK_S
                 simulator.AdvanceTo(min(end, duration) if duration else end)
+                outputs.after_chunk(context)
         except KeyboardInterrupt:
             pass
+        outputs.finish(context)
         if html:
             meshcat.StopRecording()
             meshcat.PublishRecording()
             write_replay(meshcat, html)
     finally:
+        if outputs is not None:
+            outputs.close()
         close = getattr(source, "close", None)
         if close is not None:
             close()
@@ -176,6 +190,8 @@ def run_teleop(
         print(
             f"teleop ended at t = {result.simulated_time_s:.2f} s: tool at"
             f" {np.array2string(result.tool_position, precision=3)} m, nearest goal {j}"
-            f" ({result.goal_distance_m * 1e3:.1f} mm)" + (f"; replay in {html}" if html else "")
+            f" ({result.goal_distance_m * 1e3:.1f} mm)"
+            + (f"; replay in {html}" if html else "")
+            + (f"; episode in {mcap}" if mcap else "")
         )
     return result
