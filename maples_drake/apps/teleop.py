@@ -24,10 +24,10 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
 
+from maples_drake.apps.teleop_outputs import TeleopOutputs
 from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import MaplesDiagram, build_diagram
 from maples_drake.assembly.recording import write_replay
-from maples_drake.apps.teleop_outputs import TeleopOutputs
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import split_goals_vector
