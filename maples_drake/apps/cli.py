@@ -300,6 +300,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         replay=args.replay,
         controllers=args.controller,
         scenario=args.scenario,
+        replay_mcap=args.mcap,
     )
     print(summary(numbers, out))
     if safety_violations(numbers):
@@ -521,6 +522,11 @@ def make_parser() -> argparse.ArgumentParser:
         help="also write a self-contained Meshcat replay of these episodes to OUT/replays/:"
         " EXPERIMENT/CONTROLLER/INDEX (operator index), any part * (e.g. noise/mpc/3,"
         " '*/policy/0' for the first of each experiment); repeatable",
+    )
+    evaluate.add_argument(
+        "--mcap",
+        action="store_true",
+        help="with --replay, also write each replayed episode as an .mcap beside its replay",
     )
     _add_controller_argument(
         evaluate, "evaluate only these controllers, repeatable (default: every one)", many=True

@@ -213,6 +213,9 @@ class EpisodeResult:
     safety: dict[str, Any]
     wall_time_s: float
     realtime_factor: float
+    safety_counts: np.ndarray | None = None
+    """(T, C) the safety stage's intervention counts so far per step (``systems.safety``'s
+    ``COUNT_NAMES``), kept only when asked (``evaluate --replay ... --mcap``); else None."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -794,13 +797,16 @@ def guard_metrics(guard_status: np.ndarray) -> dict[str, Any]:
     }
 
 
-def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> EpisodeResult:
+def run_episode(
+    spec: EpisodeSpec, *, meshcat: Meshcat | None = None, keep_safety_counts: bool = False
+) -> EpisodeResult:
     """Builds the diagram of ``spec`` (its own, in this process), simulates it and measures it.
 
     With ``meshcat`` the diagram also draws into it and the episode is recorded as its animation
     (:func:`maples_drake.assembly.recording.simulate_recording`; save it with
     :func:`maples_drake.assembly.recording.write_replay`). The visualisers only publish, so the episode is the
-    same as without.
+    same as without. ``keep_safety_counts``: keep the safety stage's per-step counts in the
+    result (for its ``episode.mcap``).
     """
     from maples_drake.assembly.diagram import build_diagram, simulate
     from maples_drake.model.metrics import episode_metrics
@@ -850,6 +856,7 @@ def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> Episode
         safety=safety,
         wall_time_s=time.perf_counter() - start,
         realtime_factor=result.realtime_factor,
+        safety_counts=result.safety_counts if keep_safety_counts else None,
     )
 
 

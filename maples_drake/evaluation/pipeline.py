@@ -39,6 +39,7 @@ def evaluate(
     replay: Sequence[str] = (),
     controllers: Sequence[str] | None = None,
     scenario: str | Path | None = None,
+    replay_mcap: bool = False,
 ) -> tuple[dict[str, Any], Path]:
     """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
 
@@ -62,6 +63,8 @@ def evaluate(
         scenario: the pick task whose robot, goals and operator the experiments use (default
             ``diagrams/pick_four_blocks.yaml``); the packed-goals experiment runs on its robot
             (:func:`~maples_drake.evaluation.experiments.default_scenarios`).
+        replay_mcap: also write each replayed episode as an MCAP beside its page
+            (``evaluate --replay ... --mcap``).
 
     Raises:
         InputError: bad ``workers``, selector, controller or scenario, before anything runs or
@@ -72,6 +75,8 @@ def evaluate(
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}", source="arguments")
+    if replay_mcap and not replay:
+        raise InputError("--mcap goes with --replay", source="arguments", field="--mcap")
     sizes = experiments.QUICK if quick else experiments.FULL
     pick, packed = experiments.default_scenarios(scenario)
     controllers, unavailable = experiments.available_controllers(pick, requested=controllers)
@@ -101,7 +106,9 @@ def evaluate(
     figure_paths = figures.write_figures(results, collected, out)
     for name, paths in figure_paths.items():
         collected["experiments"][name]["figures"] = paths
-    collected["evaluation"]["replays"] = replays.record(chosen, results, out, progress=progress)
+    collected["evaluation"]["replays"] = replays.record(
+        chosen, results, out, progress=progress, mcap=replay_mcap
+    )
     collected["evaluation"]["wall_time_s"] = time.perf_counter() - start
     write_metrics_json(out / "metrics.json", collected)
     records = numbers.episode_records(results)

@@ -23,7 +23,9 @@ deterministic, and the visualisers only publish, so it is the same episode: its 
 position is compared with the sweep's) and writes ``OUT/replays/<experiment>_<controller>_<index>
 .html`` atomically, by :func:`maples_drake.assembly.recording.simulate_recording` and
 :func:`maples_drake.assembly.recording.write_replay`, the code ``simulate --html`` uses. Only then is a Meshcat
-server started.
+server started. With ``--mcap`` each replayed episode is also written beside its page as
+``<experiment>_<controller>_<index>.mcap`` (:func:`maples_drake.assembly.recording.write_log_mcap`,
+what ``simulate --mcap`` writes as ``episode.mcap``).
 """
 
 from __future__ import annotations
@@ -166,12 +168,19 @@ def replay_path(spec: EpisodeSpec) -> str:
     return f"{REPLAY_FOLDER}/{spec.experiment}_{controller}_{spec.operator_index}.html"
 
 
+def mcap_path(spec: EpisodeSpec) -> str:
+    """The ``episode.mcap`` of ``spec``'s replay, beside its page, relative to the output
+    directory."""
+    return replay_path(spec).removesuffix(".html") + ".mcap"
+
+
 def record(
     chosen: Sequence[EpisodeSpec],
     sweep: Sequence[EpisodeResult],
     out: str | Path,
     *,
     progress: bool = True,
+    mcap: bool = False,
 ) -> list[dict[str, Any]]:
     """Runs each chosen episode again with Meshcat recording and writes its replay into ``out``.
 
@@ -180,13 +189,16 @@ def record(
         sweep: the evaluation's results (each chosen episode among them).
         out: the evaluation's output directory; the replays go to ``out/replays/``.
         progress: show a progress bar over the replays.
+        mcap: also write each episode's MCAP beside its replay (:func:`mcap_path`).
 
     Returns:
         Per replay: ``episode`` (``EXPERIMENT/CONTROLLER/INDEX``), ``experiment``, ``controller``,
         ``operator_index``, ``file`` (relative to ``out``), the replay's and the sweep's
-        ``final_robot_position_m`` and their distance ``deviation_from_sweep_m``.
+        ``final_robot_position_m`` and their distance ``deviation_from_sweep_m``; with
+        ``mcap``, ``mcap`` (its file, relative to ``out``).
     """
-    from maples_drake.assembly.recording import new_meshcat, write_replay
+    from maples_drake.assembly.recording import new_meshcat, write_log_mcap, write_replay
+    from maples_drake.systems.safety import COUNT_NAMES
 
     out = Path(out)
     by_key = {result.spec.key: result for result in sweep}
@@ -201,8 +213,16 @@ def record(
     for spec in tqdm(chosen, desc="replays", unit="ep", disable=not progress):
         meshcat.Delete()
         meshcat.DeleteRecording()
-        replayed = run_episode(spec, meshcat=meshcat)
+        replayed = run_episode(spec, meshcat=meshcat, keep_safety_counts=mcap)
         write_replay(meshcat, out / replay_path(spec))
+        if mcap:
+            write_log_mcap(
+                replayed.log,
+                spec.scenario,
+                out / mcap_path(spec),
+                safety_counts=replayed.safety_counts,
+                safety_names=COUNT_NAMES,
+            )
         final = replayed.log.robot[-1]
         swept = by_key[spec.key].log.robot[-1]
         entries.append(
@@ -215,6 +235,7 @@ def record(
                 "final_robot_position_m": [float(v) for v in final],
                 "sweep_final_robot_position_m": [float(v) for v in swept],
                 "deviation_from_sweep_m": float(np.linalg.norm(final - swept)),
+                **({"mcap": mcap_path(spec)} if mcap else {}),
             }
         )
     return entries
