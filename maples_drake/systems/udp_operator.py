@@ -22,7 +22,7 @@ from maples_drake.model.pose_stream import (
     BadDatagram,
     PoseStream,
     check,
-    decode_sample,
+    decode_command,
     ramp_step,
     smoothstep,
 )
@@ -35,7 +35,8 @@ _RAMP = 5  # stop/resume ramp r in [0, 1]
 _OK = 6  # 1.0 while the stream is ok
 _GARBAGE = 7  # datagrams counted as garbage
 _GOOD = 8  # good samples applied
-_STATE_SIZE = 9
+_GRIP = 9  # held grip command, 0 open … 1 closed
+_STATE_SIZE = 10
 
 #: Most datagrams read per control update (a flood cannot stall the simulation).
 MAX_DATAGRAMS_PER_UPDATE = 10_000
@@ -64,6 +65,11 @@ class UdpOperatorSource(LeafSystem):
       (wire it to a :class:`CommandGate`),
     - ``garbage_count`` (1): datagrams counted as garbage so far,
     - ``sample_count`` (1): good samples applied so far,
+    - ``grip_command`` (1): the grip (0 open … 1 closed) of the newest good sample applied that
+      carried one; 0 (open) before the first such sample, so a stream without grip keeps the
+      gripper open. A good sample without a grip leaves it as it was, and a lost or stopped
+      stream **holds** it (the robot stops with a grasped object still held; it opens only when
+      a sample says so),
     - ``operator_yaw`` (1, yaw mode, ``yaw=True``): the yaw of the newest good sample applied
       (rad, as sent; NaN when that sample had none, and before the first: no yaw input).
 
@@ -72,7 +78,8 @@ class UdpOperatorSource(LeafSystem):
     group, ``[count, t, x, y, z, t, x, y, z, ...]``, at most :data:`MAX_PENDING_SAMPLES`). The
     socket is the outside world, shared by all contexts: a datagram is read once, by whichever
     context updates next, so run one simulation at a time per source. :meth:`close` releases the
-    port. In yaw mode the held yaw and the pending samples' yaws are two more state groups.
+    port. The pending samples' grips are a third group; in yaw mode the held yaw and the pending
+    samples' yaws are two more.
 
     .. pydrake_system::
         name: UdpOperatorSource
@@ -82,6 +89,7 @@ class UdpOperatorSource(LeafSystem):
         - command_scale
         - garbage_count
         - sample_count
+        - grip_command
         - operator_yaw (yaw mode)
     """
 
@@ -130,6 +138,7 @@ class UdpOperatorSource(LeafSystem):
         initial[_LAST_GOOD] = -math.inf
         self._state_index = self.DeclareDiscreteState(initial)
         self._pending_index = self.DeclareDiscreteState(1 + 4 * MAX_PENDING_SAMPLES)
+        self._pending_grip_index = self.DeclareDiscreteState(MAX_PENDING_SAMPLES)  # NaN: none
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._period, offset_sec=0.0, update=self._update
         )
@@ -142,6 +151,7 @@ class UdpOperatorSource(LeafSystem):
             ("command_scale", lambda x: smoothstep(x[_RAMP])),
             ("garbage_count", lambda x: x[_GARBAGE]),
             ("sample_count", lambda x: x[_GOOD]),
+            ("grip_command", lambda x: x[_GRIP]),
         ):
             self.DeclareVectorOutputPort(
                 name, 1, self._scalar_calc(calc), prerequisites_of_calc=state_only
@@ -196,6 +206,7 @@ class UdpOperatorSource(LeafSystem):
         arrival = config.timing == "arrival"
         pending = discrete_state.get_mutable_value(self._pending_index)  # [count, (t, p)...]
         count = int(pending[0])
+        pending_grip = discrete_state.get_mutable_value(self._pending_grip_index)
         if self._yaw:
             held_yaw = discrete_state.get_mutable_value(self._yaw_index)
             pending_yaw = discrete_state.get_mutable_value(self._pending_yaw_index)
@@ -203,7 +214,7 @@ class UdpOperatorSource(LeafSystem):
             x[_LAST_T] = -math.inf  # a lost stream may restart its clock
         for datagram in self._receive():
             try:
-                t, p, yaw = decode_sample(datagram)
+                t, p, yaw, grip = decode_command(datagram)
             except BadDatagram:
                 x[_GARBAGE] += 1
                 continue
@@ -215,6 +226,7 @@ class UdpOperatorSource(LeafSystem):
                 last_t=x[_LAST_T],
                 last_good_time=x[_LAST_GOOD],
                 yaw=yaw,
+                grip=grip,
             )
             if reason is not None or (not arrival and count == MAX_PENDING_SAMPLES):
                 x[_GARBAGE] += 1
@@ -222,11 +234,14 @@ class UdpOperatorSource(LeafSystem):
             x[_LAST_T] = t
             if arrival:
                 x[_P], x[_LAST_GOOD], x[_GOOD] = p, now, x[_GOOD] + 1
+                if not math.isnan(grip):
+                    x[_GRIP] = grip
                 if self._yaw:
                     held_yaw[0] = yaw
             else:
                 pending[1 + 4 * count] = t
                 pending[2 + 4 * count : 5 + 4 * count] = p
+                pending_grip[count] = grip
                 if self._yaw:
                     pending_yaw[count] = yaw
                 count += 1
@@ -234,11 +249,14 @@ class UdpOperatorSource(LeafSystem):
         while applied < count and pending[1 + 4 * applied] <= now + 1e-9:
             row = 1 + 4 * applied
             x[_P], x[_LAST_GOOD], x[_GOOD] = pending[row + 1 : row + 4], pending[row], x[_GOOD] + 1
+            if not math.isnan(pending_grip[applied]):
+                x[_GRIP] = pending_grip[applied]
             if self._yaw:
                 held_yaw[0] = pending_yaw[applied]
             applied += 1
         if applied:
             pending[1 : 1 + 4 * (count - applied)] = pending[1 + 4 * applied : 1 + 4 * count]
+            pending_grip[: count - applied] = pending_grip[applied:count].copy()
             if self._yaw:
                 pending_yaw[: count - applied] = pending_yaw[applied:count].copy()
             count -= applied

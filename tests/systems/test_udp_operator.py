@@ -73,6 +73,7 @@ def test_ports_and_start(rig_factory):
         "command_scale",
         "garbage_count",
         "sample_count",
+        "grip_command",
     ]
     assert rig.dut.num_input_ports() == 0
     assert rig.dut.port > 0
@@ -80,6 +81,7 @@ def test_ports_and_start(rig_factory):
     np.testing.assert_array_equal(rig.out("operator_position"), START)
     assert rig.scalar("stream_ok") == 0.0
     assert rig.scalar("command_scale") == 0.0
+    assert rig.scalar("grip_command") == 0.0  # open until a sample says otherwise
 
 
 def test_timestamp_mode_applies_each_sample_at_its_time(rig_factory):
@@ -180,6 +182,55 @@ def test_arrival_mode_accepts_a_restarted_clock_after_a_timeout(rig_factory):
     assert rig.scalar("stream_ok") == 1.0
     np.testing.assert_array_equal(rig.out("operator_position"), path(2.0))
     assert rig.scalar("garbage_count") == 1.0
+
+
+def test_grip_follows_the_samples_that_carry_one_and_holds_through_a_dropout(rig_factory):
+    rig = rig_factory(timing="arrival", timeout=0.1)
+    p = path(0.0)
+    rig.send(encode_json(1.00, p))  # a stream without grip: open
+    rig.after_update(0)
+    assert (rig.scalar("sample_count"), rig.scalar("grip_command")) == (1.0, 0.0)
+    rig.send(encode_json(1.02, p, grip=0.8))
+    rig.after_update(1)
+    assert rig.scalar("grip_command") == 0.8
+    rig.send(encode_binary(1.04, p, grip=1.0))  # the 48-byte sample, no yaw
+    rig.after_update(2)
+    assert rig.scalar("grip_command") == 1.0
+    rig.send(encode_binary(1.06, path(0.5)), encode_json(1.08, p, yaw=0.3))  # no grip: held
+    rig.after_update(3)
+    assert rig.scalar("sample_count") == 5.0
+    assert rig.scalar("grip_command") == 1.0
+    # A grip outside [0, 1] makes the whole sample garbage: neither its grip nor its position.
+    rig.send(encode_json(1.10, path(1.0), grip=1.5), encode_binary(1.12, path(1.0), grip=-0.1))
+    rig.after_update(4)
+    assert rig.scalar("garbage_count") == 2.0
+    assert rig.scalar("grip_command") == 1.0
+    np.testing.assert_array_equal(rig.out("operator_position"), p)
+    # The stream stops: lost after `timeout`, the command ramps down, the grip is held closed.
+    for k in range(5, 40):
+        rig.after_update(k)
+    assert rig.scalar("stream_ok") == 0.0
+    assert rig.scalar("command_scale") == 0.0
+    assert rig.scalar("grip_command") == 1.0
+    # It returns (a restarted clock is fine after the timeout) and opens the gripper.
+    rig.send(encode_json(0.5, p, grip=0.0))
+    rig.after_update(40)
+    assert rig.scalar("stream_ok") == 1.0
+    assert rig.scalar("grip_command") == 0.0
+
+
+def test_timestamp_mode_applies_each_grip_at_its_sample_time(rig_factory):
+    rig = rig_factory(timing="timestamp")
+    rig.send(
+        encode_json(2 * H, path(0.0), grip=0.25),
+        encode_binary(3 * H, path(0.0)),  # no grip: 0.25 held
+        encode_binary(5 * H, path(0.0), yaw=0.1, grip=1.0),
+    )
+    expected = [0.0, 0.0, 0.25, 0.25, 0.25, 1.0, 1.0]  # after updates 0..6
+    for k, grip in enumerate(expected):
+        rig.after_update(k)
+        assert rig.scalar("grip_command") == grip, k
+    assert rig.scalar("sample_count") == 3.0
 
 
 def test_bad_configuration_is_refused():
