@@ -333,6 +333,14 @@ def build_diagram(
             yaw=yaw,
         ),
     )
+    if robot.grip_command is not None:  # TEMPORARY wiring until main's lands
+        if source.HasOutputPort("grip_command"):
+            grip = source.GetOutputPort("grip_command")
+        else:
+            grip = builder.AddNamedSystem(
+                "no_grip_command", ConstantVectorSource([0.0])
+            ).get_output_port()
+        builder.Connect(grip, robot.grip_command)
     yaw_settings = {}
     if yaw:
         yaw_settings = dict(
