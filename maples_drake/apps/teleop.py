@@ -6,10 +6,12 @@ replayed trajectory:
 - ``--input meshcat`` (default): :class:`~maples_drake.systems.meshcat_operator.MeshcatOperatorSource`,
   a cursor moved from the Meshcat page by the keys W/S (±x), A/D (±y), E/Q (±z), a gamepad's
   sticks, or the three position sliders (in yaw mode also turned by Z/C, the right stick's
-  horizontal axis and a yaw slider);
+  horizontal axis and a yaw slider; with a gripper the space bar opens and closes it and a
+  gamepad's right trigger sets the grip);
 - ``--input udp``: :class:`~maples_drake.systems.udp_operator.UdpOperatorSource`, positions from a
   pose stream (:mod:`maples_drake.model.pose_stream`; try ``maples-drake send-poses``), which stops the
-  robot smoothly when the stream does.
+  robot smoothly when the stream does; with a gripper the stream's grip drives it (held while the
+  stream is lost).
 
 The simulator is paced at ``realtime_rate`` × wall-clock time and advanced in short chunks until
 ``duration`` (0: until Ctrl-C). The assistance takes over near goals exactly as in simulation.
@@ -45,6 +47,8 @@ class TeleopResult:
     nearest_goal: int
     goal_distance_m: float
     maples: MaplesDiagram
+    gripper_width_m: float | None = None  # the gripper's measured width (None: no gripper)
+    grip_command: float | None = None  # the grip command it was given last (0 open … 1 closed)
 
 
 def make_live_source(scenario, kind: str, *, meshcat: Meshcat, port: int | None) -> LeafSystem:
@@ -66,6 +70,7 @@ def make_live_source(scenario, kind: str, *, meshcat: Meshcat, port: int | None)
             yaw=scenario.yaw.enabled,
             yaw_speed=live.yaw_speed,
             key_yaw_step_deg=live.key_yaw_step_deg,
+            grip=scenario.gripper is not None,
         )
     if kind == "udp":
         import dataclasses
@@ -130,9 +135,10 @@ def run_teleop(
             print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
             if input_kind == "meshcat":
                 turn = ", Z/C (±yaw)" if scenario.yaw.enabled else ""
+                grip = ", Space (open/close the gripper)" if scenario.gripper else ""
                 print(
-                    f"Drive the orange cursor with W/S (±x), A/D (±y), E/Q (±z){turn} in the"
-                    " Meshcat page, a gamepad, or the sliders; Ctrl-C ends.",
+                    f"Drive the orange cursor with W/S (±x), A/D (±y), E/Q (±z){turn}{grip} in"
+                    " the Meshcat page, a gamepad, or the sliders; Ctrl-C ends.",
                     file=sys.stderr,
                 )
             else:
@@ -172,10 +178,21 @@ def run_teleop(
     distances = np.where(valid, np.linalg.norm(goals - tool, axis=1), np.inf)
     j = int(np.argmin(distances))
     result = TeleopResult(context.get_time(), np.array(tool), j, float(distances[j]), maples)
+    if maples.robot.gripper is not None:
+        gripper_context = maples.diagram.GetSubsystemContext(maples.robot.gripper, context)
+        result.gripper_width_m = float(maples.robot.gripper_width.Eval(gripper_context)[0])
+        result.grip_command = float(maples.robot.grip_command.Eval(gripper_context)[0])
+    grip = ""
+    if result.gripper_width_m is not None:
+        grip = (
+            f", gripper {result.gripper_width_m * 1e3:.1f} mm wide"
+            f" (grip command {result.grip_command:g})"
+        )
     if not quiet:
         print(
             f"teleop ended at t = {result.simulated_time_s:.2f} s: tool at"
             f" {np.array2string(result.tool_position, precision=3)} m, nearest goal {j}"
-            f" ({result.goal_distance_m * 1e3:.1f} mm)" + (f"; replay in {html}" if html else "")
+            f" ({result.goal_distance_m * 1e3:.1f} mm){grip}"
+            + (f"; replay in {html}" if html else "")
         )
     return result

@@ -28,6 +28,11 @@ YAW_KEYS = (
 )
 #: Yaw mode: the label of the yaw slider (degrees, the cursor's yaw wrapped to (−180, 180]).
 YAW_SLIDER = "operator yaw (deg)"
+#: Grip mode: (button label, keycode) of the key that toggles the grip, the space bar.
+GRIP_KEY = ("operator grip open/close [Space]", "Space")
+#: Grip mode: the gamepad button whose analog value sets the grip: the right trigger (RT / R2,
+#: button 7 of the browser's standard gamepad mapping; 0 released … 1 fully pulled).
+GRIP_TRIGGER = 7
 
 # Discrete state layout: cursor (3), target (3), button clicks seen (6), slider values seen (3).
 _CURSOR = slice(0, 3)
@@ -88,6 +93,14 @@ def gamepad_velocity(axes: list[float], *, speed: float, deadzone: float) -> np.
         return float(np.sign(a)) * (abs(a) - deadzone) / (1.0 - deadzone)
 
     return speed * np.array([-stick(1), -stick(0), -stick(3)])
+
+
+def toggled_grip(grip: float, presses: int) -> float:
+    """The grip command after ``presses`` presses of the grip key: each press closes (1) a
+    gripper commanded less than half closed and opens (0) one commanded at least half closed."""
+    for _ in range(presses):
+        grip = 0.0 if grip >= 0.5 else 1.0
+    return grip
 
 
 def gamepad_yaw_rate(axes: list[float], *, speed: float, deadzone: float) -> float:
@@ -154,6 +167,7 @@ class MeshcatOperatorSource(LeafSystem):
         yaw: bool = False,
         yaw_speed: float = 1.5,
         key_yaw_step_deg: float = 5.0,
+        grip: bool = False,
     ):
         """
         Args:
@@ -170,6 +184,7 @@ class MeshcatOperatorSource(LeafSystem):
             yaw_speed: yaw mode, top cursor yaw rate (rad/s); a full deflection of the right
                 stick's horizontal axis turns the target at this rate.
             key_yaw_step_deg: yaw mode, how far one press of Z or C turns the target (degrees).
+            grip: grip mode (the space bar, the right trigger and the ``grip_command`` output).
 
         Raises:
             ValueError: naming the first unusable argument (:func:`settings_problems`).
@@ -240,6 +255,16 @@ class MeshcatOperatorSource(LeafSystem):
                 self._calc_yaw,
                 prerequisites_of_calc={self.xd_ticket()},
             )
+        self._grip = bool(grip)
+        if self._grip:
+            meshcat.AddButton(*GRIP_KEY)
+            self._grip_index = self.DeclareDiscreteState([0.0, 0.0, 0.0])
+            self.DeclareVectorOutputPort(
+                "grip_command",
+                1,
+                self._calc_grip,
+                prerequisites_of_calc={self.xd_ticket()},
+            )
 
     def remove_controls(self) -> None:
         """Deletes this source's buttons and sliders from the Meshcat page."""
@@ -251,6 +276,8 @@ class MeshcatOperatorSource(LeafSystem):
             for name, *_ in YAW_KEYS:
                 self._meshcat.DeleteButton(name, strict=False)
             self._meshcat.DeleteSlider(YAW_SLIDER, strict=False)
+        if self._grip:
+            self._meshcat.DeleteButton(GRIP_KEY[0], strict=False)
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         x = discrete_state.get_mutable_value(self._state_index)  # pre-filled with the state
@@ -286,6 +313,21 @@ class MeshcatOperatorSource(LeafSystem):
         x[_TARGET] = target
         if self._yaw:
             self._update_yaw(discrete_state.get_mutable_value(self._yaw_index), gamepad)
+        if self._grip:
+            self._update_grip(discrete_state.get_mutable_value(self._grip_index), gamepad)
+
+    def _update_grip(self, g: np.ndarray, gamepad) -> None:
+        """The grip part of the update (class docstring); ``g`` is the grip state group."""
+        if gamepad.index is not None and GRIP_TRIGGER < len(gamepad.button_values):
+            trigger = min(max(float(gamepad.button_values[GRIP_TRIGGER]), 0.0), 1.0)
+            if abs(trigger - g[2]) > 1e-12:
+                g[0], g[2] = trigger, trigger
+        clicks = self._meshcat.GetButtonClicks(GRIP_KEY[0])
+        presses = clicks - g[1]
+        if presses < 0:  # the button was reset
+            presses = clicks
+        g[0] = toggled_grip(g[0], int(presses))
+        g[1] = clicks
 
     def _update_yaw(self, y: np.ndarray, gamepad) -> None:
         """The yaw part of the update (class docstring); ``y`` is the yaw state group."""
@@ -315,6 +357,9 @@ class MeshcatOperatorSource(LeafSystem):
 
     def _calc_yaw(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, wrap(context.get_discrete_state(self._yaw_index).get_value()[0]))
+
+    def _calc_grip(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, context.get_discrete_state(self._grip_index).get_value()[0])
 
     def _calc_position(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[_CURSOR])

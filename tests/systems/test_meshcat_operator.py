@@ -14,12 +14,14 @@ from maples_drake.assembly.diagram import build_diagram
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.assembly.schema import LiveInput
 from maples_drake.systems.meshcat_operator import (
+    GRIP_KEY,
+    GRIP_TRIGGER,
     KEYS,
     SLIDERS,
     MeshcatOperatorSource,
     gamepad_velocity,
 )
-from tests.support import PICK, cursor_in_scene, packb
+from tests.support import PICK, REPO, cursor_in_scene, packb, position_in_scene
 
 H = 0.02
 START = np.array([0.45, 0.0, 0.30])
@@ -27,6 +29,7 @@ CONFIG = LiveInput(speed=0.25, key_step=0.01, slider_step=0.005)
 SETTINGS = dataclasses.asdict(CONFIG)  # the source's plain arguments
 STEP = CONFIG.speed * H  # most the cursor moves per update, m
 KEY = {keycode: name for name, keycode, _, _ in KEYS}
+KEY[GRIP_KEY[1]] = GRIP_KEY[0]
 
 
 @pytest.fixture(scope="module")
@@ -44,17 +47,19 @@ def drag(meshcat: Meshcat, slider: str, value: float) -> None:
     meshcat._InjectWebsocketMessage(packb({"type": "slider", "name": slider, "value": value}))
 
 
-def gamepad(meshcat: Meshcat, axes: list[float]) -> None:
-    message = {"index": 0, "button_values": [0.0] * 16, "axes": [float(a) for a in axes]}
+def gamepad(meshcat: Meshcat, axes: list[float], buttons: dict[int, float] | None = None) -> None:
+    """What the page sends for a gamepad with these axes and button values (others 0)."""
+    values = [float((buttons or {}).get(i, 0.0)) for i in range(17)]
+    message = {"index": 0, "button_values": values, "axes": [float(a) for a in axes]}
     meshcat._InjectWebsocketMessage(packb({"type": "gamepad", "name": "", "gamepad": message}))
 
 
 class Rig:
-    def __init__(self, meshcat: Meshcat):
+    def __init__(self, meshcat: Meshcat, **options):
         meshcat.DeleteAddedControls()
         self.meshcat = meshcat
         self.dut = MeshcatOperatorSource(
-            meshcat=meshcat, **SETTINGS, period=H, initial_position=START
+            meshcat=meshcat, **SETTINGS, period=H, initial_position=START, **options
         )
         self.simulator = Simulator(self.dut)
         self.simulator.Initialize()
@@ -68,6 +73,9 @@ class Rig:
 
     def cursor(self) -> np.ndarray:
         return self.dut.GetOutputPort("operator_position").Eval(self.simulator.get_context())
+
+    def grip(self) -> float:
+        return float(self.dut.GetOutputPort("grip_command").Eval(self.simulator.get_context())[0])
 
 
 def test_controls_and_start(meshcat):
@@ -117,6 +125,67 @@ def test_gamepad_stick_moves_the_cursor_and_the_box_holds_it(meshcat):
     gamepad(meshcat, [0.0, 0.0, 0.0, 0.0])
 
 
+def test_space_bar_toggles_the_grip(meshcat):
+    rig = Rig(meshcat, grip=True)
+    assert GRIP_KEY[0] in meshcat.GetButtonNames()  # the page's control names the key
+    assert "[Space]" in GRIP_KEY[0] and GRIP_KEY[1] == "Space"  # KeyboardEvent.code
+    rig.update(2)
+    assert rig.grip() == 0.0  # open at start
+    press(meshcat, "Space")
+    assert rig.update() == pytest.approx(START) and rig.grip() == 1.0  # closed, cursor still
+    rig.update(3)
+    assert rig.grip() == 1.0  # held between presses
+    press(meshcat, "Space")
+    rig.update()
+    assert rig.grip() == 0.0
+    press(meshcat, "Space", 3)  # three presses within one update: closed
+    rig.update()
+    assert rig.grip() == 1.0
+    press(meshcat, "Space", 2)  # two: unchanged
+    rig.update()
+    assert rig.grip() == 1.0
+
+
+def test_gamepad_trigger_sets_the_grip_and_a_resting_trigger_keeps_the_space_bar(meshcat):
+    rig = Rig(meshcat, grip=True)
+    gamepad(meshcat, [0.0] * 4, {GRIP_TRIGGER: 0.4})
+    rig.update()
+    assert rig.grip() == pytest.approx(0.4)
+    gamepad(meshcat, [0.0] * 4, {GRIP_TRIGGER: 1.0})
+    rig.update()
+    assert rig.grip() == 1.0
+    gamepad(meshcat, [0.0] * 4, {GRIP_TRIGGER: 0.0, 6: 1.0})  # released (the left one pulled)
+    rig.update()
+    assert rig.grip() == 0.0
+    press(meshcat, "Space")  # the trigger rests at 0: the space bar's close stays
+    rig.update(5)
+    assert rig.grip() == 1.0
+    press(meshcat, "Space")  # 1.0 ≥ 0.5: opens
+    rig.update()
+    assert rig.grip() == 0.0
+    gamepad(meshcat, [0.0] * 4, {GRIP_TRIGGER: 0.3})
+    press(meshcat, "Space")  # same update: the trigger's 0.3, then the press closes
+    rig.update()
+    assert rig.grip() == 1.0
+    gamepad(meshcat, [0.0] * 4)
+
+
+def test_grip_lives_in_the_context(meshcat):
+    rig = Rig(meshcat, grip=True)
+    press(meshcat, "Space")
+    rig.update()
+    closed = rig.simulator.get_context().Clone()
+    fresh = rig.dut.CreateDefaultContext()
+    assert rig.dut.GetOutputPort("grip_command").Eval(closed)[0] == 1.0
+    assert rig.dut.GetOutputPort("grip_command").Eval(fresh)[0] == 0.0
+
+
+def test_without_grip_mode_there_is_no_grip_key_or_port(meshcat):
+    rig = Rig(meshcat)
+    assert not rig.dut.HasOutputPort("grip_command")
+    assert GRIP_KEY[0] not in meshcat.GetButtonNames()
+
+
 def test_gamepad_velocity_mapping():
     v = gamepad_velocity([0.0, -1.0, 0.0, 0.0], speed=0.2, deadzone=0.1)
     np.testing.assert_allclose(v, [0.2, 0.0, 0.0])
@@ -147,6 +216,39 @@ def test_keys_drive_the_cursor_and_the_robot_in_the_full_diagram(meshcat):
     np.testing.assert_allclose(cursor_in_scene(meshcat), operator, atol=1e-12)
     robot = logged["robot"][-1]
     assert np.linalg.norm(robot - operator) < 0.01  # teleop follows the cursor
+
+
+def test_keys_pick_a_block_with_the_gripper_in_the_full_diagram(meshcat):
+    # Block 2 of the pick scene stands at (0.55, -0.08), its centre 0.025 m up; the cursor starts
+    # at the TCP's home (0.45, 0, 0.30): 10 cm forward (W), 8 cm right (D), 28 cm down (Q; the
+    # table plane stops the TCP at the fingertips' reach, 0.019 m, above the table).
+    scenario = load_scenario(REPO / "diagrams" / "pick_gripper.yaml")
+    meshcat.DeleteAddedControls()
+    source = MeshcatOperatorSource(
+        meshcat=meshcat, **SETTINGS, period=scenario.control_period, grip=True
+    )
+    maples = build_diagram(scenario, controller="teleop", operator_source=source, meshcat=meshcat)
+    simulator = Simulator(maples.diagram)
+    simulator.Initialize()
+    context = simulator.get_context()
+    gripper = maples.diagram.GetSubsystemContext(maples.robot.gripper, context)
+    block = "/drake/illustration/block_2/block"
+    simulator.AdvanceTo(0.1)
+    press(meshcat, "KeyW", 10)
+    press(meshcat, "KeyD", 8)
+    press(meshcat, "KeyQ", 28)
+    simulator.AdvanceTo(2.5)
+    assert maples.robot.gripper_width.Eval(gripper)[0] == pytest.approx(0.085, abs=1e-4)  # open
+    press(meshcat, "Space")
+    simulator.AdvanceTo(3.5)
+    assert maples.robot.grip_command.Eval(gripper)[0] == 1.0
+    # Closed on the 50 mm block (the pads are compliant: they sink in a little), not on air.
+    assert maples.robot.gripper_width.Eval(gripper)[0] == pytest.approx(0.050, abs=2e-3)
+    press(meshcat, "KeyE", 6)  # lift 6 cm
+    simulator.AdvanceTo(5.0)
+    lifted = position_in_scene(meshcat, block)  # where the page draws the block
+    assert lifted[2] == pytest.approx(0.025 + 0.06, abs=5e-3)
+    np.testing.assert_allclose(lifted[:2], [0.55, -0.08], atol=5e-3)
 
 
 def test_teleop_runs_in_real_time_and_writes_a_replay(meshcat, tmp_path):
