@@ -453,3 +453,103 @@ def write_pose_bag(
             extra = writer.add_connection(name, other_type, typestore=store)
             writer.write(extra, receive[0], serialize(types[other_type](data="x"), other_type))
     return path
+
+
+class DevTools:
+    """A headless Chromium driven over the DevTools protocol on a pipe (``--remote-debugging-pipe``:
+    JSON messages ended by a NUL byte on file descriptors 3 and 4), with one page open: a live page
+    (a Meshcat server's) can be read, typed into with real key events and photographed while the
+    test's own process keeps simulating. Standard library only; close it when done."""
+
+    def __init__(self, url: str, profile: Path, *, width: int = 1000, height: int = 700):
+        import os
+
+        to_child, self._tx = os.pipe()
+        self._rx, from_child = os.pipe()
+
+        def descriptors() -> None:  # in the child: the protocol's fds 3 (in) and 4 (out)
+            read, write = os.dup(to_child), os.dup(from_child)  # neither is 3 nor 4 now
+            os.dup2(read, 3)
+            os.dup2(write, 4)
+
+        flags = [f for f in FLAGS if not f.startswith(("--virtual-time", "--host-resolver"))]
+        self._process = subprocess.Popen(
+            [CHROMIUM, *flags, "--remote-debugging-pipe", f"--window-size={width},{height}"]
+            + [f"--user-data-dir={profile}", "about:blank"],
+            pass_fds=(3, 4),  # kept open after preexec_fn's dup2
+            preexec_fn=descriptors,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        os.close(to_child)
+        os.close(from_child)
+        self._buffer, self._next_id, self._session = b"", 0, None
+        target = self.send("Target.createTarget", url=url)["targetId"]
+        self._session = self.send("Target.attachToTarget", targetId=target, flatten=True)[
+            "sessionId"
+        ]
+
+    def send(self, method: str, timeout: float = 30.0, **params) -> dict:
+        """The result of one protocol command (in the page's session once attached)."""
+        import json
+        import os
+        import select
+        import time
+
+        self._next_id += 1
+        message = {"id": self._next_id, "method": method, "params": params}
+        if self._session is not None:
+            message["sessionId"] = self._session
+        os.write(self._tx, json.dumps(message).encode() + b"\0")
+        deadline = time.monotonic() + timeout
+        while True:
+            while b"\0" in self._buffer:
+                raw, self._buffer = self._buffer.split(b"\0", 1)
+                reply = json.loads(raw)
+                if reply.get("id") == self._next_id:
+                    if "error" in reply:
+                        raise RuntimeError(f"{method}: {reply['error']}")
+                    return reply["result"]
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([self._rx], [], [], left)[0]:
+                raise TimeoutError(f"{method}: no reply from Chromium")
+            chunk = os.read(self._rx, 1 << 20)
+            if not chunk:
+                raise RuntimeError(f"{method}: Chromium exited")
+            self._buffer += chunk
+
+    def evaluate(self, expression: str):
+        """The value of a JavaScript expression in the page (JSON-able)."""
+        result = self.send("Runtime.evaluate", expression=expression, returnByValue=True)
+        if "exceptionDetails" in result:
+            return None
+        return result["result"].get("value")
+
+    def press(self, code: str) -> None:
+        """A real key press (down and up) of the key with this ``KeyboardEvent.code``."""
+        key = " " if code == "Space" else code.removeprefix("Key").lower()
+        virtual = 32 if code == "Space" else ord(key.upper())
+        for kind in ("keyDown", "keyUp"):
+            self.send(
+                "Input.dispatchKeyEvent",
+                type=kind,
+                code=code,
+                key=key,
+                windowsVirtualKeyCode=virtual,
+                text=key if kind == "keyDown" else "",
+            )
+
+    def screenshot(self, png: Path) -> np.ndarray:
+        """(H, W, 3) RGB in [0, 1] of the page now, also written to ``png``."""
+        import base64
+
+        png.write_bytes(base64.b64decode(self.send("Page.captureScreenshot")["data"]))
+        return matplotlib.image.imread(png)[..., :3]
+
+    def close(self) -> None:
+        import os
+
+        self._process.kill()
+        self._process.wait()
+        os.close(self._tx)
+        os.close(self._rx)

@@ -18,6 +18,7 @@ The simulator is paced at ``realtime_rate`` × wall-clock time and advanced in s
 """
 
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,6 +106,7 @@ def run_teleop(
     realtime_rate: float = 1.0,
     meshcat: Meshcat | None = None,
     quiet: bool = False,
+    until: Callable[[], bool] | None = None,
 ) -> TeleopResult:
     """Runs a live teleoperation session; returns where the robot ended.
 
@@ -119,6 +121,8 @@ def run_teleop(
         realtime_rate: simulator pace, × wall-clock time.
         meshcat: a Meshcat to use (default: a new one; its URL is printed).
         quiet: print nothing.
+        until: also ends the session once this returns True (asked every ``CHUNK_S`` of
+            simulated time; an embedding application's stop button, say).
     """
     if duration < 0.0:
         raise InputError(f"must be ≥ 0, got {duration}", field="duration")
@@ -154,6 +158,8 @@ def run_teleop(
         context = simulator.get_mutable_context()
         try:
             while duration == 0.0 or context.get_time() < duration - 1e-9:
+                if until is not None and until():
+                    break
                 end = context.get_time() + CHUNK_S
                 simulator.AdvanceTo(min(end, duration) if duration else end)
         except KeyboardInterrupt:
