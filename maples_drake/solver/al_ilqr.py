@@ -382,7 +382,9 @@ def solve_batch(
 ) -> BatchSolution:
     """Solves B problems, each independently (in parallel threads for large batches).
 
-    The first call compiles the kernels (about a minute; cached on disk for later processes)."""
+    The first call compiles the kernels (about a minute; cached on disk for later processes).
+    A caller that solves problems of one shape again and again (an MPC, a data generator) keeps
+    a :class:`PreparedSolver` instead: the same kernels, without building arrays per call."""
     parallel = batch.size >= _PARALLEL_BATCH
     if parallel not in _WARM:  # compile, or load from the disk cache, before the clock starts
         _run(parallel, _ONE_STEP_PROBLEM, SolverOptions(), None)
@@ -394,80 +396,196 @@ def _run(
     parallel: bool, batch: ProblemBatch, options: SolverOptions, warm_start: WarmStart | None
 ) -> BatchSolution:
     start = time.perf_counter()
-    B, N = batch.size, batch.horizon
-    cons = batch.constraints
-    K, E = cons.num_planes, cons.num_ellipsoids
-    S = K + E
-    if warm_start is None:  # the kernels roll out u_ref from x0 where μ is NaN
-        z0 = np.empty((B, N, 3))
-        lam_s0, lam_u0 = np.zeros((B, N, S)), np.zeros((B, N, 6))
-        mu0 = np.full(B, np.nan)
-    else:
-        z0 = np.array(warm_start.x, dtype=float).reshape(B, N, 3)
-        lam_s0 = np.array(warm_start.state_multipliers, dtype=float).reshape(B, N, S)
-        lam_u0 = np.zeros((B, N, 6))
-        if cons.has_speed_box:
-            lam_u0[:] = np.asarray(warm_start.speed_multipliers, dtype=float).reshape(B, N, 6)
-        penalty = options.penalty_initial if warm_start.penalty is None else warm_start.penalty
-        mu0 = np.maximum(
-            np.broadcast_to(np.asarray(penalty, dtype=float), (B,)), options.penalty_initial
+    solver = PreparedSolver(
+        horizon=batch.horizon,
+        dt=batch.dt,
+        Q=batch.Q,
+        R=batch.R,
+        constraints=batch.constraints,
+        options=options,
+        batch_size=batch.size,
+        parallel=parallel,
+        warm=False,
+    )
+    solver.set_problems(batch)
+    solver.set_warm_start(warm_start)
+    solution = solver.solve()
+    return replace_solve_ms(solution, 1e3 * (time.perf_counter() - start))
+
+
+def replace_solve_ms(solution: BatchSolution, solve_ms: float) -> BatchSolution:
+    """``solution`` with its ``solve_ms`` set (the whole call's time, not just the kernel's)."""
+    vars(solution)["solve_ms"] = solve_ms  # a frozen dataclass: no setter, same object
+    return solution
+
+
+class PreparedSolver:
+    """The solver built once for a problem shape — B problems of horizon N, ``dt``, ``Q``, ``R``,
+    the constraints and the options — holding every array the compiled kernels read, so that a
+    step only writes its new data and solves.
+
+    The per-problem arrays are public and written in place by the caller: :attr:`x0` (B, 3),
+    :attr:`x_ref` (B, N+1, 3), :attr:`u_ref` (B, N, 3), :attr:`weight` (B, N+1), :attr:`goal`
+    (B, N+1, 3), :attr:`goal_metric` (B, N+1, 3, 3) (:class:`ProblemBatch`'s fields), and the
+    initial guess :attr:`z` (B, N, 3) (states at knots 1..N), :attr:`lam_s` (B, N, K+E),
+    :attr:`lam_u` (B, N, 6) and :attr:`penalty` (B,) (NaN: start that problem cold; see
+    :meth:`set_warm_start`). Replace an array's contents, never the array (``solver.x0[:] =
+    x``): the kernels' argument list is built once, from these very arrays.
+
+    :meth:`solve` calls the compiled kernels on them — nothing is converted or checked in
+    Python, the kernels check the input as :func:`solve_batch` documents — and returns a
+    :class:`BatchSolution` in arrays of its own (the next solve does not overwrite them).
+    :func:`solve_batch` is this class used once, so both give the same answers bit for bit.
+    """
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        dt: float,
+        Q: np.ndarray,
+        R: np.ndarray,
+        constraints: Constraints | None = None,
+        options: SolverOptions | None = None,
+        batch_size: int = 1,
+        parallel: bool | None = None,
+        warm: bool = True,
+    ):
+        """parallel: solve in parallel threads (None: for batches of at least 64 problems).
+        warm: load the compiled kernels now (one solve of a problem at rest), not in the first
+        :meth:`solve`."""
+        B, N = int(batch_size), int(horizon)
+        cons = constraints or Constraints()
+        options = options or SolverOptions()
+        K, E = cons.num_planes, cons.num_ellipsoids
+        S = K + E
+        self.batch_size, self.horizon, self.constraints, self.options = B, N, cons, options
+        self.dt = float(dt)
+        self.parallel = B >= _PARALLEL_BATCH if parallel is None else bool(parallel)
+        self.has_speed_box = cons.has_speed_box
+        self.x0 = np.zeros((B, 3))
+        self.x_ref = np.zeros((B, N + 1, 3))
+        self.u_ref = np.zeros((B, N, 3))
+        self.weight = np.ones((B, N + 1))
+        self.goal = np.zeros((B, N + 1, 3))
+        self.goal_metric = np.zeros((B, N + 1, 3, 3))
+        self.z = np.zeros((B, N, 3))
+        self.lam_s = np.zeros((B, N, S))
+        self.lam_u = np.zeros((B, N, 6))
+        self.penalty = np.full(B, np.nan)
+        self._num_planes = K
+        self._shape = (B, N, S)
+        head = (
+            self.x0,
+            self.x_ref,
+            self.u_ref,
+            self.weight,
+            self.goal,
+            self.goal_metric,
+            np.array(Q, dtype=float, order="C"),
+            np.array(R, dtype=float, order="C"),
+            self.dt,
+            np.array(cons.plane_normals, dtype=float, order="C").reshape(K, 3),
+            np.array(cons.plane_offsets, dtype=float, order="C").reshape(K),
+            np.array(cons.ellipsoid_centers, dtype=float, order="C").reshape(E, 3),
+            np.array(cons.ellipsoid_radii, dtype=float, order="C").reshape(E, 3),
+            float(cons.u_max) if cons.has_speed_box else np.inf,
         )
-    # The structures positionally, in their field order (keywords cost ~1 µs each here).
-    results = kernels.Results(
-        np.empty((B, N + 1, 3)),  # x
-        np.empty((B, N, 3)),  # u
-        np.empty((B, N + 1, 3)),  # value_gradient
-        np.empty((B, N + 1, 3, 3)),  # value_hessian
-        np.zeros((B, N + 1, S)),  # lam_s
-        np.zeros((B, N, 6)),  # lam_u
-        np.empty(B),  # cost
-        np.empty(B),  # violation
-        np.empty(B, dtype=np.int64),  # status
-        np.empty(B, dtype=np.int64),  # outer
-        np.empty(B, dtype=np.int64),  # inner
-        np.empty(B),  # penalty
-    )
-    problems = kernels.Problems(
-        _c(batch.x0),
-        _c(batch.x_ref),
-        _c(batch.u_ref),
-        _c(batch.weight),
-        _c(batch.goal),
-        _c(batch.goal_metric),
-        _c(batch.Q),
-        _c(batch.R),
-        float(batch.dt),
-    )
-    constraints = kernels.ConstraintSet(
-        _c(cons.plane_normals).reshape(K, 3),  # normals
-        _c(cons.plane_offsets).reshape(K),  # offsets
-        _c(cons.ellipsoid_centers).reshape(E, 3),  # centers
-        _c(cons.ellipsoid_radii).reshape(E, 3),  # radii
-        float(cons.u_max) if cons.has_speed_box else np.inf,  # u_max
-    )
-    guess = kernels.Guess(_c(z0), _c(lam_s0), _c(lam_u0), _c(mu0))  # z, lam_s, lam_u, penalty
-    chunks = 4 * numba.get_num_threads() if parallel else 0
-    settings = _settings(options)
-    if options.time_budget_ms is not None:  # an absolute time on the kernels' clock
-        budget_ns = int(1e6 * options.time_budget_ms)
-        settings = settings._replace(deadline_ns=time.clock_gettime_ns(_CLOCK) + budget_ns)
-    kernels.solve(problems, constraints, settings, guess, results, chunks=chunks)
-    return BatchSolution(
-        x=results.x,
-        u=results.u,
-        value_gradient=results.value_gradient,
-        state_multipliers=results.lam_s,
-        speed_multipliers=results.lam_u,
-        penalty=results.penalty,
-        cost=results.cost,
-        max_violation=results.violation,
-        status=_STATUS_NAMES[results.status],
-        outer_iterations=results.outer,
-        inner_iterations=results.inner,
-        solve_ms=1e3 * (time.perf_counter() - start),
-        num_planes=K,
-        value_hessian=results.value_hessian,
-    )
+        settings = tuple(_settings(options))
+        self._budget_ns = (
+            None if options.time_budget_ms is None else int(1e6 * options.time_budget_ms)
+        )
+        self._before = head + settings[:_DEADLINE_FIELD]  # the arguments before deadline_ns
+        self._after = settings[_DEADLINE_FIELD + 1 :] + (
+            self.z,
+            self.lam_s,
+            self.lam_u,
+            self.penalty,
+        )
+        self._args = self._before + (-1,) + self._after
+        if warm and self.parallel not in _WARM:
+            _run(self.parallel, _ONE_STEP_PROBLEM, SolverOptions(), None)
+            _WARM.add(self.parallel)
+
+    def set_problems(self, batch: ProblemBatch) -> None:
+        """Copies a :class:`ProblemBatch`'s per-problem arrays (of this shape) into the solver's
+        (``dt``, ``Q``, ``R`` and the constraints are the solver's own)."""
+        self.x0[:] = batch.x0
+        self.x_ref[:] = batch.x_ref
+        self.u_ref[:] = batch.u_ref
+        self.weight[:] = batch.weight
+        self.goal[:] = batch.goal
+        self.goal_metric[:] = batch.goal_metric
+
+    def set_warm_start(self, warm_start: WarmStart | None) -> None:
+        """The initial guess of the next :meth:`solve`: ``warm_start`` (as :func:`solve_batch`
+        takes it; its penalty at least ``penalty_initial``), or None to start every problem
+        cold (from the rollout of ``u_ref``; see also :meth:`set_cold`)."""
+        B, N, S = self._shape
+        if warm_start is None:
+            self.set_cold()
+            return
+        self.z[:] = np.asarray(warm_start.x, dtype=float).reshape(B, N, 3)
+        self.lam_s[:] = np.asarray(warm_start.state_multipliers, dtype=float).reshape(B, N, S)
+        if self.has_speed_box:
+            self.lam_u[:] = np.asarray(warm_start.speed_multipliers, dtype=float).reshape(B, N, 6)
+        else:
+            self.lam_u[:] = 0.0
+        initial = self.options.penalty_initial
+        penalty = initial if warm_start.penalty is None else warm_start.penalty
+        np.maximum(np.asarray(penalty, dtype=float), initial, out=self.penalty)
+
+    def set_cold(self) -> None:
+        """Every problem of the next :meth:`solve` starts cold (its guess is ignored)."""
+        self.penalty[:] = np.nan
+        self.lam_s[:] = 0.0
+        self.lam_u[:] = 0.0
+
+    def solve(self) -> BatchSolution:
+        """Solves the problems in the solver's arrays from their guesses; with a time budget
+        (``options.time_budget_ms``) the clock starts here."""
+        start = time.perf_counter()
+        B, N, S = self._shape
+        x = np.empty((B, N + 1, 3))
+        u = np.empty((B, N, 3))
+        vx = np.empty((B, N + 1, 3))
+        vxx = np.empty((B, N + 1, 3, 3))
+        lam_s = np.zeros((B, N + 1, S))
+        lam_u = np.zeros((B, N, 6))
+        cost = np.empty(B)
+        violation = np.empty(B)
+        status = np.empty(B, dtype=np.int64)
+        outer = np.empty(B, dtype=np.int64)
+        inner = np.empty(B, dtype=np.int64)
+        penalty = np.empty(B)
+        args = self._args
+        if self._budget_ns is not None:  # an absolute time on the kernels' clock
+            deadline = time.clock_gettime_ns(_CLOCK) + self._budget_ns
+            args = self._before + (deadline,) + self._after
+        results = (x, u, vx, vxx, lam_s, lam_u, cost, violation, status, outer, inner, penalty)
+        if self.parallel:
+            chunks = 4 * numba.get_num_threads()
+            kernels.solve_parallel(*args, *results, chunks)
+        else:
+            kernels.solve_serial(*args, *results, 0, B)
+        solution = object.__new__(BatchSolution)  # the fields as they are (frozen: no checks)
+        vars(solution).update(
+            x=x,
+            u=u,
+            value_gradient=vx,
+            state_multipliers=lam_s,
+            speed_multipliers=lam_u,
+            penalty=penalty,
+            cost=cost,
+            max_violation=violation,
+            status=_STATUS_NAMES[status],
+            outer_iterations=outer,
+            inner_iterations=inner,
+            solve_ms=1e3 * (time.perf_counter() - start),
+            num_planes=self._num_planes,
+            value_hessian=vxx,
+        )
+        return solution
 
 
 @functools.lru_cache(maxsize=64)
@@ -489,24 +607,11 @@ def _settings(options: SolverOptions) -> kernels.Settings:
     )
 
 
+_DEADLINE_FIELD = kernels.Settings._fields.index("deadline_ns")
 _CLOCK = time.CLOCK_MONOTONIC  # the clock of the time budget (the kernels read it too)
 
 
 _WARM: set = set()  # kernels (serial False, parallel True) already run in this process
-
-
-def _c(a) -> np.ndarray:
-    """A C-contiguous, writable float64 array (one compiled signature for every caller); the
-    array itself when it is one already (checked in ~0.15 µs; ``np.require`` takes ~0.7 µs, and
-    a solve passes about 17 arrays)."""
-    if type(a) is np.ndarray and a.dtype is _FLOAT64:
-        flags = a.flags
-        if flags.c_contiguous and flags.writeable:
-            return a
-    return np.require(a, dtype=np.float64, requirements=("C", "W"))
-
-
-_FLOAT64 = np.dtype(np.float64)
 
 
 _ONE_STEP_PROBLEM = ProblemBatch(
