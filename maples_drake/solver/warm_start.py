@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from maples_drake.solver.al_ilqr import BatchSolution, WarmStart
+from maples_drake.solver.al_ilqr import BatchSolution, PreparedSolver, WarmStart
 
 
 class WarmStartShift:
@@ -76,6 +76,33 @@ class WarmStartShift:
             state_multipliers=self._knots @ solution.state_multipliers,  # (B, N, K+E)
             speed_multipliers=self._intervals @ solution.speed_multipliers,  # (B, N, 6)
         )
+
+    def into(self, solution: BatchSolution, solver: PreparedSolver) -> None:
+        """:meth:`__call__` written straight into ``solver``'s guess arrays (the same numbers,
+        bit for bit, without the intermediate :class:`WarmStart`); the penalty starts at
+        ``penalty_initial``. ``solution`` and ``solver`` share the batch size and horizon."""
+        S = solution.state_multipliers.shape[2]
+        if self.one_knot:  # BatchSolution.shifted, in place
+            x, u, lam_s, lam_u = solution.x, solution.u, solution.state_multipliers, None
+            solver.z[:, :-1] = x[:, 2:]
+            solver.z[:, -1] = x[:, -1] + self.dt * u[:, -1]
+            if S:
+                solver.lam_s[:, :-1] = lam_s[:, 2:]
+                solver.lam_s[:, -1] = lam_s[:, -1]
+            if solver.has_speed_box:
+                lam_u = solution.speed_multipliers
+                solver.lam_u[:, :-1] = lam_u[:, 1:]
+                solver.lam_u[:, -1] = lam_u[:, -1]
+        else:
+            np.matmul(self._x_from_x, solution.x, out=solver.z)
+            solver.z += self._x_from_u @ solution.u
+            if S:
+                np.matmul(self._knots, solution.state_multipliers, out=solver.lam_s)
+            if solver.has_speed_box:
+                np.matmul(self._intervals, solution.speed_multipliers, out=solver.lam_u)
+        if not solver.has_speed_box:
+            solver.lam_u[:] = 0.0
+        solver.penalty[:] = solver.options.penalty_initial
 
 
 def _interpolation_matrix(position: np.ndarray, count: int) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 from pydrake.systems.framework import Context, State
@@ -164,7 +165,8 @@ class AlIlqrMpc(Controller):
             goal=np.zeros((N + 1, 3)),
             goal_rotation=np.broadcast_to(np.eye(3), (N + 1, 3, 3)),
         )
-        al_ilqr.solve_batch(self.problem(rest), self._options)
+        self._threads = threading.local()  # each thread's prepared solver (see _prepared)
+        self.solve(rest, None)
         self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
         self._lam_index = self.DeclareDiscreteState(6)
         self._status_index = self.DeclareDiscreteState(SOLVER_STATUS_SIZE)
@@ -191,20 +193,53 @@ class AlIlqrMpc(Controller):
         """(1, N+1, 3, 3) ``R*ᵀ P R*`` per knot."""
         return (np.swapaxes(R_star, -1, -2) @ self._P @ R_star)[None]
 
+    def _prepared(self) -> al_ilqr.PreparedSolver:
+        """This thread's :class:`~maples_drake.solver.al_ilqr.PreparedSolver` for the block's
+        problem shape. A solve writes every array it reads first (inputs and guess), so the
+        contexts a thread advances in turn may share it; threads (the kernels release the GIL)
+        may not."""
+        solver = getattr(self._threads, "solver", None)
+        if solver is None:
+            solver = al_ilqr.PreparedSolver(
+                horizon=self._N,
+                dt=self._dt,
+                Q=self._Q,
+                R=self._R,
+                constraints=self._constraints,
+                options=self._options,
+            )
+            self._threads.solver = solver
+        return solver
+
     def solve(self, inputs: ControllerInputs, memory: object) -> al_ilqr.BatchSolution:
         """The solution at these inputs, warm-started from ``memory`` (the previous solution)
         advanced by one control period (:class:`~maples_drake.solver.warm_start.WarmStartShift`: one
-        knot when the period is ``dt``, else interpolated along the previous solution).
+        knot when the period is ``dt``, else interpolated along the previous solution), with a
+        cold retry when the warm solve does not converge (:data:`_NO_RETRY`).
 
-        The solution is returned as a :class:`SharedSolution`, whose arrays are read-only, so
-        that keeping it in the abstract state costs no deep copy per update.
+        The inputs and the warm start are written into the prepared solver's arrays (the same
+        problem as :meth:`problem`, bit for bit). The solution is returned as a
+        :class:`SharedSolution`, whose arrays are read-only, so that keeping it in the abstract
+        state costs no deep copy per update.
         """
-        warm = self._shift(memory) if isinstance(memory, al_ilqr.BatchSolution) else None
-        problem = self.problem(inputs)
-        solution = al_ilqr.solve_batch(problem, self._options, warm)
+        solver = self._prepared()
+        solver.x0[0] = inputs.x
+        solver.x_ref[0] = inputs.x_ref
+        solver.u_ref[0] = inputs.u_ref
+        solver.weight[0] = inputs.weight
+        solver.goal[0] = inputs.goal
+        R_star = inputs.goal_rotation
+        np.matmul(np.swapaxes(R_star, -1, -2) @ self._P, R_star, out=solver.goal_metric[0])
+        warm = isinstance(memory, al_ilqr.BatchSolution)
+        if warm:
+            self._shift.into(memory, solver)
+        else:
+            solver.set_cold()
+        solution = solver.solve()
         status = solution.status[0]
-        if status not in _NO_RETRY and warm is not None:
-            solution = al_ilqr.solve_batch(problem, self._options)  # cold retry
+        if status not in _NO_RETRY and warm:
+            solver.set_cold()
+            solution = solver.solve()  # cold retry
         return SharedSolution.of(solution)
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
