@@ -151,17 +151,35 @@ def _render_mpc(part: dict[str, Any]) -> str:
     lines += [
         "",
         "Against QP solvers through their own APIs (median ms; the condensed QP in u built and set",
-        "up outside the timer, every solve cold; ratio = AL-iLQR / peer, < 1: AL-iLQR faster)",
-        "   N  instance    AL-iLQR"
+        "up outside the timer, every solve cold; 'prepared': AL-iLQR's PreparedSolver.solve, the",
+        "MPC's hot path; 'kernel': its compiled kernels alone; ratio = prepared / peer, < 1: faster)",
+        "   N  instance    AL-iLQR  prepared    kernel"
         + "".join(f"  {name:>8}" for name in PEER_COLUMNS)
         + "".join(f"  {'/' + name:>7}" for name in PEER_COLUMNS),
     ]
     for row in part["mpc"]:
         peers = row.get("peer_ms", {})
+        mine = row.get("prepared_ms")
         lines.append(
             f"{row['horizon']:4d}  {row['instance']:<10} {ms(row['al_ilqr_ms'])}"
+            f"  {ms(mine)}  {ms(row.get('kernel_ms'))}"
             + "".join(f"  {ms(peers.get(name))}" for name in PEER_COLUMNS)
-            + "".join(f"   {ratio(row['al_ilqr_ms'], peers.get(name))}" for name in PEER_COLUMNS)
+            + "".join(f"   {ratio(mine, peers.get(name))}" for name in PEER_COLUMNS)
+        )
+    fixed = [
+        f"N = {row['horizon']} {row['instance']} {1e3 * (row['prepared_ms'] - row['kernel_ms']):.1f}"
+        for row in part["mpc"]
+        if row.get("prepared_ms") is not None and row.get("kernel_ms") is not None
+    ]
+    if fixed:
+        lines.append("prepared solve's fixed cost (prepared − kernel, µs): " + ", ".join(fixed))
+    block = part.get("mpc_block")
+    if block:
+        lines.append(
+            f"MPC block at N = {block['horizon']} ({block['instance']}, inputs fixed, warm"
+            f" started, {block['steps']} steps): whole update {block['update_ms']:.3f} ms,"
+            f" its solve {block['solve_ms']:.3f} ms, ratio {block['update_over_solve']:.2f}"
+            " (target ≤ 2)"
         )
     lines.append(f"paper: AL-iLQR ≈ {PAPER_AL_ILQR_MS:g} ms per step (i7 laptop, Python 3.10)")
     for error in part.get("errors", []):
@@ -193,6 +211,81 @@ def mpc_instance(horizon: int, name: str):
     raise ValueError(f"unknown mpc instance {name!r}")
 
 
+def prepared_solver(problem):
+    """A :class:`~maples_drake.solver.al_ilqr.PreparedSolver` holding ``problem``, every solve
+    cold (as the timed ``al_ilqr.solve``)."""
+    from maples_drake.solver import al_ilqr
+
+    solver = al_ilqr.PreparedSolver(
+        horizon=problem.horizon,
+        dt=problem.dt,
+        Q=problem.Q,
+        R=problem.R,
+        constraints=problem.constraints,
+    )
+    solver.set_problems(al_ilqr.ProblemBatch.from_problems([problem]))
+    solver.set_cold()
+    return solver
+
+
+#: Control steps of the MPC block timed by :func:`mpc_block_timing` (after one warm-up step).
+MPC_BLOCK_STEPS = 400
+
+
+def mpc_block_timing(repeats: int, horizon: int = 20) -> dict[str, Any]:
+    """The MPC block's whole update against its solve alone, at ``horizon`` on the free example:
+    an :class:`~maples_drake.systems.controllers.mpc.AlIlqrMpc` with its inputs fixed, advanced by
+    a Simulator :data:`MPC_BLOCK_STEPS` control periods (each update warm-started from the last,
+    as in a run). ``update_ms``: the block's timed update (its inputs read, the goal metric, the
+    warm start, the solve, the outputs and state written); ``solve_ms``: the prepared solver's
+    ``solve`` inside it (the solution's ``solve_ms``); medians over the steps, and their ratio."""
+    from pydrake.systems.analysis import Simulator
+
+    from maples_drake.systems.controllers.mpc import AlIlqrMpc
+
+    del repeats
+    problem = mpc_instance(horizon, "free")
+    block = AlIlqrMpc(
+        horizon=problem.horizon,
+        dt=problem.dt,
+        Q=problem.Q,
+        R=problem.R,
+        P=problem.P,
+        constraints=problem.constraints,
+        period=problem.dt,
+    )
+    context = block.CreateDefaultContext()
+    terms = problem.stage_terms()
+    values = {
+        "tool_position": problem.x0,
+        "reference_positions": problem.x_ref,
+        "reference_velocities": problem.u_ref,
+        "weight": terms.weight,
+        "nearest_goal": terms.goal,
+        "nearest_goal_rotation": problem.goal_rotations[terms.goal_index],
+    }
+    for name, value in values.items():
+        block.GetInputPort(name).FixValue(context, np.asarray(value, dtype=float).ravel())
+    simulator = Simulator(block, context)
+    simulator.AdvanceTo(0.5 * problem.dt)  # the first update: a cold solve
+    block.step_timer.clear()
+    solve_ms = []
+    for k in range(1, MPC_BLOCK_STEPS + 1):
+        simulator.AdvanceTo((k + 0.5) * problem.dt)
+        solution = context.get_abstract_state(0).get_value()  # the block's one: its memory
+        solve_ms.append(solution.solve_ms)
+    update = float(np.median(block.step_timer.step_ms))
+    solve = float(np.median(solve_ms))
+    return {
+        "horizon": horizon,
+        "instance": "free",
+        "steps": MPC_BLOCK_STEPS,
+        "update_ms": update,
+        "solve_ms": solve,
+        "update_over_solve": update / solve,
+    }
+
+
 @bench_section("mpc", render=_render_mpc)
 def mpc_section(repeats: int) -> dict[str, Any]:
     """``{"mpc": [{horizon, instance, constrained, al_ilqr_ms, clarabel_ms, osqp_ms, peer_ms,
@@ -210,8 +303,11 @@ def mpc_section(repeats: int) -> dict[str, Any]:
         try:
             solution = al_ilqr.solve(problem)
             row["al_ilqr_ms"] = median_ms(lambda p=problem: al_ilqr.solve(p), repeats)
+            prepared = prepared_solver(problem)
+            row["prepared_ms"] = median_ms(prepared.solve, repeats)
+            row["kernel_ms"] = median_ms(prepared.kernel_only(), repeats)
         except Exception as error:  # the solver is another module's; report, don't die
-            row["al_ilqr_ms"] = None
+            row["al_ilqr_ms"] = row["prepared_ms"] = row["kernel_ms"] = None
             errors.append(f"AL-iLQR N={horizon} {instance}: {error!r}")
             solution = None
         c = problem.constraints
@@ -262,6 +358,7 @@ def mpc_section(repeats: int) -> dict[str, Any]:
         rows.append(row)
     part: dict[str, Any] = {
         "mpc": rows,
+        "mpc_block": mpc_block_timing(repeats),
         "mpc_settings": {
             "problem": "examples.plane (table plane z >= 0), dt = 0.02 s; box+table adds a "
             "0.25 m/s speed box; obstacle is examples.ellipsoid",

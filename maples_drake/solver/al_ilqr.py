@@ -67,6 +67,7 @@ import enum
 import functools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
@@ -540,6 +541,24 @@ class PreparedSolver:
         self.penalty[:] = np.nan
         self.lam_s[:] = 0.0
         self.lam_u[:] = 0.0
+
+    def kernel_only(self) -> Callable[[], None]:
+        """A call of the compiled kernels alone on this solver's arrays, into results allocated
+        once (what :meth:`solve` adds on top of it is its fixed per-call cost; for timing; no
+        time budget)."""
+        B, N, S = self._shape
+        results = (
+            *(np.empty(shape) for shape in [(B, N + 1, 3), (B, N, 3), (B, N + 1, 3)]),
+            np.empty((B, N + 1, 3, 3)),
+            np.zeros((B, N + 1, S)),
+            np.zeros((B, N, 6)),
+            np.empty(B),
+            np.empty(B),
+            *(np.empty(B, dtype=np.int64) for _ in range(3)),
+            np.empty(B),
+        )
+        args = self._args + results + (0, B)
+        return lambda: kernels.solve_serial(*args)
 
     def solve(self) -> BatchSolution:
         """Solves the problems in the solver's arrays from their guesses; with a time budget

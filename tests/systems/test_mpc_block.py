@@ -154,3 +154,42 @@ def test_a_step_the_solver_cannot_solve_holds_and_is_counted_then_the_mpc_resume
     np.testing.assert_allclose(command.Eval(context), expected.u[0], rtol=0, atol=1e-6)
     code, *_, failures, invalid, _ = status.Eval(context)
     assert (code, failures, invalid) == (0.0, 2, 0)
+
+
+@pytest.mark.parametrize("period", [PERIOD, PERIOD / 10])
+def test_the_block_solves_what_solve_batch_solves_bit_for_bit(period) -> None:
+    """The block's prepared solver (issue 20, item 1), its inputs and warm start written in
+    place, answers as ``solve_batch`` on :meth:`AlIlqrMpc.problem` with the shifted previous
+    solution, step after step (the obstacle example: the warm starts carry multipliers)."""
+    from maples_drake.solver import al_ilqr
+    from maples_drake.solver.warm_start import WarmStartShift
+    from maples_drake.systems.controllers.base import ControllerInputs
+
+    problem = example_problem("ellipsoid")
+    dut = AlIlqrMpc(
+        horizon=problem.horizon,
+        dt=problem.dt,
+        Q=problem.Q,
+        R=problem.R,
+        P=problem.P,
+        constraints=problem.constraints,
+        period=period,
+    )
+    terms = problem.stage_terms()
+    shift = WarmStartShift(horizon=problem.horizon, dt=problem.dt, period=period)
+    memory = None
+    for k in range(4):
+        inputs = ControllerInputs(
+            x=problem.x0 + 0.002 * k,
+            x_ref=problem.x_ref,
+            u_ref=problem.u_ref,
+            weight=terms.weight,
+            goal=terms.goal,
+            goal_rotation=problem.goal_rotations[terms.goal_index],
+        )
+        warm = None if memory is None else shift(memory)
+        expected = al_ilqr.solve_batch(dut.problem(inputs), dut._options, warm)
+        solution = dut.solve(inputs, memory)
+        for name in ("x", "u", "value_gradient", "value_hessian", "state_multipliers", "status"):
+            np.testing.assert_array_equal(getattr(solution, name), getattr(expected, name))
+        memory = solution
