@@ -560,9 +560,17 @@ class PreparedSolver:
         args = self._args + results + (0, B)
         return lambda: kernels.solve_serial(*args)
 
-    def solve(self) -> BatchSolution:
+    def solve(
+        self, solution_type: type[BatchSolution] = BatchSolution, read_only: bool = False
+    ) -> BatchSolution:
         """Solves the problems in the solver's arrays from their guesses; with a time budget
-        (``options.time_budget_ms``) the clock starts here."""
+        (``options.time_budget_ms``) the clock starts here.
+
+        Args:
+            solution_type: :class:`BatchSolution` or a subclass adding no fields, the type of
+                the answer.
+            read_only: make the answer's arrays read-only (a solution to be shared, not
+                copied)."""
         start = time.perf_counter()
         B, N, S = self._shape
         x = np.empty((B, N + 1, 3))
@@ -587,7 +595,10 @@ class PreparedSolver:
             kernels.solve_parallel(*args, *results, chunks)
         else:
             kernels.solve_serial(*args, *results, 0, B)
-        solution = object.__new__(BatchSolution)  # the fields as they are (frozen: no checks)
+        if read_only:
+            for array in results:
+                array.setflags(write=False)
+        solution = object.__new__(solution_type)  # the fields as they are (frozen: no checks)
         vars(solution).update(
             x=x,
             u=u,

@@ -218,7 +218,8 @@ class AlIlqrMpc(Controller):
         cold retry when the warm solve does not converge (:data:`_NO_RETRY`).
 
         The inputs and the warm start are written into the prepared solver's arrays (the same
-        problem as :meth:`problem`, bit for bit). The solution is returned as a
+        problem as :meth:`problem`, bit for bit; the goal metric ``R*ᵀ P R*`` computed again only
+        when the nearest goals' rotations change). The solution is returned as a
         :class:`SharedSolution`, whose arrays are read-only, so that keeping it in the abstract
         state costs no deep copy per update.
         """
@@ -229,18 +230,21 @@ class AlIlqrMpc(Controller):
         solver.weight[0] = inputs.weight
         solver.goal[0] = inputs.goal
         R_star = inputs.goal_rotation
-        np.matmul(np.swapaxes(R_star, -1, -2) @ self._P, R_star, out=solver.goal_metric[0])
+        key = R_star.tobytes()  # the nearest goal's rotation changes rarely: its metric is kept
+        if key != getattr(self._threads, "rotations", None):
+            np.matmul(np.swapaxes(R_star, -1, -2) @ self._P, R_star, out=solver.goal_metric[0])
+            self._threads.rotations = key
         warm = isinstance(memory, al_ilqr.BatchSolution)
         if warm:
             self._shift.into(memory, solver)
         else:
             solver.set_cold()
-        solution = solver.solve()
+        solution = solver.solve(SharedSolution, read_only=True)
         status = solution.status[0]
         if status not in _NO_RETRY and warm:
             solver.set_cold()
-            solution = solver.solve()  # cold retry
-        return SharedSolution.of(solution)
+            solution = solver.solve(SharedSolution, read_only=True)  # cold retry
+        return solution
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         solution = self.solve(inputs, memory)
