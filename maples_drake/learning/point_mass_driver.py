@@ -272,11 +272,21 @@ def solve_with_retry(
     batch: al_ilqr.ProblemBatch,
     options: al_ilqr.SolverOptions,
     warm_start: al_ilqr.WarmStart | None,
+    prepared: al_ilqr.PreparedSolver | None = None,
 ) -> tuple[al_ilqr.BatchSolution, int]:
     """:func:`~maples_drake.solver.al_ilqr.solve_batch`, then a cold solve of the problems whose warm
     start did not converge (as the MPC controller does; not those whose input is invalid).
-    Returns the merged solution and the number of problems solved in all."""
-    solution = al_ilqr.solve_batch(batch, options, warm_start)
+    Returns the merged solution and the number of problems solved in all.
+
+    prepared: a :class:`~maples_drake.solver.al_ilqr.PreparedSolver` of the batch's shape and
+    ``options`` to solve the batch with (the same answers as ``solve_batch``, bit for bit,
+    without building its arrays again each step)."""
+    if prepared is None:
+        solution = al_ilqr.solve_batch(batch, options, warm_start)
+    else:
+        prepared.set_problems(batch)
+        prepared.set_warm_start(warm_start)
+        solution = prepared.solve()
     fields = ("x0", "x_ref", "u_ref", "weight", "goal", "goal_metric")
     return _cold_retry(al_ilqr.solve_batch, batch, options, warm_start, solution, fields)
 
@@ -468,6 +478,7 @@ def run_lockstep(
     parts: list[HamiltonianSamples] = []
     warm = None
     shift = WarmStartShift(horizon=setup.horizon, dt=setup.dt, period=setup.period)
+    prepared = None  # the step's solver, built at the first solve (every step has its shape)
     solves, solve_seconds, unconverged, invalid = 0, 0.0, 0, 0
     solve_mpc = record or alpha > 0.0
     for k in range(T):
@@ -494,7 +505,17 @@ def run_lockstep(
                 constraints=setup.constraints,
             )
             tic = time.perf_counter()
-            solution, count = solve_with_retry(batch, setup.options, warm)
+            if prepared is None:
+                prepared = al_ilqr.PreparedSolver(
+                    horizon=setup.horizon,
+                    dt=setup.dt,
+                    Q=setup.Q,
+                    R=setup.R,
+                    constraints=setup.constraints,
+                    options=setup.options,
+                    batch_size=M,
+                )
+            solution, count = solve_with_retry(batch, setup.options, warm, prepared)
             yaw_batch = yaw_solution = None
             if yaw_mode:  # the yaw half of the 4-D MPC, branch fixed from each robot yaw
                 psi_ref_fixed, branch = fix_branches(psi, psi_ref, grasp_knots, symmetry_knots)
