@@ -136,27 +136,26 @@ def test_a_failing_solver_holds_the_robot_then_recovers(monkeypatch) -> None:
 
     from maples_drake.assembly.diagram import make_controller
     from maples_drake.solver import al_ilqr
-    from maples_drake.systems.controllers import mpc as controllers
 
     scenario = load_scenario(SCENARIO)
     trajectory = make_operator_trajectory(scenario)
     mpc = make_controller(scenario, "mpc")
     steps = {"n": 0}
-    honest_problem, honest_solve = mpc.problem, al_ilqr.solve_batch
+    honest_step, honest_solve = mpc.solve, al_ilqr.PreparedSolver.solve
 
-    def problem(inputs):
+    def step(inputs, memory):
         steps["n"] += 1
-        return honest_problem(inputs)
+        return honest_step(inputs, memory)
 
-    def solve_batch(batch, options=None, warm_start=None):
-        solution = honest_solve(batch, options, warm_start)
+    def solve(self, *args, **kwargs):  # the block's prepared solver, its warm solve and retry
+        solution = honest_solve(self, *args, **kwargs)
         if 40 <= steps["n"] < 70:  # t = 0.78 .. 1.38 s
             status = np.array([al_ilqr.SolverStatus.MAX_ITERATIONS.value], dtype=object)
             return dataclasses.replace(solution, status=status)
         return solution
 
-    mpc.problem = problem
-    monkeypatch.setattr(controllers.al_ilqr, "solve_batch", solve_batch)
+    mpc.solve = step
+    monkeypatch.setattr(al_ilqr.PreparedSolver, "solve", solve)
     from pydrake.systems.analysis import Simulator
 
     maples = build_diagram(scenario, controller=mpc)
