@@ -166,6 +166,7 @@ def test_the_block_solves_what_solve_batch_solves_bit_for_bit(period) -> None:
     from maples_drake.systems.controllers.base import ControllerInputs
 
     problem = example_problem("ellipsoid")
+    options = al_ilqr.SolverOptions()
     dut = AlIlqrMpc(
         horizon=problem.horizon,
         dt=problem.dt,
@@ -173,6 +174,7 @@ def test_the_block_solves_what_solve_batch_solves_bit_for_bit(period) -> None:
         R=problem.R,
         P=problem.P,
         constraints=problem.constraints,
+        options=options,
         period=period,
     )
     terms = problem.stage_terms()
@@ -188,7 +190,7 @@ def test_the_block_solves_what_solve_batch_solves_bit_for_bit(period) -> None:
             goal_rotation=problem.goal_rotations[terms.goal_index],
         )
         warm = None if memory is None else shift(memory)
-        expected = al_ilqr.solve_batch(dut.problem(inputs), dut._options, warm)
+        expected = al_ilqr.solve_batch(dut.problem(inputs), options, warm)
         solution = dut.solve(inputs, memory)
         for name in ("x", "u", "value_gradient", "value_hessian", "state_multipliers", "status"):
             np.testing.assert_array_equal(getattr(solution, name), getattr(expected, name))
