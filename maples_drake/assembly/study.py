@@ -492,7 +492,7 @@ class PlannedTrial:
 
     @property
     def folder(self) -> str:
-        """The trial folder's name, e.g. ``03_B_reach_2`` (practice: ``01_practice_reach_1``)."""
+        """The trial folder's name, e.g. ``03_B_2`` (practice: ``01_practice_1``)."""
         part = "practice" if self.practice else self.letter
         return f"{self.number:02d}_{part}_{self.repetition}"
 
