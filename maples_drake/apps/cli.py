@@ -254,6 +254,31 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study(args: argparse.Namespace) -> int:
+    from maples_drake.apps.study import run_study
+
+    run_study(
+        args.study,
+        args.participant,
+        studies_dir=args.studies,
+        resume=args.resume,
+        host=args.host,
+        port=args.port,
+        token=args.token,
+        input_kind=args.input,
+        udp_port=args.udp_port,
+    )
+    return 0
+
+
+def _cmd_study_report(args: argparse.Namespace) -> int:
+    from maples_drake.evaluation.study_report import write_report
+
+    report, _ = write_report(args.studies_dir, args.out)
+    print(f"{report} (tidy tables trials.csv, answers.csv; figures/ beside it)")
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from maples_drake.evaluation.markdown import summary
     from maples_drake.evaluation.numbers import safety_violations
@@ -438,6 +463,38 @@ def make_parser() -> argparse.ArgumentParser:
     teleop.add_argument("--port", type=int, help="UDP port of --input udp (default: scenario's)")
     teleop.add_argument("--html", help="record the session as a self-contained replay here")
     teleop.set_defaults(run=_cmd_teleop)
+
+    study = commands.add_parser(
+        "study", help="run one participant of a user study (STUDY.yaml) on a local web page"
+    )
+    study.add_argument("study", help="STUDY.yaml")
+    study.add_argument("--participant", required=True, help="participant id, e.g. P07")
+    study.add_argument("--resume", action="store_true", help="continue a participant's session")
+    study.add_argument(
+        "--studies", default="studies", help="participant folders (default studies/)"
+    )
+    study.add_argument(
+        "--host", default="127.0.0.1", help="page address (default 127.0.0.1; others need a token)"
+    )
+    study.add_argument("--port", type=int, default=8700, help="page port (0: any free one)")
+    study.add_argument(
+        "--token", help="the page's token (default: random when --host is not local)"
+    )
+    study.add_argument(
+        "--input",
+        choices=("meshcat", "udp"),
+        default="meshcat",
+        help="page keys/gamepad or UDP poses",
+    )
+    study.add_argument("--udp-port", type=int, help="UDP port of --input udp (default: scenario's)")
+    study.set_defaults(run=_cmd_study)
+
+    study_report = commands.add_parser(
+        "study-report", help="statistics, tidy tables and figures of a user study's participants"
+    )
+    study_report.add_argument("studies_dir", help="the folder of participant folders")
+    study_report.add_argument("--out", help="output folder (default STUDIES_DIR/report)")
+    study_report.set_defaults(run=_cmd_study_report)
 
     from maples_drake.apps.send_poses import add_arguments as add_send_poses_arguments
 

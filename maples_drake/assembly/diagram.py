@@ -551,7 +551,15 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     start = time.perf_counter()
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    wall = time.perf_counter() - start
+    return simulation_result(maples, context, time.perf_counter() - start, duration)
+
+
+def simulation_result(
+    maples: MaplesDiagram, context: Context, wall: float, duration: float
+) -> SimulationResult:
+    """The :class:`SimulationResult` of what ``maples``'s logs hold in its root ``context``
+    after a run of ``duration`` simulated seconds in ``wall`` seconds (:func:`simulate`'s end; a
+    live run that advances its own ``Simulator`` in chunks ends with it too)."""
     data = maples.logs.data(context)
     t = maples.logs.times(context)
     goals = data.get("goals")  # (T, G·7) when the goals change over time

@@ -37,7 +37,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from maples_drake import __version__
-from maples_drake.assembly.study import LoadedStudy, PlannedTrial, condition_order, letter, plan_trials
+from maples_drake.assembly.study import (
+    LoadedStudy,
+    PlannedTrial,
+    condition_order,
+    letter,
+    plan_trials,
+)
 from maples_drake.base.errors import InputError
 from maples_drake.base.files import atomic_write_text
 
@@ -148,7 +154,9 @@ class Participant:
 
     def condition_of_block(self, block: int) -> tuple[str, str]:
         """(label, controller) of the ``block``-th condition this participant meets."""
-        c = self.loaded.study.conditions[condition_order(self.loaded.study, self.participant)[block]]
+        c = self.loaded.study.conditions[
+            condition_order(self.loaded.study, self.participant)[block]
+        ]
         return c.label, c.controller
 
     # -- writing ----------------------------------------------------------------------------

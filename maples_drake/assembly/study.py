@@ -46,7 +46,10 @@ TLX_SCALES = (
     ("temporal_demand", "Temporal demand: how hurried or rushed was the pace of the task?"),
     ("performance", "Performance: how successful were you? (0 = perfect, 100 = failure)"),
     ("effort", "Effort: how hard did you have to work to accomplish your level of performance?"),
-    ("frustration", "Frustration: how insecure, discouraged, irritated, stressed and annoyed were you?"),
+    (
+        "frustration",
+        "Frustration: how insecure, discouraged, irritated, stressed and annoyed were you?",
+    ),
 )
 #: A participant id: letters, digits, ``-`` and ``_``, ending in the participant's number.
 PARTICIPANT_ID = re.compile(r"^[A-Za-z0-9_-]*?(\d+)$")
@@ -335,7 +338,9 @@ def _with_overrides(
     try:
         merged = yaml_load_typed(schema=Scenario, data=yaml.safe_dump(data))
     except (RuntimeError, ValueError, TypeError) as error:
-        raise InputError(str(error).splitlines()[0], source=source, field=f"{prefix}.overrides")
+        raise InputError(
+            str(error).splitlines()[0], source=source, field=f"{prefix}.overrides"
+        ) from None
     try:
         validate_scenario(merged, source=source)
     except InputError as error:
@@ -347,7 +352,9 @@ def _with_overrides(
 
 def _checked_controller(spec: str, source: Path, name: str) -> str:
     if not spec:
-        raise InputError("a controller name or MODULE:CALLABLE is needed", source=source, field=name)
+        raise InputError(
+            "a controller name or MODULE:CALLABLE is needed", source=source, field=name
+        )
     try:
         if controller_registry.is_plugin(spec):
             spec = controller_registry.relative_to(spec, source.parent)

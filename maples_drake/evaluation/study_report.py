@@ -224,9 +224,7 @@ def gather(studies_dir: str | Path) -> StudyData:
 # ---------------------------------------------------------------------------------------------
 
 
-def participant_values(
-    data: StudyData, measure: Measure
-) -> tuple[list[str], np.ndarray]:
+def participant_values(data: StudyData, measure: Measure) -> tuple[list[str], np.ndarray]:
     """(participants, values (n, k)): the measure per participant and condition (NaN where the
     participant has no value), conditions in :attr:`StudyData.conditions` order."""
     k = len(data.conditions)
@@ -252,7 +250,9 @@ def participant_values(
     for (i, j), items in cells.items():
         items = [v for v in items if not math.isnan(v)]
         if items:
-            values[i, j] = np.median(items) if measure.reduce.startswith("median") else np.mean(items)
+            values[i, j] = (
+                np.median(items) if measure.reduce.startswith("median") else np.mean(items)
+            )
     return data.participants, values
 
 
@@ -387,12 +387,23 @@ def _csv_text(rows: list[dict], columns: Sequence[str]) -> str:
     writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow({c: ("" if isinstance(row[c], float) and math.isnan(row[c]) else row[c]) for c in columns})
+        writer.writerow(
+            {
+                c: ("" if isinstance(row[c], float) and math.isnan(row[c]) else row[c])
+                for c in columns
+            }
+        )
     return text.getvalue()
 
 
 def _p(p: float) -> str:
     return "n/a" if math.isnan(p) else ("< 0.001" if p < 0.001 else f"{p:.3f}")
+
+
+def _pe(p: float) -> str:
+    """``= 0.012`` or ``< 0.001``: a p-value after "p"."""
+    text = _p(p)
+    return text if text.startswith("<") else f"= {text}"
 
 
 def _number(value: float, unit: str) -> str:
@@ -429,7 +440,9 @@ def write_report(studies_dir: str | Path, out: str | Path | None = None) -> tupl
     ]
     if excluded or data.problems:
         lines += ["## Excluded trials", "", "| participant | trial | reason |", "|---|---|---|"]
-        lines += [f"| {t['participant']} | {t['trial']} | {t['exclusion_reason']} |" for t in excluded]
+        lines += [
+            f"| {t['participant']} | {t['trial']} | {t['exclusion_reason']} |" for t in excluded
+        ]
         lines += [f"| | | unreadable: {problem} |" for problem in data.problems]
         lines.append("")
     for measure in data.measures():
@@ -454,7 +467,7 @@ def write_report(studies_dir: str | Path, out: str | Path | None = None) -> tupl
         f = result["friedman"]
         if f is not None:
             lines.append(
-                f"Friedman χ²({f['df']}) = {f['chi2']:.2f}, p = {_p(f['p'])}, Kendall's W ="
+                f"Friedman χ²({f['df']}) = {f['chi2']:.2f}, p {_pe(f['p'])}, Kendall's W ="
                 f" {f['kendall_w']:.2f} (n = {result['n']} participants with every condition)."
             )
             lines.append("")
