@@ -53,6 +53,7 @@ class TrialOutcome:
 
     outcome: str  # "success" | "time_limit" | "gave_up"
     time_s: float  # simulated seconds the trial ran
+    entered_s: float | None = None  # success: when the tool entered the target's ball (s)
 
 
 def is_loopback(host: str) -> bool:
@@ -247,11 +248,11 @@ class StudyRunner:
             log.goal_path[:, trial.target] if log.goal_path is not None else goals0[trial.target]
         )
         distance = np.linalg.norm(robot - goal_path, axis=-1)
-        time_to_goal = (
-            last_entry_time(log.t, distance, scenario.success_radius)
-            if outcome.outcome == "success"
-            else None
-        )
+        time_to_goal = None
+        if outcome.outcome == "success":  # from the log; else (the last sample logged just
+            # before the entry) when the check between chunks saw it
+            time_to_goal = last_entry_time(log.t, distance, scenario.success_radius)
+            time_to_goal = outcome.entered_s if time_to_goal is None else time_to_goal
         metrics = episode_metrics(
             log,
             success_radius=scenario.success_radius,
@@ -338,7 +339,7 @@ class StudyRunner:
             if np.linalg.norm(np.asarray(tool) - target) <= scenario.success_radius:
                 inside_since = t if inside_since is None else inside_since
                 if t - inside_since >= study.trial.hold_s - 1e-9:
-                    return TrialOutcome("success", t), time.perf_counter() - start
+                    return TrialOutcome("success", t, inside_since), time.perf_counter() - start
             else:
                 inside_since = None
             elapsed = f"{t:5.1f} s of {limit:g} s"

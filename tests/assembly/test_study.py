@@ -169,7 +169,9 @@ def test_participant_folder_refuses_resumes_and_checks_the_study(tmp_path):
     # Another study file (one more trial): its hash differs, refused.
     other = tmp_path / "other"
     other.mkdir()
-    changed = load_study(write(other, BASE.replace("trials_per_condition: 2", "trials_per_condition: 3")))
+    changed = load_study(
+        write(other, BASE.replace("trials_per_condition: 2", "trials_per_condition: 3"))
+    )
     with pytest.raises(InputError, match="another study file") as caught:
         open_participant(studies, changed, "P03", resume=True)
     assert "field 'study_sha256'" in str(caught.value)
