@@ -4,7 +4,7 @@
 name: reach_four_blocks
 conditions:
   - {controller: teleop, label: direct}
-  - {controller: blend, label: blending}
+  - {controller: blend, label: blending, overrides: {blend: {max_confidence: 0.8}}}
   - {controller: policy, label: maples}
 tasks:
   - name: reach
@@ -28,6 +28,8 @@ questionnaires:
       - I felt in control of the robot.
       - The robot did what I wanted.
       - I would like to use this robot again.
+instructions:                      # optional: every text shown has a default
+  condition: "Condition {condition}: move the robot to the highlighted block."
 trial:
   time_limit_s: 30.0               # simulated seconds
   give_up_key: KeyG
