@@ -383,7 +383,12 @@ class StudyRunner:
             self.run_trial(trial)
             previous = trial
         p.end_session()
-        self.state.show(dict(kind="end", title="Thank you", text=self._format(instructions.end)))
+        end = self.state.show(
+            dict(kind="end", title="Thank you", text=self._format(instructions.end))
+        )
+        deadline = time.monotonic() + 10.0  # keep serving until the page has shown the end
+        while self.state.served_version < end and time.monotonic() < deadline:
+            time.sleep(0.1)
         self.say(f"{p.participant}: the study is finished; data in {p.folder}")
 
 
@@ -450,7 +455,6 @@ def run_study(
     )
     try:
         runner.run()
-        time.sleep(1.0)  # let the page fetch the end screen
     except KeyboardInterrupt:
         p.end_session()
         runner.say(

@@ -167,6 +167,8 @@ class StudyState:
         self._lock = threading.Lock()
         self._screen: dict = {"kind": "connecting", "version": 0}
         self._actions: queue.Queue = queue.Queue()
+        self.served_version = 0
+        """The version of the last screen the page fetched."""
 
     def show(self, screen: dict) -> int:
         with self._lock:
@@ -255,7 +257,9 @@ class _Handler(BaseHTTPRequestHandler):
         if self.headers.get("Upgrade", "").lower() == "websocket":
             return self._tunnel()
         if path == "/study/state":
-            body = json.dumps(self.server.state.screen()).encode()
+            screen = self.server.state.screen()
+            self.server.state.served_version = screen["version"]
+            body = json.dumps(screen).encode()
             return self._send(200, body, "application/json")
         if path in ("/", "/index.html", "/meshcat.html"):
             status, _, page = self._fetch("/")

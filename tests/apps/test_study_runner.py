@@ -75,34 +75,42 @@ class Server:
                 self._ready.set()
 
 
+def press_enter_until(page, condition: str, timeout: float = 90.0) -> None:
+    """Presses Enter (the panel's Continue/Start key) until the JS ``condition`` holds: a press
+    that lands while the panel re-renders is simply repeated."""
+    deadline = time.monotonic() + timeout
+    while not page.evaluate(
+        f"() => {{ const p = document.getElementById('study-panel'); return {condition}; }}"
+    ):
+        assert time.monotonic() < deadline, f"the page never reached {condition}"
+        page.keyboard.press("Enter")
+        time.sleep(0.5)
+
+
 def drive(page, url: str, *, kill_in_trial: int | None = None, server=None) -> list[str]:
     """The scripted participant; returns the screens seen. With ``kill_in_trial`` the server is
     killed once that trial (1-based, of this session) is running and a few keys are pressed."""
     page.goto(url)
     seen, screens, trials = None, [], 0
-    deadline = time.monotonic() + 400
+    deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
         kind, version = page.evaluate(STATE)
         if version == seen or kind in ("", "connecting", "trial", "saving", "break"):
             if kind == "break" and page.locator("#study-continue").count():
-                page.click("#study-continue")
-                seen = version
+                press_enter_until(page, f"p.dataset.version !== '{version}'")
             time.sleep(0.1)
             continue
         seen = version
         screens.append(kind)
         if kind == "instructions":
-            page.click("#study-continue")
+            press_enter_until(page, f"p.dataset.version !== '{version}'")
         elif kind == "ready":
             page.wait_for_selector("text=operator +x [W]", state="attached", timeout=30000)
             panel = page.locator("#study-panel")
             target = [float(v) for v in panel.get_attribute("data-target").split(",")]
             home = [float(v) for v in panel.get_attribute("data-home").split(",")]
             step = float(panel.get_attribute("data-key-step"))
-            page.click("#study-continue")
-            page.wait_for_function(
-                "() => document.getElementById('study-panel').dataset.screen === 'trial'"
-            )
+            press_enter_until(page, "p.dataset.screen === 'trial'")
             trials += 1
             presses = [round((target[i] - home[i]) / step) for i in range(3)]
             for axis, n in enumerate(presses):
@@ -120,7 +128,8 @@ def drive(page, url: str, *, kill_in_trial: int | None = None, server=None) -> l
             page.click("#study-submit")
         elif kind == "end":
             return screens
-    raise AssertionError(f"the study did not end; screens {screens}")
+    log = "".join(server.lines) if server is not None else ""
+    raise AssertionError(f"the study did not end; screens {screens}; server: {log[-3000:]}")
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
@@ -158,7 +167,7 @@ def test_scripted_participant_killed_and_resumed(tmp_path):
             assert refused.returncode == 2 and "--resume" in refused.stderr
 
             second = Server(study, studies, resume=True)
-            drive(page, second.url)
+            drive(page, second.url, server=second)
             assert second.process.wait(60) == 0
         finally:
             browser.close()
