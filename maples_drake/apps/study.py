@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from maples_drake.assembly import arguments
-from maples_drake.assembly.diagram import build_diagram, simulation_result
+from maples_drake.assembly.diagram import build_diagram, context_result
 from maples_drake.assembly.participant import Participant, now, open_participant
 from maples_drake.assembly.recording import write_replay
 from maples_drake.assembly.study import TLX_SCALES, LoadedStudy, PlannedTrial, load_study
@@ -241,7 +241,7 @@ class StudyRunner:
             if close is not None:
                 close()
         self.state.show(dict(kind="saving", title=title, text="Saving…"))
-        result = simulation_result(maples, context, wall, context.get_time())
+        result = context_result(maples, context, wall, context.get_time())
         log = result.log
         robot = log.robot
         goal_path = (

@@ -687,10 +687,10 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     start = time.perf_counter()
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    return simulation_result(maples, context, time.perf_counter() - start, duration)
+    return context_result(maples, context, time.perf_counter() - start, duration)
 
 
-def simulation_result(
+def context_result(
     maples: MaplesDiagram, context: Context, wall: float, duration: float
 ) -> SimulationResult:
     """The :class:`SimulationResult` of what ``maples``'s logs hold in its root ``context``

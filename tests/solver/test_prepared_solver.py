@@ -20,7 +20,7 @@ from maples_drake.solver.examples import example_problem
 from maples_drake.solver.ocp import Problem, state_constraints
 from maples_drake.solver.warm_start import WarmStartShift
 
-from .test_al_ilqr_linear import linear_problems
+from .test_al_ilqr_linear import assert_kkt_point, linear_problems
 from .test_al_ilqr_properties import PROPERTY, as_warm_start, problems, with_new_reference
 
 FIELDS = ("x", "u", "value_gradient", "value_hessian", "state_multipliers", "speed_multipliers")
@@ -88,12 +88,16 @@ def test_a_reused_prepared_solver_gives_clarabels_answer(problem, data) -> None:
     solver.set_problems(ProblemBatch.from_problems([problem]))
     solver.set_cold()
     solution = solver.solve()[0]
+    assert_kkt_point(problem, solution)  # the residuals computed from the problem data
     expected = solve_with(problem, "clarabel")
-    assert expected.success
-    assert solution.status == SolverStatus.CONVERGED
-    scale = 1.0 + np.abs(expected.u).max()
-    np.testing.assert_allclose(solution.u, expected.u, rtol=0, atol=1e-5 * scale)
-    np.testing.assert_allclose(solution.x, expected.x, rtol=0, atol=1e-7)
+    # Clarabel stops short on some of these QPs (InsufficientProgress; u of several m/s without
+    # a box); the KKT point above is the unique minimiser, so Clarabel's answer can only cost
+    # as much or more, and where Clarabel converges it is the same answer.
+    if expected.success:
+        assert solution.cost <= expected.cost + 1e-7 * (1.0 + abs(expected.cost))
+        scale = 1.0 + np.abs(expected.u).max()
+        np.testing.assert_allclose(solution.u, expected.u, rtol=0, atol=1e-5 * scale)
+        np.testing.assert_allclose(solution.x, expected.x, rtol=0, atol=1e-7)
 
 
 def test_every_solve_gets_its_own_time_budget_and_ends_feasible() -> None:
