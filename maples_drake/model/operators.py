@@ -452,6 +452,7 @@ def synthetic_reach(
     tremor_std: float = 0.001,
     tremor_time_constant: float = 0.05,
     start_time: float = 0.0,
+    horizontal_bump: bool = False,
 ) -> OperatorTrajectory:
     """A seeded, human-like reach from ``start`` towards ``goal`` (positions in metres, W).
 
@@ -486,6 +487,9 @@ def synthetic_reach(
         tremor_std: stationary standard deviation of the tremor per axis, m (0 disables it).
         tremor_time_constant: time constant of each low-pass stage, s.
         start_time: time of the first sample, s.
+        horizontal_bump: the bump's direction is horizontal (perpendicular to the chord and to W
+            z; the same draws, so the same seed gives the same timing), for a hand that carries
+            something over an obstacle; a vertical chord keeps the random direction.
 
     Returns:
         The sampled trajectory, ``lead_time + duration + pauses + hold_time`` long.
@@ -528,6 +532,10 @@ def synthetic_reach(
         direction = chord / distance
         lateral = lateral - (lateral @ direction) * direction
         lateral /= np.linalg.norm(lateral)
+        across = np.cross(direction, [0.0, 0.0, 1.0])  # horizontal, ⟂ the chord
+        if horizontal_bump and np.linalg.norm(across) > 1e-6:
+            across /= np.linalg.norm(across)
+            lateral = across if lateral @ across >= 0.0 else -across
     bump = rng.uniform(*curvature) * distance * lateral  # (3,) h n
 
     def path(s: np.ndarray) -> np.ndarray:  # (K,) -> (K, 3)
@@ -554,6 +562,216 @@ def synthetic_reach(
     tremor = _tremor(rng, len(times), tremor_std, tremor_time_constant * sample_rate)
     positions = path(s) + tremor
     return OperatorTrajectory(t=start_time + times, positions=positions)
+
+
+def synthetic_pick_and_place(
+    start: np.ndarray,
+    blocks: np.ndarray,
+    places: np.ndarray,
+    *,
+    seed: int | None = None,
+    rng: np.random.Generator | None = None,
+    mean_speed: float = 0.25,
+    sample_rate: float = 90.0,
+    stop_distance: tuple[float, float] = (0.01, 0.04),
+    curvature: tuple[float, float] = (0.0, 0.25),
+    carry_curvature: tuple[float, float] = (0.0, 0.1),
+    pauses: int = 0,
+    pause_duration: tuple[float, float] = (0.15, 0.5),
+    tremor_std: float = 0.001,
+    tremor_time_constant: float = 0.05,
+    lead_time: float = 0.3,
+    approach_height: float = 0.06,
+    dwell_time: tuple[float, float] = (0.3, 0.6),
+    grip_ramp: float = 0.0,
+    grasp_time: tuple[float, float] = (0.7, 1.0),
+    lift_height: float = 0.10,
+    release_dwell: tuple[float, float] = (0.2, 0.5),
+    release_time: tuple[float, float] = (0.5, 0.8),
+    retreat_height: float = 0.08,
+    hold_time: float = 0.5,
+    yaws: np.ndarray | None = None,
+    overshoot: tuple[float, float] | None = None,
+    overshoot_return_speed: float = 0.08,
+    start_time: float = 0.0,
+) -> OperatorTrajectory:
+    """A seeded, human-like pick and place of ``blocks`` (N, 3) into ``places`` (N, 3), one block
+    after another, from ``start`` (3,): positions in metres, W; ``blocks`` are the grasp points
+    (the blocks' centres) and one (3,) block or place is taken as N = 1. The trajectory carries the
+    grip command (0 open … 1 closed), and the yaw too when ``yaws`` is given.
+
+    Each block is a chain of :func:`synthetic_reach` legs, each starting where the last ended (so
+    its imprecision, tremor and curvature are those of the reach operators):
+
+    1. *approach*: to ``approach_height`` above the block (skipped when 0), stopping a
+       ``stop_distance`` off that point, as a reach does;
+    2. *descend*: to the block, stopping a ``stop_distance`` off it on the side it came from;
+       the hand rests there for a ``dwell_time``, then the grip closes (a step, or a linear ramp of
+       ``grip_ramp`` s), and the hand keeps still for a ``grasp_time`` (the fingers travel and
+       settle) after it is fully closed;
+    3. *lift*: straight up (the stop exact, curvature at most 5 %) to ``lift_height`` above the
+       grasp, or to the place goal's height if that is higher;
+    4. *carry*: to the place goal, stopping a ``stop_distance`` off it, along a path whose bump
+       (a draw from ``carry_curvature``) is horizontal, so that the block is not carried down
+       into the box's wall; the hand rests for a ``release_dwell``, the grip opens (step or ramp)
+       and the hand keeps still for a ``release_time`` after it is fully open;
+    5. *retreat*: straight up by ``retreat_height`` (the stop exact).
+
+    After the last block the hand rests for ``hold_time``. Rests and stops are drawn uniformly
+    from their (low, high) ranges. With ``yaws`` (N,) rad the operator's yaw starts at 0 and
+    turns to ``yaws[i]`` during block i's first leg (a minimum-jerk profile over the leg's
+    movement) and holds it until the next block's first leg. With ``overshoot`` (low, high) m the
+    approach and the carry legs first go that far past their goal (horizontally, as the
+    ``overshooting`` surrogate does) and come back at ``overshoot_return_speed``; the descent to
+    the block never overshoots (it would knock the block over).
+
+    Exactly one of ``seed`` and ``rng`` must be given; the same seed gives the same trajectory.
+    ``mean_speed``, ``sample_rate``, ``pauses`` (per approach, descent and carry leg),
+    ``pause_duration``, ``tremor_std``, ``tremor_time_constant``, ``lead_time`` and ``start_time``
+    are as in :func:`synthetic_reach` (the lead time only before the first block).
+
+    Returns:
+        The sampled trajectory, with the grip (and yaw) channel; the first sample is ``start``.
+    """
+    if (seed is None) == (rng is None):
+        raise ValueError("synthetic_pick_and_place: give exactly one of seed= and rng=")
+    blocks = np.asarray(blocks, dtype=float).reshape(-1, 3)
+    places = np.asarray(places, dtype=float).reshape(-1, 3)
+    if len(places) == 1:
+        places = np.repeat(places, len(blocks), axis=0)
+    ranges = dict(
+        dwell_time=dwell_time,
+        grasp_time=grasp_time,
+        release_dwell=release_dwell,
+        release_time=release_time,
+        carry_curvature=carry_curvature,
+    )
+    checks = {
+        "at least one block": len(blocks) >= 1,
+        "one place per block (or one place)": len(places) == len(blocks),
+        "grip_ramp >= 0": grip_ramp >= 0.0,
+        "approach_height, lift_height, retreat_height >= 0": min(
+            approach_height, lift_height, retreat_height
+        )
+        >= 0.0,
+        "yaws of shape (N,)": yaws is None or np.shape(yaws) == (len(blocks),),
+        **{f"0 <= {name}[0] <= {name}[1]": 0.0 <= r[0] <= r[1] for name, r in ranges.items()},
+    }
+    failed = [condition for condition, ok in checks.items() if not ok]
+    if failed:
+        raise ValueError(f"synthetic_pick_and_place: need {', '.join(failed)}")
+    rng = np.random.default_rng(seed) if rng is None else rng
+    step = 1.0 / sample_rate
+    common = dict(
+        mean_speed=mean_speed,
+        sample_rate=sample_rate,
+        tremor_std=tremor_std,
+        tremor_time_constant=tremor_time_constant,
+    )
+    straight = (0.0, min(curvature[1], 0.05))
+    legs: list[OperatorTrajectory] = []
+    closes: list[float] = []  # when the grip starts to close (s), one per block
+    opens: list[float] = []
+    turns: list[tuple[float, float, float]] = []  # (begin, end, target) of each yaw turn
+
+    def leg(goal: np.ndarray, hold: float, **options) -> OperatorTrajectory:
+        position = np.asarray(start, dtype=float).reshape(3) if not legs else legs[-1].positions[-1]
+        begin = start_time if not legs else legs[-1].end_time + step
+        options = {**common, "stop_distance": stop_distance, "curvature": curvature, **options}
+        lead = options.pop("lead_time", 0.0)
+        bounce = options.pop("overshoot", None)
+        if bounce is not None:
+            horizontal = (goal - position) * [1.0, 1.0, 0.0]
+            norm = float(np.linalg.norm(horizontal))
+            horizontal = horizontal / norm if norm > 1e-6 else np.array([1.0, 0.0, 0.0])
+            beyond = goal + rng.uniform(*bounce) * horizontal
+            out = synthetic_reach(
+                position,
+                beyond,
+                rng=rng,
+                start_time=begin,
+                lead_time=lead,
+                hold_time=0.2,
+                **{**options, "stop_distance": (0.0, 0.0)},
+            )
+            legs.append(out)
+            position, begin, lead = out.positions[-1], out.end_time + step, 0.0
+            options = {**options, "mean_speed": overshoot_return_speed, "curvature": straight}
+        piece = synthetic_reach(
+            position, goal, rng=rng, start_time=begin, lead_time=lead, hold_time=hold, **options
+        )
+        legs.append(piece)
+        return piece
+
+    for i, (block, place) in enumerate(zip(blocks, places, strict=True)):
+        first_leg_begin = start_time if not legs else legs[-1].end_time + step
+        lead = lead_time if i == 0 else 0.0
+        approach_options = dict(pauses=pauses, pause_duration=pause_duration, overshoot=overshoot)
+        if approach_height > 0.0:
+            leg(block + [0.0, 0.0, approach_height], 0.0, lead_time=lead, **approach_options)
+            lead = 0.0
+            first_leg_end = legs[-1].end_time
+        dwell = rng.uniform(*dwell_time)
+        grasp = rng.uniform(*grasp_time)
+        descent = leg(
+            block,
+            dwell + grip_ramp + grasp + step,
+            lead_time=lead,
+            pauses=pauses,
+            pause_duration=pause_duration,
+        )
+        if approach_height == 0.0:
+            first_leg_end = descent.end_time - (dwell + grip_ramp + grasp + step)
+        closes.append(descent.end_time - grip_ramp - grasp)
+        if yaws is not None:
+            turns.append((first_leg_begin + (lead_time if i == 0 else 0.0), first_leg_end, yaws[i]))
+        grasped = descent.positions[-1]
+        lift_to = [grasped[0], grasped[1], max(grasped[2] + lift_height, place[2])]
+        leg(np.array(lift_to), 0.0, stop_distance=(0.0, 0.0), curvature=straight)
+        release = rng.uniform(*release_dwell)
+        wait = rng.uniform(*release_time)
+        carry = leg(
+            place,
+            release + grip_ramp + wait + step,
+            curvature=carry_curvature,
+            horizontal_bump=True,
+            pauses=pauses,
+            pause_duration=pause_duration,
+            overshoot=overshoot,
+        )
+        opens.append(carry.end_time - grip_ramp - wait)
+        released = carry.positions[-1]
+        last = i == len(blocks) - 1
+        leg(
+            released + [0.0, 0.0, retreat_height],
+            hold_time if last else 0.0,
+            stop_distance=(0.0, 0.0),
+            curvature=straight,
+        )
+
+    t = np.concatenate([piece.t for piece in legs])
+    positions = np.concatenate([piece.positions for piece in legs])
+    grip = np.zeros_like(t)
+    for close, open_ in zip(closes, opens, strict=True):
+        grip += _ramp(t, close, grip_ramp) - _ramp(t, open_, grip_ramp)
+    trajectory = OperatorTrajectory(t=t, positions=positions, grip=np.clip(grip, 0.0, 1.0))
+    if yaws is None:
+        return trajectory
+    yaw = np.zeros_like(t)
+    previous = 0.0
+    for begin, end, target in turns:
+        progress = minimum_jerk((t - begin) / max(end - begin, step))
+        yaw = np.where(t >= begin, previous + progress * (target - previous), yaw)
+        previous = float(target)
+    return trajectory.with_yaw(yaw)
+
+
+def _ramp(t: np.ndarray, begin: float, duration: float) -> np.ndarray:
+    """(T,) 0 before ``begin``, 1 from ``begin + duration`` on, linear between (a step at ``begin``
+    when ``duration`` is 0)."""
+    if duration <= 0.0:
+        return (t >= begin - 1e-9).astype(float)
+    return np.clip((t - begin) / duration, 0.0, 1.0)
 
 
 def carry_with_goal(

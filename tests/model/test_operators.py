@@ -5,6 +5,8 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from maples_drake.base.errors import InputError
 from maples_drake.model.operators import (
@@ -14,6 +16,7 @@ from maples_drake.model.operators import (
     read_operator_csv,
     rotate_about_goal,
     scale_about_goal,
+    synthetic_pick_and_place,
     synthetic_reach,
     translate,
     write_operator_csv,
@@ -341,3 +344,150 @@ def test_translate():
     np.testing.assert_allclose(
         moved.positions, trajectory.positions + [0.01, -0.02, 0.03], atol=1e-15
     )
+
+
+# --- synthetic pick and place ------------------------------------------------------------------
+
+BLOCKS = np.array(
+    [[0.40, -0.20, 0.025], [0.55, -0.08, 0.025], [0.55, 0.08, 0.025], [0.40, 0.20, 0.025]]
+)
+PLACE = np.array([0.10, -0.45, 0.17])
+HAND_HOME = np.array([0.45, 0.0, 0.30])
+STOP = (0.01, 0.04)
+DWELL = (0.3, 0.6)
+GRASP = (0.7, 1.0)
+RELEASE_DWELL = (0.2, 0.5)
+RELEASE = (0.5, 0.8)
+
+
+def _edges(grip: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Times at which the grip starts rising from 0 and starts falling from 1."""
+    rising = np.flatnonzero((grip[1:] > 0.0) & (grip[:-1] == 0.0)) + 1
+    falling = np.flatnonzero((grip[1:] < 1.0) & (grip[:-1] == 1.0)) + 1
+    return t[rising], t[falling]
+
+
+def _window(trajectory, begin, end):
+    inside = (trajectory.t >= begin - 1e-9) & (trajectory.t <= end + 1e-9)
+    return trajectory.positions[inside]
+
+
+@given(
+    seed=st.integers(0, 10_000),
+    count=st.integers(1, 4),
+    ramp=st.sampled_from([0.0, 0.25]),
+    approach=st.sampled_from([0.0, 0.06]),
+    pauses=st.integers(0, 1),
+    overshoot=st.sampled_from([None, (0.03, 0.06)]),
+)
+@settings(max_examples=40, deadline=None)
+def test_pick_and_place_grips_after_dwelling_at_the_block_and_opens_at_the_place(
+    seed, count, ramp, approach, pauses, overshoot
+):
+    blocks = BLOCKS[:count]
+    trajectory = synthetic_pick_and_place(
+        HAND_HOME,
+        blocks,
+        PLACE,
+        seed=seed,
+        tremor_std=0.0,
+        grip_ramp=ramp,
+        approach_height=approach,
+        pauses=pauses,
+        overshoot=overshoot,
+    )
+    t, grip = trajectory.t, trajectory.grip
+    np.testing.assert_array_equal(trajectory.positions[0], HAND_HOME)
+    assert np.all((grip >= 0.0) & (grip <= 1.0))
+    assert grip[0] == 0.0 and grip[-1] == 0.0
+    closes, opens = _edges(grip, t)
+    assert len(closes) == count and len(opens) == count
+    assert np.all(closes < opens) and np.all(opens[:-1] < closes[1:])
+    # A ramp takes its time; a step jumps from 0 to 1 in one sample.
+    closed_at = [t[np.flatnonzero((t >= c) & (grip == 1.0))[0]] for c in closes]
+    np.testing.assert_allclose(np.array(closed_at) - closes, ramp, atol=1.0 / 90.0 + 1e-9)
+    for block, close, closed, open_ in zip(blocks, closes, closed_at, opens, strict=True):
+        # Resting within the stop distance of the block for the shortest dwell before closing ...
+        before = _window(trajectory, close - DWELL[0], close)
+        assert np.all(np.linalg.norm(before - block, axis=1) <= STOP[1] + 1e-9)
+        # ... and still (no tremor here) until the fingers have had the shortest grasp time.
+        still = _window(trajectory, close - DWELL[0], closed + GRASP[0])
+        assert np.ptp(still, axis=0).max() <= 1e-12
+        # Lifted by 10 cm at least (or to the place's height) while closed, never below the table.
+        carried = _window(trajectory, close, open_)
+        assert carried[:, 2].max() >= min(before[-1, 2] + 0.10, PLACE[2]) - 1e-9
+        # Opens within the stop distance of the place goal, after resting there.
+        at_place = _window(trajectory, open_ - RELEASE_DWELL[0], open_)
+        assert np.all(np.linalg.norm(at_place - PLACE, axis=1) <= STOP[1] + 1e-9)
+        assert np.ptp(at_place, axis=0).max() <= 1e-12
+    # After opening the hand waits for the fingers, then retreats upwards.
+    after = _window(trajectory, opens[-1], opens[-1] + ramp + RELEASE[0])
+    assert np.ptp(after, axis=0).max() <= 1e-12
+    assert trajectory.positions[-1, 2] >= after[-1, 2] + 0.08 - 1e-9
+
+
+def test_pick_and_place_with_tremor_stays_near_its_targets():
+    trajectory = synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=3, grip_ramp=0.2)
+    closes, opens = _edges(trajectory.grip, trajectory.t)
+    for block, close, open_ in zip(BLOCKS, closes, opens, strict=True):
+        near = np.linalg.norm(_window(trajectory, close - DWELL[0], close) - block, axis=1)
+        assert near.max() <= STOP[1] + 0.01  # the 1 mm tremor's excursions
+        placed = np.linalg.norm(trajectory.position_at(open_) - PLACE)
+        assert placed <= STOP[1] + 0.01
+    # Some imprecision is left to the assistance: never on the block.
+    misses = [
+        np.linalg.norm(trajectory.position_at(c) - b) for b, c in zip(BLOCKS, closes, strict=True)
+    ]
+    assert min(misses) >= STOP[0] - 0.005
+
+
+def test_pick_and_place_turns_the_yaw_to_each_block_before_closing():
+    yaws = np.array([0.4, -0.6, 0.7, -0.35])
+    trajectory = synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=8, yaws=yaws)
+    assert trajectory.yaw[0] == 0.0
+    closes, opens = _edges(trajectory.grip, trajectory.t)
+    for target, close, open_ in zip(yaws, closes, opens, strict=True):
+        assert trajectory.yaw_at(close) == pytest.approx(target, abs=1e-12)
+        assert trajectory.yaw_at(open_) == pytest.approx(target, abs=1e-12)
+    assert np.max(np.abs(np.diff(trajectory.yaw))) < 0.05  # a smooth turn, 90 Hz samples
+
+
+def test_pick_and_place_is_seeded():
+    a = synthetic_pick_and_place(HAND_HOME, BLOCKS[:2], PLACE, seed=11)
+    b = synthetic_pick_and_place(HAND_HOME, BLOCKS[:2], PLACE, seed=11)
+    c = synthetic_pick_and_place(HAND_HOME, BLOCKS[:2], PLACE, seed=12)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.grip, b.grip)
+    assert not np.array_equal(a.positions[: len(c.t)], c.positions[: len(a.t)])
+
+
+def test_pick_and_place_refuses_bad_arguments():
+    with pytest.raises(ValueError, match="exactly one of seed"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE)
+    with pytest.raises(ValueError, match="one place per block"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, np.vstack([PLACE, PLACE]), seed=0)
+    with pytest.raises(ValueError, match="grip_ramp"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=0, grip_ramp=-1.0)
+    with pytest.raises(ValueError, match="yaws"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=0, yaws=np.zeros(3))
+
+
+def test_a_horizontal_bump_keeps_a_level_reach_level():
+    start, goal = np.array([0.4, -0.2, 0.17]), np.array([0.1, -0.45, 0.17])
+    level = synthetic_reach(
+        start,
+        goal,
+        seed=2,
+        curvature=(0.2, 0.25),
+        stop_distance=(0.0, 0.0),
+        tremor_std=0.0,
+        horizontal_bump=True,
+    )
+    np.testing.assert_allclose(level.positions[:, 2], 0.17, atol=1e-12)
+    chord = goal - start
+    sideways = np.cross(level.positions - start, chord)[:, 2] / np.linalg.norm(chord)
+    assert np.abs(sideways).max() >= 0.2 * np.linalg.norm(chord) - 1e-9  # the bump is there
+    bumpy = synthetic_reach(
+        start, goal, seed=2, curvature=(0.2, 0.25), stop_distance=(0.0, 0.0), tremor_std=0.0
+    )
+    np.testing.assert_array_equal(bumpy.t, level.t)  # the same draws
