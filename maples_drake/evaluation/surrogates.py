@@ -25,6 +25,14 @@ surrogate adds noise). All positions are metres in the world frame W, times in s
 
 The same ``(kind, seed)`` always gives the same trajectory; different kinds with the same seed are
 independent draws. Pure numpy; nothing here imports Drake.
+
+:func:`surrogate_pick_and_place` gives the same six operators for a pick-and-place task
+(:func:`maples_drake.model.operators.synthetic_pick_and_place`: approach, descend, dwell, close,
+lift, carry, open, retreat, block after block), changed in the same ways: ``noisy`` and
+``tremor`` on every position, ``laggy`` repeating the whole sample (pose, grip and yaw),
+``hesitant`` pausing in the approach, descent and carry, ``overshooting`` going past the point
+above the block and past the place goal (never past the block itself, which it would knock
+over). Each stop point is 1.2–3.8 cm off the block and off the place goal.
 """
 
 from __future__ import annotations
@@ -33,7 +41,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from maples_drake.model.operators import OperatorTrajectory, synthetic_reach
+from maples_drake.model.operators import (
+    OperatorTrajectory,
+    synthetic_pick_and_place,
+    synthetic_reach,
+)
 
 STOP_DISTANCE_M = (0.012, 0.038)
 """Range of the stop point's distance from the goal, m (inside the 1–4 cm people leave)."""
@@ -184,3 +196,70 @@ def _overshooting(
         t=np.concatenate([out.t, back.t]),
         positions=np.concatenate([out.positions, back.positions]),
     )
+
+
+def surrogate_pick_and_place(
+    kind: str,
+    start: np.ndarray,
+    blocks: np.ndarray,
+    places: np.ndarray,
+    *,
+    seed: int,
+    yaws: np.ndarray | None = None,
+    grip_ramp: float = 0.0,
+    mean_speed: float = MEAN_SPEED_MPS,
+) -> OperatorTrajectory:
+    """A seeded surrogate operator of ``kind`` picking ``blocks`` (N, 3) and placing each at
+    ``places`` (N, 3) or one (3,) place (m, W; the blocks' grasp points), from ``start`` (3,).
+
+    Args:
+        kind: one of :data:`SURROGATE_KINDS` (the module docstring says what each does here).
+        seed: the same seed gives the same trajectory; other kinds are independent draws.
+        yaws: (N,) the yaw the operator turns to for each block (rad), or None (no yaw input).
+        grip_ramp: how long the grip takes to close or open (s; 0 = a step).
+        mean_speed: mean hand speed of each movement, m/s.
+
+    Returns:
+        The trajectory with its grip channel (and yaw with ``yaws``), sampled at 90 Hz;
+        ``LEAD_TIME_S`` at rest first and ``HOLD_TIME_S`` at rest last.
+
+    Raises:
+        ValueError: for an unknown ``kind``.
+    """
+    if kind not in SURROGATES:
+        raise ValueError(f"unknown surrogate {kind!r}; use one of {', '.join(SURROGATE_KINDS)}")
+    rng = np.random.default_rng([seed, SURROGATE_KINDS.index(kind), 22])
+    options = dict(
+        rng=rng,
+        mean_speed=mean_speed,
+        stop_distance=STOP_DISTANCE_M,
+        lead_time=LEAD_TIME_S,
+        hold_time=HOLD_TIME_S,
+        tremor_std=TREMOR_BASE_STD_M,
+        yaws=yaws,
+        grip_ramp=grip_ramp,
+    )
+    if kind == "smooth":
+        options["tremor_std"] = 0.0
+    elif kind == "hesitant":
+        options.update(pauses=HESITANT_PAUSES, pause_duration=HESITANT_PAUSE_S)
+    elif kind == "overshooting":
+        options.update(overshoot=OVERSHOOT_M, overshoot_return_speed=OVERSHOOT_RETURN_SPEED_MPS)
+    elif kind == "tremor":
+        options.update(tremor_std=TREMOR_STD_M, tremor_time_constant=TREMOR_TIME_CONSTANT_S)
+    trajectory = synthetic_pick_and_place(start, blocks, places, **options)
+    if kind == "noisy":
+        noise = rng.normal(0.0, NOISE_STD_M, size=trajectory.positions.shape)  # (T, 3)
+        noise[0] = 0.0
+        return trajectory.with_positions(trajectory.positions + noise)
+    if kind == "laggy":
+        fresh = rng.random(len(trajectory.t)) >= LAG_REPEAT_PROBABILITY  # (T,)
+        fresh[0] = True
+        last = np.maximum.accumulate(np.where(fresh, np.arange(len(fresh)), 0))
+        return OperatorTrajectory(
+            t=trajectory.t,
+            positions=trajectory.positions[last],
+            yaw=None if trajectory.yaw is None else trajectory.yaw[last],
+            grip=trajectory.grip[last],
+        )
+    return trajectory
