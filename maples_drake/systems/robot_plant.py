@@ -272,6 +272,7 @@ def add_robot(
     yaw: bool = False,
     gripper: Gripper | None = None,
     free_blocks: bool = False,
+    block_yaws: np.ndarray | None = None,
 ) -> Robot:
     """Adds the discrete arm plant (with the pick scene), the velocity stage and the tool sensor.
 
@@ -302,6 +303,8 @@ def add_robot(
         free_blocks: the pick scene with its table and drop box as static collision geometry and
             its four blocks as free bodies (:func:`add_scene_with_free_blocks`), instead of the
             scene as visual geometry only (``include_scene``).
+        block_yaws: (4,) rad, with ``free_blocks``: each block turned by this about the vertical
+            through its centre; None: as the scene file stands them.
 
     Returns:
         The added systems; the caller connects ``tool_velocity_command`` and reads
@@ -331,7 +334,7 @@ def add_robot(
         gripper_instance = add_gripper(plant, gripper, frame_T=frame_T)
     blocks: tuple[RigidBody, ...] = ()
     if free_blocks:
-        blocks = add_scene_with_free_blocks(plant, offset=arm.scene_offset)
+        blocks = add_scene_with_free_blocks(plant, offset=arm.scene_offset, block_yaws=block_yaws)
     elif include_scene:
         add_scene_visuals(plant, offset=arm.scene_offset)
     set_pd_gains(plant, instance, stiffness, damping)
@@ -467,12 +470,17 @@ with free blocks."""
 
 
 def add_scene_with_free_blocks(
-    plant: MultibodyPlant, *, offset: np.ndarray | None = None
+    plant: MultibodyPlant,
+    *,
+    offset: np.ndarray | None = None,
+    block_yaws: np.ndarray | None = None,
 ) -> tuple[RigidBody, ...]:
     """Adds the pick scene to ``plant`` (discrete, not finalized) for grasping: the table and the
     drop box as static collision geometry (rigid hydroelastic, friction :data:`SCENE_FRICTION`)
     fixed to the world body, and each block as a free body (:data:`BLOCK_URL`) resting where the
     scene file's welded block stands, in its colour. Everything is moved by ``offset`` (3,) m.
+    With ``block_yaws`` (4,) rad, block i is turned by ``block_yaws[i]`` about the vertical
+    through its centre (the rotated scene of yaw mode; its resting place is unchanged).
 
     The layout is read from ``pick_scene.sdf`` (as :func:`add_scene_visuals` reads it), so the
     two scenes cannot drift apart.
@@ -500,6 +508,9 @@ def add_scene_with_free_blocks(
         body = scratch.get_body(body_index)
         X_WB = X_WO @ body.EvalPoseInWorld(context)
         if body.name().startswith("block_"):
+            if block_yaws is not None:
+                turn = RotationMatrix.MakeZRotation(float(block_yaws[len(blocks)]))
+                X_WB = RigidTransform(turn @ X_WB.rotation(), X_WB.translation())
             (instance,) = parser.AddModels(url=BLOCK_URL)
             plant.RenameModelInstance(instance, body.name())
             block = plant.GetBodyByName("block", instance)

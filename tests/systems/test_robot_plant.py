@@ -138,3 +138,29 @@ def test_the_free_blocks_rest_on_the_table():
         np.testing.assert_allclose(
             block.EvalPoseInWorld(plant_context).translation(), centre, atol=1e-3
         )
+
+
+def test_turned_free_blocks_rest_turned_where_the_scene_stands_them():
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+
+    from maples_drake.systems.robot_plant import add_scene_with_free_blocks
+
+    yaws = np.radians([25.0, -35.0, 40.0, -20.0])  # diagrams/pick_rotated_blocks.yaml
+    builder = DiagramBuilder()
+    config = MultibodyPlantConfig(
+        time_step=PLANT_TIME_STEP,
+        discrete_contact_approximation="lagged",
+        contact_model="hydroelastic_with_fallback",
+    )
+    plant, _ = AddMultibodyPlant(config, builder)
+    blocks = add_scene_with_free_blocks(plant, block_yaws=yaws)
+    plant.Finalize()
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.5)
+    context = plant.GetMyContextFromRoot(simulator.get_context())
+    for block, centre, yaw in zip(blocks, block_centres(), yaws, strict=True):
+        X_WB = block.EvalPoseInWorld(context)
+        np.testing.assert_allclose(X_WB.translation(), centre, atol=1e-3)
+        R = X_WB.rotation().matrix()
+        assert np.arctan2(R[1, 0], R[0, 0]) == pytest.approx(yaw, abs=1e-3)
+        assert R[2, 2] == pytest.approx(1.0, abs=1e-6)  # still upright
