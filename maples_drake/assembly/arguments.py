@@ -197,11 +197,15 @@ def place_goals(scenario: Scenario) -> np.ndarray:
 
 def place_region(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` corners (m, W) of the box in which a released block counts as placed:
-    the drop box's inside for the default place goal; else a 0.18 m square column under the
-    first place goal, from the table up to 5 cm above it."""
+    the drop box's inside for the default place goal and for place goals that are all over the
+    box's inside (x and y); else a 0.18 m square column under the first place goal, from the
+    table up to 5 cm above it."""
     offset = arm(scenario.robot).scene_offset
-    if not scenario.place_goals:
-        return drop_box_inside(offset)
+    inside = drop_box_inside(offset)
+    goals = place_goals(scenario)
+    over_box = np.all((goals[:, :2] >= inside[0][:2]) & (goals[:, :2] <= inside[1][:2]))
+    if not scenario.place_goals or over_box:
+        return inside
     goal = place_goals(scenario)[0]
     half = np.array([0.09, 0.09, 0.0])
     lower, upper = goal - half, goal + half + [0.0, 0.0, 0.05]

@@ -56,6 +56,7 @@ from maples_drake.model.operators import (
     OperatorTrajectory,
     carry_with_goal,
     read_operator_csv,
+    synthetic_pick_and_place,
     synthetic_reach,
 )
 from maples_drake.solver.ocp import select_goals
@@ -147,8 +148,12 @@ def add_scenario_robot(
 
 
 def intended_goal_index(scenario: Scenario) -> int:
-    """The synthetic operator's goal: the scenario's, or drawn from its seed."""
-    goal = scenario.operator.synthetic.goal
+    """The synthetic operator's goal: the first block a pick-and-place operator picks
+    (``operator.synthetic.blocks``), else the scenario's goal, or one drawn from its seed."""
+    synthetic = scenario.operator.synthetic
+    if synthetic.task == "pick_and_place" and synthetic.blocks:
+        return synthetic.blocks[0]
+    goal = synthetic.goal
     if goal >= 0:
         return goal
     rng = np.random.default_rng([scenario.seed, 7])
@@ -187,7 +192,9 @@ def read_scenario_bag(
 
 def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
     """The scenario's operator: its CSV, its bag (:func:`read_scenario_bag`), or a seeded
-    synthetic reach from the home tool position.
+    synthetic reach from the home tool position (a synthetic pick and place, with its grip
+    channel, for ``operator.synthetic.task: pick_and_place``: the blocks of
+    :func:`picked_goals`, each to the place goal of :func:`place_goals_in_turn`).
 
     With moving goals the synthetic reach is carried along with its goal
     (:func:`~maples_drake.model.operators.carry_with_goal`): the operator reaches for the block, then
@@ -200,6 +207,22 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
     start = (
         np.array(s.start, dtype=float) if s.start else arguments.tool_arm(scenario).p_WT_home.copy()
     )
+    if s.task == "pick_and_place":
+        picked = picked_goals(scenario)
+        return synthetic_pick_and_place(
+            start,
+            arguments.goal_positions(scenario)[picked],
+            place_goals_in_turn(scenario, len(picked)),
+            seed=scenario.seed,
+            mean_speed=s.mean_speed,
+            stop_distance=tuple(s.stop_distance),
+            curvature=tuple(s.curvature),
+            pauses=s.pauses,
+            lead_time=s.lead_time,
+            hold_time=s.hold_time,
+            tremor_std=s.tremor_std,
+            grip_ramp=s.grip_ramp,
+        )
     index = intended_goal_index(scenario)
     goal = arguments.goal_positions(scenario)[index]
     reach = synthetic_reach(
@@ -223,6 +246,18 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
         lead_time=s.lead_time,
         hold_time=s.hold_time,
     )
+
+
+def picked_goals(scenario: Scenario) -> list[int]:
+    """The goals a pick-and-place synthetic operator picks, in order: ``operator.synthetic.
+    blocks``, or the intended goal alone (:func:`intended_goal_index`)."""
+    return list(scenario.operator.synthetic.blocks) or [intended_goal_index(scenario)]
+
+
+def place_goals_in_turn(scenario: Scenario, count: int) -> np.ndarray:
+    """(count, 3) where the k-th picked block goes: the scenario's place goals in turn (m, W)."""
+    places = arguments.place_goals(scenario)
+    return places[np.arange(count) % len(places)]
 
 
 def block_indices(robot: Robot) -> list[int]:

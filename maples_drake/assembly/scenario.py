@@ -25,6 +25,7 @@ from pydrake.common.yaml import yaml_load_typed
 from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.schema import (
     REFERENCE_MODELS,
+    SYNTHETIC_TASKS,
     LiveInput,
     Operator,
     RobotConfig,
@@ -235,6 +236,21 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         fail("operator.synthetic.curvature", "expected [min, max] with 0 ≤ min ≤ max")
     if not s.mean_speed > 0.0:
         fail("operator.synthetic.mean_speed", f"must be positive, got {s.mean_speed}")
+    if s.task not in SYNTHETIC_TASKS:
+        fail(
+            "operator.synthetic.task",
+            f"must be one of {', '.join(SYNTHETIC_TASKS)}, got {s.task!r}",
+        )
+    if s.task == "pick_and_place" and scenario.gripper is None:
+        fail("operator.synthetic.task", "pick_and_place needs a gripper: section")
+    for k, index in enumerate(s.blocks):
+        if not 0 <= index < len(goals):
+            fail(
+                f"operator.synthetic.blocks[{k}]",
+                f"must be a goal index < {len(goals)}, got {index}",
+            )
+    if not s.grip_ramp >= 0.0:
+        fail("operator.synthetic.grip_ramp", f"must be ≥ 0, got {s.grip_ramp}")
     if scenario.operator.noise_std < 0.0:
         fail("operator.noise_std", f"must be ≥ 0, got {scenario.operator.noise_std}")
     if scenario.estimator.reference_model not in REFERENCE_MODELS:

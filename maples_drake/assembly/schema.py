@@ -159,6 +159,19 @@ class SyntheticOperator:
     """Rest at the end (s)."""
     tremor_std: float = 0.001
     """Standard deviation of the coloured tremor noise (m)."""
+    task: str = "reach"
+    """``reach``: a reach for ``goal``. ``pick_and_place`` (with a ``gripper:``): the hand picks
+    the goal block, carries it to a place goal and opens
+    (:func:`maples_drake.model.operators.synthetic_pick_and_place`), with the grip channel."""
+    blocks: list[int] = field(default_factory=list)
+    """``pick_and_place``: the goals picked, in this order, block k put at ``place_goals[k mod
+    P]``; empty = ``goal`` alone."""
+    grip_ramp: float = 0.0
+    """``pick_and_place``: how long the grip takes to close or open (s); 0 = a step."""
+
+
+#: The synthetic operator's tasks (``operator.synthetic.task``).
+SYNTHETIC_TASKS = ("reach", "pick_and_place")
 
 
 @dataclass

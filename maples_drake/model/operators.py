@@ -581,7 +581,7 @@ def synthetic_pick_and_place(
     tremor_std: float = 0.001,
     tremor_time_constant: float = 0.05,
     lead_time: float = 0.3,
-    approach_height: float = 0.06,
+    approach_height: float = 0.12,
     dwell_time: tuple[float, float] = (0.3, 0.6),
     grip_ramp: float = 0.0,
     grasp_time: tuple[float, float] = (0.7, 1.0),
@@ -604,7 +604,8 @@ def synthetic_pick_and_place(
     its imprecision, tremor and curvature are those of the reach operators):
 
     1. *approach*: to ``approach_height`` above the block (skipped when 0), stopping a
-       ``stop_distance`` off that point, as a reach does;
+       ``stop_distance`` off that point, as a reach does, along a path whose bump is horizontal
+       (a hand coming down on a block from the side would push it with the open fingers);
     2. *descend*: to the block, stopping a ``stop_distance`` off it on the side it came from;
        the hand rests there for a ``dwell_time``, then the grip closes (a step, or a linear ramp of
        ``grip_ramp`` s), and the hand keeps still for a ``grasp_time`` (the fingers travel and
@@ -708,7 +709,13 @@ def synthetic_pick_and_place(
         lead = lead_time if i == 0 else 0.0
         approach_options = dict(pauses=pauses, pause_duration=pause_duration, overshoot=overshoot)
         if approach_height > 0.0:
-            leg(block + [0.0, 0.0, approach_height], 0.0, lead_time=lead, **approach_options)
+            leg(
+                block + [0.0, 0.0, approach_height],
+                0.0,
+                lead_time=lead,
+                horizontal_bump=True,
+                **approach_options,
+            )
             lead = 0.0
             first_leg_end = legs[-1].end_time
         dwell = rng.uniform(*dwell_time)

@@ -68,10 +68,10 @@ def test_overshooting_goes_past_the_place_goal_and_not_past_the_block():
     towards = (PLACE - BLOCKS[0]) * [1.0, 1.0, 0.0]
     towards /= np.linalg.norm(towards)
     assert ((carry - PLACE) @ towards).max() >= 0.03 - 0.003  # 3–6 cm past (minus tremor)
-    # Down to the block it comes from above: below the 6 cm approach point it stays within
+    # Down to the block it comes from above: below the 12 cm approach point it stays within
     # the stop distance (and tremor) of the block horizontally.
     low = trajectory.positions[: closes[0]]
-    low = low[low[:, 2] < BLOCKS[0, 2] + 0.02]
+    low = low[low[:, 2] < BLOCKS[0, 2] + 0.06]
     horizontal = np.linalg.norm((low - BLOCKS[0])[:, :2], axis=1)
     assert horizontal.max() <= 0.06
 

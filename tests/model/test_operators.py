@@ -376,7 +376,7 @@ def _window(trajectory, begin, end):
     seed=st.integers(0, 10_000),
     count=st.integers(1, 4),
     ramp=st.sampled_from([0.0, 0.25]),
-    approach=st.sampled_from([0.0, 0.06]),
+    approach=st.sampled_from([0.0, 0.06, 0.12]),
     pauses=st.integers(0, 1),
     overshoot=st.sampled_from([None, (0.03, 0.06)]),
 )

@@ -1,0 +1,51 @@
+# Pick and place with a Robotiq 2F-85 gripper on the UR5 (docs/pick_and_place.md): the operator
+# picks one of the four free blocks (drawn from the seed), carries it over the drop box and opens
+# the gripper. The assistance follows the task's phase: the blocks are the goals while the
+# operator reaches, the place goal while the gripper's own width measurement says a block is held.
+# Units: metres, seconds, radians, newtons. Every field is documented in
+# maples_drake/assembly/schema.py; omitted fields take the defaults written there.
+name: pick_and_place
+goals: []                 # empty + gripper: the four block centres (grasp points)
+place_goals: []           # empty: 5 cm above the centre of the drop box's opening
+pick_and_place:
+  phases: true
+  width_margin: 0.004     # m: wider than closed by this after settle_time = holding
+  settle_time: 0.6        # s
+  grasp_radius: 0.05      # m
+  perception_noise_std: 0.0
+  perception_latency_steps: 0
+weights:
+  Q: [100.0, 100.0, 100.0]
+  R: [1.0, 1.0, 1.0]
+  P: [200.0, 200.0, 200.0]
+  alpha: 60.0
+  beta: 6.0
+mpc:
+  horizon: 20
+  dt: 0.02
+constraints:
+  table: true             # keeps the fingertips (0.019 m below the TCP) off the table
+  table_clearance: 0.0
+  u_max: 0.5
+control_period: 0.02
+controller: mpc
+operator:
+  synthetic:
+    task: pick_and_place  # approach, descend, dwell, close, lift, carry, open, retreat
+    goal: -1              # the block picked, drawn from the seed
+    blocks: []            # empty: the goal alone
+    grip_ramp: 0.0        # s: the grip closes and opens as a step (a button)
+    mean_speed: 0.25
+    stop_distance: [0.01, 0.04]   # off the block and off the place goal, as people stop
+    curvature: [0.0, 0.25]
+    hold_time: 1.0
+    tremor_std: 0.001
+  noise_std: 0.0
+seed: 0
+robot:
+  plant_time_step: 0.02   # holds a grasped block to 0.02 mm over 2 s (kLagged contact)
+  free_blocks: true
+gripper:
+  max_width: 0.085
+  max_force: 100.0
+  speed: 0.1

@@ -1,0 +1,83 @@
+"""The scenario's synthetic pick-and-place operator (``operator.synthetic.task``), the shipped
+pick-and-place scenarios and the checks of the operator's new fields."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from maples_drake.apps.cli import main
+from maples_drake.assembly import arguments
+from maples_drake.assembly.diagram import make_operator_trajectory
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.model.robot import block_centres, drop_box_inside
+from tests.support import REPO
+
+ALL = REPO / "diagrams" / "pick_and_place_all.yaml"
+ONE = REPO / "diagrams" / "pick_and_place.yaml"
+
+
+def edges(trajectory):
+    closed = trajectory.grip >= 0.5
+    return np.flatnonzero(closed[1:] & ~closed[:-1]) + 1, np.flatnonzero(
+        ~closed[1:] & closed[:-1]
+    ) + 1
+
+
+def test_the_all_blocks_operator_picks_each_block_in_turn_and_opens_over_its_place():
+    scenario = load_scenario(ALL)
+    operator = make_operator_trajectory(scenario)
+    closes, opens = edges(operator)
+    assert len(closes) == len(opens) == 4
+    places = np.array(scenario.place_goals)
+    for k, (close, open_) in enumerate(zip(closes, opens, strict=True)):
+        nearest = np.argmin(np.linalg.norm(block_centres() - operator.positions[close], axis=1))
+        assert nearest == k  # block k + 1, in the order of operator.synthetic.blocks
+        assert np.linalg.norm(operator.positions[close] - block_centres()[k]) <= 0.04 + 0.01
+        assert np.linalg.norm(operator.positions[open_] - places[k]) <= 0.04 + 0.01
+    # Every place goal is over the drop box: a block released there counts if it is in the box.
+    lower, upper = arguments.place_region(scenario)
+    np.testing.assert_array_equal(lower, drop_box_inside()[0])
+    np.testing.assert_array_equal(upper, drop_box_inside()[1])
+
+
+def test_the_one_block_operator_picks_its_seeds_block_into_the_box():
+    scenario = load_scenario(ONE)
+    seen = set()
+    for seed in range(6):
+        scenario.seed = seed
+        operator = make_operator_trajectory(scenario)
+        closes, opens = edges(operator)
+        assert len(closes) == len(opens) == 1
+        distances = np.linalg.norm(block_centres() - operator.positions[closes[0]], axis=1)
+        seen.add(int(np.argmin(distances)))
+        assert distances.min() <= 0.05
+        place = arguments.place_goals(scenario)[0]
+        assert np.linalg.norm(operator.positions[opens[0]] - place) <= 0.05
+    assert len(seen) > 1  # the block is drawn from the seed
+
+
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("gripper: {}\noperator:\n  synthetic:\n    task: juggle\n", "operator.synthetic.task"),
+        ("operator:\n  synthetic:\n    task: pick_and_place\n", "operator.synthetic.task"),
+        (
+            "gripper: {}\noperator:\n  synthetic:\n    task: pick_and_place\n    blocks: [0, 4]\n",
+            "operator.synthetic.blocks[1]",
+        ),
+        (
+            "gripper: {}\noperator:\n  synthetic:\n    task: pick_and_place\n    grip_ramp: -0.1\n",
+            "operator.synthetic.grip_ramp",
+        ),
+    ],
+)
+def test_a_bad_synthetic_task_is_one_line_exit_2_nothing_written(tmp_path, capsys, text, field):
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text("controller: teleop\nduration: 0.5\n" + text)
+    out = tmp_path / "out"
+    assert main(["simulate", str(scenario), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and str(scenario) in lines[0] and f"'{field}'" in lines[0], lines
+    assert not out.exists()
