@@ -27,6 +27,10 @@ yaw         ``diagrams/pick_rotated_blocks.yaml`` (yaw mode): the scenario's ope
             with a yaw input that is imprecise — it turns to the intended block's grasp
             yaw nearest the start but stops 10–30° past it or short of it — or absent
             (:func:`yaw_operator`); a grasp succeeds within 1 cm and 5° of a grasp pose
+pick_and_   ``diagrams/pick_and_place.yaml`` (a gripper, free blocks, the goal set        issue 22
+place       following the task's phase): each surrogate of
+            :func:`~maples_drake.evaluation.surrogates.surrogate_pick_and_place` picks a
+            block and opens over the drop box; :func:`pick_and_place_metrics` per episode
 ========== ============================================================================ ===========
 
 The computation-time figure (Fig. 10) needs no episodes of its own: it pools the per-step
@@ -64,7 +68,11 @@ from maples_drake.assembly.scenario import load_scenario
 from maples_drake.assembly.schema import Goal, Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import nearest_grasp_yaw
-from maples_drake.evaluation.surrogates import SURROGATE_KINDS, surrogate_operator
+from maples_drake.evaluation.surrogates import (
+    SURROGATE_KINDS,
+    surrogate_operator,
+    surrogate_pick_and_place,
+)
 from maples_drake.model.episode import EpisodeLog
 from maples_drake.model.operators import (
     OperatorTrajectory,
@@ -87,6 +95,7 @@ EXPERIMENTS = (
     "packed",
     "obstacle",
     "yaw",
+    "pick_and_place",
     "computation",
 )
 """Every experiment, in report order (``computation`` pools the others' timings)."""
@@ -100,6 +109,7 @@ TITLES = {
     "packed": "Closely packed goals (Fig. 8–9)",
     "obstacle": "Obstacle on the operator's path: a 5 cm sphere that every controller must avoid",
     "yaw": "Rotated blocks: position and yaw, the operator's yaw imprecise or absent",
+    "pick_and_place": "Pick and place: a gripper, free blocks, surrogate operators",
     "computation": "Computation time per control step (Fig. 10)",
 }
 """Section title of each experiment in the report."""
@@ -156,6 +166,8 @@ class Sizes:
     """Operators of the obstacle experiment (each passing through the obstacle)."""
     yaw: int = 24
     """Operators of the yaw experiment (the kinds of :data:`YAW_INPUTS` in turn)."""
+    pick_and_place_seeds: int = 4
+    """Operators per surrogate kind in the pick-and-place experiment."""
 
 
 FULL = Sizes()
@@ -170,6 +182,7 @@ QUICK = Sizes(
     packed=3,
     obstacle=2,
     yaw=3,
+    pick_and_place_seeds=1,
 )
 """``--quick``: every experiment and controller with few episodes (CI)."""
 
@@ -579,6 +592,67 @@ def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int)
     return _specs("yaw", controllers, operators)
 
 
+def default_pick_and_place_scenario(pick: Scenario | None = None) -> Scenario:
+    """The pick-and-place experiment's scenario: ``pick`` itself when it has a gripper and free
+    blocks with the phases on, else ``diagrams/pick_and_place.yaml`` (the UR5 with the 2F-85).
+
+    Raises:
+        InputError: when the file is missing or invalid.
+    """
+    if pick is not None and arguments.pick_and_place_phases(pick):
+        return pick
+    return load_scenario(repository_diagrams() / "pick_and_place.yaml")
+
+
+def pick_and_place(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
+    """``count`` operators of every surrogate kind
+    (:func:`~maples_drake.evaluation.surrogates.surrogate_pick_and_place`), each picking block
+    ``(kind index + s) mod B`` and opening over the scenario's first place goal, seeds from
+    ``70 000 + seed``; the episode lasts as long as its operator."""
+    blocks = arguments.goal_positions(scenario)
+    place = arguments.place_goals(scenario)[0]
+    start = home_start(scenario)
+    operators = []
+    for n, kind in enumerate(SURROGATE_KINDS):
+        for s in range(count):
+            j = (n + s) % len(blocks)
+            trajectory = surrogate_pick_and_place(
+                kind, start, blocks[j], place, seed=70_000 + seed + s
+            )
+            changed = with_operator(scenario, seed=seed + s, goal=j)
+            changed.duration = trajectory.duration
+            operators.append(dict(scenario=changed, operator=trajectory, target_goal=j, group=kind))
+    return _specs("pick_and_place", controllers, operators)
+
+
+def pick_and_place_episode(log: EpisodeLog, scenario: Scenario, target: int) -> dict[str, Any]:
+    """The pick-and-place figures of an episode whose operator picks block ``target``:
+    :func:`~maples_drake.assembly.diagram.episode_pick_and_place` under ``pick_and_place``, and
+    flat for the tables ``picked``, ``placed``, ``dropped`` (of the target block),
+    ``time_to_pick_s`` and ``time_to_place_s`` (None unless it was), ``others_moved_m`` (how far
+    the block that moved most of the others got from its start: a knock) and the phase block's
+    ``phase_grasps``, ``phase_drops`` and ``phase_empty_closes``."""
+    from maples_drake.assembly.diagram import episode_pick_and_place
+
+    details = episode_pick_and_place(log, scenario)
+    mine = details["objects"][target]
+    others = [b for b in range(log.objects.shape[1]) if b != target]
+    moved = np.linalg.norm(log.objects[:, others] - log.objects[0, others], axis=2)
+    counts = details.get("phase_counts", {})
+    return {
+        "pick_and_place": details,
+        "picked": bool(mine["picked"]),
+        "placed": bool(mine["placed"]),
+        "dropped": int(mine["dropped"]),
+        "time_to_pick_s": mine["time_to_pick"] if mine["picked"] else None,
+        "time_to_place_s": mine["time_to_place"] if mine["placed"] else None,
+        "others_moved_m": float(moved.max()) if moved.size else 0.0,
+        "phase_grasps": counts.get("grasps"),
+        "phase_drops": counts.get("drops"),
+        "phase_empty_closes": counts.get("empty_closes"),
+    }
+
+
 def plan(
     controllers: tuple[str, ...],
     *,
@@ -588,6 +662,7 @@ def plan(
     packed_scenario: Scenario | None = None,
     obstacle_scenario: Scenario | None = None,
     yaw_scenario: Scenario | None = None,
+    pick_and_place_scenario: Scenario | None = None,
 ) -> dict[str, list[EpisodeSpec]]:
     """Every experiment's episodes (``computation`` has none of its own).
 
@@ -600,6 +675,7 @@ def plan(
         obstacle_scenario: default ``diagrams/obstacle.yaml`` (:func:`default_obstacle_scenario`)
             on ``scenario``'s robot.
         yaw_scenario: default :func:`default_yaw_scenario` of ``scenario``.
+        pick_and_place_scenario: default :func:`default_pick_and_place_scenario` of ``scenario``.
     """
     if scenario is None or packed_scenario is None:
         default, default_packed = default_scenarios()
@@ -626,6 +702,12 @@ def plan(
             seed,
         ),
         "yaw": yaw(yaw_scenario or default_yaw_scenario(scenario), controllers, sizes.yaw, seed),
+        "pick_and_place": pick_and_place(
+            pick_and_place_scenario or default_pick_and_place_scenario(scenario),
+            controllers,
+            sizes.pick_and_place_seeds,
+            seed,
+        ),
     }
 
 
@@ -837,6 +919,8 @@ def run_episode(spec: EpisodeSpec, *, meshcat: Meshcat | None = None) -> Episode
         final_robot_position_m=[float(v) for v in log.robot[-1]],
         realtime_factor=result.realtime_factor,
     )
+    if log.objects is not None and log.grip is not None:  # a gripper and free blocks
+        metrics.update(pick_and_place_episode(log, scenario, spec.target_goal))
     guard = getattr(result, "controller_logs", {}).get("guard_status")
     if guard is not None:  # the guarded policy (systems/guarded_policy.py)
         metrics.update(guard_metrics(guard))

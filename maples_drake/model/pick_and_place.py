@@ -8,7 +8,9 @@ assistance's own phase estimate, so that they can judge it. Per object:
   least ``lift_time`` (0.5 s) without a break; ``time_to_pick`` is when that lift began (s from
   the episode's start).
 - **placed**: it comes to rest inside the place region (an axis-aligned box, the drop box's
-  inside) and stays there, at rest (speed to the next sample below ``rest_speed``), until the
+  inside) and stays there, at rest (its displacement over ``rest_window`` (0.5 s) — ahead, or
+  back at the episode's end — below ``rest_speed`` times that time: a block that chatters a
+  millimetre or two on the box's floor at the 20 ms contact step is at rest), until the
   episode ends;
   ``time_to_place`` is when that last stay began.
 - **dropped**: after it was picked, it fell back below the lift height outside the place region
@@ -120,6 +122,7 @@ def pick_and_place_metrics(
     lift_height: float = 0.03,
     lift_time: float = 0.5,
     rest_speed: float = 0.01,
+    rest_window: float = 0.5,
     grip_threshold: float = 0.5,
     jump_window: float = 0.1,
     open_time: float = 1.0,
@@ -133,6 +136,8 @@ def pick_and_place_metrics(
         finger_forces: (T, B) finger–object contact force magnitude per object (N), or None.
         command: (T, 3) the velocity command sent (m/s), with ``weight0`` (T,) the goal weight
             at the first knot, for the takeover jump; None to leave it out.
+        rest_speed, rest_window: at rest means moving less than ``rest_speed`` (m/s) over
+            ``rest_window`` (s).
     """
     t, p = objects.t, objects.positions
     T, B = p.shape[:2]
@@ -142,9 +147,11 @@ def pick_and_place_metrics(
     inside = np.all((p >= lower) & (p <= upper), axis=2)
     speed = np.zeros((T, B))
     if T > 1:
-        dt = np.diff(t)[:, None]
-        speed[:-1] = np.linalg.norm(np.diff(p, axis=0), axis=2) / dt  # forward differences
-        speed[-1] = speed[-2]
+        # Over rest_window: ahead of each sample, back from it where the episode ends sooner.
+        m = min(T - 1, max(1, round(rest_window / float(np.median(np.diff(t))))))
+        ahead = np.linalg.norm(p[m:] - p[:-m], axis=2) / (t[m:] - t[:-m])[:, None]  # (T−m, B)
+        speed[: T - m] = ahead
+        speed[T - m :] = ahead[-m:] if T - m >= m else ahead[-1]
     settled_open = ~closed  # open, and not within open_time of the last close
     last_closed = -np.inf
     for k in range(T):

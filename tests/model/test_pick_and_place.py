@@ -98,3 +98,22 @@ def test_objects_csv_round_trip_and_bad_files(tmp_path):
     (tmp_path / "gap.csv").write_text("\n".join(lines[:5] + lines[6:8]) + "\n")
     with pytest.raises(InputError, match="one row per object"):
         read_objects_csv(tmp_path / "gap.csv")
+
+
+def test_a_block_chattering_on_the_box_floor_is_placed_and_one_sliding_out_is_not():
+    objects, grip = episode()
+    chatter = objects.positions.copy()
+    later = T >= 3.0
+    # ±1.5 mm at 25 Hz after landing (the contact step's chatter): at rest over 0.5 s.
+    chatter[later, 0, 1] += 0.0015 * np.sign(np.sin(2 * np.pi * 25.0 * T[later]))
+    a = pick_and_place_metrics(
+        ObjectLog(T, objects.names, chatter, objects.yaws), grip=grip, place_region=BOX
+    )["objects"][0]
+    assert a["placed"] and a["time_to_place"] == pytest.approx(3.0)
+    sliding = objects.positions.copy()
+    sliding[later, 0, 0] += 0.02 * (T[later] - 3.0)  # 2 cm/s towards the wall, still inside
+    assert sliding[-1, 0, 0] < BOX[1][0]
+    b = pick_and_place_metrics(
+        ObjectLog(T, objects.names, sliding, objects.yaws), grip=grip, place_region=BOX
+    )["objects"][0]
+    assert not b["placed"]
