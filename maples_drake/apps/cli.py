@@ -298,6 +298,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         replay=args.replay,
         controllers=args.controller,
         scenario=args.scenario,
+        only=args.experiment or None,
     )
     print(summary(numbers, out))
     if safety_violations(numbers):
@@ -346,6 +347,8 @@ def _cmd_export_policy(args: argparse.Namespace) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
+    from maples_drake.evaluation.experiments import EXPERIMENTS as EXPERIMENT_NAMES
+
     parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -508,6 +511,14 @@ def make_parser() -> argparse.ArgumentParser:
     )
     _add_controller_argument(
         evaluate, "evaluate only these controllers, repeatable (default: every one)", many=True
+    )
+    evaluate.add_argument(
+        "--experiment",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="run only these experiments, repeatable (default: every one): "
+        + ", ".join(n for n in EXPERIMENT_NAMES if n != "computation"),
     )
     evaluate.set_defaults(run=_cmd_evaluate)
 

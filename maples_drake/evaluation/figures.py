@@ -274,6 +274,58 @@ def _computation_histogram(
     return _save(figure, path)
 
 
+def _block_heights(
+    results: Sequence[EpisodeResult], controllers: Sequence[str], path: Path
+) -> Path:
+    """Pick and place: the picked block's height over time in every episode, a panel per
+    controller; green where it ended placed, red where not; the box's opening for scale."""
+    from maples_drake.model.robot import drop_box_position
+
+    grouped = by_controller(results)
+    present = [c for c in controllers if c in grouped]
+    figure, axes = _panels(len(present), width=3.6, height=3.2, sharey=True)
+    opening = float(drop_box_position()[2])
+    for ax, name in zip(axes, present, strict=True):
+        for result in grouped[name]:
+            log = result.log
+            colour = "tab:green" if result.metrics.get("placed") else "tab:red"
+            ax.plot(log.t, log.objects[:, result.spec.target_goal, 2], color=colour, lw=0.8)
+        ax.axhline(opening, color="0.4", ls="--", lw=0.7)
+        ax.set_title(controller_registry.label(name))
+        ax.set_xlabel("time [s]")
+    axes[0].set_ylabel("picked block's height [m] (dashed: box opening)")
+    return _save(figure, path)
+
+
+def _block_ends(results: Sequence[EpisodeResult], controllers: Sequence[str], path: Path) -> Path:
+    """Pick and place: where the picked block ended (top view), a panel per controller, with
+    the drop box's inside and where the blocks started; green placed, red not."""
+    from maples_drake.model.robot import drop_box_inside
+
+    grouped = by_controller(results)
+    present = [c for c in controllers if c in grouped]
+    figure, axes = _panels(len(present), width=3.4, height=3.6, sharey=True)
+    lower, upper = drop_box_inside()
+    for ax, name in zip(axes, present, strict=True):
+        first = grouped[name][0].log.objects[0]
+        ax.scatter(first[:, 0], first[:, 1], marker="s", s=60, facecolors="none", color="0.5")
+        ax.plot(
+            [lower[0], upper[0], upper[0], lower[0], lower[0]],
+            [lower[1], lower[1], upper[1], upper[1], lower[1]],
+            color="0.3",
+            lw=1.0,
+        )
+        for result in grouped[name]:
+            end = result.log.objects[-1, result.spec.target_goal]
+            placed = bool(result.metrics.get("placed"))
+            ax.scatter(end[0], end[1], s=14, color="tab:green" if placed else "tab:red")
+        ax.set_title(controller_registry.label(name))
+        ax.set_xlabel("x [m]")
+        ax.set_aspect("equal")
+    axes[0].set_ylabel("y [m] (squares: start; outline: the box's inside)")
+    return _save(figure, path)
+
+
 def write_figures(
     results: Sequence[EpisodeResult],
     numbers: Mapping[str, Any],
@@ -349,6 +401,15 @@ def write_figures(
         made["obstacle"].append(
             _obstacle_clearance(by_experiment["obstacle"], controllers, out / "obstacle.png")
         )
+    if by_experiment["pick_and_place"]:
+        made["pick_and_place"] += [
+            _block_heights(
+                by_experiment["pick_and_place"], controllers, out / "pick_and_place_heights.png"
+            ),
+            _block_ends(
+                by_experiment["pick_and_place"], controllers, out / "pick_and_place_ends.png"
+            ),
+        ]
     if any(recorded_steps(mine).size for mine in by_controller(results).values()):
         made["computation"].append(
             _computation_histogram(results, controllers, out / "fig10_computation_time.png")

@@ -47,6 +47,19 @@ GRASP_ROWS: tuple[tuple[str, str, float], ...] = (
 )
 """Rows of the yaw experiment's grasp table (yaw mode, issue 14), as :data:`ROWS`."""
 
+PICK_ROWS: tuple[tuple[str, str, float], ...] = (
+    ("placed [%]", "placed", 100.0),
+    ("picked [%]", "picked", 100.0),
+    ("dropped [count]", "dropped", 1.0),
+    ("time to pick [s]", "time_to_pick_s", 1.0),
+    ("time to place [s]", "time_to_place_s", 1.0),
+    ("another block knocked [episodes]", "knocked", 1.0),
+    ("grasps the phase block saw [count]", "phase_grasps", 1.0),
+    ("slips the phase block saw [count]", "phase_drops", 1.0),
+    ("closes on nothing [count]", "phase_empty_closes", 1.0),
+)
+"""Rows of the pick-and-place experiment's table (issue 22), as :data:`ROWS`."""
+
 SUMMARY_COLUMNS: tuple[tuple[str, str, float], ...] = (
     ("success, noisy [%]", "success_noise", 100.0),
     ("success, novel [%]", "success_novel", 100.0),
@@ -149,6 +162,18 @@ def grasp_table(entry: Mapping[str, Any], controllers: Sequence[str]) -> list[st
     return _controller_table("grasp", present, rows)
 
 
+def pick_table(entry: Mapping[str, Any], controllers: Sequence[str]) -> list[str]:
+    """The pick-and-place experiment's table: :data:`PICK_ROWS` × controllers."""
+    present = [c for c in controllers if "placed" in entry["controllers"].get(c, {})]
+    numbers = {c: entry["controllers"][c] for c in present}
+    episodes = {c: numbers[c]["num_episodes"] for c in present}
+    rows = [
+        [label] + [_cell(_lookup(numbers[c], key), scale, episodes[c]) for c in present]
+        for label, key, scale in PICK_ROWS
+    ]
+    return _controller_table("pick and place", present, rows)
+
+
 def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: str) -> list[str]:
     present = [c for c in controllers if c in entry.get("groups", {})]
     if not present:
@@ -159,6 +184,11 @@ def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: st
         ("success rate [%]", "success", 100.0),
         ("final goal error, median [mm]", "final_goal_error_median_m", 1e3),
     ]
+    if any("placed" in values for values in entry["groups"][present[0]].values()):
+        measures = [
+            ("placed [%]", "placed", 100.0),
+            ("time to place, median [s]", "time_to_place_median_s", 1.0),
+        ]
     if any("grasp_success" in values for values in entry["groups"][present[0]].values()):
         measures += [
             ("grasp success [%]", "grasp_success", 100.0),
@@ -282,9 +312,22 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
     lines += _intervention_lines(safety, controllers)
     for name in EXPERIMENTS:
         entry = numbers["experiments"][name]
+        if name != "computation" and not entry.get("operators"):
+            continue  # not run (evaluate --experiment)
         lines += [f"## {entry['title']}", ""]
         if name == "computation":
             lines += _computation_lines(entry, controllers)
+        elif name == "pick_and_place":
+            lines += [f"{entry['operators']} operators.", ""]
+            lines += _captioned(
+                "Each operator picks one block and opens over the drop box. Placed: the block "
+                "comes to rest in the drop box and stays there to the end; picked: lifted 3 cm "
+                "for 0.5 s; dropped: it fell outside the box with the grip closed; times from "
+                "the episode's start; knocked: another block moved more than 5 mm; the phase "
+                "block's counts are what the assistance saw from the gripper's width.",
+                pick_table(entry, controllers),
+            )
+            lines += _group_tables(entry, controllers, "surrogate")
         else:
             lines += [f"{entry['operators']} operators.", ""]
             lines += experiment_table(entry, controllers) + [""]

@@ -29,7 +29,7 @@ from maples_drake.evaluation.experiments import (
 from maples_drake.model.metrics import aggregate, bootstrap_interval, wilson_interval
 from maples_drake.model.operators import axis_angle_rotation
 
-NOT_IN_SUMMARY = ("obstacle", "yaw")
+NOT_IN_SUMMARY = ("obstacle", "yaw", "pick_and_place")
 """Experiments left out of the main table's pooled figures (reported in their own section)."""
 
 
@@ -113,7 +113,37 @@ def _controller_numbers(
     numbers["operator_mismatch"] = sum(m["intended_goal"] != m["target_goal"] for m in episodes)
     if any("grasp_success" in m for m in episodes):  # yaw mode (issue 14)
         numbers.update(_grasp_numbers(episodes))
+    if any("placed" in m for m in episodes):  # pick and place (issue 22)
+        numbers.update(pick_and_place_numbers(episodes))
     return numbers
+
+
+#: A block of the others that moved farther than this (m) from its start was knocked.
+KNOCKED_M = 0.005
+
+
+def pick_and_place_numbers(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """A pick-and-place experiment's figures of some episodes (each picking one target block,
+    :func:`~maples_drake.evaluation.experiments.pick_and_place_episode`): the rates of
+    ``picked`` and ``placed`` (Wilson), the ``dropped`` count, the means of the time to pick and
+    to place (bootstrap; over the episodes that did), ``knocked`` (episodes in which another
+    block moved more than :data:`KNOCKED_M`), and the phase block's grasps detected, drops and
+    closes on nothing, summed."""
+
+    def total(key: str) -> int:
+        return int(sum(m.get(key) or 0 for m in episodes))
+
+    return {
+        "picked": _rate([bool(m.get("picked")) for m in episodes]),
+        "placed": _rate([bool(m.get("placed")) for m in episodes]),
+        "dropped": total("dropped"),
+        "time_to_pick_s": _mean([m.get("time_to_pick_s") for m in episodes]),
+        "time_to_place_s": _mean([m.get("time_to_place_s") for m in episodes]),
+        "knocked": sum((m.get("others_moved_m") or 0.0) > KNOCKED_M for m in episodes),
+        "phase_grasps": total("phase_grasps"),
+        "phase_drops": total("phase_drops"),
+        "phase_empty_closes": total("phase_empty_closes"),
+    }
 
 
 def _grasp_numbers(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -142,6 +172,12 @@ def _groups(mine: Sequence[EpisodeResult]) -> dict[str, dict[str, Any]]:
         }
         for group, episodes in grouped.items()
     }
+    for group, episodes in grouped.items():  # pick and place: placed, time to place
+        if any("placed" in m for m in episodes):
+            numbers[group]["placed"] = sum(bool(m.get("placed")) for m in episodes) / len(episodes)
+            numbers[group]["time_to_place_median_s"] = _median(
+                [m.get("time_to_place_s") for m in episodes]
+            )
     for group, episodes in grouped.items():  # yaw mode: grasp success and yaw error too
         if any("grasp_success" in m for m in episodes):
             numbers[group]["grasp_success"] = sum(
@@ -339,7 +375,7 @@ def collect(
                 c: _controller_numbers(grouped[c], mine, c) for c in controllers if c in grouped
             },
         }
-        if name in ("rotated", "surrogates", "packed", "yaw"):
+        if name in ("rotated", "surrogates", "packed", "yaw", "pick_and_place"):
             entry["groups"] = {c: _groups(grouped[c]) for c in controllers if c in grouped}
         if name == "rotated":
             entry["invariance"] = {c: _invariance(grouped[c]) for c in controllers if c in grouped}

@@ -39,6 +39,7 @@ def evaluate(
     replay: Sequence[str] = (),
     controllers: Sequence[str] | None = None,
     scenario: str | Path | None = None,
+    only: Sequence[str] | None = None,
 ) -> tuple[dict[str, Any], Path]:
     """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
 
@@ -63,21 +64,34 @@ def evaluate(
             ``diagrams/pick_four_blocks.yaml``); the packed-goals experiment runs on its robot
             (:func:`~maples_drake.evaluation.experiments.default_scenarios`).
 
+        only: run only these experiments (``evaluate --experiment``; the computation time
+            pools theirs); default: every one.
+
     Raises:
-        InputError: bad ``workers``, selector, controller or scenario, before anything runs or
-            is written.
+        InputError: bad ``workers``, selector, controller, scenario or experiment name, before
+            anything runs or is written.
     """
     start = time.perf_counter()
     out = Path(out)
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}", source="arguments")
+    runnable = [name for name in experiments.EXPERIMENTS if name != "computation"]
+    unknown = [name for name in only or () if name not in runnable]
+    if unknown:
+        raise InputError(
+            f"unknown experiment {unknown[0]!r}; use one of {', '.join(runnable)}",
+            source="arguments",
+            field="--experiment",
+        )
     sizes = experiments.QUICK if quick else experiments.FULL
     pick, packed = experiments.default_scenarios(scenario)
     controllers, unavailable = experiments.available_controllers(pick, requested=controllers)
     planned = experiments.plan(
         controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed
     )
+    if only:
+        planned = {name: specs for name, specs in planned.items() if name in only}
     specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
     chosen = replays.select(
         replay, planned, controllers=controllers, unavailable=unavailable, quick=quick
@@ -92,6 +106,7 @@ def evaluate(
         "workers": None if ray_address else workers,
         "ray_address": ray_address,
         "sizes": dataclasses.asdict(sizes),
+        "experiments": list(only) if only else None,
         "episode_wall_time_s": sum(r.wall_time_s for r in results),
     }
     collected = numbers.collect(
