@@ -6,7 +6,9 @@
 # maples_drake/assembly/schema.py; omitted fields take the defaults written there.
 name: pick_and_place
 goals: []                 # empty + gripper: the four block centres (grasp points)
-place_goals: []           # empty: 5 cm above the centre of the drop box's opening
+place_goals:              # inside the drop box (opening at z = 0.12, floor 0.01): the block is
+  - [0.10, -0.45, 0.09]   # let go 5.5 cm above the floor (from 13 cm, 7 % of 80 drops sank
+                          # through the floor at the 20 ms plant step; from 5-8 cm none did)
 pick_and_place:
   phases: true
   width_margin: 0.004     # m: wider than closed by this after settle_time = holding
@@ -35,6 +37,7 @@ operator:
     goal: -1              # the block picked, drawn from the seed
     blocks: []            # empty: the goal alone
     grip_ramp: 0.0        # s: the grip closes and opens as a step (a button)
+    carry_height: 0.20    # m: over the box's wall (0.12 m), then down to the place goal
     mean_speed: 0.25
     stop_distance: [0.01, 0.04]   # off the block and off the place goal, as people stop
     curvature: [0.0, 0.25]

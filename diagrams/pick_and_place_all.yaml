@@ -7,11 +7,11 @@
 # maples_drake/assembly/schema.py; omitted fields take the defaults written there.
 name: pick_and_place_all
 goals: []                 # empty + gripper: the four block centres (grasp points)
-place_goals:              # four spots over the drop box (its inside: 0.18 m square, centre
-  - [0.06, -0.41, 0.17]   # x 0.10, y -0.45, opening at z = 0.12), 4 cm from the centre each way,
-  - [0.14, -0.41, 0.17]   # so that the blocks land side by side rather than on one another
-  - [0.14, -0.49, 0.17]
-  - [0.06, -0.49, 0.17]
+place_goals:              # four spots in the drop box (its inside: 0.18 m square, centre
+  - [0.07, -0.42, 0.09]   # x 0.10, y -0.45, opening at z = 0.12), 3 cm from the centre each way,
+  - [0.13, -0.42, 0.09]   # so that the blocks land side by side rather than on one another
+  - [0.13, -0.48, 0.09]
+  - [0.07, -0.48, 0.09]
 pick_and_place:
   phases: true
   width_margin: 0.004     # m: wider than closed by this after settle_time = holding
@@ -40,6 +40,7 @@ operator:
     goal: -1              # unused: blocks is given
     blocks: [0, 1, 2, 3]  # every block, in this order
     grip_ramp: 0.0        # s: the grip closes and opens as a step (a button)
+    carry_height: 0.20    # m: over the box's wall (0.12 m), then down to the place goal
     mean_speed: 0.25
     stop_distance: [0.01, 0.04]   # off the block and off the place goal, as people stop
     curvature: [0.0, 0.25]

@@ -223,6 +223,7 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
             hold_time=s.hold_time,
             tremor_std=s.tremor_std,
             grip_ramp=s.grip_ramp,
+            carry_height=s.carry_height,
         )
     index = intended_goal_index(scenario)
     goal = arguments.goal_positions(scenario)[index]

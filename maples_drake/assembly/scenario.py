@@ -249,6 +249,8 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
                 f"operator.synthetic.blocks[{k}]",
                 f"must be a goal index < {len(goals)}, got {index}",
             )
+    if not s.carry_height >= 0.0:
+        fail("operator.synthetic.carry_height", f"must be ≥ 0, got {s.carry_height}")
     if not s.grip_ramp >= 0.0:
         fail("operator.synthetic.grip_ramp", f"must be ≥ 0, got {s.grip_ramp}")
     if scenario.operator.noise_std < 0.0:

@@ -168,6 +168,10 @@ class SyntheticOperator:
     P]``; empty = ``goal`` alone."""
     grip_ramp: float = 0.0
     """``pick_and_place``: how long the grip takes to close or open (s); 0 = a step."""
+    carry_height: float = 0.0
+    """``pick_and_place``: the height (W z, m) the hand carries a block at; above a place goal
+    the hand goes over it at this height, then lowers the block to it. 0 = carried at the place
+    goal's height (or 10 cm above the grasp, if higher)."""
 
 
 #: The synthetic operator's tasks (``operator.synthetic.task``).

@@ -607,8 +607,9 @@ def default_pick_and_place_scenario(pick: Scenario | None = None) -> Scenario:
 def pick_and_place(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
     """``count`` operators of every surrogate kind
     (:func:`~maples_drake.evaluation.surrogates.surrogate_pick_and_place`), each picking block
-    ``(kind index + s) mod B`` and opening over the scenario's first place goal, seeds from
-    ``70 000 + seed``; the episode lasts as long as its operator."""
+    ``(kind index + s) mod B`` and opening at the scenario's first place goal (carried at the
+    scenario operator's ``carry_height``), seeds from ``70 000 + seed``; the episode lasts as
+    long as its operator."""
     blocks = arguments.goal_positions(scenario)
     place = arguments.place_goals(scenario)[0]
     start = home_start(scenario)
@@ -617,7 +618,12 @@ def pick_and_place(scenario: Scenario, controllers: tuple[str, ...], count: int,
         for s in range(count):
             j = (n + s) % len(blocks)
             trajectory = surrogate_pick_and_place(
-                kind, start, blocks[j], place, seed=70_000 + seed + s
+                kind,
+                start,
+                blocks[j],
+                place,
+                seed=70_000 + seed + s,
+                carry_height=scenario.operator.synthetic.carry_height,
             )
             changed = with_operator(scenario, seed=seed + s, goal=j)
             changed.duration = trajectory.duration

@@ -207,6 +207,7 @@ def surrogate_pick_and_place(
     seed: int,
     yaws: np.ndarray | None = None,
     grip_ramp: float = 0.0,
+    carry_height: float = 0.0,
     mean_speed: float = MEAN_SPEED_MPS,
 ) -> OperatorTrajectory:
     """A seeded surrogate operator of ``kind`` picking ``blocks`` (N, 3) and placing each at
@@ -217,6 +218,8 @@ def surrogate_pick_and_place(
         seed: the same seed gives the same trajectory; other kinds are independent draws.
         yaws: (N,) the yaw the operator turns to for each block (rad), or None (no yaw input).
         grip_ramp: how long the grip takes to close or open (s; 0 = a step).
+        carry_height: the height the block is carried at, then lowered to the place (m, W z;
+            :func:`~maples_drake.model.operators.synthetic_pick_and_place`); 0 = none.
         mean_speed: mean hand speed of each movement, m/s.
 
     Returns:
@@ -238,6 +241,7 @@ def surrogate_pick_and_place(
         tremor_std=TREMOR_BASE_STD_M,
         yaws=yaws,
         grip_ramp=grip_ramp,
+        carry_height=carry_height,
     )
     if kind == "smooth":
         options["tremor_std"] = 0.0

@@ -586,6 +586,7 @@ def synthetic_pick_and_place(
     grip_ramp: float = 0.0,
     grasp_time: tuple[float, float] = (0.7, 1.0),
     lift_height: float = 0.10,
+    carry_height: float = 0.0,
     release_dwell: tuple[float, float] = (0.2, 0.5),
     release_time: tuple[float, float] = (0.5, 0.8),
     retreat_height: float = 0.08,
@@ -611,11 +612,14 @@ def synthetic_pick_and_place(
        ``grip_ramp`` s), and the hand keeps still for a ``grasp_time`` (the fingers travel and
        settle) after it is fully closed;
     3. *lift*: straight up (the stop exact, curvature at most 5 %) to ``lift_height`` above the
-       grasp, or to the place goal's height if that is higher;
+       grasp, or to the place goal's height or ``carry_height`` (m, W z) if higher;
     4. *carry*: to the place goal, stopping a ``stop_distance`` off it, along a path whose bump
        (a draw from ``carry_curvature``) is horizontal, so that the block is not carried down
-       into the box's wall; the hand rests for a ``release_dwell``, the grip opens (step or ramp)
-       and the hand keeps still for a ``release_time`` after it is fully open;
+       into the box's wall (with a ``carry_height`` above the place goal: to the point that high
+       above it, the stop exact, then down to the place goal, stopping a ``stop_distance`` off
+       it, as a hand lowers a block into a box); the hand rests for a ``release_dwell``, the grip
+       opens (step or ramp) and the hand keeps still for a ``release_time`` after it is fully
+       open;
     5. *retreat*: straight up by ``retreat_height`` (the stop exact).
 
     After the last block the hand rests for ``hold_time``. Rests and stops are drawn uniformly
@@ -651,8 +655,8 @@ def synthetic_pick_and_place(
         "at least one block": len(blocks) >= 1,
         "one place per block (or one place)": len(places) == len(blocks),
         "grip_ramp >= 0": grip_ramp >= 0.0,
-        "approach_height, lift_height, retreat_height >= 0": min(
-            approach_height, lift_height, retreat_height
+        "approach_height, lift_height, carry_height, retreat_height >= 0": min(
+            approach_height, lift_height, carry_height, retreat_height
         )
         >= 0.0,
         "yaws of shape (N,)": yaws is None or np.shape(yaws) == (len(blocks),),
@@ -733,19 +737,27 @@ def synthetic_pick_and_place(
         if yaws is not None:
             turns.append((first_leg_begin + (lead_time if i == 0 else 0.0), first_leg_end, yaws[i]))
         grasped = descent.positions[-1]
-        lift_to = [grasped[0], grasped[1], max(grasped[2] + lift_height, place[2])]
-        leg(np.array(lift_to), 0.0, stop_distance=(0.0, 0.0), curvature=straight)
+        carry_z = max(grasped[2] + lift_height, place[2], carry_height)
+        leg(
+            np.array([grasped[0], grasped[1], carry_z]),
+            0.0,
+            stop_distance=(0.0, 0.0),
+            curvature=straight,
+        )
         release = rng.uniform(*release_dwell)
         wait = rng.uniform(*release_time)
-        carry = leg(
-            place,
-            release + grip_ramp + wait + step,
+        carry_options = dict(
             curvature=carry_curvature,
             horizontal_bump=True,
             pauses=pauses,
             pause_duration=pause_duration,
             overshoot=overshoot,
         )
+        if carry_height > place[2]:  # over the place goal at the carry height, then down to it
+            over = np.array([place[0], place[1], carry_z])
+            leg(over, 0.0, stop_distance=(0.0, 0.0), **carry_options)
+            carry_options = dict(curvature=straight, pauses=pauses, pause_duration=pause_duration)
+        carry = leg(place, release + grip_ramp + wait + step, **carry_options)
         opens.append(carry.end_time - grip_ramp - wait)
         released = carry.positions[-1]
         last = i == len(blocks) - 1

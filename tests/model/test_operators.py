@@ -491,3 +491,21 @@ def test_a_horizontal_bump_keeps_a_level_reach_level():
         start, goal, seed=2, curvature=(0.2, 0.25), stop_distance=(0.0, 0.0), tremor_std=0.0
     )
     np.testing.assert_array_equal(bumpy.t, level.t)  # the same draws
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pick_and_place_carries_over_a_wall_at_the_carry_height_then_lowers(seed):
+    inside = np.array([0.10, -0.45, 0.09])  # a place goal below the drop box's 0.12 m wall
+    trajectory = synthetic_pick_and_place(
+        HAND_HOME, BLOCKS[seed % 4], inside, seed=seed, tremor_std=0.0, carry_height=0.20
+    )
+    (close,), (open_,) = _edges(trajectory.grip, trajectory.t)
+    carried = _window(trajectory, close, open_)
+    # Away from the block and the place goal (more than 5 cm horizontally from both) the hand
+    # is at the carry height: over the wall, never through it.
+    away = np.all(
+        [np.linalg.norm((carried - p)[:, :2], axis=1) > 0.05 for p in (BLOCKS[seed % 4], inside)],
+        axis=0,
+    )
+    assert away.any() and carried[away, 2].min() >= 0.20 - 1e-4  # (the lift ends on a sample)
+    assert np.linalg.norm(trajectory.position_at(open_) - inside) <= STOP[1] + 1e-9
