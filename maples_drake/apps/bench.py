@@ -5,7 +5,9 @@ is merged into the JSON output under its own keys, plus a function that renders 
 text. Sections: ``"mpc"``, ``"mpc_yaw"`` (the 4-D MPC of yaw mode), ``"realtime_factor"`` (one
 figure per controller of :mod:`maples_drake.assembly.controller_registry`, or of ``bench --controller``) and
 ``"policy"`` (``"policy_us"``, the torch forward, the controller step, data-generation throughput,
-training time); later issues add more by registering them with :func:`bench_section`.
+training time); later issues add more by registering them with :func:`bench_section`
+(``"realtime_pick_and_place"``: the real-time factor of ``diagrams/pick_and_place.yaml``, a gripper
+and free blocks, per controller).
 
 ``mpc``: the instances of :data:`MPC_INSTANCES` (N = 20 and 50; free, the table plane of the
 ``plane`` example of :mod:`maples_drake.solver.examples` (whose reference dips below the table),
@@ -597,6 +599,91 @@ def realtime_500hz_section(
     }
     if errors:
         part["realtime_500hz_notes"] = errors
+    return part
+
+
+# ---------------------------------------------------------------------------------------------
+# Pick and place: the real-time factor with a gripper and free blocks (issue 22)
+# ---------------------------------------------------------------------------------------------
+
+#: Episodes of ``diagrams/pick_and_place.yaml`` per controller for its real-time factor (median).
+REALTIME_PICK_RUNS = 3
+#: The real-time factor every controller should reach on the pick-and-place scenario.
+REALTIME_PICK_TARGET = 5.0
+
+
+def pick_and_place_scenario():
+    """``diagrams/pick_and_place.yaml``: the UR5 with the 2F-85 gripper, free blocks, the goal
+    set following the task's phase; its synthetic operator picks a block into the box."""
+    from maples_drake.assembly.scenario import load_scenario
+    from maples_drake.evaluation.experiments import repository_diagrams
+
+    return load_scenario(repository_diagrams() / "pick_and_place.yaml")
+
+
+def _render_realtime_pick(part: dict[str, Any]) -> str:
+    settings = part["realtime_pick_and_place_settings"]
+    episode = "n/a" if settings["episode_s"] is None else f"{settings['episode_s']:.2f}"
+    lines = [
+        f"Pick-and-place real-time factor ({settings['scenario']}: plant step"
+        f" {settings['plant_time_step_s']} s, control {1.0 / settings['control_period_s']:.0f} Hz;"
+        f" median of {settings['runs']} episodes of {episode} s; build excluded; target"
+        f" {settings['target']:g}x)",
+        "  controller   real-time factor   CPU-time factor   step p50     p99",
+    ]
+    steps = part["controller_step_ms_pick_and_place"]
+    cpu = part.get("realtime_factor_pick_and_place_cpu", {})
+    for name, factor in part["realtime_factor_pick_and_place"].items():
+        step = steps.get(name) or {}
+
+        def ms(key: str, step: dict = step) -> str:
+            value = step.get(key)
+            return "    n/a" if value is None else f"{value:7.3f}"
+
+        cpu_factor = cpu.get(name)
+        lines.append(
+            f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.1f}x':>16}  "
+            f"{'n/a' if cpu_factor is None else f'{cpu_factor:7.1f}x':>16}  "
+            f"{ms('p50')}  {ms('p99')} ms"
+        )
+    for error in part.get("realtime_pick_and_place_notes", []):
+        lines.append(f"note: {error}")
+    return "\n".join(lines)
+
+
+@bench_section("realtime_pick_and_place", render=_render_realtime_pick, takes_controllers=True)
+def realtime_pick_and_place_section(
+    repeats: int, controllers: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """``{"realtime_factor_pick_and_place": {controller: factor}, ...}``: as the
+    ``realtime_factor`` section, on ``diagrams/pick_and_place.yaml`` (a gripper, free blocks in
+    contact, the pick-and-place phase; the paper's 50 Hz control and a 20 ms plant step; seed 0)
+    with :data:`REALTIME_PICK_RUNS` episodes per controller; target
+    :data:`REALTIME_PICK_TARGET`.
+
+    Raises:
+        InputError: a controller of ``controllers`` cannot be built.
+    """
+    del repeats
+    scenario = pick_and_place_scenario()
+    factors, steps, errors, episode_s, cpu_factors = _realtime_factors(
+        scenario, controllers, REALTIME_PICK_RUNS, "pick_and_place_scenario"
+    )
+    part: dict[str, Any] = {
+        "realtime_factor_pick_and_place": factors,
+        "realtime_factor_pick_and_place_cpu": cpu_factors,
+        "controller_step_ms_pick_and_place": steps,
+        "realtime_pick_and_place_settings": {
+            "scenario": "diagrams/pick_and_place.yaml, seed 0",
+            "control_period_s": scenario.control_period,
+            "plant_time_step_s": scenario.robot.plant_time_step,
+            "episode_s": episode_s,
+            "runs": REALTIME_PICK_RUNS,
+            "target": REALTIME_PICK_TARGET,
+        },
+    }
+    if errors:
+        part["realtime_pick_and_place_notes"] = errors
     return part
 
 

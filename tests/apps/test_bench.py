@@ -56,3 +56,22 @@ def test_bad_markdown_path_is_exit_2_before_anything_runs(where, tmp_path, capsy
     assert err.count("\n") == 1 and "--markdown" in err
     assert not ran
     assert not (tmp_path / "missing").exists()
+
+
+def test_the_pick_and_place_section_times_the_gripper_scenario_at_50_hz(monkeypatch):
+    seen = {}
+
+    def fake_factors(scenario, controllers, runs, first_step_scenario):
+        seen.update(scenario=scenario, runs=runs, first=first_step_scenario)
+        steps = {"mpc": {"p50": 0.2, "p99": 3.0}}
+        return {"mpc": 6.5}, steps, [], 8.4, {"mpc": 9.0}
+
+    monkeypatch.setattr(bench, "_realtime_factors", fake_factors)
+    part = bench.SECTIONS["realtime_pick_and_place"].run(1, ["mpc"])
+    scenario = seen["scenario"]
+    assert scenario.gripper is not None and scenario.robot.free_blocks
+    assert scenario.control_period == 0.02 and scenario.robot.plant_time_step == 0.02
+    assert seen["runs"] == bench.REALTIME_PICK_RUNS
+    assert getattr(bench, seen["first"])().name == scenario.name  # the fresh-process step too
+    text = bench.SECTIONS["realtime_pick_and_place"].render(part)
+    assert "pick_and_place.yaml" in text and "target 5x" in text and "6.5x" in text

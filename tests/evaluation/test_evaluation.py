@@ -449,6 +449,8 @@ _UNITS = {
     "[–]": 1.0,
     "[m²/s]": 1.0,
     "[m/s]": 1.0,
+    "[count]": 1.0,
+    "[episodes]": 1.0,
 }
 
 
@@ -486,7 +488,7 @@ def test_report_numbers_are_the_ones_in_metrics_json(quick_evaluation):
             checked += 1
 
     # One table per experiment: metric rows x controller columns.
-    keys = {label: key for label, key, _ in markdown.ROWS}
+    keys = {label: key for label, key, _ in (*markdown.ROWS, *markdown.PICK_ROWS)}
     for name in experiments.EXPERIMENTS:
         entry = numbers["experiments"][name]
         table = tables[entry["title"]][0]
