@@ -182,6 +182,20 @@ def pick_and_place_phases(scenario: Scenario) -> bool:
     )
 
 
+def free_block_yaws(scenario: Scenario) -> np.ndarray | None:
+    """(B,) how far each free block is turned about the vertical (rad): in yaw mode, its goal's
+    grasp yaw (``goals[i].yaw_deg``, the rotated scene of ``diagrams/pick_rotated_blocks.yaml``),
+    so that the fingers must line up with the block's faces; None (as the scene file stands
+    them) without free blocks, out of yaw mode or with the default goals."""
+    if not (scenario.robot.free_blocks and scenario.yaw.enabled and scenario.goals):
+        return None
+    return goal_yaws(scenario)
+
+
+#: A place goal's grasp symmetry in yaw mode: a cube goes into the box at any of four yaws.
+PLACE_SYMMETRY = 4
+
+
 #: Default place goal: this far (m) above the drop box opening's centre, so that a held 5 cm
 #: block (its centre at the TCP) clears the box's walls.
 PLACE_HEIGHT_ABOVE_BOX = 0.05

@@ -109,8 +109,19 @@ def make_safety_stage(scenario: Scenario) -> SafetyStage:
 
 def goal_grasps(scenario: Scenario, num_goals: int) -> tuple[np.ndarray, np.ndarray]:
     """(G,) grasp yaws ψ_g (rad) and (G,) symmetries n of ``num_goals`` goal slots: the
-    scenario's when it has that many goals, else 0 and 1 (a goal source of another size)."""
+    scenario's when it has that many goals; with the pick-and-place phase's slots (the blocks,
+    then the place goals) the blocks' and, for each place goal, yaw 0 with
+    :data:`~maples_drake.assembly.arguments.PLACE_SYMMETRY`; else 0 and 1 (a goal source of
+    another size)."""
     yaws, symmetries = arguments.goal_yaws(scenario), arguments.goal_symmetries(scenario)
+    places = num_goals - len(yaws)
+    if arguments.pick_and_place_phases(scenario) and places == len(arguments.place_goals(scenario)):
+        # The phase's goal slots: the blocks (their grasp yaws), then the place goals (a cube
+        # goes in at any of four yaws: no turn back to one of them).
+        yaws = np.concatenate([yaws, np.zeros(places)])
+        symmetries = np.concatenate(
+            [symmetries, np.full(places, arguments.PLACE_SYMMETRY, dtype=int)]
+        )
     if len(yaws) != num_goals:
         return np.zeros(num_goals), np.ones(num_goals, dtype=int)
     return yaws, symmetries
@@ -134,6 +145,7 @@ def add_scenario_robot(
         arm=arguments.arm(config),
         gripper=arguments.gripper(scenario.gripper),
         free_blocks=config.free_blocks,
+        block_yaws=arguments.free_block_yaws(scenario),
         stiffness=stiffness,
         damping=damping,
         control_period=scenario.control_period,

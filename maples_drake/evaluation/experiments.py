@@ -31,6 +31,9 @@ pick_and_   ``diagrams/pick_and_place.yaml`` (a gripper, free blocks, the goal s
 place       following the task's phase): each surrogate of
             :func:`~maples_drake.evaluation.surrogates.surrogate_pick_and_place` picks a
             block and opens over the drop box; :func:`pick_and_place_metrics` per episode
+pick_and_   ``diagrams/pick_and_place_rotated.yaml`` (yaw mode, the blocks turned): the    issue 22
+place_yaw   surrogates in turn with a yaw input that is imprecise (10–30° past or short
+            of the grasp yaw) or absent, as in ``yaw``
 ========== ============================================================================ ===========
 
 The computation-time figure (Fig. 10) needs no episodes of its own: it pools the per-step
@@ -96,6 +99,7 @@ EXPERIMENTS = (
     "obstacle",
     "yaw",
     "pick_and_place",
+    "pick_and_place_yaw",
     "computation",
 )
 """Every experiment, in report order (``computation`` pools the others' timings)."""
@@ -110,6 +114,7 @@ TITLES = {
     "obstacle": "Obstacle on the operator's path: a 5 cm sphere that every controller must avoid",
     "yaw": "Rotated blocks: position and yaw, the operator's yaw imprecise or absent",
     "pick_and_place": "Pick and place: a gripper, free blocks, surrogate operators",
+    "pick_and_place_yaw": "Pick and place in the rotated scene: the operator's yaw imprecise or absent",
     "computation": "Computation time per control step (Fig. 10)",
 }
 """Section title of each experiment in the report."""
@@ -168,6 +173,8 @@ class Sizes:
     """Operators of the yaw experiment (the kinds of :data:`YAW_INPUTS` in turn)."""
     pick_and_place_seeds: int = 4
     """Operators per surrogate kind in the pick-and-place experiment."""
+    pick_and_place_yaw: int = 12
+    """Operators of the rotated-scene pick and place (the kinds of :data:`YAW_INPUTS` in turn)."""
 
 
 FULL = Sizes()
@@ -183,6 +190,7 @@ QUICK = Sizes(
     obstacle=2,
     yaw=3,
     pick_and_place_seeds=1,
+    pick_and_place_yaw=3,
 )
 """``--quick``: every experiment and controller with few episodes (CI)."""
 
@@ -631,6 +639,54 @@ def pick_and_place(scenario: Scenario, controllers: tuple[str, ...], count: int,
     return _specs("pick_and_place", controllers, operators)
 
 
+def default_pick_and_place_yaw_scenario() -> Scenario:
+    """``diagrams/pick_and_place_rotated.yaml``: pick and place in yaw mode, the blocks turned.
+
+    Raises:
+        InputError: when the file is missing or invalid.
+    """
+    return load_scenario(repository_diagrams() / "pick_and_place_rotated.yaml")
+
+
+def pick_and_place_yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
+    """``count`` operators of the rotated scene: operator i is the surrogate ``i mod 6``
+    (:data:`~maples_drake.evaluation.surrogates.SURROGATE_KINDS`) picking block ``i mod B``
+    into the box, with the yaw input ``i mod 3`` of :data:`YAW_INPUTS`: none, or a turn during
+    the approach to the block's grasp yaw nearest home (0) plus (``over``) or minus (``under``)
+    an angle drawn from :data:`YAW_OFFSET_DEG`; seeds from ``80 000 + seed``. Controllers that
+    do not build in yaw mode are left out."""
+    controllers = tuple(c for c in controllers if controller_registry.runs_in_yaw_mode(c))
+    blocks = arguments.goal_positions(scenario)
+    grasp_yaws = arguments.goal_yaws(scenario)
+    symmetries = arguments.goal_symmetries(scenario)
+    place = arguments.place_goals(scenario)[0]
+    start = home_start(scenario)
+    operators = []
+    for i in range(count):
+        j = i % len(blocks)
+        kind = YAW_INPUTS[i % len(YAW_INPUTS)]
+        rng = np.random.default_rng([seed, 22, i])
+        offset = math.radians(rng.uniform(*YAW_OFFSET_DEG))
+        yaws = None
+        if kind != "no yaw input":
+            grasp = float(nearest_grasp_yaw(0.0, grasp_yaws[j], symmetries[j]))
+            direction = 1.0 if grasp >= 0.0 else -1.0
+            yaws = np.array([grasp + (direction if kind == "over" else -direction) * offset])
+        trajectory = surrogate_pick_and_place(
+            SURROGATE_KINDS[i % len(SURROGATE_KINDS)],
+            start,
+            blocks[j],
+            place,
+            seed=80_000 + seed + i,
+            yaws=yaws,
+            carry_height=scenario.operator.synthetic.carry_height,
+        )
+        changed = with_operator(scenario, seed=seed + i, goal=j)
+        changed.duration = trajectory.duration
+        operators.append(dict(scenario=changed, operator=trajectory, target_goal=j, group=kind))
+    return _specs("pick_and_place_yaw", controllers, operators)
+
+
 def pick_and_place_episode(log: EpisodeLog, scenario: Scenario, target: int) -> dict[str, Any]:
     """The pick-and-place figures of an episode whose operator picks block ``target``:
     :func:`~maples_drake.assembly.diagram.episode_pick_and_place` under ``pick_and_place``, and
@@ -713,6 +769,9 @@ def plan(
             controllers,
             sizes.pick_and_place_seeds,
             seed,
+        ),
+        "pick_and_place_yaw": pick_and_place_yaw(
+            default_pick_and_place_yaw_scenario(), controllers, sizes.pick_and_place_yaw, seed
         ),
     }
 

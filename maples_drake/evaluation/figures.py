@@ -293,7 +293,7 @@ def _block_heights(
         ax.axhline(opening, color="0.4", ls="--", lw=0.7)
         ax.set_title(controller_registry.label(name))
         ax.set_xlabel("time [s]")
-    axes[0].set_ylabel("picked block's height [m] (dashed: box opening)")
+    axes[0].set_ylabel("block height [m]; dashed: box opening")
     return _save(figure, path)
 
 
@@ -322,7 +322,7 @@ def _block_ends(results: Sequence[EpisodeResult], controllers: Sequence[str], pa
         ax.set_title(controller_registry.label(name))
         ax.set_xlabel("x [m]")
         ax.set_aspect("equal")
-    axes[0].set_ylabel("y [m] (squares: start; outline: the box's inside)")
+    axes[0].set_ylabel("y [m]; squares: start, outline: box")
     return _save(figure, path)
 
 
@@ -401,15 +401,12 @@ def write_figures(
         made["obstacle"].append(
             _obstacle_clearance(by_experiment["obstacle"], controllers, out / "obstacle.png")
         )
-    if by_experiment["pick_and_place"]:
-        made["pick_and_place"] += [
-            _block_heights(
-                by_experiment["pick_and_place"], controllers, out / "pick_and_place_heights.png"
-            ),
-            _block_ends(
-                by_experiment["pick_and_place"], controllers, out / "pick_and_place_ends.png"
-            ),
-        ]
+    for name in ("pick_and_place", "pick_and_place_yaw"):
+        if by_experiment[name]:
+            made[name] += [
+                _block_heights(by_experiment[name], controllers, out / f"{name}_heights.png"),
+                _block_ends(by_experiment[name], controllers, out / f"{name}_ends.png"),
+            ]
     if any(recorded_steps(mine).size for mine in by_controller(results).values()):
         made["computation"].append(
             _computation_histogram(results, controllers, out / "fig10_computation_time.png")

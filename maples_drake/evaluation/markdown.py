@@ -317,7 +317,7 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
         lines += [f"## {entry['title']}", ""]
         if name == "computation":
             lines += _computation_lines(entry, controllers)
-        elif name == "pick_and_place":
+        elif name in ("pick_and_place", "pick_and_place_yaw"):
             lines += [f"{entry['operators']} operators.", ""]
             lines += _captioned(
                 "Each operator picks one block and opens over the drop box. Placed: the block "
@@ -327,7 +327,8 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
                 "block's counts are what the assistance saw from the gripper's width.",
                 pick_table(entry, controllers),
             )
-            lines += _group_tables(entry, controllers, "surrogate")
+            what = "surrogate" if name == "pick_and_place" else "yaw input"
+            lines += _group_tables(entry, controllers, what)
         else:
             lines += [f"{entry['operators']} operators.", ""]
             lines += experiment_table(entry, controllers) + [""]

@@ -29,7 +29,7 @@ from maples_drake.evaluation.experiments import (
 from maples_drake.model.metrics import aggregate, bootstrap_interval, wilson_interval
 from maples_drake.model.operators import axis_angle_rotation
 
-NOT_IN_SUMMARY = ("obstacle", "yaw", "pick_and_place")
+NOT_IN_SUMMARY = ("obstacle", "yaw", "pick_and_place", "pick_and_place_yaw")
 """Experiments left out of the main table's pooled figures (reported in their own section)."""
 
 
@@ -375,7 +375,14 @@ def collect(
                 c: _controller_numbers(grouped[c], mine, c) for c in controllers if c in grouped
             },
         }
-        if name in ("rotated", "surrogates", "packed", "yaw", "pick_and_place"):
+        if name in (
+            "rotated",
+            "surrogates",
+            "packed",
+            "yaw",
+            "pick_and_place",
+            "pick_and_place_yaw",
+        ):
             entry["groups"] = {c: _groups(grouped[c]) for c in controllers if c in grouped}
         if name == "rotated":
             entry["invariance"] = {c: _invariance(grouped[c]) for c in controllers if c in grouped}

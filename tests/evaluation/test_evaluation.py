@@ -371,7 +371,7 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
     assert list(numbers["experiments"]) == list(experiments.EXPERIMENTS)
     for name, entry in numbers["experiments"].items():
         expected = controllers
-        if name == "yaw":  # only the controllers that build in yaw mode (not the guarded policy)
+        if name in ("yaw", "pick_and_place_yaw"):  # the controllers that build in yaw mode
             expected = tuple(c for c in controllers if c != "guarded")
         assert list(entry["controllers"]) == list(expected), name
         if name != "computation":
@@ -382,7 +382,8 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
     for record in episodes:  # every metric key, per episode
         for key in SPEC_METRIC_KEYS:
             assert key in record, key
-        assert record["intended_goal"] == record["target_goal"]
+        if not record["experiment"].startswith("pick_and_place"):  # (those end at the box)
+            assert record["intended_goal"] == record["target_goal"]
     assert numbers["safety"]["constraint_violations"] == 0
     assert numbers["safety"]["command_speed_violations"] == 0
     assert numbers["safety"]["tool_speed_violations"] == 0
