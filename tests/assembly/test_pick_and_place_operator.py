@@ -81,3 +81,25 @@ def test_a_bad_synthetic_task_is_one_line_exit_2_nothing_written(tmp_path, capsy
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and str(scenario) in lines[0] and f"'{field}'" in lines[0], lines
     assert not out.exists()
+
+
+def test_the_rotated_scene_turns_the_free_blocks_and_gives_the_phase_their_grasp_yaws():
+    from maples_drake.assembly.diagram import build_diagram, goal_grasps
+
+    scenario = load_scenario(REPO / "diagrams" / "pick_and_place_rotated.yaml")
+    turned = np.radians([25.0, -35.0, 40.0, -20.0])  # the file's yaw_deg
+    np.testing.assert_allclose(arguments.free_block_yaws(scenario), turned)
+    yaws, symmetries = goal_grasps(scenario, 4 + 1)  # the blocks, then the one place goal
+    np.testing.assert_allclose(yaws, [*turned, 0.0])
+    assert symmetries.tolist() == [4, 4, 4, 4, 4]
+    maples = build_diagram(scenario, controller="teleop")
+    plant = maples.robot.plant
+    context = plant.CreateDefaultContext()
+    for block, yaw, centre in zip(maples.robot.blocks, turned, block_centres(), strict=True):
+        X_WB = block.EvalPoseInWorld(context)
+        R = X_WB.rotation().matrix()
+        assert np.arctan2(R[1, 0], R[0, 0]) == pytest.approx(yaw, abs=1e-9)
+        np.testing.assert_allclose(X_WB.translation(), centre, atol=1e-12)
+    # Out of yaw mode the same file's blocks stand as the scene file has them.
+    scenario.yaw.enabled = False
+    assert arguments.free_block_yaws(scenario) is None
