@@ -184,15 +184,15 @@ def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: st
         ("success rate [%]", "success", 100.0),
         ("final goal error, median [mm]", "final_goal_error_median_m", 1e3),
     ]
-    if any("placed" in values for values in entry["groups"][present[0]].values()):
-        measures = [
-            ("placed [%]", "placed", 100.0),
-            ("time to place, median [s]", "time_to_place_median_s", 1.0),
-        ]
     if any("grasp_success" in values for values in entry["groups"][present[0]].values()):
         measures += [
             ("grasp success [%]", "grasp_success", 100.0),
             ("final yaw error, median [°]", "final_yaw_error_median_deg", 1.0),
+        ]
+    if any("placed" in values for values in entry["groups"][present[0]].values()):
+        measures = [  # pick and place: the reach's end-of-episode figures do not apply
+            ("placed [%]", "placed", 100.0),
+            ("time to place, median [s]", "time_to_place_median_s", 1.0),
         ]
     for label, key, scale in measures:
         rows = [
