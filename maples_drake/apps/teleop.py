@@ -6,16 +6,19 @@ replayed trajectory:
 - ``--input meshcat`` (default): :class:`~maples_drake.systems.meshcat_operator.MeshcatOperatorSource`,
   a cursor moved from the Meshcat page by the keys W/S (±x), A/D (±y), E/Q (±z), a gamepad's
   sticks, or the three position sliders (in yaw mode also turned by Z/C, the right stick's
-  horizontal axis and a yaw slider);
+  horizontal axis and a yaw slider; with a gripper the space bar opens and closes it and a
+  gamepad's right trigger sets the grip);
 - ``--input udp``: :class:`~maples_drake.systems.udp_operator.UdpOperatorSource`, positions from a
   pose stream (:mod:`maples_drake.model.pose_stream`; try ``maples-drake send-poses``), which stops the
-  robot smoothly when the stream does.
+  robot smoothly when the stream does; with a gripper the stream's grip drives it (held while the
+  stream is lost).
 
 The simulator is paced at ``realtime_rate`` × wall-clock time and advanced in short chunks until
 ``duration`` (0: until Ctrl-C). The assistance takes over near goals exactly as in simulation.
 """
 
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +27,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
 
+from maples_drake.apps.teleop_outputs import TeleopOutputs
 from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import MaplesDiagram, build_diagram
 from maples_drake.assembly.recording import write_replay
@@ -45,6 +49,8 @@ class TeleopResult:
     nearest_goal: int
     goal_distance_m: float
     maples: MaplesDiagram
+    gripper_width_m: float | None = None  # the gripper's measured width (None: no gripper)
+    grip_command: float | None = None  # the grip command it was given last (0 open … 1 closed)
 
 
 def make_live_source(scenario, kind: str, *, meshcat: Meshcat, port: int | None) -> LeafSystem:
@@ -66,6 +72,7 @@ def make_live_source(scenario, kind: str, *, meshcat: Meshcat, port: int | None)
             yaw=scenario.yaw.enabled,
             yaw_speed=live.yaw_speed,
             key_yaw_step_deg=live.key_yaw_step_deg,
+            grip=scenario.gripper is not None,
         )
     if kind == "udp":
         import dataclasses
@@ -100,6 +107,9 @@ def run_teleop(
     realtime_rate: float = 1.0,
     meshcat: Meshcat | None = None,
     quiet: bool = False,
+    until: Callable[[], bool] | None = None,
+    mcap: str | Path | None = None,
+    foxglove_port: int | None = None,
 ) -> TeleopResult:
     """Runs a live teleoperation session; returns where the robot ended.
 
@@ -114,6 +124,12 @@ def run_teleop(
         realtime_rate: simulator pace, × wall-clock time.
         meshcat: a Meshcat to use (default: a new one; its URL is printed).
         quiet: print nothing.
+        until: also ends the session once this returns True (asked every ``CHUNK_S`` of
+            simulated time; an embedding application's stop button, say).
+        mcap: also write the session as ``episode.mcap`` here at the end
+            (:mod:`maples_drake.apps.teleop_outputs`).
+        foxglove_port: also stream the live loop to Foxglove on ``127.0.0.1:foxglove_port``
+            (0: a free port), as :mod:`maples_drake.apps.teleop_outputs` says; None: no stream.
     """
     if duration < 0.0:
         raise InputError(f"must be ≥ 0, got {duration}", field="duration")
@@ -122,17 +138,20 @@ def run_teleop(
     scenario = load_scenario(scenario_path)
     meshcat = meshcat or Meshcat()
     source = make_live_source(scenario, input_kind, meshcat=meshcat, port=port)
+    outputs = None
     try:
         maples = build_diagram(
             scenario, controller=controller, operator_source=source, meshcat=meshcat
         )
+        outputs = TeleopOutputs(maples, mcap=mcap, foxglove_port=foxglove_port)
         if not quiet:
             print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
             if input_kind == "meshcat":
                 turn = ", Z/C (±yaw)" if scenario.yaw.enabled else ""
+                grip = ", Space (open/close the gripper)" if scenario.gripper else ""
                 print(
-                    f"Drive the orange cursor with W/S (±x), A/D (±y), E/Q (±z){turn} in the"
-                    " Meshcat page, a gamepad, or the sliders; Ctrl-C ends.",
+                    f"Drive the orange cursor with W/S (±x), A/D (±y), E/Q (±z){turn}{grip} in"
+                    " the Meshcat page, a gamepad, or the sliders; Ctrl-C ends.",
                     file=sys.stderr,
                 )
             else:
@@ -140,6 +159,7 @@ def run_teleop(
                     f"Listening for poses on udp://{source.config.host}:{source.port}; Ctrl-C ends.",
                     file=sys.stderr,
                 )
+            outputs.announce()
         if html:
             meshcat.StartRecording()
         simulator = Simulator(maples.diagram)
@@ -148,15 +168,21 @@ def run_teleop(
         context = simulator.get_mutable_context()
         try:
             while duration == 0.0 or context.get_time() < duration - 1e-9:
+                if until is not None and until():
+                    break
                 end = context.get_time() + CHUNK_S
                 simulator.AdvanceTo(min(end, duration) if duration else end)
+                outputs.after_chunk(context)
         except KeyboardInterrupt:
             pass
+        outputs.finish(context)
         if html:
             meshcat.StopRecording()
             meshcat.PublishRecording()
             write_replay(meshcat, html)
     finally:
+        if outputs is not None:
+            outputs.close()
         close = getattr(source, "close", None)
         if close is not None:
             close()
@@ -172,10 +198,22 @@ def run_teleop(
     distances = np.where(valid, np.linalg.norm(goals - tool, axis=1), np.inf)
     j = int(np.argmin(distances))
     result = TeleopResult(context.get_time(), np.array(tool), j, float(distances[j]), maples)
+    if maples.robot.gripper is not None:
+        gripper_context = maples.diagram.GetSubsystemContext(maples.robot.gripper, context)
+        result.gripper_width_m = float(maples.robot.gripper_width.Eval(gripper_context)[0])
+        result.grip_command = float(maples.robot.grip_command.Eval(gripper_context)[0])
+    grip = ""
+    if result.gripper_width_m is not None:
+        grip = (
+            f", gripper {result.gripper_width_m * 1e3:.1f} mm wide"
+            f" (grip command {result.grip_command:g})"
+        )
     if not quiet:
         print(
             f"teleop ended at t = {result.simulated_time_s:.2f} s: tool at"
             f" {np.array2string(result.tool_position, precision=3)} m, nearest goal {j}"
-            f" ({result.goal_distance_m * 1e3:.1f} mm)" + (f"; replay in {html}" if html else "")
+            f" ({result.goal_distance_m * 1e3:.1f} mm){grip}"
+            + (f"; replay in {html}" if html else "")
+            + (f"; episode in {mcap}" if mcap else "")
         )
     return result

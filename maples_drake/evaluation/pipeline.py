@@ -40,6 +40,7 @@ def evaluate(
     controllers: Sequence[str] | None = None,
     scenario: str | Path | None = None,
     only: Sequence[str] | None = None,
+    replay_mcap: bool = False,
 ) -> tuple[dict[str, Any], Path]:
     """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
 
@@ -63,6 +64,8 @@ def evaluate(
         scenario: the pick task whose robot, goals and operator the experiments use (default
             ``diagrams/pick_four_blocks.yaml``); the packed-goals experiment runs on its robot
             (:func:`~maples_drake.evaluation.experiments.default_scenarios`).
+        replay_mcap: also write each replayed episode as an MCAP beside its page
+            (``evaluate --replay ... --mcap``).
 
         only: run only these experiments (``evaluate --experiment``; the computation time
             pools theirs); default: every one.
@@ -84,6 +87,8 @@ def evaluate(
             source="arguments",
             field="--experiment",
         )
+    if replay_mcap and not replay:
+        raise InputError("--mcap goes with --replay", source="arguments", field="--mcap")
     sizes = experiments.QUICK if quick else experiments.FULL
     pick, packed = experiments.default_scenarios(scenario)
     controllers, unavailable = experiments.available_controllers(pick, requested=controllers)
@@ -116,7 +121,9 @@ def evaluate(
     figure_paths = figures.write_figures(results, collected, out)
     for name, paths in figure_paths.items():
         collected["experiments"][name]["figures"] = paths
-    collected["evaluation"]["replays"] = replays.record(chosen, results, out, progress=progress)
+    collected["evaluation"]["replays"] = replays.record(
+        chosen, results, out, progress=progress, mcap=replay_mcap
+    )
     collected["evaluation"]["wall_time_s"] = time.perf_counter() - start
     write_metrics_json(out / "metrics.json", collected)
     records = numbers.episode_records(results)

@@ -202,3 +202,21 @@ def test_bad_arguments_are_refused(bad):
     args = dict(num_objects=2, place_goals=BOX, period=PERIOD, closed_width=0.0) | bad
     with pytest.raises(ValueError):
         PickPlacePhase(**args)
+
+
+def test_the_width_is_read_only_once_the_fingers_have_stopped():
+    b = Bench(settle_time=0.04)
+    b.set(tool=BLOCKS[0], grip=1.0)
+
+    def step(width: float) -> float:  # exactly one update of the block, a period later
+        b.set(width=width)
+        b.context.SetDiscreteState(b.dut.EvalUniquePeriodicDiscreteUpdate(b.context))
+        b.context.SetTime(b.context.get_time() + PERIOD)
+        return b.phase()["phase"]
+
+    assert step(0.085) == REACH
+    for width in (0.083, 0.081, 0.079, 0.077):  # closing at 0.1 m/s: 2 mm per period
+        assert step(width) == REACH  # still moving: not read, however wide
+    assert step(0.0505) == REACH  # met the block: 26.5 mm in the last period
+    assert step(0.0505) == HOLD  # stopped: read
+    assert b.phase()["held"] == 0  # block 0, under the tool
