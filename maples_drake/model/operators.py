@@ -12,7 +12,8 @@ gently curved path that stops 1-4 cm short of the goal (people stop near, not on
 let the assistance finish the job), optional hesitation pauses and a little tremor. They stand in
 for recorded demonstrations in tests, simulations and training data (Algorithm 1, docs/learning.md),
 which also uses the augmentation helpers at the end of this module (scaling and rotating about the
-goal, translating).
+goal, translating). :func:`synthetic_pick_and_place` chains such reaches into a pick and place,
+with the grip command: approach, descend, dwell and close, lift, carry, lower, open, retreat.
 
 Pure numpy; nothing here imports Drake.
 """
