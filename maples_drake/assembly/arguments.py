@@ -182,6 +182,20 @@ def pick_and_place_phases(scenario: Scenario) -> bool:
     )
 
 
+def free_block_yaws(scenario: Scenario) -> np.ndarray | None:
+    """(B,) how far each free block is turned about the vertical (rad): in yaw mode, its goal's
+    grasp yaw (``goals[i].yaw_deg``, the rotated scene of ``diagrams/pick_rotated_blocks.yaml``),
+    so that the fingers must line up with the block's faces; None (as the scene file stands
+    them) without free blocks, out of yaw mode or with the default goals."""
+    if not (scenario.robot.free_blocks and scenario.yaw.enabled and scenario.goals):
+        return None
+    return goal_yaws(scenario)
+
+
+#: A place goal's grasp symmetry in yaw mode: a cube goes into the box at any of four yaws.
+PLACE_SYMMETRY = 4
+
+
 #: Default place goal: this far (m) above the drop box opening's centre, so that a held 5 cm
 #: block (its centre at the TCP) clears the box's walls.
 PLACE_HEIGHT_ABOVE_BOX = 0.05
@@ -197,11 +211,15 @@ def place_goals(scenario: Scenario) -> np.ndarray:
 
 def place_region(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` corners (m, W) of the box in which a released block counts as placed:
-    the drop box's inside for the default place goal; else a 0.18 m square column under the
-    first place goal, from the table up to 5 cm above it."""
+    the drop box's inside for the default place goal and for place goals that are all over the
+    box's inside (x and y); else a 0.18 m square column under the first place goal, from the
+    table up to 5 cm above it."""
     offset = arm(scenario.robot).scene_offset
-    if not scenario.place_goals:
-        return drop_box_inside(offset)
+    inside = drop_box_inside(offset)
+    goals = place_goals(scenario)
+    over_box = np.all((goals[:, :2] >= inside[0][:2]) & (goals[:, :2] <= inside[1][:2]))
+    if not scenario.place_goals or over_box:
+        return inside
     goal = place_goals(scenario)[0]
     half = np.array([0.09, 0.09, 0.0])
     lower, upper = goal - half, goal + half + [0.0, 0.0, 0.05]

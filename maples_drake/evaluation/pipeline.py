@@ -39,6 +39,7 @@ def evaluate(
     replay: Sequence[str] = (),
     controllers: Sequence[str] | None = None,
     scenario: str | Path | None = None,
+    only: Sequence[str] | None = None,
     replay_mcap: bool = False,
 ) -> tuple[dict[str, Any], Path]:
     """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
@@ -66,15 +67,26 @@ def evaluate(
         replay_mcap: also write each replayed episode as an MCAP beside its page
             (``evaluate --replay ... --mcap``).
 
+        only: run only these experiments (``evaluate --experiment``; the computation time
+            pools theirs); default: every one.
+
     Raises:
-        InputError: bad ``workers``, selector, controller or scenario, before anything runs or
-            is written.
+        InputError: bad ``workers``, selector, controller, scenario or experiment name, before
+            anything runs or is written.
     """
     start = time.perf_counter()
     out = Path(out)
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}", source="arguments")
+    runnable = [name for name in experiments.EXPERIMENTS if name != "computation"]
+    unknown = [name for name in only or () if name not in runnable]
+    if unknown:
+        raise InputError(
+            f"unknown experiment {unknown[0]!r}; use one of {', '.join(runnable)}",
+            source="arguments",
+            field="--experiment",
+        )
     if replay_mcap and not replay:
         raise InputError("--mcap goes with --replay", source="arguments", field="--mcap")
     sizes = experiments.QUICK if quick else experiments.FULL
@@ -83,6 +95,8 @@ def evaluate(
     planned = experiments.plan(
         controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed
     )
+    if only:
+        planned = {name: specs for name, specs in planned.items() if name in only}
     specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
     chosen = replays.select(
         replay, planned, controllers=controllers, unavailable=unavailable, quick=quick
@@ -97,6 +111,7 @@ def evaluate(
         "workers": None if ray_address else workers,
         "ray_address": ray_address,
         "sizes": dataclasses.asdict(sizes),
+        "experiments": list(only) if only else None,
         "episode_wall_time_s": sum(r.wall_time_s for r in results),
     }
     collected = numbers.collect(
