@@ -11,8 +11,8 @@ place_goals:              # inside the drop box (opening at z = 0.12, floor 0.01
                           # through the floor at the 20 ms plant step; from 5-8 cm none did)
 pick_and_place:
   phases: true
-  width_margin: 0.004     # m: wider than closed by this after settle_time = holding
-  settle_time: 0.6        # s
+  width_margin: 0.004     # m: stopped wider than closed by this = holding
+  settle_time: 0.2        # s; then the width is read once the fingers have stopped
   grasp_radius: 0.05      # m
   perception_noise_std: 0.0
   perception_latency_steps: 0
@@ -48,6 +48,8 @@ seed: 0
 robot:
   plant_time_step: 0.02   # holds a grasped block to 0.02 mm over 2 s (kLagged contact)
   free_blocks: true
+  max_tracking_error: 0.02  # rad: a blocked arm (a fingertip on a block) restarts its reference
+                            # at 0.02 rad of lag instead of lurching after 0.2 rad when freed
 gripper:
   max_width: 0.085
   max_force: 100.0
