@@ -1,5 +1,7 @@
 """GoalWeight: paper eq. 2 per knot on goals given at run time and predicted over the horizon,
-against eq. 2 written out by hand (scalar Python / numpy here, not the compiled kernel)."""
+against eq. 2 written out by hand (scalar Python / numpy here, not the compiled kernel); in yaw
+mode, the grasp yaw and symmetry of the goal nearest each knot, against the nearest goal found by
+hand."""
 
 import math
 
@@ -23,6 +25,9 @@ def rotation_z(angle):
 
 
 ROTATIONS = np.stack([rotation_z(0.3), rotation_z(-1.1), rotation_z(2.0)])
+#: Yaw mode: each goal's grasp yaw (rad) and symmetry (the grasp repeats every 2π/symmetry).
+YAWS = np.array([0.3, -1.2, 2.5])
+SYMMETRIES = np.array([4, 1, 2])
 
 
 def by_hand(x_ref, goals, velocities=None, valid=None, dt=DT):
@@ -52,7 +57,8 @@ def by_hand(x_ref, goals, velocities=None, valid=None, dt=DT):
     return np.array(weights), np.array(indices), np.array(nearest, dtype=float)
 
 
-def make_dut(horizon, rotations=ROTATIONS, num_goals=3):
+def make_dut(horizon, rotations=ROTATIONS, num_goals=3, yaw=False):
+    grasps = dict(yaw=True, goal_yaws=YAWS, goal_symmetries=SYMMETRIES) if yaw else {}
     return GoalWeight(
         num_goals=num_goals,
         goal_rotations=rotations,
@@ -60,6 +66,7 @@ def make_dut(horizon, rotations=ROTATIONS, num_goals=3):
         beta=BETA,
         horizon=horizon,
         dt=DT,
+        **grasps,
     )
 
 
@@ -75,17 +82,20 @@ def outputs(dut, context):
     }
 
 
-def test_ports():
-    dut = make_dut(horizon=10)
+@pytest.mark.parametrize("yaw", [False, True])
+def test_ports(yaw):
+    dut = make_dut(horizon=10, yaw=yaw)
+    assert dut.num_input_ports() == 2
     inputs = {dut.get_input_port(k).get_name(): dut.get_input_port(k).size() for k in range(2)}
     assert inputs == {"reference_positions": 33, "goals": 21}  # goals: 3 slots of 7
-    sizes = {dut.get_output_port(k).get_name(): dut.get_output_port(k).size() for k in range(4)}
-    assert sizes == {
-        "weight": 11,
-        "nearest_goal": 33,
-        "goal_index": 11,
-        "nearest_goal_rotation": 99,
+    sizes = {
+        dut.get_output_port(k).get_name(): dut.get_output_port(k).size()
+        for k in range(dut.num_output_ports())
     }
+    expected = {"weight": 11, "nearest_goal": 33, "goal_index": 11, "nearest_goal_rotation": 99}
+    if yaw:  # only in yaw mode: the nearest goal's grasp yaw and symmetry per knot
+        expected |= {"nearest_goal_yaw": 11, "nearest_goal_symmetry": 11}
+    assert sizes == expected
 
 
 def test_static_goals_weight_nearest_goal_and_rotation_match_eq_2():
@@ -233,8 +243,9 @@ def test_two_contexts_interleaved_give_the_outputs_of_each_alone():
                     np.testing.assert_array_equal(value, alone[which][step][name], err_msg=name)
 
 
-def test_outputs_follow_both_inputs():
-    dut = make_dut(horizon=3)
+@pytest.mark.parametrize("yaw", [False, True])
+def test_outputs_follow_both_inputs(yaw):
+    dut = make_dut(horizon=3, yaw=yaw)
     for k in range(dut.num_output_ports()):
         for i in range(dut.num_input_ports()):
             assert dut.HasDirectFeedthrough(i, k)
@@ -251,3 +262,41 @@ def test_bad_arguments_are_rejected():
         GoalWeight(num_goals=3, alpha=ALPHA, beta=BETA, horizon=0, dt=DT)
     with pytest.raises(ValueError, match="dt"):
         GoalWeight(num_goals=3, alpha=ALPHA, beta=BETA, horizon=3, dt=0.0)
+    with pytest.raises(ValueError, match="symmetries"):
+        GoalWeight(
+            num_goals=3, alpha=ALPHA, beta=BETA, horizon=3, dt=DT, yaw=True,
+            goal_yaws=YAWS, goal_symmetries=[4, 0, 2],
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="integers"):
+        GoalWeight(
+            num_goals=3, alpha=ALPHA, beta=BETA, horizon=3, dt=DT, yaw=True,
+            goal_yaws=YAWS, goal_symmetries=[4, 1.5, 2],
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the nearest goal's grasp
+# ---------------------------------------------------------------------------------------------
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.lists(st.floats(-0.2, 0.8), min_size=3, max_size=3), min_size=6, max_size=6),
+    st.lists(st.booleans(), min_size=3, max_size=3),
+)
+def test_each_knot_gets_its_nearest_goals_grasp(points, valid):
+    dut = make_dut(horizon=5, yaw=True)
+    context = dut.CreateDefaultContext()
+    x_ref = np.array(points)
+    fix(dut, context, x_ref, GOALS, valid=valid)
+    yaws = dut.GetOutputPort("nearest_goal_yaw").Eval(context)
+    symmetries = dut.GetOutputPort("nearest_goal_symmetry").Eval(context)
+    for i, x in enumerate(x_ref):
+        distances = [
+            math.dist(x, g) if ok else math.inf for g, ok in zip(GOALS, valid, strict=True)
+        ]
+        if not any(valid):  # no goal: yaw 0, symmetry 1
+            assert (yaws[i], symmetries[i]) == (0.0, 1.0)
+            continue
+        j = int(np.argmin(distances))
+        assert (yaws[i], symmetries[i]) == (YAWS[j], SYMMETRIES[j])

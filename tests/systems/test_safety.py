@@ -1,6 +1,7 @@
 """SafetyStage alone: closed-form cases, property tests against Drake's MathematicalProgram
 (OSQP, Clarabel) solving the same QP written out here from the problem data, the cache per Context,
-and small closed loops."""
+and small closed loops; in yaw mode, the yaw-rate rule against the closed-form projection onto
+the feasible interval, and the system's ports, counts and smooth stop."""
 
 from __future__ import annotations
 
@@ -23,8 +24,10 @@ from maples_drake.systems.safety import (
     OUT_OF_RANGE,
     PLANE,
     SPEED,
+    YAW_COUNT_NAMES,
     SafetyStage,
     safe_command,
+    safe_yaw_rate,
 )
 
 TABLE_N = np.array([[0.0, 0.0, 1.0]])
@@ -648,3 +651,106 @@ def test_the_measured_arm_never_enters_the_obstacle_without_a_margin(speed) -> N
         log = simulate(build_diagram(changed, controller="teleop")).log
         closest = min(closest, np.linalg.norm(log.robot - centre, axis=1).min() - radius)
     assert 0.0 <= closest < 0.02, closest  # out, and it did come close
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the yaw-rate rule
+# ---------------------------------------------------------------------------------------------
+
+YAW_PERIOD = 0.02
+OMEGA_MAX, ANGULAR_ACCELERATION = 2.0, 15.0
+YAW_STEP = ANGULAR_ACCELERATION * YAW_PERIOD  # 0.3 rad/s per step
+
+
+@given(
+    st.floats(-20.0, 20.0) | st.sampled_from([math.nan, math.inf, -math.inf]),
+    st.floats(-OMEGA_MAX, OMEGA_MAX),
+    st.floats(0.01, 5.0),
+    st.floats(0.01, 3.0),
+)
+def test_the_yaw_rule_is_the_closest_rate_within_the_box_and_the_acceleration_limit(
+    command, previous, omega_max, step
+):
+    previous = max(-omega_max, min(omega_max, previous))  # a rate sent before is in the box
+    omega, acted = safe_yaw_rate(command, previous, omega_max=omega_max, step_limit=step)
+    assert abs(omega) <= omega_max + 1e-15
+    assert abs(omega - previous) <= step + 1e-12
+    target = command if math.isfinite(command) else 0.0  # non-finite: stop (smoothly)
+    lower, upper = max(-omega_max, previous - step), min(omega_max, previous + step)
+    # Closest point of the interval [lower, upper]: no point of it is nearer the target.
+    assert abs(omega - target) <= min(abs(lower - target), abs(upper - target)) + 1e-12
+    if lower <= target <= upper:
+        assert omega == target
+    assert acted[0] == (0.0 if math.isfinite(command) else 1.0)
+    box_bound = abs(target) > omega_max and (omega == math.copysign(omega_max, target))
+    assert acted[1] == (1.0 if box_bound and abs(abs(target) - omega_max) > 1e-6 else 0.0)
+
+
+def yaw_stage(yaw: bool = True) -> SafetyStage:
+    """A stage over the table; with ``yaw``, also the yaw-rate rule (2 rad/s, 15 rad/s²)."""
+    return SafetyStage(
+        period=YAW_PERIOD,
+        u_max=0.5,
+        plane_normals=np.array([[0.0, 0.0, 1.0]]),
+        plane_offsets=np.array([0.0]),
+        **(dict(omega_max=OMEGA_MAX, max_angular_acceleration=ANGULAR_ACCELERATION) if yaw else {}),
+    )
+
+
+@pytest.mark.parametrize("yaw", [False, True])
+def test_ports_and_yaw_feedthrough(yaw: bool) -> None:
+    dut = yaw_stage(yaw)
+    inputs = ["tool_velocity_command", "tool_position"] + ["tool_yaw_rate_command"] * yaw
+    outputs = ["safe_velocity_command", "sent_velocity_command", "safety_counts"]
+    if yaw:
+        outputs += ["safe_yaw_rate_command", "sent_yaw_rate_command", "yaw_safety_counts"]
+    assert [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())] == inputs
+    assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == outputs
+    if yaw:
+        assert dut.GetInputPort("tool_yaw_rate_command").size() == 1
+        safe = dut.GetOutputPort("safe_yaw_rate_command")
+        assert dut.HasDirectFeedthrough(dut.GetInputPort("tool_yaw_rate_command").get_index(),
+                                        safe.get_index())  # fmt: skip
+        assert dut.GetOutputPort("yaw_safety_counts").size() == len(YAW_COUNT_NAMES)
+
+
+def run_yaw(dut, commands):
+    """Updates the stage once per command (yaw rates); returns the rates sent and the counts."""
+    context = dut.CreateDefaultContext()
+    dut.GetInputPort("tool_velocity_command").FixValue(context, np.zeros(3))
+    dut.GetInputPort("tool_position").FixValue(context, [0.4, 0.0, 0.2])
+    sent = []
+    for k, command in enumerate(commands):
+        context.SetTime(k * YAW_PERIOD)
+        dut.GetInputPort("tool_yaw_rate_command").FixValue(context, [command])
+        context.SetDiscreteState(dut.EvalUniquePeriodicDiscreteUpdate(context))
+        sent.append(dut.GetOutputPort("sent_yaw_rate_command").Eval(context)[0])
+    return np.array(sent), dut.GetOutputPort("yaw_safety_counts").Eval(context)
+
+
+def test_a_step_yaw_rate_ramps_up_at_the_acceleration_limit_and_is_clipped_to_the_box():
+    sent, counts = run_yaw(yaw_stage(), [5.0] * 10)
+    np.testing.assert_allclose(sent[:6], YAW_STEP * np.arange(1, 7), atol=1e-12)  # 0.3 .. 1.8
+    np.testing.assert_allclose(sent[6:], OMEGA_MAX)
+    assert counts.tolist() == [0.0, 4.0, 6.0]  # acceleration during the ramp, then the box
+
+
+def test_a_non_finite_yaw_rate_stops_the_turn_smoothly_and_is_counted():
+    sent, counts = run_yaw(yaw_stage(), [0.9] * 3 + [math.nan] * 6 + [0.9] * 3)
+    np.testing.assert_allclose(sent[:3], [0.3, 0.6, 0.9], atol=1e-12)
+    np.testing.assert_allclose(sent[3:9], [0.6, 0.3, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+    assert counts[0] == 6.0
+    np.testing.assert_allclose(sent[9:], [0.3, 0.6, 0.9], atol=1e-12)
+    assert np.all(np.abs(np.diff(sent)) <= YAW_STEP + 1e-12)
+
+
+def test_the_yaw_rate_output_is_what_the_update_sends():
+    dut = yaw_stage()
+    context = dut.CreateDefaultContext()
+    dut.GetInputPort("tool_velocity_command").FixValue(context, np.zeros(3))
+    dut.GetInputPort("tool_position").FixValue(context, [0.4, 0.0, 0.2])
+    dut.GetInputPort("tool_yaw_rate_command").FixValue(context, [-3.0])
+    safe = dut.GetOutputPort("safe_yaw_rate_command").Eval(context)[0]
+    assert safe == pytest.approx(-YAW_STEP)
+    context.SetDiscreteState(dut.EvalUniquePeriodicDiscreteUpdate(context))
+    assert dut.GetOutputPort("sent_yaw_rate_command").Eval(context)[0] == safe
