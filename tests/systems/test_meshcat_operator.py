@@ -1,8 +1,10 @@
 """The live operator (MeshcatOperatorSource) and ``teleop``: Meshcat input simulated through
 Meshcat's own websocket handler (the messages a browser sends for a key press, a slider drag and a
-gamepad), the cursor's motion compared with the documented rules worked out by hand."""
+gamepad), the cursor's motion (and in yaw mode its yaw) compared with the documented rules worked
+out by hand."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -15,22 +17,23 @@ from maples_drake.assembly.scenario import LiveInput, load_scenario
 from maples_drake.systems.meshcat_operator import (
     KEYS,
     SLIDERS,
+    YAW_KEYS,
+    YAW_SLIDER,
     MeshcatOperatorSource,
     gamepad_velocity,
+    gamepad_yaw_rate,
 )
 from tests.support import PICK, cursor_in_scene, packb
 
 H = 0.02
 START = np.array([0.45, 0.0, 0.30])
-CONFIG = LiveInput(speed=0.25, key_step=0.01, slider_step=0.005)
+CONFIG = LiveInput(
+    speed=0.25, key_step=0.01, slider_step=0.005, yaw_speed=1.5, key_yaw_step_deg=5.0
+)
 SETTINGS = dataclasses.asdict(CONFIG)  # the source's plain arguments
 STEP = CONFIG.speed * H  # most the cursor moves per update, m
-KEY = {keycode: name for name, keycode, _, _ in KEYS}
-
-
-@pytest.fixture(scope="module")
-def meshcat():
-    return Meshcat()
+YAW_LIMIT = CONFIG.yaw_speed * H  # most the cursor turns per update, rad
+KEY = {keycode: name for name, keycode, *_ in (*KEYS, *YAW_KEYS)}
 
 
 def press(meshcat: Meshcat, keycode: str, times: int = 1) -> None:
@@ -49,11 +52,11 @@ def gamepad(meshcat: Meshcat, axes: list[float]) -> None:
 
 
 class Rig:
-    def __init__(self, meshcat: Meshcat):
+    def __init__(self, meshcat: Meshcat, yaw: bool = False):
         meshcat.DeleteAddedControls()
         self.meshcat = meshcat
         self.dut = MeshcatOperatorSource(
-            meshcat=meshcat, **SETTINGS, period=H, initial_position=START
+            meshcat=meshcat, **SETTINGS, period=H, initial_position=START, yaw=yaw
         )
         self.simulator = Simulator(self.dut)
         self.simulator.Initialize()
@@ -68,12 +71,23 @@ class Rig:
     def cursor(self) -> np.ndarray:
         return self.dut.GetOutputPort("operator_position").Eval(self.simulator.get_context())
 
+    def yaw_after(self, n: int = 1) -> float:
+        """Runs the next ``n`` control updates; returns the cursor's yaw after them (rad)."""
+        self.update(n)
+        return float(self.dut.GetOutputPort("operator_yaw").Eval(self.simulator.get_context())[0])
 
-def test_controls_and_start(meshcat):
-    rig = Rig(meshcat)
+
+@pytest.mark.parametrize("yaw", [False, True])
+def test_controls_and_start(meshcat, yaw):
+    rig = Rig(meshcat, yaw=yaw)
     assert set(meshcat.GetButtonNames()) >= {name for name, *_ in KEYS}
     assert set(meshcat.GetSliderNames()) >= set(SLIDERS)
     assert [meshcat.GetSliderValue(s) for s in SLIDERS] == pytest.approx(START)
+    # The yaw controls and output exist in yaw mode only.
+    assert rig.dut.num_output_ports() == 1 + yaw
+    assert (YAW_SLIDER in meshcat.GetSliderNames()) == yaw
+    yaw_buttons = {name for name, *_ in YAW_KEYS} & set(meshcat.GetButtonNames())
+    assert yaw_buttons == ({name for name, *_ in YAW_KEYS} if yaw else set())
     np.testing.assert_array_equal(rig.update(5), START)  # no input: the cursor rests
 
 
@@ -125,6 +139,54 @@ def test_gamepad_velocity_mapping():
     np.testing.assert_allclose(v, [0.0, -0.2 * 0.45 / 0.9, 0.0])  # rescaled from the edge
     np.testing.assert_array_equal(gamepad_velocity([0.09, -0.1], speed=0.2, deadzone=0.1), 0.0)
     np.testing.assert_array_equal(gamepad_velocity([], speed=0.2, deadzone=0.1), 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the cursor's yaw
+# ---------------------------------------------------------------------------------------------
+
+
+def test_z_and_c_turn_the_cursor_at_no_more_than_the_yaw_speed(meshcat):
+    rig = Rig(meshcat, yaw=True)
+    assert rig.yaw_after() == 0.0
+    press(meshcat, "KeyZ", 4)  # +20°
+    target = math.radians(20.0)
+    expected = 0.0
+    for _ in range(15):
+        expected = min(target, expected + YAW_LIMIT)
+        assert rig.yaw_after() == pytest.approx(expected, abs=1e-12)
+    press(meshcat, "KeyC", 10)  # −50°: target −30°
+    for _ in range(5):
+        expected = max(math.radians(-30.0), expected - YAW_LIMIT)
+        assert rig.yaw_after() == pytest.approx(expected, abs=1e-12)
+    rig.yaw_after(40)
+    assert rig.yaw_after() == pytest.approx(math.radians(-30.0), abs=1e-12)
+    assert meshcat.GetSliderValue(YAW_SLIDER) == pytest.approx(-30.0)
+
+
+def test_the_slider_sets_the_yaw_on_the_branch_nearest_the_target(meshcat):
+    rig = Rig(meshcat, yaw=True)
+    press(meshcat, "KeyZ", 34)  # target 170°
+    rig.yaw_after(150)
+    assert rig.yaw_after() == pytest.approx(math.radians(170.0), abs=1e-12)
+    # Dragging to −170° turns 20° further through 180°, not 340° back.
+    drag(meshcat, YAW_SLIDER, -170.0)
+    yaws = [rig.yaw_after() for _ in range(30)]
+    assert yaws[-1] == pytest.approx(math.radians(-170.0), abs=1e-12)
+    steps = np.abs(np.diff(np.unwrap([math.radians(170.0), *yaws])))
+    assert steps.max() <= YAW_LIMIT + 1e-12 and np.unwrap(yaws)[-1] > math.pi  # went through +180°
+
+
+def test_the_right_stick_turns_the_target():
+    assert gamepad_yaw_rate([0, 0, -1.0, 0], speed=1.5, deadzone=0.1) == pytest.approx(1.5)
+    assert gamepad_yaw_rate([0, 0, 0.55, 0], speed=1.5, deadzone=0.1) == pytest.approx(-0.75)
+    assert gamepad_yaw_rate([0, 0, 0.05, 0], speed=1.5, deadzone=0.1) == 0.0
+    assert gamepad_yaw_rate([0, 0], speed=1.5, deadzone=0.1) == 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# In the diagram and the app
+# ---------------------------------------------------------------------------------------------
 
 
 def test_keys_drive_the_cursor_and_the_robot_in_the_full_diagram(meshcat):
