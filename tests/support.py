@@ -1,6 +1,6 @@
 """Helpers shared by several test modules (not a test module): headless-Chromium replays, Meshcat
-messages, UR5 and Panda closed-form kinematics, spec section 8's metric keys, the first-stage Hamiltonian
-and tiny training runs."""
+messages, UR5 and Panda closed-form kinematics, spec section 8's metric keys, the first-stage Hamiltonian,
+tiny training runs and yaw-mode controller blocks' inputs."""
 
 import re
 import shutil
@@ -12,6 +12,7 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from maples_drake.solver import ocp
 
@@ -337,3 +338,48 @@ def assert_same_weights(a, b) -> None:
     """Two policies' weights (``W1, b1, W2, b2``) are equal to the bit."""
     for name in ("W1", "b1", "W2", "b2"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw-mode controller blocks
+# ---------------------------------------------------------------------------------------------
+
+#: The horizon (knots) of the yaw-mode block tests (teleop, blending).
+YAW_BLOCK_HORIZON = 4
+
+
+def yaw_block_update(dut, values: dict) -> tuple[np.ndarray, float | None]:
+    """Fixes ``values`` (port name -> array) on the ports ``dut`` has, runs the update at t = 0 in
+    a Simulator; returns the (u, ω) held after it (ω None for a position-only block)."""
+    context = dut.CreateDefaultContext()
+    for name, value in values.items():
+        if dut.HasInputPort(name):
+            dut.GetInputPort(name).FixValue(context, np.atleast_1d(np.asarray(value, float)))
+    Simulator(dut, context).AdvanceTo(0.01)  # the update at t = 0 (period 0.02 s)
+    u = dut.GetOutputPort("tool_velocity_command").Eval(context)
+    if not dut.HasOutputPort("tool_yaw_rate_command"):
+        return u, None
+    return u, dut.GetOutputPort("tool_yaw_rate_command").Eval(context)[0]
+
+
+def yaw_block_inputs(rng, psi, psi_ref0, omega_ref0, goal_yaw, symmetry, goal_distance=0.05):
+    """Every port value of a yaw-mode block over :data:`YAW_BLOCK_HORIZON`: the tool's yaw
+    ``psi``, a constant operator reference yaw and rate, and the nearest goal ``goal_distance``
+    ahead along x with its grasp yaw and symmetry."""
+    N = YAW_BLOCK_HORIZON
+    x = np.array([0.45, 0.0, 0.2])
+    x_ref = np.tile(x + rng.normal(0, 0.01, 3), (N + 1, 1))
+    goal = x_ref[0] + np.array([goal_distance, 0.0, 0.0])
+    return {
+        "tool_position": x,
+        "reference_positions": x_ref.ravel(),
+        "reference_velocities": rng.normal(0, 0.05, 3 * N),
+        "weight": np.full(N + 1, 0.5),
+        "nearest_goal": np.tile(goal, N + 1),
+        "nearest_goal_rotation": np.tile(np.eye(3).ravel(), N + 1),
+        "tool_yaw": [psi],
+        "reference_yaws": np.full(N + 1, psi_ref0),
+        "reference_yaw_rates": np.full(N, omega_ref0),
+        "nearest_goal_yaw": np.full(N + 1, goal_yaw),
+        "nearest_goal_symmetry": np.full(N + 1, float(symmetry)),
+    }

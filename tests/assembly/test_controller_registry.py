@@ -20,10 +20,11 @@ from maples_drake.assembly import controller_registry
 from maples_drake.assembly.scenario import Scenario, load_scenario, validate_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.evaluation import experiments, markdown, numbers, soak
+from maples_drake.systems.controllers.direct_teleop import DirectTeleop
 from tests.assembly.test_controller_plugins import TARGET, HoldPoint
+from tests.support import PICK, YAW_BLOCK_HORIZON
 
 REPO = Path(__file__).resolve().parents[2]
-PICK = REPO / "diagrams" / "pick_four_blocks.yaml"
 
 HOLD = controller_registry.ControllerEntry(
     name="hold",
@@ -145,3 +146,65 @@ def test_the_yaw_experiment_runs_exactly_the_controllers_that_build_in_yaw_mode(
     assert controller_registry.runs_in_yaw_mode("some.module:factory")
     specs = experiments.plan(("mpc", "guarded", "teleop"), sizes=experiments.QUICK)["yaw"]
     assert {spec.controller for spec in specs} == {"mpc", "teleop"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the contract's yaw ports
+# ---------------------------------------------------------------------------------------------
+
+
+YAW_K, YAW_K_PSI, YAW_K_G = 10.0, 6.0, 4.0
+
+YAW_INPUTS = [
+    "tool_yaw",
+    "reference_yaws",
+    "reference_yaw_rates",
+    "nearest_goal_yaw",
+    "nearest_goal_symmetry",
+]
+
+
+def test_yaw_blocks_declare_the_yaw_ports_and_position_only_blocks_do_not():
+    yaw_block = DirectTeleop(horizon=YAW_BLOCK_HORIZON, gain=YAW_K, yaw_gain=YAW_K_PSI)
+    names = [yaw_block.get_input_port(i).get_name() for i in range(yaw_block.num_input_ports())]
+    assert names[-5:] == YAW_INPUTS
+    assert yaw_block.HasOutputPort("tool_yaw_rate_command")
+    plain = DirectTeleop(horizon=YAW_BLOCK_HORIZON, gain=YAW_K)
+    assert plain.num_input_ports() == 6 and not plain.HasOutputPort("tool_yaw_rate_command")
+    controller_registry.check_block(yaw_block, YAW_BLOCK_HORIZON, yaw=True)
+    with pytest.raises(InputError, match="'tool_yaw' is provided only in yaw mode"):
+        controller_registry.check_block(yaw_block, YAW_BLOCK_HORIZON)
+    controller_registry.check_block(
+        plain, YAW_BLOCK_HORIZON, yaw=True
+    )  # a yaw scenario takes it as it is
+
+
+def test_the_registry_builds_yaw_teleop_and_blending_in_yaw_mode():
+    scenario = load_scenario(PICK)
+    for name in ("teleop", "blend"):
+        assert not controller_registry.build_controller(scenario, name).HasOutputPort(
+            "tool_yaw_rate_command"
+        )
+    scenario.yaw.enabled = True
+    for name in ("teleop", "blend"):
+        block = controller_registry.build_controller(scenario, name)
+        assert block.HasOutputPort("tool_yaw_rate_command") and block.omega_max == 2.0
+    # The MPC is the 4-D one in yaw mode (systems/yaw_mpc; tests/systems/test_yaw_controllers.py).
+    assert controller_registry.build_controller(scenario, "mpc").HasOutputPort(
+        "tool_yaw_rate_command"
+    )
+
+
+def test_a_yaw_port_of_the_wrong_size_is_named():
+    from pydrake.systems.framework import LeafSystem
+
+    dut = LeafSystem()
+    dut.DeclareVectorInputPort("reference_yaws", YAW_BLOCK_HORIZON)  # YAW_BLOCK_HORIZON+1 expected
+    dut.DeclareVectorOutputPort("tool_velocity_command", 3, lambda context, out: None)
+    with pytest.raises(InputError, match=r"'reference_yaws' has size 4; expected .* N\+1 = 5"):
+        controller_registry.check_block(dut, YAW_BLOCK_HORIZON, yaw=True)
+    other = LeafSystem()
+    other.DeclareVectorOutputPort("tool_velocity_command", 3, lambda context, out: None)
+    other.DeclareVectorOutputPort("tool_yaw_rate_command", 2, lambda context, out: None)
+    with pytest.raises(InputError, match="'tool_yaw_rate_command' has size 2"):
+        controller_registry.check_block(other, YAW_BLOCK_HORIZON, yaw=True)

@@ -8,12 +8,16 @@ goal weight's outputs, and is held between updates.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
 from maples_drake.systems.controllers.direct_teleop import DirectTeleop
+from tests.support import YAW_BLOCK_HORIZON, yaw_block_inputs, yaw_block_update
 
 PERIOD = 0.02
 N = 5
@@ -96,3 +100,47 @@ def test_the_gain_pulls_towards_the_reference_and_the_speed_limit_clips_each_axi
     Simulator(dut, context).AdvanceTo(0.5 * PERIOD)
     u = dut.GetOutputPort("tool_velocity_command").Eval(context)
     np.testing.assert_allclose(u, [0.10 + 10.0 * 0.02, 0.0, 0.5], rtol=0, atol=1e-12)  # z: 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the yaw rate
+# ---------------------------------------------------------------------------------------------
+
+
+YAW_K, YAW_K_PSI, YAW_K_G = 10.0, 6.0, 4.0
+
+YAW_OMEGA_MAX = 1.5
+
+yaw_angle = st.floats(-math.pi, math.pi)
+
+
+@settings(max_examples=40, deadline=None)
+@given(yaw_angle, st.floats(-8.0, 8.0), st.floats(-1.0, 1.0), st.integers(0, 2**31))
+def test_teleop_yaw_rate_is_feedforward_plus_wrapped_feedback(psi, psi_ref, omega_ref, seed):
+    """ω = ω_d0 + k_ψ wrap(ψ_d0 − ψ), clipped to ±ω_max; the position law is unchanged (the
+    position-only block's command)."""
+    values = yaw_block_inputs(np.random.default_rng(seed), psi, psi_ref, omega_ref, 0.0, 1)
+    dut = DirectTeleop(
+        horizon=YAW_BLOCK_HORIZON,
+        gain=YAW_K,
+        u_max=0.5,
+        yaw_gain=YAW_K_PSI,
+        omega_max=YAW_OMEGA_MAX,
+    )
+    u, omega = yaw_block_update(dut, values)
+    difference = math.remainder(psi_ref - psi, 2 * math.pi)  # in [−π, π]
+    expected = float(np.clip(omega_ref + YAW_K_PSI * difference, -YAW_OMEGA_MAX, YAW_OMEGA_MAX))
+    assert omega == pytest.approx(expected, abs=1e-12) or abs(abs(difference) - math.pi) < 1e-9
+    plain = DirectTeleop(horizon=YAW_BLOCK_HORIZON, gain=YAW_K, u_max=0.5)
+    u_plain, _ = yaw_block_update(plain, values)
+    np.testing.assert_array_equal(u, u_plain)
+    # The lean yaw_block_update and the generic command agree.
+    generic, _ = dut.command(dut_inputs(dut, values), None)
+    assert dut.limit_yaw_rate(float(generic[3])) == pytest.approx(omega, abs=1e-12)
+
+
+def dut_inputs(dut, values):
+    context = dut.CreateDefaultContext()
+    for name, value in values.items():
+        dut.GetInputPort(name).FixValue(context, np.atleast_1d(np.asarray(value, float)))
+    return dut.read_inputs(context)

@@ -12,6 +12,8 @@ and the whole command is checked against the closed form over many generated inp
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -19,6 +21,7 @@ from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
 from maples_drake.systems.controllers.linear_blending import LinearBlending
+from tests.support import YAW_BLOCK_HORIZON, yaw_block_inputs, yaw_block_update
 
 PERIOD = 0.02
 N = 4
@@ -136,3 +139,54 @@ def test_command_is_the_blending_law_for_any_inputs(seed, distance, u_max):
     np.testing.assert_allclose(u, closed_form(values, u_max), rtol=1e-12, atol=1e-13)
     if u_max is not None:
         assert np.all(np.abs(u) <= u_max)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the yaw rate
+# ---------------------------------------------------------------------------------------------
+
+
+YAW_K, YAW_K_PSI, YAW_K_G = 10.0, 6.0, 4.0
+
+YAW_OMEGA_MAX = 1.5
+
+
+def nearest_branch_difference(psi, psi_g, n):
+    """ψ − (ψ_g + 2πk/n) of smallest magnitude, by brute force over k."""
+    candidates = [psi - (psi_g + 2 * math.pi * k / n) for k in range(-4 * n, 4 * n + 1)]
+    return min(candidates, key=abs)
+
+
+yaw_angle = st.floats(-math.pi, math.pi)
+
+
+@settings(max_examples=40, deadline=None)
+@given(yaw_angle, yaw_angle, st.floats(-8.0, 8.0), st.integers(1, 6), st.floats(0.0, 0.3))
+def test_blending_mixes_teleop_and_the_turn_to_the_nearest_grasp_yaw(
+    psi, psi_ref, goal_yaw, symmetry, distance
+):
+    values = yaw_block_inputs(
+        np.random.default_rng(0), psi, psi_ref, 0.2, goal_yaw, symmetry, distance
+    )
+    dut = LinearBlending(
+        horizon=YAW_BLOCK_HORIZON,
+        teleop_gain=YAW_K,
+        goal_gain=YAW_K_G,
+        confidence_distance=0.15,
+        max_confidence=0.9,
+        u_max=0.5,
+        yaw_teleop_gain=YAW_K_PSI,
+        omega_max=YAW_OMEGA_MAX,
+    )
+    _, omega = yaw_block_update(dut, values)
+    c = 0.9 * min(max(1.0 - distance / 0.15, 0.0), 1.0)
+    teleop_difference = math.remainder(psi_ref - psi, 2 * math.pi)
+    goal_difference = nearest_branch_difference(psi, goal_yaw, symmetry)
+    teleop = 0.2 + YAW_K_PSI * teleop_difference
+    goal = float(np.clip(-YAW_K_G * goal_difference, -1.5, 1.5))
+    expected = float(np.clip((1 - c) * teleop + c * goal, -YAW_OMEGA_MAX, YAW_OMEGA_MAX))
+    # Half a turn (of the grasp's period) away, both ways round are nearest: rounding decides.
+    tie = abs(abs(teleop_difference) - math.pi) < 1e-9 or (
+        abs(abs(goal_difference) - math.pi / symmetry) < 1e-9
+    )
+    assert omega == pytest.approx(expected, abs=1e-9) or tie
