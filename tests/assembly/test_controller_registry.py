@@ -5,11 +5,15 @@ A controller added to :data:`maples_drake.assembly.controller_registry.CONTROLLE
 ``--controller`` choice of every command, listed in their help, evaluated by ``evaluate``,
 labelled in the report, timed by ``bench`` and soaked by ``soak``; a controller taken out of it
 is none of these. Nothing else in the package lists controller names.
+
+In yaw mode the registry builds the yaw blocks (teleop, blending, the 4-D MPC, the yaw policy),
+and the contract (``check_block``) checks their yaw ports by name and size.
 """
 
 from __future__ import annotations
 
 import ast
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +24,10 @@ from maples_drake.assembly import controller_registry
 from maples_drake.assembly.scenario import Scenario, load_scenario, validate_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.evaluation import experiments, markdown, numbers, soak
+from maples_drake.solver.ocp_yaw import YawWeights
 from maples_drake.systems.controllers.direct_teleop import DirectTeleop
+from maples_drake.systems.controllers.maples_policy import MaplesPolicy, MaplesYawPolicy
+from maples_drake.systems.controllers.yaw_mpc import AlIlqrYawMpc
 from tests.assembly.test_controller_plugins import TARGET, HoldPoint
 from tests.support import PICK, YAW_BLOCK_HORIZON
 
@@ -208,3 +215,39 @@ def test_a_yaw_port_of_the_wrong_size_is_named():
     other.DeclareVectorOutputPort("tool_yaw_rate_command", 2, lambda context, out: None)
     with pytest.raises(InputError, match="'tool_yaw_rate_command' has size 2"):
         controller_registry.check_block(other, YAW_BLOCK_HORIZON, yaw=True)
+
+
+ROTATED = "diagrams/pick_rotated_blocks.yaml"
+
+
+def test_the_registry_builds_the_yaw_blocks_in_yaw_mode() -> None:
+    scenario = load_scenario(ROTATED)
+    mpc = controller_registry.build_controller(scenario, "mpc")
+    assert isinstance(mpc, AlIlqrYawMpc)
+    assert mpc.yaw_weights == YawWeights(
+        q=scenario.yaw.q, p=scenario.yaw.p, r=scenario.yaw.r, omega_max=scenario.yaw.omega_max
+    )
+    policy = controller_registry.build_controller(scenario, "policy")
+    assert isinstance(policy, MaplesYawPolicy) and policy.weights.yaw
+    for block in (mpc, policy):
+        for spec in controller_registry.YAW_INPUT_PORTS:
+            assert block.HasInputPort(spec.name), spec.name
+        assert block.HasOutputPort("tool_yaw_rate_command")
+    position = replace(scenario, yaw=replace(scenario.yaw, enabled=False))
+    assert not controller_registry.build_controller(position, "mpc").HasInputPort("tool_yaw")
+
+
+def test_a_yaw_policy_in_a_position_only_scenario_is_an_error_naming_the_file(tmp_path) -> None:
+    scenario = load_scenario(ROTATED)
+    path = scenario.policy.file(yaw=True)
+    position = replace(
+        scenario, yaw=replace(scenario.yaw, enabled=False), policy=replace(scenario.policy)
+    )
+    position.policy.path = str(path)
+    with pytest.raises(InputError, match="needs yaw mode") as error:
+        controller_registry.build_controller(position, "policy")
+    assert str(path) in str(error.value)
+    # A position-only policy file still runs in yaw mode (the tool then keeps its yaw).
+    scenario.policy.path = str(position.policy.file().parent / "maples_policy.npz")
+    block = controller_registry.build_controller(scenario, "policy")
+    assert isinstance(block, MaplesPolicy) and not block.HasOutputPort("tool_yaw_rate_command")

@@ -3,7 +3,8 @@
 The ``dut`` is a :class:`~maples_drake.systems.controllers.direct_teleop.DirectTeleop` with fixed inputs, its
 periodic update run by a Simulator; the command on ``tool_velocity_command`` is checked against
 the closed form written out here, over many generated inputs: it uses knot 0 only, ignores the
-goal weight's outputs, and is held between updates.
+goal weight's outputs, and is held between updates. In yaw mode the yaw rate is
+``ω = clip(ω_d0 + k_ψ wrap(ψ_d0 − ψ), ±ω_max)`` and the position law is unchanged.
 """
 
 from __future__ import annotations

@@ -7,7 +7,8 @@
 The ``dut`` is a :class:`~maples_drake.systems.controllers.linear_blending.LinearBlending` with fixed inputs, its
 periodic update run by a Simulator. The confidence is read back from the command at distances on
 both sides of the kink ``d = d_c`` and at it (so a change of its slope or of ``d_c`` fails here),
-and the whole command is checked against the closed form over many generated inputs.
+and the whole command is checked against the closed form over many generated inputs. In yaw
+mode the yaw rate blends teleop's with the turn to the nearest grasp yaw, the same way.
 """
 
 from __future__ import annotations

@@ -6,13 +6,17 @@
   is an ``InputError`` naming it;
 - the shipped policy in the full diagram ends within 1 cm of the operator's goal in at least 15
   of the 16 seeds of the default scenario and at the intended goal with packed goals (the goal
-  is the one the synthetic operator was built to reach, the distance computed from the log).
+  is the one the synthetic operator was built to reach, the distance computed from the log);
+- in yaw mode, ``MaplesYawPolicy``'s command against the network written out unit by unit, with
+  the wrapped differences computed here by brute force, over generated weights and inputs, and
+  yaw policy files keep their format.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +33,8 @@ from maples_drake.assembly.diagram import (
 )
 from maples_drake.assembly.scenario import load_scenario, shipped_policy_path
 from maples_drake.base.errors import InputError
-from maples_drake.policy.network import PolicyWeights, card_path, load_policy
-from maples_drake.systems.controllers.maples_policy import MaplesPolicy
+from maples_drake.policy.network import PolicyWeights, card_path, load_policy, save_policy
+from maples_drake.systems.controllers.maples_policy import MaplesPolicy, MaplesYawPolicy
 
 REPO = Path(__file__).resolve().parents[2]
 PICK = REPO / "diagrams" / "pick_four_blocks.yaml"
@@ -200,3 +204,114 @@ def test_shipped_policy_picks_the_intended_goal_with_packed_goals():
     assert error <= SUCCESS_RADIUS
     others = np.delete(packed.goal_positions(), intended_goal_index(packed), axis=0)
     assert np.linalg.norm(others - final, axis=-1).min() > SUCCESS_RADIUS
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the yaw policy block against the network written out
+# ---------------------------------------------------------------------------------------------
+
+
+YAW_PERIOD = 0.02
+
+ROTATED = "diagrams/pick_rotated_blocks.yaml"
+
+
+def fix_ports(dut, context, values: dict) -> None:
+    for name, value in values.items():
+        dut.GetInputPort(name).FixValue(context, np.asarray(value, dtype=float).ravel())
+
+
+def wrapped(angle: float, n: float) -> float:
+    """The difference to the nearest of ``k·2π/n``, by brute force over k."""
+    k = np.arange(-20 * n, 20 * n + 1)
+    candidates = angle - 2 * math.pi * k / n
+    return float(candidates[np.argmin(np.abs(candidates))])
+
+
+def yaw_by_hand(weights: PolicyWeights, features: np.ndarray) -> np.ndarray:
+    out = []
+    for i in range(weights.output_size):
+        total = weights.b2[i]
+        for j in range(128):
+            a = weights.b1[j] + sum(weights.W1[j, m] * features[m] for m in range(12))
+            h = math.tanh(a) if weights.activation == "tanh" else max(a, 0.0)
+            total += weights.W2[i, j] * h
+        out.append(total)
+    return np.array(out)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    psi=st.floats(-math.pi, math.pi),
+    psi_ref=st.floats(-20.0, 20.0),
+    grasp=st.floats(-math.pi, math.pi),
+    n=st.integers(1, 6),
+    activation=st.sampled_from(["tanh", "relu"]),
+)
+def test_the_yaw_policy_block_is_the_network_of_its_twelve_inputs(
+    seed, psi, psi_ref, grasp, n, activation
+) -> None:
+    rng = np.random.default_rng(seed)
+    weights = PolicyWeights(
+        W1=rng.normal(scale=0.3, size=(128, 12)),
+        b1=rng.normal(scale=0.1, size=128),
+        W2=rng.normal(scale=0.1, size=(4, 128)),
+        b2=rng.normal(scale=0.1, size=4),
+        activation=activation,
+    )
+    N = 3
+    dut = MaplesYawPolicy(weights=weights, horizon=N, period=YAW_PERIOD)
+    context = dut.CreateDefaultContext()
+    x = rng.uniform(0.3, 0.6, 3)
+    x_ref = rng.uniform(0.3, 0.6, (N + 1, 3))
+    u_ref = rng.normal(scale=0.2, size=(N, 3))
+    goal = rng.uniform(0.3, 0.6, (N + 1, 3))
+    omega_ref = rng.normal(size=N)
+    values = {
+        "tool_position": x,
+        "reference_positions": x_ref,
+        "reference_velocities": u_ref,
+        "weight": np.full(N + 1, 0.5),
+        "nearest_goal": goal,
+        "nearest_goal_rotation": np.tile(np.eye(3), (N + 1, 1, 1)),
+        "tool_yaw": [psi],
+        "reference_yaws": np.full(N + 1, psi_ref),
+        "reference_yaw_rates": omega_ref,
+        "nearest_goal_yaw": np.full(N + 1, grasp),
+        "nearest_goal_symmetry": np.full(N + 1, float(n)),
+    }
+    fix_ports(dut, context, values)
+    Simulator(dut, context).AdvanceTo(0.01)
+    u = dut.GetOutputPort("tool_velocity_command").Eval(context)
+    omega = dut.GetOutputPort("tool_yaw_rate_command").Eval(context)[0]
+    features = np.concatenate(
+        [x - x_ref[0], u_ref[0], x - goal[0]],
+    ).tolist() + [wrapped(psi - psi_ref, 1), omega_ref[0], wrapped(psi - grasp, n)]
+    expected = yaw_by_hand(weights, np.array(features))
+    np.testing.assert_allclose(np.append(u, omega), expected, rtol=1e-9, atol=1e-11)
+
+
+def test_yaw_policy_files_round_trip_and_keep_their_format(tmp_path) -> None:
+    rng = np.random.default_rng(0)
+    weights = PolicyWeights(
+        W1=rng.normal(size=(128, 12)),
+        b1=rng.normal(size=128),
+        W2=rng.normal(size=(4, 128)),
+        b2=rng.normal(size=4),
+    )
+    path = save_policy(tmp_path / "yaw.npz", weights)
+    assert str(np.load(path)["format"]) == "maples-policy-yaw-1"
+    loaded = load_policy(path)
+    assert loaded.yaw and np.array_equal(loaded.W1, weights.W1)
+    # A file whose arrays and format disagree is refused, naming the array.
+    arrays = dict(np.load(path))
+    arrays["format"] = np.array("maples-policy-1")
+    np.savez(tmp_path / "mixed.npz", **arrays)
+    with pytest.raises(InputError, match=r"'W1': shape \(128, 12\), expected \(128, 9\)"):
+        load_policy(tmp_path / "mixed.npz")
+    with pytest.raises(ValueError, match="position-only"):
+        MaplesYawPolicy(
+            weights=load_policy(load_scenario(ROTATED).policy.file()),
+            horizon=3,
+        )

@@ -5,19 +5,30 @@ The ``dut`` is an :class:`~maples_drake.systems.controllers.mpc.AlIlqrMpc` on th
 checked against Clarabel's solution of the same problem (an independent answer); a step whose
 inputs hold a NaN or infinity holds (zero command) and is counted, and the next finite step
 converges again.
+
+In yaw mode, :class:`~maples_drake.systems.controllers.yaw_mpc.AlIlqrYawMpc` on the plane example
+with a yaw half whose rate box binds: its commands ``(u, ω)`` against Clarabel's solution of the
+joint 4-D program built here from the raw port values (the operator's yaw several turns away, the
+measured yaw near ±π), its holding and counting on invalid input, and its warm-started second
+step.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
 from maples_drake.solver.drake_ocp import solve_with
-from maples_drake.solver.examples import example_problem
+from maples_drake.solver.drake_ocp_yaw import solve_pose_with
+from maples_drake.solver.examples import GOAL_SYMMETRIES, GOAL_YAWS, example_problem
+from maples_drake.solver.ocp_yaw import YawProblem, YawWeights
 from maples_drake.systems.controllers.mpc import AlIlqrMpc
+from maples_drake.systems.controllers.yaw_mpc import AlIlqrYawMpc
 
 pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 
@@ -154,3 +165,139 @@ def test_a_step_the_solver_cannot_solve_holds_and_is_counted_then_the_mpc_resume
     np.testing.assert_allclose(command.Eval(context), expected.u[0], rtol=0, atol=1e-6)
     code, *_, failures, invalid, _ = status.Eval(context)
     assert (code, failures, invalid) == (0.0, 2, 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the 4-D MPC block (systems/controllers/yaw_mpc)
+# ---------------------------------------------------------------------------------------------
+
+
+YAW_WEIGHTS = YawWeights(q=1.0, p=2.0, r=0.01, omega_max=2.0)
+
+
+def make_mpc(problem) -> AlIlqrYawMpc:
+    return AlIlqrYawMpc(
+        horizon=problem.horizon,
+        dt=problem.dt,
+        Q=problem.Q,
+        R=problem.R,
+        P=problem.P,
+        constraints=problem.constraints,
+        yaw=YAW_WEIGHTS,
+        period=PERIOD,
+    )
+
+
+def port_values(problem, psi: float, psi_ref: np.ndarray, omega_ref: np.ndarray) -> dict:
+    """The problem's data on the ports (each knot's nearest goal by eq. 2, with its grasp yaw)."""
+    terms = problem.stage_terms()
+    return {
+        "tool_position": problem.x0,
+        "reference_positions": problem.x_ref,
+        "reference_velocities": problem.u_ref,
+        "weight": terms.weight,
+        "nearest_goal": terms.goal,
+        "nearest_goal_rotation": problem.goal_rotations[terms.goal_index],
+        "tool_yaw": [psi],
+        "reference_yaws": psi_ref,
+        "reference_yaw_rates": omega_ref,
+        "nearest_goal_yaw": GOAL_YAWS[terms.goal_index],
+        "nearest_goal_symmetry": GOAL_SYMMETRIES[terms.goal_index],
+    }
+
+
+def fix_ports(dut, context, values: dict) -> None:
+    for name, value in values.items():
+        dut.GetInputPort(name).FixValue(context, np.asarray(value, dtype=float).ravel())
+
+
+def joint_reference(problem, values: dict):
+    """Clarabel's answer to the joint 4-D program of these port values, the yaw half written out
+    here: the reference moved by the whole turns that put it within π of the tool's yaw, and per
+    knot the grasp yaw nearest the tool's yaw by brute force over k."""
+    psi = float(values["tool_yaw"][0])
+    psi_ref = np.asarray(values["reference_yaws"], dtype=float)
+    turns = round((psi - psi_ref[0]) / (2 * math.pi))
+    goal = []
+    for grasp, n in zip(values["nearest_goal_yaw"], values["nearest_goal_symmetry"], strict=True):
+        candidates = grasp + 2 * math.pi * np.arange(-10 * n, 10 * n + 1) / n
+        goal.append(candidates[np.argmin(np.abs(candidates - psi))])
+    yaw = YawProblem(
+        dt=problem.dt,
+        psi0=psi,
+        psi_ref=psi_ref + 2 * math.pi * turns,
+        omega_ref=np.asarray(values["reference_yaw_rates"], dtype=float),
+        weight=problem.stage_terms().weight,
+        goal=np.array(goal),
+        weights=YAW_WEIGHTS,
+    )
+    result = solve_pose_with(problem, yaw, "clarabel", tight=True)
+    assert result.success
+    return result
+
+
+def yaw_step(dut, context, until: float) -> tuple[np.ndarray, float, np.ndarray]:
+    Simulator(dut, context).AdvanceTo(until)
+    u = dut.GetOutputPort("tool_velocity_command").Eval(context)
+    omega = dut.GetOutputPort("tool_yaw_rate_command").Eval(context)[0]
+    return u, omega, dut.GetOutputPort("solver_status").Eval(context)
+
+
+@pytest.mark.parametrize("psi", [3.0, -3.1, 0.2])
+def test_the_4d_mpc_block_commands_clarabels_first_4d_control(psi: float) -> None:
+    problem = example_problem("plane")
+    N = problem.horizon
+    t = problem.dt * np.arange(N + 1)
+    psi_ref = psi + 0.4 + 6 * math.pi + 2.5 * t  # three turns away (unwrapped), turning fast
+    values = port_values(problem, psi, psi_ref, np.full(N, 2.5))
+    dut = make_mpc(problem)
+    context = dut.CreateDefaultContext()
+    fix_ports(dut, context, values)
+    u, omega, status = yaw_step(dut, context, 0.01)
+    expected = joint_reference(problem, values)
+    np.testing.assert_allclose(u, expected.u[0, :3], rtol=0, atol=1e-5)
+    assert math.isclose(omega, expected.u[0, 3], abs_tol=1e-6)
+    assert np.count_nonzero(expected.rate_multipliers) > 0  # the rate box binds
+    assert abs(omega) <= YAW_WEIGHTS.omega_max
+    assert status[0] == 0 and status[4] == 0
+    np.testing.assert_allclose(
+        dut.GetOutputPort("yaw_value_gradient").Eval(context),
+        expected.value_gradient[:, 3],
+        rtol=1e-6,
+        atol=1e-5,
+    )
+    np.testing.assert_allclose(
+        dut.GetOutputPort("yaw_rate_multipliers").Eval(context),
+        expected.rate_multipliers[0],
+        atol=1e-6,
+    )
+    # The next yaw_step (warm-started from the shifted solution) answers its own problem.
+    moved = replace(problem, x0=problem.x0 + PERIOD * u)
+    later = port_values(moved, psi + PERIOD * omega, psi_ref + 0.05, np.full(N, 2.5))
+    fix_ports(dut, context, later)
+    u2, omega2, status = yaw_step(dut, context, 0.03)
+    expected = joint_reference(moved, later)
+    np.testing.assert_allclose(u2, expected.u[0, :3], rtol=0, atol=1e-5)
+    assert math.isclose(omega2, expected.u[0, 3], abs_tol=1e-6) and status[0] == 0
+
+
+@pytest.mark.parametrize(
+    ("port", "bad"),
+    [("tool_yaw", np.nan), ("reference_yaws", np.inf), ("nearest_goal_yaw", np.nan)],
+)
+def test_the_4d_mpc_holds_and_counts_a_step_with_invalid_yaw_input(port: str, bad: float) -> None:
+    problem = example_problem("plane")
+    N = problem.horizon
+    values = port_values(problem, 0.1, np.full(N + 1, 0.5), np.zeros(N))
+    dut = make_mpc(problem)
+    context = dut.CreateDefaultContext()
+    poisoned = dict(values)
+    poisoned[port] = np.array(np.atleast_1d(values[port]), dtype=float)
+    poisoned[port][0] = bad
+    fix_ports(dut, context, poisoned)
+    u, omega, status = yaw_step(dut, context, 0.01)
+    assert np.all(u == 0.0) and omega == 0.0
+    assert status[0] == 4 and status[4] == 1 and status[5] == 1  # invalid input, counted
+    fix_ports(dut, context, values)
+    u, omega, status = yaw_step(dut, context, 0.03)
+    assert status[0] == 0 and status[4] == 1 and omega != 0.0  # converges again
