@@ -1,6 +1,8 @@
 """The evaluation (issue 5): surrogate operators, the metrics it adds to spec section 8, the safety
 check, the rotated scene, the runner on Ray, and ``maples-drake evaluate --quick`` end to end,
-with the Meshcat replay of one chosen episode (``--replay``, issue 6).
+with the Meshcat replay of one chosen episode (``--replay``, issue 6); the yaw experiment's scenario
+and its operators' yaw inputs against what it promises (off 10–30° past or short of the grasp yaw
+at the stop, or no yaw input), and one yaw episode per controller (issue 14 item 6).
 
 Spec section 8's own metrics are checked on hand-made trajectories in ``test_metrics.py``; here
 only what the evaluation adds (wrong goal, closed-loop cost, safety) is, the same way.
@@ -22,6 +24,7 @@ from matplotlib.image import imread
 from maples_drake.assembly import controller_registry
 from maples_drake.assembly.scenario import Scenario
 from maples_drake.base.errors import InputError
+from maples_drake.base.yaw import grasp_yaw_error, nearest_grasp_yaw
 from maples_drake.evaluation import experiments, markdown
 from maples_drake.evaluation.surrogates import (
     SURROGATE_KINDS,
@@ -695,3 +698,55 @@ def test_the_yaw_experiments_grasp_table_is_metrics_json(quick_evaluation):
             else:
                 assert value == pytest.approx(mean * scale, rel=5.01e-3, abs=1e-12), row[0]
     assert entry["controllers"]["mpc"]["grasp_success"]["mean"] == 1.0  # the 4-D MPC grasps
+
+
+# ---------------------------------------------------------------------------------------------
+# The yaw experiment (issue 14 item 6)
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def planned():
+    scenario = experiments.default_yaw_scenario()
+    return scenario, experiments.yaw(scenario, ("mpc",), 12, seed=0)
+
+
+def test_the_rotated_blocks_are_turned_four_fold_blocks() -> None:
+    scenario = experiments.default_yaw_scenario()
+    assert scenario.yaw.enabled and scenario.name == "pick_rotated_blocks"
+    yaws = np.degrees(scenario.goal_yaws())
+    assert np.all(scenario.goal_symmetries() == 4)
+    assert np.all(np.abs(np.remainder(yaws, 90.0)) > 1.0)  # none at a multiple of 90°
+
+
+def test_yaw_operators_stop_10_to_30_degrees_off_or_give_no_yaw_input(planned) -> None:
+    scenario, specs = planned
+    kinds = set()
+    for spec in specs:
+        kinds.add(spec.group)
+        if spec.group == "no yaw input":
+            assert not spec.operator.has_yaw
+            continue
+        j = spec.target_goal
+        grasp = float(
+            nearest_grasp_yaw(0.0, scenario.goal_yaws()[j], scenario.goal_symmetries()[j])
+        )
+        final = float(spec.operator.yaw[-1])
+        off = math.degrees(final - grasp)
+        low, high = experiments.YAW_OFFSET_DEG
+        assert low - 1e-9 <= abs(off) <= high + 1e-9
+        past = math.copysign(1.0, off) == math.copysign(1.0, grasp)
+        assert past == (spec.group == "over")
+        assert spec.operator.yaw[0] == 0.0  # starts at the robot's home yaw
+        off_grasp = abs(grasp_yaw_error(final, scenario.goal_yaws()[j], 4.0))
+        assert math.degrees(off_grasp) == pytest.approx(abs(off))  # still nearest that grasp yaw
+    assert kinds == set(experiments.YAW_INPUTS)
+
+
+def test_a_yaw_episode_reports_grasp_success_and_yaw_errors(planned) -> None:
+    _, specs = planned
+    result = experiments.run_episode(specs[1])  # an "over" operator, the 4-D MPC
+    m = result.metrics
+    assert m["grasp_success"] and m["final_yaw_error_deg"] < 5.0
+    assert m["time_to_grasp_s"] is not None and m["intended_goal"] == specs[1].target_goal
+    assert all(result.safety[k] for k in ("constraint_ok", "command_speed_ok", "tool_speed_ok"))
