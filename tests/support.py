@@ -14,6 +14,9 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from maples_drake.model.episode import (
+    EpisodeLog,
+)
 from maples_drake.solver import ocp
 
 REPO = Path(__file__).resolve().parents[1]
@@ -383,3 +386,39 @@ def yaw_block_inputs(rng, psi, psi_ref0, omega_ref0, goal_yaw, symmetry, goal_di
         "nearest_goal_yaw": np.full(N + 1, goal_yaw),
         "nearest_goal_symmetry": np.full(N + 1, float(symmetry)),
     }
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw-mode episode logs
+# ---------------------------------------------------------------------------------------------
+
+
+#: The goals (2, 3) m of :func:`yaw_log`: grasp yaws 30° (four-fold) and 0° (one-fold).
+YAW_LOG_GOALS = np.array([[0.5, 0.0, 0.05], [0.4, 0.2, 0.05]])
+
+
+def yaw_log(robot_yaw, *, operator_yaw=None, final=(0.5, 0.0, 0.05)):
+    """A yaw-mode teleop episode at 50 Hz: the tool moving straight to ``final`` while its yaw
+    (and the reference's) follows ``robot_yaw`` (T,) rad; the operator gives ``operator_yaw`` or
+    no yaw input."""
+    H = 0.02
+    T = len(robot_yaw)
+    t = H * np.arange(T)
+    robot = np.linspace([0.45, 0.0, 0.3], final, T)
+    return EpisodeLog(
+        t=t,
+        operator=robot + 0.002,
+        reference=robot,
+        robot=robot,
+        command=np.zeros((T, 3)),
+        weight=np.ones(T),
+        goals=YAW_LOG_GOALS,
+        dt=H,
+        controller="teleop",
+        operator_yaw=np.full(T, np.nan) if operator_yaw is None else operator_yaw,
+        reference_yaw=np.asarray(robot_yaw),
+        robot_yaw=np.asarray(robot_yaw),
+        yaw_rate_command=np.gradient(robot_yaw, H),
+        goal_yaws=np.radians([30.0, 0.0]),
+        goal_symmetry=np.array([4, 1]),
+    )

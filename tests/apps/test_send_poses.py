@@ -1,5 +1,6 @@
 """``maples-drake send-poses``: a CSV goes out as one pose datagram per sample, paced in time."""
 
+import math
 import socket
 
 import numpy as np
@@ -9,7 +10,10 @@ from maples_drake.apps.cli import main
 from maples_drake.apps.send_poses import check_loopback, send_poses
 from maples_drake.base.errors import InputError
 from maples_drake.model.operators import OperatorTrajectory, write_operator_csv
-from maples_drake.model.pose_stream import decode
+from maples_drake.model.pose_stream import (
+    decode,
+    decode_sample,
+)
 
 H = 0.02
 
@@ -78,3 +82,30 @@ def test_command_line(receiver, tmp_path, capsys):
     assert len(receive(receiver, 26)) == 26
     assert f"sent 26 poses to 127.0.0.1:{port}" in capsys.readouterr().out
     assert main(["send-poses", str(csv), "--host", "8.8.8.8"]) == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode
+# ---------------------------------------------------------------------------------------------
+
+
+P_OPERATOR = np.array([0.45, -0.1, 0.3])
+
+
+def test_send_poses_sends_the_yaw_of_a_yaw_csv():
+    n = 11
+    trajectory = OperatorTrajectory(
+        t=H * np.arange(n), positions=np.tile(P_OPERATOR, (n, 1)), yaw=np.linspace(2.8, 3.6, n)
+    )
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    try:
+        for fmt in ("json", "binary"):
+            send_poses(trajectory, port=rx.getsockname()[1], rate=50.0, fmt=fmt,
+                       sleep=lambda s: None, clock=lambda: 0.0)  # fmt: skip
+            got = [decode_sample(rx.recv(65536)) for _ in range(n)]
+            expected = np.remainder(np.linspace(2.8, 3.6, n) + math.pi, 2 * math.pi) - math.pi
+            np.testing.assert_allclose([yaw for _, _, yaw in got], expected, atol=1e-12)
+    finally:
+        rx.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -10,11 +11,14 @@ import pytest
 from maples_drake.base.errors import InputError
 from maples_drake.model import episode
 from maples_drake.model.episode import (
+    TRAJECTORY_HEADER,
+    YAW_COLUMNS,
     EpisodeLog,
     EpisodeRecorder,
     read_trajectory_csv,
     write_trajectory_csv,
 )
+from tests.support import YAW_LOG_GOALS, yaw_log
 
 HEADER = "t,op_x,op_y,op_z,ref_x,ref_y,ref_z,robot_x,robot_y,robot_z,u_x,u_y,u_z,w"
 GOALS = np.array([[0.5, 0.0, 0.2], [0.3, 0.2, 0.2]])
@@ -245,3 +249,40 @@ def test_recorder_drops_an_optional_field_not_given_at_every_step():
         )
     built = recorder.finish()
     assert built.controller_ms is None and built.reference_velocity is None
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: trajectory.csv's yaw columns
+# ---------------------------------------------------------------------------------------------
+
+
+def test_trajectory_csv_gains_the_yaw_columns_and_reads_back(tmp_path):
+    log = yaw_log(np.linspace(0.0, math.radians(-58.0), 50))
+    path = write_trajectory_csv(log, tmp_path / "trajectory.csv")
+    header = path.read_text().splitlines()[0].split(",")
+    assert header == [*TRAJECTORY_HEADER, "op_yaw", "ref_yaw", "robot_yaw", "omega"]
+    assert YAW_COLUMNS == ("op_yaw", "ref_yaw", "robot_yaw", "omega")
+    back = read_trajectory_csv(path, goals=YAW_LOG_GOALS, goal_yaws=log.goal_yaws,
+                               goal_symmetry=log.goal_symmetry)  # fmt: skip
+    assert np.isnan(back.operator_yaw).all()  # no yaw input, written as nan
+    for name in ("robot_yaw", "reference_yaw", "yaw_rate_command", "robot"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(log, name))
+    plain = EpisodeLog(
+        t=log.t, operator=log.operator, reference=log.reference, robot=log.robot,
+        command=log.command, weight=log.weight, goals=YAW_LOG_GOALS, dt=log.dt,
+    )  # fmt: skip
+    plain_path = write_trajectory_csv(plain, tmp_path / "plain.csv")
+    assert plain_path.read_text().splitlines()[0] == ",".join(TRAJECTORY_HEADER)
+    assert read_trajectory_csv(plain_path, goals=YAW_LOG_GOALS).robot_yaw is None
+
+
+def test_a_nan_outside_op_yaw_is_still_rejected(tmp_path):
+    log = yaw_log(np.zeros(5))
+    path = write_trajectory_csv(log, tmp_path / "trajectory.csv")
+    lines = path.read_text().splitlines()
+    cells = lines[2].split(",")
+    cells[16] = "nan"  # robot_yaw
+    lines[2] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match="NaN or infinity"):
+        read_trajectory_csv(path, goals=YAW_LOG_GOALS)

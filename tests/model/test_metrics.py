@@ -10,8 +10,10 @@ import pytest
 
 from maples_drake.base.errors import InputError
 from maples_drake.model import metrics
-from maples_drake.model.episode import EpisodeLog
-from tests.support import SPEC_METRIC_KEYS
+from maples_drake.model.episode import (
+    EpisodeLog,
+)
+from tests.support import SPEC_METRIC_KEYS, YAW_LOG_GOALS, yaw_log
 
 DT = 0.01  # s
 NUM_STEPS = 301  # t = 0.00, 0.01, ..., 3.00 s
@@ -383,3 +385,32 @@ def test_aggregate_interval_contains_the_mean_and_is_reproducible():
     for name in ("success", "final_goal_error_m"):
         summary = first[name]
         assert summary["low"] <= summary["mean"] <= summary["high"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the yaw metrics
+# ---------------------------------------------------------------------------------------------
+
+
+def test_yaw_metrics_use_the_nearest_grasp_yaw_of_the_intended_goal():
+    # Goal 0 (4-fold, 30°): ending at −58° is 2° from its grasp yaw −60°.
+    log = yaw_log(np.concatenate([np.zeros(30), np.full(20, math.radians(-58.0))]))
+    result = metrics.episode_metrics(log, align_tolerance_deg=5.0)
+    assert result["intended_goal"] == 0 and result["success"]
+    assert result["final_yaw_error_deg"] == pytest.approx(2.0, abs=1e-9)
+    assert result["grasp_success"] is True
+    inside = np.flatnonzero(np.linalg.norm(log.robot - YAW_LOG_GOALS[0], axis=1) <= 0.01)[0]
+    assert result["time_to_grasp_s"] == pytest.approx(log.t[max(30, inside)] - log.t[0])
+    strict = metrics.episode_metrics(log, align_tolerance_deg=1.5)
+    assert strict["grasp_success"] is False and strict["time_to_grasp_s"] is None
+    assert strict["parameters"]["align_tolerance_deg"] == 1.5
+    # Spec 8's metrics are the position-only log's.
+    plain = EpisodeLog(
+        t=log.t, operator=log.operator, reference=log.reference, robot=log.robot,
+        command=log.command, weight=log.weight, goals=YAW_LOG_GOALS, dt=log.dt, controller="teleop",
+    )  # fmt: skip
+    expected = metrics.episode_metrics(plain)
+    assert "grasp_success" not in expected
+    assert {k: v for k, v in result.items() if k in expected and k != "parameters"} == {
+        k: v for k, v in expected.items() if k != "parameters"
+    }

@@ -341,3 +341,55 @@ def test_translate():
     np.testing.assert_allclose(
         moved.positions, trajectory.positions + [0.01, -0.02, 0.03], atol=1e-15
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the operator CSV's optional yaw
+# ---------------------------------------------------------------------------------------------
+
+
+def test_csv_with_yaw_round_trips_and_without_yaw_means_no_yaw_input(tmp_path):
+    t = np.arange(5) * 0.1
+    positions = np.column_stack([0.4 + 0.01 * t, np.zeros(5), np.full(5, 0.2)])
+    yaw = np.array([3.0, 3.1, -3.1, -3.0, 2.9])  # crosses ±π, then back
+    path = tmp_path / "with_yaw.csv"
+    write_operator_csv(path, OperatorTrajectory(t=t, positions=positions, yaw=yaw))
+    assert path.read_text().splitlines()[0] == "t,x,y,z,yaw"
+    back = read_operator_csv(path)
+    np.testing.assert_array_equal(back.yaw, yaw)
+    np.testing.assert_array_equal(back.positions, positions)
+    plain = tmp_path / "plain.csv"
+    write_operator_csv(plain, OperatorTrajectory(t=t, positions=positions))
+    assert plain.read_text().splitlines()[0] == "t,x,y,z"
+    no_yaw = read_operator_csv(plain)
+    assert not no_yaw.has_yaw and math.isnan(no_yaw.yaw_at(0.15))
+    assert np.isnan(no_yaw.yaw_at(np.array([0.0, 0.1]))).all()
+
+
+def test_yaw_is_interpolated_the_short_way_round():
+    trajectory = OperatorTrajectory(
+        t=[0.0, 1.0, 2.0], positions=np.zeros((3, 3)), yaw=[3.0, -3.0, -3.0 + 2 * math.pi]
+    )
+    gap = 2 * math.pi - 6.0  # from 3.0 to −3.0 the short way is +0.283 rad through π
+    assert trajectory.yaw_at(0.5) == pytest.approx(math.remainder(3.0 + 0.5 * gap, 2 * math.pi))
+    assert trajectory.yaw_at(1.5) == pytest.approx(-3.0)  # the same angle: no turn at all
+    assert trajectory.yaw_at(-1.0) == pytest.approx(3.0)  # held outside the samples
+    values = trajectory.yaw_at(np.linspace(0, 2, 41))
+    assert np.all((values > -math.pi) & (values <= math.pi))
+
+
+@pytest.mark.parametrize(
+    ("text", "field", "message"),
+    [
+        ("t,x,y,z,psi\n0,0,0,0,0\n1,0,0,0,0\n", "header", "t,x,y,z,yaw"),
+        ("t,x,y,z,yaw\n0,0,0,0,0\n1,0,0,0\n", None, "line 3: expected 5 values"),
+        ("t,x,y,z,yaw\n0,0,0,0,0\n1,0,0,0,nan\n", "yaw", "line 3: not a finite number"),
+        ("t,x,y,z,yaw\n0,0,0,0,0\n1,0,0,0,east\n", "yaw", "not a number"),
+    ],
+)
+def test_bad_yaw_csvs_name_the_field(tmp_path, text, field, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(InputError, match=message) as error:
+        read_operator_csv(path)
+    assert error.value.field == field

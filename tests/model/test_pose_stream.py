@@ -12,6 +12,7 @@ from maples_drake.model.pose_stream import (
     PoseStream,
     check,
     decode,
+    decode_sample,
     encode_binary,
     encode_json,
     ramp_step,
@@ -130,3 +131,42 @@ def test_config_validation_names_fields():
     assert fields == ["timing", "port", "timeout"]
     fields = [name for name, _ in PoseStream(workspace_min=[0, 0, 2]).validate()]
     assert fields == ["workspace_max"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the optional yaw of both formats
+# ---------------------------------------------------------------------------------------------
+
+
+def test_both_formats_carry_an_optional_yaw():
+    for encode in (encode_json, encode_binary):
+        t, p, yaw = decode_sample(encode(1.5, P, 0.7))
+        assert (t, yaw) == (1.5, 0.7) and np.array_equal(p, P)
+        t, p, yaw = decode_sample(encode(1.5, P))
+        assert t == 1.5 and math.isnan(yaw) and np.array_equal(p, P)
+        assert decode(encode(1.5, P, 0.7))[0] == 1.5  # the position-only decoder drops it
+    assert encode_binary(1.5, P, 0.7) == struct.pack("<5d", 1.5, *P, 0.7)  # 40 bytes
+    assert len(encode_binary(1.5, P)) == 32
+    assert math.isnan(decode_sample(b'{"t": 1, "p": [0, 0, 0], "yaw": null}')[2])
+
+
+@pytest.mark.parametrize(
+    "datagram",
+    [
+        b'{"t": 1, "p": [0, 0, 0], "yaw": "north"}',
+        b'{"t": 1, "p": [0, 0, 0], "yaw": true}',
+        b'{"t": 1, "p": [0, 0, 0], "yaw": [1]}',
+        b"\x00" * 36,
+        b"\x00" * 48,
+    ],
+)
+def test_malformed_yaw_datagrams_are_bad(datagram):
+    with pytest.raises(BadDatagram):
+        decode_sample(datagram)
+
+
+def test_an_infinite_yaw_is_garbage_and_a_missing_one_is_not():
+    rules = dict(config=PoseStream(), now=0.0, last_t=-math.inf, last_good_time=-math.inf)
+    assert check(0.0, P, yaw=math.inf, **rules) == "yaw not finite"
+    assert check(0.0, P, yaw=math.nan, **rules) is None
+    assert check(0.0, P, yaw=1.0, **rules) is None

@@ -2,6 +2,7 @@
 control update and compared with the documented rules (maples_drake.model.pose_stream), worked out by
 hand here."""
 
+import math
 import socket
 import time
 
@@ -9,7 +10,11 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from maples_drake.model.pose_stream import PoseStream, encode_binary, encode_json
+from maples_drake.model.pose_stream import (
+    PoseStream,
+    encode_binary,
+    encode_json,
+)
 from maples_drake.systems.udp_operator import CommandGate, UdpOperatorSource
 
 H = 0.02  # control period, s
@@ -218,3 +223,38 @@ def test_timestamp_samples_waiting_in_a_cloned_context_are_applied_there_too(rig
                 rig.dut.GetOutputPort("operator_position").Eval(context), path(due[-1])
             )
             assert rig.dut.GetOutputPort("sample_count").Eval(context)[0] == len(due)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode
+# ---------------------------------------------------------------------------------------------
+
+
+P_OPERATOR = np.array([0.45, -0.1, 0.3])
+
+
+@pytest.mark.parametrize("timing", ["arrival", "timestamp"])
+def test_the_udp_source_holds_the_yaw_of_the_newest_sample(timing):
+    dut = UdpOperatorSource(config=PoseStream(port=0, timing=timing), period=H, yaw=True)
+    simulator = Simulator(dut)
+    simulator.Initialize()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+
+        def send_and_step(k, datagram):
+            tx.sendto(datagram, ("127.0.0.1", dut.port))
+            time.sleep(0.002)
+            simulator.AdvanceTo((k + 0.5) * H)
+            return float(dut.GetOutputPort("operator_yaw").Eval(simulator.get_context())[0])
+
+        assert math.isnan(dut.GetOutputPort("operator_yaw").Eval(simulator.get_context())[0])
+        assert send_and_step(1, encode_json(1 * H, P_OPERATOR, 0.25)) == 0.25
+        assert send_and_step(2, encode_binary(2 * H, P_OPERATOR, -2.5)) == -2.5
+        assert math.isnan(send_and_step(3, encode_binary(3 * H, P_OPERATOR)))  # no yaw in this one
+        assert send_and_step(4, encode_json(4 * H, P_OPERATOR, 1.0)) == 1.0
+        assert send_and_step(5, encode_binary(5 * H, P_OPERATOR, math.inf)) == 1.0  # garbage: held
+        count = dut.GetOutputPort("garbage_count").Eval(simulator.get_context())[0]
+        assert count == 1.0
+    finally:
+        tx.close()
+        dut.close()
