@@ -2,24 +2,26 @@
 
 Every bad scenario and bad operator CSV is checked twice: through :func:`load_scenario` /
 :func:`read_operator_csv` (an :class:`InputError` naming the file and the field) and through
-``maples-drake simulate`` in a subprocess (exit code 2, one line on stderr naming the field,
-nothing written).
+``maples-drake simulate``, its ``main`` run in-process (exit code 2, one line on stderr naming the
+field, nothing written; tests/apps/test_bad_inputs.py checks the exit code of real processes).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
+import io
 import os
 import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from maples_drake.apps.cli import main
 from maples_drake.assembly.scenario import Scenario, load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.operators import read_operator_csv
@@ -212,18 +214,22 @@ CLI_SCENARIO_CASES = (
 
 
 def _simulate_cli(directory: Path, *arguments: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "maples_drake.apps.cli", "simulate", *arguments]
-    command += ["--out", str(directory / "out")]
-    return subprocess.run(
-        command, cwd=directory, capture_output=True, text=True, timeout=120, check=False
-    )
+    """``maples-drake simulate ARGUMENTS --out DIRECTORY/out`` run in-process from ``directory``
+    (the command line's ``main``; a process exits with what it returns, which
+    tests/apps/test_bad_inputs.py checks in real subprocesses)."""
+    command = ["simulate", *arguments, "--out", str(directory / "out")]
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.chdir(directory), redirect_stdout(stdout), redirect_stderr(stderr):
+        code = main(command)
+    return subprocess.CompletedProcess(command, code, stdout.getvalue(), stderr.getvalue())
 
 
 @pytest.fixture(scope="module")
 def cli_runs(tmp_path_factory) -> dict[str, tuple[Path, set[str], subprocess.CompletedProcess]]:
-    """Every bad case through the CLI, run concurrently (each start imports Drake, ~2.5 s).
+    """Every bad case through the command line, one after the other (in-process: a process start
+    imports Drake, ~2.5 s each).
 
-    Returns name -> (working directory, its listing before the run, the finished process).
+    Returns name -> (working directory, its listing before the run, the finished run).
     """
     jobs = {}
     for name in CLI_SCENARIO_CASES:
@@ -236,9 +242,7 @@ def cli_runs(tmp_path_factory) -> dict[str, tuple[Path, set[str], subprocess.Com
         (directory / "bad.csv").write_text(text)
         jobs[f"csv: {name}"] = (directory, (str(PICK), "--operator-csv", "bad.csv"))
     listings = {name: set(os.listdir(d)) for name, (d, _) in jobs.items()}
-    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 1)) as pool:
-        futures = {name: pool.submit(_simulate_cli, d, *args) for name, (d, args) in jobs.items()}
-        return {name: (jobs[name][0], listings[name], f.result()) for name, f in futures.items()}
+    return {name: (d, listings[name], _simulate_cli(d, *args)) for name, (d, args) in jobs.items()}
 
 
 CLI_CASES = [(f"scenario: {name}", BAD_SCENARIOS[name][1]) for name in CLI_SCENARIO_CASES]

@@ -14,6 +14,7 @@ from __future__ import annotations
 import ast
 import csv
 import dataclasses
+import functools
 import inspect
 import time
 from pathlib import Path
@@ -184,10 +185,13 @@ def test_config_round_trips_through_a_dict():
     assert DemoConfig().scale == (0.6, 1.4)
 
 
-def test_train_command_writes_the_policy_and_rejects_bad_arguments(tmp_path, capsys):
+def test_train_command_writes_the_policy_and_rejects_bad_arguments(tmp_path, capsys, monkeypatch):
     from maples_drake.apps.cli import main
     from maples_drake.policy.network import load_policy, read_card
 
+    # The command's wiring is under test, not the held-back evaluation: 4 held-back reaches
+    # instead of the default 96 (which would also compile the solver's parallel kernels).
+    monkeypatch.setattr(train, "TrainConfig", functools.partial(TrainConfig, heldout_demos=4))
     out = tmp_path / "run"
     export = tmp_path / "exported" / "p.npz"
     argv = ["train", str(PICK), "--out", str(out), "--rounds", "1", "--demos-per-round", "4"]
