@@ -6,7 +6,9 @@
   constant shifts the policy-driven point-mass trajectory by that constant (1e-9);
 - a run stopped by its time budget and resumed from its checkpoint ends with the same weights
   as an uninterrupted run; the log and checkpoint are written atomically;
-- every config field is documented.
+- every config field is documented;
+- a tiny yaw-mode run writes a yaw policy (12 inputs, 4 outputs) and its card, and the file is
+  the trained network's function.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import csv
 import dataclasses
 import functools
 import inspect
+import math
 import time
 from pathlib import Path
 
@@ -28,6 +31,9 @@ from maples_drake.learning import train
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
 from maples_drake.learning.train import PolicyNet, TrainConfig
+from maples_drake.policy.network import load_policy, read_card
+from tests.learning.test_yaw_learning import rollout as yaw_rollout
+from tests.learning.test_yaw_learning import scenario as rotated_scenario
 from tests.support import TINY_TRAINING, assert_same_weights
 
 REPO = Path(__file__).resolve().parents[2]
@@ -212,3 +218,37 @@ def test_corrupt_checkpoint_is_an_input_error(pick, tmp_path):
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="checkpoint"):
         train.train(pick, TrainConfig(), tmp_path, resume=True, progress=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode
+# ---------------------------------------------------------------------------------------------
+
+
+def test_a_tiny_yaw_training_run_writes_a_yaw_policy_and_its_card(tmp_path) -> None:
+    config = TrainConfig(
+        rounds=2,
+        demos_per_round=4,
+        steps_per_round=5,
+        batch_size=64,
+        heldout_demos=4,
+        eval_every=1,
+        evaluate_diagram=False,
+    )
+    result = train.train(rotated_scenario(), config, tmp_path, progress=False)
+    weights = load_policy(result.policy_path)
+    assert weights.yaw and weights.W1.shape == (128, 12) and weights.W2.shape == (4, 128)
+    card = read_card(result.policy_path)
+    assert card["architecture"]["layers"] == [12, 128, 4]
+    assert card["architecture"]["inputs"][-3:] == ["yaw_err", "yaw_rate_ref", "grasp_yaw_err"]
+    held = card["evaluation"]["heldout"]
+    assert math.isfinite(held["heldout_omega_rmse"]) and "grasp_success_rate" in held["pointmass"]
+    # The exported weights are the trained network's function (scales folded in).
+    samples = yaw_rollout()[1].samples.take(slice(0, 32))
+    net = PolicyNet(config.activation, *config.network_scales(True))
+    net.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["net"])
+    with torch.no_grad():
+        expected = net(torch.from_numpy(samples.features())).numpy()
+    np.testing.assert_allclose(
+        weights.forward(samples.features()), expected, rtol=1e-10, atol=1e-12
+    )

@@ -7,7 +7,8 @@
 - Samples of the 4-D MPC: ``argmin_{(u, ω)} H = (u*_0, ω*_0)`` at every sample checked (one
   Newton step with finite differences), numpy and torch Hamiltonians agree and autograd matches
   finite differences; yaw datasets round-trip, position-only ones keep their format.
-- A tiny training run writes a yaw policy file with its card.
+
+(The tiny yaw training run is in test_train.py.)
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ from maples_drake.learning.samples import (
     HamiltonianSamples,
 )
 from maples_drake.model.reference import initial_yaw_covariance, make_yaw_filter
-from maples_drake.policy.network import load_policy, read_card
 
 ROTATED = "diagrams/pick_rotated_blocks.yaml"
 
@@ -164,39 +164,6 @@ def test_yaw_datasets_round_trip_and_position_ones_keep_their_format(tmp_path) -
         "format",
     }
     assert not HamiltonianSamples.load(path).has_yaw
-
-
-def test_a_tiny_yaw_training_run_writes_a_yaw_policy_and_its_card(tmp_path) -> None:
-    from maples_drake.learning.train import TrainConfig, train
-
-    config = TrainConfig(
-        rounds=2,
-        demos_per_round=4,
-        steps_per_round=5,
-        batch_size=64,
-        heldout_demos=4,
-        eval_every=1,
-        evaluate_diagram=False,
-    )
-    result = train(scenario(), config, tmp_path, progress=False)
-    weights = load_policy(result.policy_path)
-    assert weights.yaw and weights.W1.shape == (128, 12) and weights.W2.shape == (4, 128)
-    card = read_card(result.policy_path)
-    assert card["architecture"]["layers"] == [12, 128, 4]
-    assert card["architecture"]["inputs"][-3:] == ["yaw_err", "yaw_rate_ref", "grasp_yaw_err"]
-    held = card["evaluation"]["heldout"]
-    assert math.isfinite(held["heldout_omega_rmse"]) and "grasp_success_rate" in held["pointmass"]
-    # The exported weights are the trained network's function (scales folded in).
-    samples = rollout()[1].samples.take(slice(0, 32))
-    from maples_drake.learning.train import PolicyNet
-
-    net = PolicyNet(config.activation, *config.network_scales(True))
-    net.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["net"])
-    with torch.no_grad():
-        expected = net(torch.from_numpy(samples.features())).numpy()
-    np.testing.assert_allclose(
-        weights.forward(samples.features()), expected, rtol=1e-10, atol=1e-12
-    )
 
 
 @pytest.mark.parametrize("absent", [0.0, 1.0])
