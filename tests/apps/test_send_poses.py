@@ -1,4 +1,5 @@
-"""``maples-drake send-poses``: a CSV goes out as one pose datagram per sample, paced in time."""
+"""``maples-drake send-poses``: a CSV goes out as one pose datagram per sample, paced in time (with
+its yaw, for a yaw CSV)."""
 
 import math
 import socket

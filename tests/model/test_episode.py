@@ -1,4 +1,4 @@
-"""EpisodeLog, its recorder, and trajectory.csv (spec section 7)."""
+"""EpisodeLog, its recorder, and trajectory.csv (spec section 7), with its yaw columns in yaw mode."""
 
 from __future__ import annotations
 

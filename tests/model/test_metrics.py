@@ -1,4 +1,5 @@
-"""Episode metrics on hand-made trajectories whose answers are known by construction."""
+"""Episode metrics on hand-made trajectories whose answers are known by construction, the yaw
+metrics (against the nearest grasp yaw of the intended goal) included."""
 
 from __future__ import annotations
 

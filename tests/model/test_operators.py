@@ -1,4 +1,5 @@
-"""Operator trajectories: CSV files, interpolation, synthetic reaches and augmentation."""
+"""Operator trajectories: CSV files (with and without the optional yaw column), interpolation (the
+yaw the short way round), synthetic reaches and augmentation."""
 
 import math
 import os

@@ -1,5 +1,5 @@
 """The pose-stream format and rules (maples_drake.model.pose_stream), checked against hand-made bytes and
-closed forms."""
+closed forms, the optional yaw of both formats (JSON ``"yaw"``, 40-byte ``<5d``) included."""
 
 import math
 import struct

@@ -1,6 +1,6 @@
 """UdpOperatorSource and CommandGate alone: datagrams sent over loopback, outputs read after each
 control update and compared with the documented rules (maples_drake.model.pose_stream), worked out by
-hand here."""
+hand here; in yaw mode, ``operator_yaw`` holds the yaw of the newest sample."""
 
 import math
 import socket
