@@ -256,17 +256,14 @@ def test_bad_goal_keys_name_the_field(tmp_path, case):
     assert where in str(error.value), str(error.value)
 
 
-def test_simulate_with_a_bad_goals_csv_exits_2_naming_the_line(tmp_path):
-    import subprocess
-    import sys
+def test_simulate_with_a_bad_goals_csv_exits_2_naming_the_line(tmp_path, capsys):
+    from maples_drake.apps.cli import main
 
     write(tmp_path / "g.csv", "t,goal,x,y,z\n0,0,0.5,0,0.05\n0,0,0.5,0.1,0.05\n")
     scenario = write(tmp_path / "s.yaml", "goals_csv: g.csv\n")
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "maples_drake.apps.cli", "simulate", str(scenario)]
-    process = subprocess.run(
-        [*command, "--out", str(out)], capture_output=True, text=True, timeout=120, check=False
-    )
-    assert process.returncode == 2
-    assert "g.csv" in process.stderr and "line 3" in process.stderr, process.stderr
+    # In-process (the exit code of a real process is tests/apps/test_bad_inputs.py's).
+    assert main(["simulate", str(scenario), "--out", str(out)]) == 2
+    stderr = capsys.readouterr().err
+    assert "g.csv" in stderr and "line 3" in stderr, stderr
     assert not out.exists()
