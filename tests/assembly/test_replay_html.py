@@ -18,7 +18,13 @@ from pathlib import Path
 
 import pytest
 
-from tests.support import PICK, changed_fraction, external_references, needs_chromium, screenshot
+from tests.support import (
+    PICK,
+    changed_fraction,
+    external_references,
+    needs_chromium,
+    screenshot_panels,
+)
 
 pytestmark = needs_chromium
 
@@ -61,13 +67,21 @@ def test_replay_is_self_contained(replay):
 
 
 def test_replay_renders_the_scene_and_the_robot_moves(replay, empty_scene, tmp_path):
-    empty = screenshot(empty_scene, tmp_path)
-    start = screenshot(replay, tmp_path, time_s=0.0)
+    # The four pictures side by side, rendered by one Chromium run (800 × 600 each).
+    empty, start, still, later = screenshot_panels(
+        [
+            (empty_scene, 0.0, ()),
+            (replay, 0.0, ()),
+            (replay, 0.0, ["/maples"]),
+            (replay, 2.5, ["/maples"]),
+        ],
+        tmp_path,
+        width=800,
+        height=600,
+    )
     assert start.std() > 0.05  # not one flat colour
     assert changed_fraction(start, empty) > 0.10  # robot, table, blocks, box cover the view
     # The robot moves: the overlay hidden, so only the animated robot can change the picture.
-    still = screenshot(replay, tmp_path, time_s=0.0, hide=["/maples"])
-    later = screenshot(replay, tmp_path, time_s=2.5, hide=["/maples"])
     assert changed_fraction(still, later) > 0.003
     # The overlay is part of the replay.
     assert changed_fraction(start, still) > 0.0005
