@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from pathlib import Path
@@ -49,6 +50,16 @@ HOME = np.array([0.45, 0.0, 0.30])
 RECORDINGS = ((0, 90.0), (2, 30.0), (3, 120.0))
 CLI_RUN = ["--rounds", "2", "--demos-per-round", "4", "--steps-per-round", "2"]
 CLI_RUN += ["--no-gate", "--quiet"]
+
+
+@pytest.fixture
+def small_heldout(monkeypatch):
+    """The command's runs with 4 held-back reaches instead of the default 96: these tests check
+    what a run records, not the held-back evaluation (and 96 would compile the solver's parallel
+    kernels)."""
+    monkeypatch.setattr(train, "TrainConfig", functools.partial(TrainConfig, heldout_demos=4))
+
+
 PROPERTY = settings(
     max_examples=40,
     deadline=None,
@@ -89,7 +100,9 @@ def data_rows(path: Path) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
-def test_train_on_a_folder_of_recordings_lists_them_in_the_card(recordings_dir, tmp_path, capsys):
+def test_train_on_a_folder_of_recordings_lists_them_in_the_card(
+    recordings_dir, tmp_path, capsys, small_heldout
+):
     from maples_drake.apps.cli import main
 
     out, export = tmp_path / "run", tmp_path / "exported" / "p.npz"
@@ -113,7 +126,7 @@ def test_train_on_a_folder_of_recordings_lists_them_in_the_card(recordings_dir, 
     assert [entry["demonstrations"] for entry in used["recordings"]] == [3, 3, 2]
 
 
-def test_a_mixed_run_records_its_synthetic_fraction(recordings_dir, tmp_path):
+def test_a_mixed_run_records_its_synthetic_fraction(recordings_dir, tmp_path, small_heldout):
     from maples_drake.apps.cli import main
 
     out = tmp_path / "mixed"
