@@ -9,8 +9,19 @@ that way is printed with its ``@reproduce_failure`` blob and belongs in the test
 
 import os
 
+import pytest
 from hypothesis import settings
+
+from maples_drake.assembly.scenario import Scenario, load_scenario
+from tests.support import PICK
 
 settings.register_profile("deterministic", derandomize=True, database=None)
 settings.register_profile("explore", derandomize=False, max_examples=1000)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
+
+
+@pytest.fixture(scope="module")
+def pick() -> Scenario:
+    """The default scenario (diagrams/pick_four_blocks.yaml), loaded once per test module: a test
+    may change it for the module's later tests, never for another module's."""
+    return load_scenario(PICK)

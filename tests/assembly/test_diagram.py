@@ -67,11 +67,6 @@ TRAJECTORY_HEADER = "t,op_x,op_y,op_z,ref_x,ref_y,ref_z,robot_x,robot_y,robot_z,
 FIGURES = ("xy.png", "3d.png", "xyz_time.png", "goal_distances.png")
 
 
-@pytest.fixture(scope="module")
-def pick():
-    return load_scenario(PICK)
-
-
 def control_steps(duration: float, period: float) -> int:
     """Control steps in ``[0, duration]``: one at each ``k · period``."""
     return math.floor(duration / period + 1e-9) + 1

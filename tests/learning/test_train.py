@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 import torch
 
-from maples_drake.assembly.scenario import Goal, load_scenario
+from maples_drake.assembly.scenario import Goal
 from maples_drake.learning import train
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
@@ -48,11 +48,6 @@ SHORT = dict(
     eval_every=4,
     evaluate_diagram=False,
 )
-
-
-@pytest.fixture(scope="module")
-def pick():
-    return load_scenario(PICK)
 
 
 @pytest.fixture(scope="module")
