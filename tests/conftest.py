@@ -12,7 +12,8 @@ import os
 import pytest
 from hypothesis import settings
 
-from maples_drake.assembly.scenario import Scenario, load_scenario
+from maples_drake.assembly.scenario import load_scenario
+from maples_drake.assembly.schema import Scenario
 from tests.support import PICK
 
 settings.register_profile("deterministic", derandomize=True, database=None)

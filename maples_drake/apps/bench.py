@@ -1,4 +1,4 @@
-"""``maples-drake bench``: the timing figures of spec section 9, all measured in one run.
+"""``maples-drake bench``: the timing figures (docs/deployment.md, 'Speed'), all measured in one run.
 
 The bench is a registry of sections. Each section is a function ``(repeats) -> dict`` whose dict
 is merged into the JSON output under its own keys, plus a function that renders that part as
@@ -31,6 +31,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -343,9 +344,9 @@ print(json.dumps(float(maples.controller.step_timer.step_ms[0])))
 
 
 def default_scenario():
-    """The default scenario (:class:`~maples_drake.assembly.scenario.Scenario` defaults, which
+    """The default scenario (:class:`~maples_drake.assembly.schema.Scenario` defaults, which
     ``diagrams/pick_four_blocks.yaml`` spells out)."""
-    from maples_drake.assembly.scenario import Scenario
+    from maples_drake.assembly.schema import Scenario
 
     return Scenario(name="pick_four_blocks")
 
@@ -375,7 +376,7 @@ def realtime_factor_section(
     ``controllers`` (default: every controller of :mod:`maples_drake.assembly.controller_registry`, in its
     order; plug-ins ``MODULE:CALLABLE`` too).
 
-    The default scenario (:class:`~maples_drake.assembly.scenario.Scenario` defaults, which
+    The default scenario (:class:`~maples_drake.assembly.schema.Scenario` defaults, which
     ``diagrams/pick_four_blocks.yaml`` spells out: seed 0, synthetic operator, control period
     0.02 s) with each controller: the median over :data:`REALTIME_RUNS` freshly built diagrams of
     simulated time / wall time of :func:`maples_drake.assembly.diagram.simulate` (``Simulator``
@@ -516,11 +517,12 @@ def step_time_scenario():
 def obstacle_round_trips(scenario, duration: float, seed: int = 0):
     """An operator that reaches, again and again, from the scenario's start through its obstacle
     to goal 1 (the obstacle scene's operator: nearly straight) and back, for ``duration`` s."""
+    from maples_drake.assembly import arguments
     from maples_drake.model.operators import OperatorTrajectory, synthetic_reach
 
     rng = np.random.default_rng(seed)
     start = np.array(scenario.operator.synthetic.start, dtype=float)
-    goal = scenario.goal_positions()[1]
+    goal = arguments.goal_positions(scenario)[1]
     times, points, here, clock = [np.zeros(1)], [start[None]], start, 0.0
     while clock < duration:
         for target in (goal, start):
@@ -932,9 +934,15 @@ def policy_section(repeats: int) -> dict[str, Any]:
     - ``policy_training``: the documented training command's wall time, quoted from the shipped
       policy's card (it is not re-run here).
     """
-    from maples_drake.assembly.scenario import Scenario, shipped_policy_path
+    from maples_drake.assembly.schema import Scenario
     from maples_drake.learning.generate import generate_dataset
-    from maples_drake.policy.network import NumpyPolicy, PolicyWeights, load_policy, read_card
+    from maples_drake.policy.network import (
+        NumpyPolicy,
+        PolicyWeights,
+        load_policy,
+        read_card,
+        shipped_policy_path,
+    )
 
     notes: list[str] = []
     scenario = Scenario(name="pick_four_blocks")
@@ -1011,19 +1019,50 @@ def policy_section(repeats: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 
 
+def render_markdown(output: dict[str, Any], parts: dict[str, dict[str, Any]], command: str) -> str:
+    """The tables bench prints, as a markdown page: one ``##`` heading per section (its name),
+    its text in a fenced block, under a line naming the command and the machine."""
+    info = output["machine"]
+    lines = [
+        "# maples-drake bench",
+        "",
+        f"Written by `{command}` on {info['platform']} ({info['cpu_count']} CPUs), "
+        f"Python {info['python']}, drake {info['drake']}, {output['repeats']} repeats.",
+    ]
+    for name, part in parts.items():
+        lines += ["", f"## {name}", "", "```text", SECTIONS[name].render(part), "```"]
+    return "\n".join(lines) + "\n"
+
+
+def _check_markdown_path(path: str) -> Path:
+    """``--markdown PATH``: checked before anything is timed (its folder must exist)."""
+    from maples_drake.base.errors import InputError
+
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(f"--markdown: {path} is a directory", source="arguments")
+    if not target.parent.is_dir():
+        raise InputError(f"--markdown: folder {target.parent} does not exist", source="arguments")
+    return target
+
+
 def run_bench(
     as_json: bool,
     repeats: int,
     only: str | None = None,
     controllers: Sequence[str] | None = None,
+    markdown: str | None = None,
 ) -> int:
-    """``maples-drake bench [--json] [--repeats R] [--only S,...] [--controller C ...]``: runs the
-    sections (every one, or those named), prints, returns 0. ``controllers`` go to the sections
-    that time controllers."""
+    """``maples-drake bench [--json] [--repeats R] [--only S,...] [--controller C ...]
+    [--markdown PATH]``: runs the sections (every one, or those named), prints, returns 0.
+    ``controllers`` go to the sections that time controllers; ``markdown`` also writes the
+    printed tables to that file (:func:`render_markdown`, atomically)."""
     from maples_drake.base.errors import InputError
+    from maples_drake.base.files import atomic_write_text
 
     if repeats < 1:
         raise InputError(f"--repeats must be ≥ 1, got {repeats}", source="arguments")
+    markdown_path = _check_markdown_path(markdown) if markdown else None
     names = list(SECTIONS) if not only else [n.strip() for n in only.split(",") if n.strip()]
     unknown = [n for n in names if n not in SECTIONS]
     if unknown or not names:
@@ -1052,4 +1091,16 @@ def run_bench(
             print()
             print(SECTIONS[name].render(part))
     sys.stdout.flush()
+    if markdown_path is not None:
+        command = "maples-drake bench" + "".join(
+            [f" --only {','.join(names)}" if only else "", f" --repeats {repeats}"]
+            + [f" --controller {c}" for c in controllers or ()]
+            + [f" --markdown {markdown}"]
+        )
+        try:
+            atomic_write_text(markdown_path, render_markdown(output, parts, command))
+        except OSError as error:
+            raise InputError(
+                f"--markdown: cannot write {markdown}: {error}", source="arguments"
+            ) from error
     return 0

@@ -41,6 +41,24 @@ def _add_controller_argument(parser: argparse.ArgumentParser, what: str, *, many
     )
 
 
+def _add_bag_arguments(parser: argparse.ArgumentParser, what: str | None) -> None:
+    """``--operator-bag FILE`` (when ``what``), ``--topic T`` and ``--child-frame F``."""
+    if what is not None:
+        parser.add_argument("--operator-bag", metavar="BAG", help=f"operator recording: {what}")
+    parser.add_argument(
+        "--topic",
+        metavar="T",
+        help="the bag's topic of the operator pose (PoseStamped, TransformStamped, TFMessage or"
+        " Odometry), e.g. /vr/right_controller/pose",
+    )
+    parser.add_argument(
+        "--child-frame",
+        metavar="F",
+        help="the operator's child frame on a TFMessage topic (default: the scenario's"
+        " operator.child_frame)",
+    )
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     from maples_drake.solver.problem_io import run_solve
 
@@ -51,7 +69,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from maples_drake.apps.bench import run_bench
 
     return run_bench(
-        as_json=args.json, repeats=args.repeats, only=args.only, controllers=args.controller
+        as_json=args.json,
+        repeats=args.repeats,
+        only=args.only,
+        controllers=args.controller,
+        markdown=args.markdown,
     )
 
 
@@ -62,9 +84,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         args.scenario,
         controller=args.controller,
         operator_csv=args.operator_csv,
+        operator_bag=args.operator_bag,
+        topic=args.topic,
+        child_frame=args.child_frame,
         out_dir=args.out,
         meshcat=args.meshcat,
         html=args.html,
+        mcap=args.mcap,
     )
     print(summary(metrics, out))
     return 0
@@ -183,7 +209,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     recordings = None
     if args.demos:
         recordings = load_recordings(
-            args.demos, scenario, max_goal_distance=config.max_goal_distance
+            args.demos,
+            scenario,
+            max_goal_distance=config.max_goal_distance,
+            topic=args.topic,
+            child_frame=args.child_frame,
         )
     out = args.out or f"out/train_{scenario.name}"
     result = train(
@@ -319,23 +349,27 @@ def make_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON (spec 7)")
+    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON")
     solve.add_argument("problem", help="PROBLEM.json")
     solve.set_defaults(run=_cmd_solve)
 
-    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario (spec 7)")
+    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario")
     simulate.add_argument("scenario", help="SCENARIO.yaml")
     _add_controller_argument(simulate, "the controller (default: the scenario's)", many=False)
     simulate.add_argument("--operator-csv", help="operator trajectory CSV (t,x,y,z) to replay")
+    _add_bag_arguments(simulate, "a ROS bag (.bag, ROS 2 folder, .db3, .mcap) to replay")
     simulate.add_argument("--out", help="output directory (default out/<scenario>_<controller>)")
     simulate.add_argument(
         "--meshcat", action="store_true", help="show live in Meshcat, save replay"
     )
     simulate.add_argument("--html", help="write a self-contained Meshcat replay to this file")
+    simulate.add_argument(
+        "--mcap", action="store_true", help="also write OUT/episode.mcap (for Foxglove)"
+    )
     simulate.set_defaults(run=_cmd_simulate)
 
     generate = commands.add_parser(
-        "generate", help="Hamiltonian training data by Algorithm 1 (spec 5) into an .npz"
+        "generate", help="Hamiltonian training data by Algorithm 1 into an .npz"
     )
     generate.add_argument("scenario", help="SCENARIO.yaml")
     generate.add_argument("--out", required=True, help="DATASET.npz to write")
@@ -357,7 +391,7 @@ def make_parser() -> argparse.ArgumentParser:
     generate.add_argument("--quiet", action="store_true", help="no progress bar")
     generate.set_defaults(run=_cmd_generate)
 
-    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1 (spec 5)")
+    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1")
     train.add_argument("scenario", help="SCENARIO.yaml")
     train.add_argument("--out", help="run directory (default out/train_<scenario>)")
     train.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
@@ -371,8 +405,10 @@ def make_parser() -> argparse.ArgumentParser:
         "--demos",
         nargs="+",
         metavar="PATH",
-        help="operator recordings to train on: CSV files (t,x,y,z) or folders of them (their *.csv)",
+        help="operator recordings to train on: CSV files (t,x,y,z), ROS bags (.bag, ROS 2"
+        " folders, .db3, .mcap; with --topic) or folders of them",
     )
+    _add_bag_arguments(train, None)
     train.add_argument(
         "--synthetic-fraction",
         type=float,
@@ -487,9 +523,14 @@ def make_parser() -> argparse.ArgumentParser:
     soak.add_argument("--out", default="out/soak.json", help="report file (JSON)")
     soak.set_defaults(run=_cmd_soak)
 
-    bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
+    bench = commands.add_parser("bench", help="timing figures measured in one run")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=50, help="timed repeats per figure")
+    bench.add_argument(
+        "--markdown",
+        metavar="PATH",
+        help="also write the printed tables to this markdown file (e.g. docs/results/bench.md)",
+    )
     bench.add_argument(
         "--only",
         metavar="SECTION[,SECTION]",

@@ -1,11 +1,15 @@
 """Sends an operator CSV as a UDP pose stream, paced in real time: a stand-in for a VR bridge.
 
 ``maples-drake send-poses CSV [--port 5005] [--rate 50] [--speed 1] [--format json|binary]``
-(or ``python -m maples_drake.apps.send_poses``). The trajectory (spec section 7 CSV, ``t,x,y,z``)
+(or ``python -m maples_drake.apps.send_poses``; ``--operator-bag BAG --topic T`` sends a ROS bag's
+recording instead, in the recording frame of ``--scenario``). The trajectory (an operator CSV,
+``t,x,y,z``, docs/live.md)
 is resampled at ``rate`` Hz by linear interpolation and each sample goes out as one datagram in
 the format of :mod:`maples_drake.model.pose_stream`, with ``t`` = the sample's time since the CSV's first
 row plus ``t0``. A CSV with a ``yaw`` column (``t,x,y,z,yaw``) sends the yaw too (interpolated
-the short way round, radians): JSON ``"yaw"`` or the 40-byte binary format. Only loopback
+the short way round, radians): JSON ``"yaw"`` or the 40-byte binary format; a CSV with a ``grip``
+column (after the yaw, if any) sends the grip command too (each sample's, held: JSON ``"grip"``
+or the 48-byte binary format). Only loopback
 destinations are accepted: this is a test tool for one machine.
 """
 
@@ -55,6 +59,15 @@ def pose_yaws(trajectory: OperatorTrajectory, *, rate: float) -> np.ndarray | No
     return np.asarray(trajectory.yaw_at(trajectory.start_time + times), dtype=float)
 
 
+def pose_grips(trajectory: OperatorTrajectory, *, rate: float) -> np.ndarray | None:
+    """(K,) the trajectory's grip command at the times of :func:`pose_samples` (each the latest
+    sample's, :meth:`OperatorTrajectory.grip_at`), or None when it has no grip."""
+    if not trajectory.has_grip:
+        return None
+    times = np.arange(0.0, trajectory.duration + 1e-9, 1.0 / rate)
+    return np.asarray(trajectory.grip_at(trajectory.start_time + times), dtype=float)
+
+
 def send_poses(
     trajectory: OperatorTrajectory,
     *,
@@ -67,7 +80,7 @@ def send_poses(
     sleep: Callable[[float], None] = time.sleep,
     clock: Callable[[], float] = time.monotonic,
 ) -> int:
-    """Sends the trajectory (with its yaw, if it has one) as pose datagrams, paced at ``speed`` ×
+    """Sends the trajectory (with its yaw and grip, if it has them) as pose datagrams, paced at ``speed`` ×
     real time; returns the count.
 
     Args:
@@ -86,13 +99,16 @@ def send_poses(
     encode = FORMATS[fmt]
     times, positions = pose_samples(trajectory, rate=rate, t0=t0)
     yaws = pose_yaws(trajectory, rate=rate)
+    grips = pose_grips(trajectory, rate=rate)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         start = clock()
         for k, (t, p) in enumerate(zip(times, positions, strict=True)):
             wait = start + (t - t0) / speed - clock()
             if wait > 0.0:
                 sleep(wait)
-            tx.sendto(encode(t, p, None if yaws is None else float(yaws[k])), address)
+            yaw = None if yaws is None else float(yaws[k])
+            grip = None if grips is None else float(grips[k])
+            tx.sendto(encode(t, p, yaw, grip), address)
     return len(times)
 
 
@@ -111,7 +127,22 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command-line arguments (shared with ``maples-drake send-poses``)."""
-    parser.add_argument("csv", help="operator trajectory CSV (t,x,y,z or t,x,y,z,yaw)")
+    parser.add_argument("csv", nargs="?", help="operator trajectory CSV (t,x,y,z[,yaw][,grip])")
+    parser.add_argument(
+        "--operator-bag",
+        metavar="BAG",
+        help="send a ROS bag's recording instead (.bag, ROS 2 folder, .db3, .mcap; with --topic)",
+    )
+    parser.add_argument("--topic", metavar="T", help="the bag's topic of the operator pose")
+    parser.add_argument(
+        "--child-frame", metavar="F", help="the operator's child frame on a TFMessage topic"
+    )
+    parser.add_argument(
+        "--scenario",
+        metavar="SCENARIO.yaml",
+        help="with --operator-bag: the recording frame (operator.frame) and yaw mode from here"
+        " (default: the bag's frame is W, no yaw)",
+    )
     parser.add_argument("--host", default=LOOPBACK, help="receiver address (loopback only)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="receiver UDP port")
     parser.add_argument("--rate", type=float, default=50.0, help="samples per second (Hz)")
@@ -120,8 +151,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", choices=tuple(FORMATS), default="json", help="datagram format")
 
 
+def read_trajectory(args: argparse.Namespace) -> OperatorTrajectory:
+    """The recording the arguments name: the CSV, or the bag (``--operator-bag``, ``--topic``,
+    ``--child-frame``; the frame and yaw mode of ``--scenario``, else W and no yaw)."""
+    bag = getattr(args, "operator_bag", None)
+    if bool(args.csv) == bool(bag):
+        raise InputError("give an operator CSV or --operator-bag (one of them)", source="arguments")
+    if not bag:
+        if args.topic or args.scenario:
+            raise InputError("--topic and --scenario go with --operator-bag", source="arguments")
+        return read_operator_csv(Path(args.csv))
+    if not args.topic:
+        raise InputError("--operator-bag needs --topic", source="arguments")
+    if args.scenario:
+        from maples_drake.assembly.diagram import read_scenario_bag
+        from maples_drake.assembly.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        return read_scenario_bag(scenario, bag, topic=args.topic, child_frame=args.child_frame)
+    from maples_drake.model.bags import read_operator_bag
+
+    return read_operator_bag(bag, args.topic, child_frame=args.child_frame or "")
+
+
 def run(args: argparse.Namespace) -> int:
-    trajectory = read_operator_csv(Path(args.csv))
+    trajectory = read_trajectory(args)
     count = send_poses(
         trajectory,
         host=args.host,

@@ -1,4 +1,4 @@
-"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.scenario.Scenario` (spec 6).
+"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.schema.Scenario` (docs/architecture.md, 'The diagram').
 
 ::
 
@@ -9,7 +9,7 @@
                                 └────────────────────────┤                                    ▼
                                         tool_position ◀──┴── ToolSensor ◀── MultibodyPlant (arm)
 
-In yaw mode (the scenario's ``yaw.enabled``; README "Orientation (yaw)") the same blocks carry
+In yaw mode (the scenario's ``yaw.enabled``; docs/orientation.md) the same blocks carry
 the yaw too: the operator's yaw into the estimator (with the tool sensor's ``tool_yaw``), the
 goal weight's grasp yaws, the controller's yaw inputs and ``tool_yaw_rate_command`` (a constant 0
 when the block has none), the safety stage's yaw-rate rule and the velocity stage's turn.
@@ -31,7 +31,14 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem, System
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    OutputPort,
+    System,
+)
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
@@ -39,8 +46,9 @@ from pydrake.systems.primitives import (
     VectorLogSink,
 )
 
-from maples_drake.assembly import controller_registry
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments, controller_registry
+from maples_drake.assembly.schema import Scenario
+from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import wrap
 from maples_drake.model.episode import EpisodeLog
 from maples_drake.model.goals import GOAL_ROW, select_predicted_goals_into, split_goals_vector
@@ -51,6 +59,7 @@ from maples_drake.model.operators import (
     synthetic_reach,
 )
 from maples_drake.solver.ocp import select_goals
+from maples_drake.systems.contact_monitor import GripperContactForces
 from maples_drake.systems.controllers.base import StepTimer
 from maples_drake.systems.goal_source import GoalSource
 from maples_drake.systems.goal_weight import GoalWeight
@@ -58,6 +67,7 @@ from maples_drake.systems.kalman_estimator import KalmanEstimator
 from maples_drake.systems.operator_source import OperatorSource
 from maples_drake.systems.robot_plant import Robot, add_robot
 from maples_drake.systems.safety import SafetyStage
+from maples_drake.systems.task_phase import ObjectPositionSource, PickPlacePhase
 
 
 def make_controller(scenario: Scenario, name: str | None = None) -> System:
@@ -75,7 +85,7 @@ def make_safety_stage(scenario: Scenario) -> SafetyStage:
     """The final safety stage, always on: the scenario's speed limit, planes (the table) and
     ellipsoid obstacles, with its ``safety`` settings; in yaw mode also the yaw-rate box and its
     acceleration limit (``yaw.omega_max``, ``yaw.max_angular_acceleration``)."""
-    constraints = scenario.mpc_constraints()
+    constraints = arguments.mpc_constraints(scenario)
     yaw = {}
     if scenario.yaw.enabled:
         yaw = dict(
@@ -99,7 +109,7 @@ def make_safety_stage(scenario: Scenario) -> SafetyStage:
 def goal_grasps(scenario: Scenario, num_goals: int) -> tuple[np.ndarray, np.ndarray]:
     """(G,) grasp yaws ψ_g (rad) and (G,) symmetries n of ``num_goals`` goal slots: the
     scenario's when it has that many goals, else 0 and 1 (a goal source of another size)."""
-    yaws, symmetries = scenario.goal_yaws(), scenario.goal_symmetries()
+    yaws, symmetries = arguments.goal_yaws(scenario), arguments.goal_symmetries(scenario)
     if len(yaws) != num_goals:
         return np.zeros(num_goals), np.ones(num_goals, dtype=int)
     return yaws, symmetries
@@ -114,13 +124,15 @@ def add_scenario_robot(
     the tool sensor (in yaw mode, ``yaw.enabled``, with their yaw ports).
 
     Raises:
-        InputError: a bad ``robot:`` setting (see :meth:`~maples_drake.assembly.scenario.RobotConfig.arm`).
+        InputError: a bad ``robot:`` setting (see :func:`~maples_drake.assembly.arguments.arm`).
     """
     config = scenario.robot
-    stiffness, damping = config.gains()
+    stiffness, damping = arguments.servo_gains(config)
     return add_robot(
         builder,
-        arm=config.arm(),
+        arm=arguments.arm(config),
+        gripper=arguments.gripper(scenario.gripper),
+        free_blocks=config.free_blocks,
         stiffness=stiffness,
         damping=damping,
         control_period=scenario.control_period,
@@ -141,21 +153,56 @@ def intended_goal_index(scenario: Scenario) -> int:
     if goal >= 0:
         return goal
     rng = np.random.default_rng([scenario.seed, 7])
-    return int(rng.integers(len(scenario.goal_positions())))
+    return int(rng.integers(len(arguments.goal_positions(scenario))))
+
+
+def read_scenario_bag(
+    scenario: Scenario,
+    path: str | Path | None = None,
+    *,
+    topic: str | None = None,
+    child_frame: str | None = None,
+) -> OperatorTrajectory:
+    """An operator recording from a ROS bag (:func:`maples_drake.model.bags.read_operator_bag`)
+    in the scenario's recording frame (``operator.frame``), with the yaw in yaw mode. ``path``,
+    ``topic`` and ``child_frame`` default to ``operator.bag``, ``operator.topic`` and
+    ``operator.child_frame``.
+
+    Raises:
+        InputError: no topic given, or the bag's (naming the file and topic).
+    """
+    from maples_drake.model.bags import read_operator_bag
+
+    operator = scenario.operator
+    topic = topic or operator.topic
+    if not topic:
+        raise InputError("a bag recording needs the topic of the operator pose", field="--topic")
+    return read_operator_bag(
+        path or operator.bag,
+        topic,
+        frame=arguments.recording_frame(operator.frame),
+        child_frame=child_frame or operator.child_frame,
+        yaw=scenario.yaw.enabled,
+    )
 
 
 def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
-    """The scenario's operator: its CSV, or a seeded synthetic reach from the home tool position.
+    """The scenario's operator: its CSV, its bag (:func:`read_scenario_bag`), or a seeded
+    synthetic reach from the home tool position.
 
     With moving goals the synthetic reach is carried along with its goal
     (:func:`~maples_drake.model.operators.carry_with_goal`): the operator reaches for the block, then
     follows it; with static goals it is the static reach itself."""
     if scenario.operator.csv:
         return read_operator_csv(scenario.operator.csv)
+    if scenario.operator.bag:
+        return read_scenario_bag(scenario)
     s = scenario.operator.synthetic
-    start = np.array(s.start, dtype=float) if s.start else scenario.robot.home_tool_position()
+    start = (
+        np.array(s.start, dtype=float) if s.start else arguments.tool_arm(scenario).p_WT_home.copy()
+    )
     index = intended_goal_index(scenario)
-    goal = scenario.goal_positions()[index]
+    goal = arguments.goal_positions(scenario)[index]
     reach = synthetic_reach(
         start,
         goal,
@@ -168,9 +215,9 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
         hold_time=s.hold_time,
         tremor_std=s.tremor_std,
     )
-    if not scenario.goals_move():
+    if not arguments.goals_move(scenario):
         return reach
-    motion = scenario.goal_motion()
+    motion = arguments.goal_motion(scenario)
     return carry_with_goal(
         reach,
         lambda t: np.array([motion.at(time)[0][index] for time in np.atleast_1d(t).tolist()]),
@@ -179,9 +226,57 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
     )
 
 
+def block_indices(robot: Robot) -> list[int]:
+    """The free blocks' body indices in the plant, block 1 first."""
+    return [int(body.index()) for body in robot.blocks]
+
+
+def add_pick_place_phase(
+    builder: DiagramBuilder, scenario: Scenario, robot: Robot, grip: OutputPort
+) -> PickPlacePhase:
+    """Adds the pick-and-place goal source (named ``goals``): a
+    :class:`~maples_drake.systems.task_phase.PickPlacePhase` on the gripper's measured width, the
+    grip command and the TCP, fed the blocks' positions by an
+    :class:`~maples_drake.systems.task_phase.ObjectPositionSource` (``perception``: the
+    scenario's ``pick_and_place`` noise and latency, seeded by ``seed``)."""
+    settings = scenario.pick_and_place
+    period = scenario.control_period
+    perception = builder.AddNamedSystem(
+        "perception",
+        ObjectPositionSource(
+            body_indices=block_indices(robot),
+            period=period,
+            latency_steps=settings.perception_latency_steps,
+            noise_std=settings.perception_noise_std,
+            seed=scenario.seed,
+        ),
+    )
+    builder.Connect(robot.body_poses, perception.GetInputPort("body_poses"))
+    phase = builder.AddNamedSystem(
+        "goals",
+        PickPlacePhase(
+            num_objects=len(robot.blocks),
+            place_goals=arguments.place_goals(scenario),
+            period=period,
+            closed_width=0.0,
+            width_margin=settings.width_margin,
+            settle_time=settings.settle_time,
+            grasp_radius=settings.grasp_radius,
+            place_region=arguments.place_region(scenario),
+        ),
+    )
+    builder.Connect(
+        perception.GetOutputPort("object_positions"), phase.GetInputPort("object_positions")
+    )
+    builder.Connect(robot.tool_position, phase.GetInputPort("tool_position"))
+    builder.Connect(robot.gripper_width, phase.GetInputPort("gripper_width"))
+    builder.Connect(grip, phase.GetInputPort("grip_command"))
+    return phase
+
+
 def make_goal_source(scenario: Scenario) -> GoalSource:
     """The scenario's goals at run time: static, at constant velocity, or along ``goals_csv``."""
-    return GoalSource(motion=scenario.goal_motion())
+    return GoalSource(motion=arguments.goal_motion(scenario))
 
 
 @dataclass
@@ -247,7 +342,7 @@ def build_diagram(
     robot_positions: np.ndarray | None = None,
     goal_source: LeafSystem | None = None,
 ) -> MaplesDiagram:
-    """Builds the full diagram of spec section 6 from a scenario.
+    """Builds the full diagram (docs/architecture.md, 'The diagram') from a scenario.
 
     Args:
         scenario: every tunable number.
@@ -315,9 +410,40 @@ def build_diagram(
             **yaw_settings,
         ),
     )
-    goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
+    grip = None  # the grip command, 0 open … 1 closed (with a gripper)
+    if robot.grip_command is not None:
+        if source.HasOutputPort("grip_command"):
+            grip = source.GetOutputPort("grip_command")
+        else:  # an operator without a grip channel: the gripper stays open
+            grip = builder.AddNamedSystem("no_grip", ConstantVectorSource([0.0])).get_output_port()
+        builder.Connect(grip, robot.grip_command)
+    objects = None  # the free bodies' true positions, logged (objects.csv, the metrics)
+    if robot.blocks:
+        objects = builder.AddNamedSystem(
+            "objects", ObjectPositionSource(body_indices=block_indices(robot), period=period)
+        )
+        builder.Connect(robot.body_poses, objects.GetInputPort("body_poses"))
+    contact = None  # the gripper's contact force on each block (clumsiness before a close)
+    if robot.blocks and robot.gripper_instance is not None:
+        plant = robot.plant
+        contact = builder.AddNamedSystem(
+            "gripper_contact",
+            GripperContactForces(
+                plant=plant,
+                gripper_bodies=[int(b) for b in plant.GetBodyIndices(robot.gripper_instance)],
+                object_bodies=block_indices(robot),
+            ),
+        )
+        builder.Connect(
+            plant.get_contact_results_output_port(), contact.GetInputPort("contact_results")
+        )
+    phased = goal_source is None and arguments.pick_and_place_phases(scenario)
+    if phased:  # pick and place: the goal set follows the task's phase
+        goals = add_pick_place_phase(builder, scenario, robot, grip)
+    else:
+        goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
     num_goals = goals.GetOutputPort("goals").size() // GOAL_ROW
-    rotations = scenario.goal_rotations()
+    rotations = arguments.goal_rotations(scenario)
     grasps = {}
     if yaw:
         goal_yaws, goal_symmetries = goal_grasps(scenario, num_goals)
@@ -351,7 +477,7 @@ def build_diagram(
         "nearest_goal": goal_weight.GetOutputPort("nearest_goal"),
         "nearest_goal_rotation": goal_weight.GetOutputPort("nearest_goal_rotation"),
     }
-    if yaw:  # the yaw mode's operator yaw, tool yaw and their reference (README "Orientation")
+    if yaw:  # the yaw mode's operator yaw, tool yaw and their reference (docs/orientation.md)
         if source.HasOutputPort("operator_yaw"):
             operator_yaw = source.GetOutputPort("operator_yaw")
         else:  # a live or streamed source without yaw: no yaw input
@@ -395,8 +521,19 @@ def build_diagram(
     for spec in controller_registry.LOGGED_PORTS:  # the MPC's solver_status, the guard's status
         if block.HasOutputPort(spec.name):
             logs[spec.name] = block.GetOutputPort(spec.name)
-    if goal_source is not None or scenario.goals_move():  # the episode's goal path
+    if goal_source is not None or phased or arguments.goals_move(scenario):  # the goal path
         logs["goals"] = goals.GetOutputPort("goals")
+    if grip is not None:
+        logs.update(grip=grip, gripper_width=robot.gripper_width)
+    if objects is not None:
+        logs.update(
+            objects=objects.GetOutputPort("object_positions"),
+            object_yaws=objects.GetOutputPort("object_yaws"),
+        )
+    if phased:
+        logs["phase"] = goals.GetOutputPort("phase")
+    if contact is not None:
+        logs["gripper_contact"] = contact.GetOutputPort("forces")
     if yaw:
         logs.update(
             operator_yaw=operator_yaw,
@@ -522,7 +659,9 @@ def episode_weight(
     goals change over time; ``None``: the scenario's static goals."""
     weights = scenario.weights
     if goals is None:
-        return select_goals(reference, scenario.goal_positions(), weights.alpha, weights.beta)[0]
+        return select_goals(
+            reference, arguments.goal_positions(scenario), weights.alpha, weights.beta
+        )[0]
     steps = len(reference)
     weight = np.empty((steps, 1))
     select_predicted_goals_into(
@@ -552,7 +691,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     t = maples.logs.times(context)
     goals = data.get("goals")  # (T, G·7) when the goals change over time
     if goals is None:
-        goal_fields = {"goals": maples.scenario.goal_positions()}
+        goal_fields = {"goals": arguments.goal_positions(maples.scenario)}
     else:
         positions, _, valid = split_goals_vector(goals)
         path = positions.reshape(len(t), -1, 3)
@@ -562,7 +701,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
             "goal_valid": valid.reshape(len(t), -1),
         }
     yaw_fields = {}
-    if "robot_yaw" in data:  # yaw mode (README "Orientation (yaw)")
+    if "robot_yaw" in data:  # yaw mode (docs/orientation.md)
         num_goals = len(np.atleast_2d(goal_fields["goals"]))
         goal_yaws, goal_symmetries = goal_grasps(maples.scenario, num_goals)
         yaw_fields = dict(
@@ -573,6 +712,22 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
             goal_yaws=goal_yaws,
             goal_symmetry=goal_symmetries,
         )
+    pick_fields = {}
+    if "grip" in data:  # a gripper
+        pick_fields.update(grip=data["grip"][:, 0], gripper_width=data["gripper_width"][:, 0])
+    if "objects" in data:  # free bodies
+        robot = maples.robot
+        pick_fields.update(
+            objects=data["objects"].reshape(len(t), -1, 3),
+            object_yaws=data["object_yaws"],
+            object_names=tuple(
+                robot.plant.GetModelInstanceName(body.model_instance()) for body in robot.blocks
+            ),
+        )
+    if "phase" in data:
+        pick_fields["phase"] = data["phase"]
+    if "gripper_contact" in data:
+        pick_fields["gripper_contact"] = data["gripper_contact"]
     log = EpisodeLog(
         t=t,
         operator=data["operator"],
@@ -587,6 +742,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         controller=maples.controller_name,
         **goal_fields,
         **yaw_fields,
+        **pick_fields,
     )
     logged = {s.name: data[s.name] for s in controller_registry.LOGGED_PORTS if s.name in data}
     return SimulationResult(
@@ -600,11 +756,38 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     )
 
 
+def episode_pick_and_place(log: EpisodeLog, scenario: Scenario) -> dict | None:
+    """The pick-and-place metrics of an episode with free bodies and a gripper
+    (:func:`maples_drake.model.pick_and_place.pick_and_place_metrics`, the place region of
+    :func:`~maples_drake.assembly.arguments.place_region`), plus the phase block's own counts
+    when it ran; None for an episode without them."""
+    from maples_drake.model.pick_and_place import ObjectLog, pick_and_place_metrics
+    from maples_drake.systems.task_phase import PHASE_NAMES
+
+    if log.objects is None or log.grip is None:
+        return None
+    objects = ObjectLog(log.t, log.object_names, log.objects, log.object_yaws)
+    metrics = pick_and_place_metrics(
+        objects,
+        grip=log.grip,
+        place_region=arguments.place_region(scenario),
+        finger_forces=log.gripper_contact,
+        command=log.command,
+        weight0=log.weight,
+    )
+    if log.phase is not None:  # what the assistance saw, from the gripper's measurement
+        last = log.phase[-1]
+        metrics["phase_counts"] = {
+            name: int(value) for name, value in zip(PHASE_NAMES[2:], last[2:], strict=True)
+        }
+    return metrics
+
+
 def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:
     """Per step, the largest violation of the scenario's state constraints by the tool (m)."""
     from maples_drake.solver.ocp import state_constraints
 
-    c = state_constraints(scenario.mpc_constraints(), robot)
+    c = state_constraints(arguments.mpc_constraints(scenario), robot)
     return np.maximum(c.max(axis=-1), 0.0) if c.shape[-1] else np.zeros(len(robot))
 
 

@@ -12,10 +12,10 @@ Decisions where the paper and spec are silent:
 - Each demonstration reaches for one goal (the paper trains "using only single goal at a time"),
   but its MPC sees the scene's whole goal set, moved with the demonstration by the same scaling,
   rotations and translation (``DemoConfig.goal_set``; ``"own"`` = its goal only), and selects per
-  knot the goal nearest the reference (spec 2), as the MPC does at run time
+  knot the goal nearest the reference (docs/solver.md, 'The problem'), as the MPC does at run time
   (:mod:`~maples_drake.learning.point_mass_driver`).
-- Recorded demonstrations (spec 7 CSVs at any sample rate) are read and checked by
-  :func:`load_recordings` before training: a recording's goal is spec 8's intended goal, the
+- Recorded demonstrations (operator CSVs at any sample rate, docs/live.md) are read and checked by
+  :func:`load_recordings` before training: a recording's goal is the metrics' intended goal, the
   scenario goal nearest its final position, and one ending more than ``max_goal_distance`` from
   every goal is an error naming the file (not skipped: a silently dropped file is a surprise). It
   is sampled every control period by :func:`demonstration_from_trajectory`, the operator source's
@@ -47,9 +47,11 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import nearest_grasp_yaw, unwrap
+from maples_drake.model.bags import is_bag
 from maples_drake.model.operators import (
     OperatorTrajectory,
     axis_angle_rotation,
@@ -193,9 +195,11 @@ def sample_demonstrations(
     translated together with the goal (and with the other goals, for ``goal_set="all"``); the
     robot starts at the first point plus noise.
     """
-    goals, rotations = scenario.goal_positions(), scenario.goal_rotations()
+    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
     s = scenario.operator.synthetic
-    home = np.array(s.start, dtype=float) if s.start else scenario.robot.home_tool_position()
+    home = (
+        np.array(s.start, dtype=float) if s.start else arguments.home_tool_position(scenario.robot)
+    )
     c = config
     if c.goal_set not in GOAL_SETS:
         raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}, got {c.goal_set!r}")
@@ -229,7 +233,7 @@ def scenario_grasps(scenario: Scenario) -> tuple[np.ndarray, np.ndarray] | None:
     """The scenario's (G,) grasp yaws (rad) and (G,) symmetries in yaw mode, else None."""
     if not scenario.yaw.enabled:
         return None
-    return scenario.goal_yaws(), scenario.goal_symmetries()
+    return arguments.goal_yaws(scenario), arguments.goal_symmetries(scenario)
 
 
 def add_synthetic_yaw(
@@ -358,12 +362,12 @@ MAX_GOAL_DISTANCE_M = 0.10
 
 @dataclass(frozen=True)
 class Recording:
-    """An operator recording (spec 7 CSV) as training uses it.
+    """An operator recording (an operator CSV) as training uses it.
 
     Attributes:
         path: the file, as given. sha256: hex SHA-256 of its bytes.
         trajectory: its samples (any sample rate).
-        goal_index: its intended goal: the scenario goal nearest its final position (spec 8).
+        goal_index: its intended goal: the scenario goal nearest its final position (docs/evaluation.md, 'Metrics').
         goal_distance: distance of the final position from that goal, m.
     """
 
@@ -372,6 +376,8 @@ class Recording:
     trajectory: OperatorTrajectory
     goal_index: int
     goal_distance: float
+    topic: str = ""
+    """The topic it was read from, for a ROS bag; empty for a CSV."""
 
     @property
     def rows(self) -> int:
@@ -393,12 +399,14 @@ class Recording:
             "steps": self.steps(period),
             "goal": self.goal_index,
             "goal_distance_m": self.goal_distance,
+            **({"topic": self.topic} if self.topic else {}),
         }
 
 
 def recording_paths(paths: Sequence[str | Path]) -> list[Path]:
-    """The CSV files named by ``paths``: each a file, or a folder meaning its ``*.csv`` (sorted,
-    not recursive), in the order given.
+    """The recordings named by ``paths``: each a file or a ROS 2 bag folder, or a folder meaning
+    its ``*.csv`` and bags (``*.bag``, ``*.db3``, ``*.mcap`` and ROS 2 bag folders; sorted, not
+    recursive), in the order given.
 
     Raises:
         InputError: naming the path for a missing path, a folder without CSV files, no paths at
@@ -408,10 +416,14 @@ def recording_paths(paths: Sequence[str | Path]) -> list[Path]:
         raise InputError("no recordings given", source="--demos")
     files: list[Path] = []
     for given in map(Path, paths):
-        if given.is_dir():
-            found = sorted(p for p in given.glob("*.csv") if p.is_file())
+        if given.is_dir() and is_bag(given):  # a ROS 2 bag folder is one recording
+            files.append(given)
+        elif given.is_dir():
+            found = sorted(
+                p for p in given.iterdir() if (p.is_file() and p.suffix == ".csv") or is_bag(p)
+            )
             if not found:
-                raise InputError("the folder holds no *.csv recordings", source=given)
+                raise InputError("the folder holds no *.csv recordings or bags", source=given)
             files.extend(found)
         elif given.is_file():
             files.append(given)
@@ -431,17 +443,23 @@ def load_recordings(
     scenario: Scenario,
     *,
     max_goal_distance: float = MAX_GOAL_DISTANCE_M,
+    topic: str | None = None,
+    child_frame: str | None = None,
 ) -> list[Recording]:
     """Read and check every recording before anything is trained or written.
 
-    Each file is read by :func:`~maples_drake.model.operators.read_operator_csv` (its checks and
-    messages), must span at least one control period, and must end within ``max_goal_distance``
-    (m) of a scenario goal; the nearest is its intended goal (spec 8).
+    Each CSV file is read by :func:`~maples_drake.model.operators.read_operator_csv`, each ROS
+    bag by :func:`~maples_drake.assembly.diagram.read_scenario_bag` (``topic`` and
+    ``child_frame``, in the scenario's recording frame; their checks and messages). Each must span
+    at least one control period and end within ``max_goal_distance`` (m) of a scenario goal; the
+    nearest is its intended goal (docs/evaluation.md, 'Metrics').
 
     Args:
         paths: files or folders (:func:`recording_paths`).
         scenario: the scenario trained on (goals, control period).
         max_goal_distance: the largest distance of a recording's end from its goal, m.
+        topic: the operator pose's topic in the bags (default: the scenario's
+            ``operator.topic``). child_frame: the operator's frame on a TFMessage topic.
 
     Raises:
         InputError: naming the file (and line and field, from the CSV reader) of the first bad one.
@@ -450,15 +468,25 @@ def load_recordings(
 
     from maples_drake.model.operators import read_operator_csv
 
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     period = scenario.control_period
     recordings = []
     for path in recording_paths(paths):
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        sha = hashlib.sha256()
         try:
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            for file in files:  # a ROS 2 bag folder: its files in order
+                sha.update(file.read_bytes())
         except OSError as error:
             raise InputError(f"cannot read the file: {error}", source=path) from None
-        trajectory = read_operator_csv(path)
+        digest = sha.hexdigest()
+        bag = is_bag(path)
+        if bag:
+            from maples_drake.assembly.diagram import read_scenario_bag
+
+            trajectory = read_scenario_bag(scenario, path, topic=topic, child_frame=child_frame)
+        else:
+            trajectory = read_operator_csv(path)
         if trajectory.duration < period - 1e-9:
             raise InputError(
                 f"spans {trajectory.duration:g} s, less than one control period ({period:g} s)",
@@ -476,7 +504,10 @@ def load_recordings(
                 "scenario's goals",
                 source=path,
             )
-        recordings.append(Recording(path, digest, trajectory, j, float(distances[j])))
+        used_topic = (topic or scenario.operator.topic) if bag else ""
+        recordings.append(
+            Recording(path, digest, trajectory, j, float(distances[j]), topic=used_topic)
+        )
     return recordings
 
 
@@ -484,7 +515,7 @@ def recording_demonstration(recording: Recording, scenario: Scenario) -> Demonst
     """A recording as it is, without augmentation: sampled every control period as the operator
     source samples it (:func:`demonstration_from_trajectory`), for its intended goal, the MPC
     selecting among all the scenario's goals; the robot starts at its first point."""
-    goals, rotations = scenario.goal_positions(), scenario.goal_rotations()
+    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
     j = recording.goal_index
     demo = demonstration_from_trajectory(
         recording.trajectory,
@@ -507,7 +538,7 @@ def recorded_demonstrations(
     """``count`` augmented demonstrations from recordings, taken in turn (round-robin from the
     ``first``-th use on), each with fresh augmentation (:func:`augment_demonstration`, the same
     as the synthetic reaches')."""
-    goals, rotations = scenario.goal_positions(), scenario.goal_rotations()
+    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
     if config.goal_set not in GOAL_SETS:
         raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}, got {config.goal_set!r}")
     grasps = scenario_grasps(scenario)

@@ -6,7 +6,7 @@ all their MPC problems as one :func:`~maples_drake.solver.al_ilqr.solve_batch` p
 warm-started from the previous solution advanced by one control period, storing the samples
 (:func:`~maples_drake.learning.samples.samples_from_solution`); :func:`evaluate_point_mass` runs
 a policy alone the same way. :class:`MpcSetup` is what it takes from a scenario, and
-:func:`operator_references` the Kalman reference of many operators at once (spec 3).
+:func:`operator_references` the Kalman reference of many operators at once (docs/solver.md, 'The operator reference').
 
 Decisions where the paper and spec are silent:
 
@@ -42,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.yaw import grasp_yaw_error, wrap
 from maples_drake.learning.demonstrations import Demonstration, pad_positions
 from maples_drake.learning.samples import (
@@ -74,7 +75,7 @@ from maples_drake.solver.warm_start import WarmStartShift
 @dataclass(frozen=True)
 class MpcSetup:
     """What the data drivers take from a scenario: control period, MPC problem and solver, and
-    the operator-reference model (spec sections 2-4)."""
+    the operator-reference model (docs/solver.md)."""
 
     period: float
     dt: float
@@ -103,17 +104,17 @@ class MpcSetup:
             period=scenario.control_period,
             dt=scenario.mpc.dt,
             horizon=scenario.mpc.horizon,
-            Q=scenario.Q(),
-            R=scenario.R(),
-            P=scenario.P(),
+            Q=arguments.cost_matrices(scenario)[0],
+            R=arguments.cost_matrices(scenario)[1],
+            P=arguments.cost_matrices(scenario)[2],
             alpha=scenario.weights.alpha,
             beta=scenario.weights.beta,
-            constraints=scenario.mpc_constraints(),
-            options=scenario.solver_options(),
+            constraints=arguments.mpc_constraints(scenario),
+            options=arguments.solver_options(scenario),
             reference_model=scenario.estimator.reference_model,
             jerk_psd=scenario.estimator.jerk_psd,
             measurement_std=scenario.estimator.measurement_std,
-            yaw=scenario.yaw_weights() if y.enabled else None,
+            yaw=arguments.yaw_weights(scenario) if y.enabled else None,
             yaw_jerk_psd=y.jerk_psd,
             yaw_measurement_std=math.radians(y.measurement_std_deg),
         )
@@ -171,7 +172,7 @@ def filter_positions_batch(
 
 
 def operator_references(setup: MpcSetup, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman filter along each operator and the horizon reference at every step (spec 3).
+    """Kalman filter along each operator and the horizon reference at every step (docs/solver.md, 'The operator reference').
 
     Args:
         positions: (M, T, 3) operator measurements, one per control period.

@@ -1,4 +1,4 @@
-"""The MAPLES policy (paper III-D, spec section 5): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
+"""The MAPLES policy (paper III-D; docs/learning.md, 'The policy'): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
 
 Notation: ``x`` the measured tool position, ``x_{d,0}`` and ``u_{d,0}`` the operator reference at
 the first knot, ``g*_0`` the goal nearest to ``x_{d,0}`` (metres, m/s, world frame W). The inputs
@@ -49,6 +49,7 @@ import numpy as np
 
 from maples_drake.base.arrays import load_npz, save_npz
 from maples_drake.base.errors import InputError
+from maples_drake.model.robot import models_directory
 
 INPUT_SIZE = 9
 HIDDEN_SIZE = 128
@@ -246,6 +247,19 @@ def _relu(h: np.ndarray, out: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
+SHIPPED_POLICY = Path("policy") / "maples_policy.npz"
+"""The shipped policy, relative to :func:`maples_drake.model.robot.models_directory`."""
+SHIPPED_YAW_POLICY = Path("policy") / "maples_policy_yaw.npz"
+"""The shipped yaw policy (yaw mode), likewise."""
+
+
+def shipped_policy_path(yaw: bool = False) -> Path:
+    """``models/policy/maples_policy.npz`` (found by
+    :func:`maples_drake.model.robot.models_directory`); with ``yaw``, the yaw policy
+    ``models/policy/maples_policy_yaw.npz``."""
+    return models_directory() / (SHIPPED_YAW_POLICY if yaw else SHIPPED_POLICY)
+
+
 def card_path(path: str | Path) -> Path:
     """The JSON card beside a policy file: same stem, ``.json``."""
     return Path(path).with_suffix(".json")
@@ -307,7 +321,7 @@ def _is_yaw_file(path: str | Path) -> bool:
     try:
         with np.load(path, allow_pickle=False) as archive:
             return str(archive["format"]) == YAW_POLICY_FORMAT
-    except Exception:  # any unreadable file: the position spec's reading reports it
+    except Exception:  # any unreadable file: the position reader reports it
         return False
 
 

@@ -20,8 +20,9 @@ import numpy as np
 import pytest
 
 from maples_drake.apps import bench, cli
-from maples_drake.assembly import controller_registry
-from maples_drake.assembly.scenario import Scenario, load_scenario, validate_scenario
+from maples_drake.assembly import arguments, controller_registry
+from maples_drake.assembly.scenario import load_scenario, validate_scenario
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.evaluation import experiments, markdown, numbers, soak
 from maples_drake.solver.ocp_yaw import YawWeights
@@ -239,7 +240,7 @@ def test_the_registry_builds_the_yaw_blocks_in_yaw_mode() -> None:
 
 def test_a_yaw_policy_in_a_position_only_scenario_is_an_error_naming_the_file(tmp_path) -> None:
     scenario = load_scenario(ROTATED)
-    path = scenario.policy.file(yaw=True)
+    path = arguments.policy_file(scenario.policy, yaw=True)
     position = replace(
         scenario, yaw=replace(scenario.yaw, enabled=False), policy=replace(scenario.policy)
     )
@@ -248,6 +249,6 @@ def test_a_yaw_policy_in_a_position_only_scenario_is_an_error_naming_the_file(tm
         controller_registry.build_controller(position, "policy")
     assert str(path) in str(error.value)
     # A position-only policy file still runs in yaw mode (the tool then keeps its yaw).
-    scenario.policy.path = str(position.policy.file().parent / "maples_policy.npz")
+    scenario.policy.path = str(arguments.policy_file(position.policy).parent / "maples_policy.npz")
     block = controller_registry.build_controller(scenario, "policy")
     assert isinstance(block, MaplesPolicy) and not block.HasOutputPort("tool_yaw_rate_command")

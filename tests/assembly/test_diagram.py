@@ -1,4 +1,4 @@
-"""The full diagram (spec section 6) and ``maples-drake simulate`` (spec sections 7 and 8).
+"""The full diagram (docs/architecture.md, 'The diagram') and ``maples-drake simulate`` (docs/evaluation.md, 'Files simulate writes' and 'Metrics').
 
 - every controller swapped in by name runs on the default scenario;
 - assistance does something: on 16 seeded synthetic operators (who stop 1–4 cm short of their
@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 
 from maples_drake.apps.cli import main
-from maples_drake.assembly import controller_registry
+from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.diagram import (
     build_diagram,
     intended_goal_index,
@@ -60,7 +60,7 @@ PACKED = REPO / "diagrams" / "packed_goals.yaml"
 CONTROLLER_TYPES = {"mpc": AlIlqrMpc, "teleop": DirectTeleop, "blend": LinearBlending}
 BLOCKS = ("operator", "estimator", "goal_weight", "controller", "velocity_stage", "plant")
 SEEDS = range(16)
-#: Radius around a goal that counts as reached (spec section 8), m.
+#: Radius around a goal that counts as reached (docs/evaluation.md, 'Metrics'), m.
 SUCCESS_RADIUS = 0.01
 
 TRAJECTORY_HEADER = "t,op_x,op_y,op_z,ref_x,ref_y,ref_z,robot_x,robot_y,robot_z,u_x,u_y,u_z,w"
@@ -104,7 +104,7 @@ def test_teleop_ends_where_the_operator_stopped(pick):
     operator_stop = maples.operator.positions[-1]
     assert np.linalg.norm(log.robot[-1] - operator_stop) < 0.005
     # ... which is not the goal: the synthetic operator stops 1–4 cm short of it.
-    goal = pick.goal_positions()[intended_goal_index(pick)]
+    goal = arguments.goal_positions(pick)[intended_goal_index(pick)]
     assert np.linalg.norm(operator_stop - goal) > SUCCESS_RADIUS
 
 
@@ -119,7 +119,7 @@ def final_goal_errors(pick) -> dict[str, np.ndarray]:
     errors: dict[str, list[float]] = {"mpc": [], "teleop": []}
     for seed in SEEDS:
         scenario = dataclasses.replace(pick, seed=seed)
-        goal = scenario.goal_positions()[intended_goal_index(scenario)]
+        goal = arguments.goal_positions(scenario)[intended_goal_index(scenario)]
         for name, values in errors.items():
             log = simulate(build_diagram(scenario, controller=name)).log
             values.append(float(np.linalg.norm(log.robot[-1] - goal)))
@@ -145,7 +145,7 @@ def test_packed_goals_mpc_ends_at_the_goal_the_operator_stopped_nearest_to():
     scenario = load_scenario(PACKED)
     maples = build_diagram(scenario, controller="mpc")
     log = simulate(maples).log
-    goals = scenario.goal_positions()
+    goals = arguments.goal_positions(scenario)
     nearest = int(np.argmin(np.linalg.norm(goals - maples.operator.positions[-1], axis=1)))
     assert nearest == scenario.operator.synthetic.goal
     assert np.linalg.norm(log.robot[-1] - goals[nearest]) <= scenario.success_radius
@@ -361,7 +361,7 @@ def test_blending_turns_to_the_nearest_grasp_yaw_near_a_goal_and_teleop_keeps_it
     assert np.isnan(blend.operator_yaw).all()
     # Goal 0's grasp yaws are 20° + k·90°; the nearest to the start (0°) is 20°.
     assert math.degrees(blend.robot_yaw[-1]) == pytest.approx(20.0, abs=1.0)
-    far = np.linalg.norm(blend.reference - scenario.goal_positions()[0], axis=1) > 0.15
+    far = np.linalg.norm(blend.reference - arguments.goal_positions(scenario)[0], axis=1) > 0.15
     assert np.abs(np.degrees(blend.robot_yaw[far])).max() < 0.5  # no pull far from the goal
     teleop = simulate(build_diagram(scenario, controller="teleop")).log
     assert np.abs(np.degrees(teleop.robot_yaw)).max() < 0.5
@@ -379,5 +379,7 @@ def test_a_controller_without_a_yaw_rate_leaves_the_yaw_at_rest():
     log = result.log
     assert np.all(log.yaw_rate_command == 0.0)
     assert np.abs(np.degrees(log.robot_yaw)).max() < 0.5
-    assert np.linalg.norm(log.robot[-1] - scenario.goal_positions()[0]) < 0.01  # it still works
+    assert (
+        np.linalg.norm(log.robot[-1] - arguments.goal_positions(scenario)[0]) < 0.01
+    )  # it still works
     assert result.safety_summary()["nonfinite_yaw_rate"] == 0

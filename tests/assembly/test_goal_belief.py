@@ -7,7 +7,7 @@
 - The belief lives in the Context: two contexts of one block, driven in turn along different
   paths, each follow their own closed form.
 - Plugged into the full diagram (``--controller examples.goal_belief:make`` from the repository
-  root, as the README shows, and by file path), it ends at the operator's goal; the evaluation
+  root, as docs/controllers.md shows, and by file path), it ends at the operator's goal; the evaluation
   accepts it (``--controller``, replay selectors, spawned workers).
 """
 
@@ -27,6 +27,7 @@ if str(REPO) not in sys.path:
 
 from examples import goal_belief  # noqa: E402  (the example lives outside the package)
 from maples_drake.apps.cli import main  # noqa: E402
+from maples_drake.assembly import arguments  # noqa: E402
 from maples_drake.assembly.diagram import build_diagram, intended_goal_index, simulate  # noqa: E402
 from maples_drake.assembly.scenario import load_scenario  # noqa: E402
 from maples_drake.evaluation import experiments  # noqa: E402
@@ -175,7 +176,7 @@ def test_the_belief_lives_in_the_context():
 
 
 def test_simulate_with_the_example_from_the_repository_root(tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(REPO)  # the README's command, run where the README runs it
+    monkeypatch.chdir(REPO)  # docs/controllers.md's command, run where it runs
     out = tmp_path / "out"
     spec = "examples.goal_belief:make"
     assert main(["simulate", str(PICK), "--controller", spec, "--out", str(out)]) == 0
@@ -191,7 +192,9 @@ def test_the_example_reaches_the_operators_goal_among_packed_goals():
     scenario = load_scenario(PACKED)
     maples = build_diagram(scenario, controller=BY_FILE)
     result = simulate(maples)
-    goal = scenario.goal_positions()[scenario.operator.synthetic.goal]  # the operator's, by design
+    goal = arguments.goal_positions(scenario)[
+        scenario.operator.synthetic.goal
+    ]  # the operator's, by design
     assert np.linalg.norm(result.log.robot[-1] - goal) < scenario.success_radius
 
 

@@ -11,7 +11,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from maples_drake.apps import bench
-from maples_drake.assembly import controller_registry
+from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.diagram import build_diagram, intended_goal_index, simulate
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.gc_pause import garbage_collector_paused
@@ -55,7 +55,7 @@ def test_the_assisted_controllers_reach_the_goal_at_500_hz(controller, seed):
     scenario = load_scenario(SCENARIO)
     scenario.seed = seed
     result = simulate(build_diagram(scenario, controller=controller))
-    goal = scenario.goal_positions()[intended_goal_index(scenario)]
+    goal = arguments.goal_positions(scenario)[intended_goal_index(scenario)]
     error = np.linalg.norm(result.log.robot[-1] - goal)
     assert error < scenario.success_radius, (controller, seed, error)
     assert len(result.log.t) == pytest.approx(result.simulated_time_s / 0.002 + 1, abs=1)
@@ -139,7 +139,7 @@ def test_the_step_timer_keeps_cpu_time_beside_wall_time():
 
 def test_bench_step_times_runs_on_the_500_hz_obstacle_scene(monkeypatch):
     """A shortened step-time section: 400 steps of teleop at 500 Hz with the table and the
-    sphere, both runs, with the figures the README quotes; the scene has the obstacle and the
+    sphere, both runs, with the figures docs/deployment.md describes; the scene has the obstacle and the
     operator passes through it."""
     monkeypatch.setattr(bench, "STEP_TIME_STEPS", 400)
     monkeypatch.setattr(bench, "NOISE_FLOOR_SAMPLES", 100)

@@ -1,10 +1,10 @@
-"""The evaluation (issue 5): surrogate operators, the metrics it adds to spec section 8, the safety
+"""The evaluation (issue 5): surrogate operators, the metrics it adds to docs/evaluation.md's, the safety
 check, the rotated scene, the runner on Ray, and ``maples-drake evaluate --quick`` end to end,
 with the Meshcat replay of one chosen episode (``--replay``, issue 6); the yaw experiment's scenario
 and its operators' yaw inputs against what it promises (off 10–30° past or short of the grasp yaw
 at the stop, or no yaw input), and one yaw episode per controller (issue 14 item 6).
 
-Spec section 8's own metrics are checked on hand-made trajectories in ``test_metrics.py``; here
+The per-episode metrics are checked on hand-made trajectories in ``test_metrics.py``; here
 only what the evaluation adds (wrong goal, closed-loop cost, safety) is, the same way.
 """
 
@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from maples_drake.assembly import controller_registry
-from maples_drake.assembly.scenario import Scenario
+from maples_drake.assembly import arguments, controller_registry
+from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import grasp_yaw_error, nearest_grasp_yaw
 from maples_drake.evaluation import experiments, markdown
@@ -148,7 +148,7 @@ def test_unknown_surrogate_is_refused():
 
 
 # ---------------------------------------------------------------------------------------------
-# What the evaluation adds to spec section 8
+# What the evaluation adds to docs/evaluation.md, 'Metrics'
 # ---------------------------------------------------------------------------------------------
 
 
@@ -239,7 +239,7 @@ def test_safety_check_counts_speed_and_constraint_violations():
 def test_safety_check_counts_the_steps_inside_an_obstacle():
     """A sphere of radius 5 cm and an ellipsoid: depths and clearances by hand (exact for the
     sphere; the ellipsoid's along its shortest axis, where the bound is exact too)."""
-    from maples_drake.assembly.scenario import Ellipsoid
+    from maples_drake.assembly.schema import Ellipsoid
 
     scenario = Scenario()
     scenario.constraints.ellipsoids = [
@@ -266,7 +266,7 @@ def test_obstacle_operators_pass_through_the_obstacle():
         assert 0.04 <= min(sphere.radii) and max(sphere.radii) <= 0.06  # issue 12: 4–6 cm
         distance = np.linalg.norm(spec.operator.positions - sphere.center, axis=1)
         assert distance.min() < sphere.radii[0]  # the hand goes through it
-        goal = spec.scenario.goal_positions()[spec.target_goal]
+        goal = arguments.goal_positions(spec.scenario)[spec.target_goal]
         assert np.linalg.norm(goal - sphere.center) > sphere.radii[0] + 0.05  # goal well clear
 
 
@@ -291,7 +291,7 @@ def test_rotated_home_puts_the_tool_at_the_rotated_home_position(angle):
     c, s = math.cos(math.radians(angle)), math.sin(math.radians(angle))
     expected = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ p_WT_HOME
     np.testing.assert_allclose(tool, expected, atol=1e-9)
-    turned = scenario.goal_positions()
+    turned = arguments.goal_positions(scenario)
     np.testing.assert_allclose(
         np.linalg.norm(turned[:, :2], axis=1), np.linalg.norm(GOALS[:, :2], axis=1)
     )
@@ -382,7 +382,7 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
                 assert entry["controllers"][c]["num_episodes"] == entry["operators"] > 0
     episodes = json.loads((quick_evaluation / "episodes.json").read_text())
     assert len(episodes) == numbers["evaluation"]["episodes"] == numbers["safety"]["episodes"]
-    for record in episodes:  # every spec-8 key, per episode
+    for record in episodes:  # every metric key, per episode
         for key in SPEC_METRIC_KEYS:
             assert key in record, key
         assert record["intended_goal"] == record["target_goal"]
@@ -714,8 +714,8 @@ def planned():
 def test_the_rotated_blocks_are_turned_four_fold_blocks() -> None:
     scenario = experiments.default_yaw_scenario()
     assert scenario.yaw.enabled and scenario.name == "pick_rotated_blocks"
-    yaws = np.degrees(scenario.goal_yaws())
-    assert np.all(scenario.goal_symmetries() == 4)
+    yaws = np.degrees(arguments.goal_yaws(scenario))
+    assert np.all(arguments.goal_symmetries(scenario) == 4)
     assert np.all(np.abs(np.remainder(yaws, 90.0)) > 1.0)  # none at a multiple of 90°
 
 
@@ -729,7 +729,9 @@ def test_yaw_operators_stop_10_to_30_degrees_off_or_give_no_yaw_input(planned) -
             continue
         j = spec.target_goal
         grasp = float(
-            nearest_grasp_yaw(0.0, scenario.goal_yaws()[j], scenario.goal_symmetries()[j])
+            nearest_grasp_yaw(
+                0.0, arguments.goal_yaws(scenario)[j], arguments.goal_symmetries(scenario)[j]
+            )
         )
         final = float(spec.operator.yaw[-1])
         off = math.degrees(final - grasp)
@@ -738,7 +740,7 @@ def test_yaw_operators_stop_10_to_30_degrees_off_or_give_no_yaw_input(planned) -
         past = math.copysign(1.0, off) == math.copysign(1.0, grasp)
         assert past == (spec.group == "over")
         assert spec.operator.yaw[0] == 0.0  # starts at the robot's home yaw
-        off_grasp = abs(grasp_yaw_error(final, scenario.goal_yaws()[j], 4.0))
+        off_grasp = abs(grasp_yaw_error(final, arguments.goal_yaws(scenario)[j], 4.0))
         assert math.degrees(off_grasp) == pytest.approx(abs(off))  # still nearest that grasp yaw
     assert kinds == set(experiments.YAW_INPUTS)
 

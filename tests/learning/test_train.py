@@ -1,4 +1,4 @@
-"""Training by Algorithm 1 (spec section 5, issue 4).
+"""Training by Algorithm 1 (docs/learning.md, 'The policy', issue 4).
 
 - a short run (well under 60 s) lowers the mean Hamiltonian on held-back samples it never saw
   and its policy, alone, moves the point mass towards the goal;
@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 import torch
 
-from maples_drake.assembly.scenario import Goal
+from maples_drake.assembly import arguments
+from maples_drake.assembly.schema import Goal
 from maples_drake.learning import train
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
@@ -119,7 +120,7 @@ def test_translation_invariance(short_run, pick):
     shift = np.array([0.3, -0.2, 0.1])
     shifted = dataclasses.replace(
         pick,
-        goals=[Goal(position=list(g + shift)) for g in pick.goal_positions()],
+        goals=[Goal(position=list(g + shift)) for g in arguments.goal_positions(pick)],
         operator=dataclasses.replace(
             pick.operator,
             synthetic=dataclasses.replace(

@@ -1,4 +1,5 @@
-"""EpisodeLog, its recorder, and trajectory.csv (spec section 7), with its yaw columns in yaw mode."""
+"""EpisodeLog, its recorder, and trajectory.csv (docs/evaluation.md, 'Files simulate writes'),
+with its yaw columns in yaw mode."""
 
 from __future__ import annotations
 

@@ -195,7 +195,7 @@ def test_agreement_of_a_standing_robot_is_zero():
 
 def test_agreement_following_counts_only_the_steps_the_robot_follows():
     """A robot that follows the operator (w > 0.9) and then, taken over, holds at the goal while
-    the operator still moves: spec 8's agreement counts the holding steps as 0, the following
+    the operator still moves: the plain agreement counts the holding steps as 0, the following
     variant only the first 100."""
     u_d = operator_velocity()
     command = u_d.copy()
@@ -405,7 +405,7 @@ def test_yaw_metrics_use_the_nearest_grasp_yaw_of_the_intended_goal():
     strict = metrics.episode_metrics(log, align_tolerance_deg=1.5)
     assert strict["grasp_success"] is False and strict["time_to_grasp_s"] is None
     assert strict["parameters"]["align_tolerance_deg"] == 1.5
-    # Spec 8's metrics are the position-only log's.
+    # The position metrics are the position-only log's.
     plain = EpisodeLog(
         t=log.t, operator=log.operator, reference=log.reference, robot=log.robot,
         command=log.command, weight=log.weight, goals=YAW_LOG_GOALS, dt=log.dt, controller="teleop",

@@ -1,6 +1,6 @@
-"""KalmanEstimator: the Drake system of spec section 3, against closed forms and a least-squares fit;
-in yaw mode, against a plain filterpy filter on the unwrapped yaw (bit for bit), numpy's unwrap
-across ±π, and the position part of the position-only estimator."""
+"""KalmanEstimator: the Drake system (docs/solver.md, 'The operator reference'), against closed
+forms and a least-squares fit; in yaw mode, against a plain filterpy filter on the unwrapped yaw
+(bit for bit), numpy's unwrap across ±π, and the position part of the position-only estimator."""
 
 import math
 

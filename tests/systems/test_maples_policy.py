@@ -1,4 +1,4 @@
-"""The ``MaplesPolicy`` controller block and the shipped policy (spec sections 5-6, issue 4).
+"""The ``MaplesPolicy`` controller block and the shipped policy (docs/learning.md, 'The policy').
 
 - ``dut = MaplesPolicy(...)`` with fixed inputs commands ``clip(π([x − x_d0, u_d0, x − g*0]))``,
   the network written out independently here, and holds it for a period;
@@ -25,15 +25,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
+from maples_drake.assembly import arguments
 from maples_drake.assembly.diagram import (
     build_diagram,
     intended_goal_index,
     make_controller,
     simulate,
 )
-from maples_drake.assembly.scenario import load_scenario, shipped_policy_path
+from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
-from maples_drake.policy.network import PolicyWeights, card_path, load_policy, save_policy
+from maples_drake.policy.network import (
+    PolicyWeights,
+    card_path,
+    load_policy,
+    save_policy,
+    shipped_policy_path,
+)
 from maples_drake.systems.controllers.maples_policy import MaplesPolicy, MaplesYawPolicy
 
 REPO = Path(__file__).resolve().parents[2]
@@ -182,7 +189,7 @@ def test_shipped_policy_card_describes_the_shipped_file():
 
 def final_goal_error(scenario) -> tuple[float, np.ndarray]:
     log = simulate(build_diagram(scenario, controller="policy")).log
-    goal = scenario.goal_positions()[intended_goal_index(scenario)]
+    goal = arguments.goal_positions(scenario)[intended_goal_index(scenario)]
     return float(np.linalg.norm(log.robot[-1] - goal)), log.robot[-1]
 
 
@@ -202,7 +209,7 @@ def test_shipped_policy_picks_the_intended_goal_with_packed_goals():
     packed = load_scenario(PACKED)
     error, final = final_goal_error(packed)
     assert error <= SUCCESS_RADIUS
-    others = np.delete(packed.goal_positions(), intended_goal_index(packed), axis=0)
+    others = np.delete(arguments.goal_positions(packed), intended_goal_index(packed), axis=0)
     assert np.linalg.norm(others - final, axis=-1).min() > SUCCESS_RADIUS
 
 
@@ -312,6 +319,6 @@ def test_yaw_policy_files_round_trip_and_keep_their_format(tmp_path) -> None:
         load_policy(tmp_path / "mixed.npz")
     with pytest.raises(ValueError, match="position-only"):
         MaplesYawPolicy(
-            weights=load_policy(load_scenario(ROTATED).policy.file()),
+            weights=load_policy(arguments.policy_file(load_scenario(ROTATED).policy)),
             horizon=3,
         )
