@@ -33,8 +33,6 @@ from maples_drake.learning.demonstrations import DemoConfig, sample_demonstratio
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
 from maples_drake.learning.train import PolicyNet, TrainConfig
 from maples_drake.policy.network import load_policy, read_card
-from tests.learning.test_yaw_learning import rollout as yaw_rollout
-from tests.learning.test_yaw_learning import scenario as rotated_scenario
 from tests.support import TINY_TRAINING, assert_same_weights
 
 REPO = Path(__file__).resolve().parents[2]
@@ -221,7 +219,9 @@ def test_corrupt_checkpoint_is_an_input_error(pick, tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 
-def test_a_tiny_yaw_training_run_writes_a_yaw_policy_and_its_card(tmp_path) -> None:
+def test_a_tiny_yaw_training_run_writes_a_yaw_policy_and_its_card(
+    rotated, yaw_rollout, tmp_path
+) -> None:
     config = TrainConfig(
         rounds=2,
         demos_per_round=4,
@@ -231,7 +231,7 @@ def test_a_tiny_yaw_training_run_writes_a_yaw_policy_and_its_card(tmp_path) -> N
         eval_every=1,
         evaluate_diagram=False,
     )
-    result = train.train(rotated_scenario(), config, tmp_path, progress=False)
+    result = train.train(rotated, config, tmp_path, progress=False)
     weights = load_policy(result.policy_path)
     assert weights.yaw and weights.W1.shape == (128, 12) and weights.W2.shape == (4, 128)
     card = read_card(result.policy_path)
@@ -240,7 +240,7 @@ def test_a_tiny_yaw_training_run_writes_a_yaw_policy_and_its_card(tmp_path) -> N
     held = card["evaluation"]["heldout"]
     assert math.isfinite(held["heldout_omega_rmse"]) and "grasp_success_rate" in held["pointmass"]
     # The exported weights are the trained network's function (scales folded in).
-    samples = yaw_rollout()[1].samples.take(slice(0, 32))
+    samples = yaw_rollout[1].samples.take(slice(0, 32))
     net = PolicyNet(config.activation, *config.network_scales(True))
     net.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["net"])
     with torch.no_grad():
