@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 import json
 import math
 import subprocess
@@ -249,8 +251,20 @@ def write_bad(tmp_path: Path, mutate) -> Path:
     return path
 
 
+def run_main(*args: str) -> subprocess.CompletedProcess[str]:
+    """:func:`run_cli` in-process: the command line's ``main`` with stdout and stderr captured
+    (no Drake-importing process per case; test_solve_command_prints_one_json_object and
+    tests/apps/test_bad_inputs.py run real processes)."""
+    from maples_drake.apps.cli import main
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main(list(args))
+    return subprocess.CompletedProcess(list(args), code, stdout.getvalue(), stderr.getvalue())
+
+
 def assert_cli_rejects(path: Path, *expected: str) -> None:
-    completed = run_cli("solve", str(path))
+    completed = run_main("solve", str(path))
     assert completed.returncode == 2, completed.stderr
     assert completed.stdout == ""
     lines = completed.stderr.splitlines()
