@@ -1,6 +1,7 @@
 """Helpers shared by several test modules (not a test module): headless-Chromium replays, Meshcat
-messages, UR5 and Panda closed-form kinematics, the per-episode metric keys (docs/evaluation.md), the first-stage Hamiltonian
-and tiny training runs."""
+messages, UR5 and Panda closed-form kinematics, the per-episode metric keys (docs/evaluation.md),
+the first-stage Hamiltonian, tiny training runs, yaw-mode controller blocks' inputs and episode
+logs, and ROS bags."""
 
 import re
 import shutil
@@ -12,7 +13,11 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
+from maples_drake.model.episode import (
+    EpisodeLog,
+)
 from maples_drake.solver import ocp
 
 REPO = Path(__file__).resolve().parents[1]
@@ -337,6 +342,87 @@ def assert_same_weights(a, b) -> None:
     """Two policies' weights (``W1, b1, W2, b2``) are equal to the bit."""
     for name in ("W1", "b1", "W2", "b2"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw-mode controller blocks
+# ---------------------------------------------------------------------------------------------
+
+#: The horizon (knots) of the yaw-mode block tests (teleop, blending).
+YAW_BLOCK_HORIZON = 4
+
+
+def yaw_block_update(dut, values: dict) -> tuple[np.ndarray, float | None]:
+    """Fixes ``values`` (port name -> array) on the ports ``dut`` has, runs the update at t = 0 in
+    a Simulator; returns the (u, ω) held after it (ω None for a position-only block)."""
+    context = dut.CreateDefaultContext()
+    for name, value in values.items():
+        if dut.HasInputPort(name):
+            dut.GetInputPort(name).FixValue(context, np.atleast_1d(np.asarray(value, float)))
+    Simulator(dut, context).AdvanceTo(0.01)  # the update at t = 0 (period 0.02 s)
+    u = dut.GetOutputPort("tool_velocity_command").Eval(context)
+    if not dut.HasOutputPort("tool_yaw_rate_command"):
+        return u, None
+    return u, dut.GetOutputPort("tool_yaw_rate_command").Eval(context)[0]
+
+
+def yaw_block_inputs(rng, psi, psi_ref0, omega_ref0, goal_yaw, symmetry, goal_distance=0.05):
+    """Every port value of a yaw-mode block over :data:`YAW_BLOCK_HORIZON`: the tool's yaw
+    ``psi``, a constant operator reference yaw and rate, and the nearest goal ``goal_distance``
+    ahead along x with its grasp yaw and symmetry."""
+    N = YAW_BLOCK_HORIZON
+    x = np.array([0.45, 0.0, 0.2])
+    x_ref = np.tile(x + rng.normal(0, 0.01, 3), (N + 1, 1))
+    goal = x_ref[0] + np.array([goal_distance, 0.0, 0.0])
+    return {
+        "tool_position": x,
+        "reference_positions": x_ref.ravel(),
+        "reference_velocities": rng.normal(0, 0.05, 3 * N),
+        "weight": np.full(N + 1, 0.5),
+        "nearest_goal": np.tile(goal, N + 1),
+        "nearest_goal_rotation": np.tile(np.eye(3).ravel(), N + 1),
+        "tool_yaw": [psi],
+        "reference_yaws": np.full(N + 1, psi_ref0),
+        "reference_yaw_rates": np.full(N, omega_ref0),
+        "nearest_goal_yaw": np.full(N + 1, goal_yaw),
+        "nearest_goal_symmetry": np.full(N + 1, float(symmetry)),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw-mode episode logs
+# ---------------------------------------------------------------------------------------------
+
+
+#: The goals (2, 3) m of :func:`yaw_log`: grasp yaws 30° (four-fold) and 0° (one-fold).
+YAW_LOG_GOALS = np.array([[0.5, 0.0, 0.05], [0.4, 0.2, 0.05]])
+
+
+def yaw_log(robot_yaw, *, operator_yaw=None, final=(0.5, 0.0, 0.05)):
+    """A yaw-mode teleop episode at 50 Hz: the tool moving straight to ``final`` while its yaw
+    (and the reference's) follows ``robot_yaw`` (T,) rad; the operator gives ``operator_yaw`` or
+    no yaw input."""
+    H = 0.02
+    T = len(robot_yaw)
+    t = H * np.arange(T)
+    robot = np.linspace([0.45, 0.0, 0.3], final, T)
+    return EpisodeLog(
+        t=t,
+        operator=robot + 0.002,
+        reference=robot,
+        robot=robot,
+        command=np.zeros((T, 3)),
+        weight=np.ones(T),
+        goals=YAW_LOG_GOALS,
+        dt=H,
+        controller="teleop",
+        operator_yaw=np.full(T, np.nan) if operator_yaw is None else operator_yaw,
+        reference_yaw=np.asarray(robot_yaw),
+        robot_yaw=np.asarray(robot_yaw),
+        yaw_rate_command=np.gradient(robot_yaw, H),
+        goal_yaws=np.radians([30.0, 0.0]),
+        goal_symmetry=np.array([4, 1]),
+    )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from pathlib import Path
@@ -25,7 +26,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from maples_drake.assembly import arguments
-from maples_drake.assembly.scenario import load_scenario
 from maples_drake.base.errors import InputError
 from maples_drake.learning import train
 from maples_drake.learning.demonstrations import (
@@ -50,16 +50,21 @@ HOME = np.array([0.45, 0.0, 0.30])
 RECORDINGS = ((0, 90.0), (2, 30.0), (3, 120.0))
 CLI_RUN = ["--rounds", "2", "--demos-per-round", "4", "--steps-per-round", "2"]
 CLI_RUN += ["--no-gate", "--quiet"]
+
+
+@pytest.fixture
+def small_heldout(monkeypatch):
+    """The command's runs with 4 held-back reaches instead of the default 96: these tests check
+    what a run records, not the held-back evaluation (and 96 would compile the solver's parallel
+    kernels)."""
+    monkeypatch.setattr(train, "TrainConfig", functools.partial(TrainConfig, heldout_demos=4))
+
+
 PROPERTY = settings(
     max_examples=40,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
-
-
-@pytest.fixture(scope="module")
-def pick():
-    return load_scenario(PICK)
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +95,9 @@ def data_rows(path: Path) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
-def test_train_on_a_folder_of_recordings_lists_them_in_the_card(recordings_dir, tmp_path, capsys):
+def test_train_on_a_folder_of_recordings_lists_them_in_the_card(
+    recordings_dir, tmp_path, capsys, small_heldout
+):
     from maples_drake.apps.cli import main
 
     out, export = tmp_path / "run", tmp_path / "exported" / "p.npz"
@@ -114,7 +121,7 @@ def test_train_on_a_folder_of_recordings_lists_them_in_the_card(recordings_dir, 
     assert [entry["demonstrations"] for entry in used["recordings"]] == [3, 3, 2]
 
 
-def test_a_mixed_run_records_its_synthetic_fraction(recordings_dir, tmp_path):
+def test_a_mixed_run_records_its_synthetic_fraction(recordings_dir, tmp_path, small_heldout):
     from maples_drake.apps.cli import main
 
     out = tmp_path / "mixed"
