@@ -603,16 +603,39 @@ def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int)
     return _specs("yaw", controllers, operators)
 
 
+def on_arm_of(scenario: Scenario, pick: Scenario | None, name: str) -> Scenario:
+    """``scenario`` (a pick-and-place file) with the arm of ``pick`` when ``pick`` has another
+    model: its ``robot:`` section, with the file's free blocks, plant step and tracking-error
+    limit (a gripper's contact needs them), checked again."""
+    if pick is None or pick.robot.model == scenario.robot.model:
+        return scenario
+    import dataclasses
+
+    from maples_drake.assembly.scenario import validate_scenario
+
+    robot = scenario.robot
+    scenario.robot = dataclasses.replace(
+        pick.robot,
+        free_blocks=True,
+        plant_time_step=robot.plant_time_step,
+        max_tracking_error=robot.max_tracking_error,
+    )
+    validate_scenario(scenario, source=f"{name} on {pick.name}'s robot")
+    return scenario
+
+
 def default_pick_and_place_scenario(pick: Scenario | None = None) -> Scenario:
     """The pick-and-place experiment's scenario: ``pick`` itself when it has a gripper and free
-    blocks with the phases on, else ``diagrams/pick_and_place.yaml`` (the UR5 with the 2F-85).
+    blocks with the phases on, else ``diagrams/pick_and_place.yaml`` (the 2F-85) on ``pick``'s
+    arm (the UR5 without ``pick``).
 
     Raises:
         InputError: when the file is missing or invalid.
     """
     if pick is not None and arguments.pick_and_place_phases(pick):
         return pick
-    return load_scenario(repository_diagrams() / "pick_and_place.yaml")
+    name = "pick_and_place.yaml"
+    return on_arm_of(load_scenario(repository_diagrams() / name), pick, name)
 
 
 def pick_and_place(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
@@ -642,13 +665,15 @@ def pick_and_place(scenario: Scenario, controllers: tuple[str, ...], count: int,
     return _specs("pick_and_place", controllers, operators)
 
 
-def default_pick_and_place_yaw_scenario() -> Scenario:
-    """``diagrams/pick_and_place_rotated.yaml``: pick and place in yaw mode, the blocks turned.
+def default_pick_and_place_yaw_scenario(pick: Scenario | None = None) -> Scenario:
+    """``diagrams/pick_and_place_rotated.yaml``: pick and place in yaw mode, the blocks turned,
+    on ``pick``'s arm (the UR5 without ``pick``).
 
     Raises:
         InputError: when the file is missing or invalid.
     """
-    return load_scenario(repository_diagrams() / "pick_and_place_rotated.yaml")
+    name = "pick_and_place_rotated.yaml"
+    return on_arm_of(load_scenario(repository_diagrams() / name), pick, name)
 
 
 def pick_and_place_yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
@@ -774,7 +799,10 @@ def plan(
             seed,
         ),
         "pick_and_place_yaw": pick_and_place_yaw(
-            default_pick_and_place_yaw_scenario(), controllers, sizes.pick_and_place_yaw, seed
+            default_pick_and_place_yaw_scenario(scenario),
+            controllers,
+            sizes.pick_and_place_yaw,
+            seed,
         ),
     }
 

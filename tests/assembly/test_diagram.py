@@ -283,7 +283,7 @@ MAIN_CONTROLLER_OUTPUTS = {
     "blend": [("tool_velocity_command", 3)],
     "policy": [("tool_velocity_command", 3)],
 }
-MAIN_LOG_SIZES = [3, 63, 60, 3, 3, 2, 8]  # + solver_status (7) for the MPC
+MAIN_LOG_SIZES = [3, 63, 60, 3, 3, 2, 8, 12]  # the last: joints [q; v]; + solver_status (7), MPC
 MAIN_SYSTEMS = {
     "controller", "estimator", "goal_weight", "goals", "gravity_compensation", "joint_positions",
     "log", "log_mux", "operator", "plant", "safety", "scene_graph", "tool_sensor",

@@ -78,5 +78,7 @@ def test_evaluation_plan_runs_on_the_scenarios_robot(scenario):
     for spec in planned["rotated"]:
         assert len(spec.robot_positions) == 7
     assert all(
-        spec.scenario.robot == scenario.robot for specs in planned.values() for spec in specs
+        spec.scenario.robot.model == scenario.robot.model
+        for specs in planned.values()
+        for spec in specs
     )

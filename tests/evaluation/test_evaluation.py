@@ -645,7 +645,8 @@ def test_replay_selectors_name_episodes_like_the_evaluation():
     assert names("noise/mpc/0", "noise") == ["noise/mpc/0", "noise/teleop/0"]  # each once
     assert names("*/teleop") == [f"{e}/teleop/0" for e in experiments.EXPERIMENTS[:-1]]
     assert names("rotated/mpc/*") == ["rotated/mpc/0", "rotated/mpc/1", "rotated/mpc/2"]
-    assert names("*/mpc/5") == ["surrogates/mpc/5"]  # only the experiments with operator 5
+    # only the experiments with an operator 5
+    assert names("*/mpc/5") == ["surrogates/mpc/5", "pick_and_place/mpc/5"]
     (spec,) = select(["novel/teleop/1"], planned, controllers=("mpc", "teleop"))
     assert (spec.experiment, spec.controller, spec.operator_index) == ("novel", "teleop", 1)
     assert replay_path(spec) == "replays/novel_teleop_1.html"
