@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -502,7 +503,22 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A policy trained for another problem is one line on stderr, as an error is; other warnings
+    as Python shows them."""
+    from maples_drake.assembly.arguments import PolicyMismatchWarning
+
+    if issubclass(category, PolicyMismatchWarning):
+        print(f"maples-drake: warning: {message}", file=sys.stderr if file is None else file)
+        return
+    _python_show_warning(message, category, filename, lineno, file, line)
+
+
+_python_show_warning = warnings.showwarning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    warnings.showwarning = _show_warning
     try:
         args = make_parser().parse_args(argv)
         return args.run(args)

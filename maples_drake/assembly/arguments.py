@@ -13,6 +13,7 @@ a scenario number reaches a block by one road.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,14 @@ from maples_drake.assembly.schema import Policy, RobotConfig, Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import ConstantVelocityGoals, GoalMotion, read_goals_csv
 from maples_drake.model.robot import Arm, load_arm, pick_goals, table_plane
-from maples_drake.policy.network import PolicyWeights, load_policy, shipped_policy_path
+from maples_drake.policy.network import (
+    FORMATS,
+    PolicyWeights,
+    load_policy,
+    read_card,
+    shipped_policy_path,
+    tuning_features,
+)
 from maples_drake.solver import al_ilqr
 from maples_drake.solver.ocp import Constraints
 from maples_drake.solver.ocp_yaw import YawWeights
@@ -195,8 +203,11 @@ def mpc_arguments(scenario: Scenario) -> dict[str, Any]:
 
 
 def policy_file(policy: Policy, yaw: bool = False) -> Path:
-    """``policy.path``, or the shipped policy (the yaw policy with ``yaw``)."""
-    return Path(policy.path) if policy.path else shipped_policy_path(yaw)
+    """``policy.path``, or the shipped policy of ``policy.format`` (the paper's when empty; the
+    yaw policy with ``yaw``)."""
+    if policy.path:
+        return Path(policy.path)
+    return shipped_policy_path(yaw and not policy.format, format=policy.format or None)
 
 
 def policy_weights(policy: Policy, yaw: bool = False) -> PolicyWeights:
@@ -208,7 +219,8 @@ def policy_weights(policy: Policy, yaw: bool = False) -> PolicyWeights:
 
     Raises:
         InputError: the file is missing (naming ``policy.path`` when it was given) or invalid
-            (naming the file and array), or a yaw policy is given for a position-only scenario.
+            (naming the file and array), of another format than ``policy.format``, or a yaw
+            policy is given for a position-only scenario.
     """
     path = policy_file(policy, yaw)
     field_name = "policy.path" if policy.path else None
@@ -219,6 +231,13 @@ def policy_weights(policy: Policy, yaw: bool = False) -> PolicyWeights:
             field=field_name,
         )
     weights = load_policy(path)
+    if policy.format and weights.format != policy.format:
+        raise InputError(
+            f"policy.format is {policy.format!r} ({FORMATS[policy.format][0]} inputs) but the file"
+            f" holds a {weights.format!r} policy ({weights.input_size} inputs)",
+            source=path,
+            field="policy.format",
+        )
     if weights.yaw and not yaw:
         raise InputError(
             "a yaw policy (12 inputs, 4 outputs) needs yaw mode (yaw.enabled: true); this"
@@ -227,3 +246,169 @@ def policy_weights(policy: Policy, yaw: bool = False) -> PolicyWeights:
             field=field_name,
         )
     return weights
+
+
+def policy_tuning(scenario: Scenario) -> np.ndarray:
+    """The conditioned policy's tuning inputs ``[β/α, α, ρ = P/Q]`` (3,) of the scenario's
+    weights (:func:`maples_drake.policy.network.tuning_features`)."""
+    w = scenario.weights
+    return tuning_features(w.alpha, w.beta, w.P, w.Q)
+
+
+# ---------------------------------------------------------------------------------------------
+# What a policy was trained for, and whether the scenario asks for the same
+# ---------------------------------------------------------------------------------------------
+
+#: Value of the card's ``trained_for.format``.
+TRAINED_FOR_FORMAT = "maples-trained-for-1"
+#: The card's field recording the problem a policy was trained for (:func:`trained_for`).
+TRAINED_FOR_FIELD = "trained_for"
+#: The tuning ranges of a conditioned policy: card name → (scenario field, description, unit).
+TUNING_RANGES = {
+    "takeover_distance": ("weights.beta", "takeover distance beta/alpha", "m"),
+    "alpha": ("weights.alpha", "sharpness alpha", "1/m"),
+    "goal_pull": ("weights.P", "goal pull P/Q", "x"),
+}
+
+
+class PolicyMismatchWarning(UserWarning):
+    """The learned policy was trained for another problem than the scenario's."""
+
+
+def trained_for(scenario: Scenario, ranges: dict[str, tuple[float, float]] | None = None) -> dict:
+    """The card's ``trained_for``: the scenario numbers a policy trained on ``scenario`` learned
+    (the weights, α, β, the horizon, δt, the constraint set with ``u_max``), as plain JSON; for a
+    tuning-conditioned policy also its ``ranges`` (``takeover_distance`` m, ``alpha`` 1/m,
+    ``goal_pull`` P/Q: ``[low, high]`` each), inside which P, α and β are not fixed."""
+    w, c = scenario.weights, scenario.constraints
+    entry: dict[str, Any] = {
+        "format": TRAINED_FOR_FORMAT,
+        "weights": {
+            "Q": [float(v) for v in w.Q],
+            "R": [float(v) for v in w.R],
+            "P": [float(v) for v in w.P],
+            "alpha": float(w.alpha),
+            "beta": float(w.beta),
+        },
+        "mpc": {"horizon": int(scenario.mpc.horizon), "dt": float(scenario.mpc.dt)},
+        "constraints": {
+            "table": bool(c.table),
+            "table_clearance": float(c.table_clearance),
+            "planes": [
+                {"normal": [float(v) for v in p.normal], "offset": float(p.offset)}
+                for p in c.planes
+            ],
+            "ellipsoids": [
+                {"center": [float(v) for v in e.center], "radii": [float(v) for v in e.radii]}
+                for e in c.ellipsoids
+            ],
+            "u_max": None if c.u_max is None else float(c.u_max),
+        },
+    }
+    if ranges:
+        entry["ranges"] = {name: [float(lo), float(hi)] for name, (lo, hi) in ranges.items()}
+    return entry
+
+
+def _same(a: Any, b: Any) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_text(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def policy_mismatches(
+    scenario: Scenario, card: dict[str, Any], *, unseen_constraints_guarded: bool = False
+) -> list[str]:
+    """Where the scenario asks for another problem than the policy card's ``trained_for``: one
+    line per field, ``FIELD: trained VALUE -> scenario VALUE`` (a conditioned policy's tuning:
+    ``trained LOW..HIGH``). Empty when they agree.
+
+    Args:
+        unseen_constraints_guarded: the guarded policy, whose MPC takes over near a plane or
+            obstacle the policy never saw: added planes and ellipsoids are then not a mismatch.
+
+    A card without ``trained_for`` (a policy trained before it was recorded) gives one line
+    saying so: the match cannot be checked.
+    """
+    entry = card.get(TRAINED_FOR_FIELD)
+    if not isinstance(entry, dict) or entry.get("format") != TRAINED_FOR_FORMAT:
+        return ["trained_for: the policy card does not record the problem it was trained for"]
+    mine = trained_for(scenario)
+    lines: list[str] = []
+    ranges = entry.get("ranges") or {}
+
+    def compare(field: str, trained: Any, now: Any) -> None:
+        if not _same(trained, now):
+            lines.append(f"{field}: trained {_text(trained)} -> scenario {_text(now)}")
+
+    weights = entry.get("weights", {})
+    for name in ("Q", "R", "P", "alpha", "beta"):
+        if ranges and name in ("P", "alpha", "beta"):
+            continue  # conditioned on these: checked against the ranges below
+        compare(f"weights.{name}", weights.get(name), mine["weights"][name])
+    if ranges:
+        w = scenario.weights
+        P, Q = np.asarray(w.P, float), np.asarray(w.Q, float)
+        ratio = P / Q
+        if not np.allclose(ratio, ratio[0], rtol=1e-9):
+            lines.append(
+                f"weights.P: the conditioned policy takes one goal pull P/Q for the three axes;"
+                f" scenario P/Q = {_text([float(r) for r in ratio])}"
+            )
+        values = dict(
+            zip(("takeover_distance", "alpha", "goal_pull"), policy_tuning(scenario), strict=True)
+        )
+        for name, (low, high) in ranges.items():
+            field, what, unit = TUNING_RANGES[name]
+            value = float(values[name])
+            if not low - 1e-12 <= value <= high + 1e-12:
+                lines.append(
+                    f"{field}: {what} trained {low:g}..{high:g} {unit} -> scenario {value:g} {unit}"
+                )
+    trained_mpc = entry.get("mpc", {})
+    for name in ("horizon", "dt"):
+        compare(f"mpc.{name}", trained_mpc.get(name), mine["mpc"][name])
+    trained_c = entry.get("constraints", {})
+    for name in ("table", "table_clearance", "u_max"):
+        compare(f"constraints.{name}", trained_c.get(name), mine["constraints"][name])
+    if not unseen_constraints_guarded:
+        for name in ("planes", "ellipsoids"):
+            trained, now = trained_c.get(name, []), mine["constraints"][name]
+            if trained != now:
+                lines.append(
+                    f"constraints.{name}: trained {len(trained)} -> scenario {len(now)}"
+                    + (" (others)" if len(trained) == len(now) else "")
+                )
+    return lines
+
+
+def check_policy_match(
+    scenario: Scenario, path: str | Path, *, unseen_constraints_guarded: bool = False
+) -> list[str]:
+    """Compare the scenario with what the policy at ``path`` was trained for
+    (:func:`policy_mismatches` of its card): warn (:class:`PolicyMismatchWarning`, one warning
+    naming every field) or, with ``policy.require_match``, raise. Returns the lines.
+
+    Raises:
+        InputError: ``policy.require_match`` is true and a field differs (naming
+            ``policy.require_match`` and every field).
+    """
+    lines = policy_mismatches(
+        scenario, read_card(path), unseen_constraints_guarded=unseen_constraints_guarded
+    )
+    if not lines:
+        return lines
+    text = f"the policy {Path(path).name} was trained for another problem: " + "; ".join(lines)
+    if scenario.policy.require_match:
+        raise InputError(text, source=path, field="policy.require_match")
+    warnings.warn(text, PolicyMismatchWarning, stacklevel=2)
+    return lines

@@ -85,7 +85,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from maples_drake.assembly import arguments
 from maples_drake.base.errors import InputError
@@ -331,6 +331,11 @@ def _build_policy(scenario: Scenario) -> System:
     weights = arguments.policy_weights(
         scenario.policy, yaw=scenario.yaw.enabled
     )  # InputError while no file is there
+    # A policy trained for another problem: a warning naming each field (policy.require_match:
+    # an InputError).
+    arguments.check_policy_match(
+        scenario, arguments.policy_file(scenario.policy, scenario.yaw.enabled)
+    )
     if (
         weights.yaw
     ):  # yaw mode (arguments.policy_weights refuses a yaw policy in a position-only scenario)
@@ -345,7 +350,15 @@ def _build_policy(scenario: Scenario) -> System:
         horizon=scenario.mpc.horizon,
         period=scenario.control_period,
         u_max=None,  # the diagram's safety stage limits (and counts) out-of-range outputs
+        **_conditioning(scenario, weights),
     )
+
+
+def _conditioning(scenario: Scenario, weights) -> dict[str, Any]:
+    """The conditioned policy's block arguments (its tuning and the knot spacing); none else."""
+    if not weights.conditioned:
+        return {}
+    return {"tuning": arguments.policy_tuning(scenario), "dt": scenario.mpc.dt}
 
 
 def _build_guarded(scenario: Scenario) -> System:
@@ -361,7 +374,16 @@ def _build_guarded(scenario: Scenario) -> System:
         )
     weights = arguments.policy_weights(scenario.policy)  # InputError while no policy file is there
     path = arguments.policy_file(scenario.policy)
+    # Planes and obstacles the policy never saw are the guard's: only the rest must match.
+    arguments.check_policy_match(scenario, path, unseen_constraints_guarded=True)
     monitor = InputMonitor.from_card(read_card(path), source=card_path(path))
+    if monitor.input_size != weights.input_size:
+        raise InputError(
+            f"the card's input monitor is of {monitor.input_size} inputs, the policy has"
+            f" {weights.input_size} ({weights.format})",
+            source=card_path(path),
+            field="input_monitor",
+        )
     constraints = arguments.mpc_constraints(scenario)
     first = 1 if scenario.constraints.table else 0  # the table comes first; the policy saw it
     return GuardedPolicy(
@@ -376,6 +398,7 @@ def _build_guarded(scenario: Scenario) -> System:
         ellipsoid_radii=constraints.ellipsoid_radii,
         horizon=scenario.mpc.horizon,
         period=scenario.control_period,
+        **_conditioning(scenario, weights),
     )
 
 

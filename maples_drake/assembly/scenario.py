@@ -26,6 +26,7 @@ from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.schema import REFERENCE_MODELS, LiveInput, RobotConfig, Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import GoalMotion, GoalPaths
+from maples_drake.policy.network import FORMATS
 
 
 def resolve_robot_paths(robot: RobotConfig, folder: Path) -> None:
@@ -190,6 +191,12 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         fail("weights.alpha", f"must be positive, got {w.alpha}")
     if scenario.mpc.horizon < 1:
         fail("mpc.horizon", f"must be at least 1, got {scenario.mpc.horizon}")
+    if scenario.policy.format and scenario.policy.format not in FORMATS:
+        fail(
+            "policy.format",
+            f"unknown policy format {scenario.policy.format!r}; use one of"
+            f" {', '.join(FORMATS)} (or leave it empty)",
+        )
     for name in ("dt", "violation_tolerance"):
         if not getattr(scenario.mpc, name) > 0.0:
             fail(f"mpc.{name}", f"must be positive, got {getattr(scenario.mpc, name)}")

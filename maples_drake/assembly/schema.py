@@ -251,6 +251,17 @@ class Policy:
     policy, ``models/policy/maples_policy_yaw.npz``). In yaw mode a position-only policy file
     runs too (the tool then keeps its yaw); a yaw policy needs yaw mode."""
 
+    format: str = ""
+    """The policy format the scenario expects: ``maples-policy-1`` (the paper's 9 inputs),
+    ``maples-policy-conditioned-1`` (also the goal's velocity and the tuning) or
+    ``maples-policy-yaw-1``; empty = whatever ``path`` holds. With ``path`` empty it selects the
+    shipped policy of that format; a ``path`` of another format is an error."""
+
+    require_match: bool = False
+    """Whether a policy trained for another problem than this scenario's (the weights, ``alpha``,
+    ``beta``, the horizon, ``dt``, ``u_max``, the constraint set; a tuning-conditioned policy:
+    outside its trained ranges) is an error instead of a warning."""
+
 
 @dataclass
 class RobotConfig:

@@ -2,7 +2,8 @@
 is a constraint it never saw near? (issue 15, the ``guarded`` controller).
 
 Notation as in :mod:`maples_drake.policy.network`: the policy's input ``f = [x − x_{d,0},
-u_{d,0}, x − g*_0]`` (9,), in m and m/s. Training divides it by a fixed per-input scale ``s``
+u_{d,0}, x − g*_0]`` (9,), in m and m/s (the conditioned policy's 15 inputs, the goal velocity
+and the tuning too: the monitor has the size of its policy's input, ``input_size``). Training divides it by a fixed per-input scale ``s``
 (``TrainConfig.input_scale``: 0.1 m, 0.25 m/s, 0.1 m), so the *scaled input* is ``f̃ = f / s``
 (elementwise, dimensionless); the monitor works there, as the network's first layer does.
 
@@ -40,7 +41,7 @@ import numpy as np
 import scipy.linalg
 
 from maples_drake.base.errors import InputError
-from maples_drake.policy.network import INPUT_SIZE
+from maples_drake.policy.network import FORMATS, INPUT_SIZE
 
 #: The policy card's field holding the monitor (:meth:`InputMonitor.to_card`).
 CARD_FIELD = "input_monitor"
@@ -77,10 +78,13 @@ class InputMonitor:
     source: str = ""
 
     def __post_init__(self) -> None:
+        size = int(np.size(self.input_scale))
+        if size not in {inputs for inputs, _ in FORMATS.values()}:
+            raise ValueError(f"InputMonitor: {size} inputs is no policy format's input")
         for name, shape in (
-            ("input_scale", (INPUT_SIZE,)),
-            ("mean", (INPUT_SIZE,)),
-            ("cholesky", (INPUT_SIZE, INPUT_SIZE)),
+            ("input_scale", (size,)),
+            ("mean", (size,)),
+            ("cholesky", (size, size)),
         ):
             value = np.array(getattr(self, name), dtype=float)
             if value.shape != shape or not np.all(np.isfinite(value)):
@@ -95,10 +99,15 @@ class InputMonitor:
         if not (self.threshold > 0.0 and math.isfinite(self.threshold)):
             raise ValueError(f"InputMonitor: threshold must be positive, got {self.threshold}")
 
+    @property
+    def input_size(self) -> int:
+        """The size of the policy input it tests (9, or 15 for the conditioned policy)."""
+        return len(self.input_scale)
+
     def distance(self, features: np.ndarray) -> np.ndarray:
         """``d(f)`` (...,) for policy inputs ``f`` (..., 9) in SI units (m, m/s)."""
         centred = np.asarray(features, dtype=float) / self.input_scale - self.mean  # (..., 9)
-        flat = centred.reshape(-1, INPUT_SIZE).T  # (9, M)
+        flat = centred.reshape(-1, self.input_size).T  # (9, M)
         whitened = scipy.linalg.solve_triangular(self.cholesky, flat, lower=True)
         return np.linalg.norm(whitened, axis=0).reshape(centred.shape[:-1])
 
@@ -111,7 +120,12 @@ class InputMonitor:
         return {
             "format": MONITOR_FORMAT,
             "statistic": "Mahalanobis distance d = |L^-1 (f / input_scale - mean)| of the policy"
-            " input f = [x - x_d0, u_d0, x - g*_0] (m, m/s); flagged when d > threshold",
+            + (
+                " input f = [x - x_d0, u_d0, x - g*_0] (m, m/s); flagged when d > threshold"
+                if self.input_size == INPUT_SIZE
+                else " input f = [x - x_d0, u_d0, x - g*_0, v_g*0, beta/alpha, alpha, P/Q]"
+                " (m, m/s, m/s, m, 1/m, 1); flagged when d > threshold"
+            ),
             "input_scale": self.input_scale.tolist(),
             "mean": self.mean.tolist(),
             "cholesky": self.cholesky.tolist(),
@@ -178,8 +192,10 @@ def fit_monitor(
             below 1, or a singular covariance.
     """
     features = np.asarray(features, dtype=float)
-    if features.ndim != 2 or features.shape[1] != INPUT_SIZE or len(features) < 10:
-        raise ValueError(f"fit_monitor: features must be (S >= 10, 9), got {features.shape}")
+    if features.ndim != 2 or features.shape[1] != np.size(input_scale) or len(features) < 10:
+        raise ValueError(
+            f"fit_monitor: features must be (S >= 10, {np.size(input_scale)}), got {features.shape}"
+        )
     if not np.all(np.isfinite(features)):
         raise ValueError("fit_monitor: features must be finite")
     if not 0.0 < quantile <= 1.0:
@@ -193,7 +209,12 @@ def fit_monitor(
     try:
         cholesky = np.linalg.cholesky(covariance)
     except np.linalg.LinAlgError:
-        raise ValueError("fit_monitor: the inputs' covariance is singular") from None
+        # An input constant over the training (a conditioned policy trained at one tuning): a
+        # tiny variance for it, so that any other value of it is far out of distribution.
+        try:
+            cholesky = np.linalg.cholesky(covariance + 1e-10 * np.eye(len(covariance)))
+        except np.linalg.LinAlgError:
+            raise ValueError("fit_monitor: the inputs' covariance is singular") from None
     unit = InputMonitor(scale, mean, cholesky, 1.0, quantile, margin, len(features), source)
     distances = unit.distance(features)
     threshold = margin * float(np.quantile(distances, quantile))

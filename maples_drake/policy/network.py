@@ -30,6 +30,19 @@ grasp yaws by one angle, as the position part is under translation. Its file has
 ``maples-policy-yaw-1`` (W1 (128, 12), W2 (4, 128)); :func:`load_policy` reads both kinds and
 :attr:`PolicyWeights.yaw` says which it is.
 
+**The conditioned policy** (issues 24 and 25): the paper's nine inputs, the velocity of the goal
+it drives to and the scenario's tuning, 15 → 128 → 3, ``u = π_θ(f_c)`` with
+
+    ``f_c = [x − x_{d,0}, u_{d,0}, x − g*_0, v̂*_0, β/α, α, ρ]``  (15,)
+
+``v̂*_0 = clip((g*_1 − g*_0) / δt, ±V_CLIP)`` the goal's velocity as the MPC predicts it over its
+first knot (``g*_1`` the selected goal at knot 1, δt the knot spacing; exactly the goal's constant
+velocity while the same goal is selected at both knots; world axes, m/s), and the tuning
+``β/α`` (the takeover distance, m), ``α`` (the sharpness of the goal weight, 1/m) and ``ρ = P/Q``
+(the goal pull, one ratio for the three axes). Still translation invariant (the goal velocity and
+the tuning do not change when everything is shifted). Format ``maples-policy-conditioned-1``
+(W1 (128, 15)); the tuning is constant for a scenario and given to the block once.
+
 Files: the weights are plain arrays in an ``.npz`` (``W1, b1, W2, b2, activation, format``), read
 with ``allow_pickle=False`` and every shape checked; beside it a JSON card (same stem, ``.json``)
 records the training config, data, training time and evaluation figures. Nothing here imports
@@ -78,6 +91,33 @@ YAW_INPUT_NAMES = (
 )
 
 
+#: The conditioned policy (module docstring): 15 inputs, 3 outputs.
+CONDITIONED_INPUT_SIZE = 15
+#: Value of the ``format`` array of a conditioned policy file.
+CONDITIONED_POLICY_FORMAT = "maples-policy-conditioned-1"
+#: Names of the goal-velocity inputs of the conditioned policy, m/s.
+GOAL_VELOCITY_NAMES = ("goal_vel_x", "goal_vel_y", "goal_vel_z")
+#: Names of its tuning inputs: β/α (m), α (1/m), ρ = P/Q.
+TUNING_NAMES = ("takeover_distance", "sharpness", "goal_pull")
+#: Names of the conditioned policy's fifteen inputs, in order.
+CONDITIONED_INPUT_NAMES = (*INPUT_NAMES, *GOAL_VELOCITY_NAMES, *TUNING_NAMES)
+#: The goal-velocity input is clipped to ±this per axis (m/s): a switch of the selected goal
+#: between knots 0 and 1 is a jump, not a velocity, and must not saturate the network.
+V_CLIP = 0.5
+#: Every format: its name → (inputs, outputs).
+FORMATS = {
+    POLICY_FORMAT: (INPUT_SIZE, OUTPUT_SIZE),
+    YAW_POLICY_FORMAT: (YAW_INPUT_SIZE, YAW_OUTPUT_SIZE),
+    CONDITIONED_POLICY_FORMAT: (CONDITIONED_INPUT_SIZE, OUTPUT_SIZE),
+}
+#: The input names of each format.
+FORMAT_INPUT_NAMES = {
+    POLICY_FORMAT: INPUT_NAMES,
+    YAW_POLICY_FORMAT: YAW_INPUT_NAMES,
+    CONDITIONED_POLICY_FORMAT: CONDITIONED_INPUT_NAMES,
+}
+
+
 def _spec(inputs: int, outputs: int) -> dict[str, tuple[tuple[int, ...], str]]:
     return {
         "W1": ((HIDDEN_SIZE, inputs), "f"),
@@ -91,6 +131,15 @@ def _spec(inputs: int, outputs: int) -> dict[str, tuple[tuple[int, ...], str]]:
 
 _SPEC = _spec(INPUT_SIZE, OUTPUT_SIZE)
 _YAW_SPEC = _spec(YAW_INPUT_SIZE, YAW_OUTPUT_SIZE)
+_SPECS = {name: _spec(*sizes) for name, sizes in FORMATS.items()}
+
+
+def format_of_size(inputs: int, outputs: int) -> str | None:
+    """The format whose network has these input and output sizes (None: no format)."""
+    for name, sizes in FORMATS.items():
+        if sizes == (inputs, outputs):
+            return name
+    return None
 
 
 def policy_features(x: Any, x_ref0: Any, u_ref0: Any, goal0: Any, xp: ModuleType = np) -> Any:
@@ -104,6 +153,40 @@ def yaw_features(
     """The yaw policy's last three inputs ``[wrap(ψ − ψ_{d,0}), ω_{d,0}, ψ ⊖ ψ_{g*,0}]`` (..., 3)
     from (...,) arrays (numpy or torch); append them to :func:`policy_features`."""
     return xp.stack([yaw_error, yaw_rate_ref, grasp_yaw_error], -1)
+
+
+def goal_velocity_feature(goal0: Any, goal1: Any, dt: float, xp: ModuleType = np) -> Any:
+    """``v̂*_0 = clip((g*_1 − g*_0) / δt, ±V_CLIP)`` (..., 3) from the selected goal at knots 0
+    and 1 (..., 3) (m) and the knot spacing δt (s); numpy or torch."""
+    return xp.clip((goal1 - goal0) / dt, -V_CLIP, V_CLIP)
+
+
+def tuning_features(alpha: float, beta: float, P: Any, Q: Any) -> np.ndarray:
+    """The conditioned policy's tuning inputs ``[β/α, α, ρ]`` (3,): the takeover distance (m), the
+    sharpness (1/m) and the goal pull ``ρ`` = the mean of ``P_i / Q_i`` over the three axes (of the
+    diagonals, or of 3 × 3 diagonal matrices)."""
+    P, Q = np.asarray(P, dtype=float), np.asarray(Q, dtype=float)
+    if P.ndim == 2:
+        P, Q = np.diag(P), np.diag(Q)
+    return np.array([beta / alpha, alpha, float(np.mean(P / Q))])
+
+
+def conditioned_features(
+    x: Any,
+    x_ref0: Any,
+    u_ref0: Any,
+    goal0: Any,
+    goal1: Any,
+    dt: float,
+    tuning: Any,
+    xp: ModuleType = np,
+) -> Any:
+    """The conditioned policy's inputs ``[x − x_{d,0}, u_{d,0}, x − g*_0, v̂*_0, β/α, α, ρ]``
+    (..., 15) from (..., 3) arrays, δt (s) and the tuning (..., 3) or (3,) (numpy or torch)."""
+    position = policy_features(x, x_ref0, u_ref0, goal0, xp)
+    velocity = goal_velocity_feature(goal0, goal1, dt, xp)
+    tuning = xp.broadcast_to(xp.asarray(tuning, dtype=position.dtype), velocity.shape)
+    return xp.concatenate([position, velocity, tuning], -1)
 
 
 @dataclass(frozen=True)
@@ -122,7 +205,10 @@ class PolicyWeights:
     activation: str = "tanh"
 
     def __post_init__(self) -> None:
-        spec = _YAW_SPEC if np.shape(self.W1) == _YAW_SPEC["W1"][0] else _SPEC
+        inputs = np.shape(self.W1)[1] if np.ndim(self.W1) == 2 else INPUT_SIZE
+        spec = _YAW_SPEC if inputs == YAW_INPUT_SIZE else _SPEC
+        if inputs == CONDITIONED_INPUT_SIZE:
+            spec = _SPECS[CONDITIONED_POLICY_FORMAT]
         for name, (shape, _) in spec.items():
             if name in ("activation", "format"):
                 continue
@@ -138,6 +224,20 @@ class PolicyWeights:
     def yaw(self) -> bool:
         """Whether this is the yaw policy (12 → 128 → 4)."""
         return self.W1.shape[1] == YAW_INPUT_SIZE
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether this is the conditioned policy (15 → 128 → 3: goal velocity and tuning)."""
+        return self.W1.shape[1] == CONDITIONED_INPUT_SIZE
+
+    @property
+    def format(self) -> str:
+        """The file format of these weights (:data:`FORMATS`)."""
+        return format_of_size(self.input_size, self.output_size)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return FORMAT_INPUT_NAMES[self.format]
 
     @property
     def input_size(self) -> int:
@@ -162,7 +262,7 @@ class PolicyWeights:
             "W2": self.W2,
             "b2": self.b2,
             "activation": np.array(self.activation),
-            "format": np.array(YAW_POLICY_FORMAT if self.yaw else POLICY_FORMAT),
+            "format": np.array(self.format),
         }
 
 
@@ -180,8 +280,16 @@ class NumpyPolicy:
     as Drake clones a context) is a new forward of the same weights with buffers of its own.
     """
 
-    def __init__(self, weights: PolicyWeights):
+    def __init__(self, weights: PolicyWeights, tuning: Any = None):
+        """tuning: the conditioned policy's ``[β/α, α, ρ]`` (3,) (:func:`tuning_features`),
+        required for it and refused for the other formats."""
+        if weights.conditioned != (tuning is not None):
+            raise ValueError(
+                "NumpyPolicy: a conditioned policy needs its tuning [beta/alpha, alpha, P/Q],"
+                " the other formats take none"
+            )
         self.weights = weights
+        self.tuning = None if tuning is None else np.array(tuning, dtype=float).reshape(3)
         inputs, outputs = weights.input_size, weights.output_size
         self._W1b = np.ascontiguousarray(np.column_stack([weights.W1, weights.b1]))  # (128, 10)
         self._W2b = np.ascontiguousarray(np.column_stack([weights.W2, weights.b2]))  # (3, 129)
@@ -190,13 +298,21 @@ class NumpyPolicy:
         self._features = self._f1[:inputs]  # views, made once
         self._hidden = self._h1[:HIDDEN_SIZE]
         self._f_tracking, self._f_reference, self._f_goal = (self._f1[k : k + 3] for k in (0, 3, 6))
+        self._f_goal_velocity = self._f1[9:12]  # the conditioned policy's v̂*_0
+        if self.tuning is not None:
+            self._f1[12:15] = self.tuning  # constant: written once
         self._u = np.empty(outputs)  # (3,), the yaw policy's (4,)
         self._layer1, self._layer2 = self._W1b.dot, self._W2b.dot
         self._activate = np.tanh if weights.activation == "tanh" else _relu
 
     def __deepcopy__(self, memo: dict) -> NumpyPolicy:
         # The buffers are views of one another, which a member-wise deep copy would not keep.
-        return NumpyPolicy(self.weights)
+        return NumpyPolicy(self.weights, self.tuning)
+
+    @property
+    def features(self) -> np.ndarray:
+        """The input of the last forward (a view of the buffer; the next call overwrites it)."""
+        return self._features
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         np.copyto(self._features, features)
@@ -216,6 +332,48 @@ class NumpyPolicy:
         np.subtract(x, x_ref0, out=self._f_tracking)
         self._f_reference[:] = u_ref0
         np.subtract(x, goal0, out=self._f_goal)
+        return self._forward()
+
+    def fill(
+        self,
+        x: np.ndarray,
+        x_ref0: np.ndarray,
+        u_ref0: np.ndarray,
+        goal0: np.ndarray,
+        goal1: np.ndarray | None = None,
+        dt: float = 0.0,
+    ) -> np.ndarray:
+        """Write the input at these (3,) vectors into the buffer and return it (a view, see
+        :attr:`features`); the conditioned policy also needs the selected goal at knot 1,
+        ``goal1``, and the knot spacing ``dt`` (s) for its goal velocity. :meth:`forward_filled`
+        then evaluates it."""
+        np.subtract(x, x_ref0, out=self._f_tracking)
+        self._f_reference[:] = u_ref0
+        np.subtract(x, goal0, out=self._f_goal)
+        if self.tuning is not None:
+            v = self._f_goal_velocity
+            np.subtract(goal1, goal0, out=v)
+            v /= dt
+            np.clip(v, -V_CLIP, V_CLIP, out=v)
+        return self._features
+
+    def forward_filled(self) -> np.ndarray:
+        """The command of the input :meth:`fill` wrote (the buffer; copy it to keep it)."""
+        return self._forward()
+
+    def command_moving(
+        self,
+        x: np.ndarray,
+        x_ref0: np.ndarray,
+        u_ref0: np.ndarray,
+        goal0: np.ndarray,
+        goal1: np.ndarray,
+        dt: float,
+    ) -> np.ndarray:
+        """The conditioned policy's command (3,): the position errors as :meth:`command`, the
+        goal velocity ``clip((goal1 − goal0) / dt, ±V_CLIP)`` and the tuning given at
+        construction."""
+        self.fill(x, x_ref0, u_ref0, goal0, goal1, dt)
         return self._forward()
 
     def command_yaw(
@@ -251,12 +409,19 @@ SHIPPED_POLICY = Path("policy") / "maples_policy.npz"
 """The shipped policy, relative to :func:`maples_drake.model.robot.models_directory`."""
 SHIPPED_YAW_POLICY = Path("policy") / "maples_policy_yaw.npz"
 """The shipped yaw policy (yaw mode), likewise."""
+SHIPPED_CONDITIONED_POLICY = Path("policy") / "maples_policy_conditioned.npz"
+"""The shipped conditioned policy (goal velocity and tuning inputs), likewise."""
 
 
-def shipped_policy_path(yaw: bool = False) -> Path:
+def shipped_policy_path(yaw: bool = False, format: str | None = None) -> Path:
     """``models/policy/maples_policy.npz`` (found by
     :func:`maples_drake.model.robot.models_directory`); with ``yaw``, the yaw policy
-    ``models/policy/maples_policy_yaw.npz``."""
+    ``models/policy/maples_policy_yaw.npz``; with ``format`` the shipped policy of that format
+    (``maples-policy-conditioned-1``: ``models/policy/maples_policy_conditioned.npz``)."""
+    if format == CONDITIONED_POLICY_FORMAT:
+        return models_directory() / SHIPPED_CONDITIONED_POLICY
+    if format == YAW_POLICY_FORMAT:
+        yaw = True
     return models_directory() / (SHIPPED_YAW_POLICY if yaw else SHIPPED_POLICY)
 
 
@@ -280,26 +445,35 @@ def save_policy(
     return path
 
 
-def load_policy(path: str | Path) -> PolicyWeights:
-    """Read a policy ``.npz``.
+def load_policy(path: str | Path, expected_format: str | None = None) -> PolicyWeights:
+    """Read a policy ``.npz`` of any format of :data:`FORMATS` (or of ``expected_format`` only).
 
     Raises:
         InputError: naming the file and the array when the file is missing, corrupt, truncated,
-            not pickle-free, of another format, or an array has the wrong shape or a non-finite
-            value.
+            not pickle-free, of another format (or not of ``expected_format``), or an array has
+            the wrong shape or a non-finite value.
     """
-    arrays = load_npz(path, _YAW_SPEC if _is_yaw_file(path) else _SPEC, what="policy")
-    if str(arrays["format"]) not in (POLICY_FORMAT, YAW_POLICY_FORMAT):
+    stated = _file_format(path)
+    spec = _SPECS.get(stated, _SPEC)
+    arrays = load_npz(path, spec, what="policy")
+    name = str(arrays["format"])
+    if name not in FORMATS:
         raise InputError(
-            f"unknown policy format {str(arrays['format'])!r} (expected {POLICY_FORMAT!r} or"
-            f" {YAW_POLICY_FORMAT!r})",
+            f"unknown policy format {name!r} (expected one of {', '.join(map(repr, FORMATS))})",
             source=path,
             field="format",
         )
-    expected = YAW_POLICY_FORMAT if np.shape(arrays["W1"]) == _YAW_SPEC["W1"][0] else POLICY_FORMAT
-    if str(arrays["format"]) != expected:
+    expected = format_of_size(np.shape(arrays["W1"])[1], np.shape(arrays["W2"])[0])
+    if name != expected:
         raise InputError(
-            f"format {str(arrays['format'])!r} but the arrays of a {expected!r} policy",
+            f"format {name!r} but the arrays of a {expected!r} policy",
+            source=path,
+            field="format",
+        )
+    if expected_format is not None and name != expected_format:
+        raise InputError(
+            f"a {name!r} policy ({FORMATS[name][0]} inputs) where a {expected_format!r} policy"
+            f" ({FORMATS[expected_format][0]} inputs) is expected",
             source=path,
             field="format",
         )
@@ -315,14 +489,19 @@ def load_policy(path: str | Path) -> PolicyWeights:
     )
 
 
-def _is_yaw_file(path: str | Path) -> bool:
-    """Whether ``path`` holds a yaw policy (its ``format`` array says so); False when it cannot
-    tell (``load_npz`` then names what is wrong with the file)."""
+def _file_format(path: str | Path) -> str | None:
+    """The ``format`` array of a policy file (None when it cannot tell: ``load_npz`` then names
+    what is wrong with the file)."""
     try:
         with np.load(path, allow_pickle=False) as archive:
-            return str(archive["format"]) == YAW_POLICY_FORMAT
+            return str(archive["format"])
     except Exception:  # any unreadable file: the position spec's reading reports it
-        return False
+        return None
+
+
+def _is_yaw_file(path: str | Path) -> bool:
+    """Whether ``path`` holds a yaw policy (its ``format`` array says so)."""
+    return _file_format(path) == YAW_POLICY_FORMAT
 
 
 def read_card(path: str | Path) -> dict[str, Any]:
@@ -343,7 +522,7 @@ def read_card(path: str | Path) -> dict[str, Any]:
 
 def to_multilayer_perceptron(weights: PolicyWeights):
     """The same network as Drake's ``MultilayerPerceptron`` system (9 inputs, 3 outputs; the yaw
-    policy's 12 and 4).
+    policy's 12 and 4, the conditioned policy's 15 and 3).
 
     A ``MultilayerPerceptron`` keeps its weights in the context's parameters, so this returns the
     system and its parameter vector: ``mlp.SetParameters(context, parameters)`` loads them into

@@ -155,10 +155,15 @@ class GuardedPolicy(Controller):
         ellipsoid_radii: np.ndarray,
         horizon: int,
         period: float = 0.02,
+        tuning: np.ndarray | None = None,
+        dt: float | None = None,
     ):
         """
         Args:
-            weights: the policy network.
+            weights: the policy network (the paper's 9 inputs or the conditioned 15).
+            tuning, dt: the conditioned policy's tuning ``[β/α, α, P/Q]`` and the knot spacing
+                of ``nearest_goal`` (s), as :class:`~maples_drake.systems.controllers.maples_policy.MaplesPolicy`
+                takes them; None for the paper's policy.
             monitor: the out-of-distribution test (from the policy card).
             mpc: the fallback controller, used as a law (its :meth:`AlIlqrMpc.solve`), not as
                 a block of the diagram; same horizon and period.
@@ -179,16 +184,29 @@ class GuardedPolicy(Controller):
             )
         if not clear_time >= 0.0:
             raise ValueError(f"GuardedPolicy: clear_time must be >= 0, got {clear_time}")
+        if weights.yaw:
+            raise ValueError("GuardedPolicy: the guarded policy is position-only")
+        if monitor.input_size != weights.input_size:
+            raise ValueError(
+                f"GuardedPolicy: the monitor tests {monitor.input_size} inputs, the policy has"
+                f" {weights.input_size}"
+            )
+        if weights.conditioned and (tuning is None or dt is None or not dt > 0.0):
+            raise ValueError("GuardedPolicy: a conditioned policy needs its tuning and dt > 0")
+        self._moving = weights.conditioned
+        self._dt = 0.0 if dt is None else float(dt)
+        tuning = tuning if weights.conditioned else None
         # The policy's forward, one per context (systems/scratch).
-        self._networks = declare_scratch(self, lambda: NumpyPolicy(weights), "the forward")
+        self._networks = declare_scratch(self, lambda: NumpyPolicy(weights, tuning), "the forward")
+        self._scratch_network = NumpyPolicy(weights, tuning)  # for distance() outside a context
         self._monitor = monitor
         self._mpc = mpc
         self._constraint_distance = float(constraint_distance)
         self._clear_time = float(clear_time)
         # d(f) = ‖L⁻¹(f/s − μ)‖ = ‖W f − c‖ with W = L⁻¹ diag(1/s), c = L⁻¹ μ (computed once).
         inverse = np.linalg.inv(monitor.cholesky)
-        self._whiten = np.ascontiguousarray(inverse / monitor.input_scale[None, :])  # (9, 9)
-        self._centre = inverse @ monitor.mean  # (9,)
+        self._whiten = np.ascontiguousarray(inverse / monitor.input_scale[None, :])  # (n, n)
+        self._centre = inverse @ monitor.mean  # (n,)
         self._threshold = float(monitor.threshold)
         self._planes = [
             (n.tolist(), float(d))
@@ -215,12 +233,13 @@ class GuardedPolicy(Controller):
 
     # --- the monitor ------------------------------------------------------------------------
 
-    def distance(self, x, x_ref0, u_ref0, goal0) -> float:
-        """``d(f)`` of the policy input at these (3,) vectors (the monitor's statistic)."""
-        f = np.empty(9)
-        np.subtract(x, x_ref0, out=f[0:3])
-        f[3:6] = u_ref0
-        np.subtract(x, goal0, out=f[6:9])
+    def distance(self, x, x_ref0, u_ref0, goal0, goal1=None) -> float:
+        """``d(f)`` of the policy input at these (3,) vectors (the monitor's statistic); the
+        conditioned policy's also takes the selected goal at knot 1, ``goal1``."""
+        f = self._scratch_network.fill(x, x_ref0, u_ref0, goal0, goal1, self._dt)
+        return self._distance_of(f)
+
+    def _distance_of(self, f: np.ndarray) -> float:
         whitened = np.dot(self._whiten, f)
         whitened -= self._centre
         return math.sqrt(float(np.dot(whitened, whitened)))
@@ -249,9 +268,14 @@ class GuardedPolicy(Controller):
         x = self._x.Eval(context)
         x_ref0 = self._x_ref.Eval(context)[:3]
         u_ref0 = self._u_ref.Eval(context)[:3]
-        goal0 = self._goal.Eval(context)[:3]
+        goals = self._goal.Eval(context)
+        goal0 = goals[:3]
+        network = self._networks.Eval(context)
         start = time.perf_counter()
-        distance = self.distance(x, x_ref0, u_ref0, goal0)
+        features = network.fill(
+            x, x_ref0, u_ref0, goal0, goals[3:6] if self._moving else None, self._dt
+        )
+        distance = self._distance_of(features)
         clearance = math.inf
         if self._planes or self._ellipsoids:
             clearance = min(self.clearance(x.tolist()), self.clearance(x_ref0.tolist()))
@@ -277,7 +301,7 @@ class GuardedPolicy(Controller):
             usable = solution.status[0] in USABLE  # converged, or feasible at the deadline
             u = solution.u[0, 0] if usable else np.zeros(3)  # a failure: hold, as the MPC
         else:
-            u = self._networks.Eval(context).command(x, x_ref0, u_ref0, goal0)
+            u = network.forward_filled()
         elapsed = 1e3 * (time.perf_counter() - start - reading)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         if fallback or before.fallback:

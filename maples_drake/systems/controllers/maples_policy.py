@@ -27,6 +27,11 @@ class MaplesPolicy(Controller):
     """The learned MAPLES policy (spec section 5): a 9 → 128 → 3 network of the errors
     ``[x − x_{d,0}, u_{d,0}, x − g*_0]``, evaluated in numpy; the command is clipped to ``u_max``.
 
+    The conditioned policy (format ``maples-policy-conditioned-1``, 15 inputs) also takes the
+    goal's velocity ``clip((g*_1 − g*_0) / δt, ±0.5 m/s)``, from knots 0 and 1 of the
+    ``nearest_goal`` input (the goals as the goal weight predicts them, knots ``dt`` apart), and
+    the scenario's tuning ``[β/α, α, P/Q]``, given once (``tuning``).
+
     .. pydrake_system::
         name: MaplesPolicy
         input_ports:
@@ -47,20 +52,46 @@ class MaplesPolicy(Controller):
         horizon: int,
         period: float = 0.02,
         u_max: float | None = None,
+        tuning: np.ndarray | None = None,
+        dt: float | None = None,
     ):
-        """weights: the network (:func:`maples_drake.policy.network.load_policy`)."""
+        """
+        Args:
+            weights: the network (:func:`maples_drake.policy.network.load_policy`), a
+                position-only policy (9 inputs) or the conditioned one (15).
+            tuning: the conditioned policy's ``[β/α (m), α (1/m), P/Q]``
+                (:func:`maples_drake.policy.network.tuning_features`); None for the paper's.
+            dt: the conditioned policy's knot spacing of ``nearest_goal`` (s, the MPC's δt).
+        """
+        if weights.yaw:
+            raise ValueError("MaplesPolicy: the weights are a yaw policy; use MaplesYawPolicy")
+        if weights.conditioned and (tuning is None or dt is None or not dt > 0.0):
+            raise ValueError(
+                "MaplesPolicy: a conditioned policy needs its tuning [beta/alpha, alpha, P/Q]"
+                " and the knot spacing dt > 0"
+            )
+        if not weights.conditioned and tuning is not None:
+            raise ValueError("MaplesPolicy: the paper's policy (9 inputs) takes no tuning")
         super().__init__(horizon=horizon, period=period, u_max=u_max)
-        self.network = NumpyPolicy(weights)
+        self._dt = None if dt is None else float(dt)
+        self._moving = weights.conditioned
+        self.network = NumpyPolicy(weights, tuning)
         """The forward of :meth:`command` (:class:`~maples_drake.policy.network.NumpyPolicy`);
         in a simulation each context evaluates its own copy (:mod:`maples_drake.systems.scratch`)."""
-        self._networks = declare_scratch(self, lambda: NumpyPolicy(weights), "the forward")
+        self._networks = declare_scratch(self, lambda: NumpyPolicy(weights, tuning), "the forward")
 
     @property
     def weights(self) -> PolicyWeights:
         return self.network.weights
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
-        u = self.network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0])
+        if self._moving:
+            goal = inputs.goal
+            u = self.network.command_moving(
+                inputs.x, inputs.x_ref[0], inputs.u_ref[0], goal[0], goal[1], self._dt
+            )
+        else:
+            u = self.network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0])
         return u.copy(), None
 
     def _update(self, context: Context, state: State) -> float:
@@ -69,10 +100,16 @@ class MaplesPolicy(Controller):
         x = self._x.Eval(context)
         x_ref0 = self._x_ref.Eval(context)[:3]
         u_ref0 = self._u_ref.Eval(context)[:3]
-        goal0 = self._goal.Eval(context)[:3]
         network = self._networks.Eval(context)
-        start = time.perf_counter()
-        u = self.limit(network.command(x, x_ref0, u_ref0, goal0))
+        if self._moving:  # the conditioned policy: knots 0 and 1 of the goal
+            goals = self._goal.Eval(context)
+            start = time.perf_counter()
+            u = network.command_moving(x, x_ref0, u_ref0, goals[:3], goals[3:6], self._dt)
+            u = self.limit(u)
+        else:
+            goal0 = self._goal.Eval(context)[:3]
+            start = time.perf_counter()
+            u = self.limit(network.command(x, x_ref0, u_ref0, goal0))
         elapsed = 1e3 * (time.perf_counter() - start)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         return elapsed
