@@ -7,6 +7,7 @@ Each subcommand parses its arguments here and calls one function of the library.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import warnings
 from collections.abc import Sequence
@@ -174,6 +175,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None:
             setattr(config, name, getattr(args, name))
     config.evaluate_diagram = not args.no_gate
+    if args.format is not None:
+        config.policy_format = args.format
+    ranges = {
+        name: tuple(getattr(args, name))
+        for name in ("goal_speed", "takeover_distance", "sharpness", "goal_pull")
+        if getattr(args, name) is not None
+    }
+    if ranges and not config.conditioned:
+        raise InputError(
+            f"--{next(iter(ranges)).replace('_', '-')} is the conditioned policy's: add --format"
+            " maples-policy-conditioned-1",
+            source="arguments",
+        )
+    if ranges:
+        config.conditioning = dataclasses.replace(config.conditioning, **ranges)
     try:
         config.validate()
     except ValueError as error:
@@ -390,6 +406,26 @@ def make_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--no-gate", action="store_true", help="skip the full-diagram quality gate at the end"
     )
+    train.add_argument(
+        "--format",
+        choices=("maples-policy-1", "maples-policy-conditioned-1"),
+        help="the policy format: the paper's 9 inputs (default) or the conditioned policy's 15"
+        " (goal velocity and tuning; moving goals and drawn tunings in training)",
+    )
+    for name, unit, default in (
+        ("goal-speed", "m/s", "0 0.12"),
+        ("takeover-distance", "m, beta/alpha", "0.05 0.2"),
+        ("sharpness", "1/m, alpha", "20 100"),
+        ("goal-pull", "P/Q", "0.5 5"),
+    ):
+        train.add_argument(
+            f"--{name}",
+            type=float,
+            nargs=2,
+            metavar=("LOW", "HIGH"),
+            help=f"conditioned policy: the range drawn per demonstration ({unit}; default"
+            f" {default})",
+        )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(run=_cmd_train)
 

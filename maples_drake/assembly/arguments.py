@@ -407,7 +407,13 @@ def check_policy_match(
     )
     if not lines:
         return lines
-    text = f"the policy {Path(path).name} was trained for another problem: " + "; ".join(lines)
+    if lines[0].startswith(f"{TRAINED_FOR_FIELD}:"):
+        text = (
+            f"the card of the policy {Path(path).name} does not record the problem it was trained"
+            f" for ({TRAINED_FOR_FIELD}): its match with this scenario cannot be checked"
+        )
+    else:
+        text = f"the policy {Path(path).name} was trained for another problem: " + "; ".join(lines)
     if scenario.policy.require_match:
         raise InputError(text, source=path, field="policy.require_match")
     warnings.warn(text, PolicyMismatchWarning, stacklevel=2)

@@ -94,6 +94,12 @@ class Demonstration:
     """Yaw mode: (G,) grasp yaws of ``goals`` (rad)."""
     goal_symmetries: np.ndarray | None = None
     """Yaw mode: (G,) their symmetries."""
+    goal_velocity: np.ndarray | None = None
+    """(3,) the constant velocity of the whole goal set (a conveyor; m/s): the goals are at
+    ``g + t v`` at time ``t`` (s) after the first sample; None = static goals."""
+    tuning: np.ndarray | None = None
+    """The conditioned policy's training: (3,) ``[β/α (m), α (1/m), ρ = P/Q]`` of this
+    demonstration's MPC (its P is ρ Q); None = the scenario's weights."""
 
     @property
     def has_yaw(self) -> bool:
@@ -338,14 +344,19 @@ def augment_demonstration(
     return demo
 
 
-def pad_positions(demos: Sequence[Demonstration]) -> np.ndarray:
+def pad_positions(demos: Sequence[Demonstration], period: float = 0.0) -> np.ndarray:
     """(M, T, 3) the demonstrations' positions side by side, T the longest one's length: a shorter
-    one holds its last position (the operator rests there)."""
+    one holds its last position (the operator rests there), or with moving goals keeps following
+    them (``+ j·period·v`` at the j-th padded sample)."""
     T = max(len(d.positions) for d in demos)
     out = np.empty((len(demos), T, 3))
     for m, d in enumerate(demos):
-        out[m, : len(d.positions)] = d.positions
-        out[m, len(d.positions) :] = d.positions[-1]
+        n = len(d.positions)
+        out[m, :n] = d.positions
+        out[m, n:] = d.positions[-1]
+        if d.goal_velocity is not None and n < T:
+            steps = period * np.arange(1, T - n + 1)
+            out[m, n:] += steps[:, None] * np.asarray(d.goal_velocity)
     return out
 
 
@@ -532,6 +543,109 @@ def recorded_demonstrations(
             demo = dataclasses.replace(demo, start_yaw=start)
         demos.append(demo)
     return demos
+
+
+@dataclass(frozen=True)
+class Conditioning:
+    """How the conditioned policy's demonstrations are drawn beyond :class:`DemoConfig`
+    (issues 24 and 25): goals moving at a constant velocity, and the tuning of the MPC.
+
+    The goal speed is drawn uniformly from ``goal_speed`` (a ``static_fraction`` of the synthetic
+    demonstrations keep their goals at rest), its direction with a heading uniform in the table
+    plane and an elevation of 0 (in the plane, a conveyor) for a ``planar_fraction`` of them,
+    else uniform in [0°, 90°] (up, never into the table). The takeover distance ``β/α`` and the
+    sharpness ``α`` are drawn uniformly, the goal pull ``ρ = P/Q`` log-uniformly (a ratio)."""
+
+    goal_speed: tuple[float, float] = (0.0, 0.12)
+    """m/s."""
+    static_fraction: float = 0.25
+    planar_fraction: float = 0.5
+    takeover_distance: tuple[float, float] = (0.05, 0.20)
+    """β/α, m."""
+    sharpness: tuple[float, float] = (20.0, 100.0)
+    """α, 1/m."""
+    goal_pull: tuple[float, float] = (0.5, 5.0)
+    """ρ = P/Q."""
+
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """The tuning ranges as the card's ``trained_for.ranges`` names them."""
+        return {
+            "takeover_distance": tuple(self.takeover_distance),
+            "alpha": tuple(self.sharpness),
+            "goal_pull": tuple(self.goal_pull),
+        }
+
+
+def draw_tuning(rng: np.random.Generator, conditioning: Conditioning) -> np.ndarray:
+    """One tuning ``[β/α, α, ρ]`` (3,) drawn as :class:`Conditioning` says (3 draws)."""
+    c = conditioning
+    distance = rng.uniform(*c.takeover_distance)
+    alpha = rng.uniform(*c.sharpness)
+    low, high = np.log(c.goal_pull[0]), np.log(c.goal_pull[1])
+    return np.array([distance, alpha, float(np.exp(rng.uniform(low, high)))])
+
+
+def draw_goal_velocity(rng: np.random.Generator, conditioning: Conditioning) -> np.ndarray:
+    """One goal velocity (3,) m/s drawn as :class:`Conditioning` says (5 draws)."""
+    c = conditioning
+    static = rng.uniform() < c.static_fraction
+    speed = rng.uniform(*c.goal_speed)
+    heading = rng.uniform(0.0, 2.0 * math.pi)
+    planar = rng.uniform() < c.planar_fraction
+    elevation = 0.0 if planar else rng.uniform(0.0, 0.5 * math.pi)
+    if static:
+        return np.zeros(3)
+    return speed * np.array(
+        [
+            math.cos(elevation) * math.cos(heading),
+            math.cos(elevation) * math.sin(heading),
+            math.sin(elevation),
+        ]
+    )
+
+
+def move_goals(demo: Demonstration, velocity: np.ndarray, period: float) -> Demonstration:
+    """The demonstration with its goal set moving at ``velocity`` (3,) m/s and the operator
+    following it: ``o_k = r_k + s_k (k · period) v`` with ``r`` the static reach and ``s`` its
+    minimum-jerk progress (:func:`hand_progress`), as
+    :func:`maples_drake.model.operators.carry_with_goal` carries a reach along with a goal: the
+    hand rests at the start, reaches where the goal goes, and then follows it."""
+    velocity = np.asarray(velocity, dtype=float).reshape(3)
+    t = period * np.arange(len(demo.positions))
+    progress = hand_progress(demo.positions)
+    positions = demo.positions + (progress * t)[:, None] * velocity
+    return dataclasses.replace(demo, positions=positions, goal_velocity=velocity)
+
+
+def condition_demonstrations(
+    demos: Sequence[Demonstration],
+    rng: np.random.Generator,
+    conditioning: Conditioning,
+    *,
+    period: float,
+    synthetic: int | None = None,
+) -> list[Demonstration]:
+    """The conditioned policy's demonstrations: each gets a tuning (:func:`draw_tuning`); the
+    first ``synthetic`` (default all) also a goal velocity (:func:`draw_goal_velocity`,
+    :func:`move_goals`). Recordings (the rest) keep their goals at rest: a recording followed a
+    static goal. Draws per demonstration: tuning (3), then for a synthetic one velocity (5)."""
+    synthetic = len(demos) if synthetic is None else synthetic
+    out = []
+    for k, demo in enumerate(demos):
+        demo = dataclasses.replace(demo, tuning=draw_tuning(rng, conditioning))
+        if k < synthetic:
+            velocity = draw_goal_velocity(rng, conditioning)
+            if np.any(velocity != 0.0):
+                demo = move_goals(demo, velocity, period)
+        out.append(demo)
+    return out
+
+
+def goals_at(demo: Demonstration, t: float) -> np.ndarray:
+    """(3,) the demonstration's goal at time ``t`` (s) after its first sample."""
+    if demo.goal_velocity is None:
+        return demo.goal
+    return demo.goal + t * demo.goal_velocity
 
 
 def synthetic_count(count: int, synthetic_fraction: float) -> int:

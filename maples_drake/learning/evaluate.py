@@ -54,6 +54,8 @@ def diagram_episode(scenario: Scenario, weights: PolicyWeights) -> dict[str, Any
             horizon=scenario.mpc.horizon,
             period=scenario.control_period,
             u_max=arguments.command_limit(scenario),
+            tuning=arguments.policy_tuning(scenario) if weights.conditioned else None,
+            dt=scenario.mpc.dt,
         )
     result = simulate(build_diagram(scenario, controller=block))
     goals = arguments.goal_positions(scenario)

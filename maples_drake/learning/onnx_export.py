@@ -29,6 +29,12 @@ removes it, switching is ``dynamo=True`` with ``dynamic_shapes`` and adding ``on
 output): its error is float32 rounding, about 1e-6 m/s measured on the shipped policy, and it is
 checked against the worst-case rounding bound :func:`float32_error_bound` rather than 1e-6.
 
+**The conditioned policy** (format ``maples-policy-conditioned-1``): the same three nodes with
+a ``(batch, 15)`` input, the nine errors followed by the goal velocity
+``clip((g*_1 − g*_0) / δt, ±0.5)`` (m/s, W) and the tuning ``[β/α (m), α (1/m), P/Q]``, in the
+order of :data:`~maples_drake.policy.network.CONDITIONED_INPUT_NAMES`; the metadata names the
+source format and the columns.
+
 **Opset 17, IR version 8**: onnxruntime 1.12 or newer runs it. The model's ``doc_string``, its
 ``metadata_props`` (keys ``maples_drake.*``) and the graph's input/output ``doc_string`` carry the
 layout and units, the source file's name and SHA-256 (the policy card's ``weights_sha256``).
@@ -50,11 +56,10 @@ import numpy as np
 
 from maples_drake.base.errors import InputError
 from maples_drake.policy.network import (
+    CONDITIONED_INPUT_NAMES,
     HIDDEN_SIZE,
     INPUT_NAMES,
-    INPUT_SIZE,
     OUTPUT_SIZE,
-    POLICY_FORMAT,
     PolicyWeights,
     load_policy,
 )
@@ -66,6 +71,8 @@ BATCH_AXIS = "batch"
 #: Names of the three outputs, in order (m/s, frame W).
 OUTPUT_NAMES = ("u_x", "u_y", "u_z")
 INPUT_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("m",) * 3
+#: The conditioned policy's input units.
+CONDITIONED_INPUT_UNITS = (*INPUT_UNITS, "m/s", "m/s", "m/s", "m", "1/m", "1")
 OPSET = 17
 #: Value of the ``maples_drake.format`` metadata entry.
 ONNX_FORMAT = "maples-policy-onnx-1"
@@ -82,6 +89,13 @@ _INPUT_DOC = (
     " [x - x_d0 (m), u_d0 (m/s), x - g*_0 (m)] in the world frame: x the measured tool position,"
     " x_d0 and u_d0 the operator reference position and velocity now, g*_0 the goal nearest to"
     f" x_d0; columns {','.join(INPUT_NAMES)}"
+)
+_CONDITIONED_INPUT_DOC = (
+    f"{INPUT_NAME}: ({BATCH_AXIS}, 15) {{dtype}}, one row per query: the raw SI errors"
+    " [x - x_d0 (m), u_d0 (m/s), x - g*_0 (m)] in the world frame, then the goal velocity"
+    " clip((g*_1 - g*_0) / dt, +-0.5) (m/s, g*_1 the selected goal at the MPC's knot 1, dt its"
+    " knot spacing) and the tuning [beta/alpha (m), alpha (1/m), P/Q]; columns"
+    f" {','.join(CONDITIONED_INPUT_NAMES)}"
 )
 _OUTPUT_DOC = (
     f"{OUTPUT_NAME}: ({BATCH_AXIS}, 3) {{dtype}}, the tool's linear velocity command u (m/s) in"
@@ -110,6 +124,8 @@ class ExportResult:
     tolerance: float | None
     rows: int
     onnxruntime: str
+    inputs: int = 9
+    """The graph's input columns (9, or 15 for the conditioned policy)."""
 
 
 def _import(name: str) -> Any:
@@ -156,7 +172,7 @@ def onnx_model_bytes(
         warnings.filterwarnings("ignore", message=r"The feature will be removed.*")
         torch.onnx.export(
             module,
-            (torch.zeros(1, INPUT_SIZE, dtype=dtype),),
+            (torch.zeros(1, weights.input_size, dtype=dtype),),
             buffer,
             dynamo=False,
             opset_version=OPSET,
@@ -199,22 +215,23 @@ def _describe(model: Any, weights: PolicyWeights, dtype: str, name: str, sha256:
     from maples_drake import __version__
 
     model.graph.name = "maples_policy"
-    model.graph.input[0].doc_string = _INPUT_DOC.format(dtype=dtype)
+    input_doc = _CONDITIONED_INPUT_DOC if weights.conditioned else _INPUT_DOC
+    model.graph.input[0].doc_string = input_doc.format(dtype=dtype)
     model.graph.output[0].doc_string = _OUTPUT_DOC.format(dtype=dtype)
-    layers = f"{INPUT_SIZE},{HIDDEN_SIZE},{OUTPUT_SIZE}"
+    layers = f"{weights.input_size},{HIDDEN_SIZE},{OUTPUT_SIZE}"
     model.doc_string = (
         f"MAPLES shared-autonomy policy (maples-drake {__version__}):"
         f" command = W2 {weights.activation}(W1 features + b1) + b2, layers {layers}.\n"
-        f"Input {_INPUT_DOC.format(dtype=dtype)}.\n"
+        f"Input {input_doc.format(dtype=dtype)}.\n"
         f"Output {_OUTPUT_DOC.format(dtype=dtype)}.\n"
         f"Source: {name or 'in memory'} (sha256 {sha256 or 'n/a'})."
     )
     graph_io = {
         "format": ONNX_FORMAT,
         "input": INPUT_NAME,
-        "input_shape": f"{BATCH_AXIS},{INPUT_SIZE}",
-        "input_columns": ",".join(INPUT_NAMES),
-        "input_units": ",".join(INPUT_UNITS),
+        "input_shape": f"{BATCH_AXIS},{weights.input_size}",
+        "input_columns": ",".join(weights.input_names),
+        "input_units": ",".join(CONDITIONED_INPUT_UNITS if weights.conditioned else INPUT_UNITS),
         "output": OUTPUT_NAME,
         "output_shape": f"{BATCH_AXIS},{OUTPUT_SIZE}",
         "output_columns": ",".join(OUTPUT_NAMES),
@@ -226,7 +243,7 @@ def _describe(model: Any, weights: PolicyWeights, dtype: str, name: str, sha256:
         "after": "run the safety stage (speed box, planes, acceleration limit) on the command",
         "source": name,
         "source_sha256": sha256,
-        "source_format": POLICY_FORMAT,
+        "source_format": weights.format,
         "version": __version__,
     }
     del model.metadata_props[:]
@@ -240,10 +257,14 @@ def _describe(model: Any, weights: PolicyWeights, dtype: str, name: str, sha256:
 # ---------------------------------------------------------------------------------------------
 
 
-def check_features(rows: int = CHECK_ROWS, seed: int = 0) -> np.ndarray:
-    """(rows, 9) inputs for the export check: uniform in ±1 m and ±1 m/s (twice the workspace's
-    usual errors and the speed limit), the first row zero."""
-    features = np.random.default_rng(seed).uniform(-1.0, 1.0, (rows, INPUT_SIZE))
+def check_features(rows: int = CHECK_ROWS, seed: int = 0, size: int = 9) -> np.ndarray:
+    """(rows, size) inputs for the export check: uniform in ±1 m and ±1 m/s (twice the workspace's
+    usual errors and the speed limit), the first row zero; for the conditioned policy
+    (``size`` 15) its tuning columns uniform over twice its usual ranges (β/α 0..0.4 m, α
+    0..200 /m, P/Q 0..10)."""
+    features = np.random.default_rng(seed).uniform(-1.0, 1.0, (rows, size))
+    if size == 15:
+        features[:, 12:] = (features[:, 12:] + 1.0) * np.array([0.2, 100.0, 5.0])
     features[0] = 0.0
     return features
 
@@ -269,7 +290,7 @@ def float32_error_bound(weights: PolicyWeights, features: np.ndarray) -> np.ndar
     z = features @ weights.W1.T + weights.b1
     h = np.tanh(z) if weights.activation == "tanh" else np.maximum(z, 0.0)
     e_act = FLOAT32_TANH_ERROR_UNITS * eps if weights.activation == "tanh" else 0.0
-    e_h = gamma(INPUT_SIZE + 3) * (f @ np.abs(weights.W1).T + np.abs(weights.b1)) + e_act
+    e_h = gamma(weights.input_size + 3) * (f @ np.abs(weights.W1).T + np.abs(weights.b1)) + e_act
     W2 = np.abs(weights.W2)
     return e_h @ W2.T + gamma(HIDDEN_SIZE + 3) * ((np.abs(h) + e_h) @ W2.T + np.abs(weights.b2))
 
@@ -290,7 +311,7 @@ def check_model(
     import onnxruntime
 
     session = onnxruntime.InferenceSession(model, providers=["CPUExecutionProvider"])
-    features = check_features(rows)
+    features = check_features(rows, size=weights.input_size)
     if float32:
         features = features.astype(np.float32)
     expected = weights.forward(features.astype(float))  # (rows, 3), float64
@@ -391,6 +412,7 @@ def export_policy(
         tolerance=tolerance,
         rows=CHECK_ROWS if max_error is not None else 0,
         onnxruntime=version,
+        inputs=weights.input_size,
     )
 
 
@@ -398,7 +420,8 @@ def summary(result: ExportResult, policy: str | Path) -> str:
     """The command line's report of an export."""
     lines = [
         f"{result.path}: {policy} as ONNX opset {OPSET}, {result.dtype}",
-        f"  input '{INPUT_NAME}' ({BATCH_AXIS}, 9): [x - x_d0 (m), u_d0 (m/s), x - g*_0 (m)]",
+        f"  input '{INPUT_NAME}' ({BATCH_AXIS}, {result.inputs}): [x - x_d0 (m), u_d0 (m/s),"
+        f" x - g*_0 (m){result.inputs == 15 and ', goal velocity (m/s), beta/alpha (m), alpha (1/m), P/Q' or ''}]",
         f"  output '{OUTPUT_NAME}' ({BATCH_AXIS}, 3): tool velocity u (m/s); run the safety stage"
         " after it",
     ]

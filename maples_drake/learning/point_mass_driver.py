@@ -28,6 +28,12 @@ Decisions where the paper and spec are silent:
   :func:`maples_drake.solver.ocp_yaw.fix_branches` from each robot yaw, with the grasp yaw and symmetry
   of each knot's nearest goal): the 4-D MPC. The behaviour policy is the yaw policy (12 inputs,
   ``(u, ω)``).
+- **The conditioned policy** (demonstrations with a ``tuning``, issues 24 and 25): each
+  demonstration's MPC has its own α, β and P = ρ Q (:func:`conditioned_problem`), and its goal
+  set moves at its ``goal_velocity``: at step k the goals are at ``g + k·period·v`` and the MPC
+  predicts them at constant velocity over its horizon, ``+ i·δt·v`` at knot i, exactly as the
+  goal weight block does at run time. The behaviour policy and the samples get the 15 inputs of
+  :func:`maples_drake.policy.network.conditioned_features`.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ import numpy as np
 from maples_drake.assembly import arguments
 from maples_drake.assembly.schema import Scenario
 from maples_drake.base.yaw import grasp_yaw_error, wrap
-from maples_drake.learning.demonstrations import Demonstration, pad_positions
+from maples_drake.learning.demonstrations import Demonstration, goals_at, pad_positions
 from maples_drake.learning.samples import (
     HamiltonianSamples,
     Rollout,
@@ -62,7 +68,12 @@ from maples_drake.model.reference import (
     make_operator_filter,
     make_yaw_filter,
 )
-from maples_drake.policy.network import policy_features, yaw_features
+from maples_drake.policy.network import (
+    conditioned_features,
+    goal_velocity_feature,
+    policy_features,
+    yaw_features,
+)
 from maples_drake.solver import al_ilqr, ocp, yaw_lq
 from maples_drake.solver.ocp_yaw import YawWeights, fix_branches
 from maples_drake.solver.warm_start import WarmStartShift
@@ -349,6 +360,18 @@ def _goal_sets(setup: MpcSetup, demos: Sequence[Demonstration]) -> tuple[np.ndar
     return goal_sets, metric_sets
 
 
+def _goal_rotation_sets(demos: Sequence[Demonstration], G: int) -> np.ndarray:
+    """(M, G, 3, 3) the goal rotations of :func:`_goal_sets`, in its order."""
+    rotation_sets = np.empty((len(demos), G, 3, 3))
+    for m, d in enumerate(demos):
+        goals, rotations = d.goal_set()
+        others = ~np.all(goals == d.goal, axis=1)
+        row = np.concatenate([d.goal_rotation[None], rotations[others]])
+        rotation_sets[m] = d.goal_rotation
+        rotation_sets[m, : len(row)] = row
+    return rotation_sets
+
+
 def _grasp_sets(demos: Sequence[Demonstration], G: int) -> tuple[np.ndarray, np.ndarray]:
     """Yaw mode: (M, G) grasp yaws and (M, G) symmetries of the goal sets of :func:`_goal_sets`,
     in the same order (own goal first, padded with copies of it)."""
@@ -380,6 +403,38 @@ def _operator_yaws(setup: MpcSetup, demos: Sequence[Demonstration], T: int):
         padded = np.stack([np.concatenate([y, np.full(T - len(y), y[-1])]) for y in rows])
         psi_ref[has_input], omega_ref[has_input] = yaw_references(setup, padded)
     return has_input, psi_ref, omega_ref
+
+
+def conditioned_problem(
+    setup: MpcSetup, demos: Sequence[Demonstration]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The conditioned demonstrations' per-demonstration MPC: (M, 3) tunings ``[β/α, α, ρ]``,
+    (M, 1) α, (M, 1) β, (M, 3, 3) P = ρ Q and (M, 3) goal velocities (zeros for static goals);
+    None when no demonstration has a tuning (the scenario's MPC for all)."""
+    if all(d.tuning is None for d in demos):
+        if any(d.goal_velocity is not None for d in demos):
+            raise ValueError("run_lockstep: moving goals are the conditioned policy's (a tuning)")
+        return None
+    if any(d.tuning is None for d in demos):
+        raise ValueError("run_lockstep: every demonstration or none must have a tuning")
+    tuning = np.stack([np.asarray(d.tuning, dtype=float) for d in demos])  # (M, 3)
+    alpha = tuning[:, 1:2]
+    beta = tuning[:, 0:1] * alpha
+    P = tuning[:, 2, None, None] * setup.Q  # (M, 3, 3)
+    velocity = np.stack(
+        [np.zeros(3) if d.goal_velocity is None else d.goal_velocity for d in demos]
+    ).astype(float)
+    return tuning, alpha, beta, P, velocity
+
+
+def nearest_moving_goals(
+    references: np.ndarray, goals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`nearest_goals` with goals per knot: references (M, K, 3), goals (M, K, G, 3)."""
+    distances = np.linalg.norm(references[:, :, None] - goals, axis=-1)  # (M, K, G)
+    near = distances <= distances.min(axis=-1, keepdims=True) + GOAL_TIE_M
+    index = np.argmax(near, axis=-1)
+    return index, np.take_along_axis(distances, index[..., None], axis=-1)[..., 0]
 
 
 def nearest_goals(references: np.ndarray, goal_sets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -438,12 +493,21 @@ def run_lockstep(
     if alpha < 1.0 and policy is None:
         raise ValueError("run_lockstep: a policy is needed when alpha < 1")
     M = len(demos)
-    positions = pad_positions(demos)  # (M, T, 3)
+    positions = pad_positions(demos, setup.period)  # (M, T, 3)
     T = positions.shape[1]
     x_ref, u_ref = operator_references(setup, positions)  # (M, T, N+1, 3), (M, T, N, 3)
     goal_sets, metric_sets = _goal_sets(setup, demos)  # (M, G, 3), (M, G, 3, 3)
     labels = np.arange(M) if demo_labels is None else np.asarray(demo_labels)
     rows = np.arange(M)[:, None]  # (M, 1)
+    conditioned = conditioned_problem(setup, demos)
+    alpha_w, beta_w, moving = setup.alpha, setup.beta, False
+    if conditioned is not None:  # per demonstration: α, β, P = ρ Q and the goals' velocity
+        tuning, alpha_w, beta_w, P_m, velocity = conditioned
+        rotation_sets = _goal_rotation_sets(demos, goal_sets.shape[1])
+        metric_sets = np.swapaxes(rotation_sets, -1, -2) @ P_m[:, None] @ rotation_sets
+        moving = bool(np.any(velocity != 0.0))
+        lead = setup.dt * np.arange(setup.horizon + 1)  # (N+1,) knot times ahead, s
+        knots = np.arange(setup.horizon + 1)[None, :]  # (1, N+1)
 
     x = np.stack([d.start for d in demos]).astype(float)  # (M, 3)
     states = np.empty((M, T + 1, 3))
@@ -465,9 +529,15 @@ def run_lockstep(
     solve_mpc = record or alpha > 0.0
     for k in range(T):
         # Eq. 2 per knot: the goal nearest the reference, its weight and metric.
-        nearest, distance = nearest_goals(x_ref[:, k], goal_sets)  # (M, N+1) each
-        weight = ocp.goal_weight(distance, setup.alpha, setup.beta)
-        goal_knots = goal_sets[rows, nearest]  # (M, N+1, 3)
+        if moving:  # the goals now and predicted at constant velocity over the horizon
+            times = k * setup.period + lead  # (N+1,)
+            predicted = goal_sets[:, None] + (times[None, :, None, None] * velocity[:, None, None])
+            nearest, distance = nearest_moving_goals(x_ref[:, k], predicted)  # (M, N+1)
+            goal_knots = predicted[rows, knots, nearest]  # (M, N+1, 3)
+        else:
+            nearest, distance = nearest_goals(x_ref[:, k], goal_sets)  # (M, N+1) each
+            goal_knots = goal_sets[rows, nearest]  # (M, N+1, 3)
+        weight = ocp.goal_weight(distance, alpha_w, beta_w)
         if yaw_mode:  # the yaw reference (the robot's yaw at rest without yaw input), grasps
             psi_ref = np.where(has_yaw_input[:, None], psi_ref_all[:, k], psi[:, None])
             omega_ref = np.where(has_yaw_input[:, None], omega_ref_all[:, k], 0.0)
@@ -515,6 +585,14 @@ def run_lockstep(
                     with_hessian=with_hessian,
                     yaw_batch=yaw_batch,
                     yaw_solution=yaw_solution,
+                    conditioning=None
+                    if conditioned is None
+                    else {
+                        "goal_velocity0": goal_velocity_feature(
+                            goal_knots[:, 0], goal_knots[:, 1], setup.dt
+                        ),
+                        "tuning0": tuning,
+                    },
                 )
                 invalid_now = count_invalid(solution, yaw_solution)
                 invalid += invalid_now
@@ -526,7 +604,18 @@ def run_lockstep(
         if alpha >= 1.0:
             u = u_mpc
         else:
-            features = policy_features(x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0])
+            if conditioned is not None:
+                features = conditioned_features(
+                    x,
+                    x_ref[:, k, 0],
+                    u_ref[:, k, 0],
+                    goal_knots[:, 0],
+                    goal_knots[:, 1],
+                    setup.dt,
+                    tuning,
+                )  # (M, 15)
+            else:
+                features = policy_features(x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0])
             if yaw_mode:
                 turn = yaw_features(
                     wrap(psi - psi_ref[:, 0]),
@@ -577,7 +666,8 @@ def evaluate_point_mass(
     ``final_yaw_error_deg_median`` (to the goal's nearest grasp yaw) and ``grasp_success_rate``
     (within ``success_radius`` and ``align_tolerance_deg``)."""
     rollout = run_lockstep(setup, demos, policy=policy, alpha=0.0, record=False)
-    goals = np.stack([d.goal for d in demos])
+    final_time = setup.period * (rollout.states.shape[1] - 1)  # moving goals: where they are then
+    goals = np.stack([goals_at(d, final_time) for d in demos])
     errors = np.linalg.norm(rollout.states[:, -1] - goals, axis=-1)
     figures = {
         "final_error_m_median": float(np.median(errors)),

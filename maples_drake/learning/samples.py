@@ -77,6 +77,12 @@ YAW_SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
     "yaw_value_hessian1": (),  # V_{ψψ,1}
     "psi_star1": (),  # ψ*_1, rad
 }
+#: The conditioned policy's further per-sample inputs (issues 24 and 25): constant within a
+#: demonstration but for the goal velocity's switches.
+CONDITIONED_SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
+    "goal_velocity0": (3,),  # v̂*_0 = clip((g*_1 − g*_0) / δt), m/s
+    "tuning0": (3,),  # [β/α (m), α (1/m), ρ = P/Q] of the sample's MPC
+}
 #: Per-sample integer labels: which demonstration (within the dataset) and which time step.
 LABELS = ("demo", "step")
 DATASET_FORMAT = "maples-hamiltonian-samples-1"
@@ -130,9 +136,19 @@ class HamiltonianSamples:
     yaw_value_hessian1: Any = None
     psi_star1: Any = None
     yaw_weights: YawWeights | None = None
+    goal_velocity0: Any = None
+    """Conditioned samples: (S, 3) the goal-velocity input v̂*_0 (m/s); None otherwise."""
+    tuning0: Any = None
+    """Conditioned samples: (S, 3) the tuning input ``[β/α, α, P/Q]`` of the sample's MPC (its
+    weight0 and goal_metric0 are that MPC's); None otherwise."""
 
     def __len__(self) -> int:
         return len(self.x)
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether these samples carry the conditioned policy's inputs (15)."""
+        return self.tuning0 is not None
 
     @property
     def has_yaw(self) -> bool:
@@ -146,6 +162,8 @@ class HamiltonianSamples:
         policy's (S, 12), ``… , ψ − ψ_{d,0}, ω_{d,0}, ψ − γ_0`` (the wrapped differences, in
         the solver's coordinate), at yaws ``psi`` (S,) instead of the stored ones if given."""
         position = policy_features(self.x, self.x_ref0, self.u_ref0, self.goal0, xp)
+        if self.conditioned:  # [x − x_{d,0}, u_{d,0}, x − g*_0, v̂*_0, β/α, α, ρ]
+            return xp.concatenate([position, self.goal_velocity0, self.tuning0], -1)
         if not self.has_yaw:
             return position
         psi = self.psi if psi is None else psi
@@ -230,9 +248,12 @@ class HamiltonianSamples:
         return (*SAMPLE_SHAPES, *LABELS)
 
     def names(self) -> tuple[str, ...]:
-        """The per-sample arrays these samples hold (the yaw ones too in yaw mode)."""
+        """The per-sample arrays these samples hold (the yaw ones too in yaw mode, the
+        conditioned inputs for the conditioned policy)."""
         if self.has_yaw:
             return (*SAMPLE_SHAPES, *YAW_SAMPLE_SHAPES, *LABELS)
+        if self.conditioned:
+            return (*SAMPLE_SHAPES, *CONDITIONED_SAMPLE_SHAPES, *LABELS)
         return (*SAMPLE_SHAPES, *LABELS)
 
     def map(self, convert: Callable[[Any], Any]) -> HamiltonianSamples:
@@ -366,6 +387,7 @@ def samples_from_solution(
     with_hessian: bool = True,
     yaw_batch: yaw_lq.YawBatch | None = None,
     yaw_solution: yaw_lq.YawBatchSolution | None = None,
+    conditioning: dict[str, np.ndarray] | None = None,
 ) -> HamiltonianSamples:
     """The samples of B solved MPC problems: their first knot (the one code path of both drivers).
 
@@ -377,6 +399,8 @@ def samples_from_solution(
         with_hessian: also store ``V_{xx,1}`` (else zeros).
         yaw_batch, yaw_solution: yaw mode: the B problems' yaw halves and their solution (a
             sample is kept only where both halves converged).
+        conditioning: the conditioned policy's inputs of the B problems,
+            ``{"goal_velocity0": (B, 3), "tuning0": (B, 3)}`` (:data:`CONDITIONED_SAMPLE_SHAPES`).
 
     Returns:
         One sample per converged problem, in batch order.
@@ -420,6 +444,7 @@ def samples_from_solution(
         R=np.asarray(batch.R, dtype=float),
         u_max=u_max,
         **yaw,
+        **(conditioning or {}),
     )
     picked = samples.take(keep)
     return picked.map(np.array)  # own, contiguous copies (not views of the batch)

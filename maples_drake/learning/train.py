@@ -50,13 +50,16 @@ from maples_drake.base.files import atomic_write, atomic_write_text
 from maples_drake.learning.demonstrations import (
     GOAL_SETS,
     MAX_GOAL_DISTANCE_M,
+    Conditioning,
     DemoConfig,
     Recording,
+    condition_demonstrations,
     draw_demonstrations,
     load_recordings,
 )
 from maples_drake.learning.point_mass_driver import MpcSetup, evaluate_point_mass, run_lockstep
 from maples_drake.learning.samples import (
+    CONDITIONED_SAMPLE_SHAPES,
     LABELS,
     SAMPLE_SHAPES,
     YAW_SAMPLE_SHAPES,
@@ -65,10 +68,13 @@ from maples_drake.learning.samples import (
 from maples_drake.policy import monitor
 from maples_drake.policy.network import (
     ACTIVATIONS,
+    CONDITIONED_INPUT_NAMES,
+    CONDITIONED_POLICY_FORMAT,
     HIDDEN_SIZE,
     INPUT_NAMES,
     INPUT_SIZE,
     OUTPUT_SIZE,
+    POLICY_FORMAT,
     YAW_INPUT_NAMES,
     PolicyWeights,
     policy_features,
@@ -147,6 +153,21 @@ class TrainConfig:
     it reached for (spec 8's intended goal). One that ends farther is an error naming the file."""
     demo: DemoConfig = field(default_factory=DemoConfig)
     """How demonstrations are drawn and augmented."""
+    policy_format: str = POLICY_FORMAT
+    """The policy trained: the paper's ``maples-policy-1`` (9 inputs, the scenario's tuning and
+    static goals) or ``maples-policy-conditioned-1`` (15 inputs: the goal's velocity and the
+    tuning, each demonstration drawn by ``conditioning``). Yaw mode trains the yaw policy."""
+    conditioning: Conditioning = field(default_factory=Conditioning)
+    """The conditioned policy's goal speeds and tuning ranges."""
+    conditioned_input_scale: tuple[float, ...] = (0.1, 0.1, 0.1, 50.0, 2.0)
+    """The conditioned policy: training divides its goal velocity (3, m/s; one scale for the
+    three, the first entry) and tuning inputs (β/α m, α 1/m, ρ) by these, after subtracting the
+    middle of their range for the tuning: folded into W1, b1 on export. Entries: goal velocity,
+    β/α, α, ρ, and (unused) padding."""
+
+    @property
+    def conditioned(self) -> bool:
+        return self.policy_format == CONDITIONED_POLICY_FORMAT
 
     def alpha(self, round_index: int) -> float:
         """α of a round: linear from 1 at round 0 to the floor at ``alpha_rounds · rounds``."""
@@ -171,6 +192,19 @@ class TrainConfig:
         fraction = self.synthetic_fraction
         if fraction is not None and not 0.0 <= fraction <= 1.0:
             raise ValueError(f"TrainConfig.synthetic_fraction must be in [0, 1], got {fraction}")
+        if self.policy_format not in (POLICY_FORMAT, CONDITIONED_POLICY_FORMAT):
+            raise ValueError(
+                f"TrainConfig.policy_format must be {POLICY_FORMAT!r} or"
+                f" {CONDITIONED_POLICY_FORMAT!r}, got {self.policy_format!r}"
+            )
+        c = self.conditioning
+        for name in ("goal_speed", "takeover_distance", "sharpness", "goal_pull"):
+            low, high = getattr(c, name)
+            if not (0.0 <= low <= high and (name == "goal_speed" or low > 0.0)):
+                raise ValueError(
+                    f"TrainConfig.conditioning.{name} must be 0 < low <= high (goal_speed: 0 <="
+                    f" low), got {low}, {high}"
+                )
         if not self.max_goal_distance > 0.0:
             raise ValueError(
                 f"TrainConfig.max_goal_distance must be positive, got {self.max_goal_distance}"
@@ -188,11 +222,33 @@ class TrainConfig:
         data["input_scale"] = tuple(data["input_scale"])
         if "yaw_input_scale" in data:
             data["yaw_input_scale"] = tuple(data["yaw_input_scale"])
+        if "conditioned_input_scale" in data:
+            data["conditioned_input_scale"] = tuple(data["conditioned_input_scale"])
+        if "conditioning" in data:
+            data["conditioning"] = Conditioning(
+                **{
+                    k: tuple(v) if isinstance(v, list) else v
+                    for k, v in data["conditioning"].items()
+                }
+            )
         return cls(**data, demo=demo)
+
+    def input_offset(self) -> tuple[float, ...] | None:
+        """The conditioned policy: what training subtracts from its inputs before the scale
+        (the middle of each tuning range; zeros for the rest). None for the other formats."""
+        if not self.conditioned:
+            return None
+        c = self.conditioning
+        middles = [0.5 * (low + high) for low, high in (c.takeover_distance, c.sharpness)]
+        pull = math.sqrt(c.goal_pull[0] * c.goal_pull[1])  # a ratio: the geometric middle
+        return (0.0,) * 12 + (*middles, pull)
 
     def network_scales(self, yaw: bool) -> tuple[tuple[float, ...], float | tuple[float, ...]]:
         """The network's input scale and output scale: the position policy's, or in yaw mode
         the 12 input scales and the 4 output scales ``(u ×3, ω)``."""
+        if self.conditioned and not yaw:
+            v, distance, alpha, pull = self.conditioned_input_scale[:4]
+            return (*self.input_scale, v, v, v, distance, alpha, pull), self.output_scale
         if not yaw:
             return self.input_scale, self.output_scale
         outputs = (self.output_scale,) * OUTPUT_SIZE + (self.yaw_output_scale,)
@@ -213,6 +269,7 @@ class PolicyNet(nn.Module):
         activation: str,
         input_scale: tuple[float, ...],
         output_scale: float | tuple[float, ...],
+        input_offset: tuple[float, ...] | None = None,
     ):
         super().__init__()
         outputs = OUTPUT_SIZE if isinstance(output_scale, float | int) else len(output_scale)
@@ -220,12 +277,17 @@ class PolicyNet(nn.Module):
         self.out = nn.Linear(HIDDEN_SIZE, outputs, dtype=torch.float64)
         self.activation = activation
         self.register_buffer("input_scale", torch.tensor(input_scale, dtype=torch.float64))
+        # The conditioned policy's input offset: a buffer only there (older checkpoints load).
+        offset = None if input_offset is None else torch.tensor(input_offset, dtype=torch.float64)
+        self.register_buffer("input_offset", offset)
         if isinstance(output_scale, float | int):
             self.output_scale = float(output_scale)
         else:  # per output (yaw mode)
             self.register_buffer("output_scale", torch.tensor(output_scale, dtype=torch.float64))
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:  # (B, 9) -> (B, 3)
+        if self.input_offset is not None:
+            features = features - self.input_offset
         h = self.hidden(features / self.input_scale)  # (B, 128)
         h = torch.tanh(h) if self.activation == "tanh" else torch.relu(h)
         if isinstance(self.output_scale, float):
@@ -236,6 +298,9 @@ class PolicyNet(nn.Module):
         """The same function with the scales folded in, for the numpy forward and the file."""
         with torch.no_grad():
             W1 = self.hidden.weight / self.input_scale[None, :]
+            b1 = self.hidden.bias
+            if self.input_offset is not None:  # W1 (f − o) + b = W1 f + (b − W1 o)
+                b1 = b1 - W1 @ self.input_offset
             if isinstance(self.output_scale, float):
                 W2 = self.output_scale * self.out.weight
                 b2 = self.output_scale * self.out.bias
@@ -244,7 +309,7 @@ class PolicyNet(nn.Module):
                 b2 = self.out.bias * self.output_scale
             return PolicyWeights(
                 W1=W1.numpy().copy(),
-                b1=self.hidden.bias.numpy().copy(),
+                b1=b1.numpy().copy(),
                 W2=W2.numpy().copy(),
                 b2=b2.numpy().copy(),
                 activation=self.activation,
@@ -304,6 +369,8 @@ class ReplayBuffer:
         self.layout: dict[str, tuple[slice, tuple[int, ...]]] = {}
         width = 0
         shapes = {**SAMPLE_SHAPES, **YAW_SAMPLE_SHAPES} if template.has_yaw else SAMPLE_SHAPES
+        if template.conditioned:
+            shapes = {**SAMPLE_SHAPES, **CONDITIONED_SAMPLE_SHAPES}
         for name, shape in shapes.items():
             size = int(np.prod(shape))
             self.layout[name] = (slice(width, width + size), shape)
@@ -504,7 +571,13 @@ def _train(
 
     # -- model and optimiser ------------------------------------------------------------------
     yaw = scenario.yaw.enabled
-    net = PolicyNet(config.activation, *config.network_scales(yaw))
+    if config.conditioned and yaw:
+        raise InputError(
+            "the conditioned policy is position-only; train it on a scenario without yaw mode",
+            source="TrainConfig",
+            field="policy_format",
+        )
+    net = PolicyNet(config.activation, *config.network_scales(yaw), config.input_offset())
     optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     total_steps = config.rounds * config.steps_per_round
     floor = config.final_learning_rate / config.learning_rate
@@ -516,7 +589,7 @@ def _train(
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor)
 
     # -- held-back data: pure-MPC samples of demonstrations from their own stream -------------
-    heldout_demos, _ = draw_demonstrations(
+    heldout_demos, heldout_recorded = draw_demonstrations(
         scenario,
         config.heldout_demos,
         heldout_rng,
@@ -524,6 +597,14 @@ def _train(
         recordings=recordings,
         synthetic_fraction=fraction,
     )
+    if config.conditioned:  # drawn tunings and moving goals (recordings: static goals)
+        heldout_demos = condition_demonstrations(
+            heldout_demos,
+            heldout_rng,
+            config.conditioning,
+            period=scenario.control_period,
+            synthetic=len(heldout_demos) - heldout_recorded,
+        )
     heldout_rollout = run_lockstep(setup, heldout_demos, alpha=1.0, with_hessian=False)
     heldout = heldout_rollout.samples.map(torch.from_numpy)
 
@@ -600,6 +681,14 @@ def _train(
             synthetic_fraction=fraction,
             first_recorded=data_stats["recorded_demos"],
         )
+        if config.conditioned:
+            demos = condition_demonstrations(
+                demos,
+                rng,
+                config.conditioning,
+                period=scenario.control_period,
+                synthetic=len(demos) - recorded,
+            )
         behaviour = net.export().forward
         rollout = run_lockstep(
             setup,
@@ -679,11 +768,24 @@ def _train(
 
     final["pointmass"] = evaluate_point_mass(setup, heldout_demos, weights.forward)
     architecture: dict[str, Any] = {
+        "format": weights.format,
         "inputs": list(INPUT_NAMES),
         "layers": [INPUT_SIZE, HIDDEN_SIZE, OUTPUT_SIZE],
         "activation": config.activation,
         "forward": "u = W2 act(W1 f + b1) + b2, f = [x - x_d0, u_d0, x - g*_0] (m, m/s)",
     }
+    if config.conditioned:
+        architecture = {
+            "format": weights.format,
+            "inputs": list(CONDITIONED_INPUT_NAMES),
+            "layers": [weights.input_size, HIDDEN_SIZE, weights.output_size],
+            "activation": config.activation,
+            "forward": (
+                "u = W2 act(W1 f + b1) + b2, f = [x - x_d0, u_d0, x - g*_0, clip((g*_1 - g*_0)"
+                " / dt, +-0.5), beta/alpha, alpha, P/Q] (m, m/s, m, m/s, m, 1/m, 1)"
+            ),
+            "goal_speed_m_per_s": list(config.conditioning.goal_speed),
+        }
     if yaw:
         architecture = {
             "inputs": list(YAW_INPUT_NAMES),
@@ -702,6 +804,9 @@ def _train(
         "format": "maples-policy-card-1",
         "architecture": architecture,
         "scenario": scenario.name,
+        arguments.TRAINED_FOR_FIELD: arguments.trained_for(
+            scenario, config.conditioning.ranges() if config.conditioned else None
+        ),
         "config": config.to_dict(),
         "demonstrations": _demonstrations_card(
             recordings, fraction, data_stats, config, scenario.control_period
@@ -746,9 +851,11 @@ def _input_monitor(buffer: ReplayBuffer, config: TrainConfig) -> monitor.InputMo
         return rows[:, buffer.layout[name][0]]
 
     features = policy_features(column("x"), column("x_ref0"), column("u_ref0"), column("goal0"))
+    if "tuning0" in buffer.layout:  # the conditioned policy's 15 inputs
+        features = np.concatenate([features, column("goal_velocity0"), column("tuning0")], -1)
     return monitor.fit_monitor(
         features,
-        np.asarray(config.input_scale),
+        np.asarray(config.network_scales(False)[0]),
         source=f"maples-drake train: the {buffer.size} samples of the replay buffer at the end",
     )
 

@@ -209,12 +209,7 @@ def fit_monitor(
     try:
         cholesky = np.linalg.cholesky(covariance)
     except np.linalg.LinAlgError:
-        # An input constant over the training (a conditioned policy trained at one tuning): a
-        # tiny variance for it, so that any other value of it is far out of distribution.
-        try:
-            cholesky = np.linalg.cholesky(covariance + 1e-10 * np.eye(len(covariance)))
-        except np.linalg.LinAlgError:
-            raise ValueError("fit_monitor: the inputs' covariance is singular") from None
+        raise ValueError("fit_monitor: the inputs' covariance is singular") from None
     unit = InputMonitor(scale, mean, cholesky, 1.0, quantile, margin, len(features), source)
     distances = unit.distance(features)
     threshold = margin * float(np.quantile(distances, quantile))
