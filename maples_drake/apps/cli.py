@@ -285,6 +285,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         replay=args.replay,
         controllers=args.controller,
         scenario=args.scenario,
+        only=args.experiment,
     )
     print(summary(numbers, out))
     if safety_violations(numbers):
@@ -509,6 +510,13 @@ def make_parser() -> argparse.ArgumentParser:
     )
     _add_controller_argument(
         evaluate, "evaluate only these controllers, repeatable (default: every one)", many=True
+    )
+    evaluate.add_argument(
+        "--experiment",
+        action="append",
+        metavar="NAME",
+        help="run only these experiments, repeatable (tracking, noise, novel, rotated,"
+        " surrogates, packed, obstacle, yaw, moving, tuning; default: every one)",
     )
     evaluate.set_defaults(run=_cmd_evaluate)
 

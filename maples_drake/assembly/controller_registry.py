@@ -361,6 +361,38 @@ def _conditioning(scenario: Scenario, weights) -> dict[str, Any]:
     return {"tuning": arguments.policy_tuning(scenario), "dt": scenario.mpc.dt}
 
 
+#: The policy format of the ``conditioned`` controller.
+CONDITIONED_FORMAT = "maples-policy-conditioned-1"
+
+
+def _conditioned_scenario(scenario: Scenario) -> Scenario:
+    """``scenario`` with its policy the shipped conditioned one (its own ``policy.path`` when that
+    is a conditioned policy's file, named by ``policy.format``)."""
+    import dataclasses
+
+    policy = policy_section("conditioned", scenario)
+    return dataclasses.replace(scenario, policy=policy)
+
+
+def policy_section(name: str, scenario: Scenario):
+    """The ``policy:`` section the learned-policy controller ``name`` builds from (None for a
+    controller without a learned policy): the scenario's own for ``policy`` and ``guarded``;
+    for ``conditioned`` the shipped conditioned policy unless the scenario names that format."""
+    import dataclasses
+
+    if name in ("policy", "guarded"):
+        return scenario.policy
+    if name == "conditioned":
+        if scenario.policy.format == CONDITIONED_FORMAT:
+            return scenario.policy
+        return dataclasses.replace(scenario.policy, path="", format=CONDITIONED_FORMAT)
+    return None
+
+
+def _build_conditioned(scenario: Scenario) -> System:
+    return _build_policy(_conditioned_scenario(scenario))
+
+
 def _build_guarded(scenario: Scenario) -> System:
     from maples_drake.policy.monitor import InputMonitor
     from maples_drake.policy.network import card_path, read_card
@@ -413,6 +445,16 @@ CONTROLLERS: dict[str, ControllerEntry] = {
             "the learned MAPLES policy (policy.path, default the shipped one)",
             cost_rank=1,
             paper_step_ms=0.6,
+        ),
+        ControllerEntry(
+            "conditioned",
+            "conditioned policy",
+            "olive",
+            _build_conditioned,
+            "the learned policy with goal-velocity and tuning inputs"
+            " (models/policy/maples_policy_conditioned.npz)",
+            cost_rank=1,
+            yaw_mode=False,
         ),
         ControllerEntry(
             "mpc",

@@ -50,6 +50,7 @@ one), ``closed_loop_cost`` (eq. 1's stage cost ``w‖x − x_d‖²_Q + (1 − w
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -87,6 +88,8 @@ EXPERIMENTS = (
     "packed",
     "obstacle",
     "yaw",
+    "moving",
+    "tuning",
     "computation",
 )
 """Every experiment, in report order (``computation`` pools the others' timings)."""
@@ -100,6 +103,10 @@ TITLES = {
     "packed": "Closely packed goals (Fig. 8–9)",
     "obstacle": "Obstacle on the operator's path: a 5 cm sphere that every controller must avoid",
     "yaw": "Rotated blocks: position and yaw, the operator's yaw imprecise or absent",
+    "moving": "Moving goals: blocks on a conveyor and goals moving in x, y and z, the operator"
+    " following the block after reaching it",
+    "tuning": "Tunings: the assistance tuned in the scenario (beta/alpha, alpha, P/Q), each"
+    " controller against the MPC of the same tuning",
     "computation": "Computation time per control step (Fig. 10)",
 }
 """Section title of each experiment in the report."""
@@ -136,6 +143,23 @@ YAW_OFFSET_DEG = (10.0, 30.0)
 degrees (past it for the "over" operators, short of it for the "under" ones)."""
 YAW_INPUTS = ("no yaw input", "over", "under")
 """``yaw``: the operators' kinds of yaw input, in turn."""
+GOAL_MOTIONS: tuple[tuple[str, tuple[float, float, float], int], ...] = (
+    ("conveyor y 5 cm/s", (0.0, 0.05, 0.0), 3),
+    ("conveyor y 10 cm/s", (0.0, 0.10, 0.0), 2),
+    ("x 5 cm/s", (-0.05, 0.0, 0.0), 3),
+    ("z 5 cm/s", (0.0, 0.0, 0.05), 3),
+)
+"""``moving``: the goal motions of ``diagrams/conveyor.yaml``'s three blocks (every block at the
+velocity, m/s) and how many of its blocks the operators reach for in turn (at 10 cm/s the last
+block would leave the arm's reach during the episode). x moves towards the base, z up."""
+TUNING_RANGE = {"takeover_distance": (0.05, 0.20), "alpha": (20.0, 100.0), "goal_pull": (0.5, 5.0)}
+"""``tuning``: β/α (m) and α (1/m) drawn uniformly, P/Q log-uniformly (Q, R the scenario's)."""
+OUTSIDE_TUNINGS: tuple[tuple[float, float, float], ...] = (
+    (0.10, 60.0, 0.1),  # P = 10 against Q = 100: a weak pull
+    (0.10, 150.0, 2.0),  # a sharp switch
+    (0.25, 40.0, 2.0),  # an early takeover
+)
+"""``tuning``: tunings ``(β/α, α, P/Q)`` outside :data:`TUNING_RANGE`."""
 
 
 @dataclass(frozen=True)
@@ -156,6 +180,12 @@ class Sizes:
     """Operators of the obstacle experiment (each passing through the obstacle)."""
     yaw: int = 24
     """Operators of the yaw experiment (the kinds of :data:`YAW_INPUTS` in turn)."""
+    moving: int = 4
+    """Operators per goal motion of :data:`GOAL_MOTIONS`."""
+    tuning: int = 20
+    """Tunings drawn inside :data:`TUNING_RANGE` (one operator each)."""
+    tuning_outside: int = 3
+    """Tunings outside it (the first of :data:`OUTSIDE_TUNINGS`)."""
 
 
 FULL = Sizes()
@@ -170,6 +200,9 @@ QUICK = Sizes(
     packed=3,
     obstacle=2,
     yaw=3,
+    moving=1,
+    tuning=3,
+    tuning_outside=1,
 )
 """``--quick``: every experiment and controller with few episodes (CI)."""
 
@@ -579,6 +612,64 @@ def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int)
     return _specs("yaw", controllers, operators)
 
 
+def moving(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int):
+    """``count`` operators per goal motion of :data:`GOAL_MOTIONS` on the conveyor scenario
+    (``scenario``: ``diagrams/conveyor.yaml``): its blocks at that velocity, its synthetic
+    operator (carried along with its block after the reach) to the blocks in turn, seeds from
+    ``70 000 + seed``. The final error is to the block where it is at the final time."""
+    operators = []
+    for name, velocity, blocks in GOAL_MOTIONS:
+        goals = [dataclasses.replace(g, velocity=list(velocity)) for g in scenario.goals]
+        moved = dataclasses.replace(scenario, goals=goals)
+        for s in range(count):
+            changed = with_operator(moved, seed=70_000 + seed + s, goal=s % blocks)
+            trajectory, goal = _operator(changed)
+            operators.append(
+                dict(scenario=changed, operator=trajectory, target_goal=goal, group=name)
+            )
+    return _specs("moving", controllers, operators)
+
+
+def tuned_scenario(scenario: Scenario, tuning: Sequence[float]) -> Scenario:
+    """``scenario`` with the tuning ``(β/α, α, P/Q)``: α, β = (β/α) α and P = (P/Q) Q."""
+    distance, alpha, pull = (float(v) for v in tuning)
+    w = scenario.weights
+    weights = dataclasses.replace(w, alpha=alpha, beta=distance * alpha, P=[pull * q for q in w.Q])
+    return dataclasses.replace(scenario, weights=weights)
+
+
+def draw_tunings(count: int, seed: int) -> list[tuple[float, float, float]]:
+    """``count`` tunings ``(β/α, α, P/Q)`` inside :data:`TUNING_RANGE` (its own random stream)."""
+    rng = np.random.default_rng([seed, 8])
+    tunings = []
+    for _ in range(count):
+        distance = rng.uniform(*TUNING_RANGE["takeover_distance"])
+        alpha = rng.uniform(*TUNING_RANGE["alpha"])
+        low, high = np.log(TUNING_RANGE["goal_pull"])
+        tunings.append((float(distance), float(alpha), float(np.exp(rng.uniform(low, high)))))
+    return tunings
+
+
+def tuning(scenario: Scenario, controllers: tuple[str, ...], inside: int, outside: int, seed: int):
+    """``inside`` tunings drawn in :data:`TUNING_RANGE` (group ``inside``) and the first
+    ``outside`` of :data:`OUTSIDE_TUNINGS` (group ``outside``), one operator each (the pick
+    scenario's synthetic operator, seeds from ``80 000 + seed``); every controller runs with the
+    tuning, and the closed-loop cost is eq. 1 of that tuning, against the MPC of the same tuning."""
+    operators = []
+    cases = [("inside", t) for t in draw_tunings(inside, seed)]
+    cases += [("outside", t) for t in OUTSIDE_TUNINGS[:outside]]
+    for i, (group, values) in enumerate(cases):
+        changed = with_operator(tuned_scenario(scenario, values), seed=80_000 + seed + i)
+        trajectory, goal = _operator(changed)
+        operators.append(dict(scenario=changed, operator=trajectory, target_goal=goal, group=group))
+    return _specs("tuning", controllers, operators)
+
+
+def default_conveyor_scenario() -> Scenario:
+    """``diagrams/conveyor.yaml``: three blocks on a conveyor (the moving-goals experiment)."""
+    return load_scenario(repository_diagrams() / "conveyor.yaml")
+
+
 def plan(
     controllers: tuple[str, ...],
     *,
@@ -588,6 +679,7 @@ def plan(
     packed_scenario: Scenario | None = None,
     obstacle_scenario: Scenario | None = None,
     yaw_scenario: Scenario | None = None,
+    only: Sequence[str] | None = None,
 ) -> dict[str, list[EpisodeSpec]]:
     """Every experiment's episodes (``computation`` has none of its own).
 
@@ -600,6 +692,7 @@ def plan(
         obstacle_scenario: default ``diagrams/obstacle.yaml`` (:func:`default_obstacle_scenario`)
             on ``scenario``'s robot.
         yaw_scenario: default :func:`default_yaw_scenario` of ``scenario``.
+        only: plan only these experiments (``evaluate --experiment``); default every one.
     """
     if scenario is None or packed_scenario is None:
         default, default_packed = default_scenarios()
@@ -609,14 +702,16 @@ def plan(
             )
         scenario = scenario or default
         packed_scenario = packed_scenario or default_packed
-    return {
-        "tracking": tracking(scenario, controllers, sizes.tracking, seed),
-        "noise": noise(scenario, controllers, sizes.noise, seed),
-        "novel": novel(scenario, controllers, sizes.novel, seed),
-        "rotated": rotated(scenario, controllers, sizes.rotated_seeds, sizes.rotation_deg, seed),
-        "surrogates": surrogates(scenario, controllers, sizes.surrogate_seeds, seed),
-        "packed": packed(packed_scenario, controllers, sizes.packed),
-        "obstacle": obstacle(
+    makers = {
+        "tracking": lambda: tracking(scenario, controllers, sizes.tracking, seed),
+        "noise": lambda: noise(scenario, controllers, sizes.noise, seed),
+        "novel": lambda: novel(scenario, controllers, sizes.novel, seed),
+        "rotated": lambda: rotated(
+            scenario, controllers, sizes.rotated_seeds, sizes.rotation_deg, seed
+        ),
+        "surrogates": lambda: surrogates(scenario, controllers, sizes.surrogate_seeds, seed),
+        "packed": lambda: packed(packed_scenario, controllers, sizes.packed),
+        "obstacle": lambda: obstacle(
             obstacle_scenario
             or on_robot(
                 default_obstacle_scenario(), scenario, repository_diagrams() / "obstacle.yaml"
@@ -625,8 +720,21 @@ def plan(
             sizes.obstacle,
             seed,
         ),
-        "yaw": yaw(yaw_scenario or default_yaw_scenario(scenario), controllers, sizes.yaw, seed),
+        "yaw": lambda: yaw(
+            yaw_scenario or default_yaw_scenario(scenario), controllers, sizes.yaw, seed
+        ),
+        "moving": lambda: moving(default_conveyor_scenario(), controllers, sizes.moving, seed),
+        "tuning": lambda: tuning(scenario, controllers, sizes.tuning, sizes.tuning_outside, seed),
     }
+    if only is not None:
+        unknown = [name for name in only if name not in makers]
+        if unknown:
+            raise InputError(
+                f"unknown experiment {unknown[0]!r}; use one of {', '.join(makers)}",
+                source="arguments",
+                field="--experiment",
+            )
+    return {name: make() for name, make in makers.items() if only is None or name in only}
 
 
 def available_controllers(

@@ -159,6 +159,11 @@ def _group_tables(entry: Mapping[str, Any], controllers: Sequence[str], what: st
         ("success rate [%]", "success", 100.0),
         ("final goal error, median [mm]", "final_goal_error_median_m", 1e3),
     ]
+    if what in ("goal motion", "tuning"):
+        measures += [
+            ("time to goal, median [s]", "time_to_goal_s", 1.0),
+            ("closed-loop cost / MPC's (same tuning) [–]", "closed_loop_cost_vs_mpc", 1.0),
+        ]
     if any("grasp_success" in values for values in entry["groups"][present[0]].values()):
         measures += [
             ("grasp success [%]", "grasp_success", 100.0),
@@ -225,6 +230,12 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
     for name, reason in settings["unavailable"].items():
         lines += [f"**{controller_registry.label(name)} not evaluated**: {reason}", ""]
     lines += ["## Summary", ""] + summary_table(numbers) + [""]
+    for name, found in numbers["evaluation"].get("policy_mismatch", {}).items():
+        lines += [
+            f"**{controller_registry.label(name)}** was trained for another problem than the pick"
+            " scenario's: " + "; ".join(found) + ".",
+            "",
+        ]
     lines += [
         "Rates over the named experiment; median final error, agreement and cost ratio over all "
         "of a controller's episodes but the obstacle experiment's, step time over all. Cost / "
@@ -299,12 +310,14 @@ def render_markdown(numbers: Mapping[str, Any], figure_paths: Mapping[str, Seque
                     "the yaw error is to its nearest grasp yaw (n-fold).",
                     grasp_table(entry, controllers),
                 )
-            if name in ("rotated", "surrogates", "packed", "yaw"):
+            if name in ("rotated", "surrogates", "packed", "yaw", "moving", "tuning"):
                 what = {
                     "rotated": "angle",
                     "surrogates": "surrogate",
                     "packed": "goal",
                     "yaw": "yaw input",
+                    "moving": "goal motion",
+                    "tuning": "tuning",
                 }[name]
                 lines += _group_tables(entry, controllers, what)
             if name == "surrogates":

@@ -29,7 +29,7 @@ from maples_drake.evaluation.experiments import (
 from maples_drake.model.metrics import aggregate, bootstrap_interval, wilson_interval
 from maples_drake.model.operators import axis_angle_rotation
 
-NOT_IN_SUMMARY = ("obstacle", "yaw")
+NOT_IN_SUMMARY = ("obstacle", "yaw", "moving", "tuning")
 """Experiments left out of the main table's pooled figures (reported in their own section)."""
 
 
@@ -130,7 +130,9 @@ def _grasp_numbers(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _groups(mine: Sequence[EpisodeResult]) -> dict[str, dict[str, Any]]:
+def _groups(
+    mine: Sequence[EpisodeResult], everything: Sequence[EpisodeResult] = (), controller: str = ""
+) -> dict[str, dict[str, Any]]:
     grouped: dict[str, list[dict]] = defaultdict(list)
     for result in mine:
         grouped[result.spec.group].append(result.metrics)
@@ -139,6 +141,12 @@ def _groups(mine: Sequence[EpisodeResult]) -> dict[str, dict[str, Any]]:
             "episodes": len(episodes),
             "success": sum(bool(m["success"]) for m in episodes) / len(episodes),
             "final_goal_error_median_m": _median([m["final_goal_error_m"] for m in episodes]),
+            "time_to_goal_s": _median([m.get("time_to_goal_s") for m in episodes]),
+            "closed_loop_cost_vs_mpc": _cost_ratio(
+                [r for r in everything if r.spec.group == group], controller
+            )
+            if controller
+            else None,
         }
         for group, episodes in grouped.items()
     }
@@ -339,8 +347,8 @@ def collect(
                 c: _controller_numbers(grouped[c], mine, c) for c in controllers if c in grouped
             },
         }
-        if name in ("rotated", "surrogates", "packed", "yaw"):
-            entry["groups"] = {c: _groups(grouped[c]) for c in controllers if c in grouped}
+        if name in ("rotated", "surrogates", "packed", "yaw", "moving", "tuning"):
+            entry["groups"] = {c: _groups(grouped[c], mine, c) for c in controllers if c in grouped}
         if name == "rotated":
             entry["invariance"] = {c: _invariance(grouped[c]) for c in controllers if c in grouped}
         if name == "obstacle":

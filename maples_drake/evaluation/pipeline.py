@@ -39,6 +39,7 @@ def evaluate(
     replay: Sequence[str] = (),
     controllers: Sequence[str] | None = None,
     scenario: str | Path | None = None,
+    only: Sequence[str] | None = None,
 ) -> tuple[dict[str, Any], Path]:
     """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
 
@@ -62,6 +63,7 @@ def evaluate(
         scenario: the pick task whose robot, goals and operator the experiments use (default
             ``diagrams/pick_four_blocks.yaml``); the packed-goals experiment runs on its robot
             (:func:`~maples_drake.evaluation.experiments.default_scenarios`).
+        only: run only these experiments (``--experiment``; the others' tables are empty).
 
     Raises:
         InputError: bad ``workers``, selector, controller or scenario, before anything runs or
@@ -76,7 +78,7 @@ def evaluate(
     pick, packed = experiments.default_scenarios(scenario)
     controllers, unavailable = experiments.available_controllers(pick, requested=controllers)
     planned = experiments.plan(
-        controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed
+        controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed, only=only
     )
     specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
     chosen = replays.select(
@@ -93,6 +95,8 @@ def evaluate(
         "ray_address": ray_address,
         "sizes": dataclasses.asdict(sizes),
         "episode_wall_time_s": sum(r.wall_time_s for r in results),
+        "experiments": list(only) if only else list(experiments.EXPERIMENTS),
+        "policy_mismatch": policy_mismatch(pick, controllers),
     }
     collected = numbers.collect(
         results, controllers=controllers, unavailable=unavailable, settings=settings
@@ -108,6 +112,30 @@ def evaluate(
     atomic_write_text(out / "episodes.json", json.dumps(records, indent=1, default=_plain) + "\n")
     atomic_write_text(out / "report.md", markdown.render_markdown(collected, figure_paths))
     return collected, out
+
+
+def policy_mismatch(scenario, controllers: Sequence[str]) -> dict[str, list[str]]:
+    """Per learned-policy controller, where the pick scenario asks for another problem than its
+    policy was trained for (:func:`maples_drake.assembly.arguments.policy_mismatches`; the report
+    shows it beside the policy's figures)."""
+    from maples_drake.assembly import arguments, controller_registry
+    from maples_drake.policy.network import read_card
+
+    lines = {}
+    for name in controllers:
+        policy = controller_registry.policy_section(name, scenario)
+        if policy is None:
+            continue
+        changed = dataclasses.replace(scenario, policy=policy)
+        path = arguments.policy_file(changed.policy, changed.yaw.enabled)
+        if not path.is_file():
+            continue
+        found = arguments.policy_mismatches(
+            changed, read_card(path), unseen_constraints_guarded=name == "guarded"
+        )
+        if found:
+            lines[name] = found
+    return lines
 
 
 def _plain(value: object) -> object:
