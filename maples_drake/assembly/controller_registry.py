@@ -390,6 +390,12 @@ def policy_section(name: str, scenario: Scenario):
 
 
 def _build_conditioned(scenario: Scenario) -> System:
+    if scenario.yaw.enabled:
+        raise InputError(
+            "the conditioned policy is position-only (goal velocity and tuning, no yaw); use it"
+            " in a scenario without yaw mode",
+            field="yaw.enabled",
+        )
     return _build_policy(_conditioned_scenario(scenario))
 
 
