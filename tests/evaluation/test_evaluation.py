@@ -372,7 +372,7 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
     for name, entry in numbers["experiments"].items():
         expected = controllers
         if name == "yaw":  # only the controllers that build in yaw mode (not the guarded policy)
-            expected = tuple(c for c in controllers if c != "guarded")
+            expected = tuple(c for c in controllers if controller_registry.runs_in_yaw_mode(c))
         assert list(entry["controllers"]) == list(expected), name
         if name != "computation":
             for c in expected:
@@ -683,7 +683,9 @@ def test_the_yaw_experiments_grasp_table_is_metrics_json(quick_evaluation):
     scales = {"[%]": 100.0, "[°]": 1.0, "[s]": 1.0}
     controllers = [names[h] for h in grasp[0][1:]]
     assert controllers == list(entry["controllers"])  # those that build in yaw mode
-    assert set(controllers) == set(numbers["evaluation"]["controllers"]) - {"guarded"}
+    assert set(controllers) == {
+        c for c in numbers["evaluation"]["controllers"] if controller_registry.runs_in_yaw_mode(c)
+    }
     for row in grasp[1:]:
         scale = scales[re.search(r"\[[^\]]+\]$", row[0]).group(0)]
         for controller, cell in zip(controllers, row[1:], strict=True):
