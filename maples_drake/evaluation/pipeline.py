@@ -81,6 +81,7 @@ def evaluate(
         controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed, only=only
     )
     specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
+    warn_policy_mismatches(specs)  # here, not only in the workers (whose warnings may be lost)
     chosen = replays.select(
         replay, planned, controllers=controllers, unavailable=unavailable, quick=quick
     )
@@ -112,6 +113,30 @@ def evaluate(
     atomic_write_text(out / "episodes.json", json.dumps(records, indent=1, default=_plain) + "\n")
     atomic_write_text(out / "report.md", markdown.render_markdown(collected, figure_paths))
     return collected, out
+
+
+def warn_policy_mismatches(specs: Sequence[experiments.EpisodeSpec]) -> None:
+    """The policy-mismatch check of every episode's scenario and learned-policy controller, once
+    per distinct scenario tuning, in this process: a warning per mismatch (or, with
+    ``policy.require_match``, the :class:`InputError`) before any episode runs, whether the
+    episodes then run here, in worker processes or on Ray."""
+    from maples_drake.assembly import arguments, controller_registry
+
+    seen = set()
+    for spec in specs:
+        policy = controller_registry.policy_section(spec.controller, spec.scenario)
+        if policy is None:
+            continue
+        scenario = dataclasses.replace(spec.scenario, policy=policy)
+        path = arguments.policy_file(policy, scenario.yaw.enabled)
+        key = (spec.controller, str(path), repr(scenario.weights), repr(scenario.mpc))
+        key += (repr(scenario.constraints),)
+        if key in seen or not path.is_file():
+            continue
+        seen.add(key)
+        arguments.check_policy_match(
+            scenario, path, unseen_constraints_guarded=spec.controller == "guarded"
+        )
 
 
 def policy_mismatch(scenario, controllers: Sequence[str]) -> dict[str, list[str]]:

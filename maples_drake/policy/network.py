@@ -354,7 +354,8 @@ class NumpyPolicy:
             v = self._f_goal_velocity
             np.subtract(goal1, goal0, out=v)
             v /= dt
-            np.clip(v, -V_CLIP, V_CLIP, out=v)
+            np.minimum(v, V_CLIP, out=v)  # np.clip's own overhead is several µs per call
+            np.maximum(v, -V_CLIP, out=v)
         return self._features
 
     def forward_filled(self) -> np.ndarray:

@@ -76,3 +76,21 @@ def test_an_unknown_experiment_is_an_input_error():
 
     with pytest.raises(InputError, match="--experiment.*unknown experiment 'movin'"):
         experiments.plan(("mpc",), sizes=experiments.QUICK, only=["movin"])
+
+
+def test_evaluate_warns_of_each_tuned_policy_episode_before_running_any():
+    import warnings
+
+    from maples_drake.assembly.arguments import PolicyMismatchWarning
+    from maples_drake.evaluation.pipeline import warn_policy_mismatches
+
+    specs = experiments.plan(("policy", "mpc"), sizes=experiments.QUICK, only=["tuning"])["tuning"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warn_policy_mismatches(specs)
+    texts = [str(w.message) for w in caught if issubclass(w.category, PolicyMismatchWarning)]
+    policy_specs = [s for s in specs if s.controller == "policy"]
+    assert len(texts) == len(policy_specs) == 4  # one per tuning, none for the MPC
+    for text, spec in zip(texts, policy_specs, strict=True):
+        w = spec.scenario.weights
+        assert f"weights.P: trained [200, 200, 200] -> scenario [{w.P[0]:g}" in text
