@@ -1,21 +1,28 @@
-"""``maples-drake bench``: the timing figures of spec section 9, all measured in one run.
+"""``maples-drake bench``: the timing figures (docs/deployment.md, 'Speed'), all measured in one run.
 
 The bench is a registry of sections. Each section is a function ``(repeats) -> dict`` whose dict
 is merged into the JSON output under its own keys, plus a function that renders that part as
 text. Sections: ``"mpc"``, ``"mpc_yaw"`` (the 4-D MPC of yaw mode), ``"realtime_factor"`` (one
 figure per controller of :mod:`maples_drake.assembly.controller_registry`, or of ``bench --controller``) and
 ``"policy"`` (``"policy_us"``, the torch forward, the controller step, data-generation throughput,
-training time); later issues add more by registering them with :func:`bench_section`.
+training time); later issues add more by registering them with :func:`bench_section`
+(``"realtime_pick_and_place"``: the real-time factor of ``diagrams/pick_and_place.yaml``, a gripper
+and free blocks, per controller).
 
-``mpc``: for N = 20 and N = 50, each without and with an active table plane (the ``plane``
-example of :mod:`maples_drake.solver.examples`, whose reference dips below the table), the median wall
-time over ``repeats`` of
+``mpc``: the instances of :data:`MPC_INSTANCES` (N = 20 and 50; free, the table plane of the
+``plane`` example of :mod:`maples_drake.solver.examples` (whose reference dips below the table),
+the table and a speed box, and the ``ellipsoid`` obstacle), the median wall time over
+``repeats`` of
 
 - ``al_ilqr_ms``: one MPC step, :func:`maples_drake.solver.al_ilqr.solve` from a cold start (the whole
   call: what a controller pays per step);
 - ``clarabel_ms`` / ``osqp_ms``: ``solver.Solve(prog)`` on the same problem built once by
   :mod:`maples_drake.solver.drake_ocp` (program construction is not timed), with Drake's default solver
-  settings.
+  settings;
+- ``peer_ms``: DAQP, PIQP, ProxQP and OSQP through their own APIs on the condensed QP in u
+  (:mod:`maples_drake.apps.bench_peers`: built and set up outside the timer, cold solves), with
+  each answer's distance from Clarabel's at tight tolerance (``peer_vs_clarabel_max_du``). The
+  obstacle is not convex: AL-iLQR alone.
 
 Every timed figure is preceded by warm-up calls. ``null`` marks a figure that could not be taken
 (e.g. the solver raised); ``errors`` says why.
@@ -31,6 +38,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -133,14 +141,47 @@ def _render_mpc(part: dict[str, Any]) -> str:
     ms, ratio = _ms_cell, _ratio_cell
     lines = [
         "MPC step (median ms; Drake programs pre-built, only Solve timed)",
-        "   N  plane  AL-iLQR  Clarabel      OSQP  AL/Clar  AL/OSQP",
+        "   N  instance    AL-iLQR  Clarabel      OSQP  AL/Clar  AL/OSQP",
     ]
     for row in part["mpc"]:
         lines.append(
-            f"{row['horizon']:4d}  {'yes' if row['constrained'] else ' no':>5}"
+            f"{row['horizon']:4d}  {row['instance']:<10}"
             f" {ms(row['al_ilqr_ms'])}  {ms(row['clarabel_ms'])}  {ms(row['osqp_ms'])}"
             f"   {ratio(row['al_ilqr_ms'], row['clarabel_ms'])}   "
             f"{ratio(row['al_ilqr_ms'], row['osqp_ms'])}"
+        )
+    lines += [
+        "",
+        "Against QP solvers through their own APIs (median ms; the condensed QP in u built and set",
+        "up outside the timer, every solve cold; 'prepared': AL-iLQR's PreparedSolver.solve, the",
+        "MPC's hot path; 'kernel': its compiled kernels alone; ratio = prepared / peer, < 1: faster)",
+        "   N  instance    AL-iLQR  prepared    kernel"
+        + "".join(f"  {name:>8}" for name in PEER_COLUMNS)
+        + "".join(f"  {'/' + name:>7}" for name in PEER_COLUMNS),
+    ]
+    for row in part["mpc"]:
+        peers = row.get("peer_ms", {})
+        mine = row.get("prepared_ms")
+        lines.append(
+            f"{row['horizon']:4d}  {row['instance']:<10} {ms(row['al_ilqr_ms'])}"
+            f"  {ms(mine)}  {ms(row.get('kernel_ms'))}"
+            + "".join(f"  {ms(peers.get(name))}" for name in PEER_COLUMNS)
+            + "".join(f"   {ratio(mine, peers.get(name))}" for name in PEER_COLUMNS)
+        )
+    fixed = [
+        f"N = {row['horizon']} {row['instance']} {1e3 * (row['prepared_ms'] - row['kernel_ms']):.1f}"
+        for row in part["mpc"]
+        if row.get("prepared_ms") is not None and row.get("kernel_ms") is not None
+    ]
+    if fixed:
+        lines.append("prepared solve's fixed cost (prepared − kernel, µs): " + ", ".join(fixed))
+    block = part.get("mpc_block")
+    if block:
+        lines.append(
+            f"MPC block at N = {block['horizon']} ({block['instance']}, inputs fixed, warm"
+            f" started, {block['steps']} steps): whole update {block['update_ms']:.3f} ms,"
+            f" its solve {block['solve_ms']:.3f} ms, ratio {block['update_over_solve']:.2f}"
+            " (target ≤ 2)"
         )
     lines.append(f"paper: AL-iLQR ≈ {PAPER_AL_ILQR_MS:g} ms per step (i7 laptop, Python 3.10)")
     for error in part.get("errors", []):
@@ -148,132 +189,185 @@ def _render_mpc(part: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-@bench_section("mpc", render=_render_mpc)
-def mpc_section(repeats: int) -> dict[str, Any]:
-    """``{"mpc": [{horizon, constrained, al_ilqr_ms, clarabel_ms, osqp_ms, ...}], ...}``."""
-    from maples_drake.solver import al_ilqr
-    from maples_drake.solver.drake_ocp import build_program, make_solver
+#: The ``mpc`` instances: (horizon, name). ``box+table``: the table plane and a 0.25 m/s speed
+#: box; ``obstacle``: the ``ellipsoid`` example (not convex: no QP solver takes it).
+MPC_INSTANCES = ((20, "free"), (20, "box+table"), (20, "obstacle"), (50, "free"), (50, "table"))
+PEER_COLUMNS = ("clarabel", "daqp", "piqp", "proxqp", "osqp")
+
+
+def mpc_instance(horizon: int, name: str):
+    """The problem of one ``mpc`` row (:data:`MPC_INSTANCES`)."""
+    from dataclasses import replace
+
     from maples_drake.solver.examples import example_problem
 
-    rows, errors = [], []
-    for horizon in MPC_HORIZONS:
-        for constrained in (False, True):
-            problem = example_problem("plane", horizon, constrained)
-            row: dict[str, Any] = {"horizon": horizon, "constrained": constrained}
-            try:
-                solution = al_ilqr.solve(problem)
-                row["al_ilqr_ms"] = median_ms(lambda p=problem: al_ilqr.solve(p), repeats)
-            except Exception as error:  # the solver is another module's; report, don't die
-                row["al_ilqr_ms"] = None
-                errors.append(f"AL-iLQR N={horizon} constrained={constrained}: {error!r}")
-                solution = None
+    if name == "free":
+        return example_problem("plane", horizon, constrained=False)
+    if name == "table":
+        return example_problem("plane", horizon)
+    if name == "box+table":
+        problem = example_problem("plane", horizon)
+        return replace(problem, constraints=replace(problem.constraints, u_max=0.25))
+    if name == "obstacle":
+        return example_problem("ellipsoid", horizon)
+    raise ValueError(f"unknown mpc instance {name!r}")
 
-            program = build_program(problem)
-            results = {}
-            for name in ("clarabel", "osqp"):
-                solver, options = make_solver(name, tight=False)
-                results[name] = solver.Solve(program.prog, None, options)
-                row[f"{name}_ms"] = median_ms(
-                    lambda s=solver, o=options, p=program.prog: s.Solve(p, None, o), repeats
-                )
-                if not results[name].is_success():
-                    status = results[name].get_solution_result().name
-                    errors.append(f"{name} N={horizon} constrained={constrained}: {status}")
-            # Knots where the table binds (within 1 µm), and how far AL-iLQR's answer is from
-            # Clarabel's (m/s): a check that both solved the same problem.
-            x = program.states(results["clarabel"])
-            c = problem.constraints
-            slack = c.plane_offsets - x[1:] @ c.plane_normals.T  # (N, K), ≤ 0 when feasible
-            row["active_planes"] = int((slack > -1e-6).sum())
+
+def prepared_solver(problem):
+    """A :class:`~maples_drake.solver.al_ilqr.PreparedSolver` holding ``problem``, every solve
+    cold (as the timed ``al_ilqr.solve``)."""
+    from maples_drake.solver import al_ilqr
+
+    solver = al_ilqr.PreparedSolver(
+        horizon=problem.horizon,
+        dt=problem.dt,
+        Q=problem.Q,
+        R=problem.R,
+        constraints=problem.constraints,
+    )
+    solver.set_problems(al_ilqr.ProblemBatch.from_problems([problem]))
+    solver.set_cold()
+    return solver
+
+
+#: Control steps of the MPC block timed by :func:`mpc_block_timing` (after one warm-up step).
+MPC_BLOCK_STEPS = 400
+
+
+def mpc_block_timing(repeats: int, horizon: int = 20) -> dict[str, Any]:
+    """The MPC block's whole update against its solve alone, at ``horizon`` on the free example:
+    an :class:`~maples_drake.systems.controllers.mpc.AlIlqrMpc` with its inputs fixed, advanced by
+    a Simulator :data:`MPC_BLOCK_STEPS` control periods (each update warm-started from the last,
+    as in a run). ``update_ms``: the block's timed update (its inputs read, the goal metric, the
+    warm start, the solve, the outputs and state written); ``solve_ms``: the prepared solver's
+    ``solve`` inside it (the solution's ``solve_ms``); medians over the steps, and their ratio."""
+    from pydrake.systems.analysis import Simulator
+
+    from maples_drake.systems.controllers.mpc import AlIlqrMpc
+
+    del repeats
+    problem = mpc_instance(horizon, "free")
+    block = AlIlqrMpc(
+        horizon=problem.horizon,
+        dt=problem.dt,
+        Q=problem.Q,
+        R=problem.R,
+        P=problem.P,
+        constraints=problem.constraints,
+        period=problem.dt,
+    )
+    context = block.CreateDefaultContext()
+    terms = problem.stage_terms()
+    values = {
+        "tool_position": problem.x0,
+        "reference_positions": problem.x_ref,
+        "reference_velocities": problem.u_ref,
+        "weight": terms.weight,
+        "nearest_goal": terms.goal,
+        "nearest_goal_rotation": problem.goal_rotations[terms.goal_index],
+    }
+    for name, value in values.items():
+        block.GetInputPort(name).FixValue(context, np.asarray(value, dtype=float).ravel())
+    simulator = Simulator(block, context)
+    simulator.AdvanceTo(0.5 * problem.dt)  # the first update: a cold solve
+    block.step_timer.clear()
+    solve_ms = []
+    for k in range(1, MPC_BLOCK_STEPS + 1):
+        simulator.AdvanceTo((k + 0.5) * problem.dt)
+        solution = context.get_abstract_state(0).get_value()  # the block's one: its memory
+        solve_ms.append(solution.solve_ms)
+    update = float(np.median(block.step_timer.step_ms))
+    solve = float(np.median(solve_ms))
+    return {
+        "horizon": horizon,
+        "instance": "free",
+        "steps": MPC_BLOCK_STEPS,
+        "update_ms": update,
+        "solve_ms": solve,
+        "update_over_solve": update / solve,
+    }
+
+
+@bench_section("mpc", render=_render_mpc)
+def mpc_section(repeats: int) -> dict[str, Any]:
+    """``{"mpc": [{horizon, instance, constrained, al_ilqr_ms, clarabel_ms, osqp_ms, peer_ms,
+    peer_vs_clarabel_max_du, ...}], ...}``; ``peer_ms`` holds the QP solvers called through their
+    own APIs (:mod:`maples_drake.apps.bench_peers`) and Clarabel's Drake figure again."""
+    from maples_drake.apps.bench_peers import condensed_qp, peer_solvers
+    from maples_drake.solver import al_ilqr
+    from maples_drake.solver.drake_ocp import build_program, make_solver
+
+    rows, errors = [], []
+    for horizon, instance in MPC_INSTANCES:
+        problem = mpc_instance(horizon, instance)
+        constrained = not problem.constraints.empty
+        row: dict[str, Any] = {"horizon": horizon, "instance": instance, "constrained": constrained}
+        try:
+            solution = al_ilqr.solve(problem)
+            row["al_ilqr_ms"] = median_ms(lambda p=problem: al_ilqr.solve(p), repeats)
+            prepared = prepared_solver(problem)
+            row["prepared_ms"] = median_ms(prepared.solve, repeats)
+            row["kernel_ms"] = median_ms(prepared.kernel_only(), repeats)
+        except Exception as error:  # the solver is another module's; report, don't die
+            row["al_ilqr_ms"] = row["prepared_ms"] = row["kernel_ms"] = None
+            errors.append(f"AL-iLQR N={horizon} {instance}: {error!r}")
+            solution = None
+        c = problem.constraints
+        if c.num_ellipsoids:  # not convex: AL-iLQR alone
+            row["clarabel_ms"] = row["osqp_ms"] = None
+            row["peer_ms"] = {}
             if solution is not None:
                 row["al_ilqr_status"] = str(solution.status)
-                du = np.abs(solution.u - program.controls(results["clarabel"])).max()
-                row["al_ilqr_vs_clarabel_max_du"] = float(du)
             rows.append(row)
+            continue
+        program = build_program(problem)
+        results = {}
+        for name in ("clarabel", "osqp"):
+            solver, options = make_solver(name, tight=False)
+            results[name] = solver.Solve(program.prog, None, options)
+            row[f"{name}_ms"] = median_ms(
+                lambda s=solver, o=options, p=program.prog: s.Solve(p, None, o), repeats
+            )
+            if not results[name].is_success():
+                status = results[name].get_solution_result().name
+                errors.append(f"{name} N={horizon} {instance}: {status}")
+        # The reference answer: Clarabel at tight tolerance.
+        solver, options = make_solver("clarabel", tight=True)
+        reference = program.controls(solver.Solve(program.prog, None, options))
+        x = program.states(results["clarabel"])
+        slack = c.plane_offsets - x[1:] @ c.plane_normals.T  # (N, K), ≤ 0 when feasible
+        active = int((slack > -1e-6).sum())
+        if c.has_speed_box:
+            active += int((np.abs(reference) > c.u_max - 1e-6).sum())
+        row["active_rows"] = active
+        row["active_planes"] = int((slack > -1e-6).sum())
+        if solution is not None:
+            row["al_ilqr_status"] = str(solution.status)
+            row["al_ilqr_vs_clarabel_max_du"] = float(np.abs(solution.u - reference).max())
+        peers, missing = peer_solvers(condensed_qp(problem))
+        errors += [note for note in missing if note not in errors]
+        row["peer_ms"] = {"clarabel": row["clarabel_ms"]}
+        row["peer_vs_clarabel_max_du"] = {}
+        for name, solve in peers.items():
+            try:
+                z = solve()
+                row["peer_ms"][name] = median_ms(solve, repeats)
+                du = np.abs(z.reshape(-1, 3) - reference).max()
+                row["peer_vs_clarabel_max_du"][name] = float(du)
+            except Exception as error:  # a peer's failure is a note, not the bench's end
+                row["peer_ms"][name] = None
+                errors.append(f"{name} N={horizon} {instance}: {error!r}")
+        rows.append(row)
     part: dict[str, Any] = {
         "mpc": rows,
+        "mpc_block": mpc_block_timing(repeats),
         "mpc_settings": {
-            "problem": "examples.plane (table plane z >= 0), dt = 0.02 s",
+            "problem": "examples.plane (table plane z >= 0), dt = 0.02 s; box+table adds a "
+            "0.25 m/s speed box; obstacle is examples.ellipsoid",
             "timing": f"median of repeats after {WARMUP} warm-up calls",
             "drake_solver_options": "Drake defaults",
+            "peers": "condensed QP in u, set up outside the timer, cold solves, tolerance 1e-9",
             "paper_al_ilqr_ms": PAPER_AL_ILQR_MS,
-        },
-    }
-    if errors:
-        part["errors"] = errors
-    return part
-
-
-def _render_mpc_yaw(part: dict[str, Any]) -> str:
-    ms, ratio = _ms_cell, _ratio_cell
-    lines = [
-        "4-D MPC step, position and yaw (median ms; the joint 4-D program pre-built for Drake)",
-        "   N  boxes      4-D  of it yaw  Clarabel      OSQP  4-D/Clar  4-D/OSQP",
-    ]
-    for row in part["mpc_yaw"]:
-        lines.append(
-            f"{row['horizon']:4d}  {'yes' if row['constrained'] else ' no':>5}"
-            f" {ms(row['pose_ms'])}   {ms(row['yaw_ms'])}  {ms(row['clarabel_ms'])}"
-            f"  {ms(row['osqp_ms'])}    {ratio(row['pose_ms'], row['clarabel_ms'])}"
-            f"    {ratio(row['pose_ms'], row['osqp_ms'])}"
-        )
-    for error in part.get("errors", []):
-        lines.append(f"note: {error}")
-    return "\n".join(lines)
-
-
-@bench_section("mpc_yaw", render=_render_mpc_yaw)
-def mpc_yaw_section(repeats: int) -> dict[str, Any]:
-    """``{"mpc_yaw": [{horizon, constrained, pose_ms, yaw_ms, clarabel_ms, osqp_ms, ...}]}``:
-    the 4-D MPC step of yaw mode (issue 14) for N = 20 and 50, without and with its
-    constraints (the table plane of the ``plane`` example and the yaw-rate box, both binding):
-    ``pose_ms`` the whole 4-D solve (:func:`maples_drake.solver.yaw_lq.solve_pose`: AL-iLQR's position
-    solve and the yaw solve), ``yaw_ms`` the yaw solve alone, and the joint 4-D program
-    (:mod:`maples_drake.solver.drake_ocp_yaw`, built once) solved by Clarabel and OSQP with Drake's
-    default settings, in the same run. With the branch fixed the 4-D problem is a convex QP, so
-    these are its references (as for the position rows); IPOPT, the reference for a non-convex
-    yaw term, is not timed: with Drake's default (limited-memory Hessian) settings it took
-    88–1660 ms on these QPs and stopped short on one of them."""
-    from maples_drake.solver import yaw_lq
-    from maples_drake.solver.drake_ocp import make_solver
-    from maples_drake.solver.drake_ocp_yaw import build_pose_program
-    from maples_drake.solver.examples import example_problem, example_yaw_problem
-
-    rows, errors = [], []
-    for horizon in MPC_HORIZONS:
-        for constrained in (False, True):
-            problem = example_problem("plane", horizon, constrained)
-            yaw = example_yaw_problem(problem, rate_box=constrained)
-            row: dict[str, Any] = {"horizon": horizon, "constrained": constrained}
-            solution = yaw_lq.solve_pose(problem, yaw)
-            row["pose_ms"] = median_ms(lambda p=problem, y=yaw: yaw_lq.solve_pose(p, y), repeats)
-            row["yaw_ms"] = median_ms(lambda y=yaw: yaw_lq.solve_yaw(y), repeats)
-            row["status"] = str(solution.status)
-            row["active_rate_bounds"] = int(np.count_nonzero(solution.yaw.rate_multipliers))
-            program = build_pose_program(problem, yaw)
-            for name in ("clarabel", "osqp"):
-                solver, options = make_solver(name, tight=False)
-                result = solver.Solve(program.prog, None, options)
-                row[f"{name}_ms"] = median_ms(
-                    lambda s=solver, o=options, p=program.prog: s.Solve(p, None, o), repeats
-                )
-                if not result.is_success():
-                    errors.append(
-                        f"{name} N={horizon} constrained={constrained}: "
-                        f"{result.get_solution_result().name}"
-                    )
-                else:  # a check that both solved the same problem (rad/s and m/s)
-                    reference = program.extract(result)
-                    row[f"vs_{name}_max_du"] = float(np.abs(solution.u - reference.u).max())
-            rows.append(row)
-    part: dict[str, Any] = {
-        "mpc_yaw": rows,
-        "mpc_yaw_settings": {
-            "problem": "examples.plane with examples.example_yaw_problem (the yaw reference"
-            " 0.5 rad ahead, turning at 1 rad/s; yaw-rate box 2 rad/s when constrained), dt ="
-            " 0.02 s",
-            "timing": f"median of repeats after {WARMUP} warm-up calls",
-            "drake_solver_options": "Drake defaults",
         },
     }
     if errors:
@@ -602,6 +696,91 @@ def realtime_500hz_section(
     }
     if errors:
         part["realtime_500hz_notes"] = errors
+    return part
+
+
+# ---------------------------------------------------------------------------------------------
+# Pick and place: the real-time factor with a gripper and free blocks (issue 22)
+# ---------------------------------------------------------------------------------------------
+
+#: Episodes of ``diagrams/pick_and_place.yaml`` per controller for its real-time factor (median).
+REALTIME_PICK_RUNS = 3
+#: The real-time factor every controller should reach on the pick-and-place scenario.
+REALTIME_PICK_TARGET = 5.0
+
+
+def pick_and_place_scenario():
+    """``diagrams/pick_and_place.yaml``: the UR5 with the 2F-85 gripper, free blocks, the goal
+    set following the task's phase; its synthetic operator picks a block into the box."""
+    from maples_drake.assembly.scenario import load_scenario
+    from maples_drake.evaluation.experiments import repository_diagrams
+
+    return load_scenario(repository_diagrams() / "pick_and_place.yaml")
+
+
+def _render_realtime_pick(part: dict[str, Any]) -> str:
+    settings = part["realtime_pick_and_place_settings"]
+    episode = "n/a" if settings["episode_s"] is None else f"{settings['episode_s']:.2f}"
+    lines = [
+        f"Pick-and-place real-time factor ({settings['scenario']}: plant step"
+        f" {settings['plant_time_step_s']} s, control {1.0 / settings['control_period_s']:.0f} Hz;"
+        f" median of {settings['runs']} episodes of {episode} s; build excluded; target"
+        f" {settings['target']:g}x)",
+        "  controller   real-time factor   CPU-time factor   step p50     p99",
+    ]
+    steps = part["controller_step_ms_pick_and_place"]
+    cpu = part.get("realtime_factor_pick_and_place_cpu", {})
+    for name, factor in part["realtime_factor_pick_and_place"].items():
+        step = steps.get(name) or {}
+
+        def ms(key: str, step: dict = step) -> str:
+            value = step.get(key)
+            return "    n/a" if value is None else f"{value:7.3f}"
+
+        cpu_factor = cpu.get(name)
+        lines.append(
+            f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.1f}x':>16}  "
+            f"{'n/a' if cpu_factor is None else f'{cpu_factor:7.1f}x':>16}  "
+            f"{ms('p50')}  {ms('p99')} ms"
+        )
+    for error in part.get("realtime_pick_and_place_notes", []):
+        lines.append(f"note: {error}")
+    return "\n".join(lines)
+
+
+@bench_section("realtime_pick_and_place", render=_render_realtime_pick, takes_controllers=True)
+def realtime_pick_and_place_section(
+    repeats: int, controllers: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """``{"realtime_factor_pick_and_place": {controller: factor}, ...}``: as the
+    ``realtime_factor`` section, on ``diagrams/pick_and_place.yaml`` (a gripper, free blocks in
+    contact, the pick-and-place phase; the paper's 50 Hz control and a 20 ms plant step; seed 0)
+    with :data:`REALTIME_PICK_RUNS` episodes per controller; target
+    :data:`REALTIME_PICK_TARGET`.
+
+    Raises:
+        InputError: a controller of ``controllers`` cannot be built.
+    """
+    del repeats
+    scenario = pick_and_place_scenario()
+    factors, steps, errors, episode_s, cpu_factors = _realtime_factors(
+        scenario, controllers, REALTIME_PICK_RUNS, "pick_and_place_scenario"
+    )
+    part: dict[str, Any] = {
+        "realtime_factor_pick_and_place": factors,
+        "realtime_factor_pick_and_place_cpu": cpu_factors,
+        "controller_step_ms_pick_and_place": steps,
+        "realtime_pick_and_place_settings": {
+            "scenario": "diagrams/pick_and_place.yaml, seed 0",
+            "control_period_s": scenario.control_period,
+            "plant_time_step_s": scenario.robot.plant_time_step,
+            "episode_s": episode_s,
+            "runs": REALTIME_PICK_RUNS,
+            "target": REALTIME_PICK_TARGET,
+        },
+    }
+    if errors:
+        part["realtime_pick_and_place_notes"] = errors
     return part
 
 
@@ -1018,19 +1197,50 @@ def policy_section(repeats: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 
 
+def render_markdown(output: dict[str, Any], parts: dict[str, dict[str, Any]], command: str) -> str:
+    """The tables bench prints, as a markdown page: one ``##`` heading per section (its name),
+    its text in a fenced block, under a line naming the command and the machine."""
+    info = output["machine"]
+    lines = [
+        "# maples-drake bench",
+        "",
+        f"Written by `{command}` on {info['platform']} ({info['cpu_count']} CPUs), "
+        f"Python {info['python']}, drake {info['drake']}, {output['repeats']} repeats.",
+    ]
+    for name, part in parts.items():
+        lines += ["", f"## {name}", "", "```text", SECTIONS[name].render(part), "```"]
+    return "\n".join(lines) + "\n"
+
+
+def _check_markdown_path(path: str) -> Path:
+    """``--markdown PATH``: checked before anything is timed (its folder must exist)."""
+    from maples_drake.base.errors import InputError
+
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(f"--markdown: {path} is a directory", source="arguments")
+    if not target.parent.is_dir():
+        raise InputError(f"--markdown: folder {target.parent} does not exist", source="arguments")
+    return target
+
+
 def run_bench(
     as_json: bool,
     repeats: int,
     only: str | None = None,
     controllers: Sequence[str] | None = None,
+    markdown: str | None = None,
 ) -> int:
-    """``maples-drake bench [--json] [--repeats R] [--only S,...] [--controller C ...]``: runs the
-    sections (every one, or those named), prints, returns 0. ``controllers`` go to the sections
-    that time controllers."""
+    """``maples-drake bench [--json] [--repeats R] [--only S,...] [--controller C ...]
+    [--markdown PATH]``: runs the sections (every one, or those named), prints, returns 0.
+    ``controllers`` go to the sections that time controllers; ``markdown`` also writes the
+    printed tables to that file (:func:`render_markdown`, atomically)."""
     from maples_drake.base.errors import InputError
+    from maples_drake.base.files import atomic_write_text
 
     if repeats < 1:
         raise InputError(f"--repeats must be ≥ 1, got {repeats}", source="arguments")
+    markdown_path = _check_markdown_path(markdown) if markdown else None
     names = list(SECTIONS) if not only else [n.strip() for n in only.split(",") if n.strip()]
     unknown = [n for n in names if n not in SECTIONS]
     if unknown or not names:
@@ -1059,4 +1269,16 @@ def run_bench(
             print()
             print(SECTIONS[name].render(part))
     sys.stdout.flush()
+    if markdown_path is not None:
+        command = "maples-drake bench" + "".join(
+            [f" --only {','.join(names)}" if only else "", f" --repeats {repeats}"]
+            + [f" --controller {c}" for c in controllers or ()]
+            + [f" --markdown {markdown}"]
+        )
+        try:
+            atomic_write_text(markdown_path, render_markdown(output, parts, command))
+        except OSError as error:
+            raise InputError(
+                f"--markdown: cannot write {markdown}: {error}", source="arguments"
+            ) from error
     return 0

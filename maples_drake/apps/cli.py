@@ -43,6 +43,24 @@ def _add_controller_argument(parser: argparse.ArgumentParser, what: str, *, many
     )
 
 
+def _add_bag_arguments(parser: argparse.ArgumentParser, what: str | None) -> None:
+    """``--operator-bag FILE`` (when ``what``), ``--topic T`` and ``--child-frame F``."""
+    if what is not None:
+        parser.add_argument("--operator-bag", metavar="BAG", help=f"operator recording: {what}")
+    parser.add_argument(
+        "--topic",
+        metavar="T",
+        help="the bag's topic of the operator pose (PoseStamped, TransformStamped, TFMessage or"
+        " Odometry), e.g. /vr/right_controller/pose",
+    )
+    parser.add_argument(
+        "--child-frame",
+        metavar="F",
+        help="the operator's child frame on a TFMessage topic (default: the scenario's"
+        " operator.child_frame)",
+    )
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     from maples_drake.solver.problem_io import run_solve
 
@@ -53,7 +71,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from maples_drake.apps.bench import run_bench
 
     return run_bench(
-        as_json=args.json, repeats=args.repeats, only=args.only, controllers=args.controller
+        as_json=args.json,
+        repeats=args.repeats,
+        only=args.only,
+        controllers=args.controller,
+        markdown=args.markdown,
     )
 
 
@@ -64,9 +86,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         args.scenario,
         controller=args.controller,
         operator_csv=args.operator_csv,
+        operator_bag=args.operator_bag,
+        topic=args.topic,
+        child_frame=args.child_frame,
         out_dir=args.out,
         meshcat=args.meshcat,
         html=args.html,
+        mcap=args.mcap,
     )
     print(summary(metrics, out))
     return 0
@@ -200,7 +226,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     recordings = None
     if args.demos:
         recordings = load_recordings(
-            args.demos, scenario, max_goal_distance=config.max_goal_distance
+            args.demos,
+            scenario,
+            max_goal_distance=config.max_goal_distance,
+            topic=args.topic,
+            child_frame=args.child_frame,
         )
     out = args.out or f"out/train_{scenario.name}"
     result = train(
@@ -267,7 +297,34 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         input_kind=args.input,
         port=args.port,
         html=args.html,
+        mcap=args.mcap,
+        foxglove_port=args.foxglove_port if args.foxglove else None,
     )
+    return 0
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from maples_drake.apps.study import run_study
+
+    run_study(
+        args.study,
+        args.participant,
+        studies_dir=args.studies,
+        resume=args.resume,
+        host=args.host,
+        port=args.port,
+        token=args.token,
+        input_kind=args.input,
+        udp_port=args.udp_port,
+    )
+    return 0
+
+
+def _cmd_study_report(args: argparse.Namespace) -> int:
+    from maples_drake.evaluation.study_report import write_report
+
+    report, _ = write_report(args.studies_dir, args.out)
+    print(f"{report} (tidy tables trials.csv, answers.csv; figures/ beside it)")
     return 0
 
 
@@ -285,7 +342,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         replay=args.replay,
         controllers=args.controller,
         scenario=args.scenario,
-        only=args.experiment,
+        only=args.experiment or None,
+        replay_mcap=args.mcap,
     )
     print(summary(numbers, out))
     if safety_violations(numbers):
@@ -334,26 +392,32 @@ def _cmd_export_policy(args: argparse.Namespace) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
+    from maples_drake.evaluation.experiments import EXPERIMENTS as EXPERIMENT_NAMES
+
     parser = _Parser(prog="maples-drake", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON (spec 7)")
+    solve = commands.add_parser("solve", help="solve one MPC problem given as JSON")
     solve.add_argument("problem", help="PROBLEM.json")
     solve.set_defaults(run=_cmd_solve)
 
-    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario (spec 7)")
+    simulate = commands.add_parser("simulate", help="simulate one episode of a scenario")
     simulate.add_argument("scenario", help="SCENARIO.yaml")
     _add_controller_argument(simulate, "the controller (default: the scenario's)", many=False)
     simulate.add_argument("--operator-csv", help="operator trajectory CSV (t,x,y,z) to replay")
+    _add_bag_arguments(simulate, "a ROS bag (.bag, ROS 2 folder, .db3, .mcap) to replay")
     simulate.add_argument("--out", help="output directory (default out/<scenario>_<controller>)")
     simulate.add_argument(
         "--meshcat", action="store_true", help="show live in Meshcat, save replay"
     )
     simulate.add_argument("--html", help="write a self-contained Meshcat replay to this file")
+    simulate.add_argument(
+        "--mcap", action="store_true", help="also write OUT/episode.mcap (for Foxglove)"
+    )
     simulate.set_defaults(run=_cmd_simulate)
 
     generate = commands.add_parser(
-        "generate", help="Hamiltonian training data by Algorithm 1 (spec 5) into an .npz"
+        "generate", help="Hamiltonian training data by Algorithm 1 into an .npz"
     )
     generate.add_argument("scenario", help="SCENARIO.yaml")
     generate.add_argument("--out", required=True, help="DATASET.npz to write")
@@ -375,7 +439,7 @@ def make_parser() -> argparse.ArgumentParser:
     generate.add_argument("--quiet", action="store_true", help="no progress bar")
     generate.set_defaults(run=_cmd_generate)
 
-    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1 (spec 5)")
+    train = commands.add_parser("train", help="train the MAPLES policy by Algorithm 1")
     train.add_argument("scenario", help="SCENARIO.yaml")
     train.add_argument("--out", help="run directory (default out/train_<scenario>)")
     train.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
@@ -389,8 +453,10 @@ def make_parser() -> argparse.ArgumentParser:
         "--demos",
         nargs="+",
         metavar="PATH",
-        help="operator recordings to train on: CSV files (t,x,y,z) or folders of them (their *.csv)",
+        help="operator recordings to train on: CSV files (t,x,y,z), ROS bags (.bag, ROS 2"
+        " folders, .db3, .mcap; with --topic) or folders of them",
     )
+    _add_bag_arguments(train, None)
     train.add_argument(
         "--synthetic-fraction",
         type=float,
@@ -475,7 +541,53 @@ def make_parser() -> argparse.ArgumentParser:
     )
     teleop.add_argument("--port", type=int, help="UDP port of --input udp (default: scenario's)")
     teleop.add_argument("--html", help="record the session as a self-contained replay here")
+    teleop.add_argument(
+        "--mcap", metavar="FILE", help="also write the session as an episode.mcap here (Foxglove)"
+    )
+    teleop.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="also stream the live loop to Foxglove (WebSocket on 127.0.0.1; needs foxglove-sdk)",
+    )
+    teleop.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=8765,
+        help="port of --foxglove (default 8765; 0: any free port, printed)",
+    )
     teleop.set_defaults(run=_cmd_teleop)
+
+    study = commands.add_parser(
+        "study", help="run one participant of a user study (STUDY.yaml) on a local web page"
+    )
+    study.add_argument("study", help="STUDY.yaml")
+    study.add_argument("--participant", required=True, help="participant id, e.g. P07")
+    study.add_argument("--resume", action="store_true", help="continue a participant's session")
+    study.add_argument(
+        "--studies", default="studies", help="participant folders (default studies/)"
+    )
+    study.add_argument(
+        "--host", default="127.0.0.1", help="page address (default 127.0.0.1; others need a token)"
+    )
+    study.add_argument("--port", type=int, default=8700, help="page port (0: any free one)")
+    study.add_argument(
+        "--token", help="the page's token (default: random when --host is not local)"
+    )
+    study.add_argument(
+        "--input",
+        choices=("meshcat", "udp"),
+        default="meshcat",
+        help="page keys/gamepad or UDP poses",
+    )
+    study.add_argument("--udp-port", type=int, help="UDP port of --input udp (default: scenario's)")
+    study.set_defaults(run=_cmd_study)
+
+    study_report = commands.add_parser(
+        "study-report", help="statistics, tidy tables and figures of a user study's participants"
+    )
+    study_report.add_argument("studies_dir", help="the folder of participant folders")
+    study_report.add_argument("--out", help="output folder (default STUDIES_DIR/report)")
+    study_report.set_defaults(run=_cmd_study_report)
 
     from maples_drake.apps.send_poses import add_arguments as add_send_poses_arguments
 
@@ -508,15 +620,21 @@ def make_parser() -> argparse.ArgumentParser:
         " EXPERIMENT/CONTROLLER/INDEX (operator index), any part * (e.g. noise/mpc/3,"
         " '*/policy/0' for the first of each experiment); repeatable",
     )
+    evaluate.add_argument(
+        "--mcap",
+        action="store_true",
+        help="with --replay, also write each replayed episode as an .mcap beside its replay",
+    )
     _add_controller_argument(
         evaluate, "evaluate only these controllers, repeatable (default: every one)", many=True
     )
     evaluate.add_argument(
         "--experiment",
         action="append",
+        default=[],
         metavar="NAME",
-        help="run only these experiments, repeatable (tracking, noise, novel, rotated,"
-        " surrogates, packed, obstacle, yaw, moving, tuning; default: every one)",
+        help="run only these experiments, repeatable (default: every one): "
+        + ", ".join(n for n in EXPERIMENT_NAMES if n != "computation"),
     )
     evaluate.set_defaults(run=_cmd_evaluate)
 
@@ -532,9 +650,14 @@ def make_parser() -> argparse.ArgumentParser:
     soak.add_argument("--out", default="out/soak.json", help="report file (JSON)")
     soak.set_defaults(run=_cmd_soak)
 
-    bench = commands.add_parser("bench", help="timing figures measured in one run (spec 9)")
+    bench = commands.add_parser("bench", help="timing figures measured in one run")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=50, help="timed repeats per figure")
+    bench.add_argument(
+        "--markdown",
+        metavar="PATH",
+        help="also write the printed tables to this markdown file (e.g. docs/results/bench.md)",
+    )
     bench.add_argument(
         "--only",
         metavar="SECTION[,SECTION]",

@@ -19,10 +19,27 @@ from typing import Any
 
 import numpy as np
 
-from maples_drake.assembly.schema import Policy, RobotConfig, Scenario
+from maples_drake.assembly.schema import (
+    GripperConfig,
+    Policy,
+    RecordingFrame,
+    RobotConfig,
+    Scenario,
+)
 from maples_drake.base.errors import InputError
+from maples_drake.model.bags import FrameTransform
 from maples_drake.model.goals import ConstantVelocityGoals, GoalMotion, read_goals_csv
-from maples_drake.model.robot import Arm, load_arm, pick_goals, table_plane
+from maples_drake.model.gripper import Gripper, load_gripper
+from maples_drake.model.robot import (
+    Arm,
+    block_centres,
+    drop_box_inside,
+    drop_box_position,
+    load_arm,
+    pick_goals,
+    table_plane,
+    with_tool_point,
+)
 from maples_drake.policy.network import (
     FORMATS,
     PolicyWeights,
@@ -40,6 +57,16 @@ from maples_drake.solver.ocp_yaw import YawWeights
 # ---------------------------------------------------------------------------------------------
 
 
+def recording_frame(frame: RecordingFrame) -> FrameTransform:
+    """``operator.frame`` as the bag reader's :class:`~maples_drake.model.bags.FrameTransform`
+    (its rotation from ``quaternion_xyzw`` when given, else from ``rpy_deg``)."""
+    if frame.quaternion_xyzw:
+        return FrameTransform.from_quaternion(
+            frame.translation, frame.quaternion_xyzw, frame.frame_id
+        )
+    return FrameTransform.from_rpy(frame.translation, np.radians(frame.rpy_deg), frame.frame_id)
+
+
 def arm(robot: RobotConfig) -> Arm:
     """The loaded and checked arm of a ``robot:`` section (cached per model settings).
 
@@ -53,6 +80,34 @@ def arm(robot: RobotConfig) -> Arm:
         tool_frame=robot.tool_frame,
         home_positions=robot.home_positions,
     )
+
+
+def gripper(config: GripperConfig | None) -> Gripper | None:
+    """The loaded and checked gripper of a ``gripper:`` section, or None without one.
+
+    Raises:
+        InputError: naming the ``gripper.*`` field (see
+            :func:`maples_drake.model.gripper.load_gripper`).
+    """
+    if config is None:
+        return None
+    return load_gripper(
+        config.model,
+        packages=config.packages,
+        attach_frame=config.attach_frame,
+        tcp_frame=config.tcp_frame,
+        max_width=config.max_width,
+        max_force=config.max_force,
+        speed=config.speed,
+    )
+
+
+def tool_arm(scenario: Scenario) -> Arm:
+    """The arm as the controllers see it: its tool point the gripper's TCP when the scenario has a
+    gripper (:func:`maples_drake.model.robot.with_tool_point`), else the arm itself."""
+    loaded = gripper(scenario.gripper)
+    the_arm = arm(scenario.robot)
+    return the_arm if loaded is None else with_tool_point(the_arm, loaded.X_AC)
 
 
 def home_tool_position(robot: RobotConfig) -> np.ndarray:
@@ -92,7 +147,10 @@ def goal_positions(scenario: Scenario) -> np.ndarray:
     if scenario.goals_csv:
         return goal_motion(scenario).first_positions()
     if not scenario.goals:
-        return pick_goals(arm(scenario.robot).scene_offset)
+        offset = arm(scenario.robot).scene_offset
+        # With a gripper the goals are grasp points: the TCP between the fingertips at a block's
+        # centre; without one, the tool touches the block's top face.
+        return pick_goals(offset) if scenario.gripper is None else block_centres(offset)
     return np.array([g.position for g in scenario.goals], dtype=float)
 
 
@@ -122,6 +180,61 @@ def goals_move(scenario: Scenario) -> bool:
     return bool(scenario.goals_csv) or any(any(g.velocity) for g in scenario.goals)
 
 
+def pick_and_place_phases(scenario: Scenario) -> bool:
+    """Whether the goal set follows the task's phase: a gripper, free blocks and
+    ``pick_and_place.phases``."""
+    return (
+        scenario.gripper is not None
+        and scenario.robot.free_blocks
+        and scenario.pick_and_place.phases
+    )
+
+
+def free_block_yaws(scenario: Scenario) -> np.ndarray | None:
+    """(B,) how far each free block is turned about the vertical (rad): in yaw mode, its goal's
+    grasp yaw (``goals[i].yaw_deg``, the rotated scene of ``diagrams/pick_rotated_blocks.yaml``),
+    so that the fingers must line up with the block's faces; None (as the scene file stands
+    them) without free blocks, out of yaw mode or with the default goals."""
+    if not (scenario.robot.free_blocks and scenario.yaw.enabled and scenario.goals):
+        return None
+    return goal_yaws(scenario)
+
+
+#: A place goal's grasp symmetry in yaw mode: a cube goes into the box at any of four yaws.
+PLACE_SYMMETRY = 4
+
+
+#: Default place goal: this far (m) above the drop box opening's centre, so that a held 5 cm
+#: block (its centre at the TCP) clears the box's walls.
+PLACE_HEIGHT_ABOVE_BOX = 0.05
+
+
+def place_goals(scenario: Scenario) -> np.ndarray:
+    """(P, 3) where a held block goes (m, W): ``place_goals``, or above the drop box opening."""
+    if scenario.place_goals:
+        return np.array(scenario.place_goals, dtype=float).reshape(-1, 3)
+    offset = arm(scenario.robot).scene_offset
+    return (drop_box_position(offset) + [0.0, 0.0, PLACE_HEIGHT_ABOVE_BOX])[None]
+
+
+def place_region(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` corners (m, W) of the box in which a released block counts as placed:
+    the drop box's inside for the default place goal and for place goals that are all over the
+    box's inside (x and y); else a 0.18 m square column under the first place goal, from the
+    table up to 5 cm above it."""
+    offset = arm(scenario.robot).scene_offset
+    inside = drop_box_inside(offset)
+    goals = place_goals(scenario)
+    over_box = np.all((goals[:, :2] >= inside[0][:2]) & (goals[:, :2] <= inside[1][:2]))
+    if not scenario.place_goals or over_box:
+        return inside
+    goal = place_goals(scenario)[0]
+    half = np.array([0.09, 0.09, 0.0])
+    lower, upper = goal - half, goal + half + [0.0, 0.0, 0.05]
+    lower[2] = float(offset[2])
+    return lower, upper
+
+
 # ---------------------------------------------------------------------------------------------
 # The optimal control problem and its solver
 # ---------------------------------------------------------------------------------------------
@@ -135,14 +248,17 @@ def cost_matrices(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 def mpc_constraints(scenario: Scenario) -> Constraints:
     """The MPC's constraints in the solver's form: the table plane (raised by
-    ``constraints.table_clearance``) first when on, then the planes (normalised), the ellipsoids
-    and the speed box ``u_max``."""
+    ``constraints.table_clearance``, and with a gripper by how far its fingertips reach beyond
+    the TCP, so that they stay off the table) first when on, then the planes (normalised), the
+    ellipsoids and the speed box ``u_max``."""
     c = scenario.constraints
     normals, offsets = [], []
     if c.table:
         n, d = table_plane()
         normals.append(n)
-        offsets.append(d + c.table_clearance)
+        loaded = gripper(scenario.gripper)
+        reach = 0.0 if loaded is None else loaded.fingertip_reach
+        offsets.append(d + c.table_clearance + reach)
     for plane in c.planes:
         n = np.asarray(plane.normal, dtype=float)
         norm = np.linalg.norm(n)

@@ -1,4 +1,4 @@
-"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.schema.Scenario` (spec 6).
+"""The one builder of the MAPLES diagram from a :class:`~maples_drake.assembly.schema.Scenario` (docs/architecture.md, 'The diagram').
 
 ::
 
@@ -9,7 +9,7 @@
                                 └────────────────────────┤                                    ▼
                                         tool_position ◀──┴── ToolSensor ◀── MultibodyPlant (arm)
 
-In yaw mode (the scenario's ``yaw.enabled``; README "Orientation (yaw)") the same blocks carry
+In yaw mode (the scenario's ``yaw.enabled``; docs/orientation.md) the same blocks carry
 the yaw too: the operator's yaw into the estimator (with the tool sensor's ``tool_yaw``), the
 goal weight's grasp yaws, the controller's yaw inputs and ``tool_yaw_rate_command`` (a constant 0
 when the block has none), the safety stage's yaw-rate rule and the velocity stage's turn.
@@ -31,7 +31,14 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem, System
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    OutputPort,
+    System,
+)
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
@@ -41,6 +48,7 @@ from pydrake.systems.primitives import (
 
 from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.schema import Scenario
+from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import wrap
 from maples_drake.model.episode import EpisodeLog
 from maples_drake.model.goals import GOAL_ROW, select_predicted_goals_into, split_goals_vector
@@ -48,9 +56,11 @@ from maples_drake.model.operators import (
     OperatorTrajectory,
     carry_with_goal,
     read_operator_csv,
+    synthetic_pick_and_place,
     synthetic_reach,
 )
 from maples_drake.solver.ocp import select_goals
+from maples_drake.systems.contact_monitor import GripperContactForces
 from maples_drake.systems.controllers.base import StepTimer
 from maples_drake.systems.goal_source import GoalSource
 from maples_drake.systems.goal_weight import GoalWeight
@@ -58,6 +68,7 @@ from maples_drake.systems.kalman_estimator import KalmanEstimator
 from maples_drake.systems.operator_source import OperatorSource
 from maples_drake.systems.robot_plant import Robot, add_robot
 from maples_drake.systems.safety import SafetyStage
+from maples_drake.systems.task_phase import ObjectPositionSource, PickPlacePhase
 
 
 def make_controller(scenario: Scenario, name: str | None = None) -> System:
@@ -98,8 +109,19 @@ def make_safety_stage(scenario: Scenario) -> SafetyStage:
 
 def goal_grasps(scenario: Scenario, num_goals: int) -> tuple[np.ndarray, np.ndarray]:
     """(G,) grasp yaws ψ_g (rad) and (G,) symmetries n of ``num_goals`` goal slots: the
-    scenario's when it has that many goals, else 0 and 1 (a goal source of another size)."""
+    scenario's when it has that many goals; with the pick-and-place phase's slots (the blocks,
+    then the place goals) the blocks' and, for each place goal, yaw 0 with
+    :data:`~maples_drake.assembly.arguments.PLACE_SYMMETRY`; else 0 and 1 (a goal source of
+    another size)."""
     yaws, symmetries = arguments.goal_yaws(scenario), arguments.goal_symmetries(scenario)
+    places = num_goals - len(yaws)
+    if arguments.pick_and_place_phases(scenario) and places == len(arguments.place_goals(scenario)):
+        # The phase's goal slots: the blocks (their grasp yaws), then the place goals (a cube
+        # goes in at any of four yaws: no turn back to one of them).
+        yaws = np.concatenate([yaws, np.zeros(places)])
+        symmetries = np.concatenate(
+            [symmetries, np.full(places, arguments.PLACE_SYMMETRY, dtype=int)]
+        )
     if len(yaws) != num_goals:
         return np.zeros(num_goals), np.ones(num_goals, dtype=int)
     return yaws, symmetries
@@ -121,6 +143,9 @@ def add_scenario_robot(
     return add_robot(
         builder,
         arm=arguments.arm(config),
+        gripper=arguments.gripper(scenario.gripper),
+        free_blocks=config.free_blocks,
+        block_yaws=arguments.free_block_yaws(scenario),
         stiffness=stiffness,
         damping=damping,
         control_period=scenario.control_period,
@@ -136,26 +161,82 @@ def add_scenario_robot(
 
 
 def intended_goal_index(scenario: Scenario) -> int:
-    """The synthetic operator's goal: the scenario's, or drawn from its seed."""
-    goal = scenario.operator.synthetic.goal
+    """The synthetic operator's goal: the first block a pick-and-place operator picks
+    (``operator.synthetic.blocks``), else the scenario's goal, or one drawn from its seed."""
+    synthetic = scenario.operator.synthetic
+    if synthetic.task == "pick_and_place" and synthetic.blocks:
+        return synthetic.blocks[0]
+    goal = synthetic.goal
     if goal >= 0:
         return goal
     rng = np.random.default_rng([scenario.seed, 7])
     return int(rng.integers(len(arguments.goal_positions(scenario))))
 
 
+def read_scenario_bag(
+    scenario: Scenario,
+    path: str | Path | None = None,
+    *,
+    topic: str | None = None,
+    child_frame: str | None = None,
+) -> OperatorTrajectory:
+    """An operator recording from a ROS bag (:func:`maples_drake.model.bags.read_operator_bag`)
+    in the scenario's recording frame (``operator.frame``), with the yaw in yaw mode. ``path``,
+    ``topic`` and ``child_frame`` default to ``operator.bag``, ``operator.topic`` and
+    ``operator.child_frame``.
+
+    Raises:
+        InputError: no topic given, or the bag's (naming the file and topic).
+    """
+    from maples_drake.model.bags import read_operator_bag
+
+    operator = scenario.operator
+    topic = topic or operator.topic
+    if not topic:
+        raise InputError("a bag recording needs the topic of the operator pose", field="--topic")
+    return read_operator_bag(
+        path or operator.bag,
+        topic,
+        frame=arguments.recording_frame(operator.frame),
+        child_frame=child_frame or operator.child_frame,
+        yaw=scenario.yaw.enabled,
+    )
+
+
 def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
-    """The scenario's operator: its CSV, or a seeded synthetic reach from the home tool position.
+    """The scenario's operator: its CSV, its bag (:func:`read_scenario_bag`), or a seeded
+    synthetic reach from the home tool position (a synthetic pick and place, with its grip
+    channel, for ``operator.synthetic.task: pick_and_place``: the blocks of
+    :func:`picked_goals`, each to the place goal of :func:`place_goals_in_turn`).
 
     With moving goals the synthetic reach is carried along with its goal
     (:func:`~maples_drake.model.operators.carry_with_goal`): the operator reaches for the block, then
     follows it; with static goals it is the static reach itself."""
     if scenario.operator.csv:
         return read_operator_csv(scenario.operator.csv)
+    if scenario.operator.bag:
+        return read_scenario_bag(scenario)
     s = scenario.operator.synthetic
     start = (
-        np.array(s.start, dtype=float) if s.start else arguments.home_tool_position(scenario.robot)
+        np.array(s.start, dtype=float) if s.start else arguments.tool_arm(scenario).p_WT_home.copy()
     )
+    if s.task == "pick_and_place":
+        picked = picked_goals(scenario)
+        return synthetic_pick_and_place(
+            start,
+            arguments.goal_positions(scenario)[picked],
+            place_goals_in_turn(scenario, len(picked)),
+            seed=scenario.seed,
+            mean_speed=s.mean_speed,
+            stop_distance=tuple(s.stop_distance),
+            curvature=tuple(s.curvature),
+            pauses=s.pauses,
+            lead_time=s.lead_time,
+            hold_time=s.hold_time,
+            tremor_std=s.tremor_std,
+            grip_ramp=s.grip_ramp,
+            carry_height=s.carry_height,
+        )
     index = intended_goal_index(scenario)
     goal = arguments.goal_positions(scenario)[index]
     reach = synthetic_reach(
@@ -179,6 +260,66 @@ def make_operator_trajectory(scenario: Scenario) -> OperatorTrajectory:
         lead_time=s.lead_time,
         hold_time=s.hold_time,
     )
+
+
+def picked_goals(scenario: Scenario) -> list[int]:
+    """The goals a pick-and-place synthetic operator picks, in order: ``operator.synthetic.
+    blocks``, or the intended goal alone (:func:`intended_goal_index`)."""
+    return list(scenario.operator.synthetic.blocks) or [intended_goal_index(scenario)]
+
+
+def place_goals_in_turn(scenario: Scenario, count: int) -> np.ndarray:
+    """(count, 3) where the k-th picked block goes: the scenario's place goals in turn (m, W)."""
+    places = arguments.place_goals(scenario)
+    return places[np.arange(count) % len(places)]
+
+
+def block_indices(robot: Robot) -> list[int]:
+    """The free blocks' body indices in the plant, block 1 first."""
+    return [int(body.index()) for body in robot.blocks]
+
+
+def add_pick_place_phase(
+    builder: DiagramBuilder, scenario: Scenario, robot: Robot, grip: OutputPort
+) -> PickPlacePhase:
+    """Adds the pick-and-place goal source (named ``goals``): a
+    :class:`~maples_drake.systems.task_phase.PickPlacePhase` on the gripper's measured width, the
+    grip command and the TCP, fed the blocks' positions by an
+    :class:`~maples_drake.systems.task_phase.ObjectPositionSource` (``perception``: the
+    scenario's ``pick_and_place`` noise and latency, seeded by ``seed``)."""
+    settings = scenario.pick_and_place
+    period = scenario.control_period
+    perception = builder.AddNamedSystem(
+        "perception",
+        ObjectPositionSource(
+            body_indices=block_indices(robot),
+            period=period,
+            latency_steps=settings.perception_latency_steps,
+            noise_std=settings.perception_noise_std,
+            seed=scenario.seed,
+        ),
+    )
+    builder.Connect(robot.body_poses, perception.GetInputPort("body_poses"))
+    phase = builder.AddNamedSystem(
+        "goals",
+        PickPlacePhase(
+            num_objects=len(robot.blocks),
+            place_goals=arguments.place_goals(scenario),
+            period=period,
+            closed_width=0.0,
+            width_margin=settings.width_margin,
+            settle_time=settings.settle_time,
+            grasp_radius=settings.grasp_radius,
+            place_region=arguments.place_region(scenario),
+        ),
+    )
+    builder.Connect(
+        perception.GetOutputPort("object_positions"), phase.GetInputPort("object_positions")
+    )
+    builder.Connect(robot.tool_position, phase.GetInputPort("tool_position"))
+    builder.Connect(robot.gripper_width, phase.GetInputPort("gripper_width"))
+    builder.Connect(grip, phase.GetInputPort("grip_command"))
+    return phase
 
 
 def make_goal_source(scenario: Scenario) -> GoalSource:
@@ -249,7 +390,7 @@ def build_diagram(
     robot_positions: np.ndarray | None = None,
     goal_source: LeafSystem | None = None,
 ) -> MaplesDiagram:
-    """Builds the full diagram of spec section 6 from a scenario.
+    """Builds the full diagram (docs/architecture.md, 'The diagram') from a scenario.
 
     Args:
         scenario: every tunable number.
@@ -317,7 +458,38 @@ def build_diagram(
             **yaw_settings,
         ),
     )
-    goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
+    grip = None  # the grip command, 0 open … 1 closed (with a gripper)
+    if robot.grip_command is not None:
+        if source.HasOutputPort("grip_command"):
+            grip = source.GetOutputPort("grip_command")
+        else:  # an operator without a grip channel: the gripper stays open
+            grip = builder.AddNamedSystem("no_grip", ConstantVectorSource([0.0])).get_output_port()
+        builder.Connect(grip, robot.grip_command)
+    objects = None  # the free bodies' true positions, logged (objects.csv, the metrics)
+    if robot.blocks:
+        objects = builder.AddNamedSystem(
+            "objects", ObjectPositionSource(body_indices=block_indices(robot), period=period)
+        )
+        builder.Connect(robot.body_poses, objects.GetInputPort("body_poses"))
+    contact = None  # the gripper's contact force on each block (clumsiness before a close)
+    if robot.blocks and robot.gripper_instance is not None:
+        plant = robot.plant
+        contact = builder.AddNamedSystem(
+            "gripper_contact",
+            GripperContactForces(
+                plant=plant,
+                gripper_bodies=[int(b) for b in plant.GetBodyIndices(robot.gripper_instance)],
+                object_bodies=block_indices(robot),
+            ),
+        )
+        builder.Connect(
+            plant.get_contact_results_output_port(), contact.GetInputPort("contact_results")
+        )
+    phased = goal_source is None and arguments.pick_and_place_phases(scenario)
+    if phased:  # pick and place: the goal set follows the task's phase
+        goals = add_pick_place_phase(builder, scenario, robot, grip)
+    else:
+        goals = builder.AddNamedSystem("goals", goal_source or make_goal_source(scenario))
     num_goals = goals.GetOutputPort("goals").size() // GOAL_ROW
     rotations = arguments.goal_rotations(scenario)
     grasps = {}
@@ -353,7 +525,7 @@ def build_diagram(
         "nearest_goal": goal_weight.GetOutputPort("nearest_goal"),
         "nearest_goal_rotation": goal_weight.GetOutputPort("nearest_goal_rotation"),
     }
-    if yaw:  # the yaw mode's operator yaw, tool yaw and their reference (README "Orientation")
+    if yaw:  # the yaw mode's operator yaw, tool yaw and their reference (docs/orientation.md)
         if source.HasOutputPort("operator_yaw"):
             operator_yaw = source.GetOutputPort("operator_yaw")
         else:  # a live or streamed source without yaw: no yaw input
@@ -393,12 +565,24 @@ def build_diagram(
         "command": safety.GetOutputPort("sent_velocity_command"),
         "stage_status": robot.status,
         "safety_counts": safety.GetOutputPort("safety_counts"),
+        "joints": robot.robot_state,  # [q; v] of the arm: episode.mcap draws its links from q
     }
     for spec in controller_registry.LOGGED_PORTS:  # the MPC's solver_status, the guard's status
         if block.HasOutputPort(spec.name):
             logs[spec.name] = block.GetOutputPort(spec.name)
-    if goal_source is not None or arguments.goals_move(scenario):  # the episode's goal path
+    if goal_source is not None or phased or arguments.goals_move(scenario):  # the goal path
         logs["goals"] = goals.GetOutputPort("goals")
+    if grip is not None:
+        logs.update(grip=grip, gripper_width=robot.gripper_width)
+    if objects is not None:
+        logs.update(
+            objects=objects.GetOutputPort("object_positions"),
+            object_yaws=objects.GetOutputPort("object_yaws"),
+        )
+    if phased:
+        logs["phase"] = goals.GetOutputPort("phase")
+    if contact is not None:
+        logs["gripper_contact"] = contact.GetOutputPort("forces")
     if yaw:
         logs.update(
             operator_yaw=operator_yaw,
@@ -551,9 +735,33 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
     start = time.perf_counter()
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    wall = time.perf_counter() - start
+    return context_result(maples, context, time.perf_counter() - start, duration)
+
+
+def context_result(
+    maples: MaplesDiagram, context: Context, wall: float, duration: float
+) -> SimulationResult:
+    """The :class:`SimulationResult` of what ``maples``'s logs hold in its root ``context``
+    after a run of ``duration`` simulated seconds in ``wall`` seconds (:func:`simulate`'s end; a
+    live run that advances its own ``Simulator`` in chunks ends with it too)."""
     data = maples.logs.data(context)
-    t = maples.logs.times(context)
+    return simulation_result(
+        maples, data, maples.logs.times(context), wall_time_s=wall, simulated_time_s=duration
+    )
+
+
+def simulation_result(
+    maples: MaplesDiagram,
+    data: dict[str, np.ndarray],
+    t: np.ndarray,
+    *,
+    wall_time_s: float,
+    simulated_time_s: float,
+) -> SimulationResult:
+    """The :class:`SimulationResult` of the logged samples of a run of ``maples``: ``data``
+    (:meth:`DiagramLogs.data`, each channel (T, size)) at the times ``t`` (T,). :func:`simulate`
+    builds its result so, and so does a live run that drains its log in chunks (``teleop``)."""
+    wall, duration = wall_time_s, simulated_time_s
     goals = data.get("goals")  # (T, G·7) when the goals change over time
     if goals is None:
         goal_fields = {"goals": arguments.goal_positions(maples.scenario)}
@@ -566,7 +774,7 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
             "goal_valid": valid.reshape(len(t), -1),
         }
     yaw_fields = {}
-    if "robot_yaw" in data:  # yaw mode (README "Orientation (yaw)")
+    if "robot_yaw" in data:  # yaw mode (docs/orientation.md)
         num_goals = len(np.atleast_2d(goal_fields["goals"]))
         goal_yaws, goal_symmetries = goal_grasps(maples.scenario, num_goals)
         yaw_fields = dict(
@@ -577,6 +785,22 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
             goal_yaws=goal_yaws,
             goal_symmetry=goal_symmetries,
         )
+    pick_fields = {}
+    if "grip" in data:  # a gripper
+        pick_fields.update(grip=data["grip"][:, 0], gripper_width=data["gripper_width"][:, 0])
+    if "objects" in data:  # free bodies
+        robot = maples.robot
+        pick_fields.update(
+            objects=data["objects"].reshape(len(t), -1, 3),
+            object_yaws=data["object_yaws"],
+            object_names=tuple(
+                robot.plant.GetModelInstanceName(body.model_instance()) for body in robot.blocks
+            ),
+        )
+    if "phase" in data:
+        pick_fields["phase"] = data["phase"]
+    if "gripper_contact" in data:
+        pick_fields["gripper_contact"] = data["gripper_contact"]
     log = EpisodeLog(
         t=t,
         operator=data["operator"],
@@ -587,10 +811,12 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         weight=episode_weight(maples.scenario, data["reference"][:, :3], goals),
         controller_ms=data["controller_ms"][:, 0],
         constraint_violation=_violation(maples.scenario, data["robot"]),
+        joint_positions=data["joints"][:, : maples.robot.arm.num_joints],
         dt=maples.scenario.control_period,
         controller=maples.controller_name,
         **goal_fields,
         **yaw_fields,
+        **pick_fields,
     )
     logged = {s.name: data[s.name] for s in controller_registry.LOGGED_PORTS if s.name in data}
     return SimulationResult(
@@ -602,6 +828,33 @@ def simulate(maples: MaplesDiagram, *, duration: float | None = None) -> Simulat
         data.get("yaw_safety_counts"),
         logged,
     )
+
+
+def episode_pick_and_place(log: EpisodeLog, scenario: Scenario) -> dict | None:
+    """The pick-and-place metrics of an episode with free bodies and a gripper
+    (:func:`maples_drake.model.pick_and_place.pick_and_place_metrics`, the place region of
+    :func:`~maples_drake.assembly.arguments.place_region`), plus the phase block's own counts
+    when it ran; None for an episode without them."""
+    from maples_drake.model.pick_and_place import ObjectLog, pick_and_place_metrics
+    from maples_drake.systems.task_phase import PHASE_NAMES
+
+    if log.objects is None or log.grip is None:
+        return None
+    objects = ObjectLog(log.t, log.object_names, log.objects, log.object_yaws)
+    metrics = pick_and_place_metrics(
+        objects,
+        grip=log.grip,
+        place_region=arguments.place_region(scenario),
+        finger_forces=log.gripper_contact,
+        command=log.command,
+        weight0=log.weight,
+    )
+    if log.phase is not None:  # what the assistance saw, from the gripper's measurement
+        last = log.phase[-1]
+        metrics["phase_counts"] = {
+            name: int(value) for name, value in zip(PHASE_NAMES[2:], last[2:], strict=True)
+        }
+    return metrics
 
 
 def _violation(scenario: Scenario, robot: np.ndarray) -> np.ndarray:

@@ -23,7 +23,14 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from maples_drake.assembly import arguments, controller_registry
-from maples_drake.assembly.schema import REFERENCE_MODELS, LiveInput, RobotConfig, Scenario
+from maples_drake.assembly.schema import (
+    REFERENCE_MODELS,
+    SYNTHETIC_TASKS,
+    LiveInput,
+    Operator,
+    RobotConfig,
+    Scenario,
+)
 from maples_drake.base.errors import InputError
 from maples_drake.model.goals import GoalMotion, GoalPaths
 from maples_drake.policy.network import FORMATS
@@ -75,9 +82,13 @@ def load_scenario(path: str | Path) -> Scenario:
         raise InputError(str(error).splitlines()[0], source=path) from None
     if scenario.operator.csv and not Path(scenario.operator.csv).is_absolute():
         scenario.operator.csv = str((path.parent / scenario.operator.csv).resolve())
+    if scenario.operator.bag and not Path(scenario.operator.bag).is_absolute():
+        scenario.operator.bag = str((path.parent / scenario.operator.bag).resolve())
     if scenario.goals_csv and not Path(scenario.goals_csv).is_absolute():
         scenario.goals_csv = str((path.parent / scenario.goals_csv).resolve())
     resolve_robot_paths(scenario.robot, path.parent)
+    if scenario.gripper is not None:  # the same path rules as robot.model
+        resolve_robot_paths(scenario.gripper, path.parent)
     if ":" in scenario.controller:  # a plug-in's .py file is relative to the scenario file
         try:
             scenario.controller = controller_registry.relative_to(scenario.controller, path.parent)
@@ -148,6 +159,7 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         raise InputError(message, source=source, field=field_name)
 
     arm = _validate_robot(scenario, fail)
+    _validate_recording(scenario.operator, fail)
     for i, goal in enumerate(scenario.goals):
         if scenario.goals_csv:
             if goal.position or any(goal.velocity):
@@ -231,6 +243,23 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
         fail("operator.synthetic.curvature", "expected [min, max] with 0 ≤ min ≤ max")
     if not s.mean_speed > 0.0:
         fail("operator.synthetic.mean_speed", f"must be positive, got {s.mean_speed}")
+    if s.task not in SYNTHETIC_TASKS:
+        fail(
+            "operator.synthetic.task",
+            f"must be one of {', '.join(SYNTHETIC_TASKS)}, got {s.task!r}",
+        )
+    if s.task == "pick_and_place" and scenario.gripper is None:
+        fail("operator.synthetic.task", "pick_and_place needs a gripper: section")
+    for k, index in enumerate(s.blocks):
+        if not 0 <= index < len(goals):
+            fail(
+                f"operator.synthetic.blocks[{k}]",
+                f"must be a goal index < {len(goals)}, got {index}",
+            )
+    if not s.carry_height >= 0.0:
+        fail("operator.synthetic.carry_height", f"must be ≥ 0, got {s.carry_height}")
+    if not s.grip_ramp >= 0.0:
+        fail("operator.synthetic.grip_ramp", f"must be ≥ 0, got {s.grip_ramp}")
     if scenario.operator.noise_std < 0.0:
         fail("operator.noise_std", f"must be ≥ 0, got {scenario.operator.noise_std}")
     if scenario.estimator.reference_model not in REFERENCE_MODELS:
@@ -256,6 +285,7 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
     if not scenario.success_radius > 0.0:
         fail("success_radius", f"must be positive, got {scenario.success_radius}")
     _validate_yaw(scenario, fail)
+    _validate_pick_and_place(scenario, fail)
     for name, message in scenario.pose_stream.validate():
         fail(f"pose_stream.{name}", message)
     for name, message in live_input_problems(scenario.live_input):
@@ -301,6 +331,26 @@ def _goal_samples(scenario: Scenario, motion: GoalMotion):
             yield f"goals[{i}].velocity", f" (at t = {scenario.duration:g} s)", g
 
 
+def _validate_recording(
+    operator: Operator, fail: typing.Callable[[str, str], typing.NoReturn]
+) -> None:
+    """``operator.bag``'s companions: a topic, one recording only, a frame transform."""
+    if operator.bag and operator.csv:
+        fail("operator.bag", "give operator.csv or operator.bag, not both")
+    if operator.bag and not operator.topic:
+        fail("operator.topic", "operator.bag needs the topic of the operator pose")
+    frame = operator.frame
+    for name, value in (("translation", frame.translation), ("rpy_deg", frame.rpy_deg)):
+        if len(value) != 3 or not all(math.isfinite(v) for v in value):
+            fail(f"operator.frame.{name}", f"expected 3 finite numbers, got {value}")
+    q = frame.quaternion_xyzw
+    if q:
+        if len(q) != 4 or not all(math.isfinite(v) for v in q) or math.hypot(*q) < 1e-9:
+            fail("operator.frame.quaternion_xyzw", f"expected a non-zero (x, y, z, w), got {q}")
+        if any(frame.rpy_deg):
+            fail("operator.frame", "give rpy_deg or quaternion_xyzw, not both")
+
+
 def _validate_robot(scenario: Scenario, fail: typing.Callable[[str, str], typing.NoReturn]):
     """The ``robot:`` section: the model loads as a usable arm, one gain per joint, positive
     times and gains. Returns the :class:`~maples_drake.model.robot.Arm`."""
@@ -309,6 +359,10 @@ def _validate_robot(scenario: Scenario, fail: typing.Callable[[str, str], typing
         arm = arguments.arm(r)
     except InputError as error:
         fail(error.field or "robot", str(error).split(": ", 1)[1] if error.field else str(error))
+    try:
+        arguments.gripper(scenario.gripper)
+    except InputError as error:
+        fail(error.field or "gripper", str(error).split(": ", 1)[1] if error.field else str(error))
     n, names = arm.num_joints, ", ".join(arm.joint_names)
     for name in ("stiffness", "damping"):
         gains = getattr(r, name)
@@ -330,3 +384,32 @@ def _validate_robot(scenario: Scenario, fail: typing.Callable[[str, str], typing
             f"must be ≥ 0 with orientation_gain × control_period < 1, got {r.orientation_gain}",
         )
     return arm
+
+
+def _validate_pick_and_place(
+    scenario: Scenario, fail: typing.Callable[[str, str], typing.NoReturn]
+) -> None:
+    """``place_goals`` (three numbers each, above the table, within the tool's reach) and the
+    ``pick_and_place:`` section."""
+    tool_arm = None
+    for i, goal in enumerate(scenario.place_goals):
+        name = f"place_goals[{i}]"
+        if len(goal) != 3:
+            fail(name, f"expected 3 numbers (x, y, z in m), got {len(goal)}")
+        if goal[2] <= 0.0:
+            fail(name, f"{list(goal)} is inside the table (z must be above the table top, z = 0)")
+        tool_arm = tool_arm or arguments.tool_arm(scenario)
+        if tool_arm.solve_ik(np.asarray(goal, dtype=float)) is None:
+            fail(
+                name,
+                f"{list(goal)} is out of the arm's reach: no joint positions within the joint"
+                " limits put the tool there at its home orientation",
+            )
+    p = scenario.pick_and_place
+    for name in ("width_margin", "settle_time", "perception_noise_std"):
+        if not getattr(p, name) >= 0.0:
+            fail(f"pick_and_place.{name}", f"must be ≥ 0, got {getattr(p, name)}")
+    if not p.grasp_radius > 0.0:
+        fail("pick_and_place.grasp_radius", f"must be positive, got {p.grasp_radius}")
+    if p.perception_latency_steps < 0:
+        fail("pick_and_place.perception_latency_steps", "must be ≥ 0")

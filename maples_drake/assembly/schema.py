@@ -108,7 +108,7 @@ class Ellipsoid:
 
 @dataclass
 class ConstraintSet:
-    """Constraints of the MPC (spec section 2)."""
+    """Constraints of the MPC (docs/solver.md, 'The problem')."""
 
     table: bool = True
     """Keep the tool above the table top (plus ``table_clearance``)."""
@@ -159,6 +159,40 @@ class SyntheticOperator:
     """Rest at the end (s)."""
     tremor_std: float = 0.001
     """Standard deviation of the coloured tremor noise (m)."""
+    task: str = "reach"
+    """``reach``: a reach for ``goal``. ``pick_and_place`` (with a ``gripper:``): the hand picks
+    the goal block, carries it to a place goal and opens
+    (:func:`maples_drake.model.operators.synthetic_pick_and_place`), with the grip channel."""
+    blocks: list[int] = field(default_factory=list)
+    """``pick_and_place``: the goals picked, in this order, block k put at ``place_goals[k mod
+    P]``; empty = ``goal`` alone."""
+    grip_ramp: float = 0.0
+    """``pick_and_place``: how long the grip takes to close or open (s); 0 = a step."""
+    carry_height: float = 0.0
+    """``pick_and_place``: the height (W z, m) the hand carries a block at; above a place goal
+    the hand goes over it at this height, then lowers the block to it. 0 = carried at the place
+    goal's height (or 10 cm above the grasp, if higher)."""
+
+
+#: The synthetic operator's tasks (``operator.synthetic.task``).
+SYNTHETIC_TASKS = ("reach", "pick_and_place")
+
+
+@dataclass
+class RecordingFrame:
+    """Where a recording's frame F (a bag's ``frame_id``) sits in W: the fixed transform ``X_WF``,
+    ``p_W = R_WF p_F + t_WF`` (see :mod:`maples_drake.model.bags`)."""
+
+    frame_id: str = ""
+    """The recording frame's name; every sample must be in it. Empty = whatever one frame the
+    recording uses."""
+    translation: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """(3) ``t_WF``, F's origin in W (m)."""
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """Roll, pitch, yaw (degrees) of F in W, ``R_WF = R_z(yaw) R_y(pitch) R_x(roll)``."""
+    quaternion_xyzw: list[float] = field(default_factory=list)
+    """``R_WF`` as a quaternion (x, y, z, w), ROS order, instead of ``rpy_deg``; empty = use
+    ``rpy_deg``."""
 
 
 @dataclass
@@ -167,7 +201,17 @@ class Operator:
 
     csv: str = ""
     """Operator CSV (``t,x,y,z``); relative paths are relative to the scenario file. Empty = use
-    ``synthetic``."""
+    ``bag``, else ``synthetic``."""
+    bag: str = ""
+    """Operator recording as a ROS bag (ROS 1 ``.bag``, ROS 2 folder, ``.db3`` or ``.mcap``),
+    relative to the scenario file; needs ``topic``. Not with ``csv``."""
+    topic: str = ""
+    """The bag's topic of the operator pose (PoseStamped, TransformStamped, TFMessage or
+    Odometry)."""
+    child_frame: str = ""
+    """The operator's child frame on a TFMessage topic (checked on a TransformStamped one)."""
+    frame: RecordingFrame = field(default_factory=RecordingFrame)
+    """The bag's recording frame in W."""
     synthetic: SyntheticOperator = field(default_factory=SyntheticOperator)
     """The synthetic operator, used when ``csv`` is empty."""
     noise_std: float = 0.0
@@ -176,7 +220,9 @@ class Operator:
 
 @dataclass
 class Estimator:
-    """The constant-acceleration Kalman filter of the operator reference (spec section 3)."""
+    """The constant-acceleration Kalman filter of the operator reference.
+
+    See docs/solver.md, 'The operator reference'."""
 
     jerk_psd: float = 10.0
     """Process noise: spectral density of the operator's jerk (m²/s⁵)."""
@@ -213,11 +259,11 @@ class Blend:
 @dataclass
 class Yaw:
     """Orientation-aware assistance: position plus yaw ψ about W z (:mod:`maples_drake.base.yaw` fixes
-    the conventions). Off by default: the position-only diagram of spec section 6, unchanged."""
+    the conventions). Off by default: the position-only diagram, unchanged."""
 
     enabled: bool = False
     """Yaw mode: the estimator, goal weight, controllers that support it, safety and velocity
-    stages and the logs carry the yaw too (README "Orientation (yaw)")."""
+    stages and the logs carry the yaw too (docs/orientation.md)."""
     q: float = 1.0
     """Operator yaw-tracking weight on ψ − ψ_d (1/rad²); Q's counterpart."""
     p: float = 2.0
@@ -266,7 +312,7 @@ class Policy:
 @dataclass
 class RobotConfig:
     """The simulated arm and its joint servos (the scenario's ``robot:`` section). Every field has
-    its unit in its docstring; see the README's "Bring your own robot"."""
+    its unit in its docstring; see docs/robots.md."""
 
     model: str = ""
     """The arm's model: a URDF, SDF or MJCF file (absolute, or relative to the scenario file) or a
@@ -318,6 +364,11 @@ class RobotConfig:
     """Whether to add the pick scene (table, blocks, drop box) to the plant, as visual geometry
     fixed to the world (see :func:`add_scene_visuals`)."""
 
+    free_blocks: bool = False
+    """The pick scene for grasping: the table and drop box as static collision geometry and the
+    four blocks as free bodies (0.05 m cubes, 0.1 kg, friction 0.5) that a gripper can pick up,
+    instead of the visual-only scene (``include_scene``). See docs/pick_and_place.md."""
+
     orientation_gain: float = 5.0
     """Velocity stage: gain of the feedback that holds the tool at its home orientation (1/s)."""
 
@@ -368,6 +419,66 @@ class Guard:
 
 
 @dataclass
+class GripperConfig:
+    """A parallel-jaw gripper welded to the arm's tool frame (the scenario's ``gripper:``
+    section; absent = no gripper). With a gripper the controllers move its TCP: the goals are
+    grasp points (the blocks' centres, for the default goals) and the table plane keeps the
+    fingertips off the table. See docs/pick_and_place.md."""
+
+    model: str = ""
+    """The gripper's model: a URDF, SDF or MJCF file (absolute, or relative to the scenario file)
+    or a ``package://NAME/...`` URL, with exactly two prismatic finger joints whose positions
+    are each finger's travel from closed (m). Empty = the shipped Robotiq 2F-85
+    (``package://maples_drake_models/gripper/robotiq_2f85.sdf``)."""
+
+    packages: dict[str, str] = field(default_factory=dict)
+    """``package://`` folders for ``model``: package name → folder (as ``robot.packages``)."""
+
+    attach_frame: str = ""
+    """The gripper's frame welded to the arm's tool frame. Empty = ``gripper_base`` (the shipped
+    model only)."""
+
+    tcp_frame: str = ""
+    """The tool centre point between the fingertips. Empty = ``tcp`` (the shipped model only)."""
+
+    max_width: float = 0.085
+    """Width between the fingertips fully open (m); the 2F-85's stroke is 0.085 m."""
+
+    max_force: float = 100.0
+    """Grip force limit of each finger (N); the 2F-85 grips with 20-235 N."""
+
+    speed: float = 0.1
+    """Rate at which the fingers' width set point moves (m/s); the 2F-85: 0.02-0.15 m/s."""
+
+
+@dataclass
+class PickAndPlace:
+    """Assistance through a pick-and-place task's phases (the scenario's ``pick_and_place:``
+    section; it acts only with a ``gripper:`` and ``robot.free_blocks``). While the operator
+    reaches, the goals are the blocks left to pick, where they lie now; once the gripper's own
+    width measurement says a block is held, the goals are ``place_goals`` and the held block is
+    out of the set; after the release the blocks left are the goals again. See
+    docs/pick_and_place.md."""
+
+    phases: bool = True
+    """Switch the goal set with the task's phase (false: the blocks are the goals throughout,
+    as in a reach)."""
+    width_margin: float = 0.004
+    """A measured finger width above fully closed plus this (m), once the fingers have had
+    ``settle_time`` to close, means something is held."""
+    settle_time: float = 0.2
+    """How long the grip command must have been closing before the width is read (s); then the
+    width is read once the fingers have stopped moving."""
+    grasp_radius: float = 0.05
+    """The held block is the one nearest the TCP within this distance (m)."""
+    perception_noise_std: float = 0.0
+    """Standard deviation (m) of the noise on each block position the assistance sees (a stand-in
+    for perception; seeded by ``seed``)."""
+    perception_latency_steps: int = 0
+    """The block positions the assistance sees are this many control periods old."""
+
+
+@dataclass
 class Scenario:
     """Everything one simulated episode needs. Units are SI (m, s, rad unless named _deg)."""
 
@@ -380,6 +491,11 @@ class Scenario:
     :mod:`maples_drake.model.goals`); relative paths are relative to the scenario file. When given, it
     is the goal set: ``goals`` is then empty or lists one entry per goal index with only its
     ``rpy_deg`` (and in yaw mode ``yaw_deg``, ``symmetry``). Empty = the goals of ``goals``."""
+    place_goals: list[list[float]] = field(default_factory=list)
+    """Pick and place: where a held block is to go, (x, y, z) of the TCP in W (m), each reachable
+    and above the table; empty = 5 cm above the centre of the drop box's opening (the block then
+    clears the box's walls). Used with ``pick_and_place.phases``."""
+    pick_and_place: PickAndPlace = field(default_factory=PickAndPlace)
     weights: Weights = field(default_factory=Weights)
     mpc: Mpc = field(default_factory=Mpc)
     constraints: ConstraintSet = field(default_factory=ConstraintSet)
@@ -398,6 +514,8 @@ class Scenario:
     """Yaw mode (off by default)."""
     guard: Guard = field(default_factory=Guard)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    gripper: GripperConfig | None = None
+    """A gripper on the arm's tool frame (its section's fields); absent (None) = no gripper."""
     pose_stream: PoseStream = field(default_factory=PoseStream)
     """The UDP operator pose stream of ``teleop --input udp`` (see maples_drake.model.pose_stream)."""
     live_input: LiveInput = field(default_factory=LiveInput)
@@ -407,4 +525,4 @@ class Scenario:
     seed: int = 0
     """Seed of the synthetic operator and of the measurement noise."""
     success_radius: float = 0.01
-    """Radius (m) within which a goal counts as reached (spec section 8)."""
+    """Radius (m) within which a goal counts as reached (docs/evaluation.md, 'Metrics')."""

@@ -40,6 +40,7 @@ def evaluate(
     controllers: Sequence[str] | None = None,
     scenario: str | Path | None = None,
     only: Sequence[str] | None = None,
+    replay_mcap: bool = False,
 ) -> tuple[dict[str, Any], Path]:
     """Runs the whole evaluation into ``out`` and returns ``metrics.json``'s content and ``out``.
 
@@ -63,23 +64,39 @@ def evaluate(
         scenario: the pick task whose robot, goals and operator the experiments use (default
             ``diagrams/pick_four_blocks.yaml``); the packed-goals experiment runs on its robot
             (:func:`~maples_drake.evaluation.experiments.default_scenarios`).
-        only: run only these experiments (``--experiment``; the others' tables are empty).
+        replay_mcap: also write each replayed episode as an MCAP beside its page
+            (``evaluate --replay ... --mcap``).
+
+        only: run only these experiments (``evaluate --experiment``; the computation time
+            pools theirs); default: every one.
 
     Raises:
-        InputError: bad ``workers``, selector, controller or scenario, before anything runs or
-            is written.
+        InputError: bad ``workers``, selector, controller, scenario or experiment name, before
+            anything runs or is written.
     """
     start = time.perf_counter()
     out = Path(out)
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}", source="arguments")
+    runnable = [name for name in experiments.EXPERIMENTS if name != "computation"]
+    unknown = [name for name in only or () if name not in runnable]
+    if unknown:
+        raise InputError(
+            f"unknown experiment {unknown[0]!r}; use one of {', '.join(runnable)}",
+            source="arguments",
+            field="--experiment",
+        )
+    if replay_mcap and not replay:
+        raise InputError("--mcap goes with --replay", source="arguments", field="--mcap")
     sizes = experiments.QUICK if quick else experiments.FULL
     pick, packed = experiments.default_scenarios(scenario)
     controllers, unavailable = experiments.available_controllers(pick, requested=controllers)
     planned = experiments.plan(
         controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed, only=only
     )
+    if only:
+        planned = {name: specs for name, specs in planned.items() if name in only}
     specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
     warn_policy_mismatches(specs)  # here, not only in the workers (whose warnings may be lost)
     chosen = replays.select(
@@ -95,8 +112,8 @@ def evaluate(
         "workers": None if ray_address else workers,
         "ray_address": ray_address,
         "sizes": dataclasses.asdict(sizes),
+        "experiments": list(only) if only else None,
         "episode_wall_time_s": sum(r.wall_time_s for r in results),
-        "experiments": list(only) if only else list(experiments.EXPERIMENTS),
         "policy_mismatch": policy_mismatch(pick, controllers),
     }
     collected = numbers.collect(
@@ -106,7 +123,9 @@ def evaluate(
     figure_paths = figures.write_figures(results, collected, out)
     for name, paths in figure_paths.items():
         collected["experiments"][name]["figures"] = paths
-    collected["evaluation"]["replays"] = replays.record(chosen, results, out, progress=progress)
+    collected["evaluation"]["replays"] = replays.record(
+        chosen, results, out, progress=progress, mcap=replay_mcap
+    )
     collected["evaluation"]["wall_time_s"] = time.perf_counter() - start
     write_metrics_json(out / "metrics.json", collected)
     records = numbers.episode_records(results)

@@ -6,7 +6,7 @@ all their MPC problems as one :func:`~maples_drake.solver.al_ilqr.solve_batch` p
 warm-started from the previous solution advanced by one control period, storing the samples
 (:func:`~maples_drake.learning.samples.samples_from_solution`); :func:`evaluate_point_mass` runs
 a policy alone the same way. :class:`MpcSetup` is what it takes from a scenario, and
-:func:`operator_references` the Kalman reference of many operators at once (spec 3).
+:func:`operator_references` the Kalman reference of many operators at once (docs/solver.md, 'The operator reference').
 
 Decisions where the paper and spec are silent:
 
@@ -19,6 +19,12 @@ Decisions where the paper and spec are silent:
 - Demonstrations of different lengths advance together; a finished one holds its last position
   (the operator rests there, :func:`~maples_drake.learning.demonstrations.pad_positions`), which
   adds samples of the robot settling on the goal.
+- **A demonstration's run does not depend on its batch**: its samples, states and commands are
+  bit for bit the same alone or beside any others, with any number of numba threads. Nothing it
+  computes reads another row: the filters and the policy's forward use
+  :func:`~maples_drake.base.rowwise.row_products` (BLAS's ``@`` gives a row bits that depend on
+  the other rows), and the solver solves each problem on its own. Across machines (another CPU,
+  BLAS or numpy build) the results agree to rounding, not bit for bit.
 - **Yaw mode** (``MpcSetup.yaw`` set, from a scenario with ``yaw.enabled``): the point mass
   also turns, ``ψ ← ψ + period ω``; the operator's yaw goes through the estimator's yaw filter
   (:func:`yaw_references`; the same constant-acceleration model, initialised at rest at the first
@@ -50,6 +56,7 @@ import numpy as np
 
 from maples_drake.assembly import arguments
 from maples_drake.assembly.schema import Scenario
+from maples_drake.base.rowwise import row_products
 from maples_drake.base.yaw import grasp_yaw_error, wrap
 from maples_drake.learning.demonstrations import Demonstration, goals_at, pad_positions
 from maples_drake.learning.samples import (
@@ -86,7 +93,7 @@ from maples_drake.solver.warm_start import WarmStartShift
 @dataclass(frozen=True)
 class MpcSetup:
     """What the data drivers take from a scenario: control period, MPC problem and solver, and
-    the operator-reference model (spec sections 2-4)."""
+    the operator-reference model (docs/solver.md)."""
 
     period: float
     dt: float
@@ -176,14 +183,14 @@ def filter_positions_batch(
     for k in range(1, T):
         kf.predict()
         kf.update(np.zeros(3), H=H)  # the gain does not depend on the measurement
-        predicted = states[:, k - 1] @ F.T  # (M, 9)
+        predicted = row_products(states[:, k - 1], F)  # (M, 9)
         innovation = positions[:, k] - predicted[:, :3]  # (M, 3)
-        states[:, k] = predicted + innovation @ kf.K.T
+        states[:, k] = predicted + row_products(innovation, kf.K)
     return states
 
 
 def operator_references(setup: MpcSetup, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman filter along each operator and the horizon reference at every step (spec 3).
+    """Kalman filter along each operator and the horizon reference at every step (docs/solver.md, 'The operator reference').
 
     Args:
         positions: (M, T, 3) operator measurements, one per control period.
@@ -234,7 +241,7 @@ def filter_yaws_batch(
     for k in range(1, T):
         kf.predict()
         kf.update(np.zeros(1), H=kf.H)
-        predicted = states[:, k - 1] @ F.T  # (M, 3)
+        predicted = row_products(states[:, k - 1], F)  # (M, 3)
         innovation = yaws[:, k] - predicted[:, 0]  # (M,)
         states[:, k] = predicted + innovation[:, None] * kf.K[:, 0]
     return states
@@ -276,11 +283,21 @@ def solve_with_retry(
     batch: al_ilqr.ProblemBatch,
     options: al_ilqr.SolverOptions,
     warm_start: al_ilqr.WarmStart | None,
+    prepared: al_ilqr.PreparedSolver | None = None,
 ) -> tuple[al_ilqr.BatchSolution, int]:
     """:func:`~maples_drake.solver.al_ilqr.solve_batch`, then a cold solve of the problems whose warm
     start did not converge (as the MPC controller does; not those whose input is invalid).
-    Returns the merged solution and the number of problems solved in all."""
-    solution = al_ilqr.solve_batch(batch, options, warm_start)
+    Returns the merged solution and the number of problems solved in all.
+
+    prepared: a :class:`~maples_drake.solver.al_ilqr.PreparedSolver` of the batch's shape and
+    ``options`` to solve the batch with (the same answers as ``solve_batch``, bit for bit,
+    without building its arrays again each step)."""
+    if prepared is None:
+        solution = al_ilqr.solve_batch(batch, options, warm_start)
+    else:
+        prepared.set_problems(batch)
+        prepared.set_warm_start(warm_start)
+        solution = prepared.solve()
     fields = ("x0", "x_ref", "u_ref", "weight", "goal", "goal_metric")
     return _cold_retry(al_ilqr.solve_batch, batch, options, warm_start, solution, fields)
 
@@ -525,6 +542,7 @@ def run_lockstep(
     parts: list[HamiltonianSamples] = []
     warm = None
     shift = WarmStartShift(horizon=setup.horizon, dt=setup.dt, period=setup.period)
+    prepared = None  # the step's solver, built at the first solve (every step has its shape)
     solves, solve_seconds, unconverged, invalid = 0, 0.0, 0, 0
     solve_mpc = record or alpha > 0.0
     for k in range(T):
@@ -557,7 +575,17 @@ def run_lockstep(
                 constraints=setup.constraints,
             )
             tic = time.perf_counter()
-            solution, count = solve_with_retry(batch, setup.options, warm)
+            if prepared is None:
+                prepared = al_ilqr.PreparedSolver(
+                    horizon=setup.horizon,
+                    dt=setup.dt,
+                    Q=setup.Q,
+                    R=setup.R,
+                    constraints=setup.constraints,
+                    options=setup.options,
+                    batch_size=M,
+                )
+            solution, count = solve_with_retry(batch, setup.options, warm, prepared)
             yaw_batch = yaw_solution = None
             if yaw_mode:  # the yaw half of the 4-D MPC, branch fixed from each robot yaw
                 psi_ref_fixed, branch = fix_branches(psi, psi_ref, grasp_knots, symmetry_knots)

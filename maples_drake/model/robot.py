@@ -35,6 +35,7 @@ UR5's frame names:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -47,7 +48,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import PackageMap, Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import Context
 
 from maples_drake.base.errors import InputError
@@ -210,6 +211,7 @@ def _scene_frame_poses() -> dict[str, RigidTransform]:
     plant.Finalize()
     context = plant.CreateDefaultContext()
     names = ["table_top", "drop_box_opening"] + [f"block_{i}_top" for i in range(1, NUM_BLOCKS + 1)]
+    names += [f"block_{i}" for i in range(1, NUM_BLOCKS + 1)]  # the blocks' body frames (centres)
     return {name: plant.GetFrameByName(name).CalcPoseInWorld(context) for name in names}
 
 
@@ -225,16 +227,39 @@ def pick_goals(offset: np.ndarray | None = None) -> np.ndarray:
     return goals if offset is None else goals + offset
 
 
+def block_centres(offset: np.ndarray | None = None) -> np.ndarray:
+    """(4, 3) the centres of the four blocks in W (m), in the order i = 1..4, moved by ``offset``
+    (3,) m: the grasp points of the pick task when the arm carries a gripper (its TCP between
+    the fingertips at a block's centre)."""
+    poses = _scene_frame_poses()
+    centres = np.array([poses[f"block_{i}"].translation() for i in range(1, NUM_BLOCKS + 1)])
+    return centres if offset is None else centres + offset
+
+
 def drop_box_position(offset: np.ndarray | None = None) -> np.ndarray:
     """(3,) the centre of the drop box's opening in W (m), moved by ``offset`` (3,) m."""
     position = _scene_frame_poses()["drop_box_opening"].translation().copy()
     return position if offset is None else position + offset
 
 
+#: Half the drop box's inside width (m): 0.20 m outside, 0.01 m walls (models/scene/pick_scene.sdf).
+DROP_BOX_INSIDE_HALF_WIDTH = 0.09
+
+
+def drop_box_inside(offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` corners (m, W) of the drop box's inside, from the table top to the
+    opening, moved by ``offset`` (3,) m: a block whose centre is in there is in the box."""
+    opening = drop_box_position(offset)
+    half = np.array([DROP_BOX_INSIDE_HALF_WIDTH, DROP_BOX_INSIDE_HALF_WIDTH, 0.0])
+    lower = opening - half
+    lower[2] = 0.0 if offset is None else float(offset[2])
+    return lower, opening + half
+
+
 def table_plane() -> tuple[np.ndarray, float]:
     """The table's top surface as ``(n, d)``: unit normal n (3,) and offset d (m).
 
-    Points above the table satisfy ``nᵀx ≥ d``, i.e. the spec's plane constraint ``d − nᵀx ≤ 0``.
+    Points above the table satisfy ``nᵀx ≥ d``, i.e. the MPC's plane constraint ``d − nᵀx ≤ 0``.
     """
     X_WS = _scene_frame_poses()["table_top"]
     n = X_WS.rotation().col(2).copy()
@@ -435,6 +460,36 @@ def _plant_context(arm: Arm) -> Context:
     return arm.plant.CreateDefaultContext()
 
 
+def link_poses(arm: Arm, joint_positions: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+    """The pose in W of every link of ``arm`` at each of ``joint_positions``, by forward
+    kinematics of the arm's own plant (base welded at W, as in the diagram).
+
+    Args:
+        arm: the arm.
+        joint_positions: (T, n) joint positions in the arm's position order (rad).
+
+    Returns:
+        The L link (body) names, and (T, L, 7) their poses: position (m) then the quaternion
+        ``w, x, y, z`` of ``R_WL``.
+    """
+    plant = arm.plant
+    q = np.asarray(joint_positions, dtype=float)
+    if q.ndim != 2 or q.shape[1] != plant.num_positions():
+        raise InputError(
+            f"expected (T, {plant.num_positions()}), got {q.shape}", field="joint_positions"
+        )
+    bodies = [plant.get_body(BodyIndex(b)) for b in range(1, plant.num_bodies())]  # 0: world
+    context = plant.CreateDefaultContext()
+    poses = np.empty((len(q), len(bodies), 7))
+    for k, q_k in enumerate(q):
+        plant.SetPositions(context, q_k)
+        for j, body in enumerate(bodies):
+            X_WL = plant.EvalBodyPoseInWorld(context, body)
+            poses[k, j, :3] = X_WL.translation()
+            poses[k, j, 3:] = X_WL.rotation().ToQuaternion().wxyz()
+    return tuple(b.name() for b in bodies), poses
+
+
 def _position_joints(plant: MultibodyPlant) -> list:
     """The plant's joints with positions, in position order."""
     joints = [plant.get_joint(j) for j in plant.GetJointIndices()]
@@ -585,6 +640,51 @@ def _load_arm(
         velocity_lower=plant.GetVelocityLowerLimits(),
         velocity_upper=plant.GetVelocityUpperLimits(),
         joint_inertias=np.diag(plant.CalcMassMatrix(context)).copy(),
+        plant=plant,
+    )
+
+
+TCP_FRAME = "gripper_tcp"
+"""The name of the frame that :func:`with_tool_point` adds on an arm's tool frame."""
+
+
+def with_tool_point(arm: Arm, X_TC: RigidTransform) -> Arm:
+    """The same arm with its tool point moved to ``C`` at ``X_TC`` in its tool frame T (a gripper's
+    TCP; cached per arm and pose).
+
+    The returned arm's kinematics plant has a frame :data:`TCP_FRAME` fixed to T at ``X_TC``, and
+    its ``tool_frame``, ``p_WT_home`` and ``R_WT_home`` are that frame's: everything that moves or
+    checks "the tool" (the velocity stage, inverse kinematics, the operator's start) then works on
+    the TCP. Joint limits, home positions and joint inertias are the arm's (the inertias without
+    the tool's mass, which the servos' gravity compensation carries in the simulation).
+    """
+    return _with_tool_point(arm, tuple(X_TC.GetAsMatrix34().ravel()))
+
+
+@functools.cache
+def _with_tool_point(arm: Arm, X_TC_34: tuple[float, ...]) -> Arm:
+    from pydrake.multibody.tree import FixedOffsetFrame
+
+    X_TC = RigidTransform(np.array(X_TC_34).reshape(3, 4))
+    plant = MultibodyPlant(time_step=0.0)
+    parser = make_parser(plant, dict(arm.packages))
+    is_url = "://" in arm.model
+    (instance,) = (
+        parser.AddModels(url=arm.model) if is_url else parser.AddModels(file_name=arm.model)
+    )
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(arm.base_frame, instance))
+    add_missing_actuators(plant, instance)
+    frame_T = plant.GetFrameByName(arm.tool_frame, instance)
+    plant.AddFrame(FixedOffsetFrame(TCP_FRAME, frame_T, X_TC, instance))
+    plant.Finalize()
+    plant.SetDefaultPositions(arm.home_positions)
+    context = plant.CreateDefaultContext()
+    X_WC = plant.GetFrameByName(TCP_FRAME, instance).CalcPoseInWorld(context)
+    return dataclasses.replace(
+        arm,
+        tool_frame=TCP_FRAME,
+        p_WT_home=X_WC.translation().copy(),
+        R_WT_home=X_WC.rotation(),
         plant=plant,
     )
 

@@ -1,4 +1,4 @@
-"""The MAPLES policy (paper III-D, spec section 5): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
+"""The MAPLES policy (paper III-D; docs/learning.md, 'The policy'): ``u = π_θ([x̃, u_d, g̃])``, 9 → 128 → 3.
 
 Notation: ``x`` the measured tool position, ``x_{d,0}`` and ``u_{d,0}`` the operator reference at
 the first knot, ``g*_0`` the goal nearest to ``x_{d,0}`` (metres, m/s, world frame W). The inputs
@@ -62,6 +62,7 @@ import numpy as np
 
 from maples_drake.base.arrays import load_npz, save_npz
 from maples_drake.base.errors import InputError
+from maples_drake.base.rowwise import row_products
 from maples_drake.model.robot import models_directory
 
 INPUT_SIZE = 9
@@ -249,10 +250,14 @@ class PolicyWeights:
 
     def forward(self, features: np.ndarray) -> np.ndarray:
         """Commands (..., 3) for features (..., 9), vectorised over leading axes (the yaw
-        policy: (..., 4) ``(u, ω)`` for (..., 12))."""
-        hidden = features @ self.W1.T + self.b1  # (..., 128)
+        policy: (..., 4) ``(u, ω)`` for (..., 12)).
+
+        Each row on its own (:func:`~maples_drake.base.rowwise.row_products`, not BLAS): a row's
+        command does not depend on the other rows, so a demonstration of the lock-step drivers
+        runs bit for bit the same in any batch."""
+        hidden = row_products(features, self.W1) + self.b1  # (..., 128)
         hidden = np.tanh(hidden) if self.activation == "tanh" else np.maximum(hidden, 0.0)
-        return hidden @ self.W2.T + self.b2  # (..., 3)
+        return row_products(hidden, self.W2) + self.b2  # (..., 3)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The file's arrays."""

@@ -1,8 +1,10 @@
-"""The evaluation (issue 5): surrogate operators, the metrics it adds to spec section 8, the safety
+"""The evaluation (issue 5): surrogate operators, the metrics it adds to docs/evaluation.md's, the safety
 check, the rotated scene, the runner on Ray, and ``maples-drake evaluate --quick`` end to end,
-with the Meshcat replay of one chosen episode (``--replay``, issue 6).
+with the Meshcat replay of one chosen episode (``--replay``, issue 6); the yaw experiment's scenario
+and its operators' yaw inputs against what it promises (off 10–30° past or short of the grasp yaw
+at the stop, or no yaw input), and one yaw episode per controller (issue 14 item 6).
 
-Spec section 8's own metrics are checked on hand-made trajectories in ``test_metrics.py``; here
+The per-episode metrics are checked on hand-made trajectories in ``test_metrics.py``; here
 only what the evaluation adds (wrong goal, closed-loop cost, safety) is, the same way.
 """
 
@@ -22,6 +24,7 @@ from matplotlib.image import imread
 from maples_drake.assembly import arguments, controller_registry
 from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
+from maples_drake.base.yaw import grasp_yaw_error, nearest_grasp_yaw
 from maples_drake.evaluation import experiments, markdown
 from maples_drake.evaluation.surrogates import (
     SURROGATE_KINDS,
@@ -145,7 +148,7 @@ def test_unknown_surrogate_is_refused():
 
 
 # ---------------------------------------------------------------------------------------------
-# What the evaluation adds to spec section 8
+# What the evaluation adds to docs/evaluation.md, 'Metrics'
 # ---------------------------------------------------------------------------------------------
 
 
@@ -371,7 +374,7 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
     assert list(numbers["experiments"]) == list(experiments.EXPERIMENTS)
     for name, entry in numbers["experiments"].items():
         expected = controllers
-        if name == "yaw":  # only the controllers that build in yaw mode (not the guarded policy)
+        if name in ("yaw", "pick_and_place_yaw"):  # the controllers that build in yaw mode
             expected = tuple(c for c in controllers if controller_registry.runs_in_yaw_mode(c))
         assert list(entry["controllers"]) == list(expected), name
         if name != "computation":
@@ -379,10 +382,11 @@ def test_quick_evaluation_runs_every_experiment_and_controller(quick_evaluation)
                 assert entry["controllers"][c]["num_episodes"] == entry["operators"] > 0
     episodes = json.loads((quick_evaluation / "episodes.json").read_text())
     assert len(episodes) == numbers["evaluation"]["episodes"] == numbers["safety"]["episodes"]
-    for record in episodes:  # every spec-8 key, per episode
+    for record in episodes:  # every metric key, per episode
         for key in SPEC_METRIC_KEYS:
             assert key in record, key
-        assert record["intended_goal"] == record["target_goal"]
+        if not record["experiment"].startswith("pick_and_place"):  # (those end at the box)
+            assert record["intended_goal"] == record["target_goal"]
     assert numbers["safety"]["constraint_violations"] == 0
     assert numbers["safety"]["command_speed_violations"] == 0
     assert numbers["safety"]["tool_speed_violations"] == 0
@@ -449,6 +453,8 @@ _UNITS = {
     "[–]": 1.0,
     "[m²/s]": 1.0,
     "[m/s]": 1.0,
+    "[count]": 1.0,
+    "[episodes]": 1.0,
 }
 
 
@@ -486,7 +492,7 @@ def test_report_numbers_are_the_ones_in_metrics_json(quick_evaluation):
             checked += 1
 
     # One table per experiment: metric rows x controller columns.
-    keys = {label: key for label, key, _ in markdown.ROWS}
+    keys = {label: key for label, key, _ in (*markdown.ROWS, *markdown.PICK_ROWS)}
     for name in experiments.EXPERIMENTS:
         entry = numbers["experiments"][name]
         table = tables[entry["title"]][0]
@@ -697,3 +703,57 @@ def test_the_yaw_experiments_grasp_table_is_metrics_json(quick_evaluation):
             else:
                 assert value == pytest.approx(mean * scale, rel=5.01e-3, abs=1e-12), row[0]
     assert entry["controllers"]["mpc"]["grasp_success"]["mean"] == 1.0  # the 4-D MPC grasps
+
+
+# ---------------------------------------------------------------------------------------------
+# The yaw experiment (issue 14 item 6)
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def planned():
+    scenario = experiments.default_yaw_scenario()
+    return scenario, experiments.yaw(scenario, ("mpc",), 12, seed=0)
+
+
+def test_the_rotated_blocks_are_turned_four_fold_blocks() -> None:
+    scenario = experiments.default_yaw_scenario()
+    assert scenario.yaw.enabled and scenario.name == "pick_rotated_blocks"
+    yaws = np.degrees(arguments.goal_yaws(scenario))
+    assert np.all(arguments.goal_symmetries(scenario) == 4)
+    assert np.all(np.abs(np.remainder(yaws, 90.0)) > 1.0)  # none at a multiple of 90°
+
+
+def test_yaw_operators_stop_10_to_30_degrees_off_or_give_no_yaw_input(planned) -> None:
+    scenario, specs = planned
+    kinds = set()
+    for spec in specs:
+        kinds.add(spec.group)
+        if spec.group == "no yaw input":
+            assert not spec.operator.has_yaw
+            continue
+        j = spec.target_goal
+        grasp = float(
+            nearest_grasp_yaw(
+                0.0, arguments.goal_yaws(scenario)[j], arguments.goal_symmetries(scenario)[j]
+            )
+        )
+        final = float(spec.operator.yaw[-1])
+        off = math.degrees(final - grasp)
+        low, high = experiments.YAW_OFFSET_DEG
+        assert low - 1e-9 <= abs(off) <= high + 1e-9
+        past = math.copysign(1.0, off) == math.copysign(1.0, grasp)
+        assert past == (spec.group == "over")
+        assert spec.operator.yaw[0] == 0.0  # starts at the robot's home yaw
+        off_grasp = abs(grasp_yaw_error(final, arguments.goal_yaws(scenario)[j], 4.0))
+        assert math.degrees(off_grasp) == pytest.approx(abs(off))  # still nearest that grasp yaw
+    assert kinds == set(experiments.YAW_INPUTS)
+
+
+def test_a_yaw_episode_reports_grasp_success_and_yaw_errors(planned) -> None:
+    _, specs = planned
+    result = experiments.run_episode(specs[1])  # an "over" operator, the 4-D MPC
+    m = result.metrics
+    assert m["grasp_success"] and m["final_yaw_error_deg"] < 5.0
+    assert m["time_to_grasp_s"] is not None and m["intended_goal"] == specs[1].target_goal
+    assert all(result.safety[k] for k in ("constraint_ok", "command_speed_ok", "tool_speed_ok"))

@@ -1,4 +1,4 @@
-"""Training by Algorithm 1 (spec section 5, issue 4).
+"""Training by Algorithm 1 (docs/learning.md, 'The policy', issue 4).
 
 - a short run (well under 60 s) lowers the mean Hamiltonian on held-back samples it never saw
   and its policy, alone, moves the point mass towards the goal;
@@ -6,7 +6,9 @@
   constant shifts the policy-driven point-mass trajectory by that constant (1e-9);
 - a run stopped by its time budget and resumed from its checkpoint ends with the same weights
   as an uninterrupted run; the log and checkpoint are written atomically;
-- every config field is documented.
+- every config field is documented;
+- a tiny yaw-mode run writes a yaw policy (12 inputs, 4 outputs) and its card, and the file is
+  the trained network's function.
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from __future__ import annotations
 import ast
 import csv
 import dataclasses
+import functools
 import inspect
+import math
 import time
 from pathlib import Path
 
@@ -23,12 +27,12 @@ import pytest
 import torch
 
 from maples_drake.assembly import arguments
-from maples_drake.assembly.scenario import load_scenario
 from maples_drake.assembly.schema import Goal
 from maples_drake.learning import train
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
 from maples_drake.learning.train import PolicyNet, TrainConfig
+from maples_drake.policy.network import load_policy, read_card
 from tests.support import TINY_TRAINING, assert_same_weights
 
 REPO = Path(__file__).resolve().parents[2]
@@ -43,11 +47,6 @@ SHORT = dict(
     eval_every=4,
     evaluate_diagram=False,
 )
-
-
-@pytest.fixture(scope="module")
-def pick():
-    return load_scenario(PICK)
 
 
 @pytest.fixture(scope="module")
@@ -186,10 +185,13 @@ def test_config_round_trips_through_a_dict():
     assert DemoConfig().scale == (0.6, 1.4)
 
 
-def test_train_command_writes_the_policy_and_rejects_bad_arguments(tmp_path, capsys):
+def test_train_command_writes_the_policy_and_rejects_bad_arguments(tmp_path, capsys, monkeypatch):
     from maples_drake.apps.cli import main
     from maples_drake.policy.network import load_policy, read_card
 
+    # The command's wiring is under test, not the held-back evaluation: 4 held-back reaches
+    # instead of the default 96 (which would also compile the solver's parallel kernels).
+    monkeypatch.setattr(train, "TrainConfig", functools.partial(TrainConfig, heldout_demos=4))
     out = tmp_path / "run"
     export = tmp_path / "exported" / "p.npz"
     argv = ["train", str(PICK), "--out", str(out), "--rounds", "1", "--demos-per-round", "4"]
@@ -210,3 +212,39 @@ def test_corrupt_checkpoint_is_an_input_error(pick, tmp_path):
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="checkpoint"):
         train.train(pick, TrainConfig(), tmp_path, resume=True, progress=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode
+# ---------------------------------------------------------------------------------------------
+
+
+def test_a_tiny_yaw_training_run_writes_a_yaw_policy_and_its_card(
+    rotated, yaw_rollout, tmp_path
+) -> None:
+    config = TrainConfig(
+        rounds=2,
+        demos_per_round=4,
+        steps_per_round=5,
+        batch_size=64,
+        heldout_demos=4,
+        eval_every=1,
+        evaluate_diagram=False,
+    )
+    result = train.train(rotated, config, tmp_path, progress=False)
+    weights = load_policy(result.policy_path)
+    assert weights.yaw and weights.W1.shape == (128, 12) and weights.W2.shape == (4, 128)
+    card = read_card(result.policy_path)
+    assert card["architecture"]["layers"] == [12, 128, 4]
+    assert card["architecture"]["inputs"][-3:] == ["yaw_err", "yaw_rate_ref", "grasp_yaw_err"]
+    held = card["evaluation"]["heldout"]
+    assert math.isfinite(held["heldout_omega_rmse"]) and "grasp_success_rate" in held["pointmass"]
+    # The exported weights are the trained network's function (scales folded in).
+    samples = yaw_rollout[1].samples.take(slice(0, 32))
+    net = PolicyNet(config.activation, *config.network_scales(True))
+    net.load_state_dict(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["net"])
+    with torch.no_grad():
+        expected = net(torch.from_numpy(samples.features())).numpy()
+    np.testing.assert_allclose(
+        weights.forward(samples.features()), expected, rtol=1e-10, atol=1e-12
+    )

@@ -1,10 +1,13 @@
-"""Operator trajectories: CSV files, interpolation, synthetic reaches and augmentation."""
+"""Operator trajectories: CSV files (with and without the optional yaw column), interpolation (the
+yaw the short way round), synthetic reaches and augmentation."""
 
 import math
 import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from maples_drake.base.errors import InputError
 from maples_drake.model.operators import (
@@ -14,6 +17,7 @@ from maples_drake.model.operators import (
     read_operator_csv,
     rotate_about_goal,
     scale_about_goal,
+    synthetic_pick_and_place,
     synthetic_reach,
     translate,
     write_operator_csv,
@@ -341,3 +345,220 @@ def test_translate():
     np.testing.assert_allclose(
         moved.positions, trajectory.positions + [0.01, -0.02, 0.03], atol=1e-15
     )
+
+
+# --- synthetic pick and place ------------------------------------------------------------------
+
+BLOCKS = np.array(
+    [[0.40, -0.20, 0.025], [0.55, -0.08, 0.025], [0.55, 0.08, 0.025], [0.40, 0.20, 0.025]]
+)
+PLACE = np.array([0.10, -0.45, 0.17])
+HAND_HOME = np.array([0.45, 0.0, 0.30])
+STOP = (0.01, 0.04)
+DWELL = (0.3, 0.6)
+GRASP = (0.7, 1.0)
+RELEASE_DWELL = (0.2, 0.5)
+RELEASE = (0.5, 0.8)
+
+
+def _edges(grip: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Times at which the grip starts rising from 0 and starts falling from 1."""
+    rising = np.flatnonzero((grip[1:] > 0.0) & (grip[:-1] == 0.0)) + 1
+    falling = np.flatnonzero((grip[1:] < 1.0) & (grip[:-1] == 1.0)) + 1
+    return t[rising], t[falling]
+
+
+def _window(trajectory, begin, end):
+    inside = (trajectory.t >= begin - 1e-9) & (trajectory.t <= end + 1e-9)
+    return trajectory.positions[inside]
+
+
+@given(
+    seed=st.integers(0, 10_000),
+    count=st.integers(1, 4),
+    ramp=st.sampled_from([0.0, 0.25]),
+    approach=st.sampled_from([0.0, 0.06, 0.12]),
+    pauses=st.integers(0, 1),
+    overshoot=st.sampled_from([None, (0.03, 0.06)]),
+)
+@settings(max_examples=40, deadline=None)
+def test_pick_and_place_grips_after_dwelling_at_the_block_and_opens_at_the_place(
+    seed, count, ramp, approach, pauses, overshoot
+):
+    blocks = BLOCKS[:count]
+    trajectory = synthetic_pick_and_place(
+        HAND_HOME,
+        blocks,
+        PLACE,
+        seed=seed,
+        tremor_std=0.0,
+        grip_ramp=ramp,
+        approach_height=approach,
+        pauses=pauses,
+        overshoot=overshoot,
+    )
+    t, grip = trajectory.t, trajectory.grip
+    np.testing.assert_array_equal(trajectory.positions[0], HAND_HOME)
+    assert np.all((grip >= 0.0) & (grip <= 1.0))
+    assert grip[0] == 0.0 and grip[-1] == 0.0
+    closes, opens = _edges(grip, t)
+    assert len(closes) == count and len(opens) == count
+    assert np.all(closes < opens) and np.all(opens[:-1] < closes[1:])
+    # A ramp takes its time; a step jumps from 0 to 1 in one sample.
+    closed_at = [t[np.flatnonzero((t >= c) & (grip == 1.0))[0]] for c in closes]
+    np.testing.assert_allclose(np.array(closed_at) - closes, ramp, atol=1.0 / 90.0 + 1e-9)
+    for block, close, closed, open_ in zip(blocks, closes, closed_at, opens, strict=True):
+        # Resting within the stop distance of the block for the shortest dwell before closing ...
+        before = _window(trajectory, close - DWELL[0], close)
+        assert np.all(np.linalg.norm(before - block, axis=1) <= STOP[1] + 1e-9)
+        # ... and still (no tremor here) until the fingers have had the shortest grasp time.
+        still = _window(trajectory, close - DWELL[0], closed + GRASP[0])
+        assert np.ptp(still, axis=0).max() <= 1e-12
+        # Lifted by 10 cm at least (or to the place's height) while closed, never below the table.
+        carried = _window(trajectory, close, open_)
+        assert carried[:, 2].max() >= min(before[-1, 2] + 0.10, PLACE[2]) - 1e-9
+        # Opens within the stop distance of the place goal, after resting there.
+        at_place = _window(trajectory, open_ - RELEASE_DWELL[0], open_)
+        assert np.all(np.linalg.norm(at_place - PLACE, axis=1) <= STOP[1] + 1e-9)
+        assert np.ptp(at_place, axis=0).max() <= 1e-12
+    # After opening the hand waits for the fingers, then retreats upwards.
+    after = _window(trajectory, opens[-1], opens[-1] + ramp + RELEASE[0])
+    assert np.ptp(after, axis=0).max() <= 1e-12
+    assert trajectory.positions[-1, 2] >= after[-1, 2] + 0.08 - 1e-9
+
+
+def test_pick_and_place_with_tremor_stays_near_its_targets():
+    trajectory = synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=3, grip_ramp=0.2)
+    closes, opens = _edges(trajectory.grip, trajectory.t)
+    for block, close, open_ in zip(BLOCKS, closes, opens, strict=True):
+        near = np.linalg.norm(_window(trajectory, close - DWELL[0], close) - block, axis=1)
+        assert near.max() <= STOP[1] + 0.01  # the 1 mm tremor's excursions
+        placed = np.linalg.norm(trajectory.position_at(open_) - PLACE)
+        assert placed <= STOP[1] + 0.01
+    # Some imprecision is left to the assistance: never on the block.
+    misses = [
+        np.linalg.norm(trajectory.position_at(c) - b) for b, c in zip(BLOCKS, closes, strict=True)
+    ]
+    assert min(misses) >= STOP[0] - 0.005
+
+
+def test_pick_and_place_turns_the_yaw_to_each_block_before_closing():
+    yaws = np.array([0.4, -0.6, 0.7, -0.35])
+    trajectory = synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=8, yaws=yaws)
+    assert trajectory.yaw[0] == 0.0
+    closes, opens = _edges(trajectory.grip, trajectory.t)
+    for target, close, open_ in zip(yaws, closes, opens, strict=True):
+        assert trajectory.yaw_at(close) == pytest.approx(target, abs=1e-12)
+        assert trajectory.yaw_at(open_) == pytest.approx(target, abs=1e-12)
+    assert np.max(np.abs(np.diff(trajectory.yaw))) < 0.05  # a smooth turn, 90 Hz samples
+
+
+def test_pick_and_place_is_seeded():
+    a = synthetic_pick_and_place(HAND_HOME, BLOCKS[:2], PLACE, seed=11)
+    b = synthetic_pick_and_place(HAND_HOME, BLOCKS[:2], PLACE, seed=11)
+    c = synthetic_pick_and_place(HAND_HOME, BLOCKS[:2], PLACE, seed=12)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.grip, b.grip)
+    assert not np.array_equal(a.positions[: len(c.t)], c.positions[: len(a.t)])
+
+
+def test_pick_and_place_refuses_bad_arguments():
+    with pytest.raises(ValueError, match="exactly one of seed"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE)
+    with pytest.raises(ValueError, match="one place per block"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, np.vstack([PLACE, PLACE]), seed=0)
+    with pytest.raises(ValueError, match="grip_ramp"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=0, grip_ramp=-1.0)
+    with pytest.raises(ValueError, match="yaws"):
+        synthetic_pick_and_place(HAND_HOME, BLOCKS, PLACE, seed=0, yaws=np.zeros(3))
+
+
+def test_a_horizontal_bump_keeps_a_level_reach_level():
+    start, goal = np.array([0.4, -0.2, 0.17]), np.array([0.1, -0.45, 0.17])
+    level = synthetic_reach(
+        start,
+        goal,
+        seed=2,
+        curvature=(0.2, 0.25),
+        stop_distance=(0.0, 0.0),
+        tremor_std=0.0,
+        horizontal_bump=True,
+    )
+    np.testing.assert_allclose(level.positions[:, 2], 0.17, atol=1e-12)
+    chord = goal - start
+    sideways = np.cross(level.positions - start, chord)[:, 2] / np.linalg.norm(chord)
+    assert np.abs(sideways).max() >= 0.2 * np.linalg.norm(chord) - 1e-9  # the bump is there
+    bumpy = synthetic_reach(
+        start, goal, seed=2, curvature=(0.2, 0.25), stop_distance=(0.0, 0.0), tremor_std=0.0
+    )
+    np.testing.assert_array_equal(bumpy.t, level.t)  # the same draws
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pick_and_place_carries_over_a_wall_at_the_carry_height_then_lowers(seed):
+    inside = np.array([0.10, -0.45, 0.09])  # a place goal below the drop box's 0.12 m wall
+    trajectory = synthetic_pick_and_place(
+        HAND_HOME, BLOCKS[seed % 4], inside, seed=seed, tremor_std=0.0, carry_height=0.20
+    )
+    (close,), (open_,) = _edges(trajectory.grip, trajectory.t)
+    carried = _window(trajectory, close, open_)
+    # Away from the block and the place goal (more than 5 cm horizontally from both) the hand
+    # is at the carry height: over the wall, never through it.
+    away = np.all(
+        [np.linalg.norm((carried - p)[:, :2], axis=1) > 0.05 for p in (BLOCKS[seed % 4], inside)],
+        axis=0,
+    )
+    assert away.any() and carried[away, 2].min() >= 0.20 - 1e-4  # (the lift ends on a sample)
+    assert np.linalg.norm(trajectory.position_at(open_) - inside) <= STOP[1] + 1e-9
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode: the operator CSV's optional yaw
+# ---------------------------------------------------------------------------------------------
+
+
+def test_csv_with_yaw_round_trips_and_without_yaw_means_no_yaw_input(tmp_path):
+    t = np.arange(5) * 0.1
+    positions = np.column_stack([0.4 + 0.01 * t, np.zeros(5), np.full(5, 0.2)])
+    yaw = np.array([3.0, 3.1, -3.1, -3.0, 2.9])  # crosses ±π, then back
+    path = tmp_path / "with_yaw.csv"
+    write_operator_csv(path, OperatorTrajectory(t=t, positions=positions, yaw=yaw))
+    assert path.read_text().splitlines()[0] == "t,x,y,z,yaw"
+    back = read_operator_csv(path)
+    np.testing.assert_array_equal(back.yaw, yaw)
+    np.testing.assert_array_equal(back.positions, positions)
+    plain = tmp_path / "plain.csv"
+    write_operator_csv(plain, OperatorTrajectory(t=t, positions=positions))
+    assert plain.read_text().splitlines()[0] == "t,x,y,z"
+    no_yaw = read_operator_csv(plain)
+    assert not no_yaw.has_yaw and math.isnan(no_yaw.yaw_at(0.15))
+    assert np.isnan(no_yaw.yaw_at(np.array([0.0, 0.1]))).all()
+
+
+def test_yaw_is_interpolated_the_short_way_round():
+    trajectory = OperatorTrajectory(
+        t=[0.0, 1.0, 2.0], positions=np.zeros((3, 3)), yaw=[3.0, -3.0, -3.0 + 2 * math.pi]
+    )
+    gap = 2 * math.pi - 6.0  # from 3.0 to −3.0 the short way is +0.283 rad through π
+    assert trajectory.yaw_at(0.5) == pytest.approx(math.remainder(3.0 + 0.5 * gap, 2 * math.pi))
+    assert trajectory.yaw_at(1.5) == pytest.approx(-3.0)  # the same angle: no turn at all
+    assert trajectory.yaw_at(-1.0) == pytest.approx(3.0)  # held outside the samples
+    values = trajectory.yaw_at(np.linspace(0, 2, 41))
+    assert np.all((values > -math.pi) & (values <= math.pi))
+
+
+@pytest.mark.parametrize(
+    ("text", "field", "message"),
+    [
+        ("t,x,y,z,psi\n0,0,0,0,0\n1,0,0,0,0\n", "header", "t,x,y,z,yaw"),
+        ("t,x,y,z,yaw\n0,0,0,0,0\n1,0,0,0\n", None, "line 3: expected 5 values"),
+        ("t,x,y,z,yaw\n0,0,0,0,0\n1,0,0,0,nan\n", "yaw", "line 3: not a finite number"),
+        ("t,x,y,z,yaw\n0,0,0,0,0\n1,0,0,0,east\n", "yaw", "not a number"),
+    ],
+)
+def test_bad_yaw_csvs_name_the_field(tmp_path, text, field, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(InputError, match=message) as error:
+        read_operator_csv(path)
+    assert error.value.field == field

@@ -1,7 +1,8 @@
 """UdpOperatorSource and CommandGate alone: datagrams sent over loopback, outputs read after each
 control update and compared with the documented rules (maples_drake.model.pose_stream), worked out by
-hand here."""
+hand here; in yaw mode, ``operator_yaw`` holds the yaw of the newest sample."""
 
+import math
 import socket
 import time
 
@@ -9,7 +10,11 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from maples_drake.model.pose_stream import PoseStream, encode_binary, encode_json
+from maples_drake.model.pose_stream import (
+    PoseStream,
+    encode_binary,
+    encode_json,
+)
 from maples_drake.systems.udp_operator import CommandGate, UdpOperatorSource
 
 H = 0.02  # control period, s
@@ -73,6 +78,7 @@ def test_ports_and_start(rig_factory):
         "command_scale",
         "garbage_count",
         "sample_count",
+        "grip_command",
     ]
     assert rig.dut.num_input_ports() == 0
     assert rig.dut.port > 0
@@ -80,6 +86,7 @@ def test_ports_and_start(rig_factory):
     np.testing.assert_array_equal(rig.out("operator_position"), START)
     assert rig.scalar("stream_ok") == 0.0
     assert rig.scalar("command_scale") == 0.0
+    assert rig.scalar("grip_command") == 0.0  # open until a sample says otherwise
 
 
 def test_timestamp_mode_applies_each_sample_at_its_time(rig_factory):
@@ -182,6 +189,55 @@ def test_arrival_mode_accepts_a_restarted_clock_after_a_timeout(rig_factory):
     assert rig.scalar("garbage_count") == 1.0
 
 
+def test_grip_follows_the_samples_that_carry_one_and_holds_through_a_dropout(rig_factory):
+    rig = rig_factory(timing="arrival", timeout=0.1)
+    p = path(0.0)
+    rig.send(encode_json(1.00, p))  # a stream without grip: open
+    rig.after_update(0)
+    assert (rig.scalar("sample_count"), rig.scalar("grip_command")) == (1.0, 0.0)
+    rig.send(encode_json(1.02, p, grip=0.8))
+    rig.after_update(1)
+    assert rig.scalar("grip_command") == 0.8
+    rig.send(encode_binary(1.04, p, grip=1.0))  # the 48-byte sample, no yaw
+    rig.after_update(2)
+    assert rig.scalar("grip_command") == 1.0
+    rig.send(encode_binary(1.06, path(0.5)), encode_json(1.08, p, yaw=0.3))  # no grip: held
+    rig.after_update(3)
+    assert rig.scalar("sample_count") == 5.0
+    assert rig.scalar("grip_command") == 1.0
+    # A grip outside [0, 1] makes the whole sample garbage: neither its grip nor its position.
+    rig.send(encode_json(1.10, path(1.0), grip=1.5), encode_binary(1.12, path(1.0), grip=-0.1))
+    rig.after_update(4)
+    assert rig.scalar("garbage_count") == 2.0
+    assert rig.scalar("grip_command") == 1.0
+    np.testing.assert_array_equal(rig.out("operator_position"), p)
+    # The stream stops: lost after `timeout`, the command ramps down, the grip is held closed.
+    for k in range(5, 40):
+        rig.after_update(k)
+    assert rig.scalar("stream_ok") == 0.0
+    assert rig.scalar("command_scale") == 0.0
+    assert rig.scalar("grip_command") == 1.0
+    # It returns (a restarted clock is fine after the timeout) and opens the gripper.
+    rig.send(encode_json(0.5, p, grip=0.0))
+    rig.after_update(40)
+    assert rig.scalar("stream_ok") == 1.0
+    assert rig.scalar("grip_command") == 0.0
+
+
+def test_timestamp_mode_applies_each_grip_at_its_sample_time(rig_factory):
+    rig = rig_factory(timing="timestamp")
+    rig.send(
+        encode_json(2 * H, path(0.0), grip=0.25),
+        encode_binary(3 * H, path(0.0)),  # no grip: 0.25 held
+        encode_binary(5 * H, path(0.0), yaw=0.1, grip=1.0),
+    )
+    expected = [0.0, 0.0, 0.25, 0.25, 0.25, 1.0, 1.0]  # after updates 0..6
+    for k, grip in enumerate(expected):
+        rig.after_update(k)
+        assert rig.scalar("grip_command") == grip, k
+    assert rig.scalar("sample_count") == 3.0
+
+
 def test_bad_configuration_is_refused():
     with pytest.raises(ValueError, match="timeout"):
         UdpOperatorSource(config=PoseStream(port=0, timeout=0.0))
@@ -218,3 +274,38 @@ def test_timestamp_samples_waiting_in_a_cloned_context_are_applied_there_too(rig
                 rig.dut.GetOutputPort("operator_position").Eval(context), path(due[-1])
             )
             assert rig.dut.GetOutputPort("sample_count").Eval(context)[0] == len(due)
+
+
+# ---------------------------------------------------------------------------------------------
+# Yaw mode
+# ---------------------------------------------------------------------------------------------
+
+
+P_OPERATOR = np.array([0.45, -0.1, 0.3])
+
+
+@pytest.mark.parametrize("timing", ["arrival", "timestamp"])
+def test_the_udp_source_holds_the_yaw_of_the_newest_sample(timing):
+    dut = UdpOperatorSource(config=PoseStream(port=0, timing=timing), period=H, yaw=True)
+    simulator = Simulator(dut)
+    simulator.Initialize()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+
+        def send_and_step(k, datagram):
+            tx.sendto(datagram, ("127.0.0.1", dut.port))
+            time.sleep(0.002)
+            simulator.AdvanceTo((k + 0.5) * H)
+            return float(dut.GetOutputPort("operator_yaw").Eval(simulator.get_context())[0])
+
+        assert math.isnan(dut.GetOutputPort("operator_yaw").Eval(simulator.get_context())[0])
+        assert send_and_step(1, encode_json(1 * H, P_OPERATOR, 0.25)) == 0.25
+        assert send_and_step(2, encode_binary(2 * H, P_OPERATOR, -2.5)) == -2.5
+        assert math.isnan(send_and_step(3, encode_binary(3 * H, P_OPERATOR)))  # no yaw in this one
+        assert send_and_step(4, encode_json(4 * H, P_OPERATOR, 1.0)) == 1.0
+        assert send_and_step(5, encode_binary(5 * H, P_OPERATOR, math.inf)) == 1.0  # garbage: held
+        count = dut.GetOutputPort("garbage_count").Eval(simulator.get_context())[0]
+        assert count == 1.0
+    finally:
+        tx.close()
+        dut.close()
