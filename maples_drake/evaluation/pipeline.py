@@ -98,10 +98,12 @@ def evaluate(
     if only:
         planned = {name: specs for name, specs in planned.items() if name in only}
     specs = [spec for name in experiments.EXPERIMENTS for spec in planned.get(name, [])]
-    warn_policy_mismatches(specs)  # here, not only in the workers (whose warnings may be lost)
     chosen = replays.select(
         replay, planned, controllers=controllers, unavailable=unavailable, quick=quick
     )
+    # Every argument is checked: now the policies' mismatches, here and not only in the workers
+    # (whose warnings may not reach this terminal).
+    warn_policy_mismatches(specs)
     results = run_episodes(specs, workers=workers, ray_address=ray_address, progress=progress)
     runner = f"Ray at {ray_address}" if ray_address else f"{workers} worker process(es)"
     settings = {
