@@ -7,7 +7,9 @@ Each subcommand parses its arguments here and calls one function of the library.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -199,6 +201,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None:
             setattr(config, name, getattr(args, name))
     config.evaluate_diagram = not args.no_gate
+    if args.format is not None:
+        config.policy_format = args.format
+    ranges = {
+        name: tuple(getattr(args, name))
+        for name in ("goal_speed", "takeover_distance", "sharpness", "goal_pull")
+        if getattr(args, name) is not None
+    }
+    if ranges and not config.conditioned:
+        raise InputError(
+            f"--{next(iter(ranges)).replace('_', '-')} is the conditioned policy's: add --format"
+            " maples-policy-conditioned-1",
+            source="arguments",
+        )
+    if ranges:
+        config.conditioning = dataclasses.replace(config.conditioning, **ranges)
     try:
         config.validate()
     except ValueError as error:
@@ -456,6 +473,26 @@ def make_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--no-gate", action="store_true", help="skip the full-diagram quality gate at the end"
     )
+    train.add_argument(
+        "--format",
+        choices=("maples-policy-1", "maples-policy-conditioned-1"),
+        help="the policy format: the paper's 9 inputs (default) or the conditioned policy's 15"
+        " (goal velocity and tuning; moving goals and drawn tunings in training)",
+    )
+    for name, unit, default in (
+        ("goal-speed", "m/s", "0 0.12"),
+        ("takeover-distance", "m, beta/alpha", "0.05 0.2"),
+        ("sharpness", "1/m, alpha", "20 100"),
+        ("goal-pull", "P/Q", "0.5 5"),
+    ):
+        train.add_argument(
+            f"--{name}",
+            type=float,
+            nargs=2,
+            metavar=("LOW", "HIGH"),
+            help=f"conditioned policy: the range drawn per demonstration ({unit}; default"
+            f" {default})",
+        )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(run=_cmd_train)
 
@@ -633,7 +670,22 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A policy trained for another problem is one line on stderr, as an error is; other warnings
+    as Python shows them."""
+    from maples_drake.assembly.arguments import PolicyMismatchWarning
+
+    if issubclass(category, PolicyMismatchWarning):
+        print(f"maples-drake: warning: {message}", file=sys.stderr if file is None else file)
+        return
+    _python_show_warning(message, category, filename, lineno, file, line)
+
+
+_python_show_warning = warnings.showwarning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    warnings.showwarning = _show_warning
     try:
         args = make_parser().parse_args(argv)
         return args.run(args)

@@ -29,7 +29,7 @@ from maples_drake.evaluation.experiments import (
 from maples_drake.model.metrics import aggregate, bootstrap_interval, wilson_interval
 from maples_drake.model.operators import axis_angle_rotation
 
-NOT_IN_SUMMARY = ("obstacle", "yaw", "pick_and_place", "pick_and_place_yaw")
+NOT_IN_SUMMARY = ("obstacle", "yaw", "moving", "tuning", "pick_and_place", "pick_and_place_yaw")
 """Experiments left out of the main table's pooled figures (reported in their own section)."""
 
 
@@ -160,7 +160,9 @@ def _grasp_numbers(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _groups(mine: Sequence[EpisodeResult]) -> dict[str, dict[str, Any]]:
+def _groups(
+    mine: Sequence[EpisodeResult], everything: Sequence[EpisodeResult] = (), controller: str = ""
+) -> dict[str, dict[str, Any]]:
     grouped: dict[str, list[dict]] = defaultdict(list)
     for result in mine:
         grouped[result.spec.group].append(result.metrics)
@@ -169,6 +171,12 @@ def _groups(mine: Sequence[EpisodeResult]) -> dict[str, dict[str, Any]]:
             "episodes": len(episodes),
             "success": sum(bool(m["success"]) for m in episodes) / len(episodes),
             "final_goal_error_median_m": _median([m["final_goal_error_m"] for m in episodes]),
+            "time_to_goal_s": _median([m.get("time_to_goal_s") for m in episodes]),
+            "closed_loop_cost_vs_mpc": _cost_ratio(
+                [r for r in everything if r.spec.group == group], controller
+            )
+            if controller
+            else None,
         }
         for group, episodes in grouped.items()
     }
@@ -380,10 +388,12 @@ def collect(
             "surrogates",
             "packed",
             "yaw",
+            "moving",
+            "tuning",
             "pick_and_place",
             "pick_and_place_yaw",
         ):
-            entry["groups"] = {c: _groups(grouped[c]) for c in controllers if c in grouped}
+            entry["groups"] = {c: _groups(grouped[c], mine, c) for c in controllers if c in grouped}
         if name == "rotated":
             entry["invariance"] = {c: _invariance(grouped[c]) for c in controllers if c in grouped}
         if name == "obstacle":

@@ -93,7 +93,7 @@ def evaluate(
     pick, packed = experiments.default_scenarios(scenario)
     controllers, unavailable = experiments.available_controllers(pick, requested=controllers)
     planned = experiments.plan(
-        controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed
+        controllers, sizes=sizes, seed=seed, scenario=pick, packed_scenario=packed, only=only
     )
     if only:
         planned = {name: specs for name, specs in planned.items() if name in only}
@@ -101,6 +101,9 @@ def evaluate(
     chosen = replays.select(
         replay, planned, controllers=controllers, unavailable=unavailable, quick=quick
     )
+    # Every argument is checked: now the policies' mismatches, here and not only in the workers
+    # (whose warnings may not reach this terminal).
+    warn_policy_mismatches(specs)
     results = run_episodes(specs, workers=workers, ray_address=ray_address, progress=progress)
     runner = f"Ray at {ray_address}" if ray_address else f"{workers} worker process(es)"
     settings = {
@@ -113,6 +116,7 @@ def evaluate(
         "sizes": dataclasses.asdict(sizes),
         "experiments": list(only) if only else None,
         "episode_wall_time_s": sum(r.wall_time_s for r in results),
+        "policy_mismatch": policy_mismatch(pick, controllers),
     }
     collected = numbers.collect(
         results, controllers=controllers, unavailable=unavailable, settings=settings
@@ -130,6 +134,54 @@ def evaluate(
     atomic_write_text(out / "episodes.json", json.dumps(records, indent=1, default=_plain) + "\n")
     atomic_write_text(out / "report.md", markdown.render_markdown(collected, figure_paths))
     return collected, out
+
+
+def warn_policy_mismatches(specs: Sequence[experiments.EpisodeSpec]) -> None:
+    """The policy-mismatch check of every episode's scenario and learned-policy controller, once
+    per distinct scenario tuning, in this process: a warning per mismatch (or, with
+    ``policy.require_match``, the :class:`InputError`) before any episode runs, whether the
+    episodes then run here, in worker processes or on Ray."""
+    from maples_drake.assembly import arguments, controller_registry
+
+    seen = set()
+    for spec in specs:
+        policy = controller_registry.policy_section(spec.controller, spec.scenario)
+        if policy is None:
+            continue
+        scenario = dataclasses.replace(spec.scenario, policy=policy)
+        path = arguments.policy_file(policy, scenario.yaw.enabled)
+        key = (spec.controller, str(path), repr(scenario.weights), repr(scenario.mpc))
+        key += (repr(scenario.constraints),)
+        if key in seen or not path.is_file():
+            continue
+        seen.add(key)
+        arguments.check_policy_match(
+            scenario, path, unseen_constraints_guarded=spec.controller == "guarded"
+        )
+
+
+def policy_mismatch(scenario, controllers: Sequence[str]) -> dict[str, list[str]]:
+    """Per learned-policy controller, where the pick scenario asks for another problem than its
+    policy was trained for (:func:`maples_drake.assembly.arguments.policy_mismatches`; the report
+    shows it beside the policy's figures)."""
+    from maples_drake.assembly import arguments, controller_registry
+    from maples_drake.policy.network import read_card
+
+    lines = {}
+    for name in controllers:
+        policy = controller_registry.policy_section(name, scenario)
+        if policy is None:
+            continue
+        changed = dataclasses.replace(scenario, policy=policy)
+        path = arguments.policy_file(changed.policy, changed.yaw.enabled)
+        if not path.is_file():
+            continue
+        found = arguments.policy_mismatches(
+            changed, read_card(path), unseen_constraints_guarded=name == "guarded"
+        )
+        if found:
+            lines[name] = found
+    return lines
 
 
 def _plain(value: object) -> object:
