@@ -637,7 +637,7 @@ def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int)
 
 
 def on_arm_of(scenario: Scenario, pick: Scenario | None, name: str) -> Scenario:
-    """``scenario`` (a pick-and-place file) with the arm of ``pick`` when ``pick`` has another
+    """``scenario`` (an experiment's own file) with the arm of ``pick`` when ``pick`` has another
     model: its ``robot:`` section, with the file's free blocks, plant step and tracking-error
     limit (a gripper's contact needs them), checked again."""
     if pick is None or pick.robot.model == scenario.robot.model:
@@ -647,7 +647,7 @@ def on_arm_of(scenario: Scenario, pick: Scenario | None, name: str) -> Scenario:
     robot = scenario.robot
     scenario.robot = dataclasses.replace(
         pick.robot,
-        free_blocks=True,
+        free_blocks=robot.free_blocks,
         plant_time_step=robot.plant_time_step,
         max_tracking_error=robot.max_tracking_error,
     )
@@ -708,9 +708,11 @@ def tuning(scenario: Scenario, controllers: tuple[str, ...], inside: int, outsid
     return _specs("tuning", controllers, operators)
 
 
-def default_conveyor_scenario() -> Scenario:
-    """``diagrams/conveyor.yaml``: three blocks on a conveyor (the moving-goals experiment)."""
-    return load_scenario(repository_diagrams() / "conveyor.yaml")
+def default_conveyor_scenario(pick: Scenario | None = None) -> Scenario:
+    """``diagrams/conveyor.yaml``: three blocks on a conveyor (the moving-goals experiment), on
+    ``pick``'s arm (the UR5 without ``pick``)."""
+    name = "conveyor.yaml"
+    return on_arm_of(load_scenario(repository_diagrams() / name), pick, name)
 
 
 def default_pick_and_place_scenario(pick: Scenario | None = None) -> Scenario:
@@ -887,7 +889,9 @@ def plan(
         "yaw": lambda: yaw(
             yaw_scenario or default_yaw_scenario(scenario), controllers, sizes.yaw, seed
         ),
-        "moving": lambda: moving(default_conveyor_scenario(), controllers, sizes.moving, seed),
+        "moving": lambda: moving(
+            default_conveyor_scenario(scenario), controllers, sizes.moving, seed
+        ),
         "tuning": lambda: tuning(scenario, controllers, sizes.tuning, sizes.tuning_outside, seed),
         "pick_and_place": lambda: pick_and_place(
             pick_and_place_scenario or default_pick_and_place_scenario(scenario),
