@@ -223,6 +223,46 @@ class Newton(NamedTuple):
     column: np.ndarray
 
 
+class Reduced(NamedTuple):
+    """The projection's Riccati recursion in the controls with the active speed-box rows as fixed
+    control components (scratch, reused; :func:`factor_reduced`, :func:`solve_reduced`).
+
+    Attributes:
+        Qs: (N, NX, NX) the state blocks of the model's Hessian per knot. W, Quu, Lm, K: (N, NX,
+        NX) per stage the cost-to-go Hessian on ``Δz_j`` with knot j's own terms, the control
+        block ``2R + dt² W``, the Cholesky factor of its free-free block (identity on the fixed
+        components) and the feedback ``Δu_j = K_j Δz_{j−1} + k_j``. k: (N, NX). fixed: (N, NX)
+        bool, the control components an active box row fixes; box_row: (N, NX) that row's index
+        among the active rows (−1: none); d: (N, NX) their values. q, r: (N, NX) the model's
+        state and control gradients; e, zero: (N, NX) zeros (e: one state row's right-hand side);
+        sg, du: (N, NX) the step's state-side gradient and controls. p, t, v, column: (NX,); P,
+        G, M: (NX, NX).
+    """
+
+    Qs: np.ndarray
+    W: np.ndarray
+    Quu: np.ndarray
+    Lm: np.ndarray
+    K: np.ndarray
+    k: np.ndarray
+    fixed: np.ndarray
+    box_row: np.ndarray
+    d: np.ndarray
+    q: np.ndarray
+    r: np.ndarray
+    e: np.ndarray
+    zero: np.ndarray
+    sg: np.ndarray
+    du: np.ndarray
+    p: np.ndarray
+    t: np.ndarray
+    v: np.ndarray
+    P: np.ndarray
+    G: np.ndarray
+    M: np.ndarray
+    column: np.ndarray
+
+
 class Multipliers(NamedTuple):
     """λ of one problem: s (N, S) state constraints at knots 1..N, u (N, NB) the speed box."""
 
@@ -236,7 +276,8 @@ class Workspace(NamedTuple):
 
     Attributes:
         it, trial: the inner loop's iterate and line-search trial. lam: the multipliers.
-        nu, z_projected: the projection's result. newton, projection: their Newton systems.
+        nu, z_projected: the projection's result. newton, projection: their Newton systems
+        (``projection``: the active-set fallback's). reduced: the projection's Riccati scratch.
         step: (N, NX) the Newton step. every_s (N, S), every_u (N, NB): all True; ones (S,):
         for the KKT check. scale: (S,) per-constraint penalty factors. rho: (S + NB,) the
         projection's ρ. H (N+1, NX, NX), b (N+1, NX), k (N+1,): the problem's :class:`Cost`.
@@ -248,6 +289,7 @@ class Workspace(NamedTuple):
     nu: Multipliers
     newton: Newton
     projection: Newton
+    reduced: Reduced
     step: np.ndarray
     z_projected: np.ndarray
     every_s: np.ndarray
@@ -731,6 +773,34 @@ def iterate_scratch(N, S):
 
 
 @jit
+def reduced_scratch(N):
+    return Reduced(
+        Qs=np.empty((N, NX, NX)),
+        W=np.empty((N, NX, NX)),
+        Quu=np.empty((N, NX, NX)),
+        Lm=np.empty((N, NX, NX)),
+        K=np.empty((N, NX, NX)),
+        k=np.empty((N, NX)),
+        fixed=np.zeros((N, NX), dtype=np.bool_),
+        box_row=np.empty((N, NX), dtype=np.int64),
+        d=np.zeros((N, NX)),
+        q=np.empty((N, NX)),
+        r=np.empty((N, NX)),
+        e=np.zeros((N, NX)),
+        zero=np.zeros((N, NX)),
+        sg=np.empty((N, NX)),
+        du=np.empty((N, NX)),
+        p=np.empty(NX),
+        t=np.empty(NX),
+        v=np.empty(NX),
+        P=np.empty((NX, NX)),
+        G=np.empty((NX, NX)),
+        M=np.empty((NX, NX)),
+        column=np.empty(NX),
+    )
+
+
+@jit
 def workspace(N, S):
     """Every array one problem's solve needs, allocated once per :func:`solve_range`."""
     return Workspace(
@@ -740,6 +810,7 @@ def workspace(N, S):
         nu=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
         newton=newton_scratch(N),
         projection=newton_scratch(N),
+        reduced=reduced_scratch(N),
         step=np.empty((N, NX)),
         z_projected=np.empty((N, NX)),
         every_s=np.ones((N, S), dtype=np.bool_),
@@ -1080,84 +1151,258 @@ def active_rows(cons, on_s, on_u):
 
 
 @jit
-def active_jacobian(cost, cons, here, knot, which, grad):
-    """The rows of ``C_A = ∂c_A/∂z`` (count, N, NX) and ``c_A`` (count,) at ``here.z``: a state
-    constraint's gradient at its knot; a box row ``±1/dt`` at knots j and j−1."""
+def factor_reduced(ps, R, dt):
+    """The Riccati recursion of the projection's model in the controls ``Δu_j = (Δz_j −
+    Δz_{j−1})/dt`` (``Δz_{−1} = 0``), with the components ``ps.fixed`` held at their values: from
+    the last stage, ``W_j = Qs_j + P_{j+1}`` (``P_N = 0``), ``Quu_j = 2R + dt² W_j``, the feedback
+    ``K_j = −(Quu_j)_ff⁻¹ dt (W_j)_f·`` on the free components (zero rows on the fixed ones) and
+    ``P_j = W_j + K_jᵀ Quu_j K_j + dt (K_jᵀ W_j + W_j K_j)``, the exact Hessian of the cost-to-go
+    under that affine policy (fixed components do not minimise, so no term cancels). O(N). False
+    when a free-free block is not positive definite (the model's Hessian reduced to the fixed
+    components' null space is not)."""
+    Qs, W, Quu, Lm, K, fixed = ps.Qs, ps.W, ps.Quu, ps.Lm, ps.K, ps.fixed
+    P, G, M, t = ps.P, ps.G, ps.M, ps.t
+    N = Qs.shape[0]
+    dt2 = dt * dt
+    P[:] = 0.0
+    for j in range(N - 1, -1, -1):
+        for r in range(NX):
+            for c in range(NX):
+                w = Qs[j, r, c] + P[r, c]
+                W[j, r, c] = w
+                Quu[j, r, c] = 2.0 * R[r, c] + dt2 * w
+        for r in range(NX):
+            for c in range(NX):
+                if fixed[j, r] or fixed[j, c]:
+                    M[r, c] = 1.0 if r == c else 0.0
+                else:
+                    M[r, c] = Quu[j, r, c]
+        if not cholesky(M, Lm, j):
+            return False
+        for c in range(NX):
+            for r in range(NX):
+                t[r] = 0.0 if fixed[j, r] else -dt * W[j, r, c]
+            cholesky_solve(Lm, j, t, t)
+            for r in range(NX):
+                K[j, r, c] = t[r]
+        if j == 0:
+            break
+        for r in range(NX):
+            for c in range(NX):
+                acc = 0.0
+                for m in range(NX):
+                    acc += Quu[j, r, m] * K[j, m, c]
+                G[r, c] = acc
+        for r in range(NX):
+            for c in range(NX):
+                acc = W[j, r, c]
+                for m in range(NX):
+                    acc += K[j, m, r] * G[m, c] + dt * (
+                        K[j, m, r] * W[j, m, c] + W[j, r, m] * K[j, m, c]
+                    )
+                P[r, c] = acc
+    return True
+
+
+@jit
+def solve_reduced(ps, dt, q, r, d, out):
+    """The minimiser ``Δz`` (into out, (N, NX)) of the factored model with state gradients q,
+    control gradients r and the fixed control components at d (``ps.fixed``; d is read there
+    only): the backward pass for the affine terms ``k_j`` and the cost-to-go gradient, then the
+    rollout ``Δu_j = K_j Δz_{j−1} + k_j``, ``Δz_j = Δz_{j−1} + dt Δu_j``. O(N)."""
+    W, Quu, Lm, K, k, fixed, p, t, v = ps.W, ps.Quu, ps.Lm, ps.K, ps.k, ps.fixed, ps.p, ps.t, ps.v
+    N = q.shape[0]
+    p[:] = 0.0
+    for j in range(N - 1, -1, -1):
+        for i in range(NX):
+            v[i] = r[j, i] + dt * (q[j, i] + p[i])  # qu
+        for i in range(NX):
+            if fixed[j, i]:
+                t[i] = 0.0
+            else:
+                acc = v[i]
+                for c in range(NX):
+                    if fixed[j, c]:
+                        acc += Quu[j, i, c] * d[j, c]
+                t[i] = -acc
+        cholesky_solve(Lm, j, t, t)
+        for i in range(NX):
+            k[j, i] = d[j, i] if fixed[j, i] else t[i]
+        if j == 0:
+            break
+        for i in range(NX):  # v ← Quu k + qu
+            acc = v[i]
+            for c in range(NX):
+                acc += Quu[j, i, c] * k[j, c]
+            v[i] = acc
+        for i in range(NX):  # p ← w + Kᵀ(Quu k + qu) + dt W k, w = q_j + p
+            acc = q[j, i] + p[i]
+            for m in range(NX):
+                acc += K[j, m, i] * v[m] + dt * W[j, i, m] * k[j, m]
+            t[i] = acc
+        for i in range(NX):
+            p[i] = t[i]
+    for i in range(NX):
+        out[0, i] = dt * k[0, i]
+    for j in range(1, N):
+        for i in range(NX):
+            acc = k[j, i]
+            for m in range(NX):
+                acc += K[j, i, m] * out[j - 1, m]
+            out[j, i] = out[j - 1, i] + dt * acc
+
+
+#: :func:`projection_step`'s outcomes.
+STEP_OK, STEP_INDEFINITE, STEP_FAILED = 0, 1, 2
+
+
+@jit
+def projection_step(
+    cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, nu
+):
+    """One step of :func:`project`: the solution ``Δ`` (delta, (N, NX)) and the multipliers ν
+    (nu, one per active row, in the order of ``knot``, ``which``) of ``min ∇Jᵀ Δ + ½ Δᵀ H Δ`` s.t.
+    ``c_A + C_A Δ = 0`` at ``here``, H the Hessian of ``J + νᵀc_A`` (``curvature``: ν of the
+    curved state rows) plus ``ρ a aᵀ`` on every active state row when one is curved (ν then
+    comes out of the solve as ``ν + ρ c``, and is corrected).
+
+    In O(N) and no dense system over the box rows: an active box row fixes one control
+    component, ``Δu_{j,i} = −s c`` (s = ±1), and is eliminated exactly by the Riccati recursion
+    in the controls (:func:`factor_reduced`); the few active state rows (planes, ellipsoids)
+    couple through the small Schur complement ``G = C_s H̃⁻¹ C_sᵀ`` (H̃: H on the fixed
+    components' null space; one O(N) solve per state row), solved by
+    :func:`dense_cholesky_solve` (a state row implied by the others or by the box rows keeps
+    ν = 0). The box rows' ν follow from stationarity in ``u_{j,i}``: ``s ν = −(∂J/∂u_{j,i} + dt
+    Σ_{n≥j} g_{n,i})`` with g the state-side gradient of the model's Lagrangian at knot n (the
+    costate). A second box row on a component already fixed (the opposite bound) depends on
+    the first: ν = 0 and left out, as the dense elimination does.
+
+    Returns :data:`STEP_OK`, :data:`STEP_INDEFINITE` (the reduced Hessian is not positive
+    definite) or :data:`STEP_FAILED` (NaN or infinity)."""
     z, u, dt, u_max = here.z, here.u, cost.dt, cons.u_max
+    H, b, R, u_ref = cost.H, cost.b, cost.R, cost.u_ref
+    Qs, fixed, box_row, d, q, r, e, sg, du = (
+        ps.Qs, ps.fixed, ps.box_row, ps.d, ps.q, ps.r, ps.e, ps.sg, ps.du
+    )  # fmt: skip
+    grad = ps.column
     N, S = here.c_s.shape
     count = knot.shape[0]
-    C = np.zeros((count, N, NX))
+    for j in range(N):
+        for i in range(NX):
+            acc = -b[j + 1, i]
+            ru = 0.0
+            for c in range(NX):
+                acc += H[j + 1, i, c] * z[j, c]
+                Qs[j, i, c] = H[j + 1, i, c]
+                ru += 2.0 * R[i, c] * (u[j, c] - u_ref[j, c])
+            q[j, i] = acc
+            r[j, i] = ru
+            fixed[j, i] = False
+            box_row[j, i] = -1
+            d[j, i] = 0.0
     value = np.empty(count)
+    states = 0
     for a in range(count):
         j, m = knot[a], which[a]
         if m < S:
-            state_gradient(cons, m, z, j, grad)
-            for i in range(NX):
-                C[a, j, i] = grad[i]
             value[a] = state_value(cons, m, z, j)
+            states += 1
+            if curved:
+                subtract_state_curvature(cons, m, curvature[j, m], Qs, j)
+                weight = rho_scale * rho[m]
+                state_gradient(cons, m, z, j, grad)
+                for i in range(NX):
+                    for c in range(NX):
+                        Qs[j, i, c] += weight * grad[i] * grad[c]
         else:
             axis = (m - S) % NX
             sign = 1.0 if m - S < NX else -1.0
-            C[a, j, axis] = sign / dt
-            if j > 0:
-                C[a, j - 1, axis] = -sign / dt
             value[a] = sign * u[j, axis] - u_max
-    return C, value
-
-
-@jit
-def add_curvature_and_rho(cons, rho, rho_scale, knot, which, C, curvature, S, nw):
-    """``H += Σ ν ∇²c`` of the active curved constraints and ``ρ C_AᵀC_A`` over every active row."""
-    for a in range(knot.shape[0]):
-        j, m = knot[a], which[a]
-        if m < S:
-            subtract_state_curvature(cons, m, curvature[j, m], nw.D, j)
-        weight = rho_scale * rho[m]
-        first = j - 1 if (m >= S and j > 0) else j
-        for j1 in range(first, j + 1):
-            for j2 in range(first, j + 1):
-                for r in range(NX):
-                    for c in range(NX):
-                        add = weight * C[a, j1, r] * C[a, j2, c]
-                        if j1 == j2:
-                            nw.D[j1, r, c] += add
-                        elif j1 == j and j2 == j - 1:
-                            nw.O[j2, r, c] += add
-
-
-@jit
-def schur_multipliers(nw, C, value, knot, which, h, S):
-    """The step's multipliers ν' from ``(C_A H⁻¹ C_Aᵀ) ν' = c_A − C_A H⁻¹∇J`` (H factored in
-    ``nw``, ``h = H⁻¹∇J``), and ``Y = H⁻¹ C_Aᵀ`` row by row. (ok, Y, ν')."""
-    count, N = C.shape[0], C.shape[1]
-    Y = np.empty((count, N, NX))
+            nu[a] = 0.0
+            if not fixed[j, axis]:
+                fixed[j, axis] = True
+                box_row[j, axis] = a
+                d[j, axis] = -sign * value[a]
+    if not factor_reduced(ps, R, dt):
+        return STEP_INDEFINITE
+    solve_reduced(ps, dt, q, r, d, delta)
+    # The state rows: Δ = Δ0 + Σ ν'_k T_k with T_k the response to a unit force a_k at its knot.
+    rows = np.empty(states, dtype=np.int64)
+    T = np.empty((states, N, NX))
+    gradients = np.empty((states, NX))
+    n = 0
     for a in range(count):
-        block_solve(nw, C[a], Y[a])  # H⁻¹ C_aᵀ
-    schur = np.empty((count, count))
-    residual = np.empty(count)
-    for a in range(count):  # each row of C_A touches knot j (and j-1 for the speed box)
-        j = knot[a]
-        first = j - 1 if (which[a] >= S and j > 0) else j
-        acc = value[a]
-        for jj in range(first, j + 1):
+        if which[a] < S:
+            rows[n] = a
+            state_gradient(cons, which[a], z, knot[a], grad)
             for i in range(NX):
-                acc -= C[a, jj, i] * h[jj, i]
-        residual[a] = acc
-        for c in range(count):
+                gradients[n, i] = grad[i]
+            n += 1
+    zero = ps.zero
+    for n in range(states):  # the responses: no control gradient, the fixed components at 0
+        j = knot[rows[n]]
+        for i in range(NX):
+            e[j, i] = gradients[n, i]
+        solve_reduced(ps, dt, e, zero, zero, T[n])
+        for i in range(NX):
+            e[j, i] = 0.0
+    schur = np.empty((states, states))
+    residual = np.empty(states)
+    primed = np.empty(states)
+    for n in range(states):
+        a = rows[n]
+        j = knot[a]
+        acc = value[a]
+        for i in range(NX):
+            acc += gradients[n, i] * delta[j, i]
+        residual[n] = acc
+        for c in range(states):
             acc = 0.0
-            for jj in range(first, j + 1):
-                for i in range(NX):
-                    acc += C[a, jj, i] * Y[c, jj, i]
-            schur[a, c] = acc
-    multiplier = np.empty(count)
-    ok = dense_cholesky_solve(schur, residual, multiplier)
-    return ok, Y, multiplier
-
-
-@inline
-def true_multiplier(multiplier, rho, rho_scale, value, a, m, curved):
-    """ν of row a from the step's ν' (``ν = ν' − ρ c`` where ``ρ C_AᵀC_A`` was added)."""
-    return multiplier[a] - rho_scale * rho[m] * value[a] if curved else multiplier[a]
+            for i in range(NX):
+                acc -= gradients[n, i] * T[c, j, i]
+            schur[n, c] = acc
+    if not dense_cholesky_solve(schur, residual, primed):
+        return STEP_FAILED
+    for j in range(N):
+        for i in range(NX):
+            acc = delta[j, i]
+            for n in range(states):
+                acc += primed[n] * T[n, j, i]
+            delta[j, i] = acc
+    # ν of the state rows (corrected for ρ) and the model's state-side gradient at each knot.
+    for j in range(N):
+        for i in range(NX):
+            acc = q[j, i]
+            for c in range(NX):
+                acc += Qs[j, i, c] * delta[j, c]
+            sg[j, i] = acc
+    for n in range(states):
+        a = rows[n]
+        j, m = knot[a], which[a]
+        for i in range(NX):
+            sg[j, i] += primed[n] * gradients[n, i]
+        nu[a] = primed[n] - rho_scale * rho[m] * value[a] if curved else primed[n]
+    # ν of the box rows from stationarity in the controls (the costate, a backward sum).
+    for i in range(NX):
+        du[0, i] = delta[0, i] / dt
+    for j in range(1, N):
+        for i in range(NX):
+            du[j, i] = (delta[j, i] - delta[j - 1, i]) / dt
+    for i in range(NX):
+        grad[i] = 0.0
+    for j in range(N - 1, -1, -1):
+        for i in range(NX):
+            grad[i] += sg[j, i]
+            a = box_row[j, i]
+            if a >= 0:
+                acc = r[j, i]
+                for c in range(NX):
+                    acc += 2.0 * R[i, c] * du[j, c]
+                sign = 1.0 if which[a] - S < NX else -1.0
+                nu[a] = -sign * (acc + dt * grad[i])
+    if not (all_finite(delta) and all_finite(nu)):
+        return STEP_FAILED
+    return STEP_OK
 
 
 @jit
@@ -1181,17 +1426,18 @@ def add_violated(cons, result, on_s, on_u):
 
 
 @jit
-def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
+def project(cost, cons, rho, settings, it, lam, z_out, nu, ps):
     """ALTRO's active-set projection: Newton's method on the KKT conditions of ``min J`` s.t.
     ``c_A = 0`` over the active constraints A (``it.act_*``), with exact multipliers.
 
-    Each iteration solves ``H Δ + ∇J + C_Aᵀ ν = 0``, ``c_A + C_A Δ = 0`` by the Schur complement
-    ``C_A H⁻¹ C_Aᵀ`` (:func:`schur_multipliers`), H the Hessian of ``J + νᵀ c_A``: ``∇²J`` for
+    Each iteration solves ``H Δ + ∇J + C_Aᵀ ν = 0``, ``c_A + C_A Δ = 0`` in O(N)
+    (:func:`projection_step`: the box rows eliminated by a Riccati recursion in the controls,
+    the state rows by a small Schur complement), H the Hessian of ``J + νᵀ c_A``: ``∇²J`` for
     linear constraints and the speed box (one step lands on the exact KKT point); an active
     curved constraint adds its curvature ``ν ∇²c`` (ν of the previous iteration, λ at first) and
-    ``ρ C_AᵀC_A`` (``rho`` per constraint), which keeps the blocks positive definite and changes
-    neither Δ nor ν (its multiplier ν' comes out as ``ν + ρ c``); then the iterations go on until
-    a step moves no state by more than ``step_tolerance`` (or stops shrinking, at rounding level).
+    ``ρ a aᵀ`` on the active state rows (``rho`` per constraint), which keeps the reduced Hessian
+    positive definite and changes neither Δ nor ν; then the iterations go on until a step moves
+    no state by more than ``step_tolerance`` (or stops shrinking, at rounding level).
     Constraints whose ν comes out negative leave A, constraints the result violates join it, and
     the step is solved again (at most :data:`PROJECTION_ROUNDS` active sets). True when the result
     is feasible to ``violation_tolerance`` with ν ≥ 0; ``z_out`` and ``nu`` then hold it.
@@ -1199,8 +1445,8 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
     N, S = it.act_s.shape
     if not any_active(cons, it.act_s, it.act_u):
         return False
-    h = np.empty((N, NX))
     u = np.empty((N, NX))
+    delta = np.empty((N, NX))
     on_s = it.act_s.copy()
     on_u = it.act_u.copy()
     curvature = np.zeros((N, S))  # ν of the curved constraints, for their curvature term
@@ -1211,13 +1457,11 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
     z_out[:] = it.z
     zeros_s = np.zeros((N, S))
     zeros_u = np.zeros((N, NB))
-    grad = np.empty(NX)
-    here = Iterate(z_out, u, zeros_s, zeros_u, on_s, on_u)  # the cost's Newton system at z_out
+    here = Iterate(z_out, u, zeros_s, zeros_u, on_s, on_u)  # the model's point
     result = Iterate(z_out, u, np.empty((N, S)), np.empty((N, NB)), on_s, on_u)  # constraints
     rounds = 0
     newton = 0
     previous_move = np.inf
-    factored = False
     rho_scale = 1.0
     while True:
         if past_deadline(settings):  # out of time: no projection (the outer loop stops next)
@@ -1227,25 +1471,21 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
         if count == 0:
             return False
         controls(cost, here)
-        C, value = active_jacobian(cost, cons, here, knot, which, grad)
-        if curved or not factored:  # H at z_out (for linear constraints: once)
-            newton_system(cost, cons, rho, here, lam, 0.0, False, True, nw)
-            if curved:
-                add_curvature_and_rho(cons, rho, rho_scale, knot, which, C, curvature, S, nw)
-            if not factor(nw):
-                if not curved or rho_scale >= 1e6:
-                    return False
-                rho_scale *= 100.0  # more of C_AᵀC_A: positive definite at a strict minimum
-                continue
-            block_solve(nw, nw.g, h)  # H⁻¹ ∇J
-            factored = True
-        ok, Y, multiplier = schur_multipliers(nw, C, value, knot, which, h, S)
-        if not ok:
+        multiplier = np.empty(count)
+        outcome = projection_step(
+            cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, multiplier
+        )
+        if outcome == STEP_INDEFINITE:
+            if not curved or rho_scale >= 1e6:
+                return False
+            rho_scale *= 100.0  # more of ρ a aᵀ: positive definite at a strict minimum
+            continue
+        if outcome != STEP_OK:
             return False
         negative = False
         for a in range(count):
             j, m = knot[a], which[a]
-            if not true_multiplier(multiplier, rho, rho_scale, value, a, m, curved) >= 0.0:
+            if not multiplier[a] >= 0.0:
                 negative = True
                 if m < S:
                     on_s[j, m] = False
@@ -1259,21 +1499,17 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
         move = 0.0
         for j in range(N):
             for i in range(NX):
-                acc = -h[j, i]
-                for a in range(count):
-                    acc -= multiplier[a] * Y[a, j, i]
-                z_out[j, i] += acc
-                move = nanmax(move, abs(acc))
+                z_out[j, i] += delta[j, i]
+                move = nanmax(move, abs(delta[j, i]))
         nu.s[:] = 0.0
         nu.u[:] = 0.0
         for a in range(count):
             j, m = knot[a], which[a]
-            true_nu = true_multiplier(multiplier, rho, rho_scale, value, a, m, curved)
             if m < S:
-                nu.s[j, m] = true_nu
-                curvature[j, m] = true_nu
+                nu.s[j, m] = multiplier[a]
+                curvature[j, m] = multiplier[a]
             else:
-                nu.u[j, m - S] = true_nu
+                nu.u[j, m - S] = multiplier[a]
         if curved:
             newton += 1
             if not (
@@ -1292,7 +1528,6 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, nw):
         rounds += 1
         newton = 0
         previous_move = np.inf
-        factored = False
     return max_violation(cons, result) <= settings.violation_tolerance
 
 
@@ -1589,7 +1824,7 @@ def outer_loop(cost, cons, settings, ws, mu):
         if S > 0 or box:
             activate(it.c_s, lam.s, it.act_s)
             activate(it.c_u, lam.u, it.act_u)
-            if project(cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.projection):
+            if project(cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.reduced):
                 it.z[:] = ws.z_projected
                 lam.s[:] = ws.nu.s
                 lam.u[:] = ws.nu.u
