@@ -224,30 +224,39 @@ class Newton(NamedTuple):
 
 
 class Reduced(NamedTuple):
-    """The projection's Riccati recursion in the controls with the active speed-box rows as fixed
-    control components (scratch, reused; :func:`factor_reduced`, :func:`solve_reduced`).
+    """The projection's Riccati recursion in the controls with the active rows that are rows of
+    one stage's control (box rows, a plane's run) eliminated (scratch, reused;
+    :func:`projection_step`, :func:`factor_reduced`, :func:`solve_reduced`).
 
     Attributes:
-        Qs: (N, NX, NX) the state blocks of the model's Hessian per knot. W, Quu, Lm, K: (N, NX,
-        NX) per stage the cost-to-go Hessian on ``Δz_j`` with knot j's own terms, the control
-        block ``2R + dt² W``, the Cholesky factor of its free-free block (identity on the fixed
-        components) and the feedback ``Δu_j = K_j Δz_{j−1} + k_j``. k: (N, NX). fixed: (N, NX)
-        bool, the control components an active box row fixes; box_row: (N, NX) that row's index
-        among the active rows (−1: none); d: (N, NX) their values. q, r: (N, NX) the model's
-        state and control gradients; e, zero: (N, NX) zeros (e: one state row's right-hand side);
-        sg, du: (N, NX) the step's state-side gradient and controls. p, t, v, column: (NX,); P,
-        G, M: (NX, NX).
+        Qs: (N, NX, NX) the state blocks of the model's Hessian per knot. W, Quu, Qr, Lm, K:
+        (N, NX, NX) per stage the cost-to-go Hessian on ``Δz_j`` with knot j's own terms, the
+        control block ``2R + dt² W``, it in the stage's basis (``Uᵀ Quu U``), the Cholesky factor
+        of its free block (identity on the fixed components) and the feedback ``Δu_j = K_j
+        Δz_{j−1} + k_j``. k: (N, NX). U: (N, NX, NX) each stage's orthonormal basis, its first
+        ``nfix`` (N,) columns spanning the stage's control rows, with ``Rt`` (N, NX, NX) the rows
+        in it (upper triangular), ``kept`` (N, NX) their indices among the active rows, ``ev``
+        (N, NX) their right-hand sides and ``y`` (N, NX) the fixed components' values.
+        plane_row: (N, S) a plane's active row at each knot (−1: none). q, r: (N, NX) the model's
+        state and control gradients; e, zero: (N, NX) zeros (e: one row's right-hand side);
+        sg, du: (N, NX) the step's state-side gradient and controls. p, t, v, s, column: (NX,);
+        P, G, M: (NX, NX).
     """
 
     Qs: np.ndarray
     W: np.ndarray
     Quu: np.ndarray
+    Qr: np.ndarray
     Lm: np.ndarray
     K: np.ndarray
     k: np.ndarray
-    fixed: np.ndarray
-    box_row: np.ndarray
-    d: np.ndarray
+    U: np.ndarray
+    Rt: np.ndarray
+    nfix: np.ndarray
+    kept: np.ndarray
+    ev: np.ndarray
+    y: np.ndarray
+    plane_row: np.ndarray
     q: np.ndarray
     r: np.ndarray
     e: np.ndarray
@@ -257,10 +266,11 @@ class Reduced(NamedTuple):
     p: np.ndarray
     t: np.ndarray
     v: np.ndarray
+    s: np.ndarray
+    column: np.ndarray
     P: np.ndarray
     G: np.ndarray
     M: np.ndarray
-    column: np.ndarray
 
 
 class Multipliers(NamedTuple):
@@ -773,17 +783,22 @@ def iterate_scratch(N, S):
 
 
 @jit
-def reduced_scratch(N):
+def reduced_scratch(N, S):
     return Reduced(
         Qs=np.empty((N, NX, NX)),
         W=np.empty((N, NX, NX)),
         Quu=np.empty((N, NX, NX)),
+        Qr=np.empty((N, NX, NX)),
         Lm=np.empty((N, NX, NX)),
         K=np.empty((N, NX, NX)),
         k=np.empty((N, NX)),
-        fixed=np.zeros((N, NX), dtype=np.bool_),
-        box_row=np.empty((N, NX), dtype=np.int64),
-        d=np.zeros((N, NX)),
+        U=np.zeros((N, NX, NX)),
+        Rt=np.zeros((N, NX, NX)),
+        nfix=np.zeros(N, dtype=np.int64),
+        kept=np.zeros((N, NX), dtype=np.int64),
+        ev=np.zeros((N, NX)),
+        y=np.zeros((N, NX)),
+        plane_row=np.empty((N, S), dtype=np.int64),
         q=np.empty((N, NX)),
         r=np.empty((N, NX)),
         e=np.zeros((N, NX)),
@@ -793,10 +808,11 @@ def reduced_scratch(N):
         p=np.empty(NX),
         t=np.empty(NX),
         v=np.empty(NX),
+        s=np.empty(NX),
+        column=np.empty(NX),
         P=np.empty((NX, NX)),
         G=np.empty((NX, NX)),
         M=np.empty((NX, NX)),
-        column=np.empty(NX),
     )
 
 
@@ -810,7 +826,7 @@ def workspace(N, S):
         nu=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
         newton=newton_scratch(N),
         projection=newton_scratch(N),
-        reduced=reduced_scratch(N),
+        reduced=reduced_scratch(N, S),
         step=np.empty((N, NX)),
         z_projected=np.empty((N, NX)),
         every_s=np.ones((N, S), dtype=np.bool_),
@@ -1153,14 +1169,15 @@ def active_rows(cons, on_s, on_u):
 @jit
 def factor_reduced(ps, R, dt):
     """The Riccati recursion of the projection's model in the controls ``Δu_j = (Δz_j −
-    Δz_{j−1})/dt`` (``Δz_{−1} = 0``), with the components ``ps.fixed`` held at their values: from
-    the last stage, ``W_j = Qs_j + P_{j+1}`` (``P_N = 0``), ``Quu_j = 2R + dt² W_j``, the feedback
-    ``K_j = −(Quu_j)_ff⁻¹ dt (W_j)_f·`` on the free components (zero rows on the fixed ones) and
-    ``P_j = W_j + K_jᵀ Quu_j K_j + dt (K_jᵀ W_j + W_j K_j)``, the exact Hessian of the cost-to-go
-    under that affine policy (fixed components do not minimise, so no term cancels). O(N). False
-    when a free-free block is not positive definite (the model's Hessian reduced to the fixed
-    components' null space is not)."""
-    Qs, W, Quu, Lm, K, fixed = ps.Qs, ps.W, ps.Quu, ps.Lm, ps.K, ps.fixed
+    Δz_{j−1})/dt`` (``Δz_{−1} = 0``), each stage's control written as ``Δu_j = U_j ũ_j`` (U_j
+    orthogonal, :func:`stage_rows`) whose first ``nfix_j`` components are fixed by the stage's
+    control rows: from the last stage, ``W_j = Qs_j + P_{j+1}`` (``P_N = 0``), ``Quu_j = 2R + dt²
+    W_j``, the feedback ``K_j = −U_j (Ũ_jᵀ Quu_j Ũ_j)⁻¹ Ũ_jᵀ dt W_j`` over the free components
+    Ũ_j, and ``P_j = W_j + K_jᵀ Quu_j K_j + dt (K_jᵀ W_j + W_j K_j)``, the exact Hessian of the
+    cost-to-go under that affine policy (fixed components do not minimise, so no term cancels).
+    O(N). False when a free block is not positive definite (the model's Hessian reduced to the
+    null space of the control rows is not)."""
+    Qs, W, Quu, Qr, Lm, K, U, nfix = ps.Qs, ps.W, ps.Quu, ps.Qr, ps.Lm, ps.K, ps.U, ps.nfix
     P, G, M, t = ps.P, ps.G, ps.M, ps.t
     N = Qs.shape[0]
     dt2 = dt * dt
@@ -1171,20 +1188,42 @@ def factor_reduced(ps, R, dt):
                 w = Qs[j, r, c] + P[r, c]
                 W[j, r, c] = w
                 Quu[j, r, c] = 2.0 * R[r, c] + dt2 * w
+        for r in range(NX):  # G = Quu U
+            for c in range(NX):
+                acc = 0.0
+                for m in range(NX):
+                    acc += Quu[j, r, m] * U[j, m, c]
+                G[r, c] = acc
+        for r in range(NX):  # Qr = Uᵀ Quu U
+            for c in range(NX):
+                acc = 0.0
+                for m in range(NX):
+                    acc += U[j, m, r] * G[m, c]
+                Qr[j, r, c] = acc
+        f = nfix[j]
         for r in range(NX):
             for c in range(NX):
-                if fixed[j, r] or fixed[j, c]:
+                if r < f or c < f:
                     M[r, c] = 1.0 if r == c else 0.0
                 else:
-                    M[r, c] = Quu[j, r, c]
+                    M[r, c] = Qr[j, r, c]
         if not cholesky(M, Lm, j):
             return False
-        for c in range(NX):
+        for c in range(NX):  # K' = −M⁻¹ Uᵀ dt W on the free rows; K = U K'
             for r in range(NX):
-                t[r] = 0.0 if fixed[j, r] else -dt * W[j, r, c]
+                if r < f:
+                    t[r] = 0.0
+                else:
+                    acc = 0.0
+                    for m in range(NX):
+                        acc += U[j, m, r] * W[j, m, c]
+                    t[r] = -dt * acc
             cholesky_solve(Lm, j, t, t)
             for r in range(NX):
-                K[j, r, c] = t[r]
+                acc = 0.0
+                for m in range(NX):
+                    acc += U[j, r, m] * t[m]
+                K[j, r, c] = acc
         if j == 0:
             break
         for r in range(NX):
@@ -1197,37 +1236,44 @@ def factor_reduced(ps, R, dt):
             for c in range(NX):
                 acc = W[j, r, c]
                 for m in range(NX):
-                    acc += K[j, m, r] * G[m, c] + dt * (
-                        K[j, m, r] * W[j, m, c] + W[j, r, m] * K[j, m, c]
-                    )
+                    acc += K[j, m, r] * G[m, c]
+                    acc += dt * (K[j, m, r] * W[j, m, c] + W[j, r, m] * K[j, m, c])
                 P[r, c] = acc
     return True
 
 
 @jit
-def solve_reduced(ps, dt, q, r, d, out):
+def solve_reduced(ps, dt, q, r, y, out):
     """The minimiser ``Δz`` (into out, (N, NX)) of the factored model with state gradients q,
-    control gradients r and the fixed control components at d (``ps.fixed``; d is read there
-    only): the backward pass for the affine terms ``k_j`` and the cost-to-go gradient, then the
-    rollout ``Δu_j = K_j Δz_{j−1} + k_j``, ``Δz_j = Δz_{j−1} + dt Δu_j``. O(N)."""
-    W, Quu, Lm, K, k, fixed, p, t, v = ps.W, ps.Quu, ps.Lm, ps.K, ps.k, ps.fixed, ps.p, ps.t, ps.v
+    control gradients r and the fixed components of ``ũ_j`` at ``y[j, :nfix_j]``: the backward
+    pass for the affine terms ``k_j`` and the cost-to-go gradient, then the rollout ``Δu_j =
+    K_j Δz_{j−1} + k_j``, ``Δz_j = Δz_{j−1} + dt Δu_j``. O(N)."""
+    W, Quu, Qr, Lm, K, k, U, nfix = ps.W, ps.Quu, ps.Qr, ps.Lm, ps.K, ps.k, ps.U, ps.nfix
+    p, t, v, s = ps.p, ps.t, ps.v, ps.s
     N = q.shape[0]
     p[:] = 0.0
     for j in range(N - 1, -1, -1):
+        f = nfix[j]
         for i in range(NX):
             v[i] = r[j, i] + dt * (q[j, i] + p[i])  # qu
-        for i in range(NX):
-            if fixed[j, i]:
+        for i in range(NX):  # the rotated right-hand side on the free components
+            if i < f:
                 t[i] = 0.0
             else:
-                acc = v[i]
-                for c in range(NX):
-                    if fixed[j, c]:
-                        acc += Quu[j, i, c] * d[j, c]
+                acc = 0.0
+                for m in range(NX):
+                    acc += U[j, m, i] * v[m]
+                for c in range(f):
+                    acc += Qr[j, i, c] * y[j, c]
                 t[i] = -acc
         cholesky_solve(Lm, j, t, t)
-        for i in range(NX):
-            k[j, i] = d[j, i] if fixed[j, i] else t[i]
+        for i in range(f):
+            t[i] = y[j, i]
+        for i in range(NX):  # k = U k'
+            acc = 0.0
+            for m in range(NX):
+                acc += U[j, i, m] * t[m]
+            k[j, i] = acc
         if j == 0:
             break
         for i in range(NX):  # v ← Quu k + qu
@@ -1239,9 +1285,9 @@ def solve_reduced(ps, dt, q, r, d, out):
             acc = q[j, i] + p[i]
             for m in range(NX):
                 acc += K[j, m, i] * v[m] + dt * W[j, i, m] * k[j, m]
-            t[i] = acc
+            s[i] = acc
         for i in range(NX):
-            p[i] = t[i]
+            p[i] = s[i]
     for i in range(NX):
         out[0, i] = dt * k[0, i]
     for j in range(1, N):
@@ -1250,6 +1296,76 @@ def solve_reduced(ps, dt, q, r, d, out):
             for m in range(NX):
                 acc += K[j, i, m] * out[j - 1, m]
             out[j, i] = out[j - 1, i] + dt * acc
+
+
+@inline
+def add_stage_row(ps, j, a, vec, e):
+    """Control row a of stage j, ``vecᵀ Δu_j = e``, into the stage's orthonormal basis ``U_j``
+    (Gram-Schmidt in the rows' order, ``vec = Σ U_s Rt[s, ·]``): False (left out, ν = 0) when
+    it depends on the stage's rows before it (the part orthogonal to them below 1e-6 of it)."""
+    U, Rt, nfix, kept, ev = ps.U, ps.Rt, ps.nfix, ps.kept, ps.ev
+    f = nfix[j]
+    if f >= NX:
+        return False
+    w = ps.v
+    size = 0.0
+    for i in range(NX):
+        w[i] = vec[i]
+        size += vec[i] * vec[i]
+    for s in range(f):
+        acc = 0.0
+        for i in range(NX):
+            acc += U[j, i, s] * vec[i]
+        Rt[j, s, f] = acc
+        for i in range(NX):
+            w[i] -= acc * U[j, i, s]
+    norm2 = 0.0
+    for i in range(NX):
+        norm2 += w[i] * w[i]
+    if not norm2 > 1e-12 * size:
+        return False
+    norm = np.sqrt(norm2)
+    Rt[j, f, f] = norm
+    for i in range(NX):
+        U[j, i, f] = w[i] / norm
+    kept[j, f] = a
+    ev[j, f] = e
+    nfix[j] = f + 1
+    return True
+
+
+@jit
+def complete_stages(ps):
+    """Each stage's basis completed with the free directions (Gram-Schmidt of the unit vectors),
+    and the fixed components' values ``y_j`` from ``Rtᵀ y = e`` (forward substitution)."""
+    U, Rt, nfix, ev, y = ps.U, ps.Rt, ps.nfix, ps.ev, ps.y
+    N = U.shape[0]
+    w = ps.v
+    for j in range(N):
+        f = nfix[j]
+        for s in range(f):
+            acc = ev[j, s]
+            for c in range(s):
+                acc -= Rt[j, c, s] * y[j, c]
+            y[j, s] = acc / Rt[j, s, s]
+        n = f
+        for axis in range(NX):
+            if n >= NX:
+                break
+            for i in range(NX):
+                w[i] = 1.0 if i == axis else 0.0
+            for s in range(n):
+                acc = U[j, axis, s]
+                for i in range(NX):
+                    w[i] -= acc * U[j, i, s]
+            norm2 = 0.0
+            for i in range(NX):
+                norm2 += w[i] * w[i]
+            if norm2 > 1e-3:
+                norm = np.sqrt(norm2)
+                for i in range(NX):
+                    U[j, i, n] = w[i] / norm
+                n += 1
 
 
 #: :func:`projection_step`'s outcomes.
@@ -1263,31 +1379,35 @@ def projection_step(
     """One step of :func:`project`: the solution ``Δ`` (delta, (N, NX)) and the multipliers ν
     (nu, one per active row, in the order of ``knot``, ``which``) of ``min ∇Jᵀ Δ + ½ Δᵀ H Δ`` s.t.
     ``c_A + C_A Δ = 0`` at ``here``, H the Hessian of ``J + νᵀc_A`` (``curvature``: ν of the
-    curved state rows) plus ``ρ a aᵀ`` on every active state row when one is curved (ν then
-    comes out of the solve as ``ν + ρ c``, and is corrected).
+    curved state rows) plus ``ρ a aᵀ`` on the state rows left to the Schur complement (below)
+    when a constraint is curved (ν then comes out of the solve as ``ν + ρ c``, and is corrected).
 
-    In O(N) and no dense system over the box rows: an active box row fixes one control
-    component, ``Δu_{j,i} = −s c`` (s = ±1), and is eliminated exactly by the Riccati recursion
-    in the controls (:func:`factor_reduced`); the few active state rows (planes, ellipsoids)
-    couple through the small Schur complement ``G = C_s H̃⁻¹ C_sᵀ`` (H̃: H on the fixed
-    components' null space; one O(N) solve per state row), solved by
-    :func:`dense_cholesky_solve` (a state row implied by the others or by the box rows keeps
-    ν = 0). The box rows' ν follow from stationarity in ``u_{j,i}``: ``s ν = −(∂J/∂u_{j,i} + dt
-    Σ_{n≥j} g_{n,i})`` with g the state-side gradient of the model's Lagrangian at knot n (the
-    costate). A second box row on a component already fixed (the opposite bound) depends on
-    the first: ν = 0 and left out, as the dense elimination does.
+    In O(N) per stage and no dense system over the stage-wise rows. The active rows are
+    rewritten, without changing the feasible set, as rows of one stage's control where they
+    can be: a box row fixes ``±Δu_{j,i}``; a plane active at knots j−1 and j is, at knot j, the
+    difference of the two, ``−nᵀ dt Δu_j = −(c_j − c_{j−1})``. These are eliminated exactly by
+    the Riccati recursion in the controls (:func:`factor_reduced`; a row that depends on its
+    stage's rows before it keeps ν = 0, as the dense elimination does). The rest — a plane's
+    first knot of each run, the ellipsoids — couple through the small Schur complement ``G =
+    C_s H̃⁻¹ C_sᵀ`` (H̃: H on the control rows' null space; one O(N) solve per row), solved by
+    :func:`dense_cholesky_solve` (a row implied by the others keeps ν = 0). The control rows' ν
+    follow from stationarity in ``Δu_j``: ``D_jᵀ ν_j = −(∂J/∂u_j + dt Σ_{n≥j} g_n)`` with g the
+    state-side gradient of the model's Lagrangian at knot n (the costate), and a plane's ν along
+    a run from the differences' back: ``ν_j = ν'_j − ν'_{j+1}``.
 
     Returns :data:`STEP_OK`, :data:`STEP_INDEFINITE` (the reduced Hessian is not positive
     definite) or :data:`STEP_FAILED` (NaN or infinity)."""
     z, u, dt, u_max = here.z, here.u, cost.dt, cons.u_max
     H, b, R, u_ref = cost.H, cost.b, cost.R, cost.u_ref
-    Qs, fixed, box_row, d, q, r, e, sg, du = (
-        ps.Qs, ps.fixed, ps.box_row, ps.d, ps.q, ps.r, ps.e, ps.sg, ps.du
-    )  # fmt: skip
+    Qs, q, r, e, sg, du = ps.Qs, ps.q, ps.r, ps.e, ps.sg, ps.du
+    nfix, kept, plane_row, U, Rt = ps.nfix, ps.kept, ps.plane_row, ps.U, ps.Rt
     grad = ps.column
     N, S = here.c_s.shape
+    K_planes = cons.offsets.shape[0]
+    on_s = here.act_s
     count = knot.shape[0]
     for j in range(N):
+        nfix[j] = 0
         for i in range(NX):
             acc = -b[j + 1, i]
             ru = 0.0
@@ -1297,15 +1417,24 @@ def projection_step(
                 ru += 2.0 * R[i, c] * (u[j, c] - u_ref[j, c])
             q[j, i] = acc
             r[j, i] = ru
-            fixed[j, i] = False
-            box_row[j, i] = -1
-            d[j, i] = 0.0
+        for m in range(S):
+            plane_row[j, m] = -1
     value = np.empty(count)
+    schur_row = np.zeros(count, dtype=np.bool_)
     states = 0
     for a in range(count):
         j, m = knot[a], which[a]
+        nu[a] = 0.0
         if m < S:
             value[a] = state_value(cons, m, z, j)
+            if m < K_planes:
+                plane_row[j, m] = a
+            if m < K_planes and j > 0 and on_s[j - 1, m]:  # a plane's run: a control row
+                for i in range(NX):
+                    grad[i] = -dt * cons.normals[m, i]  # (c_j + C_j Δ) − (c_{j−1} + C_{j−1} Δ)
+                add_stage_row(ps, j, a, grad, state_value(cons, m, z, j - 1) - value[a])
+                continue
+            schur_row[a] = True
             states += 1
             if curved:
                 subtract_state_curvature(cons, m, curvature[j, m], Qs, j)
@@ -1318,21 +1447,20 @@ def projection_step(
             axis = (m - S) % NX
             sign = 1.0 if m - S < NX else -1.0
             value[a] = sign * u[j, axis] - u_max
-            nu[a] = 0.0
-            if not fixed[j, axis]:
-                fixed[j, axis] = True
-                box_row[j, axis] = a
-                d[j, axis] = -sign * value[a]
+            for i in range(NX):
+                grad[i] = sign if i == axis else 0.0
+            add_stage_row(ps, j, a, grad, -value[a])
+    complete_stages(ps)
     if not factor_reduced(ps, R, dt):
         return STEP_INDEFINITE
-    solve_reduced(ps, dt, q, r, d, delta)
-    # The state rows: Δ = Δ0 + Σ ν'_k T_k with T_k the response to a unit force a_k at its knot.
+    solve_reduced(ps, dt, q, r, ps.y, delta)
+    # The Schur rows: Δ = Δ0 + Σ ν'_k T_k with T_k the response to a unit force a_k at its knot.
     rows = np.empty(states, dtype=np.int64)
     T = np.empty((states, N, NX))
     gradients = np.empty((states, NX))
     n = 0
     for a in range(count):
-        if which[a] < S:
+        if schur_row[a]:
             rows[n] = a
             state_gradient(cons, which[a], z, knot[a], grad)
             for i in range(NX):
@@ -1369,7 +1497,7 @@ def projection_step(
             for n in range(states):
                 acc += primed[n] * T[n, j, i]
             delta[j, i] = acc
-    # ν of the state rows (corrected for ρ) and the model's state-side gradient at each knot.
+    # ν' of the Schur rows (corrected for ρ) and the model's state-side gradient at each knot.
     for j in range(N):
         for i in range(NX):
             acc = q[j, i]
@@ -1382,24 +1510,42 @@ def projection_step(
         for i in range(NX):
             sg[j, i] += primed[n] * gradients[n, i]
         nu[a] = primed[n] - rho_scale * rho[m] * value[a] if curved else primed[n]
-    # ν of the box rows from stationarity in the controls (the costate, a backward sum).
+    # ν' of the control rows from stationarity in the controls (the costate, a backward sum).
     for i in range(NX):
         du[0, i] = delta[0, i] / dt
     for j in range(1, N):
         for i in range(NX):
             du[j, i] = (delta[j, i] - delta[j - 1, i]) / dt
+    costate = ps.s
     for i in range(NX):
-        grad[i] = 0.0
+        costate[i] = 0.0
+    t = ps.t
     for j in range(N - 1, -1, -1):
         for i in range(NX):
-            grad[i] += sg[j, i]
-            a = box_row[j, i]
-            if a >= 0:
-                acc = r[j, i]
-                for c in range(NX):
-                    acc += 2.0 * R[i, c] * du[j, c]
-                sign = 1.0 if which[a] - S < NX else -1.0
-                nu[a] = -sign * (acc + dt * grad[i])
+            costate[i] += sg[j, i]
+        f = nfix[j]
+        if f == 0:
+            continue
+        for i in range(NX):  # the control gradient of the Lagrangian without the stage rows
+            acc = r[j, i] + dt * costate[i]
+            for c in range(NX):
+                acc += 2.0 * R[i, c] * du[j, c]
+            grad[i] = acc
+        for s in range(f - 1, -1, -1):  # Rt ν = −U_fᵀ grad (back substitution)
+            acc = 0.0
+            for i in range(NX):
+                acc -= U[j, i, s] * grad[i]
+            for c in range(s + 1, f):
+                acc -= Rt[j, s, c] * t[c]
+            t[s] = acc / Rt[j, s, s]
+        for s in range(f):
+            nu[kept[j, s]] = t[s]
+    # A plane's ν along each run, from the rows it was written as: ν_j = ν'_j − ν'_{j+1}.
+    for m in range(K_planes):
+        for j in range(N - 1):
+            a = plane_row[j, m]
+            if a >= 0 and plane_row[j + 1, m] >= 0:
+                nu[a] -= nu[plane_row[j + 1, m]]
     if not (all_finite(delta) and all_finite(nu)):
         return STEP_FAILED
     return STEP_OK
