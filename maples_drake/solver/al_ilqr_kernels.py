@@ -237,7 +237,9 @@ class Reduced(NamedTuple):
         ``nfix`` (N,) columns spanning the stage's control rows, with ``Rt`` (N, NX, NX) the rows
         in it (upper triangular), ``kept`` (N, NX) their indices among the active rows, ``ev``
         (N, NX) their right-hand sides and ``y`` (N, NX) the fixed components' values.
-        plane_row: (N, S) a plane's active row at each knot (−1: none). q, r: (N, NX) the model's
+        plane_row: (N, S) a plane's active row at each knot (−1: none). aligned: (N,) bool,
+        every row of the stage a box row (U a signed permutation, built without arithmetic),
+        used: (N, NX) bool, the axes those fix. q, r: (N, NX) the model's
         state and control gradients; e, zero: (N, NX) zeros (e: one row's right-hand side);
         sg, du: (N, NX) the step's state-side gradient and controls. p, t, v, s, column: (NX,);
         P, G, M: (NX, NX).
@@ -257,6 +259,8 @@ class Reduced(NamedTuple):
     ev: np.ndarray
     y: np.ndarray
     plane_row: np.ndarray
+    aligned: np.ndarray
+    used: np.ndarray
     q: np.ndarray
     r: np.ndarray
     e: np.ndarray
@@ -799,6 +803,8 @@ def reduced_scratch(N, S):
         ev=np.zeros((N, NX)),
         y=np.zeros((N, NX)),
         plane_row=np.empty((N, S), dtype=np.int64),
+        aligned=np.ones(N, dtype=np.bool_),
+        used=np.zeros((N, NX), dtype=np.bool_),
         q=np.empty((N, NX)),
         r=np.empty((N, NX)),
         e=np.zeros((N, NX)),
@@ -1243,16 +1249,21 @@ def factor_reduced(ps, R, dt):
 
 
 @jit
-def solve_reduced(ps, dt, q, r, y, out):
+def solve_reduced(ps, dt, q, r, y, out, last):
     """The minimiser ``Δz`` (into out, (N, NX)) of the factored model with state gradients q,
     control gradients r and the fixed components of ``ũ_j`` at ``y[j, :nfix_j]``: the backward
     pass for the affine terms ``k_j`` and the cost-to-go gradient, then the rollout ``Δu_j =
-    K_j Δz_{j−1} + k_j``, ``Δz_j = Δz_{j−1} + dt Δu_j``. O(N)."""
+    K_j Δz_{j−1} + k_j``, ``Δz_j = Δz_{j−1} + dt Δu_j``. O(N). The right-hand sides are zero
+    after stage ``last`` (there ``k_j = 0`` and the cost-to-go gradient stays 0: the backward
+    pass starts at ``last``)."""
     W, Quu, Qr, Lm, K, k, U, nfix = ps.W, ps.Quu, ps.Qr, ps.Lm, ps.K, ps.k, ps.U, ps.nfix
     p, t, v, s = ps.p, ps.t, ps.v, ps.s
     N = q.shape[0]
     p[:] = 0.0
-    for j in range(N - 1, -1, -1):
+    for j in range(last + 1, N):
+        for i in range(NX):
+            k[j, i] = 0.0
+    for j in range(last, -1, -1):
         f = nfix[j]
         for i in range(NX):
             v[i] = r[j, i] + dt * (q[j, i] + p[i])  # qu
@@ -1299,14 +1310,29 @@ def solve_reduced(ps, dt, q, r, y, out):
 
 
 @inline
-def add_stage_row(ps, j, a, vec, e):
+def add_stage_row(ps, j, a, vec, e, axis):
     """Control row a of stage j, ``vecᵀ Δu_j = e``, into the stage's orthonormal basis ``U_j``
     (Gram-Schmidt in the rows' order, ``vec = Σ U_s Rt[s, ·]``): False (left out, ν = 0) when
-    it depends on the stage's rows before it (the part orthogonal to them below 1e-6 of it)."""
+    it depends on the stage's rows before it (the part orthogonal to them below 1e-6 of it).
+    ``axis``: the box row's axis (vec = ±e_axis), −1 for another row."""
     U, Rt, nfix, kept, ev = ps.U, ps.Rt, ps.nfix, ps.kept, ps.ev
     f = nfix[j]
     if f >= NX:
         return False
+    if axis >= 0 and ps.aligned[j]:  # a box row among box rows: ±e_axis, or the opposite bound
+        if ps.used[j, axis]:
+            return False
+        ps.used[j, axis] = True
+        for i in range(NX):
+            U[j, i, f] = vec[i]
+        for s in range(f):
+            Rt[j, s, f] = 0.0
+        Rt[j, f, f] = 1.0
+        kept[j, f] = a
+        ev[j, f] = e
+        nfix[j] = f + 1
+        return True
+    ps.aligned[j] = False
     w = ps.v
     size = 0.0
     for i in range(NX):
@@ -1349,6 +1375,13 @@ def complete_stages(ps):
                 acc -= Rt[j, c, s] * y[j, c]
             y[j, s] = acc / Rt[j, s, s]
         n = f
+        if ps.aligned[j]:  # the free axes themselves
+            for axis in range(NX):
+                if not ps.used[j, axis]:
+                    for i in range(NX):
+                        U[j, i, n] = 1.0 if i == axis else 0.0
+                    n += 1
+            continue
         for axis in range(NX):
             if n >= NX:
                 break
@@ -1408,7 +1441,9 @@ def projection_step(
     count = knot.shape[0]
     for j in range(N):
         nfix[j] = 0
+        ps.aligned[j] = True
         for i in range(NX):
+            ps.used[j, i] = False
             acc = -b[j + 1, i]
             ru = 0.0
             for c in range(NX):
@@ -1432,7 +1467,7 @@ def projection_step(
             if m < K_planes and j > 0 and on_s[j - 1, m]:  # a plane's run: a control row
                 for i in range(NX):
                     grad[i] = -dt * cons.normals[m, i]  # (c_j + C_j Δ) − (c_{j−1} + C_{j−1} Δ)
-                add_stage_row(ps, j, a, grad, state_value(cons, m, z, j - 1) - value[a])
+                add_stage_row(ps, j, a, grad, state_value(cons, m, z, j - 1) - value[a], -1)
                 continue
             schur_row[a] = True
             states += 1
@@ -1449,11 +1484,11 @@ def projection_step(
             value[a] = sign * u[j, axis] - u_max
             for i in range(NX):
                 grad[i] = sign if i == axis else 0.0
-            add_stage_row(ps, j, a, grad, -value[a])
+            add_stage_row(ps, j, a, grad, -value[a], axis)
     complete_stages(ps)
     if not factor_reduced(ps, R, dt):
         return STEP_INDEFINITE
-    solve_reduced(ps, dt, q, r, ps.y, delta)
+    solve_reduced(ps, dt, q, r, ps.y, delta, N - 1)
     # The Schur rows: Δ = Δ0 + Σ ν'_k T_k with T_k the response to a unit force a_k at its knot.
     rows = np.empty(states, dtype=np.int64)
     T = np.empty((states, N, NX))
@@ -1471,7 +1506,7 @@ def projection_step(
         j = knot[rows[n]]
         for i in range(NX):
             e[j, i] = gradients[n, i]
-        solve_reduced(ps, dt, e, zero, zero, T[n])
+        solve_reduced(ps, dt, e, zero, zero, T[n], j)
         for i in range(NX):
             e[j, i] = 0.0
     schur = np.empty((states, states))
