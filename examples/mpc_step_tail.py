@@ -5,12 +5,12 @@ table and the 5 cm sphere of ``diagrams/obstacle.yaml``, the operator reaching t
 and back) with the MPC for ``--seconds`` of simulated time, times every solve the MPC block makes
 (thread CPU time, so that waiting for the CPU does not count), and prints how the slowest solves
 differ from the rest: their status, iterations, the CPU time per inner step, and how many speed-box
-rows are active at the answer (the size of the projection's Schur complement)::
+rows are active at the answer::
 
     .venv/bin/python -m examples.mpc_step_tail --seconds 12
 
-A diagnostic, outside the package: it wraps :func:`maples_drake.solver.al_ilqr.solve_batch` for the
-run (the MPC block calls it through the module), and changes nothing else.
+A diagnostic, outside the package: it wraps :meth:`maples_drake.solver.al_ilqr.PreparedSolver.solve`
+for the run (the MPC block's prepared solver calls it), and changes nothing else.
 """
 
 from __future__ import annotations
@@ -30,18 +30,20 @@ from maples_drake.solver import al_ilqr
 
 @contextlib.contextmanager
 def recorded_solves() -> Iterator[list[dict]]:
-    """Every :func:`~maples_drake.solver.al_ilqr.solve_batch` call inside the block, one dict each."""
+    """Every :meth:`~maples_drake.solver.al_ilqr.PreparedSolver.solve` call inside the block, one
+    dict each."""
     records: list[dict] = []
-    honest = al_ilqr.solve_batch
+    honest = al_ilqr.PreparedSolver.solve
 
-    def solve_batch(batch, options=None, warm_start=None):
+    def solve(self, *args, **kwargs):
+        warm = not np.isnan(self.penalty[0])
         start = time.thread_time()
-        solution = honest(batch, options, warm_start)
-        u_max = batch.constraints.u_max
+        solution = honest(self, *args, **kwargs)
+        u_max = self.constraints.u_max
         records.append(
             dict(
                 cpu_ms=1e3 * (time.thread_time() - start),
-                warm=warm_start is not None,
+                warm=warm,
                 status=str(solution.status[0]),
                 outer=int(solution.outer_iterations[0]),
                 inner=int(solution.inner_iterations[0]),
@@ -50,11 +52,11 @@ def recorded_solves() -> Iterator[list[dict]]:
         )
         return solution
 
-    al_ilqr.solve_batch = solve_batch
+    al_ilqr.PreparedSolver.solve = solve
     try:
         yield records
     finally:
-        al_ilqr.solve_batch = honest
+        al_ilqr.PreparedSolver.solve = honest
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -16,8 +16,11 @@ an Armijo backtracking line search; the outer loop updates ``λ ← max(0, λ + 
 iterate: Newton's method on the KKT conditions of ``min J`` s.t. ``c_A = 0`` over the active
 constraints A, with exact multipliers (one step for planes and the speed box; a few quadratically
 converging steps with an ellipsoid's curvature), adding and dropping constraints as their value
-and multiplier ask. For a problem without active constraints the first Newton step is the exact LQ
-solution (one iteration).
+and multiplier ask. Each of its steps costs O(N): a speed-box row fixes one control component and
+a plane active at consecutive knots is, from its second knot on, a row of one stage's control, so
+both are eliminated exactly by a Riccati recursion in the controls; the few rows left (a plane's
+first knot of each run, the ellipsoids) couple through a Schur complement of their own size. For a
+problem without active constraints the first Newton step is the exact LQ solution (one iteration).
 
 **Linear constraints: a fallback that always finishes.** With planes and the speed box only the
 problem is a strictly convex QP (``R ≻ 0``). Where the augmented Lagrangian ends unconverged on one
