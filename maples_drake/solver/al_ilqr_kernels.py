@@ -1172,7 +1172,7 @@ def active_rows(cons, on_s, on_u):
     return knot, which, curved
 
 
-@jit
+@inline
 def factor_reduced(ps, R, dt):
     """The Riccati recursion of the projection's model in the controls ``Δu_j = (Δz_j −
     Δz_{j−1})/dt`` (``Δz_{−1} = 0``), each stage's control written as ``Δu_j = U_j ũ_j`` (U_j
@@ -1248,7 +1248,7 @@ def factor_reduced(ps, R, dt):
     return True
 
 
-@jit
+@inline
 def solve_reduced(ps, dt, q, r, y, out, last):
     """The minimiser ``Δz`` (into out, (N, NX)) of the factored model with state gradients q,
     control gradients r and the fixed components of ``ũ_j`` at ``y[j, :nfix_j]``: the backward
@@ -1360,7 +1360,7 @@ def add_stage_row(ps, j, a, vec, e, axis):
     return True
 
 
-@jit
+@inline
 def complete_stages(ps):
     """Each stage's basis completed with the free directions (Gram-Schmidt of the unit vectors),
     and the fixed components' values ``y_j`` from ``Rtᵀ y = e`` (forward substitution)."""
