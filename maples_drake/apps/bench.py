@@ -677,25 +677,37 @@ def realtime_500hz_section(
         InputError: a controller of ``controllers`` cannot be built.
     """
     del repeats
-    scenario = scenario_500hz()
+    return _scenario_realtime_part(
+        "scenario_500hz", controllers, REALTIME_500HZ_RUNS, "500hz", "pick_500hz.yaml", 2.0
+    )
+
+
+def _scenario_realtime_part(
+    make_scenario: str, controllers, runs: int, key: str, file: str, target: float
+) -> dict[str, Any]:
+    """A real-time-factor section's figures on one scenario file (:func:`_realtime_factors`),
+    the scenario made by the module-level function named ``make_scenario`` (a fresh process
+    makes it again for the first step): ``realtime_factor_<key>``, its ``_cpu`` twin,
+    ``controller_step_ms_<key>``, the settings and any notes."""
+    scenario = globals()[make_scenario]()
     factors, steps, errors, episode_s, cpu_factors = _realtime_factors(
-        scenario, controllers, REALTIME_500HZ_RUNS, "scenario_500hz"
+        scenario, controllers, runs, make_scenario
     )
     part: dict[str, Any] = {
-        "realtime_factor_500hz": factors,
-        "realtime_factor_500hz_cpu": cpu_factors,
-        "controller_step_ms_500hz": steps,
-        "realtime_500hz_settings": {
-            "scenario": "diagrams/pick_500hz.yaml, seed 0",
+        f"realtime_factor_{key}": factors,
+        f"realtime_factor_{key}_cpu": cpu_factors,
+        f"controller_step_ms_{key}": steps,
+        f"realtime_{key}_settings": {
+            "scenario": f"diagrams/{file}, seed 0",
             "control_period_s": scenario.control_period,
             "plant_time_step_s": scenario.robot.plant_time_step,
             "episode_s": episode_s,
-            "runs": REALTIME_500HZ_RUNS,
-            "target": 2.0,
+            "runs": runs,
+            "target": target,
         },
     }
     if errors:
-        part["realtime_500hz_notes"] = errors
+        part[f"realtime_{key}_notes"] = errors
     return part
 
 
@@ -762,26 +774,14 @@ def realtime_pick_and_place_section(
         InputError: a controller of ``controllers`` cannot be built.
     """
     del repeats
-    scenario = pick_and_place_scenario()
-    factors, steps, errors, episode_s, cpu_factors = _realtime_factors(
-        scenario, controllers, REALTIME_PICK_RUNS, "pick_and_place_scenario"
+    return _scenario_realtime_part(
+        "pick_and_place_scenario",
+        controllers,
+        REALTIME_PICK_RUNS,
+        "pick_and_place",
+        "pick_and_place.yaml",
+        REALTIME_PICK_TARGET,
     )
-    part: dict[str, Any] = {
-        "realtime_factor_pick_and_place": factors,
-        "realtime_factor_pick_and_place_cpu": cpu_factors,
-        "controller_step_ms_pick_and_place": steps,
-        "realtime_pick_and_place_settings": {
-            "scenario": "diagrams/pick_and_place.yaml, seed 0",
-            "control_period_s": scenario.control_period,
-            "plant_time_step_s": scenario.robot.plant_time_step,
-            "episode_s": episode_s,
-            "runs": REALTIME_PICK_RUNS,
-            "target": REALTIME_PICK_TARGET,
-        },
-    }
-    if errors:
-        part["realtime_pick_and_place_notes"] = errors
-    return part
 
 
 def noise_floor_ms(samples: int = NOISE_FLOOR_SAMPLES) -> dict[str, float]:
