@@ -54,7 +54,7 @@ def test_the_readme_is_short():
 
 
 def test_the_readme_gives_the_test_command_ci_runs():
-    command = "bash .ci/setup && .venv/bin/python -m pytest -q"
+    command = "bash .ci/setup && .venv/bin/python -m pytest -q -n 2"
     assert command in README.read_text(encoding="utf-8")
     assert command in (REPO / ".ci" / "run").read_text(encoding="utf-8")
 
