@@ -133,12 +133,26 @@ def summary(metrics: dict, out: Path) -> str:
     def fmt(value, unit="", scale=1.0, digits=1):
         return "n/a" if value is None else f"{value * scale:.{digits}f}{unit}"
 
+    pick = metrics.get("pick_and_place")
+    if pick is not None:  # a pick-and-place task: its outcome, not the reach's
+        objects = pick["objects"]
+        placed = [o for o in objects if o["placed"]]
+        outcome = [
+            f"{metrics['scenario']} with {metrics['controller']}: {len(placed)} of"
+            f" {len(objects)} blocks placed, {pick['picked']} picked, {pick['dropped']} dropped",
+            "  times to place     "
+            + (", ".join(f"{o['object']} {o['time_to_place']:.2f} s" for o in placed) or "n/a"),
+        ]
+    else:
+        outcome = [
+            f"{metrics['scenario']} with {metrics['controller']}: "
+            + ("success" if metrics["success"] else "no success")
+            + f" (intended goal {metrics['intended_goal']}, reached {metrics['reached_goal']})",
+            f"  final goal error   {fmt(metrics['final_goal_error_m'], ' mm', 1e3)}",
+            f"  time to goal       {fmt(metrics['time_to_goal_s'], ' s', digits=2)}",
+        ]
     lines = [
-        f"{metrics['scenario']} with {metrics['controller']}: "
-        + ("success" if metrics["success"] else "no success")
-        + f" (intended goal {metrics['intended_goal']}, reached {metrics['reached_goal']})",
-        f"  final goal error   {fmt(metrics['final_goal_error_m'], ' mm', 1e3)}",
-        f"  time to goal       {fmt(metrics['time_to_goal_s'], ' s', digits=2)}",
+        *outcome,
         f"  tracking RMSE      {fmt(metrics['tracking_rmse_m'], ' mm', 1e3)}",
         f"  operator agreement {fmt(metrics['operator_agreement'], '', digits=3)}"
         f" ({fmt(metrics.get('operator_agreement_following'), '', digits=3)} while following)",
@@ -153,7 +167,8 @@ def summary(metrics: dict, out: Path) -> str:
             else []
         ),
         f"  real-time factor   {metrics['realtime_factor']:.1f}x",
-        f"  outputs in {out}/ (metrics.json, trajectory.csv, xy.png, 3d.png, xyz_time.png,"
-        " goal_distances.png)",
+        f"  outputs in {out}/ (metrics.json, trajectory.csv,"
+        + (" objects.csv," if pick is not None else "")
+        + " xy.png, 3d.png, xyz_time.png, goal_distances.png)",
     ]
     return "\n".join(lines)

@@ -69,7 +69,9 @@ def test_the_goal_set_is_the_blocks_then_the_box_then_the_blocks_left(run):
     assert np.all(log.gripper_width[holding] > 0.04)
 
 
-def test_simulate_writes_grip_columns_objects_csv_and_the_pick_and_place_metrics(run, tmp_path):
+def test_simulate_writes_grip_columns_objects_csv_and_the_pick_and_place_metrics(
+    run, tmp_path, capsys
+):
     scenario, operator, result = run
     csv = tmp_path / "operator.csv"
     write_operator_csv(csv, operator)
@@ -82,6 +84,10 @@ def test_simulate_writes_grip_columns_objects_csv_and_the_pick_and_place_metrics
     assert len(objects.t) == len((out / "trajectory.csv").read_text().splitlines()) - 1
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["pick_and_place"]["picked"] == 1
+    # The terminal summary gives the task's outcome, not the reach's.
+    first = capsys.readouterr().out.splitlines()[0]
+    placed = metrics["pick_and_place"]["placed"]
+    assert first.endswith(f": {placed} of 4 blocks placed, 1 picked, 0 dropped"), first
 
 
 @pytest.mark.parametrize(
