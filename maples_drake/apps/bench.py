@@ -397,13 +397,9 @@ def _render_realtime(part: dict[str, Any]) -> str:
     for name, factor in part["realtime_factor"].items():
         step = steps.get(name) or {}
 
-        def ms(key: str, step: dict = step) -> str:
-            value = step.get(key)
-            return "    n/a" if value is None else f"{value:7.3f}"
-
         lines.append(
             f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.1f}x':>16}  "
-            f"{ms('p50')}  {ms('p99')}  {ms('max')}   {ms('first')} ms"
+            f"{_step_cell(step, 'p50')}  {_step_cell(step, 'p99')}  {_step_cell(step, 'max')}   {_step_cell(step, 'first')} ms"
         )
     for error in part.get("realtime_factor_notes", []):
         lines.append(f"note: {error}")
@@ -637,6 +633,13 @@ def obstacle_round_trips(scenario, duration: float, seed: int = 0):
     return OperatorTrajectory(np.concatenate(times), np.concatenate(points))
 
 
+def _step_cell(step: dict, key: str) -> str:
+    """A step-time statistic of ``step`` (ms), 7 wide (the real-time tables' columns; the mpc
+    table's :func:`_ms_cell` is 8 wide), or n/a when the block has none."""
+    value = step.get(key)
+    return "    n/a" if value is None else f"{value:7.3f}"
+
+
 def _render_realtime_500hz(part: dict[str, Any]) -> str:
     settings = part["realtime_500hz_settings"]
     lines = [
@@ -651,14 +654,10 @@ def _render_realtime_500hz(part: dict[str, Any]) -> str:
         step = steps.get(name) or {}
         cpu = cpu_factors.get(name)
 
-        def ms(key: str, step: dict = step) -> str:
-            value = step.get(key)
-            return "    n/a" if value is None else f"{value:7.3f}"
-
         lines.append(
             f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.2f}x':>16}"
             f" {'(n/a)' if cpu is None else f'({cpu:.2f}x)':>10}  "
-            f"{ms('p50')}  {ms('p99')}  {ms('max')}   {ms('first')} ms"
+            f"{_step_cell(step, 'p50')}  {_step_cell(step, 'p99')}  {_step_cell(step, 'max')}   {_step_cell(step, 'first')} ms"
         )
     for error in part.get("realtime_500hz_notes", []):
         lines.append(f"note: {error}")
@@ -745,15 +744,11 @@ def _render_realtime_pick(part: dict[str, Any]) -> str:
     for name, factor in part["realtime_factor_pick_and_place"].items():
         step = steps.get(name) or {}
 
-        def ms(key: str, step: dict = step) -> str:
-            value = step.get(key)
-            return "    n/a" if value is None else f"{value:7.3f}"
-
         cpu_factor = cpu.get(name)
         lines.append(
             f"  {name:<10}   {'n/a' if factor is None else f'{factor:7.1f}x':>16}  "
             f"{'n/a' if cpu_factor is None else f'{cpu_factor:7.1f}x':>16}  "
-            f"{ms('p50')}  {ms('p99')} ms"
+            f"{_step_cell(step, 'p50')}  {_step_cell(step, 'p99')} ms"
         )
     for error in part.get("realtime_pick_and_place_notes", []):
         lines.append(f"note: {error}")
