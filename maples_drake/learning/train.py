@@ -159,11 +159,12 @@ class TrainConfig:
     tuning, each demonstration drawn by ``conditioning``). Yaw mode trains the yaw policy."""
     conditioning: Conditioning = field(default_factory=Conditioning)
     """The conditioned policy's goal speeds and tuning ranges."""
-    conditioned_input_scale: tuple[float, ...] = (0.1, 0.1, 0.1, 50.0, 2.0)
-    """The conditioned policy: training divides its goal velocity (3, m/s; one scale for the
-    three, the first entry) and tuning inputs (β/α m, α 1/m, ρ) by these, after subtracting the
-    middle of their range for the tuning: folded into W1, b1 on export. Entries: goal velocity,
-    β/α, α, ρ, and (unused) padding."""
+    goal_velocity_scale: float = 0.1
+    """The conditioned policy: training divides its goal-velocity inputs (m/s) by this. Its
+    tuning inputs (β/α, α, ρ) are centred on the middle of their ``conditioning`` range and
+    divided by the range's half-width (:meth:`input_offset`, :meth:`network_scales`), so that
+    every tuning inside the range enters the network at order one whatever the units; both are
+    folded into W1, b1 on export."""
 
     @property
     def conditioned(self) -> bool:
@@ -205,6 +206,10 @@ class TrainConfig:
                     f"TrainConfig.conditioning.{name} must be 0 < low <= high (goal_speed: 0 <="
                     f" low), got {low}, {high}"
                 )
+        if not self.goal_velocity_scale > 0.0:
+            raise ValueError(
+                f"TrainConfig.goal_velocity_scale must be positive, got {self.goal_velocity_scale}"
+            )
         if not self.max_goal_distance > 0.0:
             raise ValueError(
                 f"TrainConfig.max_goal_distance must be positive, got {self.max_goal_distance}"
@@ -222,8 +227,11 @@ class TrainConfig:
         data["input_scale"] = tuple(data["input_scale"])
         if "yaw_input_scale" in data:
             data["yaw_input_scale"] = tuple(data["yaw_input_scale"])
-        if "conditioned_input_scale" in data:
-            data["conditioned_input_scale"] = tuple(data["conditioned_input_scale"])
+        if "conditioned_input_scale" in data:  # before 0.9: α divided by 0.1, ρ by 50
+            raise ValueError(
+                "TrainConfig: this run was written with the old conditioned input scales"
+                " (conditioned_input_scale, which saturated the network on α); train it again"
+            )
         if "conditioning" in data:
             data["conditioning"] = Conditioning(
                 **{
@@ -233,22 +241,32 @@ class TrainConfig:
             )
         return cls(**data, demo=demo)
 
+    def _tuning_ranges(self) -> tuple[tuple[float, float], ...]:
+        c = self.conditioning
+        return (tuple(c.takeover_distance), tuple(c.sharpness), tuple(c.goal_pull))
+
     def input_offset(self) -> tuple[float, ...] | None:
         """The conditioned policy: what training subtracts from its inputs before the scale
         (the middle of each tuning range; zeros for the rest). None for the other formats."""
         if not self.conditioned:
             return None
-        c = self.conditioning
-        middles = [0.5 * (low + high) for low, high in (c.takeover_distance, c.sharpness)]
-        pull = math.sqrt(c.goal_pull[0] * c.goal_pull[1])  # a ratio: the geometric middle
-        return (0.0,) * 12 + (*middles, pull)
+        return (0.0,) * 12 + tuple(0.5 * (low + high) for low, high in self._tuning_ranges())
+
+    def tuning_scales(self) -> tuple[float, float, float]:
+        """The conditioned policy's tuning input scales: each range's half-width (its middle,
+        or 1, where the range is one value)."""
+        scales = []
+        for low, high in self._tuning_ranges():
+            half = 0.5 * (high - low)
+            scales.append(half if half > 0.0 else max(abs(0.5 * (low + high)), 1.0))
+        return tuple(scales)
 
     def network_scales(self, yaw: bool) -> tuple[tuple[float, ...], float | tuple[float, ...]]:
         """The network's input scale and output scale: the position policy's, or in yaw mode
         the 12 input scales and the 4 output scales ``(u ×3, ω)``."""
         if self.conditioned and not yaw:
-            v, distance, alpha, pull = self.conditioned_input_scale[:4]
-            return (*self.input_scale, v, v, v, distance, alpha, pull), self.output_scale
+            v = self.goal_velocity_scale
+            return (*self.input_scale, v, v, v, *self.tuning_scales()), self.output_scale
         if not yaw:
             return self.input_scale, self.output_scale
         outputs = (self.output_scale,) * OUTPUT_SIZE + (self.yaw_output_scale,)

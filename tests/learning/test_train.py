@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from maples_drake.assembly import arguments
 from maples_drake.assembly.schema import Goal
@@ -183,6 +185,40 @@ def test_config_round_trips_through_a_dict():
     config = TrainConfig(seed=3, demo=DemoConfig(scale=(0.9, 1.1)))
     assert TrainConfig.from_dict(config.to_dict()) == config
     assert DemoConfig().scale == (0.6, 1.4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    bounds=st.tuples(
+        st.floats(0.01, 0.5),
+        st.floats(1.0, 4.0),  # takeover distance low (m), high / low
+        st.floats(5.0, 200.0),
+        st.floats(1.0, 6.0),  # sharpness low (1/m), high / low
+        st.floats(0.05, 2.0),
+        st.floats(1.0, 20.0),  # goal pull low, high / low
+    ),
+    where=st.tuples(*[st.floats(0.0, 1.0)] * 3),
+)
+def test_conditioned_tuning_inputs_enter_the_network_at_order_one(bounds, where):
+    # Every tuning inside the declared ranges, whatever their units, reaches the hidden layer
+    # as a number of order one (a tanh layer cannot use an input it sees as ±400, nor one it
+    # sees as ±0.05): (f - offset) / scale in [-1, 1] for each of beta/alpha, alpha, P/Q,
+    # and the range's ends map to at least 0.2 apart.
+    d, dk, a, ak, p, pk = bounds
+    ranges = ((d, d * dk), (a, a * ak), (p, p * pk))
+    conditioning = train.Conditioning(
+        takeover_distance=ranges[0], sharpness=ranges[1], goal_pull=ranges[2]
+    )
+    config = TrainConfig(policy_format="maples-policy-conditioned-1", conditioning=conditioning)
+    scales, _ = config.network_scales(False)
+    offset = config.input_offset()
+    assert len(scales) == len(offset) == 15
+    for k, ((low, high), t) in enumerate(zip(ranges, where, strict=True)):
+        i = 12 + k
+        inside = low + t * (high - low)
+        for value in (low, inside, high):
+            assert abs((value - offset[i]) / scales[i]) <= 1.0 + 1e-12, (k, value)
+        assert (high - low) / scales[i] >= 0.2 or high == low
 
 
 def test_train_command_writes_the_policy_and_rejects_bad_arguments(tmp_path, capsys, monkeypatch):
