@@ -211,7 +211,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if ranges and not config.conditioned:
         raise InputError(
             f"--{next(iter(ranges)).replace('_', '-')} is the conditioned policy's: add --format"
-            " maples-policy-conditioned-1",
+            " maples-policy-conditioned-2",
             source="arguments",
         )
     if ranges:
@@ -475,7 +475,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--format",
-        choices=("maples-policy-1", "maples-policy-conditioned-1"),
+        choices=("maples-policy-1", "maples-policy-conditioned-2"),
         help="the policy format: the paper's 9 inputs (default) or the conditioned policy's 15"
         " (goal velocity and tuning; moving goals and drawn tunings in training)",
     )

@@ -344,6 +344,7 @@ def _build_policy(scenario: Scenario) -> System:
             horizon=scenario.mpc.horizon,
             period=scenario.control_period,
             u_max=None,  # the diagram's safety stage limits (and counts) out-of-range outputs
+            dt=scenario.mpc.dt,  # the goals' knot spacing: the policy runs in a moving goal's frame
         )
     return MaplesPolicy(
         weights=weights,
@@ -355,14 +356,15 @@ def _build_policy(scenario: Scenario) -> System:
 
 
 def _conditioning(scenario: Scenario, weights) -> dict[str, Any]:
-    """The conditioned policy's block arguments (its tuning and the knot spacing); none else."""
+    """A position policy's block arguments beyond the network: the goals' knot spacing (the
+    policy runs in a moving goal's frame) and the conditioned policy's tuning."""
     if not weights.conditioned:
-        return {}
+        return {"dt": scenario.mpc.dt}
     return {"tuning": arguments.policy_tuning(scenario), "dt": scenario.mpc.dt}
 
 
 #: The policy format of the ``conditioned`` controller.
-CONDITIONED_FORMAT = "maples-policy-conditioned-1"
+CONDITIONED_FORMAT = "maples-policy-conditioned-2"
 
 
 def _conditioned_scenario(scenario: Scenario) -> Scenario:

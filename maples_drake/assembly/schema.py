@@ -299,7 +299,7 @@ class Policy:
 
     format: str = ""
     """The policy format the scenario expects: ``maples-policy-1`` (the paper's 9 inputs),
-    ``maples-policy-conditioned-1`` (also the goal's velocity and the tuning) or
+    ``maples-policy-conditioned-2`` (also the goal's velocity and the tuning) or
     ``maples-policy-yaw-1``; empty = whatever ``path`` holds. With ``path`` empty it selects the
     shipped policy of that format; a ``path`` of another format is an error."""
 

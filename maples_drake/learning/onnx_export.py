@@ -29,11 +29,16 @@ removes it, switching is ``dynamo=True`` with ``dynamic_shapes`` and adding ``on
 output): its error is float32 rounding, about 1e-6 m/s measured on the shipped policy, and it is
 checked against the worst-case rounding bound :func:`float32_error_bound` rather than 1e-6.
 
-**The conditioned policy** (format ``maples-policy-conditioned-1``): the same three nodes with
-a ``(batch, 15)`` input, the nine errors followed by the goal velocity
-``clip((g*_1 − g*_0) / δt, ±0.5)`` (m/s, W) and the tuning ``[β/α (m), α (1/m), P/Q]``, in the
-order of :data:`~maples_drake.policy.network.CONDITIONED_INPUT_NAMES`; the metadata names the
-source format and the columns.
+**The moving frame.** The graph is the network alone. For a goal moving at ``v̂`` (the selected
+goal's velocity, :func:`~maples_drake.policy.network.goal_velocity_feature`; 0 for goals at rest)
+the caller writes ``u_{d,0} − v̂`` in the second column block and adds ``v̂`` to the command, as
+the blocks do (docs/policy_formats.md, 'The formats').
+
+**The conditioned policy** (format ``maples-policy-conditioned-2``): the same three nodes with
+a ``(batch, 15)`` input, the nine errors (in the goal's frame) followed by the goal velocity
+``v̂`` (m/s, W) and the tuning ``[β/α (m), α (1/m), P/Q]``, in the order of
+:data:`~maples_drake.policy.network.CONDITIONED_INPUT_NAMES`; the metadata names the source
+format and the columns.
 
 **Opset 17, IR version 8**: onnxruntime 1.12 or newer runs it. The model's ``doc_string``, its
 ``metadata_props`` (keys ``maples_drake.*``) and the graph's input/output ``doc_string`` carry the
@@ -88,13 +93,14 @@ _INPUT_DOC = (
     f"{INPUT_NAME}: ({BATCH_AXIS}, 9) {{dtype}}, one row per query, the raw SI errors"
     " [x - x_d0 (m), u_d0 (m/s), x - g*_0 (m)] in the world frame: x the measured tool position,"
     " x_d0 and u_d0 the operator reference position and velocity now, g*_0 the goal nearest to"
-    f" x_d0; columns {','.join(INPUT_NAMES)}"
+    " x_d0 (for a goal moving at v: u_d0 - v, and add v to the command);"
+    f" columns {','.join(INPUT_NAMES)}"
 )
 _CONDITIONED_INPUT_DOC = (
     f"{INPUT_NAME}: ({BATCH_AXIS}, 15) {{dtype}}, one row per query: the raw SI errors"
-    " [x - x_d0 (m), u_d0 (m/s), x - g*_0 (m)] in the world frame, then the goal velocity"
-    " clip((g*_1 - g*_0) / dt, +-0.5) (m/s, g*_1 the selected goal at the MPC's knot 1, dt its"
-    " knot spacing) and the tuning [beta/alpha (m), alpha (1/m), P/Q]; columns"
+    " [x - x_d0 (m), u_d0 - v (m/s), x - g*_0 (m)] in the world frame, then the goal velocity v"
+    " (m/s: the selected goal's, from the MPC's knots 0..2, 0 where the selection changes; add"
+    " it to the command) and the tuning [beta/alpha (m), alpha (1/m), P/Q]; columns"
     f" {','.join(CONDITIONED_INPUT_NAMES)}"
 )
 _OUTPUT_DOC = (

@@ -616,9 +616,7 @@ def run_lockstep(
                     conditioning=None
                     if conditioned is None
                     else {
-                        "goal_velocity0": goal_velocity_feature(
-                            goal_knots[:, 0], goal_knots[:, 1], setup.dt
-                        ),
+                        "goal_velocity0": goal_velocity_feature(goal_knots, setup.dt),
                         "tuning0": tuning,
                     },
                 )
@@ -632,15 +630,11 @@ def run_lockstep(
         if alpha >= 1.0:
             u = u_mpc
         else:
+            frame = None  # the conditioned policy's goal velocity: it runs in the goal's frame
             if conditioned is not None:
+                frame = goal_velocity_feature(goal_knots, setup.dt)  # (M, 3)
                 features = conditioned_features(
-                    x,
-                    x_ref[:, k, 0],
-                    u_ref[:, k, 0],
-                    goal_knots[:, 0],
-                    goal_knots[:, 1],
-                    setup.dt,
-                    tuning,
+                    x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0], frame, tuning
                 )  # (M, 15)
             else:
                 features = policy_features(x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0])
@@ -651,7 +645,8 @@ def run_lockstep(
                     grasp_yaw_error(psi, grasp_knots[:, 0], symmetry_knots[:, 0]),
                 )
                 features = np.concatenate([features, turn], -1)  # (M, 12)
-            u_policy = setup.limit(policy(features))  # (M, 3); yaw mode (M, 4)
+            output = policy(features)  # (M, 3); yaw mode (M, 4)
+            u_policy = setup.limit(output if frame is None else output + frame)
             u = u_policy if alpha <= 0.0 else alpha * u_mpc + (1.0 - alpha) * u_policy
         x = x + setup.period * u[:, :3]
         if step_noise_std > 0.0:

@@ -157,13 +157,24 @@ class HamiltonianSamples:
 
     # -- the loss's ingredients ---------------------------------------------------------------
 
+    def command(self, network_output: Any) -> Any:
+        """The policy's command from its network's output at :meth:`features`: the conditioned
+        policy adds the goal velocity ``v̂`` (it runs in the goal's moving frame,
+        :mod:`maples_drake.policy.network`); the others' samples are of goals at rest."""
+        if self.conditioned:
+            return network_output + self.goal_velocity0
+        return network_output
+
     def features(self, xp: ModuleType = np, psi: Any = None) -> Any:
-        """Policy inputs ``[x − x_{d,0}, u_{d,0}, x − g*_0]`` (S, 9); yaw mode: the yaw
+        """Policy inputs ``[x − x_{d,0}, u_{d,0}, x − g*_0]`` (S, 9) (the conditioned policy's
+        (S, 15) in the goal's moving frame, ``u_{d,0} − v̂``, then ``v̂`` and the tuning); yaw mode: the yaw
         policy's (S, 12), ``… , ψ − ψ_{d,0}, ω_{d,0}, ψ − γ_0`` (the wrapped differences, in
         the solver's coordinate), at yaws ``psi`` (S,) instead of the stored ones if given."""
+        if self.conditioned:  # [x − x_{d,0}, u_{d,0} − v̂, x − g*_0, v̂, β/α, α, ρ]
+            v = self.goal_velocity0
+            position = policy_features(self.x, self.x_ref0, self.u_ref0, self.goal0, xp, v)
+            return xp.concatenate([position, v, self.tuning0], -1)
         position = policy_features(self.x, self.x_ref0, self.u_ref0, self.goal0, xp)
-        if self.conditioned:  # [x − x_{d,0}, u_{d,0}, x − g*_0, v̂*_0, β/α, α, ρ]
-            return xp.concatenate([position, self.goal_velocity0, self.tuning0], -1)
         if not self.has_yaw:
             return position
         psi = self.psi if psi is None else psi

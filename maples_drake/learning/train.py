@@ -155,7 +155,7 @@ class TrainConfig:
     """How demonstrations are drawn and augmented."""
     policy_format: str = POLICY_FORMAT
     """The policy trained: the paper's ``maples-policy-1`` (9 inputs, the scenario's tuning and
-    static goals) or ``maples-policy-conditioned-1`` (15 inputs: the goal's velocity and the
+    static goals) or ``maples-policy-conditioned-2`` (15 inputs: the goal's velocity and the
     tuning, each demonstration drawn by ``conditioning``). Yaw mode trains the yaw policy."""
     conditioning: Conditioning = field(default_factory=Conditioning)
     """The conditioned policy's goal speeds and tuning ranges."""
@@ -362,11 +362,12 @@ def hamiltonian_loss(
         x = batch.x + recentre_std * torch.randn(
             batch.x.shape, generator=generator, dtype=torch.float64
         )
-        features = torch.cat([x - batch.x_ref0, batch.u_ref0, x - batch.goal0], -1)  # (B, 9)
-        if batch.has_yaw:
-            features = torch.cat([features, batch.features(xp=torch)[:, 9:]], -1)  # (B, 12)
-        return batch.hamiltonian(net(features), xp=torch, x=x).mean()
-    return batch.hamiltonian(net(batch.features(xp=torch)), xp=torch).mean()
+        features = batch.features(xp=torch)
+        features = torch.cat(
+            [x - batch.x_ref0, features[:, 3:6], x - batch.goal0, features[:, 9:]], -1
+        )
+        return batch.hamiltonian(batch.command(net(features)), xp=torch, x=x).mean()
+    return batch.hamiltonian(batch.command(net(batch.features(xp=torch))), xp=torch).mean()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -472,7 +473,7 @@ def heldout_figures(net: PolicyNet, heldout: HamiltonianSamples) -> dict[str, fl
     """Mean incurred Hamiltonian ``H(π_θ)``, its excess over ``H(u*_0)`` and the RMS command error
     (m/s) on held-back samples (torch tensors); yaw mode also the RMS yaw-rate error (rad/s)."""
     with torch.no_grad():
-        u = net(heldout.features(xp=torch))
+        u = heldout.command(net(heldout.features(xp=torch)))
         H = heldout.hamiltonian(u, xp=torch)
         u_star = heldout.u_star0
         if heldout.has_yaw:
@@ -799,8 +800,9 @@ def _train(
             "layers": [weights.input_size, HIDDEN_SIZE, weights.output_size],
             "activation": config.activation,
             "forward": (
-                "u = W2 act(W1 f + b1) + b2, f = [x - x_d0, u_d0, x - g*_0, clip((g*_1 - g*_0)"
-                " / dt, +-0.5), beta/alpha, alpha, P/Q] (m, m/s, m, m/s, m, 1/m, 1)"
+                "u = v + W2 act(W1 f + b1) + b2, f = [x - x_d0, u_d0 - v, x - g*_0, v,"
+                " beta/alpha, alpha, P/Q] (m, m/s, m, m/s, m, 1/m, 1), v the selected goal's"
+                " velocity from knots 0..2 of nearest_goal (0 where the selection changes)"
             ),
             "goal_speed_m_per_s": list(config.conditioning.goal_speed),
         }
@@ -868,9 +870,14 @@ def _input_monitor(buffer: ReplayBuffer, config: TrainConfig) -> monitor.InputMo
     def column(name: str) -> np.ndarray:
         return rows[:, buffer.layout[name][0]]
 
-    features = policy_features(column("x"), column("x_ref0"), column("u_ref0"), column("goal0"))
-    if "tuning0" in buffer.layout:  # the conditioned policy's 15 inputs
-        features = np.concatenate([features, column("goal_velocity0"), column("tuning0")], -1)
+    if "tuning0" in buffer.layout:  # the conditioned policy's 15 inputs, in the goal's frame
+        v = column("goal_velocity0")
+        features = policy_features(
+            column("x"), column("x_ref0"), column("u_ref0"), column("goal0"), goal_velocity=v
+        )
+        features = np.concatenate([features, v, column("tuning0")], -1)
+    else:
+        features = policy_features(column("x"), column("x_ref0"), column("u_ref0"), column("goal0"))
     return monitor.fit_monitor(
         features,
         np.asarray(config.network_scales(False)[0]),

@@ -30,18 +30,31 @@ grasp yaws by one angle, as the position part is under translation. Its file has
 ``maples-policy-yaw-1`` (W1 (128, 12), W2 (4, 128)); :func:`load_policy` reads both kinds and
 :attr:`PolicyWeights.yaw` says which it is.
 
-**The conditioned policy** (issues 24 and 25): the paper's nine inputs, the velocity of the goal
-it drives to and the scenario's tuning, 15 → 128 → 3, ``u = π_θ(f_c)`` with
+**The moving frame.** A goal moving at a constant velocity ``v`` changes nothing in the
+problem seen from the goal: with ``x' = x − v t`` the point mass is ``x'_{i+1} = x'_i + δt
+(u_i − v)``, the operator reference moves at ``u_d − v``, and every cost term and goal weight is
+the same function of the primed quantities (the speed box and a plane the goal moves across are
+the exceptions). So the optimal command is ``u* = v + u*_static(x − x_{d,0}, u_{d,0} − v, x −
+g*_0)``, and every position policy is evaluated in the selected goal's frame:
 
-    ``f_c = [x − x_{d,0}, u_{d,0}, x − g*_0, v̂*_0, β/α, α, ρ]``  (15,)
+    ``u = v̂ + π_θ([x − x_{d,0}, u_{d,0} − v̂, x − g*_0, …])``
 
-``v̂*_0 = clip((g*_1 − g*_0) / δt, ±V_CLIP)`` the goal's velocity as the MPC predicts it over its
-first knot (``g*_1`` the selected goal at knot 1, δt the knot spacing; exactly the goal's constant
-velocity while the same goal is selected at both knots; world axes, m/s), and the tuning
-``β/α`` (the takeover distance, m), ``α`` (the sharpness of the goal weight, 1/m) and ``ρ = P/Q``
-(the goal pull, one ratio for the three axes). Still translation invariant (the goal velocity and
-the tuning do not change when everything is shifted). Format ``maples-policy-conditioned-1``
-(W1 (128, 15)); the tuning is constant for a scenario and given to the block once.
+with ``v̂`` the velocity of the selected goal (:func:`goal_velocity_feature`: from its positions at
+knots 0, 1 and 2 of the ``nearest_goal`` input, 0 where the selection changes between them). For
+goals at rest ``v̂ = 0`` and this is the paper's ``π_θ(f)`` bit for bit; for moving goals the
+paper's policy follows them without being trained on them.
+
+**The conditioned policy** (issues 24 and 25): the paper's nine inputs (in the moving frame), the
+goal's velocity and the scenario's tuning, 15 → 128 → 3, ``u = v̂ + π_θ(f_c)`` with
+
+    ``f_c = [x − x_{d,0}, u_{d,0} − v̂, x − g*_0, v̂, β/α, α, ρ]``  (15,)
+
+the tuning ``β/α`` (the takeover distance, m), ``α`` (the sharpness of the goal weight, 1/m) and
+``ρ = P/Q`` (the goal pull, one ratio for the three axes); ``v̂`` is an input too, for what the
+frame does not carry over (the speed box, a goal moving off the table). Still translation
+invariant. Format ``maples-policy-conditioned-2`` (W1 (128, 15)); the tuning is constant for a
+scenario and given to the block once. (``maples-policy-conditioned-1``, the same inputs without
+the frame, is retired: its files are refused with a message to train again.)
 
 Files: the weights are plain arrays in an ``.npz`` (``W1, b1, W2, b2, activation, format``), read
 with ``allow_pickle=False`` and every shape checked; beside it a JSON card (same stem, ``.json``)
@@ -95,16 +108,24 @@ YAW_INPUT_NAMES = (
 #: The conditioned policy (module docstring): 15 inputs, 3 outputs.
 CONDITIONED_INPUT_SIZE = 15
 #: Value of the ``format`` array of a conditioned policy file.
-CONDITIONED_POLICY_FORMAT = "maples-policy-conditioned-1"
+CONDITIONED_POLICY_FORMAT = "maples-policy-conditioned-2"
+#: Formats no longer read, each with why (a file of one is refused with the reason).
+RETIRED_FORMATS = {
+    "maples-policy-conditioned-1": (
+        "the conditioned policy before the moving frame (its inputs scaled so that alpha"
+        " saturated it); train it again with --format maples-policy-conditioned-2"
+    ),
+}
 #: Names of the goal-velocity inputs of the conditioned policy, m/s.
 GOAL_VELOCITY_NAMES = ("goal_vel_x", "goal_vel_y", "goal_vel_z")
 #: Names of its tuning inputs: β/α (m), α (1/m), ρ = P/Q.
 TUNING_NAMES = ("takeover_distance", "sharpness", "goal_pull")
 #: Names of the conditioned policy's fifteen inputs, in order.
 CONDITIONED_INPUT_NAMES = (*INPUT_NAMES, *GOAL_VELOCITY_NAMES, *TUNING_NAMES)
-#: The goal-velocity input is clipped to ±this per axis (m/s): a switch of the selected goal
-#: between knots 0 and 1 is a jump, not a velocity, and must not saturate the network.
+#: The goal velocity is clipped to ±this per axis (m/s), the fastest goal the policies know.
 V_CLIP = 0.5
+#: Knots of ``nearest_goal`` that :func:`goal_velocity_feature` reads (0, 1 and 2).
+VELOCITY_KNOTS = 3
 #: Every format: its name → (inputs, outputs).
 FORMATS = {
     POLICY_FORMAT: (INPUT_SIZE, OUTPUT_SIZE),
@@ -143,9 +164,14 @@ def format_of_size(inputs: int, outputs: int) -> str | None:
     return None
 
 
-def policy_features(x: Any, x_ref0: Any, u_ref0: Any, goal0: Any, xp: ModuleType = np) -> Any:
-    """``[x − x_{d,0}, u_{d,0}, x − g*_0]`` (..., 9) from (..., 3) arrays (numpy or torch)."""
-    return xp.concatenate([x - x_ref0, u_ref0, x - goal0], -1)
+def policy_features(
+    x: Any, x_ref0: Any, u_ref0: Any, goal0: Any, xp: ModuleType = np, goal_velocity: Any = None
+) -> Any:
+    """``[x − x_{d,0}, u_{d,0} − v̂, x − g*_0]`` (..., 9) from (..., 3) arrays (numpy or torch):
+    the inputs in the selected goal's moving frame (module docstring); ``goal_velocity`` None is
+    ``v̂ = 0``, the paper's ``[x − x_{d,0}, u_{d,0}, x − g*_0]``."""
+    reference = u_ref0 if goal_velocity is None else u_ref0 - goal_velocity
+    return xp.concatenate([x - x_ref0, reference, x - goal0], -1)
 
 
 def yaw_features(
@@ -156,10 +182,41 @@ def yaw_features(
     return xp.stack([yaw_error, yaw_rate_ref, grasp_yaw_error], -1)
 
 
-def goal_velocity_feature(goal0: Any, goal1: Any, dt: float, xp: ModuleType = np) -> Any:
-    """``v̂*_0 = clip((g*_1 − g*_0) / δt, ±V_CLIP)`` (..., 3) from the selected goal at knots 0
-    and 1 (..., 3) (m) and the knot spacing δt (s); numpy or torch."""
-    return xp.clip((goal1 - goal0) / dt, -V_CLIP, V_CLIP)
+def goal_velocity_feature(goals: Any, dt: float, xp: ModuleType = np) -> Any:
+    """``v̂``, the velocity of the selected goal (..., 3), m/s, from its positions at the first
+    knots ``goals`` (..., K, 3) (``nearest_goal``, K ≥ 2; knots 0..2 are read) spaced ``dt`` (s);
+    numpy or torch.
+
+    ``d_1 = g*_1 − g*_0``, ``d_2 = g*_2 − g*_1``: the same goal moving at a constant velocity gives
+    ``d_1 = d_2``; a change of the selected goal between the knots gives a jump (the distance
+    between two goals) in one of them. So ``v̂ = clip(d_1 / dt, ±V_CLIP)`` where
+    ``max|d_2 − d_1| ≤ max|d_1| / 2`` and 0 where not; with only two knots (horizon 1), ``v̂ =
+    d_1 / dt`` where ``max|d_1 / dt| ≤ V_CLIP`` and 0 where not."""
+    d1 = goals[..., 1, :] - goals[..., 0, :]
+    speed = xp.amax(xp.abs(d1), -1)[..., None]
+    if goals.shape[-2] >= VELOCITY_KNOTS:
+        d2 = goals[..., 2, :] - goals[..., 1, :]
+        same = xp.amax(xp.abs(d2 - d1), -1)[..., None] <= 0.5 * speed
+    else:
+        same = speed <= V_CLIP * dt
+    return xp.where(same, xp.clip(d1 / dt, -V_CLIP, V_CLIP), 0.0 * d1)
+
+
+def knot_goal_velocity(goals: np.ndarray, dt: float) -> list[float] | None:
+    """:func:`goal_velocity_feature` of one flat ``nearest_goal`` vector (≥ 6,) (knots 0, 1 and,
+    where there, 2), in plain floats for the run-time blocks (a few numpy calls on 3-vectors
+    cost more than the network): the same arithmetic, so the same bits. None where v̂ = 0."""
+    g = goals[: 3 * VELOCITY_KNOTS].tolist()
+    d1 = [g[3] - g[0], g[4] - g[1], g[5] - g[2]]
+    speed = max(abs(d1[0]), abs(d1[1]), abs(d1[2]))
+    if len(g) >= 3 * VELOCITY_KNOTS:
+        d2 = [g[6] - g[3], g[7] - g[4], g[8] - g[5]]
+        same = max(abs(d2[0] - d1[0]), abs(d2[1] - d1[1]), abs(d2[2] - d1[2])) <= 0.5 * speed
+    else:
+        same = speed <= V_CLIP * dt
+    if not same or speed == 0.0:
+        return None
+    return [min(max(d / dt, -V_CLIP), V_CLIP) for d in d1]
 
 
 def tuning_features(alpha: float, beta: float, P: Any, Q: Any) -> np.ndarray:
@@ -177,17 +234,16 @@ def conditioned_features(
     x_ref0: Any,
     u_ref0: Any,
     goal0: Any,
-    goal1: Any,
-    dt: float,
+    goal_velocity: Any,
     tuning: Any,
     xp: ModuleType = np,
 ) -> Any:
-    """The conditioned policy's inputs ``[x − x_{d,0}, u_{d,0}, x − g*_0, v̂*_0, β/α, α, ρ]``
-    (..., 15) from (..., 3) arrays, δt (s) and the tuning (..., 3) or (3,) (numpy or torch)."""
-    position = policy_features(x, x_ref0, u_ref0, goal0, xp)
-    velocity = goal_velocity_feature(goal0, goal1, dt, xp)
-    tuning = xp.broadcast_to(xp.asarray(tuning, dtype=position.dtype), velocity.shape)
-    return xp.concatenate([position, velocity, tuning], -1)
+    """The conditioned policy's inputs ``[x − x_{d,0}, u_{d,0} − v̂, x − g*_0, v̂, β/α, α, ρ]``
+    (..., 15) from (..., 3) arrays, ``v̂`` (:func:`goal_velocity_feature`) and the tuning (..., 3)
+    or (3,) (numpy or torch)."""
+    position = policy_features(x, x_ref0, u_ref0, goal0, xp, goal_velocity)
+    tuning = xp.broadcast_to(xp.asarray(tuning, dtype=position.dtype), goal_velocity.shape)
+    return xp.concatenate([position, goal_velocity, tuning], -1)
 
 
 @dataclass(frozen=True)
@@ -303,7 +359,9 @@ class NumpyPolicy:
         self._features = self._f1[:inputs]  # views, made once
         self._hidden = self._h1[:HIDDEN_SIZE]
         self._f_tracking, self._f_reference, self._f_goal = (self._f1[k : k + 3] for k in (0, 3, 6))
-        self._f_goal_velocity = self._f1[9:12]  # the conditioned policy's v̂*_0
+        self._f_goal_velocity = self._f1[9:12]  # the conditioned policy's v̂
+        self._velocity = np.zeros(3)  # v̂ of the last fill: added to the command
+        self._moving = False  # whether the last fill had a v̂ (else nothing is added)
         if self.tuning is not None:
             self._f1[12:15] = self.tuning  # constant: written once
         self._u = np.empty(outputs)  # (3,), the yaw policy's (4,)
@@ -331,13 +389,18 @@ class NumpyPolicy:
         return u
 
     def command(
-        self, x: np.ndarray, x_ref0: np.ndarray, u_ref0: np.ndarray, goal0: np.ndarray
+        self,
+        x: np.ndarray,
+        x_ref0: np.ndarray,
+        u_ref0: np.ndarray,
+        goal0: np.ndarray,
+        goal_velocity: Any = None,
     ) -> np.ndarray:
-        """The command (3,) at tool position x (3,) for the reference and goal at knot 0."""
-        np.subtract(x, x_ref0, out=self._f_tracking)
-        self._f_reference[:] = u_ref0
-        np.subtract(x, goal0, out=self._f_goal)
-        return self._forward()
+        """The command (3,) at tool position x (3,) for the reference and goal at knot 0 and the
+        selected goal's velocity ``v̂`` (3,) (None: at rest): ``v̂ + π_θ(f)`` in the goal's moving
+        frame (module docstring)."""
+        self.fill(x, x_ref0, u_ref0, goal0, goal_velocity)
+        return self.forward_filled()
 
     def fill(
         self,
@@ -345,42 +408,32 @@ class NumpyPolicy:
         x_ref0: np.ndarray,
         u_ref0: np.ndarray,
         goal0: np.ndarray,
-        goal1: np.ndarray | None = None,
-        dt: float = 0.0,
+        goal_velocity: Any = None,
     ) -> np.ndarray:
-        """Write the input at these (3,) vectors into the buffer and return it (a view, see
-        :attr:`features`); the conditioned policy also needs the selected goal at knot 1,
-        ``goal1``, and the knot spacing ``dt`` (s) for its goal velocity. :meth:`forward_filled`
-        then evaluates it."""
+        """Write the network's input at these (3,) vectors and the goal velocity ``v̂`` (3,)
+        (None: 0) into the buffer and return it (a view, see :attr:`features`);
+        :meth:`forward_filled` then evaluates the command."""
         np.subtract(x, x_ref0, out=self._f_tracking)
-        self._f_reference[:] = u_ref0
         np.subtract(x, goal0, out=self._f_goal)
+        v = self._velocity
+        self._moving = goal_velocity is not None
+        if self._moving:
+            v[:] = goal_velocity
+            np.subtract(u_ref0, v, out=self._f_reference)
+        else:
+            v[:] = 0.0
+            self._f_reference[:] = u_ref0
         if self.tuning is not None:
-            v = self._f_goal_velocity
-            np.subtract(goal1, goal0, out=v)
-            v /= dt
-            np.minimum(v, V_CLIP, out=v)  # np.clip's own overhead is several µs per call
-            np.maximum(v, -V_CLIP, out=v)
+            self._f_goal_velocity[:] = v
         return self._features
 
     def forward_filled(self) -> np.ndarray:
-        """The command of the input :meth:`fill` wrote (the buffer; copy it to keep it)."""
-        return self._forward()
-
-    def command_moving(
-        self,
-        x: np.ndarray,
-        x_ref0: np.ndarray,
-        u_ref0: np.ndarray,
-        goal0: np.ndarray,
-        goal1: np.ndarray,
-        dt: float,
-    ) -> np.ndarray:
-        """The conditioned policy's command (3,): the position errors as :meth:`command`, the
-        goal velocity ``clip((goal1 − goal0) / dt, ±V_CLIP)`` and the tuning given at
-        construction."""
-        self.fill(x, x_ref0, u_ref0, goal0, goal1, dt)
-        return self._forward()
+        """The command of the input :meth:`fill` wrote, ``v̂ + π_θ(f)`` (the buffer; copy it to
+        keep it)."""
+        u = self._forward()
+        if self._moving:
+            u[:3] += self._velocity
+        return u
 
     def command_yaw(
         self,
@@ -391,15 +444,15 @@ class NumpyPolicy:
         yaw_error: float,
         yaw_rate_ref: float,
         grasp_yaw_error: float,
+        goal_velocity: Any = None,
     ) -> np.ndarray:
-        """The yaw policy's control ``(u, ω)`` (4,): the position errors as :meth:`command`, and
-        ``wrap(ψ − ψ_{d,0})``, ``ω_{d,0}``, ``ψ ⊖ ψ_{g*,0}`` (rad, rad/s)."""
-        np.subtract(x, x_ref0, out=self._f_tracking)
-        self._f_reference[:] = u_ref0
-        np.subtract(x, goal0, out=self._f_goal)
+        """The yaw policy's control ``(u, ω)`` (4,): the position errors as :meth:`command` (in
+        the goal's moving frame, ``v̂`` added to ``u``), and ``wrap(ψ − ψ_{d,0})``, ``ω_{d,0}``,
+        ``ψ ⊖ ψ_{g*,0}`` (rad, rad/s)."""
+        self.fill(x, x_ref0, u_ref0, goal0, goal_velocity)
         f = self._f1
         f[9], f[10], f[11] = yaw_error, yaw_rate_ref, grasp_yaw_error
-        return self._forward()
+        return self.forward_filled()
 
 
 def _relu(h: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -423,7 +476,7 @@ def shipped_policy_path(yaw: bool = False, format: str | None = None) -> Path:
     """``models/policy/maples_policy.npz`` (found by
     :func:`maples_drake.model.robot.models_directory`); with ``yaw``, the yaw policy
     ``models/policy/maples_policy_yaw.npz``; with ``format`` the shipped policy of that format
-    (``maples-policy-conditioned-1``: ``models/policy/maples_policy_conditioned.npz``)."""
+    (``maples-policy-conditioned-2``: ``models/policy/maples_policy_conditioned.npz``)."""
     if format == CONDITIONED_POLICY_FORMAT:
         return models_directory() / SHIPPED_CONDITIONED_POLICY
     if format == YAW_POLICY_FORMAT:
@@ -460,6 +513,12 @@ def load_policy(path: str | Path, expected_format: str | None = None) -> PolicyW
             the wrong shape or a non-finite value.
     """
     stated = _file_format(path)
+    if stated in RETIRED_FORMATS:
+        raise InputError(
+            f"policy format {stated!r} is no longer read: {RETIRED_FORMATS[stated]}",
+            source=path,
+            field="format",
+        )
     spec = _SPECS.get(stated, _SPEC)
     arrays = load_npz(path, spec, what="policy")
     name = str(arrays["format"])

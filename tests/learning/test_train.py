@@ -34,7 +34,7 @@ from maples_drake.learning import train
 from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
 from maples_drake.learning.train import PolicyNet, TrainConfig
-from maples_drake.policy.network import load_policy, read_card
+from maples_drake.policy.network import CONDITIONED_POLICY_FORMAT, load_policy, read_card
 from tests.support import TINY_TRAINING, assert_same_weights
 
 REPO = Path(__file__).resolve().parents[2]
@@ -209,7 +209,7 @@ def test_conditioned_tuning_inputs_enter_the_network_at_order_one(bounds, where)
     conditioning = train.Conditioning(
         takeover_distance=ranges[0], sharpness=ranges[1], goal_pull=ranges[2]
     )
-    config = TrainConfig(policy_format="maples-policy-conditioned-1", conditioning=conditioning)
+    config = TrainConfig(policy_format=CONDITIONED_POLICY_FORMAT, conditioning=conditioning)
     scales, _ = config.network_scales(False)
     offset = config.input_offset()
     assert len(scales) == len(offset) == 15

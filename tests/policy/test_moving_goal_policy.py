@@ -1,9 +1,13 @@
-"""The conditioned policy format (``maples-policy-conditioned-1``): goal velocity and tuning.
+"""Moving goals: every position policy in the goal's moving frame, and the conditioned policy
+format (``maples-policy-conditioned-2``): goal velocity and tuning.
 
 - the block, given a goal moving at a known velocity on its ``nearest_goal`` port (knots
-  ``g + i δt v``), commands the network of ``[x − x_d0, u_d0, x − g*_0, v, β/α, α, P/Q]``, the
-  network and the inputs written out by hand here; a switch of the selected goal between knots 0
-  and 1 is clipped to ±0.5 m/s;
+  ``g + i δt v``), commands ``v + π([x − x_d0, u_d0 − v, x − g*_0, v, β/α, α, P/Q])``, the
+  network and the inputs written out by hand here; the paper's policy ``v + π([x − x_d0,
+  u_d0 − v, x − g*_0])``, and at rest exactly the paper's ``π(f)``; a switch of the selected goal
+  between knots 0, 1 and 2 is no velocity (0), a goal faster than 0.5 m/s is clipped;
+- the numpy and torch goal velocity (training) and the blocks' plain-float one agree bit for bit
+  on generated knots;
 - the guarded policy's monitor sees the same 15 inputs;
 - a file of one format where another is expected is an ``InputError`` naming the file and field
   (``policy.format``, ``format``), the block refuses a conditioned network without its tuning;
@@ -22,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
 from maples_drake.assembly import arguments
@@ -39,7 +45,10 @@ from maples_drake.policy.monitor import fit_monitor
 from maples_drake.policy.network import (
     CONDITIONED_POLICY_FORMAT,
     POLICY_FORMAT,
+    NumpyPolicy,
     PolicyWeights,
+    goal_velocity_feature,
+    knot_goal_velocity,
     load_policy,
     save_policy,
     shipped_policy_path,
@@ -89,6 +98,16 @@ def run_block(dut, goal_knots: np.ndarray, x, x_ref0, u_ref0) -> np.ndarray:
     return dut.GetOutputPort("tool_velocity_command").Eval(context).copy()
 
 
+def paper_weights(seed: int = 0) -> PolicyWeights:
+    rng = np.random.default_rng(seed)
+    return PolicyWeights(
+        W1=rng.standard_normal((128, 9)) * 2.0,
+        b1=rng.standard_normal(128),
+        W2=rng.standard_normal((3, 128)) * 0.1,
+        b2=rng.standard_normal(3) * 0.1,
+    )
+
+
 def test_the_block_commands_the_network_of_a_goal_moving_at_a_known_velocity():
     weights = conditioned_weights()
     alpha, beta, P, Q = 40.0, 3.2, 150.0, 100.0  # takeover 8 cm, pull 1.5
@@ -98,33 +117,107 @@ def test_the_block_commands_the_network_of_a_goal_moving_at_a_known_velocity():
     goal, velocity = np.array([0.55, -0.1, 0.05]), np.array([0.0, 0.05, 0.02])  # 5 cm/s in y
     knots = goal + DT * np.arange(N + 1)[:, None] * velocity  # the goal weight's prediction
     x, x_ref0, u_ref0 = np.array([0.5, 0.0, 0.2]), np.array([0.52, -0.05, 0.12]), [0.1, -0.2, 0.0]
-    # By hand: the nine errors, the goal's velocity (5 cm/s in y, 2 cm/s up), β/α, α, P/Q.
+    # By hand: the errors, the operator's velocity seen from the goal (u_d0 − v), the goal's
+    # velocity (5 cm/s in y, 2 cm/s up), β/α, α, P/Q; the command is v + the network.
     f = [
         0.5 - 0.52, 0.0 + 0.05, 0.2 - 0.12,
-        0.1, -0.2, 0.0,
+        0.1 - 0.0, -0.2 - 0.05, 0.0 - 0.02,
         0.5 - 0.55, 0.0 + 0.1, 0.2 - 0.05,
         0.0, 0.05, 0.02,
         0.08, 40.0, 1.5,
     ]  # fmt: skip
     u = run_block(dut, knots, x, x_ref0, u_ref0)
-    np.testing.assert_allclose(u, hand_command(weights, f), rtol=0, atol=1e-12)
-    # A static goal differs only in the velocity inputs: it is the network at v = 0.
+    np.testing.assert_allclose(u, velocity + hand_command(weights, f), rtol=0, atol=1e-12)
+    # A static goal: the network at v = 0, nothing added.
     static = run_block(dut, np.tile(goal, (N + 1, 1)), x, x_ref0, u_ref0)
-    np.testing.assert_allclose(
-        static, hand_command(weights, f[:9] + [0, 0, 0] + f[12:]), atol=1e-12
-    )
+    f_static = f[:3] + [0.1, -0.2, 0.0] + f[6:9] + [0, 0, 0] + f[12:]
+    np.testing.assert_allclose(static, hand_command(weights, f_static), atol=1e-12)
     assert not np.allclose(static, u)
 
 
-def test_a_switch_of_the_selected_goal_is_clipped_to_half_a_metre_per_second():
+def test_the_paper_policy_follows_a_moving_goal_in_its_frame_and_is_the_paper_at_rest():
+    weights = paper_weights(3)
+    dut = MaplesPolicy(weights=weights, horizon=N, period=0.02, dt=DT)
+    goal, velocity = np.array([0.55, -0.1, 0.05]), np.array([-0.03, 0.08, 0.0])
+    knots = goal + DT * np.arange(N + 1)[:, None] * velocity
+    x, x_ref0, u_ref0 = np.array([0.5, 0.0, 0.2]), np.array([0.52, -0.05, 0.12]), [0.1, -0.2, 0.0]
+    f = [
+        0.5 - 0.52, 0.0 + 0.05, 0.2 - 0.12,
+        0.1 + 0.03, -0.2 - 0.08, 0.0,
+        0.5 - 0.55, 0.0 + 0.1, 0.2 - 0.05,
+    ]  # fmt: skip
+    hand = velocity + hand_command_of(weights, f)
+    np.testing.assert_allclose(run_block(dut, knots, x, x_ref0, u_ref0), hand, atol=1e-12)
+    # At rest the block is the paper's policy bit for bit (its forward of the nine errors), with
+    # or without the knot spacing; without it, moving goals are taken to be at rest.
+    static = np.tile(goal, (N + 1, 1))
+    paper = NumpyPolicy(weights)(np.concatenate([x - x_ref0, u_ref0, x - goal])).copy()
+    np.testing.assert_array_equal(run_block(dut, static, x, x_ref0, u_ref0), paper)
+    rest = MaplesPolicy(weights=weights, horizon=N, period=0.02)
+    np.testing.assert_array_equal(run_block(rest, knots, x, x_ref0, u_ref0), paper)
+
+
+def hand_command_of(weights: PolicyWeights, f: list[float]) -> np.ndarray:
+    n = len(f)
+    hidden = [
+        np.tanh(sum(weights.W1[j, i] * f[i] for i in range(n)) + weights.b1[j]) for j in range(128)
+    ]
+    return np.array(
+        [sum(weights.W2[k, j] * hidden[j] for j in range(128)) + weights.b2[k] for k in range(3)]
+    )
+
+
+@pytest.mark.parametrize("switch_at", [1, 2])
+def test_a_switch_of_the_selected_goal_is_no_velocity(switch_at):
     weights = conditioned_weights(1)
     dut = MaplesPolicy(weights=weights, horizon=N, period=0.02, tuning=[0.1, 60.0, 2.0], dt=DT)
     knots = np.tile([0.5, 0.0, 0.05], (N + 1, 1))
-    knots[1:] = [0.5, 0.15, 0.05]  # another goal from knot 1 on: 7.5 m/s "velocity" in y
+    knots[switch_at:] = [0.5, 0.15, 0.05]  # another goal from this knot on: a jump, not a motion
     x = np.array([0.45, 0.02, 0.2])
     u = run_block(dut, knots, x, x, np.zeros(3))
-    f = [0, 0, 0, 0, 0, 0, -0.05, 0.02, 0.15, 0.0, 0.5, 0.0, 0.1, 60.0, 2.0]
+    f = [0, 0, 0, 0, 0, 0, -0.05, 0.02, 0.15, 0.0, 0.0, 0.0, 0.1, 60.0, 2.0]
     np.testing.assert_allclose(u, hand_command(weights, f), atol=1e-12)
+
+
+def test_a_goal_faster_than_half_a_metre_per_second_is_clipped():
+    weights = paper_weights(2)
+    dut = MaplesPolicy(weights=weights, horizon=N, period=0.02, dt=DT)
+    goal, velocity = np.array([0.5, 0.0, 0.05]), np.array([0.0, 0.8, -0.1])
+    knots = goal + DT * np.arange(N + 1)[:, None] * velocity
+    x = np.array([0.45, 0.02, 0.2])
+    v = np.array([0.0, 0.5, -0.1])
+    f = list(np.zeros(3)) + list(-v) + list(x - goal)
+    hand = v + hand_command_of(weights, f)
+    np.testing.assert_allclose(run_block(dut, knots, x, x, np.zeros(3)), hand, atol=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    knots=st.lists(
+        st.tuples(*[st.floats(-1.0, 1.0, allow_subnormal=False)] * 3), min_size=2, max_size=4
+    ),
+    motion=st.tuples(*[st.floats(-0.7, 0.7)] * 3),
+    moving=st.booleans(),
+    dt=st.sampled_from([0.002, 0.01, 0.02, 0.05]),
+)
+def test_every_goal_velocity_computation_gives_the_same_bits(knots, motion, moving, dt):
+    import torch
+
+    goals = np.array(knots)
+    if moving:  # one goal at constant velocity, as the goal weight predicts it
+        goals = goals[0] + dt * np.arange(len(goals))[:, None] * np.array(motion)
+    by_numpy = goal_velocity_feature(goals, dt)
+    by_torch = goal_velocity_feature(torch.from_numpy(goals), dt, xp=torch).numpy()
+    plain = knot_goal_velocity(goals.ravel(), dt)
+    by_block = np.zeros(3) if plain is None else np.array(plain)
+    np.testing.assert_array_equal(by_numpy, by_torch)
+    np.testing.assert_array_equal(by_numpy, by_block)
+    # In a batch too, each row as alone.
+    batch = np.stack([goals, goals[::-1]])
+    np.testing.assert_array_equal(goal_velocity_feature(batch, dt)[0], by_numpy)
+    if moving and len(goals) >= 3:  # a constant velocity is found, clipped to ±0.5 m/s
+        expected = np.clip(np.array(motion), -0.5, 0.5)
+        np.testing.assert_allclose(by_numpy, expected, atol=1e-9)
 
 
 def test_the_guarded_monitor_tests_the_fifteen_inputs():
@@ -157,9 +250,9 @@ def test_the_guarded_monitor_tests_the_fifteen_inputs():
     tuning = [0.08, 40.0, 1.5]
     dut = GuardedPolicy(weights=conditioned_weights(), tuning=tuning, dt=DT, **kwargs)
     x, x_ref0, u_ref0 = np.array([0.5, 0.0, 0.2]), np.array([0.52, -0.05, 0.12]), np.zeros(3)
-    g0, g1 = np.array([0.55, -0.1, 0.05]), np.array([0.55, -0.099, 0.05])
-    f = np.concatenate([x - x_ref0, u_ref0, x - g0, (g1 - g0) / DT, tuning])
-    assert dut.distance(x, x_ref0, u_ref0, g0, g1) == pytest.approx(monitor.distance(f), rel=1e-12)
+    g0, v = np.array([0.55, -0.1, 0.05]), np.array([0.0, 0.05, 0.0])
+    f = np.concatenate([x - x_ref0, u_ref0 - v, x - g0, v, tuning])
+    assert dut.distance(x, x_ref0, u_ref0, g0, v) == pytest.approx(monitor.distance(f), rel=1e-12)
     with pytest.raises(ValueError, match="monitor tests 9 inputs, the policy has 15"):
         GuardedPolicy(
             weights=conditioned_weights(),
@@ -173,7 +266,7 @@ def test_a_file_of_one_format_where_another_is_expected_is_an_error(tmp_path):
     conditioned = save_policy(tmp_path / "conditioned.npz", conditioned_weights())
     paper = shipped_policy_path()
     assert load_policy(conditioned).format == CONDITIONED_POLICY_FORMAT
-    with pytest.raises(InputError, match="conditioned-1.*15 inputs.*'maples-policy-1'") as error:
+    with pytest.raises(InputError, match="conditioned-2.*15 inputs.*'maples-policy-1'") as error:
         load_policy(conditioned, expected_format=POLICY_FORMAT)
     assert "conditioned.npz" in str(error.value) and "format" in str(error.value)
     with pytest.raises(InputError, match="'maples-policy-1' policy \\(9 inputs\\) where"):

@@ -60,7 +60,7 @@ import numpy as np
 from pydrake.systems.framework import Context, State
 
 from maples_drake.policy.monitor import InputMonitor
-from maples_drake.policy.network import NumpyPolicy, PolicyWeights
+from maples_drake.policy.network import NumpyPolicy, PolicyWeights, knot_goal_velocity
 from maples_drake.solver import al_ilqr
 from maples_drake.systems.controllers.base import Controller
 from maples_drake.systems.controllers.mpc import (
@@ -161,9 +161,9 @@ class GuardedPolicy(Controller):
         """
         Args:
             weights: the policy network (the paper's 9 inputs or the conditioned 15).
-            tuning, dt: the conditioned policy's tuning ``[β/α, α, P/Q]`` and the knot spacing
-                of ``nearest_goal`` (s), as :class:`~maples_drake.systems.controllers.maples_policy.MaplesPolicy`
-                takes them; None for the paper's policy.
+            tuning, dt: the conditioned policy's tuning ``[β/α, α, P/Q]`` (None for the paper's
+                policy) and the knot spacing of ``nearest_goal`` (s; None: goals at rest), as
+                :class:`~maples_drake.systems.controllers.maples_policy.MaplesPolicy` takes them.
             monitor: the out-of-distribution test (from the policy card).
             mpc: the fallback controller, used as a law (its :meth:`AlIlqrMpc.solve`), not as
                 a block of the diagram; same horizon and period.
@@ -193,8 +193,9 @@ class GuardedPolicy(Controller):
             )
         if weights.conditioned and (tuning is None or dt is None or not dt > 0.0):
             raise ValueError("GuardedPolicy: a conditioned policy needs its tuning and dt > 0")
-        self._moving = weights.conditioned
-        self._dt = 0.0 if dt is None else float(dt)
+        if dt is not None and not dt > 0.0:
+            raise ValueError(f"GuardedPolicy: dt must be positive, got {dt}")
+        self._dt = None if dt is None else float(dt)
         tuning = tuning if weights.conditioned else None
         # The policy's forward, one per context (systems/scratch).
         self._networks = declare_scratch(self, lambda: NumpyPolicy(weights, tuning), "the forward")
@@ -233,10 +234,10 @@ class GuardedPolicy(Controller):
 
     # --- the monitor ------------------------------------------------------------------------
 
-    def distance(self, x, x_ref0, u_ref0, goal0, goal1=None) -> float:
-        """``d(f)`` of the policy input at these (3,) vectors (the monitor's statistic); the
-        conditioned policy's also takes the selected goal at knot 1, ``goal1``."""
-        f = self._scratch_network.fill(x, x_ref0, u_ref0, goal0, goal1, self._dt)
+    def distance(self, x, x_ref0, u_ref0, goal0, goal_velocity=None) -> float:
+        """``d(f)`` of the policy input at these (3,) vectors (the monitor's statistic), in the
+        frame of a goal moving at ``goal_velocity`` (3,) (None: at rest)."""
+        f = self._scratch_network.fill(x, x_ref0, u_ref0, goal0, goal_velocity)
         return self._distance_of(f)
 
     def _distance_of(self, f: np.ndarray) -> float:
@@ -272,9 +273,8 @@ class GuardedPolicy(Controller):
         goal0 = goals[:3]
         network = self._networks.Eval(context)
         start = time.perf_counter()
-        features = network.fill(
-            x, x_ref0, u_ref0, goal0, goals[3:6] if self._moving else None, self._dt
-        )
+        v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
+        features = network.fill(x, x_ref0, u_ref0, goal0, v)
         distance = self._distance_of(features)
         clearance = math.inf
         if self._planes or self._ellipsoids:

@@ -18,7 +18,7 @@ import numpy as np
 from pydrake.systems.framework import Context, State
 
 from maples_drake.base.yaw import grasp_yaw_error, wrap
-from maples_drake.policy.network import NumpyPolicy, PolicyWeights
+from maples_drake.policy.network import NumpyPolicy, PolicyWeights, knot_goal_velocity
 from maples_drake.systems.controllers.base import Controller, ControllerInputs
 from maples_drake.systems.scratch import declare_scratch
 
@@ -27,10 +27,13 @@ class MaplesPolicy(Controller):
     """The learned MAPLES policy (docs/learning.md, 'The policy'): a 9 → 128 → 3 network of the errors
     ``[x − x_{d,0}, u_{d,0}, x − g*_0]``, evaluated in numpy; the command is clipped to ``u_max``.
 
-    The conditioned policy (format ``maples-policy-conditioned-1``, 15 inputs) also takes the
-    goal's velocity ``clip((g*_1 − g*_0) / δt, ±0.5 m/s)``, from knots 0 and 1 of the
-    ``nearest_goal`` input (the goals as the goal weight predicts them, knots ``dt`` apart), and
-    the scenario's tuning ``[β/α, α, P/Q]``, given once (``tuning``).
+    Given the knot spacing ``dt`` of the ``nearest_goal`` input (the goals as the goal weight
+    predicts them), the policy runs in the selected goal's moving frame, ``u = v̂ + π(x − x_{d,0},
+    u_{d,0} − v̂, x − g*_0)``, ``v̂`` the goal's velocity from knots 0 to 2
+    (:func:`~maples_drake.policy.network.goal_velocity_feature`; 0 for goals at rest, where this
+    is the paper's policy bit for bit). The conditioned policy (format
+    ``maples-policy-conditioned-2``, 15 inputs) also takes ``v̂`` and the scenario's tuning
+    ``[β/α, α, P/Q]``, given once (``tuning``).
 
     .. pydrake_system::
         name: MaplesPolicy
@@ -61,7 +64,8 @@ class MaplesPolicy(Controller):
                 position-only policy (9 inputs) or the conditioned one (15).
             tuning: the conditioned policy's ``[β/α (m), α (1/m), P/Q]``
                 (:func:`maples_drake.policy.network.tuning_features`); None for the paper's.
-            dt: the conditioned policy's knot spacing of ``nearest_goal`` (s, the MPC's δt).
+            dt: the knot spacing of ``nearest_goal`` (s, the MPC's δt), for the goal's velocity;
+                None: the goals are taken to be at rest (required for the conditioned policy).
         """
         if weights.yaw:
             raise ValueError("MaplesPolicy: the weights are a yaw policy; use MaplesYawPolicy")
@@ -73,8 +77,9 @@ class MaplesPolicy(Controller):
         if not weights.conditioned and tuning is not None:
             raise ValueError("MaplesPolicy: the paper's policy (9 inputs) takes no tuning")
         super().__init__(horizon=horizon, period=period, u_max=u_max)
+        if dt is not None and not dt > 0.0:
+            raise ValueError(f"MaplesPolicy: dt must be positive, got {dt}")
         self._dt = None if dt is None else float(dt)
-        self._moving = weights.conditioned
         self.network = NumpyPolicy(weights, tuning)
         """The forward of :meth:`command` (:class:`~maples_drake.policy.network.NumpyPolicy`);
         in a simulation each context evaluates its own copy (:mod:`maples_drake.systems.scratch`)."""
@@ -85,31 +90,22 @@ class MaplesPolicy(Controller):
         return self.network.weights
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
-        if self._moving:
-            goal = inputs.goal
-            u = self.network.command_moving(
-                inputs.x, inputs.x_ref[0], inputs.u_ref[0], goal[0], goal[1], self._dt
-            )
-        else:
-            u = self.network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0])
+        goal = inputs.goal
+        v = None if self._dt is None else knot_goal_velocity(goal.reshape(-1), self._dt)
+        u = self.network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goal[0], v)
         return u.copy(), None
 
     def _update(self, context: Context, state: State) -> float:
-        """The base update, lean: only the first knot of the inputs is read and there is no
+        """The base update, lean: only the first knots of the inputs are read and there is no
         memory to carry (the step timer gets the forward's wall time, as the base measures it)."""
         x = self._x.Eval(context)
         x_ref0 = self._x_ref.Eval(context)[:3]
         u_ref0 = self._u_ref.Eval(context)[:3]
         network = self._networks.Eval(context)
-        if self._moving:  # the conditioned policy: knots 0 and 1 of the goal
-            goals = self._goal.Eval(context)
-            start = time.perf_counter()
-            u = network.command_moving(x, x_ref0, u_ref0, goals[:3], goals[3:6], self._dt)
-            u = self.limit(u)
-        else:
-            goal0 = self._goal.Eval(context)[:3]
-            start = time.perf_counter()
-            u = self.limit(network.command(x, x_ref0, u_ref0, goal0))
+        goals = self._goal.Eval(context)
+        start = time.perf_counter()
+        v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
+        u = self.limit(network.command(x, x_ref0, u_ref0, goals[:3], v))
         elapsed = 1e3 * (time.perf_counter() - start)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         return elapsed
@@ -119,7 +115,8 @@ class MaplesYawPolicy(Controller):
     """The yaw policy (yaw mode, issue 14): a 12 → 128 → 4 network of
     ``[x − x_{d,0}, u_{d,0}, x − g*_0, wrap(ψ − ψ_{d,0}), ω_{d,0}, ψ ⊖ ψ_{g*,0}]``
     (:mod:`maples_drake.policy.network`), evaluated in numpy; the commands ``(u, ω)`` are
-    clipped to ``u_max`` and ``omega_max`` when given.
+    clipped to ``u_max`` and ``omega_max`` when given. Given ``dt``, its position part runs in the
+    selected goal's moving frame as :class:`MaplesPolicy`'s.
 
     .. pydrake_system::
         name: MaplesYawPolicy
@@ -148,11 +145,16 @@ class MaplesYawPolicy(Controller):
         period: float = 0.02,
         u_max: float | None = None,
         omega_max: float | None = None,
+        dt: float | None = None,
     ):
-        """weights: the yaw network (:attr:`PolicyWeights.yaw`)."""
+        """weights: the yaw network (:attr:`PolicyWeights.yaw`). dt: the knot spacing of
+        ``nearest_goal`` (s), for the goal's velocity (None: goals at rest)."""
         if not weights.yaw:
             raise ValueError("MaplesYawPolicy: the weights are a position-only policy (9 inputs)")
+        if dt is not None and not dt > 0.0:
+            raise ValueError(f"MaplesYawPolicy: dt must be positive, got {dt}")
         super().__init__(horizon=horizon, period=period, u_max=u_max, yaw=True, omega_max=omega_max)
+        self._dt = None if dt is None else float(dt)
         self.network = NumpyPolicy(weights)
         """The forward of :meth:`command` (:class:`~maples_drake.policy.network.NumpyPolicy`);
         in a simulation each context evaluates its own copy (:mod:`maples_drake.systems.scratch`)."""
@@ -170,10 +172,11 @@ class MaplesYawPolicy(Controller):
     ) -> tuple[np.ndarray, object]:
         return self._control(self._networks.Eval(context), inputs), None
 
-    @staticmethod
-    def _control(network: NumpyPolicy, inputs: ControllerInputs) -> np.ndarray:
+    def _control(self, network: NumpyPolicy, inputs: ControllerInputs) -> np.ndarray:
         """(4,) ``(u, ω)`` of ``network`` at these inputs (a copy)."""
         psi = inputs.psi
+        goal = inputs.goal
+        v = None if self._dt is None else knot_goal_velocity(goal.reshape(-1), self._dt)
         control = network.command_yaw(
             inputs.x,
             inputs.x_ref[0],
@@ -182,5 +185,6 @@ class MaplesYawPolicy(Controller):
             wrap(psi - float(inputs.psi_ref[0])),
             float(inputs.omega_ref[0]),
             grasp_yaw_error(psi, float(inputs.goal_yaw[0]), float(inputs.goal_symmetry[0])),
+            v,
         )
         return control.copy()
