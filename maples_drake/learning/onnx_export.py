@@ -32,7 +32,7 @@ checked against the worst-case rounding bound :func:`float32_error_bound` rather
 **The moving frame.** The graph is the network alone. For a goal moving at ``v̂`` (the selected
 goal's velocity, :func:`~maples_drake.policy.network.goal_velocity_feature`; 0 for goals at rest)
 the caller writes ``u_{d,0} − v̂`` in the second column block and adds ``v̂`` to the command, as
-the blocks do (docs/policy_formats.md, 'The formats').
+the blocks do (docs/policy_formats.md, '1. The formats').
 
 **The conditioned policy** (format ``maples-policy-conditioned-2``): the same three nodes with
 a ``(batch, 15)`` input, the nine errors (in the goal's frame) followed by the goal velocity
