@@ -52,6 +52,7 @@ from maples_drake.assembly.schema import Scenario
 from maples_drake.base.errors import InputError
 from maples_drake.base.yaw import nearest_grasp_yaw, unwrap
 from maples_drake.model.bags import is_bag
+from maples_drake.model.goals import ConstantVelocityGoals
 from maples_drake.model.operators import (
     OperatorTrajectory,
     axis_angle_rotation,
@@ -199,7 +200,10 @@ def sample_demonstrations(
     scenario's operator start (default the home tool position) with its parameters drawn from
     ``config``; then scaled about the goal, rotated about the vertical through it, tilted, and
     translated together with the goal (and with the other goals, for ``goal_set="all"``); the
-    robot starts at the first point plus noise.
+    robot starts at the first point plus noise. A scenario whose goals have a ``velocity``
+    (:func:`scenario_goal_velocity`) gives demonstrations whose goals move at it (turned and
+    scaled with the scene) from the demonstration's start, ``g + t v``, as the diagram moves them
+    from the episode's start, with the operator carried along (:func:`move_goals`).
     """
     goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
     s = scenario.operator.synthetic
@@ -210,6 +214,7 @@ def sample_demonstrations(
     if c.goal_set not in GOAL_SETS:
         raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}, got {c.goal_set!r}")
     grasps = scenario_grasps(scenario)
+    velocity = scenario_goal_velocity(scenario)
     demos = []
     for _ in range(count):
         j = int(rng.integers(len(goals)))
@@ -227,12 +232,51 @@ def sample_demonstrations(
             tremor_std=rng.uniform(*c.tremor_std),
         )
         demo = augment_demonstration(
-            reach, j, goals, rotations, rng, c, period=scenario.control_period, grasps=grasps
+            reach,
+            j,
+            goals,
+            rotations,
+            rng,
+            c,
+            period=scenario.control_period,
+            grasps=grasps,
+            goal_velocity=velocity,
         )
+        if velocity is not None:  # the operator reaches where the goal goes, then follows it
+            demo = move_goals(demo, demo.goal_velocity, scenario.control_period)
         if grasps is not None:
             demo = add_synthetic_yaw(demo, rng, c)
         demos.append(demo)
     return demos
+
+
+def scenario_goal_velocity(scenario: Scenario) -> np.ndarray | None:
+    """(3,) the velocity (m/s) the scenario's goal set moves at, None when every goal is at rest.
+
+    Raises:
+        InputError: for goals along a ``goals_csv`` (the drivers' demonstrations move their goals
+            at one constant velocity), or goals with different velocities, naming the field.
+    """
+    if scenario.goals_csv:
+        raise InputError(
+            "the data drivers' demonstrations move the goal set at one constant velocity; goals"
+            " along a goal-path CSV are not drawn (give the goals a velocity instead)",
+            source=scenario.name,
+            field="goals_csv",
+        )
+    if not arguments.goals_move(scenario):
+        return None
+    velocities = np.array([g.velocity for g in scenario.goals], dtype=float)
+    for j in range(1, len(velocities)):
+        if not np.array_equal(velocities[j], velocities[0]):
+            raise InputError(
+                f"is {velocities[j].tolist()} m/s but goals[0].velocity is"
+                f" {velocities[0].tolist()} m/s: the data drivers' demonstrations move the goal"
+                " set at one constant velocity (a conveyor)",
+                source=scenario.name,
+                field=f"goals[{j}].velocity",
+            )
+    return velocities[0]
 
 
 def scenario_grasps(scenario: Scenario) -> tuple[np.ndarray, np.ndarray] | None:
@@ -281,6 +325,7 @@ def augment_demonstration(
     *,
     period: float,
     grasps: tuple[np.ndarray, np.ndarray] | None = None,
+    goal_velocity: np.ndarray | None = None,
 ) -> Demonstration:
     """Algorithm 1's augmentation of one reach for goal ``goals[goal_index]``, as a demonstration.
 
@@ -298,6 +343,11 @@ def augment_demonstration(
         period: control period, s.
         grasps: yaw mode: the scene's (G,) grasp yaws (rad) and (G,) symmetries; the turn about
             the vertical turns them (and a recorded yaw) too. None: position only.
+        goal_velocity: (3,) the goal set's velocity (m/s) in the scene as given, None at rest.
+            The augmentation maps the moving scene as a whole, ``x ↦ g + o + s Rot (x − g)`` at
+            every time, so the demonstration's goals move at ``s Rot v``
+            (``Demonstration.goal_velocity``); the trajectory is taken as it is (a recording
+            already follows its goal; a synthetic reach is carried along by :func:`move_goals`).
     """
     c, j = config, goal_index
     goal = goals[j]
@@ -322,6 +372,9 @@ def augment_demonstration(
     )
     start = demo.positions[0] + c.start_noise_std * rng.standard_normal(3)
     demo = dataclasses.replace(demo, start=start)
+    if goal_velocity is not None:
+        moved_velocity = scale * (rotation @ np.asarray(goal_velocity, dtype=float))
+        demo = dataclasses.replace(demo, goal_velocity=moved_velocity)
     if c.goal_set == "all":  # the scene moves as a whole: g + offset + Rot (s (g_i − g))
         moved = goal + offset + (scale * (goals - goal)) @ rotation.T  # (G, 3)
         moved[j] = demo.goal  # exactly the demonstration's goal
@@ -370,6 +423,15 @@ def pad_positions(demos: Sequence[Demonstration], period: float = 0.0) -> np.nda
 #: is taken as one that reached for none of the scenario's goals (or for another scene).
 MAX_GOAL_DISTANCE_M = 0.10
 
+#: A recording ``NAME.csv`` may come with its goals' paths in ``NAME`` + this (a goal-path CSV,
+#: the layout ``simulate`` writes as goals.csv).
+GOALS_SUFFIX = ".goals.csv"
+
+
+def goals_csv_path(recording: Path) -> Path:
+    """Where a CSV recording's goals CSV is: ``NAME.goals.csv`` beside ``NAME.csv``."""
+    return recording.with_name(recording.name.removesuffix(recording.suffix) + GOALS_SUFFIX)
+
 
 @dataclass(frozen=True)
 class Recording:
@@ -389,6 +451,25 @@ class Recording:
     goal_distance: float
     topic: str = ""
     """The topic it was read from, for a ROS bag; empty for a CSV."""
+    goals: ConstantVelocityGoals | None = None
+    """The goal set of its goals CSV (:data:`GOALS_SUFFIX`), fitted at one constant velocity
+    (:func:`~maples_drake.model.goals.fit_constant_velocity`; positions at t = 0 of the
+    recording's clock); None: the scenario's goals, at rest."""
+    goals_path: Path | None = None
+    """Its goals CSV, when there is one."""
+    goals_sha256: str = ""
+    """Hex SHA-256 of the goals CSV's bytes (empty without one)."""
+
+    @property
+    def goal_velocity(self) -> np.ndarray | None:
+        """(3,) its goals' velocity (m/s), None without a goals CSV."""
+        return None if self.goals is None else self.goals.velocities[0].copy()
+
+    def goal_set(self, scenario: Scenario) -> np.ndarray:
+        """(G, 3) its goals at its first sample (m): the goals CSV's, else the scenario's."""
+        if self.goals is None:
+            return arguments.goal_positions(scenario)
+        return self.goals.at(self.trajectory.start_time)[0]
 
     @property
     def rows(self) -> int:
@@ -411,6 +492,15 @@ class Recording:
             "goal": self.goal_index,
             "goal_distance_m": self.goal_distance,
             **({"topic": self.topic} if self.topic else {}),
+            **(
+                {
+                    "goals_csv": str(self.goals_path),
+                    "goals_sha256": self.goals_sha256,
+                    "goal_velocity_m_per_s": self.goal_velocity.tolist(),
+                }
+                if self.goals is not None
+                else {}
+            ),
         }
 
 
@@ -431,11 +521,20 @@ def recording_paths(paths: Sequence[str | Path]) -> list[Path]:
             files.append(given)
         elif given.is_dir():
             found = sorted(
-                p for p in given.iterdir() if (p.is_file() and p.suffix == ".csv") or is_bag(p)
+                p
+                for p in given.iterdir()
+                if (p.is_file() and p.suffix == ".csv" and not p.name.endswith(GOALS_SUFFIX))
+                or is_bag(p)
             )
             if not found:
                 raise InputError("the folder holds no *.csv recordings or bags", source=given)
             files.extend(found)
+        elif given.is_file() and given.name.endswith(GOALS_SUFFIX):
+            raise InputError(
+                f"a goals CSV is read beside its recording (NAME{GOALS_SUFFIX} with NAME.csv),"
+                " not given as one",
+                source=given,
+            )
         elif given.is_file():
             files.append(given)
         else:
@@ -463,7 +562,12 @@ def load_recordings(
     bag by :func:`~maples_drake.assembly.diagram.read_scenario_bag` (``topic`` and
     ``child_frame``, in the scenario's recording frame; their checks and messages). Each must span
     at least one control period and end within ``max_goal_distance`` (m) of a scenario goal; the
-    nearest is its intended goal (docs/evaluation.md, 'Metrics').
+    nearest is its intended goal (docs/evaluation.md, 'Metrics'). A CSV recording ``NAME.csv``
+    with a ``NAME.goals.csv`` beside it (:func:`goals_csv_path`; read by
+    :func:`~maples_drake.model.goals.read_goals_csv` with the scenario's goal count) has its goals
+    moving at the one constant velocity fitted to that file
+    (:func:`~maples_drake.model.goals.fit_constant_velocity`, within 1 mm); its intended goal is
+    then the one nearest its final position at its final time.
 
     Args:
         paths: files or folders (:func:`recording_paths`).
@@ -477,9 +581,10 @@ def load_recordings(
     """
     import hashlib
 
+    from maples_drake.model.goals import fit_constant_velocity, read_goals_csv
     from maples_drake.model.operators import read_operator_csv
 
-    goals = arguments.goal_positions(scenario)
+    scenario_goals = arguments.goal_positions(scenario)
     period = scenario.control_period
     recordings = []
     for path in recording_paths(paths):
@@ -498,6 +603,15 @@ def load_recordings(
             trajectory = read_scenario_bag(scenario, path, topic=topic, child_frame=child_frame)
         else:
             trajectory = read_operator_csv(path)
+        goal_set, goals_path, goals_digest = None, goals_csv_path(path), ""
+        if not bag and goals_path.is_file():
+            try:
+                goals_digest = hashlib.sha256(goals_path.read_bytes()).hexdigest()
+            except OSError as error:
+                raise InputError(f"cannot read the file: {error}", source=goals_path) from None
+            paths = read_goals_csv(goals_path, num_goals=len(scenario_goals))
+            goal_set = fit_constant_velocity(paths, source=goals_path)
+        goals = scenario_goals if goal_set is None else goal_set.at(trajectory.end_time)[0]
         if trajectory.duration < period - 1e-9:
             raise InputError(
                 f"spans {trajectory.duration:g} s, less than one control period ({period:g} s)",
@@ -517,7 +631,17 @@ def load_recordings(
             )
         used_topic = (topic or scenario.operator.topic) if bag else ""
         recordings.append(
-            Recording(path, digest, trajectory, j, float(distances[j]), topic=used_topic)
+            Recording(
+                path,
+                digest,
+                trajectory,
+                j,
+                float(distances[j]),
+                topic=used_topic,
+                goals=goal_set,
+                goals_path=goals_path if goal_set is not None else None,
+                goals_sha256=goals_digest,
+            )
         )
     return recordings
 
@@ -525,8 +649,9 @@ def load_recordings(
 def recording_demonstration(recording: Recording, scenario: Scenario) -> Demonstration:
     """A recording as it is, without augmentation: sampled every control period as the operator
     source samples it (:func:`demonstration_from_trajectory`), for its intended goal, the MPC
-    selecting among all the scenario's goals; the robot starts at its first point."""
-    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
+    selecting among all the scenario's goals (its goals CSV's, at its first sample and moving
+    with them); the robot starts at its first point."""
+    goals, rotations = recording.goal_set(scenario), arguments.goal_rotations(scenario)
     j = recording.goal_index
     demo = demonstration_from_trajectory(
         recording.trajectory,
@@ -534,7 +659,9 @@ def recording_demonstration(recording: Recording, scenario: Scenario) -> Demonst
         goal_rotation=rotations[j],
         period=scenario.control_period,
     )
-    return dataclasses.replace(demo, goals=goals, goal_rotations=rotations)
+    return dataclasses.replace(
+        demo, goals=goals, goal_rotations=rotations, goal_velocity=recording.goal_velocity
+    )
 
 
 def recorded_demonstrations(
@@ -549,7 +676,7 @@ def recorded_demonstrations(
     """``count`` augmented demonstrations from recordings, taken in turn (round-robin from the
     ``first``-th use on), each with fresh augmentation (:func:`augment_demonstration`, the same
     as the synthetic reaches')."""
-    goals, rotations = arguments.goal_positions(scenario), arguments.goal_rotations(scenario)
+    rotations = arguments.goal_rotations(scenario)
     if config.goal_set not in GOAL_SETS:
         raise ValueError(f"DemoConfig.goal_set must be one of {GOAL_SETS}, got {config.goal_set!r}")
     grasps = scenario_grasps(scenario)
@@ -559,12 +686,13 @@ def recorded_demonstrations(
         demo = augment_demonstration(
             recording.trajectory,
             recording.goal_index,
-            goals,
+            recording.goal_set(scenario),
             rotations,
             rng,
             config,
             period=scenario.control_period,
             grasps=grasps,
+            goal_velocity=recording.goal_velocity,
         )
         if grasps is not None and not recording.trajectory.has_yaw:  # no yaw input
             start = math.radians(rng.uniform(-config.start_yaw_deg, config.start_yaw_deg))
@@ -655,18 +783,29 @@ def condition_demonstrations(
 ) -> list[Demonstration]:
     """The conditioned policy's demonstrations: each gets a tuning (:func:`draw_tuning`); the
     first ``synthetic`` (default all) also a goal velocity (:func:`draw_goal_velocity`,
-    :func:`move_goals`). Recordings (the rest) keep their goals at rest: a recording followed a
-    static goal. Draws per demonstration: tuning (3), then for a synthetic one velocity (5)."""
+    :func:`move_goals`) unless their goals already move (the scenario's ``velocity``).
+    Recordings (the rest) keep their goals as recorded: at rest, or moving as their goals CSV
+    says. Draws per demonstration: tuning (3), then for a synthetic one with goals at rest
+    velocity (5)."""
     synthetic = len(demos) if synthetic is None else synthetic
     out = []
     for k, demo in enumerate(demos):
         demo = dataclasses.replace(demo, tuning=draw_tuning(rng, conditioning))
-        if k < synthetic:
+        if k < synthetic and demo.goal_velocity is None:
             velocity = draw_goal_velocity(rng, conditioning)
             if np.any(velocity != 0.0):
                 demo = move_goals(demo, velocity, period)
         out.append(demo)
     return out
+
+
+def in_moving_frame(demos: Sequence[Demonstration]) -> list[Demonstration]:
+    """The demonstrations with a goal velocity each (zero for goals at rest), so that a batch's
+    samples all carry ``goal_velocity0`` (the moving frame; the same samples otherwise)."""
+    return [
+        d if d.goal_velocity is not None else dataclasses.replace(d, goal_velocity=np.zeros(3))
+        for d in demos
+    ]
 
 
 def goals_at(demo: Demonstration, t: float) -> np.ndarray:

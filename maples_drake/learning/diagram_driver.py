@@ -27,7 +27,12 @@ from maples_drake.learning.samples import (
     samples_from_solution,
 )
 from maples_drake.model.operators import OperatorTrajectory
-from maples_drake.policy.network import NumpyPolicy, PolicyWeights
+from maples_drake.policy.network import (
+    NumpyPolicy,
+    PolicyWeights,
+    goal_velocity_feature,
+    knot_goal_velocity,
+)
 from maples_drake.solver import al_ilqr
 from maples_drake.systems.controllers.base import ControllerInputs
 from maples_drake.systems.controllers.mpc import AlIlqrMpc
@@ -115,9 +120,10 @@ class BehaviourController(AlIlqrMpc):
         u = solution.u[0, 0].copy()
         if solution.status[0] == al_ilqr.SolverStatus.INVALID_INPUT:
             u[:] = 0.0  # nothing was solved (a NaN or infinity in the inputs): hold, as the MPC
-        if self._alpha < 1.0:
+        if self._alpha < 1.0:  # in the selected goal's moving frame, as the policy block runs
+            v = knot_goal_velocity(inputs.goal.reshape(-1), self._dt)
             u_policy = self.limit(
-                network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0])
+                network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0], v)
             )
             u = self._alpha * u + (1.0 - self._alpha) * u_policy
         if self._noise_std > 0.0:
@@ -181,6 +187,12 @@ def run_diagram(
     controller is about to see, after it the solution the MPC computed from them (the state the
     block's ``value_gradient``/``speed_multipliers``/``solver_status`` ports show), and turns the
     pair into a sample with :func:`samples_from_solution`.
+
+    Moving goals (the scenario's ``velocity`` or ``goals_csv``) move as the diagram moves them,
+    ``g(t) = position + t·velocity`` from the episode's start, the fast driver's definition; the
+    samples then carry the selected goal's velocity ``v̂`` from the MPC's goal knots
+    (:func:`~maples_drake.policy.network.goal_velocity_feature`) and the policy part of the
+    behaviour runs in the goal's moving frame, as the run-time block does.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -193,6 +205,7 @@ def run_diagram(
     simulator.Initialize()
     context = block.GetMyContextFromRoot(simulator.get_context())
     period = scenario.control_period
+    moving = arguments.goals_move(scenario)  # the samples carry the goal velocity v̂
     steps = int(math.floor(maples.duration() / period + 1e-9))
     parts, states, commands = [], [], []
     solves, solve_seconds, unconverged, invalid = 0, 0.0, 0, 0
@@ -208,13 +221,17 @@ def run_diagram(
             raise RuntimeError("run_diagram: the MPC solved at another state than was read")
         solves += 1
         solve_seconds += 1e-3 * solution.solve_ms
+        problem = block.problem(inputs)
         part = samples_from_solution(
-            block.problem(inputs),
+            problem,
             solution,
             u_max=arguments.command_limit(scenario),
             demo=demo_label,
             step=k,
             with_hessian=with_hessian,
+            conditioning={"goal_velocity0": goal_velocity_feature(problem.goal, problem.dt)}
+            if moving
+            else None,
         )
         invalid_now = count_invalid(solution)
         invalid += invalid_now

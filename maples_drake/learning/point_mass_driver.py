@@ -34,11 +34,18 @@ Decisions where the paper and spec are silent:
   :func:`maples_drake.solver.ocp_yaw.fix_branches` from each robot yaw, with the grasp yaw and symmetry
   of each knot's nearest goal): the 4-D MPC. The behaviour policy is the yaw policy (12 inputs,
   ``(u, ω)``).
+- **Moving goals** (demonstrations with a ``goal_velocity``: a scenario's goals with
+  ``velocity``, a recording with a goals CSV, the conditioned policy's draws): the goal set moves
+  at its ``goal_velocity``: at step k (time ``k·period`` from the episode start) the goals are at
+  ``g + k·period·v`` and the MPC predicts them at constant velocity over its horizon,
+  ``+ i·δt·v`` at knot i, exactly as the goal weight block does at run time (and as the diagram
+  driver's goals move, ``g(t) = position + t·velocity``). Once any demonstration of a batch has a
+  goal velocity (zero included) every sample carries ``goal_velocity0`` (``v̂`` of
+  :func:`~maples_drake.policy.network.goal_velocity_feature`) and the behaviour policy runs in the
+  goal's moving frame, as the block does; with none, the samples are the paper's, bit for bit.
 - **The conditioned policy** (demonstrations with a ``tuning``, issues 24 and 25): each
-  demonstration's MPC has its own α, β and P = ρ Q (:func:`conditioned_problem`), and its goal
-  set moves at its ``goal_velocity``: at step k the goals are at ``g + k·period·v`` and the MPC
-  predicts them at constant velocity over its horizon, ``+ i·δt·v`` at knot i, exactly as the
-  goal weight block does at run time. The behaviour policy and the samples get the 15 inputs of
+  demonstration's MPC has its own α, β and P = ρ Q (:func:`conditioned_problem`). The behaviour
+  policy and the samples get the 15 inputs of
   :func:`maples_drake.policy.network.conditioned_features`.
 """
 
@@ -429,8 +436,6 @@ def conditioned_problem(
     (M, 1) α, (M, 1) β, (M, 3, 3) P = ρ Q and (M, 3) goal velocities (zeros for static goals);
     None when no demonstration has a tuning (the scenario's MPC for all)."""
     if all(d.tuning is None for d in demos):
-        if any(d.goal_velocity is not None for d in demos):
-            raise ValueError("run_lockstep: moving goals are the conditioned policy's (a tuning)")
         return None
     if any(d.tuning is None for d in demos):
         raise ValueError("run_lockstep: every demonstration or none must have a tuning")
@@ -442,6 +447,16 @@ def conditioned_problem(
         [np.zeros(3) if d.goal_velocity is None else d.goal_velocity for d in demos]
     ).astype(float)
     return tuning, alpha, beta, P, velocity
+
+
+def goal_velocities(demos: Sequence[Demonstration]) -> np.ndarray | None:
+    """(M, 3) the demonstrations' goal velocities (m/s; zeros for goals at rest), or None when
+    none has one (every goal at rest, the paper's samples without a goal velocity)."""
+    if all(d.goal_velocity is None for d in demos):
+        return None
+    return np.stack(
+        [np.zeros(3) if d.goal_velocity is None else d.goal_velocity for d in demos]
+    ).astype(float)
 
 
 def nearest_moving_goals(
@@ -517,12 +532,16 @@ def run_lockstep(
     labels = np.arange(M) if demo_labels is None else np.asarray(demo_labels)
     rows = np.arange(M)[:, None]  # (M, 1)
     conditioned = conditioned_problem(setup, demos)
-    alpha_w, beta_w, moving = setup.alpha, setup.beta, False
+    alpha_w, beta_w = setup.alpha, setup.beta
+    velocity = goal_velocities(demos)  # None: every goal at rest (no goal-velocity input)
     if conditioned is not None:  # per demonstration: α, β, P = ρ Q and the goals' velocity
         tuning, alpha_w, beta_w, P_m, velocity = conditioned
         rotation_sets = _goal_rotation_sets(demos, goal_sets.shape[1])
         metric_sets = np.swapaxes(rotation_sets, -1, -2) @ P_m[:, None] @ rotation_sets
-        moving = bool(np.any(velocity != 0.0))
+    if velocity is not None and setup.yaw is not None:
+        raise ValueError("run_lockstep: moving goals are position-only (not in yaw mode)")
+    moving = velocity is not None and bool(np.any(velocity != 0.0))
+    if moving:
         lead = setup.dt * np.arange(setup.horizon + 1)  # (N+1,) knot times ahead, s
         knots = np.arange(setup.horizon + 1)[None, :]  # (1, N+1)
 
@@ -614,10 +633,10 @@ def run_lockstep(
                     yaw_batch=yaw_batch,
                     yaw_solution=yaw_solution,
                     conditioning=None
-                    if conditioned is None
+                    if velocity is None
                     else {
                         "goal_velocity0": goal_velocity_feature(goal_knots, setup.dt),
-                        "tuning0": tuning,
+                        **({} if conditioned is None else {"tuning0": tuning}),
                     },
                 )
                 invalid_now = count_invalid(solution, yaw_solution)
@@ -630,14 +649,17 @@ def run_lockstep(
         if alpha >= 1.0:
             u = u_mpc
         else:
-            frame = None  # the conditioned policy's goal velocity: it runs in the goal's frame
-            if conditioned is not None:
+            frame = None  # the goal velocity: the policy runs in the goal's moving frame
+            if velocity is not None:
                 frame = goal_velocity_feature(goal_knots, setup.dt)  # (M, 3)
+            if conditioned is not None:
                 features = conditioned_features(
                     x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0], frame, tuning
                 )  # (M, 15)
             else:
-                features = policy_features(x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0])
+                features = policy_features(
+                    x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0], goal_velocity=frame
+                )
             if yaw_mode:
                 turn = yaw_features(
                     wrap(psi - psi_ref[:, 0]),

@@ -47,7 +47,13 @@ import numpy as np
 
 from maples_drake.base.arrays import load_npz, save_npz
 from maples_drake.base.errors import InputError
-from maples_drake.policy.network import policy_features, yaw_features
+from maples_drake.policy.network import (
+    CONDITIONED_POLICY_FORMAT,
+    POLICY_FORMAT,
+    YAW_POLICY_FORMAT,
+    policy_features,
+    yaw_features,
+)
 from maples_drake.solver import al_ilqr, ocp, ocp_yaw, yaw_lq
 from maples_drake.solver.ocp_yaw import YawWeights
 
@@ -83,11 +89,28 @@ CONDITIONED_SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
     "goal_velocity0": (3,),  # v̂*_0 = clip((g*_1 − g*_0) / δt), m/s
     "tuning0": (3,),  # [β/α (m), α (1/m), ρ = P/Q] of the sample's MPC
 }
+#: The paper's policy's samples of moving goals: the goal velocity alone (no tuning).
+MOVING_SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
+    "goal_velocity0": CONDITIONED_SAMPLE_SHAPES["goal_velocity0"],
+}
 #: Per-sample integer labels: which demonstration (within the dataset) and which time step.
 LABELS = ("demo", "step")
+#: The paper's policy's samples, goals at rest.
 DATASET_FORMAT = "maples-hamiltonian-samples-1"
+#: The paper's policy's samples in the goal's moving frame (with ``goal_velocity0``).
+MOVING_DATASET_FORMAT = "maples-hamiltonian-samples-moving-1"
+#: The conditioned policy's samples (``goal_velocity0`` and ``tuning0``).
+CONDITIONED_DATASET_FORMAT = "maples-hamiltonian-samples-conditioned-2"
 #: The format name of a yaw-mode dataset.
 YAW_DATASET_FORMAT = "maples-hamiltonian-samples-yaw-1"
+#: Each dataset format: the arrays it holds beyond :data:`SAMPLE_SHAPES` and the policy format
+#: its samples train (whose inputs :meth:`HamiltonianSamples.features` gives).
+DATASET_FORMATS: dict[str, tuple[dict[str, tuple[int, ...]], str]] = {
+    DATASET_FORMAT: ({}, POLICY_FORMAT),
+    MOVING_DATASET_FORMAT: (MOVING_SAMPLE_SHAPES, POLICY_FORMAT),
+    CONDITIONED_DATASET_FORMAT: (CONDITIONED_SAMPLE_SHAPES, CONDITIONED_POLICY_FORMAT),
+    YAW_DATASET_FORMAT: (YAW_SAMPLE_SHAPES, YAW_POLICY_FORMAT),
+}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -137,7 +160,8 @@ class HamiltonianSamples:
     psi_star1: Any = None
     yaw_weights: YawWeights | None = None
     goal_velocity0: Any = None
-    """Conditioned samples: (S, 3) the goal-velocity input v̂*_0 (m/s); None otherwise."""
+    """(S, 3) the selected goal's velocity v̂*_0 (m/s) of conditioned samples and of the paper's
+    policy's samples of moving goals (the moving frame); None: goals at rest."""
     tuning0: Any = None
     """Conditioned samples: (S, 3) the tuning input ``[β/α, α, P/Q]`` of the sample's MPC (its
     weight0 and goal_metric0 are that MPC's); None otherwise."""
@@ -151,17 +175,38 @@ class HamiltonianSamples:
         return self.tuning0 is not None
 
     @property
+    def moving_frame(self) -> bool:
+        """Whether these samples carry the selected goal's velocity (the policy runs in its
+        moving frame): the conditioned policy's, and the paper's of moving goals."""
+        return self.goal_velocity0 is not None
+
+    @property
     def has_yaw(self) -> bool:
         """Whether these are yaw-mode samples (the 4-D MPC's)."""
         return self.yaw_weights is not None
 
+    @property
+    def format(self) -> str:
+        """The dataset format of these samples (:data:`DATASET_FORMATS`)."""
+        if self.has_yaw:
+            return YAW_DATASET_FORMAT
+        if self.conditioned:
+            return CONDITIONED_DATASET_FORMAT
+        return MOVING_DATASET_FORMAT if self.moving_frame else DATASET_FORMAT
+
+    @property
+    def policy_format(self) -> str:
+        """The policy format these samples train (whose inputs :meth:`features` are)."""
+        return DATASET_FORMATS[self.format][1]
+
     # -- the loss's ingredients ---------------------------------------------------------------
 
     def command(self, network_output: Any) -> Any:
-        """The policy's command from its network's output at :meth:`features`: the conditioned
-        policy adds the goal velocity ``v̂`` (it runs in the goal's moving frame,
-        :mod:`maples_drake.policy.network`); the others' samples are of goals at rest."""
-        if self.conditioned:
+        """The policy's command from its network's output at :meth:`features`: samples with a
+        goal velocity ``v̂`` add it (the policy runs in the goal's moving frame,
+        :mod:`maples_drake.policy.network`, as the block does at run time); samples of goals at
+        rest are the network's output itself."""
+        if self.moving_frame:
             return network_output + self.goal_velocity0
         return network_output
 
@@ -174,7 +219,9 @@ class HamiltonianSamples:
             v = self.goal_velocity0
             position = policy_features(self.x, self.x_ref0, self.u_ref0, self.goal0, xp, v)
             return xp.concatenate([position, v, self.tuning0], -1)
-        position = policy_features(self.x, self.x_ref0, self.u_ref0, self.goal0, xp)
+        position = policy_features(
+            self.x, self.x_ref0, self.u_ref0, self.goal0, xp, self.goal_velocity0
+        )
         if not self.has_yaw:
             return position
         psi = self.psi if psi is None else psi
@@ -263,9 +310,7 @@ class HamiltonianSamples:
         conditioned inputs for the conditioned policy)."""
         if self.has_yaw:
             return (*SAMPLE_SHAPES, *YAW_SAMPLE_SHAPES, *LABELS)
-        if self.conditioned:
-            return (*SAMPLE_SHAPES, *CONDITIONED_SAMPLE_SHAPES, *LABELS)
-        return (*SAMPLE_SHAPES, *LABELS)
+        return (*SAMPLE_SHAPES, *DATASET_FORMATS[self.format][0], *LABELS)
 
     def map(self, convert: Callable[[Any], Any]) -> HamiltonianSamples:
         """The samples with every array (Q and R included) passed through ``convert``, e.g.
@@ -308,7 +353,7 @@ class HamiltonianSamples:
             Q=np.asarray(self.Q),
             R=np.asarray(self.R),
             u_max=np.array(np.nan if self.u_max is None else self.u_max),
-            format=np.array(YAW_DATASET_FORMAT if self.has_yaw else DATASET_FORMAT),
+            format=np.array(self.format),
         )
         if self.has_yaw:
             w = self.yaw_weights
@@ -324,8 +369,9 @@ class HamiltonianSamples:
     def load(cls, path: str | Path) -> HamiltonianSamples:
         """Read a dataset written by :meth:`save`; raises :class:`InputError` naming the file
         and array on a missing, corrupt, truncated or mismatched file."""
-        yaw = _is_yaw_dataset(path)
-        shapes = {**SAMPLE_SHAPES, **YAW_SAMPLE_SHAPES} if yaw else SAMPLE_SHAPES
+        written = _dataset_format(path)
+        yaw = written == YAW_DATASET_FORMAT
+        shapes = {**SAMPLE_SHAPES, **DATASET_FORMATS.get(written, ({}, ""))[0]}
         spec: dict[str, tuple[tuple, str]] = {
             name: (("S", *shape), "f") for name, shape in shapes.items()
         }
@@ -336,11 +382,10 @@ class HamiltonianSamples:
         if yaw:
             spec.update(yaw_q=((), "f"), yaw_p=((), "f"), yaw_r=((), "f"), omega_max=((), "f"))
         arrays = load_npz(path, spec, what="dataset", allow_nan=("u_max", "omega_max"))
-        expected = YAW_DATASET_FORMAT if yaw else DATASET_FORMAT
-        if str(arrays["format"]) != expected:
+        if str(arrays["format"]) not in DATASET_FORMATS:
+            known = ", ".join(repr(name) for name in DATASET_FORMATS)
             raise InputError(
-                f"unknown dataset format {str(arrays['format'])!r} (expected {DATASET_FORMAT!r}"
-                f" or {YAW_DATASET_FORMAT!r})",
+                f"unknown dataset format {str(arrays['format'])!r} (expected one of {known})",
                 source=path,
                 field="format",
             )
@@ -378,14 +423,14 @@ class HamiltonianSamples:
         )
 
 
-def _is_yaw_dataset(path: str | Path) -> bool:
-    """Whether ``path`` holds a yaw-mode dataset (its ``format`` array says so); False when it
-    cannot tell (the position reader then names what is wrong with the file)."""
+def _dataset_format(path: str | Path) -> str:
+    """The ``format`` array of the dataset at ``path``; empty when it cannot tell (the reader
+    then names what is wrong with the file)."""
     try:
         with np.load(path, allow_pickle=False) as archive:
-            return str(archive["format"]) == YAW_DATASET_FORMAT
+            return str(archive["format"])
     except Exception:  # any unreadable file: load_npz reports it
-        return False
+        return ""
 
 
 def samples_from_solution(

@@ -55,14 +55,15 @@ from maples_drake.learning.demonstrations import (
     Recording,
     condition_demonstrations,
     draw_demonstrations,
+    in_moving_frame,
     load_recordings,
+    scenario_goal_velocity,
 )
 from maples_drake.learning.point_mass_driver import MpcSetup, evaluate_point_mass, run_lockstep
 from maples_drake.learning.samples import (
-    CONDITIONED_SAMPLE_SHAPES,
+    DATASET_FORMATS,
     LABELS,
     SAMPLE_SHAPES,
-    YAW_SAMPLE_SHAPES,
     HamiltonianSamples,
 )
 from maples_drake.policy import monitor
@@ -77,7 +78,6 @@ from maples_drake.policy.network import (
     POLICY_FORMAT,
     YAW_INPUT_NAMES,
     PolicyWeights,
-    policy_features,
     save_policy,
 )
 
@@ -387,9 +387,7 @@ class ReplayBuffer:
         self.template = template.take(slice(0, 0))
         self.layout: dict[str, tuple[slice, tuple[int, ...]]] = {}
         width = 0
-        shapes = {**SAMPLE_SHAPES, **YAW_SAMPLE_SHAPES} if template.has_yaw else SAMPLE_SHAPES
-        if template.conditioned:
-            shapes = {**SAMPLE_SHAPES, **CONDITIONED_SAMPLE_SHAPES}
+        shapes = {**SAMPLE_SHAPES, **DATASET_FORMATS[template.format][0]}
         for name, shape in shapes.items():
             size = int(np.prod(shape))
             self.layout[name] = (slice(width, width + size), shape)
@@ -578,6 +576,17 @@ def _train(
             f"synthetic_fraction = {fraction:g} < 1 needs recordings to draw the rest from",
             source="TrainConfig",
         )
+    # The paper's policy on moving goals (the scenario's, a recording's goals CSV) trains in the
+    # goal's moving frame: every sample carries the goal velocity (zero for goals at rest).
+    moving_frame = not config.conditioned and (
+        scenario_goal_velocity(scenario) is not None
+        or any(r.goal_velocity is not None for r in recordings)
+    )
+    if moving_frame and scenario.yaw.enabled:
+        raise InputError(
+            "moving goals train position-only policies; this scenario is in yaw mode",
+            source="TrainConfig",
+        )
     out.mkdir(parents=True, exist_ok=True)
     setup = MpcSetup.from_scenario(scenario)
     session_start = time.perf_counter()
@@ -624,6 +633,8 @@ def _train(
             period=scenario.control_period,
             synthetic=len(heldout_demos) - heldout_recorded,
         )
+    if moving_frame:
+        heldout_demos = in_moving_frame(heldout_demos)
     heldout_rollout = run_lockstep(setup, heldout_demos, alpha=1.0, with_hessian=False)
     heldout = heldout_rollout.samples.map(torch.from_numpy)
 
@@ -656,7 +667,13 @@ def _train(
         buffer.load_state_dict(state["buffer"])
 
     stored_recordings = [
-        {"path": str(r.path.resolve()), "name": r.path.name, "sha256": r.sha256} for r in recordings
+        {
+            "path": str(r.path.resolve()),
+            "name": r.path.name,
+            "sha256": r.sha256,
+            **({"goals_sha256": r.goals_sha256} if r.goals_sha256 else {}),
+        }
+        for r in recordings
     ]
 
     def save_checkpoint(next_round: int) -> None:
@@ -708,6 +725,8 @@ def _train(
                 period=scenario.control_period,
                 synthetic=len(demos) - recorded,
             )
+        if moving_frame:
+            demos = in_moving_frame(demos)
         behaviour = net.export().forward
         rollout = run_lockstep(
             setup,
@@ -866,18 +885,14 @@ def _input_monitor(buffer: ReplayBuffer, config: TrainConfig) -> monitor.InputMo
     inputs of the replay buffer at the end of training: the newest ``replay_capacity`` samples,
     those of the last rounds, where the behaviour policy is mostly the policy itself."""
     rows = buffer.data[: buffer.size].numpy()
-
-    def column(name: str) -> np.ndarray:
-        return rows[:, buffer.layout[name][0]]
-
-    if "tuning0" in buffer.layout:  # the conditioned policy's 15 inputs, in the goal's frame
-        v = column("goal_velocity0")
-        features = policy_features(
-            column("x"), column("x_ref0"), column("u_ref0"), column("goal0"), goal_velocity=v
-        )
-        features = np.concatenate([features, v, column("tuning0")], -1)
-    else:
-        features = policy_features(column("x"), column("x_ref0"), column("u_ref0"), column("goal0"))
+    arrays = {
+        name: rows[:, where].reshape(buffer.size, *shape)
+        for name, (where, shape) in buffer.layout.items()
+    }
+    samples = dataclasses.replace(buffer.template, **arrays)
+    # The policy's inputs as training gives them (in the goal's moving frame where the samples
+    # carry a goal velocity); the yaw policy's monitor is of its nine position inputs.
+    features = samples.features()[:, : len(config.network_scales(False)[0])]
     return monitor.fit_monitor(
         features,
         np.asarray(config.network_scales(False)[0]),
@@ -929,6 +944,13 @@ def _resumed_recordings(
             source=checkpoint,
         )
     for k, (recording, entry) in enumerate(zip(given, stored, strict=True)):
+        if recording.goals_sha256 != entry.get("goals_sha256", ""):
+            raise InputError(
+                f"recording {k + 1} ({recording.path}) has goals CSV contents (sha256"
+                f" {recording.goals_sha256[:12] or 'none'}) other than the checkpoint's (sha256"
+                f" {entry.get('goals_sha256', '')[:12] or 'none'}); resume with the same --demos",
+                source=checkpoint,
+            )
         if recording.sha256 != entry["sha256"]:
             raise InputError(
                 f"recording {k + 1} is {recording.path} (sha256 {recording.sha256[:12]}…), but"

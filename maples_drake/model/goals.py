@@ -381,3 +381,55 @@ def write_goals_csv(
     for t, j, x, y, z in goal_rows(times, positions, valid):
         lines.append(f"{t!r},{int(j)},{x!r},{y!r},{z!r}")
     return atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# A goal set at one constant velocity, fitted to sampled paths
+# ---------------------------------------------------------------------------------------------
+
+#: The largest distance (m) a goal-path sample may lie from the fitted constant-velocity motion.
+CONSTANT_VELOCITY_TOLERANCE_M = 1e-3
+
+
+def fit_constant_velocity(
+    paths: GoalPaths,
+    *,
+    source: str | Path,
+    tolerance: float = CONSTANT_VELOCITY_TOLERANCE_M,
+) -> ConstantVelocityGoals:
+    """The goal set moving together at one constant velocity that fits ``paths`` best.
+
+    Least squares over every sample ``(t_s, p_s)`` of every goal ``j``: minimise
+    ``Σ_j Σ_s ‖a_j + t_s v − p_s‖²`` over the goals' positions ``a_j`` at ``t = 0`` and the one
+    velocity ``v``. For a given ``v`` the best ``a_j`` is ``p̄_j − t̄_j v`` (the goal's mean
+    sample and time), which leaves ``v = Σ (t_s − t̄_j)(p_s − p̄_j) / Σ (t_s − t̄_j)²`` (the sums
+    over all samples of all goals); ``v = 0`` where no goal has two samples at different times.
+
+    Raises:
+        InputError: naming ``source`` and the field ``goal`` when a sample lies farther than
+            ``tolerance`` (m) from the fitted motion: a goal that does not move at a constant
+            velocity, or goals that move at different ones.
+    """
+    t_bar = [float(np.mean(t)) for t in paths.times]
+    p_bar = [np.mean(p, axis=0) for p in paths.positions]
+    spread = sum(float(np.sum((t - m) ** 2)) for t, m in zip(paths.times, t_bar, strict=True))
+    moment = sum(
+        ((t - m)[:, None] * (p - c)).sum(axis=0)
+        for t, p, m, c in zip(paths.times, paths.positions, t_bar, p_bar, strict=True)
+    )
+    velocity = moment / spread if spread > 0.0 else np.zeros(3)
+    positions = np.array([c - m * velocity for c, m in zip(p_bar, t_bar, strict=True)])
+    for j, (t, p) in enumerate(zip(paths.times, paths.positions, strict=True)):
+        off = np.linalg.norm(positions[j] + t[:, None] * velocity - p, axis=-1)
+        worst = int(np.argmax(off))
+        if off[worst] > tolerance:
+            v = ", ".join(f"{value:.4f}" for value in velocity)
+            raise InputError(
+                f"goal {j} at t = {t[worst]:g} s is {1e3 * off[worst]:.1f} mm from the motion at"
+                f" one constant velocity fitted to the file's goals (v = ({v}) m/s, by least"
+                f" squares); a recording's goals must move together at a constant velocity,"
+                f" within {1e3 * tolerance:g} mm",
+                source=source,
+                field="goal",
+            )
+    return ConstantVelocityGoals(positions, np.broadcast_to(velocity, positions.shape))
