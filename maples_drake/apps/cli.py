@@ -61,6 +61,66 @@ def _add_bag_arguments(parser: argparse.ArgumentParser, what: str | None) -> Non
     )
 
 
+#: The conditioned policy's ranges: (option, unit, default shown in the help).
+_CONDITIONING_OPTIONS = (
+    ("goal-speed", "m/s", "0 0.12"),
+    ("takeover-distance", "m, beta/alpha", "0.05 0.2"),
+    ("sharpness", "1/m, alpha", "20 100"),
+    ("goal-pull", "P/Q", "0.5 5"),
+)
+
+
+def _add_format_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--format`` and the conditioned policy's ranges (``--goal-speed LOW HIGH``, ...), the same
+    for ``train`` and ``generate`` (read by :func:`_conditioning`)."""
+    from maples_drake.policy.network import CONDITIONED_POLICY_FORMAT, POLICY_FORMAT
+
+    parser.add_argument(
+        "--format",
+        choices=(POLICY_FORMAT, CONDITIONED_POLICY_FORMAT),
+        help=f"the policy format {what}: the paper's 9 inputs (default) or the conditioned"
+        " policy's 15 (goal velocity and tuning; moving goals and drawn tunings)",
+    )
+    for name, unit, default in _CONDITIONING_OPTIONS:
+        parser.add_argument(
+            f"--{name}",
+            type=float,
+            nargs=2,
+            metavar=("LOW", "HIGH"),
+            help=f"conditioned policy: the range drawn per demonstration ({unit}; default"
+            f" {default})",
+        )
+
+
+def _conditioning(args: argparse.Namespace):
+    """The policy format and, for the conditioned one, its :class:`Conditioning` from the
+    options of :func:`_add_format_arguments`; a range without ``--format
+    maples-policy-conditioned-2`` or an empty one is an :class:`InputError`."""
+    from maples_drake.learning.demonstrations import Conditioning
+    from maples_drake.policy.network import CONDITIONED_POLICY_FORMAT, POLICY_FORMAT
+
+    policy_format = args.format or POLICY_FORMAT
+    ranges = {
+        name: tuple(getattr(args, name))
+        for name in ("goal_speed", "takeover_distance", "sharpness", "goal_pull")
+        if getattr(args, name) is not None
+    }
+    if policy_format != CONDITIONED_POLICY_FORMAT:
+        if ranges:
+            raise InputError(
+                f"--{next(iter(ranges)).replace('_', '-')} is the conditioned policy's: add"
+                f" --format {CONDITIONED_POLICY_FORMAT}",
+                source="arguments",
+            )
+        return policy_format, None
+    conditioning = dataclasses.replace(Conditioning(), **ranges)
+    try:
+        conditioning.validate()
+    except ValueError as error:
+        raise InputError(str(error), source="arguments") from None
+    return policy_format, conditioning
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     from maples_drake.solver.problem_io import run_solve
 
@@ -109,6 +169,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         raise InputError(f"--alpha must be in [0, 1], got {args.alpha}", source="arguments")
     if args.alpha < 1.0 and not args.policy:
         raise InputError("--alpha < 1 needs --policy", source="arguments")
+    policy_format, conditioning = _conditioning(args)
     scenario = load_scenario(args.scenario)
     samples, stats = generate_dataset(
         scenario,
@@ -119,11 +180,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         policy=load_policy(args.policy) if args.policy else None,
         step_noise_std=args.noise,
         progress=not args.quiet,
+        policy_format=policy_format,
+        conditioning=conditioning,
     )
     samples.save(args.out)
     print(
-        f"{args.out}: {stats['samples']} samples from {stats['demos']} demonstrations"
-        f" ({stats['driver']} driver), {stats['solves']} MPC solves in {stats['seconds']:.1f} s"
+        f"{args.out}: {stats['samples']} {stats['format']} samples from {stats['demos']}"
+        f" demonstrations ({stats['driver']} driver), {stats['solves']} MPC solves in {stats['seconds']:.1f} s"
         f" = {stats['solves_per_s']:.0f} solves/s, {stats['samples_per_s']:.0f} samples/s;"
         f" dropped: {stats['unconverged']} unconverged, {stats['invalid_input']} invalid input"
     )
@@ -135,6 +198,7 @@ def _cmd_input_monitor(args: argparse.Namespace) -> int:
     import shlex
 
     from maples_drake.learning.samples import HamiltonianSamples
+    from maples_drake.learning.train import TrainConfig
     from maples_drake.policy.monitor import CARD_FIELD, fit_monitor, write_to_card
     from maples_drake.policy.network import load_policy, read_card
 
@@ -142,12 +206,26 @@ def _cmd_input_monitor(args: argparse.Namespace) -> int:
         raise InputError(f"--quantile must be in (0, 1], got {args.quantile}", source="arguments")
     if not args.margin >= 1.0:
         raise InputError(f"--margin must be >= 1, got {args.margin}", source="arguments")
-    load_policy(args.policy)  # a valid policy file, or a clear error
+    weights = load_policy(args.policy)  # a valid policy file, or a clear error
     card = read_card(args.policy)
-    scale = card.get("config", {}).get("input_scale")
-    if scale is None:
+    if card.get("config", {}).get("input_scale") is None:
         raise InputError("the policy card has no config.input_scale", source=args.policy)
+    try:  # the scales training divides the inputs by (the conditioned policy's 15)
+        scale = TrainConfig.from_dict(card["config"]).network_scales(False)[0]
+    except (TypeError, ValueError, KeyError) as error:
+        raise InputError(
+            f"unreadable config ({error})", source=args.policy, field="config"
+        ) from None
     samples = HamiltonianSamples.load(args.dataset)
+    if samples.policy_format != weights.format:
+        raise InputError(
+            f"the dataset holds {samples.format!r} samples, the inputs of a"
+            f" {samples.policy_format!r} policy, but {Path(args.policy).name} is a"
+            f" {weights.format!r} policy; write its dataset with `maples-drake generate --format"
+            f" {weights.format}`",
+            source=args.dataset,
+            field="format",
+        )
     digest = hashlib.sha256(Path(args.dataset).read_bytes()).hexdigest()
     name = Path(args.dataset).name
     command = shlex.join(
@@ -155,8 +233,8 @@ def _cmd_input_monitor(args: argparse.Namespace) -> int:
         + ["--quantile", f"{args.quantile:g}", "--margin", f"{args.margin:g}"]
     )
     try:
-        monitor = fit_monitor(
-            samples.features(),
+        monitor = fit_monitor(  # in the goal's moving frame where the samples carry v̂
+            samples.features()[:, : len(scale)],
             scale,
             quantile=args.quantile,
             margin=args.margin,
@@ -201,21 +279,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None:
             setattr(config, name, getattr(args, name))
     config.evaluate_diagram = not args.no_gate
-    if args.format is not None:
-        config.policy_format = args.format
-    ranges = {
-        name: tuple(getattr(args, name))
-        for name in ("goal_speed", "takeover_distance", "sharpness", "goal_pull")
-        if getattr(args, name) is not None
-    }
-    if ranges and not config.conditioned:
-        raise InputError(
-            f"--{next(iter(ranges)).replace('_', '-')} is the conditioned policy's: add --format"
-            " maples-policy-conditioned-2",
-            source="arguments",
-        )
-    if ranges:
-        config.conditioning = dataclasses.replace(config.conditioning, **ranges)
+    config.policy_format, conditioning = _conditioning(args)
+    if conditioning is not None:
+        config.conditioning = conditioning
     try:
         config.validate()
     except ValueError as error:
@@ -436,6 +502,7 @@ def make_parser() -> argparse.ArgumentParser:
     generate.add_argument(
         "--noise", type=float, default=0.0, help="state noise per control step, m (default 0)"
     )
+    _add_format_arguments(generate, "whose samples are written")
     generate.add_argument("--quiet", action="store_true", help="no progress bar")
     generate.set_defaults(run=_cmd_generate)
 
@@ -473,26 +540,7 @@ def make_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--no-gate", action="store_true", help="skip the full-diagram quality gate at the end"
     )
-    train.add_argument(
-        "--format",
-        choices=("maples-policy-1", "maples-policy-conditioned-2"),
-        help="the policy format: the paper's 9 inputs (default) or the conditioned policy's 15"
-        " (goal velocity and tuning; moving goals and drawn tunings in training)",
-    )
-    for name, unit, default in (
-        ("goal-speed", "m/s", "0 0.12"),
-        ("takeover-distance", "m, beta/alpha", "0.05 0.2"),
-        ("sharpness", "1/m, alpha", "20 100"),
-        ("goal-pull", "P/Q", "0.5 5"),
-    ):
-        train.add_argument(
-            f"--{name}",
-            type=float,
-            nargs=2,
-            metavar=("LOW", "HIGH"),
-            help=f"conditioned policy: the range drawn per demonstration ({unit}; default"
-            f" {default})",
-        )
+    _add_format_arguments(train, "trained")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(run=_cmd_train)
 

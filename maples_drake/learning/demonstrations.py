@@ -723,6 +723,17 @@ class Conditioning:
     goal_pull: tuple[float, float] = (0.5, 5.0)
     """ρ = P/Q."""
 
+    def validate(self) -> None:
+        """Raises ValueError unless every range is ``0 < low <= high`` (the goal speed
+        ``0 <= low <= high``)."""
+        for name in ("goal_speed", "takeover_distance", "sharpness", "goal_pull"):
+            low, high = getattr(self, name)
+            if not (0.0 <= low <= high and (name == "goal_speed" or low > 0.0)):
+                raise ValueError(
+                    f"conditioning.{name} (--{name.replace('_', '-')}) must be 0 < low <= high"
+                    f" (goal_speed: 0 <= low), got {low}, {high}"
+                )
+
     def ranges(self) -> dict[str, tuple[float, float]]:
         """The tuning ranges as the card's ``trained_for.ranges`` names them."""
         return {

@@ -16,11 +16,16 @@ from typing import Any
 import numpy as np
 
 from maples_drake.assembly.schema import Scenario
-from maples_drake.learning.demonstrations import DemoConfig, sample_demonstrations
+from maples_drake.learning.demonstrations import (
+    Conditioning,
+    DemoConfig,
+    condition_demonstrations,
+    sample_demonstrations,
+)
 from maples_drake.learning.diagram_driver import run_diagram
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
 from maples_drake.learning.samples import HamiltonianSamples, Rollout
-from maples_drake.policy.network import PolicyWeights
+from maples_drake.policy.network import CONDITIONED_POLICY_FORMAT, POLICY_FORMAT, PolicyWeights
 
 
 def generate_dataset(
@@ -35,13 +40,23 @@ def generate_dataset(
     config: DemoConfig | None = None,
     chunk: int = 256,
     progress: bool = False,
+    policy_format: str = POLICY_FORMAT,
+    conditioning: Conditioning | None = None,
 ) -> tuple[HamiltonianSamples, dict[str, Any]]:
     """Samples of ``demos`` demonstrations and the generation figures.
 
     ``driver="fast"`` draws augmented synthetic demonstrations (:func:`sample_demonstrations`)
     and runs them ``chunk`` at a time in lock-step (:func:`run_lockstep`); ``driver="diagram"``
     simulates the full diagram once per scenario seed ``seed, seed+1, …`` (the scenario's own
-    synthetic operators, robot from its home pose; :func:`run_diagram`).
+    synthetic operators, robot from its home pose; :func:`run_diagram`). Goals with a
+    ``velocity`` move in either, ``g(t) = position + t·velocity`` from the episode's start, and
+    the samples carry the goal velocity (the moving frame).
+
+    ``policy_format="maples-policy-conditioned-2"`` (fast driver only) gives the conditioned
+    policy's samples: each chunk's demonstrations go through
+    :func:`~maples_drake.learning.demonstrations.condition_demonstrations` with ``conditioning``
+    (default :class:`Conditioning`), training's own draw, so they get a tuning and, where their
+    goals are at rest, a drawn goal velocity.
 
     Returns:
         (samples, stats) with stats ``demos, samples, solves, unconverged, invalid_input,
@@ -51,6 +66,28 @@ def generate_dataset(
     from tqdm import tqdm
 
     config = config or DemoConfig()
+    conditioned = policy_format == CONDITIONED_POLICY_FORMAT
+    if policy_format not in (POLICY_FORMAT, CONDITIONED_POLICY_FORMAT):
+        raise ValueError(f"generate_dataset: unknown policy format {policy_format!r}")
+    if conditioning is not None and not conditioned:
+        raise ValueError("generate_dataset: conditioning is the conditioned policy's")
+    if conditioned and (driver != "fast" or scenario.yaw.enabled):
+        from maples_drake.base.errors import InputError
+
+        raise InputError(
+            f"{CONDITIONED_POLICY_FORMAT} samples come from the fast driver without yaw mode"
+            " (each demonstration's MPC has its own drawn tuning)",
+            source="--format",
+        )
+    if policy is not None and policy.conditioned != conditioned:
+        from maples_drake.base.errors import InputError
+
+        raise InputError(
+            f"the behaviour policy is a {policy.format!r} policy but the samples are"
+            f" {policy_format!r} ones (add --format {policy.format} or give a"
+            f" {policy_format!r} policy)",
+            source="--policy",
+        )
     if driver not in ("fast", "diagram"):
         raise ValueError(f"generate_dataset: driver must be 'fast' or 'diagram', got {driver!r}")
     if alpha < 1.0 and policy is None:
@@ -73,6 +110,10 @@ def generate_dataset(
         for first in range(0, demos, chunk):
             count = min(chunk, demos - first)
             batch = sample_demonstrations(scenario, count, rng, config)
+            if conditioned:
+                batch = condition_demonstrations(
+                    batch, rng, conditioning or Conditioning(), period=scenario.control_period
+                )
             rollouts.append(
                 run_lockstep(
                     setup,
@@ -116,5 +157,6 @@ def generate_dataset(
         "solves_per_s": solves / seconds,
         "alpha": alpha,
         "seed": seed,
+        "format": samples.format,
     }
     return samples, stats

@@ -198,14 +198,7 @@ class TrainConfig:
                 f"TrainConfig.policy_format must be {POLICY_FORMAT!r} or"
                 f" {CONDITIONED_POLICY_FORMAT!r}, got {self.policy_format!r}"
             )
-        c = self.conditioning
-        for name in ("goal_speed", "takeover_distance", "sharpness", "goal_pull"):
-            low, high = getattr(c, name)
-            if not (0.0 <= low <= high and (name == "goal_speed" or low > 0.0)):
-                raise ValueError(
-                    f"TrainConfig.conditioning.{name} must be 0 < low <= high (goal_speed: 0 <="
-                    f" low), got {low}, {high}"
-                )
+        self.conditioning.validate()
         if not self.goal_velocity_scale > 0.0:
             raise ValueError(
                 f"TrainConfig.goal_velocity_scale must be positive, got {self.goal_velocity_scale}"
@@ -867,7 +860,13 @@ def _train(
         "evaluation": {"heldout": final},
     }
     if buffer is not None and len(buffer) >= 10:  # the guarded policy's monitor (issue 15)
-        card[monitor.CARD_FIELD] = _input_monitor(buffer, config).to_card()
+        try:
+            card[monitor.CARD_FIELD] = _input_monitor(buffer, config).to_card()
+        except ValueError as error:  # e.g. an input that never varies (one goal velocity)
+            card[f"{monitor.CARD_FIELD}_missing"] = (
+                f"{error}; fit one with `maples-drake input-monitor` from a dataset whose inputs"
+                " vary"
+            )
     policy_path = save_policy(out / POLICY_NPZ, weights, card)
     if config.evaluate_diagram and not stopped_early:
         card["evaluation"]["diagram_gate"] = _gate(weights, scenario, config)
