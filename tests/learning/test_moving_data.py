@@ -331,3 +331,58 @@ def test_checkpoint_records_the_goals_csv(moving_recording, tmp_path, small_held
     )
     assert main(["train", str(PICK), "--resume", "--out", str(out), "--quiet"]) == 2
     assert (out / "checkpoint.pt").read_bytes() == checkpoint
+
+
+def test_the_papers_samples_of_moving_goals_are_in_the_goals_frame():
+    """By hand, two samples: the inputs take u_d0 − v̂, the command adds v̂ to the network's output
+    (the block's moving frame); without a goal velocity both are the paper's."""
+    S = 2
+    zeros = np.zeros((S, 3))
+    u_ref0 = np.array([[0.1, 0.2, 0.3], [0.0, -0.1, 0.05]])
+    v = np.array([[0.0, 0.05, 0.0], [0.02, 0.0, -0.01]])
+    x = np.array([[0.5, 0.0, 0.2], [0.4, 0.1, 0.3]])
+    common = dict(
+        x=x,
+        x_ref0=zeros,
+        u_ref0=u_ref0,
+        weight0=np.zeros(S),
+        goal0=zeros,
+        goal_metric0=np.zeros((S, 3, 3)),
+        value_gradient1=zeros,
+        speed_multipliers0=np.zeros((S, 6)),
+        u_star0=zeros,
+        value_hessian1=np.zeros((S, 3, 3)),
+        x_star1=zeros,
+        demo=np.zeros(S, dtype=np.int64),
+        step=np.arange(S),
+        dt=0.02,
+        Q=np.eye(3),
+        R=np.eye(3),
+        u_max=None,
+    )
+    moving = HamiltonianSamples(**common, goal_velocity0=v)
+    assert moving.format == "maples-hamiltonian-samples-moving-1"
+    assert moving.policy_format == "maples-policy-1"
+    expected = np.array(
+        [
+            [0.5, 0.0, 0.2, 0.1, 0.15, 0.3, 0.5, 0.0, 0.2],
+            [0.4, 0.1, 0.3, -0.02, -0.1, 0.06, 0.4, 0.1, 0.3],
+        ]
+    )
+    np.testing.assert_allclose(moving.features(), expected, atol=1e-15)
+    np.testing.assert_allclose(moving.command(np.ones((S, 3))), 1.0 + v, atol=1e-15)
+    rest = HamiltonianSamples(**common)
+    assert rest.format == "maples-hamiltonian-samples-1"
+    np.testing.assert_array_equal(rest.features()[:, 3:6], u_ref0)
+    np.testing.assert_array_equal(rest.command(np.ones((S, 3))), np.ones((S, 3)))
+
+
+def test_goals_at_different_velocities_are_refused_naming_the_field():
+    from maples_drake.learning.demonstrations import scenario_goal_velocity
+
+    scenario = load_scenario(CONVEYOR)
+    np.testing.assert_array_equal(scenario_goal_velocity(scenario), CONVEYOR_VELOCITY)
+    assert scenario_goal_velocity(load_scenario(PICK)) is None
+    scenario.goals[2].velocity = [0.0, 0.04, 0.0]
+    with pytest.raises(InputError, match=r"goals\[2\]\.velocity.*one constant velocity"):
+        scenario_goal_velocity(scenario)
