@@ -23,6 +23,14 @@ Decisions where the paper and spec are silent:
   its first sample), and augmented by :func:`augment_demonstration`, the synthetic reaches' own
   augmentation. Recordings are used in turn (round-robin), each use freshly augmented, so every
   file counts equally; a round's synthetic share is drawn first (:func:`draw_demonstrations`).
+- **Moving goals** (issue 24): a demonstration's goal set may move at one constant velocity
+  (``Demonstration.goal_velocity``; at ``g + t v``, ``t`` from its first sample): a scenario's
+  goals with a ``velocity`` (:func:`scenario_goal_velocity`, the operator carried along by
+  :func:`move_goals`), a recording with a goals CSV ``NAME.goals.csv`` beside it (the goal-path
+  CSV that ``simulate`` writes as goals.csv; the goals at the one velocity fitted to it by least
+  squares, :func:`~maples_drake.model.goals.fit_constant_velocity`, within 1 mm), or the
+  conditioned policy's draws (:func:`condition_demonstrations`, for goals at rest only). The
+  augmentation maps the moving scene as a whole, so the goals move at ``s Rot v``.
 - **Yaw mode** (the scenario's ``yaw.enabled``; issue 14): a demonstration also carries the
   operator's yaw per sample (NaN = no yaw input), the robot's start yaw and the goals' grasp
   yaws and symmetries. The augmentation's turn about the vertical turns the grasp yaws and a

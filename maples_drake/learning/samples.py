@@ -28,9 +28,16 @@ rate reference and grasp-yaw branch γ_0, all in the solver's coordinate
 the features are the yaw policy's twelve. Position-only samples and datasets are as before (the
 yaw fields are None; a yaw dataset has its own format name and arrays).
 
+**Moving goals** (issue 24): samples of goals that move carry the selected goal's velocity
+``v̂`` (``goal_velocity0``), and their policy runs in the goal's moving frame, as the blocks run
+it: :meth:`HamiltonianSamples.features` takes ``u_{d,0} − v̂`` and
+:meth:`HamiltonianSamples.command` adds ``v̂`` to the network's output, for the paper's policy
+(dataset format ``maples-hamiltonian-samples-moving-1``) as for the conditioned one
+(``maples-hamiltonian-samples-conditioned-2``, also ``tuning0``); :data:`DATASET_FORMATS`.
+
 Datasets are ``.npz`` files of the sample arrays (:meth:`HamiltonianSamples.save`), written
-atomically and read with ``allow_pickle=False`` and every shape checked. Nothing here imports
-torch.
+atomically and read with ``allow_pickle=False`` and every shape checked; the ``format`` array
+says which arrays there are and which policy they train. Nothing here imports torch.
 """
 
 from __future__ import annotations
