@@ -386,3 +386,27 @@ def test_goals_at_different_velocities_are_refused_naming_the_field():
     scenario.goals[2].velocity = [0.0, 0.04, 0.0]
     with pytest.raises(InputError, match=r"goals\[2\]\.velocity.*one constant velocity"):
         scenario_goal_velocity(scenario)
+
+
+def test_simulates_goals_csv_beside_its_operator_is_a_moving_recording(tmp_path, capsys):
+    """simulate's own goals.csv of the conveyor fits the yaml's positions and 5 cm/s exactly;
+    beside the scenario's operator written as a recording, it gives that recording the middle
+    block, moving at that velocity."""
+    import shutil
+
+    from maples_drake.apps.cli import main
+    from maples_drake.assembly.diagram import make_operator_trajectory
+    from maples_drake.model.goals import read_goals_csv
+
+    out = tmp_path / "episode"
+    assert main(["simulate", str(CONVEYOR), "--out", str(out)]) == 0
+    capsys.readouterr()
+    fitted = fit_constant_velocity(read_goals_csv(out / "goals.csv"), source="goals.csv")
+    np.testing.assert_allclose(fitted.positions, CONVEYOR_GOALS, atol=1e-9)
+    np.testing.assert_allclose(fitted.velocities[0], CONVEYOR_VELOCITY, atol=1e-9)
+    scenario = load_scenario(CONVEYOR)
+    write_operator_csv(tmp_path / "op.csv", make_operator_trajectory(scenario))
+    shutil.copy(out / "goals.csv", tmp_path / "op.goals.csv")
+    (recording,) = load_recordings([tmp_path / "op.csv"], scenario)
+    assert recording.goal_index == 1  # the block the conveyor's operator reaches for
+    np.testing.assert_allclose(recording.goal_velocity, CONVEYOR_VELOCITY, atol=1e-9)
