@@ -93,8 +93,8 @@ def _add_format_arguments(parser: argparse.ArgumentParser, what: str) -> None:
 
 
 def _conditioning(args: argparse.Namespace):
-    """The policy format and, for the conditioned one, its :class:`Conditioning` from the
-    options of :func:`_add_format_arguments`; a range without ``--format
+    """The policy format and the :class:`Conditioning` of the ranges given (None where none is)
+    from the options of :func:`_add_format_arguments`; a range without ``--format
     maples-policy-conditioned-2`` or an empty one is an :class:`InputError`."""
     from maples_drake.learning.demonstrations import Conditioning
     from maples_drake.policy.network import CONDITIONED_POLICY_FORMAT, POLICY_FORMAT
@@ -112,6 +112,8 @@ def _conditioning(args: argparse.Namespace):
                 f" --format {CONDITIONED_POLICY_FORMAT}",
                 source="arguments",
             )
+        return policy_format, None
+    if not ranges:
         return policy_format, None
     conditioning = dataclasses.replace(Conditioning(), **ranges)
     try:

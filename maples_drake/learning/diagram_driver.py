@@ -75,6 +75,7 @@ class BehaviourController(AlIlqrMpc):
         noise_std: float = 0.0,
         noise_seed: int = 0,
         u_max: float | None = None,
+        tuning: np.ndarray | None = None,
         **mpc,
     ):
         """
@@ -84,6 +85,8 @@ class BehaviourController(AlIlqrMpc):
             noise_std: state noise per step it stands for, m (command noise ``noise_std/period``).
             noise_seed: seed of that noise.
             u_max: per-axis speed limit of the mixed command (m/s), or None.
+            tuning: a conditioned policy's tuning inputs ``[β/α, α, P/Q]`` (3,), None for the
+                other formats.
             **mpc: the :class:`AlIlqrMpc` arguments.
         """
         super().__init__(**mpc)
@@ -93,11 +96,13 @@ class BehaviourController(AlIlqrMpc):
             raise ValueError("BehaviourController: alpha < 1 needs a policy")
         self._u_max = u_max
         self._alpha = float(alpha)
-        self._policy = NumpyPolicy(policy) if policy is not None else None
+        self._policy = NumpyPolicy(policy, tuning) if policy is not None else None
         """The policy's forward for :meth:`command`; in a simulation each context evaluates its
         own copy (:mod:`maples_drake.systems.scratch`)."""
         self._policies = declare_scratch(
-            self, lambda: NumpyPolicy(policy) if policy is not None else None, "the forward"
+            self,
+            lambda: NumpyPolicy(policy, tuning) if policy is not None else None,
+            "the forward",
         )
         self._noise_std = float(noise_std)
         self._noise_seed = int(noise_seed)
@@ -163,6 +168,9 @@ def make_behaviour_controller(
         noise_std=noise_std,
         noise_seed=noise_seed,
         u_max=arguments.command_limit(scenario),
+        tuning=arguments.policy_tuning(scenario)
+        if policy is not None and policy.conditioned
+        else None,
         **arguments.mpc_arguments(scenario),
     )
 
@@ -177,6 +185,7 @@ def run_diagram(
     operator: OperatorTrajectory | None = None,
     with_hessian: bool = True,
     demo_label: int = 0,
+    conditioned: bool = False,
 ) -> Rollout:
     """One episode of the full diagram (UR5, differential IK) with Algorithm 1's behaviour policy.
 
@@ -192,7 +201,9 @@ def run_diagram(
     ``g(t) = position + t·velocity`` from the episode's start, the fast driver's definition; the
     samples then carry the selected goal's velocity ``v̂`` from the MPC's goal knots
     (:func:`~maples_drake.policy.network.goal_velocity_feature`) and the policy part of the
-    behaviour runs in the goal's moving frame, as the run-time block does.
+    behaviour runs in the goal's moving frame, as the run-time block does. ``conditioned``: the
+    conditioned policy's samples, with the goal velocity and the scenario's tuning
+    (:func:`~maples_drake.assembly.arguments.policy_tuning`) whether or not the goals move.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -205,7 +216,8 @@ def run_diagram(
     simulator.Initialize()
     context = block.GetMyContextFromRoot(simulator.get_context())
     period = scenario.control_period
-    moving = arguments.goals_move(scenario)  # the samples carry the goal velocity v̂
+    moving = conditioned or arguments.goals_move(scenario)  # samples carry the goal velocity v̂
+    tuning = {"tuning0": arguments.policy_tuning(scenario)[None]} if conditioned else {}
     steps = int(math.floor(maples.duration() / period + 1e-9))
     parts, states, commands = [], [], []
     solves, solve_seconds, unconverged, invalid = 0, 0.0, 0, 0
@@ -229,7 +241,10 @@ def run_diagram(
             demo=demo_label,
             step=k,
             with_hessian=with_hessian,
-            conditioning={"goal_velocity0": goal_velocity_feature(problem.goal, problem.dt)}
+            conditioning={
+                "goal_velocity0": goal_velocity_feature(problem.goal, problem.dt),
+                **tuning,
+            }
             if moving
             else None,
         )

@@ -52,11 +52,12 @@ def generate_dataset(
     ``velocity`` move in either, ``g(t) = position + t·velocity`` from the episode's start, and
     the samples carry the goal velocity (the moving frame).
 
-    ``policy_format="maples-policy-conditioned-2"`` (fast driver only) gives the conditioned
-    policy's samples: each chunk's demonstrations go through
+    ``policy_format="maples-policy-conditioned-2"`` gives the conditioned policy's samples. The
+    fast driver's demonstrations go through
     :func:`~maples_drake.learning.demonstrations.condition_demonstrations` with ``conditioning``
     (default :class:`Conditioning`), training's own draw, so they get a tuning and, where their
-    goals are at rest, a drawn goal velocity.
+    goals are at rest, a drawn goal velocity; the diagram driver's episodes have the scenario's
+    own goals and tuning (``conditioning`` must then be None).
 
     Returns:
         (samples, stats) with stats ``demos, samples, solves, unconverged, invalid_input,
@@ -71,13 +72,20 @@ def generate_dataset(
         raise ValueError(f"generate_dataset: unknown policy format {policy_format!r}")
     if conditioning is not None and not conditioned:
         raise ValueError("generate_dataset: conditioning is the conditioned policy's")
-    if conditioned and (driver != "fast" or scenario.yaw.enabled):
+    if conditioned and scenario.yaw.enabled:
         from maples_drake.base.errors import InputError
 
         raise InputError(
-            f"{CONDITIONED_POLICY_FORMAT} samples come from the fast driver without yaw mode"
-            " (each demonstration's MPC has its own drawn tuning)",
+            f"{CONDITIONED_POLICY_FORMAT} is position-only; this scenario is in yaw mode",
             source="--format",
+        )
+    if conditioning is not None and driver != "fast":
+        from maples_drake.base.errors import InputError
+
+        raise InputError(
+            "the tuning and goal-speed ranges are drawn by the fast driver; the diagram driver"
+            " runs the scenario's own goals and tuning",
+            source="--driver",
         )
     if policy is not None and policy.conditioned != conditioned:
         from maples_drake.base.errors import InputError
@@ -137,6 +145,7 @@ def generate_dataset(
                     noise_std=step_noise_std,
                     seed=seed + i,
                     demo_label=i,
+                    conditioned=conditioned,
                 )
             )
             bar.update(1)

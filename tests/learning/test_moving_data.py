@@ -105,6 +105,19 @@ def test_the_diagram_driver_moves_them_the_same_way():
     samples, stats = generate_dataset(load_scenario(CONVEYOR), demos=1, driver="diagram")
     assert stats["format"] == "maples-hamiltonian-samples-moving-1"
     assert_on_moving_goals(samples, PERIOD)
+    # Its conditioned samples: the scenario's own tuning, by hand from conveyor.yaml
+    # (alpha 60 /m, beta 6, P/Q = 200/100).
+    conditioned, stats = generate_dataset(
+        load_scenario(CONVEYOR),
+        demos=1,
+        driver="diagram",
+        policy_format="maples-policy-conditioned-2",
+    )
+    assert stats["format"] == "maples-hamiltonian-samples-conditioned-2"
+    np.testing.assert_allclose(
+        conditioned.tuning0, np.broadcast_to([0.1, 60.0, 2.0], (len(conditioned), 3)), rtol=1e-15
+    )
+    np.testing.assert_array_equal(conditioned.goal0, samples.goal0)  # the same episode
 
 
 def test_generate_writes_conditioned_samples_in_the_given_ranges(tmp_path, capsys):
@@ -127,8 +140,27 @@ def test_generate_writes_conditioned_samples_in_the_given_ranges(tmp_path, capsy
             ["--sharpness"],
         ),
         (
-            ["--format", "maples-policy-conditioned-2", "--driver", "diagram"],
-            ["--format", "fast driver"],
+            [
+                "--format",
+                "maples-policy-conditioned-2",
+                "--driver",
+                "diagram",
+                "--goal-pull",
+                "1",
+                "2",
+            ],
+            ["--driver", "fast driver", "scenario's own"],
+        ),
+        (
+            [
+                "--format",
+                "maples-policy-conditioned-2",
+                "--alpha",
+                "0.5",
+                "--policy",
+                str(shipped_policy_path()),
+            ],
+            ["--policy", "'maples-policy-1' policy", "'maples-policy-conditioned-2'"],
         ),
     ):
         assert main([*argv, "--out", str(tmp_path / "never.npz"), *bad]) == 2
