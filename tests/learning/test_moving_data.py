@@ -442,3 +442,17 @@ def test_simulates_goals_csv_beside_its_operator_is_a_moving_recording(tmp_path,
     (recording,) = load_recordings([tmp_path / "op.csv"], scenario)
     assert recording.goal_index == 1  # the block the conveyor's operator reaches for
     np.testing.assert_allclose(recording.goal_velocity, CONVEYOR_VELOCITY, atol=1e-9)
+
+
+def test_a_run_whose_inputs_never_vary_finishes_without_a_monitor(tmp_path):
+    """The conveyor without the augmentation's turns: the goal velocity's x and z are always 0,
+    so no monitor can be fitted; the run still writes its policy, and the card says why."""
+    from tests.support import TINY_TRAINING
+
+    config = TrainConfig(
+        policy_format="maples-policy-conditioned-2", demo=AS_GIVEN, rounds=1, **TINY_TRAINING
+    )
+    result = train.train(load_scenario(CONVEYOR), config, tmp_path / "run", progress=False)
+    assert "input_monitor" not in result.card
+    assert "singular" in result.card["input_monitor_missing"]
+    assert result.policy_path.is_file()
