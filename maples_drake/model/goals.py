@@ -406,9 +406,9 @@ def fit_constant_velocity(
     over all samples of all goals); ``v = 0`` where no goal has two samples at different times.
 
     Raises:
-        InputError: naming ``source`` and the field ``goal`` when a sample lies farther than
-            ``tolerance`` (m) from the fitted motion: a goal that does not move at a constant
-            velocity, or goals that move at different ones.
+        InputError: naming ``source``, the field ``goal`` and the goal whose sample lies
+            farthest from the fitted motion, when that is farther than ``tolerance`` (m): a goal
+            that does not move at a constant velocity, or goals that move at different ones.
     """
     t_bar = [float(np.mean(t)) for t in paths.times]
     p_bar = [np.mean(p, axis=0) for p in paths.positions]
@@ -419,17 +419,20 @@ def fit_constant_velocity(
     )
     velocity = moment / spread if spread > 0.0 else np.zeros(3)
     positions = np.array([c - m * velocity for c, m in zip(p_bar, t_bar, strict=True)])
-    for j, (t, p) in enumerate(zip(paths.times, paths.positions, strict=True)):
-        off = np.linalg.norm(positions[j] + t[:, None] * velocity - p, axis=-1)
-        worst = int(np.argmax(off))
-        if off[worst] > tolerance:
-            v = ", ".join(f"{value:.4f}" for value in velocity)
-            raise InputError(
-                f"goal {j} at t = {t[worst]:g} s is {1e3 * off[worst]:.1f} mm from the motion at"
-                f" one constant velocity fitted to the file's goals (v = ({v}) m/s, by least"
-                f" squares); a recording's goals must move together at a constant velocity,"
-                f" within {1e3 * tolerance:g} mm",
-                source=source,
-                field="goal",
-            )
+    offs = [
+        np.linalg.norm(positions[j] + t[:, None] * velocity - p, axis=-1)
+        for j, (t, p) in enumerate(zip(paths.times, paths.positions, strict=True))
+    ]
+    j = int(np.argmax([off.max() for off in offs]))  # the goal farthest off the fit
+    worst = int(np.argmax(offs[j]))
+    if offs[j][worst] > tolerance:
+        v = ", ".join(f"{value:.4f}" for value in velocity)
+        raise InputError(
+            f"goal {j} at t = {paths.times[j][worst]:g} s is {1e3 * offs[j][worst]:.1f} mm from"
+            f" the motion at one constant velocity fitted to the file's goals (v = ({v}) m/s, by"
+            f" least squares); a recording's goals must move together at a constant velocity,"
+            f" within {1e3 * tolerance:g} mm",
+            source=source,
+            field="goal",
+        )
     return ConstantVelocityGoals(positions, np.broadcast_to(velocity, positions.shape))
