@@ -31,7 +31,9 @@ from maples_drake.policy.network import (
     NumpyPolicy,
     PolicyWeights,
     goal_velocity_feature,
+    horizon_goal_feature,
     knot_goal_velocity,
+    knot_horizon_goal,
 )
 from maples_drake.solver import al_ilqr
 from maples_drake.systems.controllers.base import ControllerInputs
@@ -126,9 +128,13 @@ class BehaviourController(AlIlqrMpc):
         if solution.status[0] == al_ilqr.SolverStatus.INVALID_INPUT:
             u[:] = 0.0  # nothing was solved (a NaN or infinity in the inputs): hold, as the MPC
         if self._alpha < 1.0:  # in the selected goal's moving frame, as the policy block runs
-            v = knot_goal_velocity(inputs.goal.reshape(-1), self._dt)
+            goals = inputs.goal.reshape(-1)
+            v = knot_goal_velocity(goals, self._dt)
+            horizon = None
+            if network.tuning is not None:  # the conditioned policy
+                horizon = knot_horizon_goal(goals, self._dt, v)
             u_policy = self.limit(
-                network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], inputs.goal[0], v)
+                network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goals[:3], v, horizon)
             )
             u = self._alpha * u + (1.0 - self._alpha) * u_policy
         if self._noise_std > 0.0:
@@ -243,7 +249,18 @@ def run_diagram(
             with_hessian=with_hessian,
             conditioning={
                 "goal_velocity0": goal_velocity_feature(problem.goal, problem.dt),
-                **tuning,
+                **(
+                    {
+                        "horizon_goal0": horizon_goal_feature(
+                            problem.goal,
+                            problem.dt,
+                            goal_velocity_feature(problem.goal, problem.dt),
+                        ),
+                        **tuning,
+                    }
+                    if conditioned
+                    else {}
+                ),
             }
             if moving
             else None,

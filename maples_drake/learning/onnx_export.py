@@ -35,8 +35,8 @@ the caller writes ``u_{d,0} − v̂`` in the second column block and adds ``v̂`
 the blocks do (docs/policy_formats.md, '1. The formats').
 
 **The conditioned policy** (format ``maples-policy-conditioned-2``): the same three nodes with
-a ``(batch, 15)`` input, the nine errors (in the goal's frame) followed by the goal velocity
-``v̂`` (m/s, W) and the tuning ``[β/α (m), α (1/m), P/Q]``, in the order of
+a ``(batch, 18)`` input, the nine errors (in the goal's frame) followed by ``x − ĝ_N`` (m, W; the
+goal selected at the horizon's end), the goal velocity ``v̂`` (m/s, W) and the tuning ``[β/α (m), α (1/m), P/Q]``, in the order of
 :data:`~maples_drake.policy.network.CONDITIONED_INPUT_NAMES`; the metadata names the source
 format and the columns.
 
@@ -62,6 +62,7 @@ import numpy as np
 from maples_drake.base.errors import InputError
 from maples_drake.policy.network import (
     CONDITIONED_INPUT_NAMES,
+    CONDITIONED_INPUT_SIZE,
     HIDDEN_SIZE,
     INPUT_NAMES,
     OUTPUT_SIZE,
@@ -97,8 +98,9 @@ _INPUT_DOC = (
     f" columns {','.join(INPUT_NAMES)}"
 )
 _CONDITIONED_INPUT_DOC = (
-    f"{INPUT_NAME}: ({BATCH_AXIS}, 15) {{dtype}}, one row per query: the raw SI errors"
-    " [x - x_d0 (m), u_d0 - v (m/s), x - g*_0 (m)] in the world frame, then the goal velocity v"
+    f"{INPUT_NAME}: ({BATCH_AXIS}, 18) {{dtype}}, one row per query: the raw SI errors"
+    " [x - x_d0 (m), u_d0 - v (m/s), x - g*_0 (m)] in the world frame, then x - g^_N (m; g^_N ="
+    " g*_N - N dt v, the goal selected at the MPC's last knot), the goal velocity v"
     " (m/s: the selected goal's, from the MPC's knots 0..2, 0 where the selection changes; add"
     " it to the command) and the tuning [beta/alpha (m), alpha (1/m), P/Q]; columns"
     f" {','.join(CONDITIONED_INPUT_NAMES)}"
@@ -131,7 +133,7 @@ class ExportResult:
     rows: int
     onnxruntime: str
     inputs: int = 9
-    """The graph's input columns (9, or 15 for the conditioned policy)."""
+    """The graph's input columns (9, or 18 for the conditioned policy)."""
 
 
 def _import(name: str) -> Any:
@@ -266,11 +268,11 @@ def _describe(model: Any, weights: PolicyWeights, dtype: str, name: str, sha256:
 def check_features(rows: int = CHECK_ROWS, seed: int = 0, size: int = 9) -> np.ndarray:
     """(rows, size) inputs for the export check: uniform in ±1 m and ±1 m/s (twice the workspace's
     usual errors and the speed limit), the first row zero; for the conditioned policy
-    (``size`` 15) its tuning columns uniform over twice its usual ranges (β/α 0..0.4 m, α
+    (``size`` 18) its tuning columns uniform over twice its usual ranges (β/α 0..0.4 m, α
     0..200 /m, P/Q 0..10)."""
     features = np.random.default_rng(seed).uniform(-1.0, 1.0, (rows, size))
-    if size == 15:
-        features[:, 12:] = (features[:, 12:] + 1.0) * np.array([0.2, 100.0, 5.0])
+    if size == CONDITIONED_INPUT_SIZE:
+        features[:, 15:] = (features[:, 15:] + 1.0) * np.array([0.2, 100.0, 5.0])
     features[0] = 0.0
     return features
 
@@ -427,7 +429,7 @@ def summary(result: ExportResult, policy: str | Path) -> str:
     lines = [
         f"{result.path}: {policy} as ONNX opset {OPSET}, {result.dtype}",
         f"  input '{INPUT_NAME}' ({BATCH_AXIS}, {result.inputs}): [x - x_d0 (m), u_d0 (m/s),"
-        f" x - g*_0 (m){result.inputs == 15 and ', goal velocity (m/s), beta/alpha (m), alpha (1/m), P/Q' or ''}]",
+        f" x - g*_0 (m){result.inputs == CONDITIONED_INPUT_SIZE and ', x - g^_N (m), goal velocity (m/s), beta/alpha (m), alpha (1/m), P/Q' or ''}]",
         f"  output '{OUTPUT_NAME}' ({BATCH_AXIS}, 3): tool velocity u (m/s); run the safety stage"
         " after it",
     ]

@@ -45,7 +45,7 @@ Decisions where the paper and spec are silent:
   goal's moving frame, as the block does; with none, the samples are the paper's, bit for bit.
 - **The conditioned policy** (demonstrations with a ``tuning``, issues 24 and 25): each
   demonstration's MPC has its own α, β and P = ρ Q (:func:`conditioned_problem`). The behaviour
-  policy and the samples get the 15 inputs of
+  policy and the samples get the 18 inputs of
   :func:`maples_drake.policy.network.conditioned_features`.
 """
 
@@ -85,6 +85,7 @@ from maples_drake.model.reference import (
 from maples_drake.policy.network import (
     conditioned_features,
     goal_velocity_feature,
+    horizon_goal_feature,
     policy_features,
     yaw_features,
 )
@@ -636,7 +637,18 @@ def run_lockstep(
                     if velocity is None
                     else {
                         "goal_velocity0": goal_velocity_feature(goal_knots, setup.dt),
-                        **({} if conditioned is None else {"tuning0": tuning}),
+                        **(
+                            {}
+                            if conditioned is None
+                            else {
+                                "horizon_goal0": horizon_goal_feature(
+                                    goal_knots,
+                                    setup.dt,
+                                    goal_velocity_feature(goal_knots, setup.dt),
+                                ),
+                                "tuning0": tuning,
+                            }
+                        ),
                     },
                 )
                 invalid_now = count_invalid(solution, yaw_solution)
@@ -654,8 +666,14 @@ def run_lockstep(
                 frame = goal_velocity_feature(goal_knots, setup.dt)  # (M, 3)
             if conditioned is not None:
                 features = conditioned_features(
-                    x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0], frame, tuning
-                )  # (M, 15)
+                    x,
+                    x_ref[:, k, 0],
+                    u_ref[:, k, 0],
+                    goal_knots[:, 0],
+                    horizon_goal_feature(goal_knots, setup.dt, frame),
+                    frame,
+                    tuning,
+                )  # (M, 18)
             else:
                 features = policy_features(
                     x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0], goal_velocity=frame

@@ -58,6 +58,7 @@ from maples_drake.policy.network import (
     CONDITIONED_POLICY_FORMAT,
     POLICY_FORMAT,
     YAW_POLICY_FORMAT,
+    conditioned_features,
     policy_features,
     yaw_features,
 )
@@ -93,7 +94,8 @@ YAW_SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
 #: The conditioned policy's further per-sample inputs (issues 24 and 25): constant within a
 #: demonstration but for the goal velocity's switches.
 CONDITIONED_SAMPLE_SHAPES: dict[str, tuple[int, ...]] = {
-    "goal_velocity0": (3,),  # v̂*_0 = clip((g*_1 − g*_0) / δt), m/s
+    "horizon_goal0": (3,),  # ĝ_N = g*_N − N δt v̂, the goal selected at the last knot, m
+    "goal_velocity0": (3,),  # v̂ of the selected goal (goal_velocity_feature), m/s
     "tuning0": (3,),  # [β/α (m), α (1/m), ρ = P/Q] of the sample's MPC
 }
 #: The paper's policy's samples of moving goals: the goal velocity alone (no tuning).
@@ -169,6 +171,9 @@ class HamiltonianSamples:
     goal_velocity0: Any = None
     """(S, 3) the selected goal's velocity v̂*_0 (m/s) of conditioned samples and of the paper's
     policy's samples of moving goals (the moving frame); None: goals at rest."""
+    horizon_goal0: Any = None
+    """Conditioned samples: (S, 3) ``ĝ_N``, the goal the sample's MPC selected at its last knot,
+    where it is now in the goal's frame (m); None otherwise."""
     tuning0: Any = None
     """Conditioned samples: (S, 3) the tuning input ``[β/α, α, P/Q]`` of the sample's MPC (its
     weight0 and goal_metric0 are that MPC's); None otherwise."""
@@ -178,7 +183,7 @@ class HamiltonianSamples:
 
     @property
     def conditioned(self) -> bool:
-        """Whether these samples carry the conditioned policy's inputs (15)."""
+        """Whether these samples carry the conditioned policy's inputs (18)."""
         return self.tuning0 is not None
 
     @property
@@ -217,18 +222,25 @@ class HamiltonianSamples:
             return network_output + self.goal_velocity0
         return network_output
 
-    def features(self, xp: ModuleType = np, psi: Any = None) -> Any:
+    def features(self, xp: ModuleType = np, psi: Any = None, x: Any = None) -> Any:
         """Policy inputs ``[x − x_{d,0}, u_{d,0}, x − g*_0]`` (S, 9) (the conditioned policy's
-        (S, 15) in the goal's moving frame, ``u_{d,0} − v̂``, then ``v̂`` and the tuning); yaw mode: the yaw
+        (S, 18) in the goal's moving frame, ``u_{d,0} − v̂``, then ``x − ĝ_N``, ``v̂`` and the
+        tuning), at states ``x`` (S, 3) instead of the stored ones if given; yaw mode: the yaw
         policy's (S, 12), ``… , ψ − ψ_{d,0}, ω_{d,0}, ψ − γ_0`` (the wrapped differences, in
         the solver's coordinate), at yaws ``psi`` (S,) instead of the stored ones if given."""
-        if self.conditioned:  # [x − x_{d,0}, u_{d,0} − v̂, x − g*_0, v̂, β/α, α, ρ]
-            v = self.goal_velocity0
-            position = policy_features(self.x, self.x_ref0, self.u_ref0, self.goal0, xp, v)
-            return xp.concatenate([position, v, self.tuning0], -1)
-        position = policy_features(
-            self.x, self.x_ref0, self.u_ref0, self.goal0, xp, self.goal_velocity0
-        )
+        x = self.x if x is None else x
+        if self.conditioned:  # [x − x_{d,0}, u_{d,0} − v̂, x − g*_0, x − ĝ_N, v̂, β/α, α, ρ]
+            return conditioned_features(
+                x,
+                self.x_ref0,
+                self.u_ref0,
+                self.goal0,
+                self.horizon_goal0,
+                self.goal_velocity0,
+                self.tuning0,
+                xp,
+            )
+        position = policy_features(x, self.x_ref0, self.u_ref0, self.goal0, xp, self.goal_velocity0)
         if not self.has_yaw:
             return position
         psi = self.psi if psi is None else psi
@@ -463,7 +475,8 @@ def samples_from_solution(
         yaw_batch, yaw_solution: yaw mode: the B problems' yaw halves and their solution (a
             sample is kept only where both halves converged).
         conditioning: the conditioned policy's inputs of the B problems,
-            ``{"goal_velocity0": (B, 3), "tuning0": (B, 3)}`` (:data:`CONDITIONED_SAMPLE_SHAPES`).
+            ``{"horizon_goal0": (B, 3), "goal_velocity0": (B, 3), "tuning0": (B, 3)}``
+            (:data:`CONDITIONED_SAMPLE_SHAPES`; the moving paper policy's only the goal velocity).
 
     Returns:
         One sample per converged problem, in batch order.

@@ -155,7 +155,7 @@ class TrainConfig:
     """How demonstrations are drawn and augmented."""
     policy_format: str = POLICY_FORMAT
     """The policy trained: the paper's ``maples-policy-1`` (9 inputs, the scenario's tuning and
-    static goals) or ``maples-policy-conditioned-2`` (15 inputs: the goal's velocity and the
+    static goals) or ``maples-policy-conditioned-2`` (18 inputs: the horizon's goal, the goal's velocity and the
     tuning, each demonstration drawn by ``conditioning``). Yaw mode trains the yaw policy."""
     conditioning: Conditioning = field(default_factory=Conditioning)
     """The conditioned policy's goal speeds and tuning ranges."""
@@ -243,7 +243,7 @@ class TrainConfig:
         (the middle of each tuning range; zeros for the rest). None for the other formats."""
         if not self.conditioned:
             return None
-        return (0.0,) * 12 + tuple(0.5 * (low + high) for low, high in self._tuning_ranges())
+        return (0.0,) * 15 + tuple(0.5 * (low + high) for low, high in self._tuning_ranges())
 
     def tuning_scales(self) -> tuple[float, float, float]:
         """The conditioned policy's tuning input scales: each range's half-width (its middle,
@@ -258,8 +258,8 @@ class TrainConfig:
         """The network's input scale and output scale: the position policy's, or in yaw mode
         the 12 input scales and the 4 output scales ``(u ×3, ω)``."""
         if self.conditioned and not yaw:
-            v = self.goal_velocity_scale
-            return (*self.input_scale, v, v, v, *self.tuning_scales()), self.output_scale
+            g, v = self.input_scale[6:9], self.goal_velocity_scale  # x − ĝ_N as x − g*_0
+            return (*self.input_scale, *g, v, v, v, *self.tuning_scales()), self.output_scale
         if not yaw:
             return self.input_scale, self.output_scale
         outputs = (self.output_scale,) * OUTPUT_SIZE + (self.yaw_output_scale,)
@@ -355,10 +355,13 @@ def hamiltonian_loss(
         x = batch.x + recentre_std * torch.randn(
             batch.x.shape, generator=generator, dtype=torch.float64
         )
-        features = batch.features(xp=torch)
-        features = torch.cat(
-            [x - batch.x_ref0, features[:, 3:6], x - batch.goal0, features[:, 9:]], -1
-        )
+        if batch.conditioned:
+            features = batch.features(xp=torch, x=x)
+        else:
+            features = batch.features(xp=torch)
+            features = torch.cat(
+                [x - batch.x_ref0, features[:, 3:6], x - batch.goal0, features[:, 9:]], -1
+            )
         return batch.hamiltonian(batch.command(net(features)), xp=torch, x=x).mean()
     return batch.hamiltonian(batch.command(net(batch.features(xp=torch))), xp=torch).mean()
 
@@ -812,9 +815,10 @@ def _train(
             "layers": [weights.input_size, HIDDEN_SIZE, weights.output_size],
             "activation": config.activation,
             "forward": (
-                "u = v + W2 act(W1 f + b1) + b2, f = [x - x_d0, u_d0 - v, x - g*_0, v,"
-                " beta/alpha, alpha, P/Q] (m, m/s, m, m/s, m, 1/m, 1), v the selected goal's"
-                " velocity from knots 0..2 of nearest_goal (0 where the selection changes)"
+                "u = v + W2 act(W1 f + b1) + b2, f = [x - x_d0, u_d0 - v, x - g*_0, x - g^_N,"
+                " v, beta/alpha, alpha, P/Q] (m, m/s, m, m, m/s, m, 1/m, 1), v the selected"
+                " goal's velocity from knots 0..2 of nearest_goal (0 where the selection"
+                " changes), g^_N = g*_N - N dt v the goal selected at the last knot"
             ),
             "goal_speed_m_per_s": list(config.conditioning.goal_speed),
         }

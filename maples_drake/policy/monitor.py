@@ -2,8 +2,8 @@
 is a constraint it never saw near? (issue 15, the ``guarded`` controller).
 
 Notation as in :mod:`maples_drake.policy.network`: the policy's input ``f = [x − x_{d,0},
-u_{d,0}, x − g*_0]`` (9,), in m and m/s (the conditioned policy's 15 inputs, the goal velocity
-and the tuning too: the monitor has the size of its policy's input, ``input_size``). Training divides it by a fixed per-input scale ``s``
+u_{d,0}, x − g*_0]`` (9,), in m and m/s (the conditioned policy's 18 inputs, the horizon's goal,
+the goal velocity and the tuning too: the monitor has the size of its policy's input, ``input_size``). Training divides it by a fixed per-input scale ``s``
 (``TrainConfig.input_scale``: 0.1 m, 0.25 m/s, 0.1 m), so the *scaled input* is ``f̃ = f / s``
 (elementwise, dimensionless); the monitor works there, as the network's first layer does.
 

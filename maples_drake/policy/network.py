@@ -45,14 +45,19 @@ goals at rest ``v̂ = 0`` and this is the paper's ``π_θ(f)`` bit for bit; for 
 paper's policy follows them without being trained on them.
 
 **The conditioned policy** (issues 24 and 25): the paper's nine inputs (in the moving frame), the
-goal's velocity and the scenario's tuning, 15 → 128 → 3, ``u = v̂ + π_θ(f_c)`` with
+goal the reference is nearest to at the end of the horizon, the goal's velocity and the
+scenario's tuning, 18 → 128 → 3, ``u = v̂ + π_θ(f_c)`` with
 
-    ``f_c = [x − x_{d,0}, u_{d,0} − v̂, x − g*_0, v̂, β/α, α, ρ]``  (15,)
+    ``f_c = [x − x_{d,0}, u_{d,0} − v̂, x − g*_0, x − ĝ_N, v̂, β/α, α, ρ]``  (18,)
 
-the tuning ``β/α`` (the takeover distance, m), ``α`` (the sharpness of the goal weight, 1/m) and
+``ĝ_N = g*_N − N δt v̂`` the goal selected at the last knot N, where it is now in the goal's frame
+(``x − g*_0`` again when the selection does not change over the horizon): the paper's nine
+inputs see only the goal nearest the reference now, so where the reference passes between two
+goals the policy cannot tell which one the MPC is already steering to; a large takeover distance
+makes those stretches long (docs/policy_formats.md, section 4). The tuning ``β/α`` (the takeover distance, m), ``α`` (the sharpness of the goal weight, 1/m) and
 ``ρ = P/Q`` (the goal pull, one ratio for the three axes); ``v̂`` is an input too, for what the
 frame does not carry over (the speed box, a goal moving off the table). Still translation
-invariant. Format ``maples-policy-conditioned-2`` (W1 (128, 15)); the tuning is constant for a
+invariant. Format ``maples-policy-conditioned-2`` (W1 (128, 18)); the tuning is constant for a
 scenario and given to the block once. (``maples-policy-conditioned-1``, the same inputs without
 the frame, is retired: its files are refused with a message to train again.)
 
@@ -105,8 +110,8 @@ YAW_INPUT_NAMES = (
 )
 
 
-#: The conditioned policy (module docstring): 15 inputs, 3 outputs.
-CONDITIONED_INPUT_SIZE = 15
+#: The conditioned policy (module docstring): 18 inputs, 3 outputs.
+CONDITIONED_INPUT_SIZE = 18
 #: Value of the ``format`` array of a conditioned policy file.
 CONDITIONED_POLICY_FORMAT = "maples-policy-conditioned-2"
 #: Formats no longer read, each with why (a file of one is refused with the reason).
@@ -116,12 +121,14 @@ RETIRED_FORMATS = {
         " saturated it); train it again with --format maples-policy-conditioned-2"
     ),
 }
+#: Names of the conditioned policy's inputs ``x − ĝ_N`` (the goal selected at the horizon's end), m.
+HORIZON_GOAL_NAMES = ("horizon_goal_err_x", "horizon_goal_err_y", "horizon_goal_err_z")
 #: Names of the goal-velocity inputs of the conditioned policy, m/s.
 GOAL_VELOCITY_NAMES = ("goal_vel_x", "goal_vel_y", "goal_vel_z")
 #: Names of its tuning inputs: β/α (m), α (1/m), ρ = P/Q.
 TUNING_NAMES = ("takeover_distance", "sharpness", "goal_pull")
-#: Names of the conditioned policy's fifteen inputs, in order.
-CONDITIONED_INPUT_NAMES = (*INPUT_NAMES, *GOAL_VELOCITY_NAMES, *TUNING_NAMES)
+#: Names of the conditioned policy's eighteen inputs, in order.
+CONDITIONED_INPUT_NAMES = (*INPUT_NAMES, *HORIZON_GOAL_NAMES, *GOAL_VELOCITY_NAMES, *TUNING_NAMES)
 #: The goal velocity is clipped to ±this per axis (m/s), the fastest goal the policies know.
 V_CLIP = 0.5
 #: Knots of ``nearest_goal`` that :func:`goal_velocity_feature` reads (0, 1 and 2).
@@ -202,6 +209,16 @@ def goal_velocity_feature(goals: Any, dt: float, xp: ModuleType = np) -> Any:
     return xp.where(same, xp.clip(d1 / dt, -V_CLIP, V_CLIP), 0.0 * d1)
 
 
+def knot_horizon_goal(goals: np.ndarray, dt: float, goal_velocity: Any) -> list[float]:
+    """:func:`horizon_goal_feature` of one flat ``nearest_goal`` vector ((N+1)·3,) and v̂ (None:
+    0), in plain floats for the run-time blocks (the same arithmetic, so the same bits)."""
+    g = goals[-3:].tolist()
+    if goal_velocity is None:
+        return g
+    t = (len(goals) // 3 - 1) * dt
+    return [g[0] - t * goal_velocity[0], g[1] - t * goal_velocity[1], g[2] - t * goal_velocity[2]]
+
+
 def knot_goal_velocity(goals: np.ndarray, dt: float) -> list[float] | None:
     """:func:`goal_velocity_feature` of one flat ``nearest_goal`` vector (≥ 6,) (knots 0, 1 and,
     where there, 2), in plain floats for the run-time blocks (a few numpy calls on 3-vectors
@@ -229,21 +246,30 @@ def tuning_features(alpha: float, beta: float, P: Any, Q: Any) -> np.ndarray:
     return np.array([beta / alpha, alpha, float(np.mean(P / Q))])
 
 
+def horizon_goal_feature(goals: Any, dt: float, goal_velocity: Any) -> Any:
+    """``ĝ_N = g*_N − N δt v̂`` (..., 3): the goal selected at the last of the knots ``goals``
+    (..., N+1, 3), spaced ``dt`` (s), where it is now in the frame of the selected goal moving at
+    ``goal_velocity`` (..., 3) (numpy or torch)."""
+    knots = goals.shape[-2] - 1
+    return goals[..., -1, :] - (knots * dt) * goal_velocity
+
+
 def conditioned_features(
     x: Any,
     x_ref0: Any,
     u_ref0: Any,
     goal0: Any,
+    horizon_goal: Any,
     goal_velocity: Any,
     tuning: Any,
     xp: ModuleType = np,
 ) -> Any:
-    """The conditioned policy's inputs ``[x − x_{d,0}, u_{d,0} − v̂, x − g*_0, v̂, β/α, α, ρ]``
-    (..., 15) from (..., 3) arrays, ``v̂`` (:func:`goal_velocity_feature`) and the tuning (..., 3)
-    or (3,) (numpy or torch)."""
+    """The conditioned policy's inputs ``[x − x_{d,0}, u_{d,0} − v̂, x − g*_0, x − ĝ_N, v̂, β/α,
+    α, ρ]`` (..., 18) from (..., 3) arrays, ``ĝ_N`` (:func:`horizon_goal_feature`), ``v̂``
+    (:func:`goal_velocity_feature`) and the tuning (..., 3) or (3,) (numpy or torch)."""
     position = policy_features(x, x_ref0, u_ref0, goal0, xp, goal_velocity)
     tuning = xp.broadcast_to(xp.asarray(tuning, dtype=position.dtype), goal_velocity.shape)
-    return xp.concatenate([position, goal_velocity, tuning], -1)
+    return xp.concatenate([position, x - horizon_goal, goal_velocity, tuning], -1)
 
 
 @dataclass(frozen=True)
@@ -284,7 +310,8 @@ class PolicyWeights:
 
     @property
     def conditioned(self) -> bool:
-        """Whether this is the conditioned policy (15 → 128 → 3: goal velocity and tuning)."""
+        """Whether this is the conditioned policy (18 → 128 → 3: the horizon's goal, goal
+        velocity and tuning)."""
         return self.W1.shape[1] == CONDITIONED_INPUT_SIZE
 
     @property
@@ -359,11 +386,12 @@ class NumpyPolicy:
         self._features = self._f1[:inputs]  # views, made once
         self._hidden = self._h1[:HIDDEN_SIZE]
         self._f_tracking, self._f_reference, self._f_goal = (self._f1[k : k + 3] for k in (0, 3, 6))
-        self._f_goal_velocity = self._f1[9:12]  # the conditioned policy's v̂
+        self._f_horizon_goal = self._f1[9:12]  # the conditioned policy's x − ĝ_N
+        self._f_goal_velocity = self._f1[12:15]  # and its v̂
         self._velocity = np.zeros(3)  # v̂ of the last fill: added to the command
         self._moving = False  # whether the last fill had a v̂ (else nothing is added)
         if self.tuning is not None:
-            self._f1[12:15] = self.tuning  # constant: written once
+            self._f1[15:18] = self.tuning  # constant: written once
         self._u = np.empty(outputs)  # (3,), the yaw policy's (4,)
         self._layer1, self._layer2 = self._W1b.dot, self._W2b.dot
         self._activate = np.tanh if weights.activation == "tanh" else _relu
@@ -395,11 +423,13 @@ class NumpyPolicy:
         u_ref0: np.ndarray,
         goal0: np.ndarray,
         goal_velocity: Any = None,
+        horizon_goal: Any = None,
     ) -> np.ndarray:
         """The command (3,) at tool position x (3,) for the reference and goal at knot 0 and the
         selected goal's velocity ``v̂`` (3,) (None: at rest): ``v̂ + π_θ(f)`` in the goal's moving
-        frame (module docstring)."""
-        self.fill(x, x_ref0, u_ref0, goal0, goal_velocity)
+        frame (module docstring); the conditioned policy also takes ``ĝ_N`` (3,) (None:
+        ``goal0``)."""
+        self.fill(x, x_ref0, u_ref0, goal0, goal_velocity, horizon_goal)
         return self.forward_filled()
 
     def fill(
@@ -409,10 +439,12 @@ class NumpyPolicy:
         u_ref0: np.ndarray,
         goal0: np.ndarray,
         goal_velocity: Any = None,
+        horizon_goal: Any = None,
     ) -> np.ndarray:
-        """Write the network's input at these (3,) vectors and the goal velocity ``v̂`` (3,)
-        (None: 0) into the buffer and return it (a view, see :attr:`features`);
-        :meth:`forward_filled` then evaluates the command."""
+        """Write the network's input at these (3,) vectors, the goal velocity ``v̂`` (3,) (None:
+        0) and, for the conditioned policy, the horizon's goal ``ĝ_N`` (3,) (None: ``goal0``)
+        into the buffer and return it (a view, see :attr:`features`); :meth:`forward_filled`
+        then evaluates the command."""
         np.subtract(x, x_ref0, out=self._f_tracking)
         np.subtract(x, goal0, out=self._f_goal)
         v = self._velocity
@@ -425,6 +457,10 @@ class NumpyPolicy:
             self._f_reference[:] = u_ref0
         if self.tuning is not None:
             self._f_goal_velocity[:] = v
+            if horizon_goal is None:
+                self._f_horizon_goal[:] = self._f_goal
+            else:
+                np.subtract(x, horizon_goal, out=self._f_horizon_goal)
         return self._features
 
     def forward_filled(self) -> np.ndarray:

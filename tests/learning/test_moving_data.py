@@ -6,7 +6,7 @@ the input monitor of the conditioned policy, and recordings with a goals CSV.
   ``k · period · velocity`` (diagrams/conveyor.yaml: 5 cm/s along +y), and the samples carry
   that velocity (the moving frame);
 - ``generate --format maples-policy-conditioned-2`` writes conditioned samples with tunings in the
-  given ranges; ``input-monitor`` fits the conditioned policy's 15 inputs (their mean checked
+  given ranges; ``input-monitor`` fits the conditioned policy's 18 inputs (their mean checked
   against the goal-frame inputs computed here from the file's arrays) and refuses a dataset of
   the other format, naming both;
 - a recording with ``NAME.goals.csv`` (written here by hand, all goals at one velocity) has its
@@ -129,7 +129,7 @@ def test_generate_writes_conditioned_samples_in_the_given_ranges(tmp_path, capsy
     assert main([*argv, "--format", "maples-policy-conditioned-2", *ranges]) == 0
     assert "maples-hamiltonian-samples-conditioned-2 samples" in capsys.readouterr().out
     samples = HamiltonianSamples.load(out)
-    assert samples.conditioned and samples.features().shape[1] == 15
+    assert samples.conditioned and samples.features().shape[1] == 18
     assert np.all((0.1 <= samples.tuning0[:, 0]) & (samples.tuning0[:, 0] <= 0.12))
     assert np.all((2.0 <= samples.tuning0[:, 2]) & (samples.tuning0[:, 2] <= 3.0))
     assert np.all((20.0 <= samples.tuning0[:, 1]) & (samples.tuning0[:, 1] <= 100.0))
@@ -187,14 +187,22 @@ def test_input_monitor_of_the_conditioned_policy_through_the_command(tmp_path):
     done = subprocess.run([*command, "--dataset", str(dataset)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     written = read_card(policy)["input_monitor"]
-    # The 15 inputs in the goal's frame, computed here from the file's arrays.
+    # The 18 inputs in the goal's frame, computed here from the file's arrays.
     with np.load(dataset) as a:
         v = a["goal_velocity0"]
         inputs = np.concatenate(
-            [a["x"] - a["x_ref0"], a["u_ref0"] - v, a["x"] - a["goal0"], v, a["tuning0"]], -1
+            [
+                a["x"] - a["x_ref0"],
+                a["u_ref0"] - v,
+                a["x"] - a["goal0"],
+                a["x"] - a["horizon_goal0"],
+                v,
+                a["tuning0"],
+            ],
+            -1,
         )
     scale = np.array(written["input_scale"])
-    assert len(scale) == 15
+    assert len(scale) == 18
     np.testing.assert_allclose(written["mean"], (inputs / scale).mean(axis=0), atol=1e-12)
     assert written["samples"] == len(inputs)
     # A paper-format dataset for the conditioned policy (and the reverse): both formats named.

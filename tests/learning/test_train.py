@@ -212,9 +212,9 @@ def test_conditioned_tuning_inputs_enter_the_network_at_order_one(bounds, where)
     config = TrainConfig(policy_format=CONDITIONED_POLICY_FORMAT, conditioning=conditioning)
     scales, _ = config.network_scales(False)
     offset = config.input_offset()
-    assert len(scales) == len(offset) == 15
+    assert len(scales) == len(offset) == 18
     for k, ((low, high), t) in enumerate(zip(ranges, where, strict=True)):
-        i = 12 + k
+        i = 15 + k
         inside = low + t * (high - low)
         for value in (low, inside, high):
             assert abs((value - offset[i]) / scales[i]) <= 1.0 + 1e-12, (k, value)

@@ -8,7 +8,7 @@ format (``maples-policy-conditioned-2``): goal velocity and tuning.
   between knots 0, 1 and 2 is no velocity (0), a goal faster than 0.5 m/s is clipped;
 - the numpy and torch goal velocity (training) and the blocks' plain-float one agree bit for bit
   on generated knots;
-- the guarded policy's monitor sees the same 15 inputs;
+- the guarded policy's monitor sees the same 18 inputs;
 - a file of one format where another is expected is an ``InputError`` naming the file and field
   (``policy.format``, ``format``), the block refuses a conditioned network without its tuning;
 - the ONNX export of a conditioned policy equals the numpy forward (onnxruntime);
@@ -48,7 +48,9 @@ from maples_drake.policy.network import (
     NumpyPolicy,
     PolicyWeights,
     goal_velocity_feature,
+    horizon_goal_feature,
     knot_goal_velocity,
+    knot_horizon_goal,
     load_policy,
     save_policy,
     shipped_policy_path,
@@ -64,7 +66,7 @@ DT = 0.02
 def conditioned_weights(seed: int = 0) -> PolicyWeights:
     rng = np.random.default_rng(seed)
     return PolicyWeights(
-        W1=rng.standard_normal((128, 15)) * 2.0,
+        W1=rng.standard_normal((128, 18)) * 2.0,
         b1=rng.standard_normal(128),
         W2=rng.standard_normal((3, 128)) * 0.1,
         b2=rng.standard_normal(3) * 0.1,
@@ -74,7 +76,7 @@ def conditioned_weights(seed: int = 0) -> PolicyWeights:
 def hand_command(weights: PolicyWeights, f: list[float]) -> np.ndarray:
     """u = W2 tanh(W1 f + b1) + b2, one sum at a time."""
     hidden = [
-        np.tanh(sum(weights.W1[j, i] * f[i] for i in range(15)) + weights.b1[j]) for j in range(128)
+        np.tanh(sum(weights.W1[j, i] * f[i] for i in range(18)) + weights.b1[j]) for j in range(128)
     ]
     return np.array(
         [sum(weights.W2[k, j] * hidden[j] for j in range(128)) + weights.b2[k] for k in range(3)]
@@ -117,11 +119,13 @@ def test_the_block_commands_the_network_of_a_goal_moving_at_a_known_velocity():
     goal, velocity = np.array([0.55, -0.1, 0.05]), np.array([0.0, 0.05, 0.02])  # 5 cm/s in y
     knots = goal + DT * np.arange(N + 1)[:, None] * velocity  # the goal weight's prediction
     x, x_ref0, u_ref0 = np.array([0.5, 0.0, 0.2]), np.array([0.52, -0.05, 0.12]), [0.1, -0.2, 0.0]
-    # By hand: the errors, the operator's velocity seen from the goal (u_d0 − v), the goal's
-    # velocity (5 cm/s in y, 2 cm/s up), β/α, α, P/Q; the command is v + the network.
+    # By hand: the errors, the operator's velocity seen from the goal (u_d0 − v), the goal at
+    # the last knot where it is now (the same goal: x − g again), the goal's velocity (5 cm/s
+    # in y, 2 cm/s up), β/α, α, P/Q; the command is v + the network.
     f = [
         0.5 - 0.52, 0.0 + 0.05, 0.2 - 0.12,
         0.1 - 0.0, -0.2 - 0.05, 0.0 - 0.02,
+        0.5 - 0.55, 0.0 + 0.1, 0.2 - 0.05,
         0.5 - 0.55, 0.0 + 0.1, 0.2 - 0.05,
         0.0, 0.05, 0.02,
         0.08, 40.0, 1.5,
@@ -130,9 +134,17 @@ def test_the_block_commands_the_network_of_a_goal_moving_at_a_known_velocity():
     np.testing.assert_allclose(u, velocity + hand_command(weights, f), rtol=0, atol=1e-12)
     # A static goal: the network at v = 0, nothing added.
     static = run_block(dut, np.tile(goal, (N + 1, 1)), x, x_ref0, u_ref0)
-    f_static = f[:3] + [0.1, -0.2, 0.0] + f[6:9] + [0, 0, 0] + f[12:]
+    f_static = f[:3] + [0.1, -0.2, 0.0] + f[6:12] + [0, 0, 0] + f[15:]
     np.testing.assert_allclose(static, hand_command(weights, f_static), atol=1e-12)
     assert not np.allclose(static, u)
+    # The reference is nearest another goal at the end of the horizon (from knot 15 on): that
+    # goal, where it is now (its knot-20 position less 20 δt v), is the input x − ĝ_N.
+    other = np.array([0.4, 0.2, 0.05])
+    switched = knots.copy()
+    switched[15:] = other + DT * np.arange(15, N + 1)[:, None] * velocity
+    f_switched = f[:9] + [0.5 - 0.4, 0.0 - 0.2, 0.2 - 0.05] + f[12:]
+    u = run_block(dut, switched, x, x_ref0, u_ref0)
+    np.testing.assert_allclose(u, velocity + hand_command(weights, f_switched), atol=1e-12)
 
 
 def test_the_paper_policy_follows_a_moving_goal_in_its_frame_and_is_the_paper_at_rest():
@@ -175,7 +187,7 @@ def test_a_switch_of_the_selected_goal_is_no_velocity(switch_at):
     knots[switch_at:] = [0.5, 0.15, 0.05]  # another goal from this knot on: a jump, not a motion
     x = np.array([0.45, 0.02, 0.2])
     u = run_block(dut, knots, x, x, np.zeros(3))
-    f = [0, 0, 0, 0, 0, 0, -0.05, 0.02, 0.15, 0.0, 0.0, 0.0, 0.1, 60.0, 2.0]
+    f = [0, 0, 0, 0, 0, 0, -0.05, 0.02, 0.15, -0.05, -0.13, 0.15, 0.0, 0.0, 0.0, 0.1, 60.0, 2.0]
     np.testing.assert_allclose(u, hand_command(weights, f), atol=1e-12)
 
 
@@ -212,6 +224,11 @@ def test_every_goal_velocity_computation_gives_the_same_bits(knots, motion, movi
     by_block = np.zeros(3) if plain is None else np.array(plain)
     np.testing.assert_array_equal(by_numpy, by_torch)
     np.testing.assert_array_equal(by_numpy, by_block)
+    # The horizon's goal in the goal's frame, likewise.
+    horizon = horizon_goal_feature(goals, dt, by_numpy)
+    by_torch = horizon_goal_feature(torch.from_numpy(goals), dt, torch.from_numpy(by_numpy))
+    np.testing.assert_array_equal(horizon, by_torch.numpy())
+    np.testing.assert_array_equal(horizon, knot_horizon_goal(goals.ravel(), dt, plain))
     # In a batch too, each row as alone.
     batch = np.stack([goals, goals[::-1]])
     np.testing.assert_array_equal(goal_velocity_feature(batch, dt)[0], by_numpy)
@@ -220,14 +237,14 @@ def test_every_goal_velocity_computation_gives_the_same_bits(knots, motion, movi
         np.testing.assert_allclose(by_numpy, expected, atol=1e-9)
 
 
-def test_the_guarded_monitor_tests_the_fifteen_inputs():
+def test_the_guarded_monitor_tests_the_eighteen_inputs():
     from maples_drake.solver.ocp import Constraints
     from maples_drake.systems.controllers.guarded_policy import GuardedPolicy
     from maples_drake.systems.controllers.mpc import AlIlqrMpc
 
     rng = np.random.default_rng(2)
-    scale = np.array([0.1] * 3 + [0.25] * 3 + [0.1] * 6 + [0.1, 50.0, 2.0])
-    monitor = fit_monitor(rng.normal(size=(500, 15)) * scale, scale)
+    scale = np.array([0.1] * 3 + [0.25] * 3 + [0.1] * 9 + [0.1, 50.0, 2.0])
+    monitor = fit_monitor(rng.normal(size=(500, 18)) * scale, scale)
     mpc = AlIlqrMpc(
         horizon=N,
         dt=DT,
@@ -250,10 +267,11 @@ def test_the_guarded_monitor_tests_the_fifteen_inputs():
     tuning = [0.08, 40.0, 1.5]
     dut = GuardedPolicy(weights=conditioned_weights(), tuning=tuning, dt=DT, **kwargs)
     x, x_ref0, u_ref0 = np.array([0.5, 0.0, 0.2]), np.array([0.52, -0.05, 0.12]), np.zeros(3)
-    g0, v = np.array([0.55, -0.1, 0.05]), np.array([0.0, 0.05, 0.0])
-    f = np.concatenate([x - x_ref0, u_ref0 - v, x - g0, v, tuning])
-    assert dut.distance(x, x_ref0, u_ref0, g0, v) == pytest.approx(monitor.distance(f), rel=1e-12)
-    with pytest.raises(ValueError, match="monitor tests 9 inputs, the policy has 15"):
+    g0, v, gN = np.array([0.55, -0.1, 0.05]), np.array([0.0, 0.05, 0.0]), np.array([0.4, 0.2, 0])
+    f = np.concatenate([x - x_ref0, u_ref0 - v, x - g0, x - gN, v, tuning])
+    distance = dut.distance(x, x_ref0, u_ref0, g0, v, gN)
+    assert distance == pytest.approx(monitor.distance(f), rel=1e-12)
+    with pytest.raises(ValueError, match="monitor tests 9 inputs, the policy has 18"):
         GuardedPolicy(
             weights=conditioned_weights(),
             tuning=tuning,
@@ -266,7 +284,7 @@ def test_a_file_of_one_format_where_another_is_expected_is_an_error(tmp_path):
     conditioned = save_policy(tmp_path / "conditioned.npz", conditioned_weights())
     paper = shipped_policy_path()
     assert load_policy(conditioned).format == CONDITIONED_POLICY_FORMAT
-    with pytest.raises(InputError, match="conditioned-2.*15 inputs.*'maples-policy-1'") as error:
+    with pytest.raises(InputError, match="conditioned-2.*18 inputs.*'maples-policy-1'") as error:
         load_policy(conditioned, expected_format=POLICY_FORMAT)
     assert "conditioned.npz" in str(error.value) and "format" in str(error.value)
     with pytest.raises(InputError, match="'maples-policy-1' policy \\(9 inputs\\) where"):
@@ -276,7 +294,7 @@ def test_a_file_of_one_format_where_another_is_expected_is_an_error(tmp_path):
     wants_paper = dataclasses.replace(scenario.policy, path=str(conditioned), format=POLICY_FORMAT)
     with pytest.raises(InputError, match="policy.format") as error:
         arguments.policy_weights(wants_paper)
-    assert "conditioned.npz" in str(error.value) and "15 inputs" in str(error.value)
+    assert "conditioned.npz" in str(error.value) and "18 inputs" in str(error.value)
     # The format alone selects the shipped policy of that format.
     paper_selected = dataclasses.replace(scenario.policy, format=POLICY_FORMAT)
     assert arguments.policy_file(paper_selected) == paper
@@ -292,7 +310,7 @@ def test_a_file_of_one_format_where_another_is_expected_is_an_error(tmp_path):
     arrays = dict(np.load(conditioned))
     arrays["format"] = np.array(POLICY_FORMAT)
     np.savez(tmp_path / "lying.npz", **arrays)
-    with pytest.raises(InputError, match=r"lying.npz: field 'W1': shape \(128, 15\), expected"):
+    with pytest.raises(InputError, match=r"lying.npz: field 'W1': shape \(128, 18\), expected"):
         load_policy(tmp_path / "lying.npz")
 
 
@@ -324,14 +342,15 @@ def test_the_onnx_export_of_a_conditioned_policy_equals_the_numpy_forward(tmp_pa
     model = onnx.load(result.path)
     meta = {entry.key: entry.value for entry in model.metadata_props}
     assert meta["maples_drake.source_format"] == CONDITIONED_POLICY_FORMAT
-    assert meta["maples_drake.input_shape"] == "batch,15"
+    assert meta["maples_drake.input_shape"] == "batch,18"
     assert meta["maples_drake.input_columns"].split(",")[9:] == [
-        "goal_vel_x", "goal_vel_y", "goal_vel_z", "takeover_distance", "sharpness", "goal_pull"
+        "horizon_goal_err_x", "horizon_goal_err_y", "horizon_goal_err_z",
+        "goal_vel_x", "goal_vel_y", "goal_vel_z", "takeover_distance", "sharpness", "goal_pull",
     ]  # fmt: skip
     session = onnxruntime.InferenceSession(str(result.path), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(5)
     features = np.concatenate(
-        [rng.uniform(-0.3, 0.3, (200, 12)), rng.uniform([0.05, 20, 0.5], [0.2, 100, 5], (200, 3))],
+        [rng.uniform(-0.3, 0.3, (200, 15)), rng.uniform([0.05, 20, 0.5], [0.2, 100, 5], (200, 3))],
         axis=1,
     )
     got = session.run(["command"], {"features": features})[0]
@@ -361,7 +380,9 @@ def test_the_driver_moves_the_goals_and_the_mpc_follows_them_within_a_millimetre
     samples = rollout.samples
     np.testing.assert_allclose(samples.goal_velocity0[-1], moving.goal_velocity, atol=1e-12)
     np.testing.assert_array_equal(samples.tuning0[-1], [0.1, 60.0, 2.0])
-    assert samples.features().shape == (len(samples), 15)
+    assert samples.features().shape == (len(samples), 18)
+    # One goal over the horizon: the goal at the last knot, where it is now, is g*_0.
+    np.testing.assert_allclose(samples.horizon_goal0, samples.goal0, atol=1e-12)
     # A static goal would be 0.1 m/s × 3 s away from where it ends: the goals did move.
     assert np.linalg.norm(rollout.states[0, -1] - goal) > 0.25
 

@@ -85,7 +85,7 @@ def test_the_shipped_tuning_gives_no_warning(tmp_path, capsys):
 def conditioned_policy(tmp_path: Path) -> Path:
     rng = np.random.default_rng(0)
     weights = PolicyWeights(
-        W1=rng.standard_normal((128, 15)) * 0.01,
+        W1=rng.standard_normal((128, 18)) * 0.01,
         b1=np.zeros(128),
         W2=np.zeros((3, 128)),
         b2=np.zeros(3),

@@ -60,7 +60,12 @@ import numpy as np
 from pydrake.systems.framework import Context, State
 
 from maples_drake.policy.monitor import InputMonitor
-from maples_drake.policy.network import NumpyPolicy, PolicyWeights, knot_goal_velocity
+from maples_drake.policy.network import (
+    NumpyPolicy,
+    PolicyWeights,
+    knot_goal_velocity,
+    knot_horizon_goal,
+)
 from maples_drake.solver import al_ilqr
 from maples_drake.systems.controllers.base import Controller
 from maples_drake.systems.controllers.mpc import (
@@ -196,6 +201,7 @@ class GuardedPolicy(Controller):
         if dt is not None and not dt > 0.0:
             raise ValueError(f"GuardedPolicy: dt must be positive, got {dt}")
         self._dt = None if dt is None else float(dt)
+        self._conditioned = weights.conditioned
         tuning = tuning if weights.conditioned else None
         # The policy's forward, one per context (systems/scratch).
         self._networks = declare_scratch(self, lambda: NumpyPolicy(weights, tuning), "the forward")
@@ -234,10 +240,11 @@ class GuardedPolicy(Controller):
 
     # --- the monitor ------------------------------------------------------------------------
 
-    def distance(self, x, x_ref0, u_ref0, goal0, goal_velocity=None) -> float:
+    def distance(self, x, x_ref0, u_ref0, goal0, goal_velocity=None, horizon_goal=None) -> float:
         """``d(f)`` of the policy input at these (3,) vectors (the monitor's statistic), in the
-        frame of a goal moving at ``goal_velocity`` (3,) (None: at rest)."""
-        f = self._scratch_network.fill(x, x_ref0, u_ref0, goal0, goal_velocity)
+        frame of a goal moving at ``goal_velocity`` (3,) (None: at rest); the conditioned
+        policy's also with the horizon's goal ``ĝ_N`` (3,) (None: ``goal0``)."""
+        f = self._scratch_network.fill(x, x_ref0, u_ref0, goal0, goal_velocity, horizon_goal)
         return self._distance_of(f)
 
     def _distance_of(self, f: np.ndarray) -> float:
@@ -274,7 +281,8 @@ class GuardedPolicy(Controller):
         network = self._networks.Eval(context)
         start = time.perf_counter()
         v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
-        features = network.fill(x, x_ref0, u_ref0, goal0, v)
+        horizon = knot_horizon_goal(goals, self._dt, v) if self._conditioned else None
+        features = network.fill(x, x_ref0, u_ref0, goal0, v, horizon)
         distance = self._distance_of(features)
         clearance = math.inf
         if self._planes or self._ellipsoids:

@@ -18,7 +18,12 @@ import numpy as np
 from pydrake.systems.framework import Context, State
 
 from maples_drake.base.yaw import grasp_yaw_error, wrap
-from maples_drake.policy.network import NumpyPolicy, PolicyWeights, knot_goal_velocity
+from maples_drake.policy.network import (
+    NumpyPolicy,
+    PolicyWeights,
+    knot_goal_velocity,
+    knot_horizon_goal,
+)
 from maples_drake.systems.controllers.base import Controller, ControllerInputs
 from maples_drake.systems.scratch import declare_scratch
 
@@ -32,8 +37,9 @@ class MaplesPolicy(Controller):
     u_{d,0} − v̂, x − g*_0)``, ``v̂`` the goal's velocity from knots 0 to 2
     (:func:`~maples_drake.policy.network.goal_velocity_feature`; 0 for goals at rest, where this
     is the paper's policy bit for bit). The conditioned policy (format
-    ``maples-policy-conditioned-2``, 15 inputs) also takes ``v̂`` and the scenario's tuning
-    ``[β/α, α, P/Q]``, given once (``tuning``).
+    ``maples-policy-conditioned-2``, 18 inputs) also takes the goal selected at the horizon's
+    last knot (``nearest_goal``'s last row, shifted back by ``N dt v̂``), ``v̂`` and the
+    scenario's tuning ``[β/α, α, P/Q]``, given once (``tuning``).
 
     .. pydrake_system::
         name: MaplesPolicy
@@ -80,6 +86,7 @@ class MaplesPolicy(Controller):
         if dt is not None and not dt > 0.0:
             raise ValueError(f"MaplesPolicy: dt must be positive, got {dt}")
         self._dt = None if dt is None else float(dt)
+        self._conditioned = weights.conditioned
         self.network = NumpyPolicy(weights, tuning)
         """The forward of :meth:`command` (:class:`~maples_drake.policy.network.NumpyPolicy`);
         in a simulation each context evaluates its own copy (:mod:`maples_drake.systems.scratch`)."""
@@ -90,9 +97,10 @@ class MaplesPolicy(Controller):
         return self.network.weights
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
-        goal = inputs.goal
-        v = None if self._dt is None else knot_goal_velocity(goal.reshape(-1), self._dt)
-        u = self.network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goal[0], v)
+        goals = inputs.goal.reshape(-1)
+        v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
+        horizon = knot_horizon_goal(goals, self._dt, v) if self._conditioned else None
+        u = self.network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goals[:3], v, horizon)
         return u.copy(), None
 
     def _update(self, context: Context, state: State) -> float:
@@ -105,7 +113,8 @@ class MaplesPolicy(Controller):
         goals = self._goal.Eval(context)
         start = time.perf_counter()
         v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
-        u = self.limit(network.command(x, x_ref0, u_ref0, goals[:3], v))
+        horizon = knot_horizon_goal(goals, self._dt, v) if self._conditioned else None
+        u = self.limit(network.command(x, x_ref0, u_ref0, goals[:3], v, horizon))
         elapsed = 1e3 * (time.perf_counter() - start)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         return elapsed
