@@ -545,9 +545,14 @@ def write_pose_bag(
 CLOSE, OPEN = 3.3, 7.9  # when the scripted operator closes and opens the gripper (s)
 
 
-def scripted_pick(scenario):
+def scripted_pick(scenario, carry_height: float | None = None):
     """An OperatorTrajectory: home → above block 1 → down to its centre → close → lift 15 cm →
-    over the place goal → open → up, as waypoints at 100 Hz (the grip held between samples)."""
+    over the place goal → open → up, as waypoints at 100 Hz (the grip held between samples).
+
+    With ``carry_height`` (m, W z) the block is lifted to that height, carried level to a point
+    over the place goal at it, and lowered: a place goal inside the drop box
+    (``diagrams/pick_and_place.yaml``'s) is then reached over the box's 0.12 m wall, not through
+    it, as the straight line from the lift to the place goal would go."""
     from maples_drake.assembly import arguments
     from maples_drake.model.operators import OperatorTrajectory
 
@@ -563,6 +568,14 @@ def scripted_pick(scenario):
         (4.5, low, 1.0),
         (5.5, block + [0.0, 0.0, 0.15], 1.0),
         (7.0, place + [0.0, 0.0, 0.01], 1.0),
+    ]
+    if carry_height is not None:
+        way[5:7] = [
+            (5.0, np.array([*block[:2], carry_height]), 1.0),
+            (6.3, np.array([*place[:2], carry_height]), 1.0),
+            (7.0, place + [0.0, 0.0, 0.01], 1.0),
+        ]
+    way += [
         (OPEN, place, 0.0),
         (9.0, place + [0.0, 0.0, 0.05], 0.0),
     ]

@@ -29,7 +29,7 @@ from maples_drake.assembly.schema import (
 from maples_drake.base.errors import InputError
 from maples_drake.model.bags import FrameTransform
 from maples_drake.model.goals import ConstantVelocityGoals, GoalMotion, read_goals_csv
-from maples_drake.model.gripper import Gripper, load_gripper
+from maples_drake.model.gripper import Gripper, load_gripper, with_gripper
 from maples_drake.model.robot import (
     Arm,
     block_centres,
@@ -38,7 +38,6 @@ from maples_drake.model.robot import (
     load_arm,
     pick_goals,
     table_plane,
-    with_tool_point,
 )
 from maples_drake.policy.network import (
     FORMATS,
@@ -104,10 +103,11 @@ def gripper(config: GripperConfig | None) -> Gripper | None:
 
 def tool_arm(scenario: Scenario) -> Arm:
     """The arm as the controllers see it: its tool point the gripper's TCP when the scenario has a
-    gripper (:func:`maples_drake.model.robot.with_tool_point`), else the arm itself."""
+    gripper, mounted square to the blocks (:func:`maples_drake.model.gripper.with_gripper`), else
+    the arm itself."""
     loaded = gripper(scenario.gripper)
     the_arm = arm(scenario.robot)
-    return the_arm if loaded is None else with_tool_point(the_arm, loaded.X_AC)
+    return the_arm if loaded is None else with_gripper(the_arm, loaded)
 
 
 def home_tool_position(robot: RobotConfig) -> np.ndarray:

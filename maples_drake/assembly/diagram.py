@@ -286,7 +286,8 @@ def add_pick_place_phase(
     :class:`~maples_drake.systems.task_phase.PickPlacePhase` on the gripper's measured width, the
     grip command and the TCP, fed the blocks' positions by an
     :class:`~maples_drake.systems.task_phase.ObjectPositionSource` (``perception``: the
-    scenario's ``pick_and_place`` noise and latency, seeded by ``seed``)."""
+    scenario's ``pick_and_place`` noise and latency, seeded by ``seed``). In yaw mode the phase
+    block also turns each block's grasp yaw with the block's measured yaw (its ``goal_yaws``)."""
     settings = scenario.pick_and_place
     period = scenario.control_period
     perception = builder.AddNamedSystem(
@@ -300,6 +301,14 @@ def add_pick_place_phase(
         ),
     )
     builder.Connect(robot.body_poses, perception.GetInputPort("body_poses"))
+    yaws = {}
+    if scenario.yaw.enabled:  # the blocks' grasp yaws turn with the blocks' measured yaws
+        B, P = len(robot.blocks), len(arguments.place_goals(scenario))
+        start = arguments.free_block_yaws(scenario)
+        yaws = dict(
+            grasp_yaws=goal_grasps(scenario, B + P)[0],
+            start_yaws=np.zeros(B) if start is None else start,
+        )
     phase = builder.AddNamedSystem(
         "goals",
         PickPlacePhase(
@@ -311,11 +320,14 @@ def add_pick_place_phase(
             settle_time=settings.settle_time,
             grasp_radius=settings.grasp_radius,
             place_region=arguments.place_region(scenario),
+            **yaws,
         ),
     )
     builder.Connect(
         perception.GetOutputPort("object_positions"), phase.GetInputPort("object_positions")
     )
+    if yaws:
+        builder.Connect(perception.GetOutputPort("object_yaws"), phase.GetInputPort("object_yaws"))
     builder.Connect(robot.tool_position, phase.GetInputPort("tool_position"))
     builder.Connect(robot.gripper_width, phase.GetInputPort("gripper_width"))
     builder.Connect(grip, phase.GetInputPort("grip_command"))
@@ -496,6 +508,7 @@ def build_diagram(
     if yaw:
         goal_yaws, goal_symmetries = goal_grasps(scenario, num_goals)
         grasps = dict(yaw=True, goal_yaws=goal_yaws, goal_symmetries=goal_symmetries)
+        grasps.update(goal_yaw_input=phased)
     goal_weight = builder.AddNamedSystem(
         "goal_weight",
         GoalWeight(
@@ -509,6 +522,8 @@ def build_diagram(
         ),
     )
     builder.Connect(goals.GetOutputPort("goals"), goal_weight.GetInputPort("goals"))
+    if grasps.get("goal_yaw_input"):  # pick and place in yaw mode: the blocks' yaws now
+        builder.Connect(goals.GetOutputPort("goal_yaws"), goal_weight.GetInputPort("goal_yaws"))
     block = builder.AddNamedSystem("controller", block_system)
     builder.Connect(
         source.GetOutputPort("operator_position"), estimator.GetInputPort("operator_position")

@@ -639,18 +639,29 @@ def yaw(scenario: Scenario, controllers: tuple[str, ...], count: int, seed: int)
 def on_arm_of(scenario: Scenario, pick: Scenario | None, name: str) -> Scenario:
     """``scenario`` (an experiment's own file) with the arm of ``pick`` when ``pick`` has another
     model: its ``robot:`` section, with the file's free blocks, plant step and tracking-error
-    limit (a gripper's contact needs them), checked again."""
+    limit (a gripper's contact needs them), checked again. The file's own goal and place-goal
+    positions (written in W for the file's arm) move with the pick scene: by the difference of
+    the two arms' scene offsets (:attr:`~maples_drake.model.robot.Arm.scene_offset`)."""
     if pick is None or pick.robot.model == scenario.robot.model:
         return scenario
     from maples_drake.assembly.scenario import validate_scenario
 
     robot = scenario.robot
+    shift = arguments.arm(pick.robot).scene_offset - arguments.arm(robot).scene_offset
     scenario.robot = dataclasses.replace(
         pick.robot,
         free_blocks=robot.free_blocks,
         plant_time_step=robot.plant_time_step,
         max_tracking_error=robot.max_tracking_error,
     )
+    if np.any(shift != 0.0):
+        scenario.goals = [
+            dataclasses.replace(g, position=[float(v) for v in np.add(g.position, shift)])
+            if g.position
+            else g
+            for g in scenario.goals
+        ]
+        scenario.place_goals = [[float(v) for v in np.add(p, shift)] for p in scenario.place_goals]
     validate_scenario(scenario, source=f"{name} on {pick.name}'s robot")
     return scenario
 

@@ -2,7 +2,9 @@
 
 Conventions (monogram notation, as in :mod:`maples_drake.model.robot`):
 
-- ``A`` the gripper's attach frame, welded to the arm's tool frame ``T`` (``X_TA`` = identity);
+- ``A`` the gripper's attach frame, welded to the arm's tool frame ``T`` at ``X_TA``
+  (:func:`tool_mount`: turned about T's z so that the fingers close along W x or W y at the
+  arm's home pose, as the blocks' faces lie; identity for the UR5, 45° for the Panda's flange);
   ``C`` its tool centre point (TCP), between the fingertips, where the controllers act when the
   gripper is on. ``X_AC`` is the TCP's pose in A, a constant (the TCP is on the gripper's body).
 - The gripper has exactly two prismatic joints, the fingers. Each joint's position is that
@@ -26,13 +28,13 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Sphere
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex, PrismaticJoint
 from pydrake.systems.framework import DiagramBuilder
 
 from maples_drake.base.errors import InputError
-from maples_drake.model.robot import PACKAGE_NAME, make_parser
+from maples_drake.model.robot import PACKAGE_NAME, Arm, make_parser, with_tool_point
 
 ROBOTIQ_2F85_URL = f"package://{PACKAGE_NAME}/gripper/robotiq_2f85.sdf"
 """The shipped gripper: a Robotiq 2F-85 from primitive shapes."""
@@ -62,6 +64,9 @@ class Gripper:
     """The two prismatic finger joints, in the model's joint order."""
     X_AC: RigidTransform
     """The TCP's pose in the attach frame."""
+    closing_axis_A: np.ndarray
+    """(3,) unit: the first finger joint's axis of travel, expressed in the attach frame (the
+    line along which the fingers close)."""
     max_width: float
     """Width between the fingertips when fully open (m)."""
     max_force: float
@@ -216,6 +221,10 @@ def _load_gripper(
     if not np.isfinite(reach):
         raise InputError(f"{model} has no collision geometry", field="gripper.model")
     finger_mass = max(plant.get_body(moving[0].child_body().index()).default_mass(), 1e-3)
+    for joint in moving:
+        joint.set_translation(context, 0.0)
+    R_AF = moving[0].frame_on_parent().CalcPose(context, frame_A).rotation()
+    axis = R_AF.multiply(np.asarray(moving[0].translation_axis(), dtype=float))
     return Gripper(
         model=model,
         packages=packages,
@@ -223,6 +232,7 @@ def _load_gripper(
         tcp_frame=tcp_frame,
         finger_joints=(moving[0].name(), moving[1].name()),
         X_AC=X_AC,
+        closing_axis_A=axis / np.linalg.norm(axis),
         max_width=max_width,
         max_force=max_force,
         speed=speed,
@@ -275,14 +285,57 @@ def _support(shape, X_CG: RigidTransform, direction: np.ndarray, model: str) -> 
     return float(direction @ p + extent)
 
 
+#: The tool's z must be within this angle of W's vertical at the home pose for
+#: :func:`tool_mount` to turn the gripper (rad).
+MOUNT_VERTICAL_TOLERANCE = np.radians(10.0)
+
+
+def tool_mount(arm: Arm, gripper: Gripper) -> RigidTransform:
+    """``X_TA``: where the gripper's attach frame A is welded on the arm's tool frame T.
+
+    A is T turned about T's z (the flange axis) by the smallest angle that puts the fingers'
+    closing axis along W x or W y (either sign) at the arm's home pose, where the velocity stage
+    holds the tool: the pick scene's blocks stand square to W, so the pads close on two opposite
+    faces rather than across a block's corners. Franka mounts its own hand on the Panda's flange
+    turned by −45° for this reason. The angle is 0 (``X_TA`` = identity, bit for bit) when the
+    axis is already along W x or W y (the shipped UR5: within 1e-9 rad), and when T's z is more
+    than :data:`MOUNT_VERTICAL_TOLERANCE` off the vertical at home (no square grasp to line up).
+    An axis at 45° to W x (a tie) is turned to the larger multiple of 90°.
+    No translation: the attach frame's origin stays on the flange.
+    """
+    R_WT = arm.R_WT_home.matrix()
+    s = float(R_WT[2, 2])  # T z · W z: −1 pointing down
+    if abs(s) < np.cos(MOUNT_VERTICAL_TOLERANCE):
+        return RigidTransform()
+    a_W = R_WT @ gripper.closing_axis_A
+    yaw = float(np.arctan2(a_W[1], a_W[0]))
+    quarter = np.pi / 2
+    # Turning A by φ about T's z turns the axis by s·φ about W z (T's z is ±W z). A tie (the
+    # axis at 45° to W x, as the Panda's is) goes to the larger multiple of 90°, whichever way
+    # rounding error leans.
+    phi = np.sign(s) * (quarter * np.floor(yaw / quarter + 0.5 + 1e-9) - yaw)
+    if abs(phi) < 1e-9:
+        return RigidTransform()
+    return RigidTransform(RotationMatrix.MakeZRotation(phi), np.zeros(3))
+
+
+def with_gripper(arm: Arm, gripper: Gripper) -> Arm:
+    """``arm`` with its tool point at the gripper's TCP, mounted by :func:`tool_mount`
+    (``X_TC = X_TA X_AC``; :func:`maples_drake.model.robot.with_tool_point`, cached): the arm
+    that the velocity stage, the controllers and the tool sensor's home yaw see."""
+    return with_tool_point(arm, tool_mount(arm, gripper) @ gripper.X_AC)
+
+
 def add_gripper(
     plant: MultibodyPlant,
     gripper: Gripper,
     *,
     frame_T,
+    X_TA: RigidTransform | None = None,
 ) -> ModelInstanceIndex:
     """Adds ``gripper`` to an unfinalized discrete (SAP) ``plant``: parses its model, welds its
-    attach frame to ``frame_T`` (the arm's tool frame), couples the fingers (``q₂ = q₁``) and gives
+    attach frame to ``frame_T`` (the arm's tool frame) at ``X_TA`` (:func:`tool_mount`; None =
+    identity), couples the fingers (``q₂ = q₁``) and gives
     each finger joint a PD-controlled actuator limited to ``max_force`` (the model's own
     actuator on a finger joint, if any, gets that limit and the gains).
 
@@ -293,7 +346,11 @@ def add_gripper(
     from pydrake.multibody.tree import PdControllerGains
 
     instance = _parse(plant, gripper.model, dict(gripper.packages))
-    plant.WeldFrames(frame_T, plant.GetFrameByName(gripper.attach_frame, instance))
+    plant.WeldFrames(
+        frame_T,
+        plant.GetFrameByName(gripper.attach_frame, instance),
+        RigidTransform() if X_TA is None else X_TA,
+    )
     joints = [plant.GetJointByName(name, instance) for name in gripper.finger_joints]
     existing = {}  # joint index → the model's own actuator on it
     for index in plant.GetJointActuatorIndices():  # (by instance: empty before Finalize)

@@ -55,6 +55,10 @@ class GoalWeight(LeafSystem):
     - ``nearest_goal_yaw`` (N+1): its grasp yaw ψ_g (rad; 0 when no goal is valid),
     - ``nearest_goal_symmetry`` (N+1): its n-fold symmetry n as a float (1 when no goal is valid).
 
+    With ``goal_yaw_input`` the grasp yaws are not fixed: an input ``goal_yaws`` (G, rad) gives
+    each slot's ψ_g now (a pick-and-place phase block's, from the blocks' measured yaws), and
+    ``goal_yaws`` of the constructor is not used.
+
     Eq. 2 is evaluated once per change of the inputs in each Context (a Drake cache entry shared
     by the outputs); the system keeps nothing of a simulation in itself.
 
@@ -63,6 +67,7 @@ class GoalWeight(LeafSystem):
         input_ports:
         - reference_positions
         - goals
+        - goal_yaws (yaw mode, with goal_yaw_input)
         output_ports:
         - weight
         - nearest_goal
@@ -84,6 +89,7 @@ class GoalWeight(LeafSystem):
         yaw: bool = False,
         goal_yaws: np.ndarray | None = None,
         goal_symmetries: np.ndarray | None = None,
+        goal_yaw_input: bool = False,
     ):
         """
         Args:
@@ -93,6 +99,8 @@ class GoalWeight(LeafSystem):
             yaw: yaw mode: declare ``nearest_goal_yaw`` and ``nearest_goal_symmetry``.
             goal_yaws: (G,) grasp yaw ψ_g per slot (rad); zeros if ``None``.
             goal_symmetries: (G,) n-fold symmetry per slot (integers ≥ 1); ones if ``None``.
+            goal_yaw_input: yaw mode: declare the ``goal_yaws`` input, whose ψ_g per slot
+                replaces ``goal_yaws`` (the grasp of a goal that turns).
             alpha: slope ``α`` in 1/m (spec default 60).
             beta: offset ``β``, dimensionless (spec default 6).
             horizon: number of reference steps ``N ≥ 1`` (the reference has N+1 knots).
@@ -174,11 +182,16 @@ class GoalWeight(LeafSystem):
             # Row G (index -1, no valid goal): yaw 0, symmetry 1.
             self._yaws = np.concatenate([yaws, [0.0]])
             self._symmetries = np.concatenate([symmetries, [1.0]])
+            self._yaw_input = None
+            yaw_after = after
+            if goal_yaw_input:
+                self._yaw_input = self.DeclareVectorInputPort(name="goal_yaws", size=count)
+                yaw_after = after | {self.input_port_ticket(self._yaw_input.get_index())}
             self.DeclareVectorOutputPort(
                 name="nearest_goal_yaw",
                 size=knots,
                 calc=self._calc_goal_yaw,
-                prerequisites_of_calc=after,
+                prerequisites_of_calc=yaw_after,
             )
             self.DeclareVectorOutputPort(
                 name="nearest_goal_symmetry",
@@ -232,7 +245,10 @@ class GoalWeight(LeafSystem):
         output.set_value(self._rotations[index].ravel())
 
     def _calc_goal_yaw(self, context: Context, output: BasicVector) -> None:
-        output.set_value(self._yaws[self._selected(context).index[0]])
+        yaws = self._yaws
+        if self._yaw_input is not None:  # row G (no valid goal) stays 0
+            yaws = np.concatenate([self._yaw_input.Eval(context), [0.0]])
+        output.set_value(yaws[self._selected(context).index[0]])
 
     def _calc_goal_symmetry(self, context: Context, output: BasicVector) -> None:
         output.set_value(self._symmetries[self._selected(context).index[0]])

@@ -54,7 +54,7 @@ from pydrake.systems.framework import (
 from pydrake.systems.primitives import MatrixGain
 
 from maples_drake.base.yaw import tool_yaw
-from maples_drake.model.gripper import Gripper, add_gripper
+from maples_drake.model.gripper import Gripper, add_gripper, tool_mount, with_gripper
 from maples_drake.model.robot import (
     PACKAGE_NAME,
     TOOL_FRAME,
@@ -62,7 +62,6 @@ from maples_drake.model.robot import (
     add_arm,
     add_pick_scene,
     make_parser,
-    with_tool_point,
 )
 from maples_drake.systems.gripper import GripperController
 from maples_drake.systems.velocity_stage import DifferentialIkVelocityStage
@@ -333,7 +332,9 @@ def add_robot(
     gripper_instance = None
     if gripper is not None:
         frame_T = plant.GetFrameByName(arm.tool_frame, instance)
-        gripper_instance = add_gripper(plant, gripper, frame_T=frame_T)
+        gripper_instance = add_gripper(
+            plant, gripper, frame_T=frame_T, X_TA=tool_mount(arm, gripper)
+        )
     blocks: tuple[RigidBody, ...] = ()
     if free_blocks:
         blocks = add_scene_with_free_blocks(plant, offset=arm.scene_offset, block_yaws=block_yaws)
@@ -361,7 +362,7 @@ def add_robot(
     # joints): the simulated plant itself, unless it holds more (fingers, free blocks).
     stage_plant = plant
     if gripper is not None:
-        arm = with_tool_point(arm, gripper.X_AC)
+        arm = with_gripper(arm, gripper)
         stage_plant = arm.plant
     elif plant.num_positions() != plant.num_positions(instance):
         stage_plant = arm.plant

@@ -27,6 +27,11 @@ The grasp rule (all from measurements):
   command still closing (the object slipped out): counted, back to *reach*;
 - *released* when the command opens while holding: back to *reach*.
 
+In yaw mode (``grasp_yaws`` given) the block also writes each slot's grasp yaw on ``goal_yaws``:
+an object's build-time grasp yaw turned by as much as the object has turned about W z since the
+start (its measured yaw on ``object_yaws`` minus ``start_yaws``), so a block knocked round is a
+goal at the yaw it now lies at; the place targets keep theirs.
+
 An object that lies in the ``place_region`` box and is not held counts as placed and is out of
 the goal set while it stays there (one released above the box counts once it has fallen in; one
 knocked out of it is a goal again, where it now lies).
@@ -38,6 +43,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
+from maples_drake.base.yaw import wrap
 from maples_drake.model.goals import GOAL_ROW, goals_vector
 
 #: Phase codes on the ``phase`` output.
@@ -55,14 +61,17 @@ class PickPlacePhase(LeafSystem):
     - ``object_positions`` (B·3, m): where the B pickable objects are (their grasp points);
     - ``tool_position`` (3, m): the tool centre point (between the fingertips);
     - ``gripper_width`` (1, m): the measured finger opening;
-    - ``grip_command`` (1, –): the operator's grip, 0 open … 1 closed.
+    - ``grip_command`` (1, –): the operator's grip, 0 open … 1 closed;
+    - ``object_yaws`` (B, rad; with ``grasp_yaws``): the objects' yaws about W z.
 
     Outputs:
 
     - ``goals`` ((B+P)·7): slots 0..B−1 the objects (valid in the *reach* phase unless placed),
       slots B..B+P−1 the place targets (valid while an object is held);
     - ``phase`` (7): :data:`PHASE_NAMES` — phase code (0 reach, 1 hold), held object (−1 none),
-      and the counts of grasps, releases, drops, closes on nothing and objects placed.
+      and the counts of grasps, releases, drops, closes on nothing and objects placed;
+    - ``goal_yaws`` (B+P, rad; with ``grasp_yaws``): the grasp yaw ψ_g of every slot, objects
+      ``wrap(grasp_yaws[i] + object_yaws[i] − start_yaws[i])``, place targets ``grasp_yaws``.
 
     The state (discrete, updated every ``period`` s) holds the phase, the held object, the time
     the command started closing, the counters, one "placed" flag per object and the last width: a cloned Context
@@ -75,9 +84,11 @@ class PickPlacePhase(LeafSystem):
         - tool_position
         - gripper_width
         - grip_command
+        - object_yaws (with grasp_yaws)
         output_ports:
         - goals
         - phase
+        - goal_yaws (with grasp_yaws)
     """
 
     def __init__(
@@ -93,6 +104,8 @@ class PickPlacePhase(LeafSystem):
         grasp_radius: float = 0.05,
         place_region: tuple[np.ndarray, np.ndarray] | None = None,
         still_width: float = 0.0005,
+        grasp_yaws: np.ndarray | None = None,
+        start_yaws: np.ndarray | None = None,
     ):
         """
         Args:
@@ -111,6 +124,10 @@ class PickPlacePhase(LeafSystem):
                 counts as placed; None = within ``grasp_radius`` of a place goal.
             still_width: the fingers have stopped when the width changed by at most this much
                 (m) since the last update; the width is read only then.
+            grasp_yaws: (B+P,) yaw mode: each slot's grasp yaw at the start (rad); declares
+                ``object_yaws`` and ``goal_yaws``. None: no yaw ports.
+            start_yaws: (B,) the objects' yaws at the start (rad), which ``grasp_yaws`` go
+                with; zeros if None.
         """
         super().__init__()
         place_goals = np.asarray(place_goals, dtype=float).reshape(-1, 3)
@@ -148,6 +165,19 @@ class PickPlacePhase(LeafSystem):
         self.DeclareVectorOutputPort(
             "phase", len(PHASE_NAMES), self._calc_phase, prerequisites_of_calc={self.xd_ticket()}
         )
+        if grasp_yaws is not None:
+            grasp = np.asarray(grasp_yaws, dtype=float).reshape(-1)
+            start = np.zeros(B) if start_yaws is None else np.asarray(start_yaws, float)
+            if grasp.shape != (B + len(place_goals),) or start.shape != (B,):
+                raise ValueError("PickPlacePhase: grasp_yaws is (B+P,), start_yaws (B,)")
+            self._grasp_yaws, self._start_yaws = grasp, start.reshape(-1)
+            self._yaws = self.DeclareVectorInputPort("object_yaws", B)
+            self.DeclareVectorOutputPort(
+                "goal_yaws",
+                B + len(place_goals),
+                self._calc_goal_yaws,
+                prerequisites_of_calc={self._yaws.ticket()},
+            )
 
     @property
     def num_goals(self) -> int:
@@ -216,6 +246,12 @@ class PickPlacePhase(LeafSystem):
         output.set_value(
             goals_vector(positions, None, np.concatenate([valid_objects, valid_place]))
         )
+
+    def _calc_goal_yaws(self, context: Context, output: BasicVector) -> None:
+        turned = np.asarray(self._yaws.Eval(context), dtype=float) - self._start_yaws
+        yaws = self._grasp_yaws.copy()
+        yaws[: self._B] = wrap(yaws[: self._B] + turned)
+        output.set_value(yaws)
 
     def _calc_phase(self, context: Context, output: BasicVector) -> None:
         x = context.get_discrete_state(self._state).value()

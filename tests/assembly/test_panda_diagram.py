@@ -1,5 +1,6 @@
 """The shipped Panda in the whole diagram: every controller on ``diagrams/panda_pick.yaml`` through
-``maples-drake simulate``, and the evaluation's experiments on its robot (``--scenario``).
+``maples-drake simulate``, the evaluation's experiments on its robot (``--scenario``), and pick
+and place with the 2F-85 on its flange.
 
 Success is judged from the log against the goal the synthetic operator was built to reach; turned
 start poses against Franka's published DH table (``support.panda_dh_pose``).
@@ -7,6 +8,7 @@ start poses against Franka's published DH table (``support.panda_dh_pose``).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 
@@ -15,10 +17,17 @@ import pytest
 
 from maples_drake.apps.cli import main
 from maples_drake.assembly import arguments
-from maples_drake.assembly.diagram import intended_goal_index, make_operator_trajectory
+from maples_drake.assembly.diagram import (
+    build_diagram,
+    episode_pick_and_place,
+    intended_goal_index,
+    make_operator_trajectory,
+    simulate,
+)
 from maples_drake.assembly.scenario import load_scenario
 from maples_drake.evaluation import experiments
-from tests.support import PANDA_PICK, panda_dh_pose
+from maples_drake.systems.task_phase import HOLD
+from tests.support import PANDA_PICK, panda_dh_pose, scripted_pick
 
 
 @pytest.fixture(scope="module")
@@ -82,3 +91,51 @@ def test_evaluation_plan_runs_on_the_scenarios_robot(scenario):
         for specs in planned.values()
         for spec in specs
     )
+
+
+# The drop box of models/scene/pick_scene.sdf: centred at (0.10, -0.45), 0.20 m square outside
+# with 0.01 m walls and floor; a 0.05 m block at rest on its floor has its centre 0.035 m up.
+BOX_CENTRE, BOX_INSIDE_HALF, BLOCK, ON_THE_FLOOR = np.array([0.10, -0.45]), 0.09, 0.05, 0.035
+
+
+@pytest.fixture(scope="module")
+def panda_pick_and_place():
+    """The pick-and-place experiment's scenario on the Panda: diagrams/pick_and_place.yaml (the
+    2F-85, the place goal inside the drop box) with panda_pick.yaml's robot: section."""
+    return experiments.default_pick_and_place_scenario(load_scenario(PANDA_PICK))
+
+
+def test_the_grippers_fingers_close_square_to_the_blocks_on_the_panda(panda_pick_and_place):
+    """Drake's own kinematics of the built diagram at home: the line between the two finger
+    bodies runs along W x or W y, square to the blocks' faces, not across their corners (the
+    Panda's flange frame has its x axis at -45°)."""
+    maples = build_diagram(panda_pick_and_place, controller="teleop")
+    plant = maples.robot.plant
+    context = plant.CreateDefaultContext()
+    instance = maples.robot.gripper_instance
+    left, right = (
+        plant.GetBodyByName(name, instance).EvalPoseInWorld(context).translation()
+        for name in ("left_finger", "right_finger")
+    )
+    across = (right - left) / np.linalg.norm(right - left)
+    assert np.max(np.abs(across[:2])) == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("controller", ["mpc", "teleop", "policy"])
+def test_the_panda_places_a_block_in_the_box(panda_pick_and_place, controller):
+    """A scripted pick of block 1 carried over the box's wall at 0.20 m and let go inside it:
+    the Panda's pads hold the block across two faces (the width is the block's 0.05 m, not its
+    0.064-0.071 m across the corners, which slipped out on the way), and the block ends at rest
+    on the box's floor."""
+    scenario = copy.deepcopy(panda_pick_and_place)
+    scenario.duration = 10.5
+    operator = scripted_pick(scenario, carry_height=0.20)
+    log = simulate(build_diagram(scenario, controller=controller, operator=operator)).log
+    metrics = episode_pick_and_place(log, scenario)
+    first = metrics["objects"][0]
+    assert first["picked"] and first["placed"] and first["dropped"] == 0, first
+    held = log.phase[:, 0] == HOLD
+    assert np.abs(log.gripper_width[held] - BLOCK).max() < 0.002  # face to face
+    end = log.objects[-1, 0]
+    assert np.all(np.abs(end[:2] - BOX_CENTRE) < BOX_INSIDE_HALF - BLOCK / 2)
+    assert end[2] == pytest.approx(ON_THE_FLOOR, abs=0.003)

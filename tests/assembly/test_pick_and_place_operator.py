@@ -103,3 +103,34 @@ def test_the_rotated_scene_turns_the_free_blocks_and_gives_the_phase_their_grasp
     # Out of yaw mode the same file's blocks stand as the scene file has them.
     scenario.yaw.enabled = False
     assert arguments.free_block_yaws(scenario) is None
+
+
+def test_a_block_turned_after_the_build_is_a_goal_at_its_new_grasp_yaw():
+    """The rotated scene with block 2 turned by a further 30° (a knock) before the first step:
+    the phase's goal yaws and the goal weight's input carry 25°, −5°, 40°, −20° (the file's yaws,
+    block 2's turned), the place goal 0."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.systems.analysis import Simulator
+
+    from maples_drake.assembly.diagram import build_diagram
+
+    scenario = load_scenario(REPO / "diagrams" / "pick_and_place_rotated.yaml")
+    scenario.duration = 0.1
+    maples = build_diagram(scenario, controller="teleop")
+    simulator = Simulator(maples.diagram)
+    root = simulator.get_mutable_context()
+    plant = maples.robot.plant
+    plant_context = plant.GetMyMutableContextFromRoot(root)
+    block = maples.robot.blocks[1]
+    X_WB = block.EvalPoseInWorld(plant_context)
+    knocked = RigidTransform(RollPitchYaw(0.0, 0.0, np.radians(-35.0 + 30.0)), X_WB.translation())
+    plant.SetFreeBodyPose(plant_context, block, knocked)
+    simulator.Initialize()
+    simulator.AdvanceTo(2 * scenario.control_period)
+    phase = maples.diagram.GetSubsystemByName("goals")
+    weight = maples.diagram.GetSubsystemByName("goal_weight")
+    expected = np.radians([25.0, -5.0, 40.0, -20.0, 0.0])
+    seen = phase.GetOutputPort("goal_yaws").Eval(phase.GetMyContextFromRoot(root))
+    np.testing.assert_allclose(seen, expected, atol=np.radians(0.5))  # contact settles it
+    given = weight.GetInputPort("goal_yaws").Eval(weight.GetMyContextFromRoot(root))
+    np.testing.assert_array_equal(given, seen)

@@ -300,3 +300,33 @@ def test_each_knot_gets_its_nearest_goals_grasp(points, valid):
             continue
         j = int(np.argmin(distances))
         assert (yaws[i], symmetries[i]) == (YAWS[j], SYMMETRIES[j])
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.lists(st.lists(st.floats(-0.2, 0.8), min_size=3, max_size=3), min_size=6, max_size=6),
+    st.lists(st.booleans(), min_size=3, max_size=3),
+    st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+)
+def test_a_goal_yaws_input_gives_each_knot_the_yaw_of_its_nearest_goal_now(points, valid, now):
+    """With ``goal_yaw_input`` the grasp yaw per knot is the input's entry of the nearest valid
+    goal (found by hand), not the constructor's; the symmetry stays the constructor's."""
+    dut = GoalWeight(
+        num_goals=3, alpha=ALPHA, beta=BETA, horizon=5, dt=DT, yaw=True,
+        goal_yaws=YAWS, goal_symmetries=SYMMETRIES, goal_yaw_input=True,
+    )  # fmt: skip
+    context = dut.CreateDefaultContext()
+    x_ref = np.array(points)
+    fix(dut, context, x_ref, GOALS, valid=valid)
+    dut.GetInputPort("goal_yaws").FixValue(context, now)
+    yaws = dut.GetOutputPort("nearest_goal_yaw").Eval(context)
+    symmetries = dut.GetOutputPort("nearest_goal_symmetry").Eval(context)
+    for i, x in enumerate(x_ref):
+        if not any(valid):
+            assert (yaws[i], symmetries[i]) == (0.0, 1.0)
+            continue
+        distances = [
+            math.dist(x, g) if ok else math.inf for g, ok in zip(GOALS, valid, strict=True)
+        ]
+        j = int(np.argmin(distances))
+        assert (yaws[i], symmetries[i]) == (now[j], SYMMETRIES[j])

@@ -220,3 +220,40 @@ def test_the_width_is_read_only_once_the_fingers_have_stopped():
     assert step(0.0505) == REACH  # met the block: 26.5 mm in the last period
     assert step(0.0505) == HOLD  # stopped: read
     assert b.phase()["held"] == 0  # block 0, under the tool
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3),
+    st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3),
+    st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3),
+    st.floats(-3.1, 3.1),
+)
+def test_a_blocks_grasp_yaw_turns_as_far_as_the_block_has_turned(grasp, start, now, place):
+    """``goal_yaws``: each object's grasp yaw plus how far it has turned about W z since the
+    start (a rotation's composition about one axis, compared on the circle), the place target's
+    unchanged; without ``grasp_yaws`` the block has neither yaw port."""
+    dut = PickPlacePhase(
+        num_objects=len(BLOCKS),
+        place_goals=BOX,
+        period=PERIOD,
+        closed_width=CLOSED,
+        grasp_yaws=[*grasp, place],
+        start_yaws=start,
+    )
+    context = dut.CreateDefaultContext()
+    dut.GetInputPort("object_positions").FixValue(context, BLOCKS.reshape(-1))
+    dut.GetInputPort("object_yaws").FixValue(context, now)
+    yaws = dut.GetOutputPort("goal_yaws").Eval(context)
+    for i in range(len(BLOCKS)):
+        turned = (
+            RollPitchYaw(0, 0, now[i]).ToRotationMatrix()
+            @ RollPitchYaw(0, 0, -start[i]).ToRotationMatrix()
+        )
+        expected = (turned @ RollPitchYaw(0, 0, grasp[i]).ToRotationMatrix()).matrix()
+        got = RollPitchYaw(0, 0, yaws[i]).ToRotationMatrix().matrix()
+        np.testing.assert_allclose(got, expected, atol=1e-9)
+        assert -np.pi < yaws[i] <= np.pi
+    assert yaws[-1] == place
+    plain = PickPlacePhase(num_objects=1, place_goals=BOX, period=PERIOD, closed_width=CLOSED)
+    assert not plain.HasInputPort("object_yaws") and not plain.HasOutputPort("goal_yaws")
