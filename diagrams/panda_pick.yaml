@@ -1,17 +1,22 @@
 # The paper's pick task (section IV-A) on a second arm: a Franka Emika Panda (7 joints, no hand)
 # written from published parameters (models/panda/panda.urdf). Everything but the robot: section
 # is pick_four_blocks.yaml's; the goals are the four blocks of the pick scene, which lies under the
-# arm's home tool position as it does for the UR5.
+# arm's home tool position as it does for the UR5 (here 0.10 m further out: see home_positions).
 # Units: metres, seconds, radians unless a name ends in _deg.
 name: panda_pick
 robot:
   model: package://maples_drake_models/panda/panda.urdf
   base_frame: panda_link0     # welded to the world origin, on the table top (z = 0)
   tool_frame: panda_link8     # the flange frame F (Franka's documentation), z out of the flange
-  # The flange pointing down 0.30 m above (0.45, 0, 0), its x axis at -45 deg as in Franka's
+  # The flange pointing down 0.30 m above (0.55, 0, 0), its x axis at -45 deg as in Franka's
   # "ready" pose [0, -pi/4, 0, -3pi/4, 0, pi/2, pi/4]: q1 = q3 = q5 = 0, q6 = q2 - q4 (down),
   # q7 = pi/4, and (q2, q4) solved by Newton's method on the flange position (elbow up).
-  home_positions: [0.0, -0.07968777354644349, 0.0, -2.544071458396842, 0.0, 2.4643836848503984,
+  # 0.55 m, not the UR5's 0.45 m: the pick scene follows the home (shifted by +0.10 m in x), and
+  # laid under a 0.45 m home the carry from block 4 to the drop box passed 0.25-0.28 m from the
+  # base axis, where the Panda's elbow (joint 4, -3.07 rad limit) is at its limit with the tool
+  # down 0.20 m above the table: the tool stopped dead there (docs/pick_and_place.md, "On the
+  # Panda"). From 0.55 m every straight carry keeps 0.33 rad from every limit.
+  home_positions: [0.0, 0.18087444571993036, 0.0, -2.202270153212548, 0.0, 2.3831445989324784,
                    0.7853981633974483]
   # stiffness, damping: empty = M_ii(home) w^2 and 2 M_ii(home) w with w = servo_frequency.
   # Faster servos than the UR5's 50 rad/s: the model has no reflected rotor inertia, so the

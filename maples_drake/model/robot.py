@@ -25,8 +25,8 @@ UR5's frame names:
 - The pick scene (table, blocks, drop box) is laid out for a home tool position 0.45 m in front of
   the base (:data:`PICK_SCENE_HOME_XY`); for another arm it is shifted horizontally by
   ``p_WT_home.xy − (0.45, 0)`` (:attr:`Arm.scene_offset`), so the blocks lie under its home as
-  they do for the UR5 (zero shift for the UR5 and the shipped Panda, whose homes are at that
-  point).
+  they do for the UR5 (zero shift for the UR5; +0.10 m in x for the shipped Panda, whose home is
+  0.55 m out so that the scene lies inside its workspace).
 - Joint position and velocity limits and joint inertias (``M(q_home)``'s diagonal, reflected rotor
   inertia included) come from the model; a joint without an actuator in the file gets one.
 - A goal is reachable when the tool can be placed there at the home orientation within the joint

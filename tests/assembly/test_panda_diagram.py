@@ -93,8 +93,9 @@ def test_evaluation_plan_runs_on_the_scenarios_robot(scenario):
     )
 
 
-# The drop box of models/scene/pick_scene.sdf: centred at (0.10, -0.45), 0.20 m square outside
-# with 0.01 m walls and floor; a 0.05 m block at rest on its floor has its centre 0.035 m up.
+# The drop box of models/scene/pick_scene.sdf: centred at (0.10, -0.45) for a home tool position
+# at (0.45, 0), 0.20 m square outside with 0.01 m walls and floor; a 0.05 m block at rest on its
+# floor has its centre 0.035 m up.
 BOX_CENTRE, BOX_INSIDE_HALF, BLOCK, ON_THE_FLOOR = np.array([0.10, -0.45]), 0.09, 0.05, 0.035
 
 
@@ -137,5 +138,27 @@ def test_the_panda_places_a_block_in_the_box(panda_pick_and_place, controller):
     held = log.phase[:, 0] == HOLD
     assert np.abs(log.gripper_width[held] - BLOCK).max() < 0.002  # face to face
     end = log.objects[-1, 0]
-    assert np.all(np.abs(end[:2] - BOX_CENTRE) < BOX_INSIDE_HALF - BLOCK / 2)
+    # The scene lies under the home tool position (Franka's DH product), as under the UR5's.
+    box = BOX_CENTRE + panda_dh_pose(scenario.robot.home_positions)[:2, 3] - [0.45, 0.0]
+    assert np.all(np.abs(end[:2] - box) < BOX_INSIDE_HALF - BLOCK / 2)
     assert end[2] == pytest.approx(ON_THE_FLOOR, abs=0.003)
+
+
+def test_the_pick_and_place_files_goals_move_with_the_scene_on_the_panda(panda_pick_and_place):
+    """The experiment files write their place goal and (rotated scene) grasp points in W for the
+    UR5's scene; on the Panda they move with its scene, by its home's offset from (0.45, 0)
+    (Franka's DH product), and so still lie over the drop box and on the blocks."""
+    home = panda_dh_pose(panda_pick_and_place.robot.home_positions)[:3, 3]
+    shift = np.array([home[0] - 0.45, home[1], 0.0])
+    ur5 = experiments.default_pick_and_place_scenario()
+    np.testing.assert_allclose(
+        arguments.place_goals(panda_pick_and_place), arguments.place_goals(ur5) + shift, atol=1e-12
+    )
+    rotated = experiments.default_pick_and_place_yaw_scenario(load_scenario(PANDA_PICK))
+    on_ur5 = experiments.default_pick_and_place_yaw_scenario()
+    np.testing.assert_allclose(
+        arguments.goal_positions(rotated), arguments.goal_positions(on_ur5) + shift, atol=1e-12
+    )
+    lower, upper = arguments.place_region(panda_pick_and_place)
+    place = arguments.place_goals(panda_pick_and_place)[0]
+    assert np.all(place[:2] > lower[:2]) and np.all(place[:2] < upper[:2])

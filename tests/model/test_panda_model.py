@@ -66,10 +66,11 @@ def test_limits_and_masses_are_the_published_ones(panda):
 def test_home_points_the_flange_down_above_the_blocks(panda):
     X = panda_dh_pose(panda.home_positions)
     np.testing.assert_allclose(X[:3, 2], [0.0, 0.0, -1.0], atol=1e-12)  # flange z down
-    np.testing.assert_allclose(X[:3, 3], [0.45, 0.0, 0.30], atol=1e-12)
+    np.testing.assert_allclose(X[:3, 3], [0.55, 0.0, 0.30], atol=1e-12)
     np.testing.assert_allclose(panda.p_WT_home, X[:3, 3], atol=1e-12)
     np.testing.assert_allclose(panda.R_WT_home.matrix(), X[:3, :3], atol=1e-12)
-    np.testing.assert_allclose(panda.scene_offset, 0.0, atol=1e-12)  # the UR5's pick scene
+    # The UR5's pick scene, 0.10 m further out: within the Panda's reach along every carry.
+    np.testing.assert_allclose(panda.scene_offset, [0.10, 0.0, 0.0], atol=1e-12)
 
 
 def test_home_tool_position_is_the_forward_kinematics_of_any_home(tmp_path):
@@ -143,9 +144,10 @@ def test_default_gains_are_the_servo_law_of_the_home_inertias(panda, name):
 
 
 def test_each_block_is_reachable_with_the_flange_down(panda):
-    """The IK of each goal at the home orientation, checked with the DH product."""
+    """The IK of each goal at the home orientation, checked with the DH product (the blocks of
+    the pick scene, which lies 0.10 m further out for the Panda)."""
     goals = arguments.goal_positions(load_scenario(PANDA_PICK))
-    np.testing.assert_allclose(goals, robot.pick_goals(), atol=1e-12)
+    np.testing.assert_allclose(goals, robot.pick_goals() + [0.10, 0.0, 0.0], atol=1e-12)
     for goal in goals:
         q = panda.solve_ik(goal)
         assert q is not None
