@@ -162,3 +162,28 @@ def test_the_pick_and_place_files_goals_move_with_the_scene_on_the_panda(panda_p
     lower, upper = arguments.place_region(panda_pick_and_place)
     place = arguments.place_goals(panda_pick_and_place)[0]
     assert np.all(place[:2] > lower[:2]) and np.all(place[:2] < upper[:2])
+
+
+def test_every_carry_to_the_box_stays_clear_of_the_pandas_joint_limits(panda_pick_and_place):
+    """Along the straight line at the carry height (0.20 m) from over each block to over the
+    place goal, followed continuously (each point's IK started from the last, checked with
+    Franka's DH product), every joint keeps 0.2 rad from its limits. Under a 0.45 m home the
+    elbow came within 0.16 rad on block 4's line, and a hand's few centimetres of curve took it
+    to the limit, where the tool stopped."""
+    scenario = panda_pick_and_place
+    arm = arguments.tool_arm(scenario)
+    flange = arguments.arm(scenario.robot)
+    X_FT = flange.tool_pose(arm.home_positions).inverse() @ arm.tool_pose(arm.home_positions)
+    lower, upper = arm.position_lower, arm.position_upper
+    place = arguments.place_goals(scenario)[0]
+    height = scenario.operator.synthetic.carry_height
+    for block in arguments.goal_positions(scenario):
+        q = arm.home_positions
+        start, end = np.array([*block[:2], height]), np.array([*place[:2], height])
+        for s in np.linspace(0.0, 1.0, 21):
+            target = start + s * (end - start)
+            q = arm.solve_ik(target, starts=[q], random_starts=0)
+            assert q is not None, target
+            X = panda_dh_pose(q) @ X_FT.GetAsMatrix4()  # the TCP by Franka's DH product
+            np.testing.assert_allclose(X[:3, 3], target, atol=1e-8)
+            assert np.min(np.minimum(q - lower, upper - q)) > 0.2, (target, q)
