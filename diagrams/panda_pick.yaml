@@ -18,7 +18,8 @@ robot:
   # Panda"). From 0.55 m every straight carry keeps 0.33 rad from every limit.
   home_positions: [0.0, 0.18087444571993036, 0.0, -2.202270153212548, 0.0, 2.3831445989324784,
                    0.7853981633974483]
-  # stiffness, damping: empty = M_ii(home) w^2 and 2 M_ii(home) w with w = servo_frequency.
+  # stiffness, damping: empty = M_ii(home) w^2 and 2 M_ii(home) w with w = servo_frequency
+  # (M_ii with a gripper: section's gripper on the flange when the scenario has one).
   # Faster servos than the UR5's 50 rad/s: the model has no reflected rotor inertia, so the
   # Panda's joints are strongly coupled and at 50 rad/s the tool overshoots a speed step by ~11 %
   # (the evaluation then allowed 10 %, now 15 %); at 100 rad/s by ~6 %, as the UR5 does at 50.

@@ -29,7 +29,7 @@ from maples_drake.assembly.schema import (
 from maples_drake.base.errors import InputError
 from maples_drake.model.bags import FrameTransform
 from maples_drake.model.goals import ConstantVelocityGoals, GoalMotion, read_goals_csv
-from maples_drake.model.gripper import Gripper, load_gripper, with_gripper
+from maples_drake.model.gripper import Gripper, carried_joint_inertias, load_gripper, with_gripper
 from maples_drake.model.robot import (
     Arm,
     block_centres,
@@ -115,10 +115,18 @@ def home_tool_position(robot: RobotConfig) -> np.ndarray:
     return arm(robot).p_WT_home.copy()
 
 
-def servo_gains(robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+def servo_gains(
+    robot: RobotConfig, gripper_config: GripperConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(stiffness (n,) N m/rad, damping (n,) N m s/rad): the given ones or the defaults derived
-    from the model at ``robot.servo_frequency``."""
-    default_kp, default_kd = arm(robot).default_gains(robot.servo_frequency)
+    from the model at ``robot.servo_frequency``, for the inertias the joints see at home with
+    the gripper of ``gripper_config`` on the flange
+    (:func:`~maples_drake.model.gripper.carried_joint_inertias`; the shipped UR5 keeps its
+    tuned gains)."""
+    the_arm = arm(robot)
+    carried = gripper(gripper_config)
+    inertias = None if carried is None else carried_joint_inertias(the_arm, carried)
+    default_kp, default_kd = the_arm.default_gains(robot.servo_frequency, inertias)
     kp = np.array(robot.stiffness, dtype=float) if robot.stiffness else default_kp
     kd = np.array(robot.damping, dtype=float) if robot.damping else default_kd
     return kp, kd

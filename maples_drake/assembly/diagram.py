@@ -139,7 +139,7 @@ def add_scenario_robot(
         InputError: a bad ``robot:`` setting (see :func:`~maples_drake.assembly.arguments.arm`).
     """
     config = scenario.robot
-    stiffness, damping = arguments.servo_gains(config)
+    stiffness, damping = arguments.servo_gains(config, scenario.gripper)
     return add_robot(
         builder,
         arm=arguments.arm(config),

@@ -347,7 +347,8 @@ class RobotConfig:
     stiffness: list[float] = field(default_factory=list)
     """PD proportional gains of the joint actuators (N m/rad), one per joint. Empty = ``M_ii ω²``
     with ``M_ii`` the diagonal of the mass matrix at the home pose (reflected rotor inertia
-    included) and ω = ``servo_frequency``; for the shipped UR5 its tuned
+    included; with the scenario's ``gripper:`` on the flange, open) and ω = ``servo_frequency``;
+    for the shipped UR5 its tuned
     [4000, 4000, 2000, 300, 250, 250] (:data:`maples_drake.model.robot.UR5_STIFFNESS`)."""
 
     damping: list[float] = field(default_factory=list)

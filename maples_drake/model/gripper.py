@@ -326,6 +326,35 @@ def with_gripper(arm: Arm, gripper: Gripper) -> Arm:
     return with_tool_point(arm, tool_mount(arm, gripper) @ gripper.X_AC)
 
 
+@functools.cache
+def carried_joint_inertias(arm: Arm, gripper: Gripper) -> np.ndarray:
+    """(n,) kg m²: the diagonal of the mass matrix at home of the arm with ``gripper`` welded on
+    by :func:`tool_mount` (cached): the inertia each joint's servo moves when the arm carries it.
+    On the shipped Panda the 2F-85 raises them by 16 to 117 % (joint 6 the most)."""
+    plant = MultibodyPlant(time_step=0.0)
+    is_url = "://" in arm.model
+    parser = make_parser(plant, dict(arm.packages))
+    (instance,) = (
+        parser.AddModels(url=arm.model) if is_url else parser.AddModels(file_name=arm.model)
+    )
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(arm.base_frame, instance))
+    frame_T = plant.GetFrameByName(arm.tool_frame, instance)
+    finger_instance = _parse(plant, gripper.model, dict(gripper.packages))
+    plant.WeldFrames(
+        frame_T,
+        plant.GetFrameByName(gripper.attach_frame, finger_instance),
+        tool_mount(arm, gripper),
+    )
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, instance, arm.home_positions)
+    for name in gripper.finger_joints:  # open, as at the start
+        plant.GetJointByName(name, finger_instance).set_translation(context, gripper.max_width / 2)
+    joints = [plant.get_joint(j) for j in plant.GetJointIndices(instance)]
+    columns = [j.velocity_start() for j in joints if j.num_velocities() == 1]
+    return np.diag(plant.CalcMassMatrix(context))[columns].copy()
+
+
 def add_gripper(
     plant: MultibodyPlant,
     gripper: Gripper,

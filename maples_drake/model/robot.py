@@ -343,13 +343,19 @@ class Arm:
             ]
         )
 
-    def default_gains(self, frequency: float) -> tuple[np.ndarray, np.ndarray]:
+    def default_gains(
+        self, frequency: float, joint_inertias: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(stiffness (n,) N m/rad, damping (n,) N m s/rad): ``M_ii ω²`` and ``2 M_ii ω`` (critical
         damping of each joint's servo with the inertia it sees at home) for ω = ``frequency``
-        rad/s; the tuned :data:`UR5_STIFFNESS`, :data:`UR5_DAMPING` for the shipped UR5."""
+        rad/s; the tuned :data:`UR5_STIFFNESS`, :data:`UR5_DAMPING` for the shipped UR5.
+        ``joint_inertias`` (n,) kg m² replace :attr:`joint_inertias` as ``M_ii``: the inertias
+        with what the arm carries (a gripper,
+        :func:`maples_drake.model.gripper.carried_joint_inertias`)."""
         if self.is_shipped_ur5:
             return np.array(UR5_STIFFNESS), np.array(UR5_DAMPING)
-        return self.joint_inertias * frequency**2, 2.0 * self.joint_inertias * frequency
+        M = self.joint_inertias if joint_inertias is None else np.asarray(joint_inertias, float)
+        return M * frequency**2, 2.0 * M * frequency
 
     def tool_pose(self, q: np.ndarray) -> RigidTransform:
         """``X_WT`` at joint positions ``q`` (n,) rad."""

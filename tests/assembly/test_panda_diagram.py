@@ -187,3 +187,27 @@ def test_every_carry_to_the_box_stays_clear_of_the_pandas_joint_limits(panda_pic
             X = panda_dh_pose(q) @ X_FT.GetAsMatrix4()  # the TCP by Franka's DH product
             np.testing.assert_allclose(X[:3, 3], target, atol=1e-8)
             assert np.min(np.minimum(q - lower, upper - q)) > 0.2, (target, q)
+
+
+def test_the_pandas_servos_are_critically_damped_for_the_gripper_they_carry(panda_pick_and_place):
+    """The PD gains installed on the simulated plant's arm actuators are ``M_ii ω²`` and
+    ``2 M_ii ω`` with ``M_ii`` Drake's mass matrix of that plant (arm, mounted 2F-85, blocks) at
+    home: each servo is critically damped for what it moves, the gripper included (16-117 %
+    more than the bare arm's, which left the tool overshooting the speed limit by up to 17 %)."""
+    maples = build_diagram(panda_pick_and_place, controller="teleop")
+    plant, arm = maples.robot.plant, maples.robot.instance
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm, panda_pick_and_place.robot.home_positions)
+    for name in ("left_finger_joint", "right_finger_joint"):  # open, as at the start
+        joint = plant.GetJointByName(name, maples.robot.gripper_instance)
+        joint.set_translation(context, panda_pick_and_place.gripper.max_width / 2)
+    M = plant.CalcMassMatrix(context)
+    omega = panda_pick_and_place.robot.servo_frequency
+    bare = arguments.arm(panda_pick_and_place.robot).joint_inertias
+    for index in plant.GetJointActuatorIndices(arm):
+        actuator = plant.get_joint_actuator(index)
+        i = actuator.joint().velocity_start()
+        gains = actuator.get_controller_gains()
+        assert gains.p == pytest.approx(M[i, i] * omega**2, rel=1e-9)
+        assert gains.d == pytest.approx(2 * M[i, i] * omega, rel=1e-9)
+        assert M[i, i] > 1.1 * bare[actuator.joint().velocity_start()]
