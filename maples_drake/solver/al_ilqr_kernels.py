@@ -170,7 +170,9 @@ class Cost(NamedTuple):
 
     Attributes:
         x0: (NX,). u_ref: (N, NX). H: (N+1, NX, NX). b: (N+1, NX). k: (N+1,). R: (NX, NX).
-        dt: step (s).
+        dt: step (s). inv_dt, inv_dt2: ``1/dt`` and ``1/dt²``, and Rs: (NX, NX) ``2R/dt²`` (the
+        control Hessian in z), computed once per problem (:func:`problem_cost`): the kernels
+        multiply by them instead of dividing in every block.
     """
 
     x0: np.ndarray
@@ -180,6 +182,9 @@ class Cost(NamedTuple):
     k: np.ndarray
     R: np.ndarray
     dt: float
+    inv_dt: float
+    inv_dt2: float
+    Rs: np.ndarray
 
 
 class Iterate(NamedTuple):
@@ -207,7 +212,9 @@ class Newton(NamedTuple):
         ``O[j] = A[z_{j+1}, z_j]``. L, Sinv: (N, NX, NX) Schur complements' Cholesky factors and
         inverses. W: (max(N−1, 1), NX, NX) ``S_{j+1}⁻¹ O_j``. g_u, h_u: (N, NX) the control
         terms' gradient and diagonal Hessian. y: (N, NX), block: (NX, NX), column: (NX,)
-        scratch of the factorisation and the solves.
+        scratch of the factorisation and the solves. plain: (1,) bool, whether L, Sinv, W
+        factor the cost's own Hessian (no constraint term in the system last factored: what
+        :func:`report` factors when no multiplier is positive, so it reuses them).
     """
 
     g: np.ndarray
@@ -221,6 +228,7 @@ class Newton(NamedTuple):
     y: np.ndarray
     block: np.ndarray
     column: np.ndarray
+    plain: np.ndarray
 
 
 class Reduced(NamedTuple):
@@ -294,7 +302,8 @@ class Workspace(NamedTuple):
         (``projection``: the active-set fallback's). reduced: the projection's Riccati scratch.
         step: (N, NX) the Newton step. every_s (N, S), every_u (N, NB): all True; ones (S,):
         for the KKT check. scale: (S,) per-constraint penalty factors. rho: (S + NB,) the
-        projection's ρ. H (N+1, NX, NX), b (N+1, NX), k (N+1,): the problem's :class:`Cost`.
+        projection's ρ. H (N+1, NX, NX), b (N+1, NX), k (N+1,), Rs (NX, NX): the problem's
+        :class:`Cost`.
     """
 
     it: Iterate
@@ -314,6 +323,7 @@ class Workspace(NamedTuple):
     H: np.ndarray
     b: np.ndarray
     k: np.ndarray
+    Rs: np.ndarray
 
 
 # =============================================================================================
@@ -322,10 +332,16 @@ class Workspace(NamedTuple):
 
 #: The compiler settings of every kernel: cached on disk, IEEE arithmetic, no GIL, and numpy's
 #: error model (a division by zero gives inf or NaN, which the checks report, instead of raising).
-jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", _nrt=True)
 #: The same for the small functions called in the innermost loops, inlined where they are called
 #: (numba's IR inlining: no call, and no reference counting of the arrays passed).
 inline = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
+#: The same without reference counting, for the kernels that create no array: they only read and
+#: write arrays their callers own for the whole solve (the workspace, the problem data, the
+#: results), so counting references to them buys nothing, and the counting (an atomic update of
+#: every array in a structure passed, on entry and on exit of every call) was a third of the time
+#: of a short solve (measured with perf on N = 20).
+hot = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", _nrt=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -349,7 +365,7 @@ def positive_part(t):
     return t
 
 
-@jit
+@hot
 def abs_max(a):
     """``max |a|`` over a 2-D array, NaN-propagating."""
     worst = 0.0
@@ -359,10 +375,19 @@ def abs_max(a):
     return worst
 
 
-@jit
+@inline
+def copy_array(source, target):
+    """``target[...] = source`` for C-contiguous arrays of one shape, element by element (numba's
+    slice assignment may copy through a temporary array)."""
+    s, t = source.flat, target.flat
+    for i in range(source.size):
+        t[i] = s[i]
+
+
+@hot
 def all_finite(a):
     """True when no entry of the (C-contiguous) array is NaN or infinite."""
-    for v in a.ravel():
+    for v in a.flat:
         if not np.isfinite(v):
             return False
     return True
@@ -373,7 +398,7 @@ def all_finite(a):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def cholesky(A, L, j):
     """``L[j] L[j]ᵀ = A`` for an NX×NX symmetric block A; False if A is not positive definite
     (``L[j]`` is then partly written)."""
@@ -432,7 +457,7 @@ def dot_row(M, j, i, v, k):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def factor(newton):
     """Block Cholesky of the block-tridiagonal matrix (``newton.D``, ``newton.O``), eliminating
     the last knot first.
@@ -455,13 +480,25 @@ def factor(newton):
                 S[r, c] = acc
         if not cholesky(S, L, j):
             return False
+        # S⁻¹ = L⁻ᵀ L⁻¹, with the triangular inverse T = L⁻¹ in S (no longer needed): one
+        # division per diagonal entry, the rest products.
+        T = S
+        for i in range(NX):
+            col[i] = 1.0 / L[j, i, i]
         for c in range(NX):
-            for i in range(NX):
-                col[i] = 0.0
-            col[c] = 1.0
-            cholesky_solve(L, j, col, col)
-            for r in range(NX):
-                Sinv[j, r, c] = col[r]
+            T[c, c] = col[c]
+            for r in range(c + 1, NX):
+                acc = L[j, r, c] * T[c, c]
+                for m in range(c + 1, r):
+                    acc += L[j, r, m] * T[m, c]
+                T[r, c] = -acc * col[r]
+        for r in range(NX):
+            for c in range(r, NX):
+                acc = T[c, r] * T[c, c]
+                for m in range(c + 1, NX):
+                    acc += T[m, r] * T[m, c]
+                Sinv[j, r, c] = acc
+                Sinv[j, c, r] = acc
         if j > 0:  # W[j-1] = S_j⁻¹ O[j-1]
             for r in range(NX):
                 for c in range(NX):
@@ -472,7 +509,7 @@ def factor(newton):
     return True
 
 
-@jit
+@hot
 def block_solve(newton, r, out):
     """Solves the factored system for one right-hand side r (N, NX) into out (N, NX)."""
     Sinv, W, O, y = newton.Sinv, newton.W, newton.O, newton.y
@@ -650,7 +687,7 @@ def subtract_state_curvature(cons, m, coef, D, j):
         subtract_ellipsoid_curvature(cons, m - K, coef, D, j)
 
 
-@jit
+@hot
 def penalty_scales(cons, ellipsoid_penalty_scale, out):
     """Per-constraint penalty factors (S,), in the ALTRO manner normalising ``μ ‖∇c‖²``: 1 for a
     unit-normal plane, ``scale · min(r)² / 4`` for an ellipsoid (``‖∇c‖ ≈ 2/r`` on its surface)."""
@@ -667,7 +704,7 @@ def penalty_scales(cons, ellipsoid_penalty_scale, out):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def evaluate(cons, it):
     """The constraint values of the iterate ``it`` (its z and u) into ``it.c_s``, ``it.c_u``."""
     z, u, c_s, c_u = it.z, it.u, it.c_s, it.c_u
@@ -683,7 +720,7 @@ def evaluate(cons, it):
                 c_u[j, NX + i] = -u[j, i] - u_max
 
 
-@jit
+@hot
 def activate(c, lam, active):
     """ALTRO: a penalty term acts where ``c ≥ 0`` or ``λ > 0``. Returns the number active."""
     count = 0
@@ -695,7 +732,7 @@ def activate(c, lam, active):
     return count
 
 
-@jit
+@hot
 def max_violation(cons, it):
     """Largest ``max(c, 0)`` of the iterate (NaN if any constraint value is NaN)."""
     c_s, c_u = it.c_s, it.c_u
@@ -771,6 +808,7 @@ def newton_scratch(N):
         y=np.empty((N, NX)),
         block=np.empty((NX, NX)),
         column=np.empty(NX),
+        plain=np.zeros(1, dtype=np.bool_),
     )
 
 
@@ -843,6 +881,7 @@ def workspace(N, S):
         H=np.empty((N + 1, NX, NX)),
         b=np.empty((N + 1, NX)),
         k=np.empty(N + 1),
+        Rs=np.empty((NX, NX)),
     )
 
 
@@ -851,7 +890,7 @@ def workspace(N, S):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def quadratic_cost(problems, p, H, b, k):
     """The state cost of eq. 1 per knot as ``½ xᵀ H x − bᵀ x + k``: ``H = 2(w Q + (1 − w) P̃)``,
     ``b = 2(w Q x_d + (1 − w) P̃ g*)``, ``k = w x_dᵀQx_d + (1−w) g*ᵀP̃g*`` (problem p)."""
@@ -880,17 +919,31 @@ def quadratic_cost(problems, p, H, b, k):
 
 
 @jit
+def problem_cost(problems, p, ws):
+    """Problem p's :class:`Cost`, in the workspace's arrays (``ws.H``, ``ws.b``, ``ws.k``,
+    ``ws.Rs``)."""
+    quadratic_cost(problems, p, ws.H, ws.b, ws.k)
+    dt, R = problems.dt, problems.R
+    inv_dt = 1.0 / dt
+    inv_dt2 = 1.0 / (dt * dt)
+    for r in range(NX):
+        for c in range(NX):
+            ws.Rs[r, c] = 2.0 * R[r, c] * inv_dt2
+    return Cost(problems.x0[p], problems.u_ref[p], ws.H, ws.b, ws.k, R, dt, inv_dt, inv_dt2, ws.Rs)
+
+
+@hot
 def controls(cost, it):
     """``it.u`` from ``it.z``: ``u_j = (z_j − z_{j−1})/dt``, ``z_{−1} = x0``."""
-    z, u, x0, dt = it.z, it.u, cost.x0, cost.dt
+    z, u, x0, inv_dt = it.z, it.u, cost.x0, cost.inv_dt
     for i in range(NX):
-        u[0, i] = (z[0, i] - x0[i]) / dt
+        u[0, i] = (z[0, i] - x0[i]) * inv_dt
     for j in range(1, z.shape[0]):
         for i in range(NX):
-            u[j, i] = (z[j, i] - z[j - 1, i]) / dt
+            u[j, i] = (z[j, i] - z[j - 1, i]) * inv_dt
 
 
-@jit
+@hot
 def merit(cost, cons, scale, it, lam, mu):
     """``L_A`` at the iterate, without the constant knot-0 term."""
     z, u, c_s, c_u, act_s, act_u = it.z, it.u, it.c_s, it.c_u, it.act_s, it.act_u
@@ -921,7 +974,7 @@ def merit(cost, cons, scale, it, lam, mu):
     return value
 
 
-@jit
+@hot
 def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
     """Gradient ``nw.g`` (N, NX) of ``L_A`` over the terms ``it.act_*`` (or of J alone, with
     ``cost_only``) and its Hessian blocks ``nw.D``, ``nw.O``.
@@ -929,9 +982,17 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
     Exact for linear constraints and the speed box; a curved constraint adds ``μ s ∇c∇cᵀ`` and,
     with ``curvature``, ``(λ + μ s c) ∇²c`` (negative for an ellipsoid). With μ = 0 and every term
     active, g is the gradient of the Lagrangian ``J + λᵀc``."""
+    gradient(cost, cons, scale, it, lam, mu, cost_only, nw)
+    hessian(cost, cons, scale, it, lam, mu, curvature, cost_only, nw)
+
+
+@hot
+def gradient(cost, cons, scale, it, lam, mu, cost_only, nw):
+    """The gradient half of :func:`newton_system`: ``nw.g``, and the control terms' gradient
+    ``nw.g_u`` and diagonal Hessian ``nw.h_u`` that its Hessian half reads."""
     z, u, c_s, c_u, act_s, act_u = it.z, it.u, it.c_s, it.c_u, it.act_s, it.act_u
-    H, b, R, u_ref, dt = cost.H, cost.b, cost.R, cost.u_ref, cost.dt
-    g, D, O, g_u, h_u, grad = nw.g, nw.D, nw.O, nw.g_u, nw.h_u, nw.column
+    H, b, R, u_ref, inv_dt = cost.H, cost.b, cost.R, cost.u_ref, cost.inv_dt
+    g, g_u, h_u, grad = nw.g, nw.g_u, nw.h_u, nw.column
     N, S = c_s.shape
     box = has_box(cons)
     h_u[:] = 0.0
@@ -954,19 +1015,39 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
             acc = -b[j + 1, r]
             for c in range(NX):
                 acc += H[j + 1, r, c] * z[j, c]
-                D[j, r, c] = H[j + 1, r, c]
-            acc += g_u[j, r] / dt
-            if j + 1 < N:
-                acc -= g_u[j + 1, r] / dt
-            g[j, r] = acc
+            next_u = g_u[j + 1, r] if j + 1 < N else 0.0
+            g[j, r] = acc + (g_u[j, r] - next_u) * inv_dt
+        if cost_only:
+            continue
+        for m in range(S):
+            if act_s[j, m]:
+                coef = lam.s[j, m] + mu * scale[m] * c_s[j, m]
+                state_gradient(cons, m, z, j, grad)
+                for r in range(NX):
+                    g[j, r] += coef * grad[r]
+
+
+@hot
+def hessian(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
+    """The Hessian half of :func:`newton_system` (after :func:`gradient`, whose ``nw.h_u`` it
+    reads): ``D_j = H_{j+1} + (Hu_j + Hu_{j+1})/dt²``, ``O_j = −Hu_{j+1}/dt²`` with ``Hu_j = 2R +
+    diag(h_u_j)``, plus the state constraints' terms."""
+    z, c_s, act_s = it.z, it.c_s, it.act_s
+    H, Rs, inv_dt2 = cost.H, cost.Rs, cost.inv_dt2
+    D, O, h_u, grad = nw.D, nw.O, nw.h_u, nw.column
+    N, S = c_s.shape
+    for j in range(N):
         for r in range(NX):
             for c in range(NX):
-                hu = 2.0 * R[r, c] + (h_u[j, r] if r == c else 0.0)
-                D[j, r, c] += hu / (dt * dt)
-                if j + 1 < N:
-                    hn = 2.0 * R[r, c] + (h_u[j + 1, r] if r == c else 0.0)
-                    D[j, r, c] += hn / (dt * dt)
-                    O[j, r, c] = -hn / (dt * dt)
+                D[j, r, c] = H[j + 1, r, c] + Rs[r, c]
+            D[j, r, r] += h_u[j, r] * inv_dt2
+        if j + 1 < N:
+            for r in range(NX):
+                for c in range(NX):
+                    O[j, r, c] = -Rs[r, c]
+                O[j, r, r] -= h_u[j + 1, r] * inv_dt2
+                for c in range(NX):
+                    D[j, r, c] -= O[j, r, c]
         if cost_only:
             continue
         for m in range(S):
@@ -975,7 +1056,6 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
                 coef = lam.s[j, m] + weight * c_s[j, m]
                 state_gradient(cons, m, z, j, grad)
                 for r in range(NX):
-                    g[j, r] += coef * grad[r]
                     for c in range(NX):
                         D[j, r, c] += weight * grad[r] * grad[c]
                 if curvature:
@@ -987,17 +1067,17 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def copy_iterate(source, target):
-    target.z[:] = source.z
-    target.u[:] = source.u
-    target.c_s[:] = source.c_s
-    target.c_u[:] = source.c_u
-    target.act_s[:] = source.act_s
-    target.act_u[:] = source.act_u
+    copy_array(source.z, target.z)
+    copy_array(source.u, target.u)
+    copy_array(source.c_s, target.c_s)
+    copy_array(source.c_u, target.c_u)
+    copy_array(source.act_s, target.act_s)
+    copy_array(source.act_u, target.act_u)
 
 
-@jit
+@hot
 def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
     """Newton steps on ``L_A`` from ``it`` (updated in place) with an Armijo backtracking line
     search, until the gradient is below the stationarity tolerance, a step is exact (linear
@@ -1008,8 +1088,7 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
     for m in range(num_state(cons)):
         curved |= is_curved(cons, m)
     N, S = it.c_s.shape
-    activate(it.c_s, lam.s, it.act_s)
-    activate(it.c_u, lam.u, it.act_u)
+    active = activate(it.c_s, lam.s, it.act_s) + activate(it.c_u, lam.u, it.act_u)
     value = np.nan  # L_A at it, evaluated when first needed
     steps = 0
     for _ in range(settings.max_inner_iterations):
@@ -1018,10 +1097,13 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
         newton_system(cost, cons, scale, it, lam, mu, curved, False, nw)
         if abs_max(nw.g) <= settings.stationarity_tolerance:
             break
-        if not factor(nw):  # indefinite with a curved constraint's curvature: Gauss-Newton
+        factored = factor(nw)
+        if not factored:  # indefinite with a curved constraint's curvature: Gauss-Newton
             newton_system(cost, cons, scale, it, lam, mu, False, False, nw)
-            if not factor(nw):  # indefinite cost (Q or P̃ not ⪰ 0): no step
-                return steps, True
+            factored = factor(nw)
+        nw.plain[0] = factored and active == 0
+        if not factored:  # indefinite cost (Q or P̃ not ⪰ 0): no step
+            return steps, True
         block_solve(nw, nw.g, step)
         slope = 0.0
         for j in range(N):
@@ -1037,8 +1119,8 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
                     trial.z[j, i] = it.z[j, i] + alpha * step[j, i]
             controls(cost, trial)
             evaluate(cons, trial)
-            activate(trial.c_s, lam.s, trial.act_s)
-            activate(trial.c_u, lam.u, trial.act_u)
+            trial_active = activate(trial.c_s, lam.s, trial.act_s)
+            trial_active += activate(trial.c_u, lam.u, trial.act_u)
             if alpha == 1.0 and not curved:
                 same = True
                 for j in range(N):
@@ -1065,6 +1147,7 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
         if not accepted:  # no decrease along the Newton direction: keep the iterate
             return steps, True
         copy_iterate(trial, it)
+        active = trial_active
         steps += 1
         moved = 0.0
         for j in range(N):
@@ -1080,7 +1163,7 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def update_multipliers(cons, scale, it, lam, mu):
     """``λ ← max(0, λ + μ s c)`` (NaN-propagating)."""
     box = has_box(cons)
@@ -1093,7 +1176,7 @@ def update_multipliers(cons, scale, it, lam, mu):
                 lam.u[j, m] = positive_part(lam.u[j, m] + mu * it.c_u[j, m])
 
 
-@jit
+@hot
 def kkt_check(cost, cons, settings, it, lam, every, ones, nw):
     """The KKT conditions of ``min J`` s.t. ``c ≤ 0`` at ``it`` with multipliers λ, re-checked
     from scratch: primal feasibility ``max(c, 0) ≤ violation_tolerance``, dual feasibility
@@ -1121,7 +1204,7 @@ def kkt_check(cost, cons, settings, it, lam, every, ones, nw):
                 worst = nanmax(worst, abs(multiplier if multiplier < -c else -c))
     if not worst <= settings.violation_tolerance:
         return False
-    newton_system(cost, cons, ones, every, lam, 0.0, False, False, nw)
+    gradient(cost, cons, ones, every, lam, 0.0, False, nw)
     return abs_max(nw.g) <= settings.stationarity_tolerance
 
 
@@ -1964,7 +2047,7 @@ def active_set_qp(cost, cons, settings, ws):
     return NOT_FEASIBLE, max_rounds
 
 
-@jit
+@hot
 def outer_loop(cost, cons, settings, ws, mu):
     """The augmented-Lagrangian iterations from the guess in ``ws.it.z``, ``ws.lam`` (updated in
     place) and penalty ``mu``: the inner loop, ``λ ← max(0, λ + μ s c)``, the projection, and the
@@ -2006,9 +2089,9 @@ def outer_loop(cost, cons, settings, ws, mu):
             activate(it.c_s, lam.s, it.act_s)
             activate(it.c_u, lam.u, it.act_u)
             if project(cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.reduced):
-                it.z[:] = ws.z_projected
-                lam.s[:] = ws.nu.s
-                lam.u[:] = ws.nu.u
+                copy_array(ws.z_projected, it.z)
+                copy_array(ws.nu.s, lam.s)
+                copy_array(ws.nu.u, lam.u)
                 controls(cost, it)
                 evaluate(cons, it)
                 inner += 1
@@ -2049,7 +2132,7 @@ def outer_loop(cost, cons, settings, ws, mu):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out):
     """The answer at the final iterate: states and controls, the costate ``V_{x,j+1} =
     −∇_u L_j / dt`` (``V_{x,0} = ∇_x ℓ_0(x0) + V_{x,1}``), the cost-to-go Hessians ``V_xx``
@@ -2058,7 +2141,8 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
     reported number is finite."""
     it, lam, nw, scale = ws.it, ws.lam, ws.newton, ws.scale
     z, u = it.z, it.u
-    H, b, k, R, u_ref, x0, dt = cost.H, cost.b, cost.k, cost.R, cost.u_ref, cost.x0, cost.dt
+    H, b, k, R, u_ref, x0 = cost.H, cost.b, cost.k, cost.R, cost.u_ref, cost.x0
+    inv_dt, inv_dt2, Rs = cost.inv_dt, cost.inv_dt2, cost.Rs
     N, S = it.c_s.shape
     box = has_box(cons)
     mu_value = settings.value_hessian_penalty
@@ -2069,22 +2153,30 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
                 acc += 2.0 * R[r, c] * (u[j, c] - u_ref[j, c])
             if box:
                 acc += lam.u[j, r] - lam.u[j, NX + r]
-            vx[j + 1, r] = -acc / dt
+            vx[j + 1, r] = -acc * inv_dt
     for r in range(NX):
         acc = -b[0, r]
         for c in range(NX):
             acc += H[0, r, c] * x0[c]
         vx[0, r] = acc + vx[1, r]
     # Cost-to-go Hessians from the Schur complements at the solution: V_xx,j+1 = S_j − Hu_j/dt².
+    # With no multiplier positive that system is the cost's own Hessian; if the inner loop's
+    # last factorisation was of it too (no term active there), it is reused as it is.
+    active = 0
     for j in range(N):
         for m in range(S):
             it.act_s[j, m] = lam.s[j, m] > 0.0
+            active += it.act_s[j, m]
         for m in range(NB):
             it.act_u[j, m] = box and lam.u[j, m] > 0.0
-    newton_system(cost, cons, scale, it, lam, mu_value, False, False, nw)
-    factored = factor(nw)
-    L = nw.L
-    dt2 = dt * dt
+            active += it.act_u[j, m]
+    if active == 0 and nw.plain[0]:
+        factored = True
+    else:
+        newton_system(cost, cons, scale, it, lam, mu_value, False, False, nw)
+        factored = factor(nw)
+        nw.plain[0] = factored and active == 0
+    L, Sinv = nw.L, nw.Sinv
     M = nw.block
     for j in range(N):
         for r in range(NX):
@@ -2092,19 +2184,22 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
                 s = 0.0
                 for m in range(NX):
                     s += L[j, r, m] * L[j, c, m]
-                hu = 2.0 * R[r, c]
+                hu = Rs[r, c]
                 if r == c and box:
-                    hu += mu_value * (it.act_u[j, r] + it.act_u[j, NX + r])
-                vxx[j + 1, r, c] = s - hu / dt2
+                    hu += mu_value * (it.act_u[j, r] + it.act_u[j, NX + r]) * inv_dt2
+                vxx[j + 1, r, c] = s - hu
                 if j == 0:
-                    M[r, c] = hu / dt2
+                    M[r, c] = hu
     # V_xx,0 = H_0 + M − M S_0⁻¹ M with M the first stage's control Hessian / dt².
     col = nw.column
     for c in range(NX):
-        for r in range(NX):
-            col[r] = M[r, c]
-        if factored:
-            cholesky_solve(L, 0, col, col)
+        for r in range(NX):  # col = S_0⁻¹ M[:, c]
+            acc = M[r, c]
+            if factored:
+                acc = Sinv[0, r, 0] * M[0, c]
+                for m in range(1, NX):
+                    acc += Sinv[0, r, m] * M[m, c]
+            col[r] = acc
         for r in range(NX):
             acc = H[0, r, c] + M[r, c]
             for m in range(NX):
@@ -2136,9 +2231,12 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
                 lam_u_out[j, m] = lam.u[j, m]
     finite = np.isfinite(total) and all_finite(z) and all_finite(u) and all_finite(vx)
     finite = finite and all_finite(vxx) and all_finite(lam.s) and all_finite(lam.u)
-    x_out[0] = x0
-    x_out[1:] = z
-    u_out[:] = u
+    for i in range(NX):
+        x_out[0, i] = x0[i]
+    for j in range(N):
+        for i in range(NX):
+            x_out[j + 1, i] = z[j, i]
+            u_out[j, i] = u[j, i]
     return total, finite
 
 
@@ -2227,7 +2325,7 @@ def feasible_rollout(cost, cons, it):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def solve_one(cost, cons, settings, ws, mu, results, p):
     """AL-iLQR for one problem from the guess in ``ws.it.z``, ``ws.lam``; writes row p of
     ``results``."""
@@ -2278,7 +2376,7 @@ def valid_shared(problems, cons):
     return cholesky(problems.R, np.empty((1, NX, NX)), 0)  # R ≻ 0
 
 
-@jit
+@hot
 def valid_problem(problems, p):
     """Problem p's own data is finite."""
     valid = all_finite(problems.x0[p]) and all_finite(problems.x_ref[p])
@@ -2286,7 +2384,7 @@ def valid_problem(problems, p):
     return valid and all_finite(problems.goal[p]) and all_finite(problems.goal_metric[p])
 
 
-@jit
+@hot
 def valid_guess(guess, p):
     """A usable initial guess: finite states and finite, non-negative multipliers."""
     if not all_finite(guess.z[p]):
@@ -2333,12 +2431,11 @@ def solve_range(problems, cons, settings, guess, results, begin, end):
         if not (shared and valid_problem(problems, p)):  # nothing to solve
             mark_invalid(settings, results, p)
             continue
-        quadratic_cost(problems, p, ws.H, ws.b, ws.k)
-        cost = Cost(problems.x0[p], problems.u_ref[p], ws.H, ws.b, ws.k, problems.R, dt)
+        cost = problem_cost(problems, p, ws)
         z = ws.it.z
-        z[:] = guess.z[p]
-        ws.lam.s[:] = guess.lam_s[p]
-        ws.lam.u[:] = guess.lam_u[p]
+        copy_array(guess.z[p], z)
+        copy_array(guess.lam_s[p], ws.lam.s)
+        copy_array(guess.lam_u[p], ws.lam.u)
         mu = guess.penalty[p]
         if np.isnan(mu) or not valid_guess(guess, p):
             # cold start: roll out the operator's velocity from x0

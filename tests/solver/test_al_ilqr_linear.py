@@ -218,14 +218,13 @@ def test_the_working_set_factor_is_the_schur_complements_cholesky_factor(problem
     batch = al_ilqr.ProblemBatch.from_problems([problem])
     N, K = problem.horizon, problem.constraints.num_planes
     ws = kernels.workspace(N, K)
-    kernels.quadratic_cost(
+    cost = kernels.problem_cost(
         kernels.Problems(
             batch.x0, batch.x_ref, batch.u_ref, batch.weight, batch.goal, batch.goal_metric,
             batch.Q, batch.R, float(batch.dt),
         ),
-        0, ws.H, ws.b, ws.k,
+        0, ws,
     )  # fmt: skip
-    cost = kernels.Cost(batch.x0[0], batch.u_ref[0], ws.H, ws.b, ws.k, batch.R, float(batch.dt))
     c = problem.constraints
     cons = kernels.ConstraintSet(
         c.plane_normals.reshape(K, 3), c.plane_offsets.reshape(K), np.zeros((0, 3)),
