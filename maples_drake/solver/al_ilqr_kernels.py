@@ -208,9 +208,9 @@ class Newton(NamedTuple):
     """The Newton system in z and its block Cholesky factors (scratch, reused).
 
     Attributes:
-        g: (N, NX) gradient. D: (N, NX, NX) diagonal blocks. O: (max(N−1, 1), NX, NX),
-        ``O[j] = A[z_{j+1}, z_j]``. L, Sinv: (N, NX, NX) Schur complements' Cholesky factors and
-        inverses. W: (max(N−1, 1), NX, NX) ``S_{j+1}⁻¹ O_j``. g_u, h_u: (N, NX) the control
+        g: (N, NX) gradient. D: (N, NX, NX) diagonal blocks. O: (N, NX, NX),
+        ``O[j] = A[z_{j+1}, z_j]`` (j < N − 1). L, Sinv: (N, NX, NX) Schur complements' Cholesky
+        factors and inverses. W: (N, NX, NX) ``S_{j+1}⁻¹ O_j`` (j < N − 1). g_u, h_u: (N, NX) the control
         terms' gradient and diagonal Hessian. y: (N, NX), block: (NX, NX), column: (NX,)
         scratch of the factorisation and the solves. plain: (1,) bool, whether L, Sinv, W
         factor the cost's own Hessian (no constraint term in the system last factored: what
@@ -793,95 +793,137 @@ PROJECTION_ADD = 1e-12  # a constraint left out of the projection's A that ends 
 # ---------------------------------------------------------------------------------------------
 
 
+# Every structure's arrays are rows of a few larger arrays (one allocation per shape, not one per
+# array: a short solve spent more time in the allocator than in the Riccati pass).
+
+
+@jit
+def newton_in(blocks, vectors, small, columns, flags, a, v, i):
+    """A :class:`Newton` in rows of a workspace's arrays: ``blocks[a..a+4]`` (N, NX, NX),
+    ``vectors[v..v+3]`` (N, NX), ``small[i]``, ``columns[i]``, ``flags[i]``."""
+    return Newton(
+        g=vectors[v],
+        D=blocks[a],
+        O=blocks[a + 1],  # O[j] for j < N − 1 (row N − 1 unused)
+        L=blocks[a + 2],
+        Sinv=blocks[a + 3],
+        W=blocks[a + 4],
+        g_u=vectors[v + 1],
+        h_u=vectors[v + 2],
+        y=vectors[v + 3],
+        block=small[i],
+        column=columns[i],
+        plain=flags[i],
+    )
+
+
+@jit
+def iterate_in(vectors, c_s, c_u, act_s, act_u, v, i):
+    """An :class:`Iterate` in rows of a workspace's arrays: ``vectors[v..v+1]``, row i of the
+    others."""
+    return Iterate(
+        z=vectors[v], u=vectors[v + 1], c_s=c_s[i], c_u=c_u[i], act_s=act_s[i], act_u=act_u[i]
+    )
+
+
 @jit
 def newton_scratch(N):
-    M = max(N - 1, 1)
-    return Newton(
-        g=np.empty((N, NX)),
-        D=np.empty((N, NX, NX)),
-        O=np.empty((M, NX, NX)),
-        L=np.empty((N, NX, NX)),
-        Sinv=np.empty((N, NX, NX)),
-        W=np.empty((M, NX, NX)),
-        g_u=np.empty((N, NX)),
-        h_u=np.zeros((N, NX)),
-        y=np.empty((N, NX)),
-        block=np.empty((NX, NX)),
-        column=np.empty(NX),
-        plain=np.zeros(1, dtype=np.bool_),
+    return newton_in(
+        np.empty((5, N, NX, NX)),
+        np.zeros((4, N, NX)),
+        np.empty((1, NX, NX)),
+        np.empty((1, NX)),
+        np.zeros((1, 1), dtype=np.bool_),
+        0,
+        0,
+        0,
     )
 
 
 @jit
 def iterate_scratch(N, S):
-    return Iterate(
-        z=np.empty((N, NX)),
-        u=np.empty((N, NX)),
-        c_s=np.zeros((N, S)),
-        c_u=np.zeros((N, NB)),
-        act_s=np.zeros((N, S), dtype=np.bool_),
-        act_u=np.zeros((N, NB), dtype=np.bool_),
-    )
-
-
-@jit
-def reduced_scratch(N, S):
-    return Reduced(
-        Qs=np.empty((N, NX, NX)),
-        W=np.empty((N, NX, NX)),
-        Quu=np.empty((N, NX, NX)),
-        Qr=np.empty((N, NX, NX)),
-        Lm=np.empty((N, NX, NX)),
-        K=np.empty((N, NX, NX)),
-        k=np.empty((N, NX)),
-        U=np.zeros((N, NX, NX)),
-        Rt=np.zeros((N, NX, NX)),
-        nfix=np.zeros(N, dtype=np.int64),
-        kept=np.zeros((N, NX), dtype=np.int64),
-        ev=np.zeros((N, NX)),
-        y=np.zeros((N, NX)),
-        plane_row=np.empty((N, S), dtype=np.int64),
-        aligned=np.ones(N, dtype=np.bool_),
-        used=np.zeros((N, NX), dtype=np.bool_),
-        q=np.empty((N, NX)),
-        r=np.empty((N, NX)),
-        e=np.zeros((N, NX)),
-        zero=np.zeros((N, NX)),
-        sg=np.empty((N, NX)),
-        du=np.empty((N, NX)),
-        p=np.empty(NX),
-        t=np.empty(NX),
-        v=np.empty(NX),
-        s=np.empty(NX),
-        column=np.empty(NX),
-        P=np.empty((NX, NX)),
-        G=np.empty((NX, NX)),
-        M=np.empty((NX, NX)),
+    return iterate_in(
+        np.empty((2, N, NX)),
+        np.zeros((1, N, S)),
+        np.zeros((1, N, NB)),
+        np.zeros((1, N, S), dtype=np.bool_),
+        np.zeros((1, N, NB), dtype=np.bool_),
+        0,
+        0,
     )
 
 
 @jit
 def workspace(N, S):
-    """Every array one problem's solve needs, allocated once per :func:`solve_range`."""
+    """Every array one problem's solve needs, allocated once per :func:`solve_serial` call (and
+    shared by the problems of its range): each structure's arrays are rows of one array per
+    shape."""
+    blocks = np.empty((18, N, NX, NX))  # Newton ×2 (5 each), Reduced (8)
+    blocks[16:] = 0.0  # Reduced.U, Reduced.Rt
+    vectors = np.zeros((23, N, NX))  # Iterate ×2 (2), Newton ×2 (4), Reduced (9), step, z_projected
+    c_s = np.zeros((4, N, S))  # it, trial, lam, nu
+    c_u = np.zeros((4, N, NB))
+    act_s = np.zeros((3, N, S), dtype=np.bool_)  # it, trial, every
+    act_u = np.zeros((3, N, NB), dtype=np.bool_)
+    act_s[2] = True
+    act_u[2] = True
+    small = np.empty((6, NX, NX))  # Newton ×2, Reduced P, G, M, Rs
+    columns = np.empty((7, NX))  # Newton ×2, Reduced p, t, v, s, column
+    flags = np.zeros((2, 1), dtype=np.bool_)
+    ones = np.ones((2, S))  # ones, scale
+    aligned = np.ones(N, dtype=np.bool_)
+    used = np.zeros((N, NX), dtype=np.bool_)
+    reduced = Reduced(
+        Qs=blocks[10],
+        W=blocks[11],
+        Quu=blocks[12],
+        Qr=blocks[13],
+        Lm=blocks[14],
+        K=blocks[15],
+        k=vectors[12],
+        U=blocks[16],
+        Rt=blocks[17],
+        nfix=np.zeros(N, dtype=np.int64),
+        kept=np.zeros((N, NX), dtype=np.int64),
+        ev=vectors[13],
+        y=vectors[14],
+        plane_row=np.empty((N, S), dtype=np.int64),
+        aligned=aligned,
+        used=used,
+        q=vectors[15],
+        r=vectors[16],
+        e=vectors[17],
+        zero=vectors[18],
+        sg=vectors[19],
+        du=vectors[20],
+        p=columns[2],
+        t=columns[3],
+        v=columns[4],
+        s=columns[5],
+        column=columns[6],
+        P=small[2],
+        G=small[3],
+        M=small[4],
+    )
     return Workspace(
-        it=iterate_scratch(N, S),
-        trial=iterate_scratch(N, S),
-        lam=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
-        nu=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
-        newton=newton_scratch(N),
-        projection=newton_scratch(N),
-        reduced=reduced_scratch(N, S),
-        step=np.empty((N, NX)),
-        z_projected=np.empty((N, NX)),
-        every_s=np.ones((N, S), dtype=np.bool_),
-        every_u=np.ones((N, NB), dtype=np.bool_),
-        ones=np.ones(S),
-        scale=np.ones(S),
+        it=iterate_in(vectors, c_s, c_u, act_s, act_u, 0, 0),
+        trial=iterate_in(vectors, c_s, c_u, act_s, act_u, 2, 1),
+        lam=Multipliers(s=c_s[2], u=c_u[2]),
+        nu=Multipliers(s=c_s[3], u=c_u[3]),
+        newton=newton_in(blocks, vectors, small, columns, flags, 0, 4, 0),
+        projection=newton_in(blocks, vectors, small, columns, flags, 5, 8, 1),
+        reduced=reduced,
+        step=vectors[21],
+        z_projected=vectors[22],
+        every_s=act_s[2],
+        every_u=act_u[2],
+        ones=ones[0],
+        scale=ones[1],
         rho=np.empty(S + NB),
         H=np.empty((N + 1, NX, NX)),
         b=np.empty((N + 1, NX)),
         k=np.empty(N + 1),
-        Rs=np.empty((NX, NX)),
+        Rs=small[5],
     )
 
 
@@ -918,10 +960,10 @@ def quadratic_cost(problems, p, H, b, k):
         k[n] = acc
 
 
-@jit
+@inline
 def problem_cost(problems, p, ws):
     """Problem p's :class:`Cost`, in the workspace's arrays (``ws.H``, ``ws.b``, ``ws.k``,
-    ``ws.Rs``)."""
+    ``ws.Rs``; inlined: it returns views, which :data:`hot` code may not)."""
     quadratic_cost(problems, p, ws.H, ws.b, ws.k)
     dt, R = problems.dt, problems.R
     inv_dt = 1.0 / dt
@@ -2415,17 +2457,15 @@ def mark_invalid(settings, results, p):
     results.penalty[p] = settings.penalty_initial
 
 
-@jit
-def solve_range(problems, cons, settings, guess, results, begin, end):
-    """Problems ``begin..end`` of the batch, one after another, sharing one workspace."""
+@hot
+def solve_range(problems, cons, settings, guess, results, begin, end, ws, shared):
+    """Problems ``begin..end`` of the batch, one after another, in one workspace ``ws``;
+    ``shared``: whether the data they share is valid (:func:`valid_shared`)."""
     N = problems.u_ref.shape[1]
     S = num_state(cons)
-    ws = workspace(N, S)
     penalty_scales(cons, settings.ellipsoid_penalty_scale, ws.scale)
-    ws.rho[:] = settings.penalty_initial  # the projection's ρ per constraint (and box row)
-    for m in range(S):
-        ws.rho[m] *= ws.scale[m]
-    shared = valid_shared(problems, cons)
+    for m in range(S + NB):  # the projection's ρ per constraint (and box row)
+        ws.rho[m] = settings.penalty_initial * (ws.scale[m] if m < S else 1.0)
     dt = problems.dt
     for p in range(begin, end):
         if not (shared and valid_problem(problems, p)):  # nothing to solve
@@ -2473,9 +2513,11 @@ def solve_serial(
     begin, end,
 ):  # fmt: skip
     """Problems ``begin..end`` of the batch, one after another (see the section comment)."""
+    problems = Problems(x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt)
+    cons = ConstraintSet(normals, offsets, centers, radii, u_max)
     solve_range(
-        Problems(x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt),
-        ConstraintSet(normals, offsets, centers, radii, u_max),
+        problems,
+        cons,
         Settings(
             violation_tolerance,
             stationarity_tolerance,
@@ -2507,6 +2549,8 @@ def solve_serial(
         ),  # fmt: skip
         begin,
         end,
+        workspace(u_ref.shape[1], num_state(cons)),
+        valid_shared(problems, cons),
     )
 
 
