@@ -797,7 +797,7 @@ PROJECTION_ADD = 1e-12  # a constraint left out of the projection's A that ends 
 # array: a short solve spent more time in the allocator than in the Riccati pass).
 
 
-@jit
+@inline
 def newton_in(blocks, vectors, small, columns, flags, a, v, i):
     """A :class:`Newton` in rows of a workspace's arrays: ``blocks[a..a+4]`` (N, NX, NX),
     ``vectors[v..v+3]`` (N, NX), ``small[i]``, ``columns[i]``, ``flags[i]``."""
@@ -817,7 +817,7 @@ def newton_in(blocks, vectors, small, columns, flags, a, v, i):
     )
 
 
-@jit
+@inline
 def iterate_in(vectors, c_s, c_u, act_s, act_u, v, i):
     """An :class:`Iterate` in rows of a workspace's arrays: ``vectors[v..v+1]``, row i of the
     others."""
@@ -854,25 +854,57 @@ def iterate_scratch(N, S):
 
 
 @jit
-def workspace(N, S):
-    """Every array one problem's solve needs, allocated once per :func:`solve_serial` call (and
-    shared by the problems of its range): each structure's arrays are rows of one array per
-    shape."""
-    blocks = np.empty((18, N, NX, NX))  # Newton ×2 (5 each), Reduced (8)
+def workspace_arrays(N, S):
+    """The arrays a :class:`Workspace` is made of, one per shape (:func:`workspace_in` takes
+    the structures' arrays as their rows), carved from three allocations (floats, integers,
+    booleans); zeroed where a structure needs zeros or ones (the rest is written before read)."""
+    sizes = np.array([18 * N * NX * NX, 23 * N * NX, 4 * N * S, 4 * N * NB, 6 * NX * NX, 7 * NX])
+    sizes = np.append(sizes, np.array([2 * S, S + NB, (N + 1) * NX * NX, (N + 1) * NX, N + 1]))
+    ends = np.cumsum(sizes)
+    floats = np.empty(ends[-1])
+    floats[ends[0] : ends[3]] = 0.0  # vectors, c_s, c_u
+    blocks = floats[0 : ends[0]].reshape((18, N, NX, NX))  # Newton ×2 (5 each), Reduced (8)
     blocks[16:] = 0.0  # Reduced.U, Reduced.Rt
-    vectors = np.zeros((23, N, NX))  # Iterate ×2 (2), Newton ×2 (4), Reduced (9), step, z_projected
-    c_s = np.zeros((4, N, S))  # it, trial, lam, nu
-    c_u = np.zeros((4, N, NB))
-    act_s = np.zeros((3, N, S), dtype=np.bool_)  # it, trial, every
-    act_u = np.zeros((3, N, NB), dtype=np.bool_)
+    vectors = floats[ends[0] : ends[1]].reshape((23, N, NX))
+    c_s = floats[ends[1] : ends[2]].reshape((4, N, S))  # it, trial, lam, nu
+    c_u = floats[ends[2] : ends[3]].reshape((4, N, NB))
+    small = floats[ends[3] : ends[4]].reshape((6, NX, NX))  # Newton ×2, Reduced P, G, M; Rs
+    columns = floats[ends[4] : ends[5]].reshape((7, NX))  # Newton ×2, Reduced p, t, v, s, column
+    ones = floats[ends[5] : ends[6]].reshape((2, S))  # ones, scale
+    ones[:] = 1.0
+    rho = floats[ends[6] : ends[7]]
+    H = floats[ends[7] : ends[8]].reshape((N + 1, NX, NX))
+    b = floats[ends[8] : ends[9]].reshape((N + 1, NX))
+    k = floats[ends[9] : ends[10]]
+    integers = np.zeros(N + N * NX + N * S, dtype=np.int64)
+    nfix = integers[0:N]
+    kept = integers[N : N + N * NX].reshape((N, NX))
+    plane_row = integers[N + N * NX :].reshape((N, S))
+    flags = np.zeros(6 * N * S + 6 * N * NB + N + N * NX + 2, dtype=np.bool_)
+    act_s = flags[0 : 3 * N * S].reshape((3, N, S))  # it, trial, every
     act_s[2] = True
+    o = 3 * N * S
+    act_u = flags[o : o + 3 * N * NB].reshape((3, N, NB))
     act_u[2] = True
-    small = np.empty((6, NX, NX))  # Newton ×2, Reduced P, G, M, Rs
-    columns = np.empty((7, NX))  # Newton ×2, Reduced p, t, v, s, column
-    flags = np.zeros((2, 1), dtype=np.bool_)
-    ones = np.ones((2, S))  # ones, scale
-    aligned = np.ones(N, dtype=np.bool_)
-    used = np.zeros((N, NX), dtype=np.bool_)
+    o += 3 * N * NB
+    aligned = flags[o : o + N]
+    aligned[:] = True
+    o += N
+    used = flags[o : o + N * NX].reshape((N, NX))
+    o += N * NX
+    plain = flags[o : o + 2].reshape((2, 1))
+    return (
+        blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k, nfix,
+        kept, plane_row, aligned, used,
+    )  # fmt: skip
+
+
+@inline
+def workspace_in(arrays):
+    """The :class:`Workspace` in the arrays of :func:`workspace_arrays` (their rows: no
+    allocation, and inlined, so that :data:`hot` code can make it)."""
+    blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k = arrays[:14]
+    nfix, kept, plane_row, aligned, used = arrays[14:]
     reduced = Reduced(
         Qs=blocks[10],
         W=blocks[11],
@@ -883,11 +915,11 @@ def workspace(N, S):
         k=vectors[12],
         U=blocks[16],
         Rt=blocks[17],
-        nfix=np.zeros(N, dtype=np.int64),
-        kept=np.zeros((N, NX), dtype=np.int64),
+        nfix=nfix,
+        kept=kept,
         ev=vectors[13],
         y=vectors[14],
-        plane_row=np.empty((N, S), dtype=np.int64),
+        plane_row=plane_row,
         aligned=aligned,
         used=used,
         q=vectors[15],
@@ -910,8 +942,8 @@ def workspace(N, S):
         trial=iterate_in(vectors, c_s, c_u, act_s, act_u, 2, 1),
         lam=Multipliers(s=c_s[2], u=c_u[2]),
         nu=Multipliers(s=c_s[3], u=c_u[3]),
-        newton=newton_in(blocks, vectors, small, columns, flags, 0, 4, 0),
-        projection=newton_in(blocks, vectors, small, columns, flags, 5, 8, 1),
+        newton=newton_in(blocks, vectors, small, columns, plain, 0, 4, 0),
+        projection=newton_in(blocks, vectors, small, columns, plain, 5, 8, 1),
         reduced=reduced,
         step=vectors[21],
         z_projected=vectors[22],
@@ -919,12 +951,19 @@ def workspace(N, S):
         every_u=act_u[2],
         ones=ones[0],
         scale=ones[1],
-        rho=np.empty(S + NB),
-        H=np.empty((N + 1, NX, NX)),
-        b=np.empty((N + 1, NX)),
-        k=np.empty(N + 1),
+        rho=rho,
+        H=H,
+        b=b,
+        k=k,
         Rs=small[5],
     )
+
+
+@jit
+def workspace(N, S):
+    """Every array one problem's solve needs (for a caller outside the entry points; they make
+    it from :func:`workspace_arrays` themselves)."""
+    return workspace_in(workspace_arrays(N, S))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -2458,9 +2497,11 @@ def mark_invalid(settings, results, p):
 
 
 @hot
-def solve_range(problems, cons, settings, guess, results, begin, end, ws, shared):
-    """Problems ``begin..end`` of the batch, one after another, in one workspace ``ws``;
-    ``shared``: whether the data they share is valid (:func:`valid_shared`)."""
+def solve_range(problems, cons, settings, guess, results, begin, end, arrays, shared):
+    """Problems ``begin..end`` of the batch, one after another, in one workspace (in ``arrays``,
+    :func:`workspace_arrays`); ``shared``: whether the data they share is valid
+    (:func:`valid_shared`)."""
+    ws = workspace_in(arrays)
     N = problems.u_ref.shape[1]
     S = num_state(cons)
     penalty_scales(cons, settings.ellipsoid_penalty_scale, ws.scale)
@@ -2549,7 +2590,7 @@ def solve_serial(
         ),  # fmt: skip
         begin,
         end,
-        workspace(u_ref.shape[1], num_state(cons)),
+        workspace_arrays(u_ref.shape[1], num_state(cons)),
         valid_shared(problems, cons),
     )
 
