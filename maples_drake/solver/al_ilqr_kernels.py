@@ -285,6 +285,42 @@ class Reduced(NamedTuple):
     M: np.ndarray
 
 
+class ProjectionScratch(NamedTuple):
+    """The projection's arrays at their largest (:func:`project`, :func:`projection_step`), so
+    that it allocates nothing: ``C = N (S + NB)`` active rows and ``M = N S`` Schur rows at most.
+
+    Attributes:
+        knot, which: (C,) int64 the active rows (:func:`active_rows`). multiplier, value: (C,)
+        their ν and values. schur_row: (C,) bool. rows: (M,) int64 the Schur rows among them.
+        T: (M N NX,) their responses, gradients: (M, NX), schur: (M M,), residual, primed: (M,),
+        skip: (M,) bool (:func:`dense_cholesky_solve`). u, delta: (N, NX) the model's controls
+        and step. on_s (N, S), on_u (N, NB): bool, the active set. curvature, zeros_s, c_s:
+        (N, S); zeros_u, c_u: (N, NB).
+    """
+
+    knot: np.ndarray
+    which: np.ndarray
+    multiplier: np.ndarray
+    value: np.ndarray
+    schur_row: np.ndarray
+    rows: np.ndarray
+    T: np.ndarray
+    gradients: np.ndarray
+    schur: np.ndarray
+    residual: np.ndarray
+    primed: np.ndarray
+    skip: np.ndarray
+    u: np.ndarray
+    delta: np.ndarray
+    on_s: np.ndarray
+    on_u: np.ndarray
+    curvature: np.ndarray
+    zeros_s: np.ndarray
+    c_s: np.ndarray
+    zeros_u: np.ndarray
+    c_u: np.ndarray
+
+
 class Multipliers(NamedTuple):
     """λ of one problem: s (N, S) state constraints at knots 1..N, u (N, NB) the speed box."""
 
@@ -299,7 +335,8 @@ class Workspace(NamedTuple):
     Attributes:
         it, trial: the inner loop's iterate and line-search trial. lam: the multipliers.
         nu, z_projected: the projection's result. newton, projection: their Newton systems
-        (``projection``: the active-set fallback's). reduced: the projection's Riccati scratch.
+        (``projection``: the active-set fallback's). reduced: the projection's Riccati scratch,
+        scratch: its other arrays.
         step: (N, NX) the Newton step. every_s (N, S), every_u (N, NB): all True; ones (S,):
         for the KKT check. scale: (S,) per-constraint penalty factors. rho: (S + NB,) the
         projection's ρ. H (N+1, NX, NX), b (N+1, NX), k (N+1,), Rs (NX, NX): the problem's
@@ -313,6 +350,7 @@ class Workspace(NamedTuple):
     newton: Newton
     projection: Newton
     reduced: Reduced
+    scratch: ProjectionScratch
     step: np.ndarray
     z_projected: np.ndarray
     every_s: np.ndarray
@@ -532,9 +570,10 @@ def block_solve(newton, r, out):
             out[j + 1, i] = y[j + 1, i] - dot_row(W, j, i, out, j)
 
 
-@jit
-def dense_cholesky_solve(A, r, out):
-    """``out = A⁻¹ r`` for a small symmetric positive semidefinite matrix (A is overwritten).
+@hot
+def dense_cholesky_solve(A, r, out, skip):
+    """``out = A⁻¹ r`` for a small symmetric positive semidefinite matrix (A is overwritten;
+    skip: (n,) bool scratch).
 
     A row whose pivot falls below 1e-12 of the largest diagonal entry depends (numerically) on
     the rows before it: it is left out, with out = 0 there (for the projection: an active
@@ -545,7 +584,7 @@ def dense_cholesky_solve(A, r, out):
         scale = nanmax(scale, abs(A[i, i]))
     if not scale < np.inf:
         return False
-    skip = np.zeros(n, dtype=np.bool_)
+    skip[:] = False
     for k in range(n):
         d = A[k, k]
         for m in range(k):
@@ -893,10 +932,72 @@ def workspace_arrays(N, S):
     used = flags[o : o + N * NX].reshape((N, NX))
     o += N * NX
     plain = flags[o : o + 2].reshape((2, 1))
+    C, M = N * (S + NB), N * S
     return (
         blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k, nfix,
-        kept, plane_row, aligned, used,
+        kept, plane_row, aligned, used, projection_scratch(N, S, C, M),
     )  # fmt: skip
+
+
+@jit
+def projection_scratch(N, S, C, M):
+    """A :class:`ProjectionScratch` for C active rows and M Schur rows at most."""
+    floats = np.empty(
+        2 * C + M * N * NX + M * NX + M * M + 2 * M + 2 * N * NX + 3 * N * S + 2 * N * NB
+    )
+    integers = np.empty(2 * C + M, dtype=np.int64)
+    flags = np.empty(C + M + N * S + N * NB, dtype=np.bool_)
+    o = 0
+    multiplier = floats[o : o + C]
+    o += C
+    value = floats[o : o + C]
+    o += C
+    T = floats[o : o + M * N * NX]
+    o += M * N * NX
+    gradients = floats[o : o + M * NX].reshape((M, NX))
+    o += M * NX
+    schur = floats[o : o + M * M]
+    o += M * M
+    residual = floats[o : o + M]
+    o += M
+    primed = floats[o : o + M]
+    o += M
+    u = floats[o : o + N * NX].reshape((N, NX))
+    o += N * NX
+    delta = floats[o : o + N * NX].reshape((N, NX))
+    o += N * NX
+    curvature = floats[o : o + N * S].reshape((N, S))
+    o += N * S
+    zeros_s = floats[o : o + N * S].reshape((N, S))
+    o += N * S
+    c_s = floats[o : o + N * S].reshape((N, S))
+    o += N * S
+    zeros_u = floats[o : o + N * NB].reshape((N, NB))
+    o += N * NB
+    c_u = floats[o : o + N * NB].reshape((N, NB))
+    return ProjectionScratch(
+        knot=integers[0:C],
+        which=integers[C : 2 * C],
+        multiplier=multiplier,
+        value=value,
+        schur_row=flags[0:C],
+        rows=integers[2 * C :],
+        T=T,
+        gradients=gradients,
+        schur=schur,
+        residual=residual,
+        primed=primed,
+        skip=flags[C : C + M],
+        u=u,
+        delta=delta,
+        on_s=flags[C + M : C + M + N * S].reshape((N, S)),
+        on_u=flags[C + M + N * S :].reshape((N, NB)),
+        curvature=curvature,
+        zeros_s=zeros_s,
+        c_s=c_s,
+        zeros_u=zeros_u,
+        c_u=c_u,
+    )
 
 
 @inline
@@ -904,7 +1005,7 @@ def workspace_in(arrays):
     """The :class:`Workspace` in the arrays of :func:`workspace_arrays` (their rows: no
     allocation, and inlined, so that :data:`hot` code can make it)."""
     blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k = arrays[:14]
-    nfix, kept, plane_row, aligned, used = arrays[14:]
+    nfix, kept, plane_row, aligned, used, scratch = arrays[14:]
     reduced = Reduced(
         Qs=blocks[10],
         W=blocks[11],
@@ -945,6 +1046,7 @@ def workspace_in(arrays):
         newton=newton_in(blocks, vectors, small, columns, plain, 0, 4, 0),
         projection=newton_in(blocks, vectors, small, columns, plain, 5, 8, 1),
         reduced=reduced,
+        scratch=scratch,
         step=vectors[21],
         z_projected=vectors[22],
         every_s=act_s[2],
@@ -1305,35 +1407,27 @@ def any_active(cons, on_s, on_u):
     return False
 
 
-@jit
-def active_rows(cons, on_s, on_u):
-    """The active constraints as rows: knot j and index (``< S`` a state constraint, ``S + i``
-    box row i), and whether any active constraint is curved."""
+@hot
+def active_rows(cons, on_s, on_u, knot, which):
+    """The active constraints as rows, into knot and which (their first entries): knot j and
+    index (``< S`` a state constraint, ``S + i`` box row i). Returns their number and whether
+    any active constraint is curved."""
     N, S = on_s.shape
     box = has_box(cons)
-    count = 0
     curved = False
-    for j in range(N):
-        for m in range(S):
-            count += on_s[j, m]
-            curved |= on_s[j, m] and is_curved(cons, m)
-        if box:
-            for m in range(NB):
-                count += on_u[j, m]
-    knot = np.empty(count, dtype=np.int64)
-    which = np.empty(count, dtype=np.int64)
     n = 0
     for j in range(N):
         for m in range(S):
             if on_s[j, m]:
                 knot[n], which[n] = j, m
+                curved |= is_curved(cons, m)
                 n += 1
         if box:
             for m in range(NB):
                 if on_u[j, m]:
                     knot[n], which[n] = j, S + m
                     n += 1
-    return knot, which, curved
+    return n, curved
 
 
 @inline
@@ -1569,9 +1663,9 @@ def complete_stages(ps):
 STEP_OK, STEP_INDEFINITE, STEP_FAILED = 0, 1, 2
 
 
-@jit
+@hot
 def projection_step(
-    cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, nu
+    cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, nu, scratch
 ):
     """One step of :func:`project`: the solution ``Δ`` (delta, (N, NX)) and the multipliers ν
     (nu, one per active row, in the order of ``knot``, ``which``) of ``min ∇Jᵀ Δ + ½ Δᵀ H Δ`` s.t.
@@ -1593,7 +1687,8 @@ def projection_step(
     a run from the differences' back: ``ν_j = ν'_j − ν'_{j+1}``.
 
     Returns :data:`STEP_OK`, :data:`STEP_INDEFINITE` (the reduced Hessian is not positive
-    definite) or :data:`STEP_FAILED` (NaN or infinity)."""
+    definite) or :data:`STEP_FAILED` (NaN or infinity). ``scratch``: the
+    :class:`ProjectionScratch` whose arrays it works in."""
     z, u, dt, u_max = here.z, here.u, cost.dt, cons.u_max
     H, b, R, u_ref = cost.H, cost.b, cost.R, cost.u_ref
     Qs, q, r, e, sg, du = ps.Qs, ps.q, ps.r, ps.e, ps.sg, ps.du
@@ -1618,8 +1713,9 @@ def projection_step(
             r[j, i] = ru
         for m in range(S):
             plane_row[j, m] = -1
-    value = np.empty(count)
-    schur_row = np.zeros(count, dtype=np.bool_)
+    value = scratch.value[:count]
+    schur_row = scratch.schur_row[:count]
+    schur_row[:] = False
     states = 0
     for a in range(count):
         j, m = knot[a], which[a]
@@ -1654,9 +1750,9 @@ def projection_step(
         return STEP_INDEFINITE
     solve_reduced(ps, dt, q, r, ps.y, delta, N - 1)
     # The Schur rows: Δ = Δ0 + Σ ν'_k T_k with T_k the response to a unit force a_k at its knot.
-    rows = np.empty(states, dtype=np.int64)
-    T = np.empty((states, N, NX))
-    gradients = np.empty((states, NX))
+    rows = scratch.rows[:states]
+    T = scratch.T[: states * N * NX].reshape((states, N, NX))
+    gradients = scratch.gradients[:states]
     n = 0
     for a in range(count):
         if schur_row[a]:
@@ -1673,9 +1769,9 @@ def projection_step(
         solve_reduced(ps, dt, e, zero, zero, T[n], j)
         for i in range(NX):
             e[j, i] = 0.0
-    schur = np.empty((states, states))
-    residual = np.empty(states)
-    primed = np.empty(states)
+    schur = scratch.schur[: states * states].reshape((states, states))
+    residual = scratch.residual[:states]
+    primed = scratch.primed[:states]
     for n in range(states):
         a = rows[n]
         j = knot[a]
@@ -1688,7 +1784,7 @@ def projection_step(
             for i in range(NX):
                 acc -= gradients[n, i] * T[c, j, i]
             schur[n, c] = acc
-    if not dense_cholesky_solve(schur, residual, primed):
+    if not dense_cholesky_solve(schur, residual, primed, scratch.skip[:states]):
         return STEP_FAILED
     for j in range(N):
         for i in range(NX):
@@ -1750,7 +1846,7 @@ def projection_step(
     return STEP_OK
 
 
-@jit
+@hot
 def add_violated(cons, result, on_s, on_u):
     """Constraints left out of A that ``result`` violates (above :data:`PROJECTION_ADD`) join A.
     Whether any did."""
@@ -1770,8 +1866,8 @@ def add_violated(cons, result, on_s, on_u):
     return added
 
 
-@jit
-def project(cost, cons, rho, settings, it, lam, z_out, nu, ps):
+@hot
+def project(cost, cons, rho, settings, it, lam, z_out, nu, ps, scratch):
     """ALTRO's active-set projection: Newton's method on the KKT conditions of ``min J`` s.t.
     ``c_A = 0`` over the active constraints A (``it.act_*``), with exact multipliers.
 
@@ -1786,24 +1882,23 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps):
     Constraints whose ν comes out negative leave A, constraints the result violates join it, and
     the step is solved again (at most :data:`PROJECTION_ROUNDS` active sets). True when the result
     is feasible to ``violation_tolerance`` with ν ≥ 0; ``z_out`` and ``nu`` then hold it.
+    Its arrays are those of ``scratch`` (:class:`ProjectionScratch`) and ``ps``.
     """
     N, S = it.act_s.shape
     if not any_active(cons, it.act_s, it.act_u):
         return False
-    u = np.empty((N, NX))
-    delta = np.empty((N, NX))
-    on_s = it.act_s.copy()
-    on_u = it.act_u.copy()
-    curvature = np.zeros((N, S))  # ν of the curved constraints, for their curvature term
+    u, delta, on_s, on_u = scratch.u, scratch.delta, scratch.on_s, scratch.on_u
+    copy_array(it.act_s, on_s)
+    copy_array(it.act_u, on_u)
+    curvature = scratch.curvature  # ν of the curved constraints, for their curvature term
     for j in range(N):
         for m in range(S):
-            if is_curved(cons, m):
-                curvature[j, m] = lam.s[j, m]
-    z_out[:] = it.z
-    zeros_s = np.zeros((N, S))
-    zeros_u = np.zeros((N, NB))
-    here = Iterate(z_out, u, zeros_s, zeros_u, on_s, on_u)  # the model's point
-    result = Iterate(z_out, u, np.empty((N, S)), np.empty((N, NB)), on_s, on_u)  # constraints
+            curvature[j, m] = lam.s[j, m] if is_curved(cons, m) else 0.0
+    copy_array(it.z, z_out)
+    scratch.zeros_s[:] = 0.0
+    scratch.zeros_u[:] = 0.0
+    here = Iterate(z_out, u, scratch.zeros_s, scratch.zeros_u, on_s, on_u)  # the model's point
+    result = Iterate(z_out, u, scratch.c_s, scratch.c_u, on_s, on_u)  # its constraints
     rounds = 0
     newton = 0
     previous_move = np.inf
@@ -1811,15 +1906,16 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps):
     while True:
         if past_deadline(settings):  # out of time: no projection (the outer loop stops next)
             return False
-        knot, which, curved = active_rows(cons, on_s, on_u)
-        count = knot.shape[0]
+        count, curved = active_rows(cons, on_s, on_u, scratch.knot, scratch.which)
         if count == 0:
             return False
+        knot, which = scratch.knot[:count], scratch.which[:count]
         controls(cost, here)
-        multiplier = np.empty(count)
+        multiplier = scratch.multiplier[:count]
         outcome = projection_step(
-            cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, multiplier
-        )
+            cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta,
+            multiplier, scratch,
+        )  # fmt: skip
         if outcome == STEP_INDEFINITE:
             if not curved or rho_scale >= 1e6:
                 return False
@@ -2169,7 +2265,10 @@ def outer_loop(cost, cons, settings, ws, mu):
         if S > 0 or box:
             activate(it.c_s, lam.s, it.act_s)
             activate(it.c_u, lam.u, it.act_u)
-            if project(cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.reduced):
+            projected = project(
+                cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.reduced, ws.scratch
+            )
+            if projected:
                 copy_array(ws.z_projected, it.z)
                 copy_array(ws.nu.s, lam.s)
                 copy_array(ws.nu.u, lam.u)
