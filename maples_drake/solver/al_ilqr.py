@@ -438,7 +438,9 @@ class PreparedSolver:
 
     :meth:`solve` calls the compiled kernels on them — nothing is converted or checked in
     Python, the kernels check the input as :func:`solve_batch` documents — and returns a
-    :class:`BatchSolution` in arrays of its own (the next solve does not overwrite them).
+    :class:`BatchSolution` in arrays of its own (the next solve does not overwrite them). The
+    kernels' workspace is allocated here once too (three buffers, a row per parallel range),
+    and set up again from them by every solve (no state passes from one solve to the next).
     :func:`solve_batch` is this class used once, so both give the same answers bit for bit.
     """
 
@@ -507,6 +509,13 @@ class PreparedSolver:
             self.penalty,
         )
         self._args = self._before + (-1,) + self._after
+        # The kernels' workspace, allocated once here: a row per parallel range.
+        self._chunks = 4 * numba.get_num_threads() if self.parallel else 0
+        sizes = kernels.workspace_sizes(N, S)
+        rows = (self._chunks,) if self.parallel else ()
+        self._work = tuple(
+            np.empty(rows + (n,), dtype=t) for n, t in zip(sizes, kernels.WORK_TYPES, strict=True)
+        )
         if warm and self.parallel not in _WARM:
             _run(self.parallel, _ONE_STEP_PROBLEM, SolverOptions(), None)
             _WARM.add(self.parallel)
@@ -560,7 +569,7 @@ class PreparedSolver:
             *(np.empty(B, dtype=np.int64) for _ in range(3)),
             np.empty(B),
         )
-        args = self._args + results + (0, B)
+        args = self._args + results + (0, B) + self._work
         return lambda: kernels.solve_serial(*args)
 
     def solve(
@@ -594,10 +603,9 @@ class PreparedSolver:
             args = self._before + (deadline,) + self._after
         results = (x, u, vx, vxx, lam_s, lam_u, cost, violation, status, outer, inner, penalty)
         if self.parallel:
-            chunks = 4 * numba.get_num_threads()
-            kernels.solve_parallel(*args, *results, chunks)
+            kernels.solve_parallel(*args, *results, self._chunks, *self._work)
         else:
-            kernels.solve_serial(*args, *results, 0, B)
+            kernels.solve_serial(*args, *results, 0, B, *self._work)
         if read_only:
             for array in results:
                 array.setflags(write=False)

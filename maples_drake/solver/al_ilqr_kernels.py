@@ -893,61 +893,53 @@ def iterate_scratch(N, S):
 
 
 @jit
-def workspace_arrays(N, S):
-    """The arrays a :class:`Workspace` is made of, one per shape (:func:`workspace_in` takes
-    the structures' arrays as their rows), carved from three allocations (floats, integers,
-    booleans); zeroed where a structure needs zeros or ones (the rest is written before read)."""
-    sizes = np.array([18 * N * NX * NX, 23 * N * NX, 4 * N * S, 4 * N * NB, 6 * NX * NX, 7 * NX])
-    sizes = np.append(sizes, np.array([2 * S, S + NB, (N + 1) * NX * NX, (N + 1) * NX, N + 1]))
-    ends = np.cumsum(sizes)
-    floats = np.empty(ends[-1])
-    floats[ends[0] : ends[3]] = 0.0  # vectors, c_s, c_u
-    blocks = floats[0 : ends[0]].reshape((18, N, NX, NX))  # Newton ×2 (5 each), Reduced (8)
-    blocks[16:] = 0.0  # Reduced.U, Reduced.Rt
-    vectors = floats[ends[0] : ends[1]].reshape((23, N, NX))
-    c_s = floats[ends[1] : ends[2]].reshape((4, N, S))  # it, trial, lam, nu
-    c_u = floats[ends[2] : ends[3]].reshape((4, N, NB))
-    small = floats[ends[3] : ends[4]].reshape((6, NX, NX))  # Newton ×2, Reduced P, G, M; Rs
-    columns = floats[ends[4] : ends[5]].reshape((7, NX))  # Newton ×2, Reduced p, t, v, s, column
-    ones = floats[ends[5] : ends[6]].reshape((2, S))  # ones, scale
-    ones[:] = 1.0
-    rho = floats[ends[6] : ends[7]]
-    H = floats[ends[7] : ends[8]].reshape((N + 1, NX, NX))
-    b = floats[ends[8] : ends[9]].reshape((N + 1, NX))
-    k = floats[ends[9] : ends[10]]
-    integers = np.zeros(N + N * NX + N * S, dtype=np.int64)
-    nfix = integers[0:N]
-    kept = integers[N : N + N * NX].reshape((N, NX))
-    plane_row = integers[N + N * NX :].reshape((N, S))
-    flags = np.zeros(6 * N * S + 6 * N * NB + N + N * NX + 2, dtype=np.bool_)
-    act_s = flags[0 : 3 * N * S].reshape((3, N, S))  # it, trial, every
-    act_s[2] = True
-    o = 3 * N * S
-    act_u = flags[o : o + 3 * N * NB].reshape((3, N, NB))
-    act_u[2] = True
-    o += 3 * N * NB
-    aligned = flags[o : o + N]
-    aligned[:] = True
-    o += N
-    used = flags[o : o + N * NX].reshape((N, NX))
-    o += N * NX
-    plain = flags[o : o + 2].reshape((2, 1))
+def workspace_sizes(N, S):
+    """How many floats, integers and booleans a workspace for horizon N and S state constraints
+    takes (:func:`workspace_carve`; a caller that keeps a workspace allocates them once)."""
     C, M = N * (S + NB), N * S
-    return (
-        blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k, nfix,
-        kept, plane_row, aligned, used, projection_scratch(N, S, C, M),
-    )  # fmt: skip
+    floats = 18 * N * NX * NX + 23 * N * NX + 4 * N * S + 4 * N * NB + 6 * NX * NX + 7 * NX
+    floats += 2 * S + S + NB + (N + 1) * NX * NX + (N + 1) * NX + N + 1
+    floats += 2 * C + M * N * NX + M * NX + M * M + 2 * M + 2 * N * NX + 3 * N * S + 2 * N * NB
+    integers = N + N * NX + N * S + 2 * C + M
+    flags = 6 * N * S + 6 * N * NB + N + N * NX + 2 + C + M + N * S + N * NB
+    return floats, integers, flags
 
 
-@jit
-def projection_scratch(N, S, C, M):
-    """A :class:`ProjectionScratch` for C active rows and M Schur rows at most."""
-    floats = np.empty(
-        2 * C + M * N * NX + M * NX + M * M + 2 * M + 2 * N * NX + 3 * N * S + 2 * N * NB
-    )
-    integers = np.empty(2 * C + M, dtype=np.int64)
-    flags = np.empty(C + M + N * S + N * NB, dtype=np.bool_)
+@inline
+def workspace_carve(floats, integers, flags, N, S):
+    """The arrays a :class:`Workspace` is made of, one per shape (:func:`workspace_in` takes
+    the structures' arrays as their rows), as views of three buffers of the sizes of
+    :func:`workspace_sizes` (floats, int64, bool), set to zeros or ones where a structure needs
+    them (the rest is written before it is read): allocates nothing, so :data:`hot` code can
+    call it (inlined)."""
     o = 0
+    blocks = floats[o : o + 18 * N * NX * NX].reshape((18, N, NX, NX))  # Newton ×2, Reduced
+    o += 18 * N * NX * NX
+    blocks[16:] = 0.0  # Reduced.U, Reduced.Rt
+    zeroed = o
+    vectors = floats[o : o + 23 * N * NX].reshape((23, N, NX))
+    o += 23 * N * NX
+    c_s = floats[o : o + 4 * N * S].reshape((4, N, S))  # it, trial, lam, nu
+    o += 4 * N * S
+    c_u = floats[o : o + 4 * N * NB].reshape((4, N, NB))
+    o += 4 * N * NB
+    floats[zeroed:o] = 0.0
+    small = floats[o : o + 6 * NX * NX].reshape((6, NX, NX))  # Newton ×2, Reduced P, G, M; Rs
+    o += 6 * NX * NX
+    columns = floats[o : o + 7 * NX].reshape((7, NX))  # Newton ×2, Reduced p, t, v, s, column
+    o += 7 * NX
+    ones = floats[o : o + 2 * S].reshape((2, S))  # ones, scale
+    ones[:] = 1.0
+    o += 2 * S
+    rho = floats[o : o + S + NB]
+    o += S + NB
+    H = floats[o : o + (N + 1) * NX * NX].reshape((N + 1, NX, NX))
+    o += (N + 1) * NX * NX
+    b = floats[o : o + (N + 1) * NX].reshape((N + 1, NX))
+    o += (N + 1) * NX
+    k = floats[o : o + N + 1]
+    o += N + 1
+    C, M = N * (S + NB), N * S
     multiplier = floats[o : o + C]
     o += C
     value = floats[o : o + C]
@@ -970,33 +962,69 @@ def projection_scratch(N, S, C, M):
     o += N * S
     zeros_s = floats[o : o + N * S].reshape((N, S))
     o += N * S
-    c_s = floats[o : o + N * S].reshape((N, S))
+    c_s_projected = floats[o : o + N * S].reshape((N, S))
     o += N * S
     zeros_u = floats[o : o + N * NB].reshape((N, NB))
     o += N * NB
-    c_u = floats[o : o + N * NB].reshape((N, NB))
-    return ProjectionScratch(
-        knot=integers[0:C],
-        which=integers[C : 2 * C],
+    c_u_projected = floats[o : o + N * NB].reshape((N, NB))
+    integers[:] = 0
+    nfix = integers[0:N]
+    kept = integers[N : N + N * NX].reshape((N, NX))
+    i = N + N * NX
+    plane_row = integers[i : i + N * S].reshape((N, S))
+    i += N * S
+    knot = integers[i : i + C]
+    which = integers[i + C : i + 2 * C]
+    rows = integers[i + 2 * C : i + 2 * C + M]
+    flags[:] = False
+    act_s = flags[0 : 3 * N * S].reshape((3, N, S))  # it, trial, every
+    act_s[2] = True
+    f = 3 * N * S
+    act_u = flags[f : f + 3 * N * NB].reshape((3, N, NB))
+    act_u[2] = True
+    f += 3 * N * NB
+    aligned = flags[f : f + N]
+    aligned[:] = True
+    f += N
+    used = flags[f : f + N * NX].reshape((N, NX))
+    f += N * NX
+    plain = flags[f : f + 2].reshape((2, 1))
+    f += 2
+    scratch = ProjectionScratch(
+        knot=knot,
+        which=which,
         multiplier=multiplier,
         value=value,
-        schur_row=flags[0:C],
-        rows=integers[2 * C :],
+        schur_row=flags[f : f + C],
+        rows=rows,
         T=T,
         gradients=gradients,
         schur=schur,
         residual=residual,
         primed=primed,
-        skip=flags[C : C + M],
+        skip=flags[f + C : f + C + M],
         u=u,
         delta=delta,
-        on_s=flags[C + M : C + M + N * S].reshape((N, S)),
-        on_u=flags[C + M + N * S :].reshape((N, NB)),
+        on_s=flags[f + C + M : f + C + M + N * S].reshape((N, S)),
+        on_u=flags[f + C + M + N * S : f + C + M + N * S + N * NB].reshape((N, NB)),
         curvature=curvature,
         zeros_s=zeros_s,
-        c_s=c_s,
+        c_s=c_s_projected,
         zeros_u=zeros_u,
-        c_u=c_u,
+        c_u=c_u_projected,
+    )
+    return (
+        blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k, nfix,
+        kept, plane_row, aligned, used, scratch,
+    )  # fmt: skip
+
+
+@jit
+def workspace_arrays(N, S):
+    """:func:`workspace_carve` in buffers of its own."""
+    floats, integers, flags = workspace_sizes(N, S)
+    return workspace_carve(
+        np.empty(floats), np.empty(integers, dtype=np.int64), np.empty(flags, dtype=np.bool_), N, S
     )
 
 
@@ -2537,10 +2565,11 @@ def solve_one(cost, cons, settings, ws, mu, results, p):
     results.penalty[p] = mu
 
 
-@jit
-def valid_shared(problems, cons):
+@hot
+def valid_shared(problems, cons, scratch):
     """The data every problem of a batch shares is finite (``u_max`` may be +inf: no box), with
-    ``dt > 0`` (and ``1/dt²`` finite), positive radii and ``R`` positive definite."""
+    ``dt > 0`` (and ``1/dt²`` finite), positive radii and ``R`` positive definite (its Cholesky
+    factor written to the first NX² entries of ``scratch``)."""
     dt, u_max = problems.dt, cons.u_max
     if not (dt > 0.0 and dt * dt > 0.0 and np.isfinite(dt) and np.isfinite(1.0 / (dt * dt))):
         return False
@@ -2550,10 +2579,10 @@ def valid_shared(problems, cons):
         return False
     if not (all_finite(cons.offsets) and all_finite(cons.centers) and all_finite(cons.radii)):
         return False
-    for v in cons.radii.ravel():
+    for v in cons.radii.flat:
         if not v > 0.0:
             return False
-    return cholesky(problems.R, np.empty((1, NX, NX)), 0)  # R ≻ 0
+    return cholesky(problems.R, scratch[: NX * NX].reshape((1, NX, NX)), 0)  # R ≻ 0
 
 
 @hot
@@ -2569,10 +2598,10 @@ def valid_guess(guess, p):
     """A usable initial guess: finite states and finite, non-negative multipliers."""
     if not all_finite(guess.z[p]):
         return False
-    for v in guess.lam_s[p].ravel():
+    for v in guess.lam_s[p].flat:
         if not (v >= 0.0 and v < np.inf):
             return False
-    for v in guess.lam_u[p].ravel():
+    for v in guess.lam_u[p].flat:
         if not (v >= 0.0 and v < np.inf):
             return False
     return True
@@ -2640,7 +2669,7 @@ def solve_range(problems, cons, settings, guess, results, begin, end, arrays, sh
 # tenth of a short MPC solve. Inside, everything takes the named structures.
 
 
-@jit
+@hot
 def solve_serial(
     x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt,
     normals, offsets, centers, radii, u_max,
@@ -2651,8 +2680,11 @@ def solve_serial(
     x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
     inner, penalty_out,
     begin, end,
+    work_floats, work_integers, work_flags,
 ):  # fmt: skip
-    """Problems ``begin..end`` of the batch, one after another (see the section comment)."""
+    """Problems ``begin..end`` of the batch, one after another (see the section comment), in
+    the workspace buffers ``work_*`` (:func:`workspace_sizes`), which the caller keeps: nothing
+    is allocated, and nothing reference-counted."""
     problems = Problems(x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt)
     cons = ConstraintSet(normals, offsets, centers, radii, u_max)
     solve_range(
@@ -2689,8 +2721,8 @@ def solve_serial(
         ),  # fmt: skip
         begin,
         end,
-        workspace_arrays(u_ref.shape[1], num_state(cons)),
-        valid_shared(problems, cons),
+        workspace_carve(work_floats, work_integers, work_flags, u_ref.shape[1], num_state(cons)),
+        valid_shared(problems, cons, work_floats),
     )
 
 
@@ -2704,9 +2736,10 @@ def solve_parallel(
     z, lam_s, lam_u, penalty,
     x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
     inner, penalty_out,
-    chunks,
+    chunks, work_floats, work_integers, work_flags,
 ):  # fmt: skip
-    """The batch in ``chunks`` ranges, each a :func:`solve_serial`, in parallel threads."""
+    """The batch in ``chunks`` ranges, each a :func:`solve_serial`, in parallel threads; the
+    workspace buffers ``work_*`` are (chunks, size), a row per range."""
     B = x0.shape[0]
     size = (B + chunks - 1) // chunks
     for chunk in numba.prange(chunks):
@@ -2724,6 +2757,7 @@ def solve_parallel(
                 x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation,
                 status, outer, inner, penalty_out,
                 begin, end,
+                work_floats[chunk], work_integers[chunk], work_flags[chunk],
             )  # fmt: skip
 
 
@@ -2747,7 +2781,18 @@ def solve(
     Args:
         chunks: 0 for one thread; else the number of ranges solved in parallel threads.
     """
+    sizes = workspace_sizes(
+        problems.u_ref.shape[1], len(constraints.offsets) + len(constraints.centers)
+    )
     if chunks:
-        solve_parallel(*problems, *constraints, *settings, *guess, *results, chunks)
+        work = tuple(np.empty((chunks, n), dtype=t) for n, t in zip(sizes, WORK_TYPES, strict=True))
+        solve_parallel(*problems, *constraints, *settings, *guess, *results, chunks, *work)
     else:
-        solve_serial(*problems, *constraints, *settings, *guess, *results, 0, len(problems.x0))
+        work = tuple(np.empty(n, dtype=t) for n, t in zip(sizes, WORK_TYPES, strict=True))
+        solve_serial(
+            *problems, *constraints, *settings, *guess, *results, 0, len(problems.x0), *work
+        )
+
+
+#: The element types of the three workspace buffers (:func:`workspace_sizes`).
+WORK_TYPES = (np.float64, np.int64, np.bool_)
