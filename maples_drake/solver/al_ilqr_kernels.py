@@ -51,8 +51,14 @@ constraints; every array is C-contiguous float64 (bool where said). Notation: ``
 the state constraints at knots 1..N, ``c_u`` (N, NB) the speed box; ``L_A = J + Σ λ c + ½ μ s c²``
 over the active terms, ``s`` the per-constraint penalty factors.
 
-Everything is compiled with :data:`jit` or :data:`inline` (no fastmath: IEEE arithmetic in
-source order, so results do not depend on how the code is arranged into functions).
+Everything is compiled with :data:`jit`, :data:`hot` or :data:`inline` (no fastmath: IEEE
+arithmetic in source order, so results do not depend on how the code is arranged into functions).
+:data:`hot` functions (the whole path of a solve, from :func:`solve_serial` down) run without
+numba's reference counting and allocate nothing: their arrays are the caller's, the workspace
+three buffers (:func:`workspace_sizes`) that the caller keeps and :func:`workspace_carve` makes
+into the structures on entry. A :data:`hot` function may not return an array it was not given
+(numba refuses to compile one that does), and a function it calls that allocates must be
+:data:`jit` (counted) and must not hand it a new array.
 """
 
 from __future__ import annotations
@@ -329,8 +335,8 @@ class Multipliers(NamedTuple):
 
 
 class Workspace(NamedTuple):
-    """Every array one problem's solve uses (:func:`workspace` allocates it once per
-    range of a batch).
+    """Every array one problem's solve uses (views of the workspace buffers,
+    :func:`workspace_carve`; shared by the problems of a range of a batch).
 
     Attributes:
         it, trial: the inner loop's iterate and line-search trial. lam: the multipliers.
