@@ -831,6 +831,11 @@ INVALID_INPUT, NUMERICAL_FAILURE, DEADLINE = 4, 5, 6
 
 PROJECTION_ROUNDS = 6  # active sets the projection tries at most
 PROJECTION_ADD = 1e-12  # a constraint left out of the projection's A that ends above this joins A
+PROJECTION_RHO_SCALE_MAX = 1e2
+"""The projection raises its ρ a aᵀ at most to this times its start (one retry) on a step that
+is not positive definite: in the 500 Hz obstacle scene's slowest solves every other such step
+stayed indefinite at 10⁴ and 10⁶ too (the sphere's curvature makes the tangent directions
+indefinite, which ρ along the normal cannot mend), two wasted factorisations each."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1951,7 +1956,7 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps, scratch):
             multiplier, scratch,
         )  # fmt: skip
         if outcome == STEP_INDEFINITE:
-            if not curved or rho_scale >= 1e6:
+            if not curved or rho_scale >= PROJECTION_RHO_SCALE_MAX:
                 return False
             rho_scale *= 100.0  # more of ρ a aᵀ: positive definite at a strict minimum
             continue
