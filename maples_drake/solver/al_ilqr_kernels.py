@@ -51,8 +51,14 @@ constraints; every array is C-contiguous float64 (bool where said). Notation: ``
 the state constraints at knots 1..N, ``c_u`` (N, NB) the speed box; ``L_A = J + Σ λ c + ½ μ s c²``
 over the active terms, ``s`` the per-constraint penalty factors.
 
-Everything is compiled with :data:`jit` or :data:`inline` (no fastmath: IEEE arithmetic in
-source order, so results do not depend on how the code is arranged into functions).
+Everything is compiled with :data:`jit`, :data:`hot` or :data:`inline` (no fastmath: IEEE
+arithmetic in source order, so results do not depend on how the code is arranged into functions).
+:data:`hot` functions (the whole path of a solve, from :func:`solve_serial` down) run without
+numba's reference counting and allocate nothing: their arrays are the caller's, the workspace
+three buffers (:func:`workspace_sizes`) that the caller keeps and :func:`workspace_carve` makes
+into the structures on entry. A :data:`hot` function may not return an array it was not given
+(numba refuses to compile one that does), and a function it calls that allocates must be
+:data:`jit` (counted) and must not hand it a new array.
 """
 
 from __future__ import annotations
@@ -170,7 +176,9 @@ class Cost(NamedTuple):
 
     Attributes:
         x0: (NX,). u_ref: (N, NX). H: (N+1, NX, NX). b: (N+1, NX). k: (N+1,). R: (NX, NX).
-        dt: step (s).
+        dt: step (s). inv_dt, inv_dt2: ``1/dt`` and ``1/dt²``, and Rs: (NX, NX) ``2R/dt²`` (the
+        control Hessian in z), computed once per problem (:func:`problem_cost`): the kernels
+        multiply by them instead of dividing in every block.
     """
 
     x0: np.ndarray
@@ -180,6 +188,9 @@ class Cost(NamedTuple):
     k: np.ndarray
     R: np.ndarray
     dt: float
+    inv_dt: float
+    inv_dt2: float
+    Rs: np.ndarray
 
 
 class Iterate(NamedTuple):
@@ -203,11 +214,13 @@ class Newton(NamedTuple):
     """The Newton system in z and its block Cholesky factors (scratch, reused).
 
     Attributes:
-        g: (N, NX) gradient. D: (N, NX, NX) diagonal blocks. O: (max(N−1, 1), NX, NX),
-        ``O[j] = A[z_{j+1}, z_j]``. L, Sinv: (N, NX, NX) Schur complements' Cholesky factors and
-        inverses. W: (max(N−1, 1), NX, NX) ``S_{j+1}⁻¹ O_j``. g_u, h_u: (N, NX) the control
+        g: (N, NX) gradient. D: (N, NX, NX) diagonal blocks. O: (N, NX, NX),
+        ``O[j] = A[z_{j+1}, z_j]`` (j < N − 1). L, Sinv: (N, NX, NX) Schur complements' Cholesky
+        factors and inverses. W: (N, NX, NX) ``S_{j+1}⁻¹ O_j`` (j < N − 1). g_u, h_u: (N, NX) the control
         terms' gradient and diagonal Hessian. y: (N, NX), block: (NX, NX), column: (NX,)
-        scratch of the factorisation and the solves.
+        scratch of the factorisation and the solves. plain: (1,) bool, whether L, Sinv, W
+        factor the cost's own Hessian (no constraint term in the system last factored: what
+        :func:`report` factors when no multiplier is positive, so it reuses them).
     """
 
     g: np.ndarray
@@ -221,6 +234,7 @@ class Newton(NamedTuple):
     y: np.ndarray
     block: np.ndarray
     column: np.ndarray
+    plain: np.ndarray
 
 
 class Reduced(NamedTuple):
@@ -277,6 +291,42 @@ class Reduced(NamedTuple):
     M: np.ndarray
 
 
+class ProjectionScratch(NamedTuple):
+    """The projection's arrays at their largest (:func:`project`, :func:`projection_step`), so
+    that it allocates nothing: ``C = N (S + NB)`` active rows and ``M = N S`` Schur rows at most.
+
+    Attributes:
+        knot, which: (C,) int64 the active rows (:func:`active_rows`). multiplier, value: (C,)
+        their ν and values. schur_row: (C,) bool. rows: (M,) int64 the Schur rows among them.
+        T: (M N NX,) their responses, gradients: (M, NX), schur: (M M,), residual, primed: (M,),
+        skip: (M,) bool (:func:`dense_cholesky_solve`). u, delta: (N, NX) the model's controls
+        and step. on_s (N, S), on_u (N, NB): bool, the active set. curvature, zeros_s, c_s:
+        (N, S); zeros_u, c_u: (N, NB).
+    """
+
+    knot: np.ndarray
+    which: np.ndarray
+    multiplier: np.ndarray
+    value: np.ndarray
+    schur_row: np.ndarray
+    rows: np.ndarray
+    T: np.ndarray
+    gradients: np.ndarray
+    schur: np.ndarray
+    residual: np.ndarray
+    primed: np.ndarray
+    skip: np.ndarray
+    u: np.ndarray
+    delta: np.ndarray
+    on_s: np.ndarray
+    on_u: np.ndarray
+    curvature: np.ndarray
+    zeros_s: np.ndarray
+    c_s: np.ndarray
+    zeros_u: np.ndarray
+    c_u: np.ndarray
+
+
 class Multipliers(NamedTuple):
     """λ of one problem: s (N, S) state constraints at knots 1..N, u (N, NB) the speed box."""
 
@@ -285,16 +335,18 @@ class Multipliers(NamedTuple):
 
 
 class Workspace(NamedTuple):
-    """Every array one problem's solve uses (:func:`workspace` allocates it once per
-    range of a batch).
+    """Every array one problem's solve uses (views of the workspace buffers,
+    :func:`workspace_carve`; shared by the problems of a range of a batch).
 
     Attributes:
         it, trial: the inner loop's iterate and line-search trial. lam: the multipliers.
         nu, z_projected: the projection's result. newton, projection: their Newton systems
-        (``projection``: the active-set fallback's). reduced: the projection's Riccati scratch.
+        (``projection``: the active-set fallback's). reduced: the projection's Riccati scratch,
+        scratch: its other arrays.
         step: (N, NX) the Newton step. every_s (N, S), every_u (N, NB): all True; ones (S,):
         for the KKT check. scale: (S,) per-constraint penalty factors. rho: (S + NB,) the
-        projection's ρ. H (N+1, NX, NX), b (N+1, NX), k (N+1,): the problem's :class:`Cost`.
+        projection's ρ. H (N+1, NX, NX), b (N+1, NX), k (N+1,), Rs (NX, NX): the problem's
+        :class:`Cost`.
     """
 
     it: Iterate
@@ -304,6 +356,7 @@ class Workspace(NamedTuple):
     newton: Newton
     projection: Newton
     reduced: Reduced
+    scratch: ProjectionScratch
     step: np.ndarray
     z_projected: np.ndarray
     every_s: np.ndarray
@@ -314,6 +367,7 @@ class Workspace(NamedTuple):
     H: np.ndarray
     b: np.ndarray
     k: np.ndarray
+    Rs: np.ndarray
 
 
 # =============================================================================================
@@ -322,10 +376,16 @@ class Workspace(NamedTuple):
 
 #: The compiler settings of every kernel: cached on disk, IEEE arithmetic, no GIL, and numpy's
 #: error model (a division by zero gives inf or NaN, which the checks report, instead of raising).
-jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", _nrt=True)
 #: The same for the small functions called in the innermost loops, inlined where they are called
 #: (numba's IR inlining: no call, and no reference counting of the arrays passed).
 inline = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
+#: The same without reference counting, for the kernels that create no array: they only read and
+#: write arrays their callers own for the whole solve (the workspace, the problem data, the
+#: results), so counting references to them buys nothing, and the counting (an atomic update of
+#: every array in a structure passed, on entry and on exit of every call) was a third of the time
+#: of a short solve (measured with perf on N = 20).
+hot = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", _nrt=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -349,7 +409,7 @@ def positive_part(t):
     return t
 
 
-@jit
+@hot
 def abs_max(a):
     """``max |a|`` over a 2-D array, NaN-propagating."""
     worst = 0.0
@@ -359,10 +419,19 @@ def abs_max(a):
     return worst
 
 
-@jit
+@inline
+def copy_array(source, target):
+    """``target[...] = source`` for C-contiguous arrays of one shape, element by element (numba's
+    slice assignment may copy through a temporary array)."""
+    s, t = source.flat, target.flat
+    for i in range(source.size):
+        t[i] = s[i]
+
+
+@hot
 def all_finite(a):
     """True when no entry of the (C-contiguous) array is NaN or infinite."""
-    for v in a.ravel():
+    for v in a.flat:
         if not np.isfinite(v):
             return False
     return True
@@ -373,7 +442,7 @@ def all_finite(a):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def cholesky(A, L, j):
     """``L[j] L[j]ᵀ = A`` for an NX×NX symmetric block A; False if A is not positive definite
     (``L[j]`` is then partly written)."""
@@ -432,7 +501,7 @@ def dot_row(M, j, i, v, k):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def factor(newton):
     """Block Cholesky of the block-tridiagonal matrix (``newton.D``, ``newton.O``), eliminating
     the last knot first.
@@ -455,13 +524,25 @@ def factor(newton):
                 S[r, c] = acc
         if not cholesky(S, L, j):
             return False
+        # S⁻¹ = L⁻ᵀ L⁻¹, with the triangular inverse T = L⁻¹ in S (no longer needed): one
+        # division per diagonal entry, the rest products.
+        T = S
+        for i in range(NX):
+            col[i] = 1.0 / L[j, i, i]
         for c in range(NX):
-            for i in range(NX):
-                col[i] = 0.0
-            col[c] = 1.0
-            cholesky_solve(L, j, col, col)
-            for r in range(NX):
-                Sinv[j, r, c] = col[r]
+            T[c, c] = col[c]
+            for r in range(c + 1, NX):
+                acc = L[j, r, c] * T[c, c]
+                for m in range(c + 1, r):
+                    acc += L[j, r, m] * T[m, c]
+                T[r, c] = -acc * col[r]
+        for r in range(NX):
+            for c in range(r, NX):
+                acc = T[c, r] * T[c, c]
+                for m in range(c + 1, NX):
+                    acc += T[m, r] * T[m, c]
+                Sinv[j, r, c] = acc
+                Sinv[j, c, r] = acc
         if j > 0:  # W[j-1] = S_j⁻¹ O[j-1]
             for r in range(NX):
                 for c in range(NX):
@@ -472,7 +553,7 @@ def factor(newton):
     return True
 
 
-@jit
+@hot
 def block_solve(newton, r, out):
     """Solves the factored system for one right-hand side r (N, NX) into out (N, NX)."""
     Sinv, W, O, y = newton.Sinv, newton.W, newton.O, newton.y
@@ -495,9 +576,10 @@ def block_solve(newton, r, out):
             out[j + 1, i] = y[j + 1, i] - dot_row(W, j, i, out, j)
 
 
-@jit
-def dense_cholesky_solve(A, r, out):
-    """``out = A⁻¹ r`` for a small symmetric positive semidefinite matrix (A is overwritten).
+@hot
+def dense_cholesky_solve(A, r, out, skip):
+    """``out = A⁻¹ r`` for a small symmetric positive semidefinite matrix (A is overwritten;
+    skip: (n,) bool scratch).
 
     A row whose pivot falls below 1e-12 of the largest diagonal entry depends (numerically) on
     the rows before it: it is left out, with out = 0 there (for the projection: an active
@@ -508,7 +590,7 @@ def dense_cholesky_solve(A, r, out):
         scale = nanmax(scale, abs(A[i, i]))
     if not scale < np.inf:
         return False
-    skip = np.zeros(n, dtype=np.bool_)
+    skip[:] = False
     for k in range(n):
         d = A[k, k]
         for m in range(k):
@@ -650,7 +732,7 @@ def subtract_state_curvature(cons, m, coef, D, j):
         subtract_ellipsoid_curvature(cons, m - K, coef, D, j)
 
 
-@jit
+@hot
 def penalty_scales(cons, ellipsoid_penalty_scale, out):
     """Per-constraint penalty factors (S,), in the ALTRO manner normalising ``μ ‖∇c‖²``: 1 for a
     unit-normal plane, ``scale · min(r)² / 4`` for an ellipsoid (``‖∇c‖ ≈ 2/r`` on its surface)."""
@@ -667,7 +749,7 @@ def penalty_scales(cons, ellipsoid_penalty_scale, out):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def evaluate(cons, it):
     """The constraint values of the iterate ``it`` (its z and u) into ``it.c_s``, ``it.c_u``."""
     z, u, c_s, c_u = it.z, it.u, it.c_s, it.c_u
@@ -683,7 +765,7 @@ def evaluate(cons, it):
                 c_u[j, NX + i] = -u[j, i] - u_max
 
 
-@jit
+@hot
 def activate(c, lam, active):
     """ALTRO: a penalty term acts where ``c ≥ 0`` or ``λ > 0``. Returns the number active."""
     count = 0
@@ -695,7 +777,7 @@ def activate(c, lam, active):
     return count
 
 
-@jit
+@hot
 def max_violation(cons, it):
     """Largest ``max(c, 0)`` of the iterate (NaN if any constraint value is NaN)."""
     c_s, c_u = it.c_s, it.c_u
@@ -749,6 +831,11 @@ INVALID_INPUT, NUMERICAL_FAILURE, DEADLINE = 4, 5, 6
 
 PROJECTION_ROUNDS = 6  # active sets the projection tries at most
 PROJECTION_ADD = 1e-12  # a constraint left out of the projection's A that ends above this joins A
+PROJECTION_RHO_SCALE_MAX = 1e2
+"""The projection raises its ρ a aᵀ at most to this times its start (one retry) on a step that
+is not positive definite: in the 500 Hz obstacle scene's slowest solves every other such step
+stayed indefinite at 10⁴ and 10⁶ too (the sphere's curvature makes the tangent directions
+indefinite, which ρ along the normal cannot mend), two wasted factorisations each."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -756,94 +843,268 @@ PROJECTION_ADD = 1e-12  # a constraint left out of the projection's A that ends 
 # ---------------------------------------------------------------------------------------------
 
 
+# Every structure's arrays are rows of a few larger arrays (one allocation per shape, not one per
+# array: a short solve spent more time in the allocator than in the Riccati pass).
+
+
+@inline
+def newton_in(blocks, vectors, small, columns, flags, a, v, i):
+    """A :class:`Newton` in rows of a workspace's arrays: ``blocks[a..a+4]`` (N, NX, NX),
+    ``vectors[v..v+3]`` (N, NX), ``small[i]``, ``columns[i]``, ``flags[i]``."""
+    return Newton(
+        g=vectors[v],
+        D=blocks[a],
+        O=blocks[a + 1],  # O[j] for j < N − 1 (row N − 1 unused)
+        L=blocks[a + 2],
+        Sinv=blocks[a + 3],
+        W=blocks[a + 4],
+        g_u=vectors[v + 1],
+        h_u=vectors[v + 2],
+        y=vectors[v + 3],
+        block=small[i],
+        column=columns[i],
+        plain=flags[i],
+    )
+
+
+@inline
+def iterate_in(vectors, c_s, c_u, act_s, act_u, v, i):
+    """An :class:`Iterate` in rows of a workspace's arrays: ``vectors[v..v+1]``, row i of the
+    others."""
+    return Iterate(
+        z=vectors[v], u=vectors[v + 1], c_s=c_s[i], c_u=c_u[i], act_s=act_s[i], act_u=act_u[i]
+    )
+
+
 @jit
 def newton_scratch(N):
-    M = max(N - 1, 1)
-    return Newton(
-        g=np.empty((N, NX)),
-        D=np.empty((N, NX, NX)),
-        O=np.empty((M, NX, NX)),
-        L=np.empty((N, NX, NX)),
-        Sinv=np.empty((N, NX, NX)),
-        W=np.empty((M, NX, NX)),
-        g_u=np.empty((N, NX)),
-        h_u=np.zeros((N, NX)),
-        y=np.empty((N, NX)),
-        block=np.empty((NX, NX)),
-        column=np.empty(NX),
+    return newton_in(
+        np.empty((5, N, NX, NX)),
+        np.zeros((4, N, NX)),
+        np.empty((1, NX, NX)),
+        np.empty((1, NX)),
+        np.zeros((1, 1), dtype=np.bool_),
+        0,
+        0,
+        0,
     )
 
 
 @jit
 def iterate_scratch(N, S):
-    return Iterate(
-        z=np.empty((N, NX)),
-        u=np.empty((N, NX)),
-        c_s=np.zeros((N, S)),
-        c_u=np.zeros((N, NB)),
-        act_s=np.zeros((N, S), dtype=np.bool_),
-        act_u=np.zeros((N, NB), dtype=np.bool_),
+    return iterate_in(
+        np.empty((2, N, NX)),
+        np.zeros((1, N, S)),
+        np.zeros((1, N, NB)),
+        np.zeros((1, N, S), dtype=np.bool_),
+        np.zeros((1, N, NB), dtype=np.bool_),
+        0,
+        0,
     )
 
 
 @jit
-def reduced_scratch(N, S):
-    return Reduced(
-        Qs=np.empty((N, NX, NX)),
-        W=np.empty((N, NX, NX)),
-        Quu=np.empty((N, NX, NX)),
-        Qr=np.empty((N, NX, NX)),
-        Lm=np.empty((N, NX, NX)),
-        K=np.empty((N, NX, NX)),
-        k=np.empty((N, NX)),
-        U=np.zeros((N, NX, NX)),
-        Rt=np.zeros((N, NX, NX)),
-        nfix=np.zeros(N, dtype=np.int64),
-        kept=np.zeros((N, NX), dtype=np.int64),
-        ev=np.zeros((N, NX)),
-        y=np.zeros((N, NX)),
-        plane_row=np.empty((N, S), dtype=np.int64),
-        aligned=np.ones(N, dtype=np.bool_),
-        used=np.zeros((N, NX), dtype=np.bool_),
-        q=np.empty((N, NX)),
-        r=np.empty((N, NX)),
-        e=np.zeros((N, NX)),
-        zero=np.zeros((N, NX)),
-        sg=np.empty((N, NX)),
-        du=np.empty((N, NX)),
-        p=np.empty(NX),
-        t=np.empty(NX),
-        v=np.empty(NX),
-        s=np.empty(NX),
-        column=np.empty(NX),
-        P=np.empty((NX, NX)),
-        G=np.empty((NX, NX)),
-        M=np.empty((NX, NX)),
+def workspace_sizes(N, S):
+    """How many floats, integers and booleans a workspace for horizon N and S state constraints
+    takes (:func:`workspace_carve`; a caller that keeps a workspace allocates them once)."""
+    C, M = N * (S + NB), N * S
+    floats = 18 * N * NX * NX + 23 * N * NX + 4 * N * S + 4 * N * NB + 6 * NX * NX + 7 * NX
+    floats += 2 * S + S + NB + (N + 1) * NX * NX + (N + 1) * NX + N + 1
+    floats += 2 * C + M * N * NX + M * NX + M * M + 2 * M + 2 * N * NX + 3 * N * S + 2 * N * NB
+    integers = N + N * NX + N * S + 2 * C + M
+    flags = 6 * N * S + 6 * N * NB + N + N * NX + 2 + C + M + N * S + N * NB
+    return floats, integers, flags
+
+
+@inline
+def workspace_carve(floats, integers, flags, N, S):
+    """The arrays a :class:`Workspace` is made of, one per shape (:func:`workspace_in` takes
+    the structures' arrays as their rows), as views of three buffers of the sizes of
+    :func:`workspace_sizes` (floats, int64, bool), set to zeros or ones where a structure needs
+    them (the rest is written before it is read): allocates nothing, so :data:`hot` code can
+    call it (inlined)."""
+    o = 0
+    blocks = floats[o : o + 18 * N * NX * NX].reshape((18, N, NX, NX))  # Newton ×2, Reduced
+    o += 18 * N * NX * NX
+    blocks[16:] = 0.0  # Reduced.U, Reduced.Rt
+    zeroed = o
+    vectors = floats[o : o + 23 * N * NX].reshape((23, N, NX))
+    o += 23 * N * NX
+    c_s = floats[o : o + 4 * N * S].reshape((4, N, S))  # it, trial, lam, nu
+    o += 4 * N * S
+    c_u = floats[o : o + 4 * N * NB].reshape((4, N, NB))
+    o += 4 * N * NB
+    floats[zeroed:o] = 0.0
+    small = floats[o : o + 6 * NX * NX].reshape((6, NX, NX))  # Newton ×2, Reduced P, G, M; Rs
+    o += 6 * NX * NX
+    columns = floats[o : o + 7 * NX].reshape((7, NX))  # Newton ×2, Reduced p, t, v, s, column
+    o += 7 * NX
+    ones = floats[o : o + 2 * S].reshape((2, S))  # ones, scale
+    ones[:] = 1.0
+    o += 2 * S
+    rho = floats[o : o + S + NB]
+    o += S + NB
+    H = floats[o : o + (N + 1) * NX * NX].reshape((N + 1, NX, NX))
+    o += (N + 1) * NX * NX
+    b = floats[o : o + (N + 1) * NX].reshape((N + 1, NX))
+    o += (N + 1) * NX
+    k = floats[o : o + N + 1]
+    o += N + 1
+    C, M = N * (S + NB), N * S
+    multiplier = floats[o : o + C]
+    o += C
+    value = floats[o : o + C]
+    o += C
+    T = floats[o : o + M * N * NX]
+    o += M * N * NX
+    gradients = floats[o : o + M * NX].reshape((M, NX))
+    o += M * NX
+    schur = floats[o : o + M * M]
+    o += M * M
+    residual = floats[o : o + M]
+    o += M
+    primed = floats[o : o + M]
+    o += M
+    u = floats[o : o + N * NX].reshape((N, NX))
+    o += N * NX
+    delta = floats[o : o + N * NX].reshape((N, NX))
+    o += N * NX
+    curvature = floats[o : o + N * S].reshape((N, S))
+    o += N * S
+    zeros_s = floats[o : o + N * S].reshape((N, S))
+    o += N * S
+    c_s_projected = floats[o : o + N * S].reshape((N, S))
+    o += N * S
+    zeros_u = floats[o : o + N * NB].reshape((N, NB))
+    o += N * NB
+    c_u_projected = floats[o : o + N * NB].reshape((N, NB))
+    integers[:] = 0
+    nfix = integers[0:N]
+    kept = integers[N : N + N * NX].reshape((N, NX))
+    i = N + N * NX
+    plane_row = integers[i : i + N * S].reshape((N, S))
+    i += N * S
+    knot = integers[i : i + C]
+    which = integers[i + C : i + 2 * C]
+    rows = integers[i + 2 * C : i + 2 * C + M]
+    flags[:] = False
+    act_s = flags[0 : 3 * N * S].reshape((3, N, S))  # it, trial, every
+    act_s[2] = True
+    f = 3 * N * S
+    act_u = flags[f : f + 3 * N * NB].reshape((3, N, NB))
+    act_u[2] = True
+    f += 3 * N * NB
+    aligned = flags[f : f + N]
+    aligned[:] = True
+    f += N
+    used = flags[f : f + N * NX].reshape((N, NX))
+    f += N * NX
+    plain = flags[f : f + 2].reshape((2, 1))
+    f += 2
+    scratch = ProjectionScratch(
+        knot=knot,
+        which=which,
+        multiplier=multiplier,
+        value=value,
+        schur_row=flags[f : f + C],
+        rows=rows,
+        T=T,
+        gradients=gradients,
+        schur=schur,
+        residual=residual,
+        primed=primed,
+        skip=flags[f + C : f + C + M],
+        u=u,
+        delta=delta,
+        on_s=flags[f + C + M : f + C + M + N * S].reshape((N, S)),
+        on_u=flags[f + C + M + N * S : f + C + M + N * S + N * NB].reshape((N, NB)),
+        curvature=curvature,
+        zeros_s=zeros_s,
+        c_s=c_s_projected,
+        zeros_u=zeros_u,
+        c_u=c_u_projected,
+    )
+    return (
+        blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k, nfix,
+        kept, plane_row, aligned, used, scratch,
+    )  # fmt: skip
+
+
+@jit
+def workspace_arrays(N, S):
+    """:func:`workspace_carve` in buffers of its own."""
+    floats, integers, flags = workspace_sizes(N, S)
+    return workspace_carve(
+        np.empty(floats), np.empty(integers, dtype=np.int64), np.empty(flags, dtype=np.bool_), N, S
+    )
+
+
+@inline
+def workspace_in(arrays):
+    """The :class:`Workspace` in the arrays of :func:`workspace_arrays` (their rows: no
+    allocation, and inlined, so that :data:`hot` code can make it)."""
+    blocks, vectors, c_s, c_u, act_s, act_u, small, columns, plain, ones, rho, H, b, k = arrays[:14]
+    nfix, kept, plane_row, aligned, used, scratch = arrays[14:]
+    reduced = Reduced(
+        Qs=blocks[10],
+        W=blocks[11],
+        Quu=blocks[12],
+        Qr=blocks[13],
+        Lm=blocks[14],
+        K=blocks[15],
+        k=vectors[12],
+        U=blocks[16],
+        Rt=blocks[17],
+        nfix=nfix,
+        kept=kept,
+        ev=vectors[13],
+        y=vectors[14],
+        plane_row=plane_row,
+        aligned=aligned,
+        used=used,
+        q=vectors[15],
+        r=vectors[16],
+        e=vectors[17],
+        zero=vectors[18],
+        sg=vectors[19],
+        du=vectors[20],
+        p=columns[2],
+        t=columns[3],
+        v=columns[4],
+        s=columns[5],
+        column=columns[6],
+        P=small[2],
+        G=small[3],
+        M=small[4],
+    )
+    return Workspace(
+        it=iterate_in(vectors, c_s, c_u, act_s, act_u, 0, 0),
+        trial=iterate_in(vectors, c_s, c_u, act_s, act_u, 2, 1),
+        lam=Multipliers(s=c_s[2], u=c_u[2]),
+        nu=Multipliers(s=c_s[3], u=c_u[3]),
+        newton=newton_in(blocks, vectors, small, columns, plain, 0, 4, 0),
+        projection=newton_in(blocks, vectors, small, columns, plain, 5, 8, 1),
+        reduced=reduced,
+        scratch=scratch,
+        step=vectors[21],
+        z_projected=vectors[22],
+        every_s=act_s[2],
+        every_u=act_u[2],
+        ones=ones[0],
+        scale=ones[1],
+        rho=rho,
+        H=H,
+        b=b,
+        k=k,
+        Rs=small[5],
     )
 
 
 @jit
 def workspace(N, S):
-    """Every array one problem's solve needs, allocated once per :func:`solve_range`."""
-    return Workspace(
-        it=iterate_scratch(N, S),
-        trial=iterate_scratch(N, S),
-        lam=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
-        nu=Multipliers(s=np.zeros((N, S)), u=np.zeros((N, NB))),
-        newton=newton_scratch(N),
-        projection=newton_scratch(N),
-        reduced=reduced_scratch(N, S),
-        step=np.empty((N, NX)),
-        z_projected=np.empty((N, NX)),
-        every_s=np.ones((N, S), dtype=np.bool_),
-        every_u=np.ones((N, NB), dtype=np.bool_),
-        ones=np.ones(S),
-        scale=np.ones(S),
-        rho=np.empty(S + NB),
-        H=np.empty((N + 1, NX, NX)),
-        b=np.empty((N + 1, NX)),
-        k=np.empty(N + 1),
-    )
+    """Every array one problem's solve needs (for a caller outside the entry points; they make
+    it from :func:`workspace_arrays` themselves)."""
+    return workspace_in(workspace_arrays(N, S))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -851,7 +1112,7 @@ def workspace(N, S):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def quadratic_cost(problems, p, H, b, k):
     """The state cost of eq. 1 per knot as ``½ xᵀ H x − bᵀ x + k``: ``H = 2(w Q + (1 − w) P̃)``,
     ``b = 2(w Q x_d + (1 − w) P̃ g*)``, ``k = w x_dᵀQx_d + (1−w) g*ᵀP̃g*`` (problem p)."""
@@ -879,18 +1140,32 @@ def quadratic_cost(problems, p, H, b, k):
         k[n] = acc
 
 
-@jit
+@inline
+def problem_cost(problems, p, ws):
+    """Problem p's :class:`Cost`, in the workspace's arrays (``ws.H``, ``ws.b``, ``ws.k``,
+    ``ws.Rs``; inlined: it returns views, which :data:`hot` code may not)."""
+    quadratic_cost(problems, p, ws.H, ws.b, ws.k)
+    dt, R = problems.dt, problems.R
+    inv_dt = 1.0 / dt
+    inv_dt2 = 1.0 / (dt * dt)
+    for r in range(NX):
+        for c in range(NX):
+            ws.Rs[r, c] = 2.0 * R[r, c] * inv_dt2
+    return Cost(problems.x0[p], problems.u_ref[p], ws.H, ws.b, ws.k, R, dt, inv_dt, inv_dt2, ws.Rs)
+
+
+@hot
 def controls(cost, it):
     """``it.u`` from ``it.z``: ``u_j = (z_j − z_{j−1})/dt``, ``z_{−1} = x0``."""
-    z, u, x0, dt = it.z, it.u, cost.x0, cost.dt
+    z, u, x0, inv_dt = it.z, it.u, cost.x0, cost.inv_dt
     for i in range(NX):
-        u[0, i] = (z[0, i] - x0[i]) / dt
+        u[0, i] = (z[0, i] - x0[i]) * inv_dt
     for j in range(1, z.shape[0]):
         for i in range(NX):
-            u[j, i] = (z[j, i] - z[j - 1, i]) / dt
+            u[j, i] = (z[j, i] - z[j - 1, i]) * inv_dt
 
 
-@jit
+@hot
 def merit(cost, cons, scale, it, lam, mu):
     """``L_A`` at the iterate, without the constant knot-0 term."""
     z, u, c_s, c_u, act_s, act_u = it.z, it.u, it.c_s, it.c_u, it.act_s, it.act_u
@@ -921,7 +1196,7 @@ def merit(cost, cons, scale, it, lam, mu):
     return value
 
 
-@jit
+@hot
 def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
     """Gradient ``nw.g`` (N, NX) of ``L_A`` over the terms ``it.act_*`` (or of J alone, with
     ``cost_only``) and its Hessian blocks ``nw.D``, ``nw.O``.
@@ -929,9 +1204,17 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
     Exact for linear constraints and the speed box; a curved constraint adds ``μ s ∇c∇cᵀ`` and,
     with ``curvature``, ``(λ + μ s c) ∇²c`` (negative for an ellipsoid). With μ = 0 and every term
     active, g is the gradient of the Lagrangian ``J + λᵀc``."""
+    gradient(cost, cons, scale, it, lam, mu, cost_only, nw)
+    hessian(cost, cons, scale, it, lam, mu, curvature, cost_only, nw)
+
+
+@hot
+def gradient(cost, cons, scale, it, lam, mu, cost_only, nw):
+    """The gradient half of :func:`newton_system`: ``nw.g``, and the control terms' gradient
+    ``nw.g_u`` and diagonal Hessian ``nw.h_u`` that its Hessian half reads."""
     z, u, c_s, c_u, act_s, act_u = it.z, it.u, it.c_s, it.c_u, it.act_s, it.act_u
-    H, b, R, u_ref, dt = cost.H, cost.b, cost.R, cost.u_ref, cost.dt
-    g, D, O, g_u, h_u, grad = nw.g, nw.D, nw.O, nw.g_u, nw.h_u, nw.column
+    H, b, R, u_ref, inv_dt = cost.H, cost.b, cost.R, cost.u_ref, cost.inv_dt
+    g, g_u, h_u, grad = nw.g, nw.g_u, nw.h_u, nw.column
     N, S = c_s.shape
     box = has_box(cons)
     h_u[:] = 0.0
@@ -954,19 +1237,39 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
             acc = -b[j + 1, r]
             for c in range(NX):
                 acc += H[j + 1, r, c] * z[j, c]
-                D[j, r, c] = H[j + 1, r, c]
-            acc += g_u[j, r] / dt
-            if j + 1 < N:
-                acc -= g_u[j + 1, r] / dt
-            g[j, r] = acc
+            next_u = g_u[j + 1, r] if j + 1 < N else 0.0
+            g[j, r] = acc + (g_u[j, r] - next_u) * inv_dt
+        if cost_only:
+            continue
+        for m in range(S):
+            if act_s[j, m]:
+                coef = lam.s[j, m] + mu * scale[m] * c_s[j, m]
+                state_gradient(cons, m, z, j, grad)
+                for r in range(NX):
+                    g[j, r] += coef * grad[r]
+
+
+@hot
+def hessian(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
+    """The Hessian half of :func:`newton_system` (after :func:`gradient`, whose ``nw.h_u`` it
+    reads): ``D_j = H_{j+1} + (Hu_j + Hu_{j+1})/dt²``, ``O_j = −Hu_{j+1}/dt²`` with ``Hu_j = 2R +
+    diag(h_u_j)``, plus the state constraints' terms."""
+    z, c_s, act_s = it.z, it.c_s, it.act_s
+    H, Rs, inv_dt2 = cost.H, cost.Rs, cost.inv_dt2
+    D, O, h_u, grad = nw.D, nw.O, nw.h_u, nw.column
+    N, S = c_s.shape
+    for j in range(N):
         for r in range(NX):
             for c in range(NX):
-                hu = 2.0 * R[r, c] + (h_u[j, r] if r == c else 0.0)
-                D[j, r, c] += hu / (dt * dt)
-                if j + 1 < N:
-                    hn = 2.0 * R[r, c] + (h_u[j + 1, r] if r == c else 0.0)
-                    D[j, r, c] += hn / (dt * dt)
-                    O[j, r, c] = -hn / (dt * dt)
+                D[j, r, c] = H[j + 1, r, c] + Rs[r, c]
+            D[j, r, r] += h_u[j, r] * inv_dt2
+        if j + 1 < N:
+            for r in range(NX):
+                for c in range(NX):
+                    O[j, r, c] = -Rs[r, c]
+                O[j, r, r] -= h_u[j + 1, r] * inv_dt2
+                for c in range(NX):
+                    D[j, r, c] -= O[j, r, c]
         if cost_only:
             continue
         for m in range(S):
@@ -975,7 +1278,6 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
                 coef = lam.s[j, m] + weight * c_s[j, m]
                 state_gradient(cons, m, z, j, grad)
                 for r in range(NX):
-                    g[j, r] += coef * grad[r]
                     for c in range(NX):
                         D[j, r, c] += weight * grad[r] * grad[c]
                 if curvature:
@@ -987,17 +1289,17 @@ def newton_system(cost, cons, scale, it, lam, mu, curvature, cost_only, nw):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def copy_iterate(source, target):
-    target.z[:] = source.z
-    target.u[:] = source.u
-    target.c_s[:] = source.c_s
-    target.c_u[:] = source.c_u
-    target.act_s[:] = source.act_s
-    target.act_u[:] = source.act_u
+    copy_array(source.z, target.z)
+    copy_array(source.u, target.u)
+    copy_array(source.c_s, target.c_s)
+    copy_array(source.c_u, target.c_u)
+    copy_array(source.act_s, target.act_s)
+    copy_array(source.act_u, target.act_u)
 
 
-@jit
+@hot
 def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
     """Newton steps on ``L_A`` from ``it`` (updated in place) with an Armijo backtracking line
     search, until the gradient is below the stationarity tolerance, a step is exact (linear
@@ -1008,8 +1310,7 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
     for m in range(num_state(cons)):
         curved |= is_curved(cons, m)
     N, S = it.c_s.shape
-    activate(it.c_s, lam.s, it.act_s)
-    activate(it.c_u, lam.u, it.act_u)
+    active = activate(it.c_s, lam.s, it.act_s) + activate(it.c_u, lam.u, it.act_u)
     value = np.nan  # L_A at it, evaluated when first needed
     steps = 0
     for _ in range(settings.max_inner_iterations):
@@ -1018,10 +1319,13 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
         newton_system(cost, cons, scale, it, lam, mu, curved, False, nw)
         if abs_max(nw.g) <= settings.stationarity_tolerance:
             break
-        if not factor(nw):  # indefinite with a curved constraint's curvature: Gauss-Newton
+        factored = factor(nw)
+        if not factored:  # indefinite with a curved constraint's curvature: Gauss-Newton
             newton_system(cost, cons, scale, it, lam, mu, False, False, nw)
-            if not factor(nw):  # indefinite cost (Q or P̃ not ⪰ 0): no step
-                return steps, True
+            factored = factor(nw)
+        nw.plain[0] = factored and active == 0
+        if not factored:  # indefinite cost (Q or P̃ not ⪰ 0): no step
+            return steps, True
         block_solve(nw, nw.g, step)
         slope = 0.0
         for j in range(N):
@@ -1037,8 +1341,8 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
                     trial.z[j, i] = it.z[j, i] + alpha * step[j, i]
             controls(cost, trial)
             evaluate(cons, trial)
-            activate(trial.c_s, lam.s, trial.act_s)
-            activate(trial.c_u, lam.u, trial.act_u)
+            trial_active = activate(trial.c_s, lam.s, trial.act_s)
+            trial_active += activate(trial.c_u, lam.u, trial.act_u)
             if alpha == 1.0 and not curved:
                 same = True
                 for j in range(N):
@@ -1065,6 +1369,7 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
         if not accepted:  # no decrease along the Newton direction: keep the iterate
             return steps, True
         copy_iterate(trial, it)
+        active = trial_active
         steps += 1
         moved = 0.0
         for j in range(N):
@@ -1080,7 +1385,7 @@ def inner_loop(cost, cons, scale, settings, it, trial, lam, mu, nw, step):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def update_multipliers(cons, scale, it, lam, mu):
     """``λ ← max(0, λ + μ s c)`` (NaN-propagating)."""
     box = has_box(cons)
@@ -1093,7 +1398,7 @@ def update_multipliers(cons, scale, it, lam, mu):
                 lam.u[j, m] = positive_part(lam.u[j, m] + mu * it.c_u[j, m])
 
 
-@jit
+@hot
 def kkt_check(cost, cons, settings, it, lam, every, ones, nw):
     """The KKT conditions of ``min J`` s.t. ``c ≤ 0`` at ``it`` with multipliers λ, re-checked
     from scratch: primal feasibility ``max(c, 0) ≤ violation_tolerance``, dual feasibility
@@ -1121,7 +1426,7 @@ def kkt_check(cost, cons, settings, it, lam, every, ones, nw):
                 worst = nanmax(worst, abs(multiplier if multiplier < -c else -c))
     if not worst <= settings.violation_tolerance:
         return False
-    newton_system(cost, cons, ones, every, lam, 0.0, False, False, nw)
+    gradient(cost, cons, ones, every, lam, 0.0, False, nw)
     return abs_max(nw.g) <= settings.stationarity_tolerance
 
 
@@ -1141,35 +1446,27 @@ def any_active(cons, on_s, on_u):
     return False
 
 
-@jit
-def active_rows(cons, on_s, on_u):
-    """The active constraints as rows: knot j and index (``< S`` a state constraint, ``S + i``
-    box row i), and whether any active constraint is curved."""
+@hot
+def active_rows(cons, on_s, on_u, knot, which):
+    """The active constraints as rows, into knot and which (their first entries): knot j and
+    index (``< S`` a state constraint, ``S + i`` box row i). Returns their number and whether
+    any active constraint is curved."""
     N, S = on_s.shape
     box = has_box(cons)
-    count = 0
     curved = False
-    for j in range(N):
-        for m in range(S):
-            count += on_s[j, m]
-            curved |= on_s[j, m] and is_curved(cons, m)
-        if box:
-            for m in range(NB):
-                count += on_u[j, m]
-    knot = np.empty(count, dtype=np.int64)
-    which = np.empty(count, dtype=np.int64)
     n = 0
     for j in range(N):
         for m in range(S):
             if on_s[j, m]:
                 knot[n], which[n] = j, m
+                curved |= is_curved(cons, m)
                 n += 1
         if box:
             for m in range(NB):
                 if on_u[j, m]:
                     knot[n], which[n] = j, S + m
                     n += 1
-    return knot, which, curved
+    return n, curved
 
 
 @inline
@@ -1405,9 +1702,9 @@ def complete_stages(ps):
 STEP_OK, STEP_INDEFINITE, STEP_FAILED = 0, 1, 2
 
 
-@jit
+@hot
 def projection_step(
-    cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, nu
+    cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, nu, scratch
 ):
     """One step of :func:`project`: the solution ``Δ`` (delta, (N, NX)) and the multipliers ν
     (nu, one per active row, in the order of ``knot``, ``which``) of ``min ∇Jᵀ Δ + ½ Δᵀ H Δ`` s.t.
@@ -1429,7 +1726,8 @@ def projection_step(
     a run from the differences' back: ``ν_j = ν'_j − ν'_{j+1}``.
 
     Returns :data:`STEP_OK`, :data:`STEP_INDEFINITE` (the reduced Hessian is not positive
-    definite) or :data:`STEP_FAILED` (NaN or infinity)."""
+    definite) or :data:`STEP_FAILED` (NaN or infinity). ``scratch``: the
+    :class:`ProjectionScratch` whose arrays it works in."""
     z, u, dt, u_max = here.z, here.u, cost.dt, cons.u_max
     H, b, R, u_ref = cost.H, cost.b, cost.R, cost.u_ref
     Qs, q, r, e, sg, du = ps.Qs, ps.q, ps.r, ps.e, ps.sg, ps.du
@@ -1454,8 +1752,9 @@ def projection_step(
             r[j, i] = ru
         for m in range(S):
             plane_row[j, m] = -1
-    value = np.empty(count)
-    schur_row = np.zeros(count, dtype=np.bool_)
+    value = scratch.value[:count]
+    schur_row = scratch.schur_row[:count]
+    schur_row[:] = False
     states = 0
     for a in range(count):
         j, m = knot[a], which[a]
@@ -1490,9 +1789,9 @@ def projection_step(
         return STEP_INDEFINITE
     solve_reduced(ps, dt, q, r, ps.y, delta, N - 1)
     # The Schur rows: Δ = Δ0 + Σ ν'_k T_k with T_k the response to a unit force a_k at its knot.
-    rows = np.empty(states, dtype=np.int64)
-    T = np.empty((states, N, NX))
-    gradients = np.empty((states, NX))
+    rows = scratch.rows[:states]
+    T = scratch.T[: states * N * NX].reshape((states, N, NX))
+    gradients = scratch.gradients[:states]
     n = 0
     for a in range(count):
         if schur_row[a]:
@@ -1509,9 +1808,9 @@ def projection_step(
         solve_reduced(ps, dt, e, zero, zero, T[n], j)
         for i in range(NX):
             e[j, i] = 0.0
-    schur = np.empty((states, states))
-    residual = np.empty(states)
-    primed = np.empty(states)
+    schur = scratch.schur[: states * states].reshape((states, states))
+    residual = scratch.residual[:states]
+    primed = scratch.primed[:states]
     for n in range(states):
         a = rows[n]
         j = knot[a]
@@ -1524,7 +1823,7 @@ def projection_step(
             for i in range(NX):
                 acc -= gradients[n, i] * T[c, j, i]
             schur[n, c] = acc
-    if not dense_cholesky_solve(schur, residual, primed):
+    if not dense_cholesky_solve(schur, residual, primed, scratch.skip[:states]):
         return STEP_FAILED
     for j in range(N):
         for i in range(NX):
@@ -1586,7 +1885,7 @@ def projection_step(
     return STEP_OK
 
 
-@jit
+@hot
 def add_violated(cons, result, on_s, on_u):
     """Constraints left out of A that ``result`` violates (above :data:`PROJECTION_ADD`) join A.
     Whether any did."""
@@ -1606,8 +1905,8 @@ def add_violated(cons, result, on_s, on_u):
     return added
 
 
-@jit
-def project(cost, cons, rho, settings, it, lam, z_out, nu, ps):
+@hot
+def project(cost, cons, rho, settings, it, lam, z_out, nu, ps, scratch):
     """ALTRO's active-set projection: Newton's method on the KKT conditions of ``min J`` s.t.
     ``c_A = 0`` over the active constraints A (``it.act_*``), with exact multipliers.
 
@@ -1622,24 +1921,23 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps):
     Constraints whose ν comes out negative leave A, constraints the result violates join it, and
     the step is solved again (at most :data:`PROJECTION_ROUNDS` active sets). True when the result
     is feasible to ``violation_tolerance`` with ν ≥ 0; ``z_out`` and ``nu`` then hold it.
+    Its arrays are those of ``scratch`` (:class:`ProjectionScratch`) and ``ps``.
     """
     N, S = it.act_s.shape
     if not any_active(cons, it.act_s, it.act_u):
         return False
-    u = np.empty((N, NX))
-    delta = np.empty((N, NX))
-    on_s = it.act_s.copy()
-    on_u = it.act_u.copy()
-    curvature = np.zeros((N, S))  # ν of the curved constraints, for their curvature term
+    u, delta, on_s, on_u = scratch.u, scratch.delta, scratch.on_s, scratch.on_u
+    copy_array(it.act_s, on_s)
+    copy_array(it.act_u, on_u)
+    curvature = scratch.curvature  # ν of the curved constraints, for their curvature term
     for j in range(N):
         for m in range(S):
-            if is_curved(cons, m):
-                curvature[j, m] = lam.s[j, m]
-    z_out[:] = it.z
-    zeros_s = np.zeros((N, S))
-    zeros_u = np.zeros((N, NB))
-    here = Iterate(z_out, u, zeros_s, zeros_u, on_s, on_u)  # the model's point
-    result = Iterate(z_out, u, np.empty((N, S)), np.empty((N, NB)), on_s, on_u)  # constraints
+            curvature[j, m] = lam.s[j, m] if is_curved(cons, m) else 0.0
+    copy_array(it.z, z_out)
+    scratch.zeros_s[:] = 0.0
+    scratch.zeros_u[:] = 0.0
+    here = Iterate(z_out, u, scratch.zeros_s, scratch.zeros_u, on_s, on_u)  # the model's point
+    result = Iterate(z_out, u, scratch.c_s, scratch.c_u, on_s, on_u)  # its constraints
     rounds = 0
     newton = 0
     previous_move = np.inf
@@ -1647,17 +1945,18 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps):
     while True:
         if past_deadline(settings):  # out of time: no projection (the outer loop stops next)
             return False
-        knot, which, curved = active_rows(cons, on_s, on_u)
-        count = knot.shape[0]
+        count, curved = active_rows(cons, on_s, on_u, scratch.knot, scratch.which)
         if count == 0:
             return False
+        knot, which = scratch.knot[:count], scratch.which[:count]
         controls(cost, here)
-        multiplier = np.empty(count)
+        multiplier = scratch.multiplier[:count]
         outcome = projection_step(
-            cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta, multiplier
-        )
+            cost, cons, rho, rho_scale, curved, here, knot, which, curvature, ps, delta,
+            multiplier, scratch,
+        )  # fmt: skip
         if outcome == STEP_INDEFINITE:
-            if not curved or rho_scale >= 1e6:
+            if not curved or rho_scale >= PROJECTION_RHO_SCALE_MAX:
                 return False
             rho_scale *= 100.0  # more of ρ a aᵀ: positive definite at a strict minimum
             continue
@@ -1964,7 +2263,7 @@ def active_set_qp(cost, cons, settings, ws):
     return NOT_FEASIBLE, max_rounds
 
 
-@jit
+@hot
 def outer_loop(cost, cons, settings, ws, mu):
     """The augmented-Lagrangian iterations from the guess in ``ws.it.z``, ``ws.lam`` (updated in
     place) and penalty ``mu``: the inner loop, ``λ ← max(0, λ + μ s c)``, the projection, and the
@@ -2005,10 +2304,13 @@ def outer_loop(cost, cons, settings, ws, mu):
         if S > 0 or box:
             activate(it.c_s, lam.s, it.act_s)
             activate(it.c_u, lam.u, it.act_u)
-            if project(cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.reduced):
-                it.z[:] = ws.z_projected
-                lam.s[:] = ws.nu.s
-                lam.u[:] = ws.nu.u
+            projected = project(
+                cost, cons, ws.rho, settings, it, lam, ws.z_projected, ws.nu, ws.reduced, ws.scratch
+            )
+            if projected:
+                copy_array(ws.z_projected, it.z)
+                copy_array(ws.nu.s, lam.s)
+                copy_array(ws.nu.u, lam.u)
                 controls(cost, it)
                 evaluate(cons, it)
                 inner += 1
@@ -2049,7 +2351,7 @@ def outer_loop(cost, cons, settings, ws, mu):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out):
     """The answer at the final iterate: states and controls, the costate ``V_{x,j+1} =
     −∇_u L_j / dt`` (``V_{x,0} = ∇_x ℓ_0(x0) + V_{x,1}``), the cost-to-go Hessians ``V_xx``
@@ -2058,7 +2360,8 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
     reported number is finite."""
     it, lam, nw, scale = ws.it, ws.lam, ws.newton, ws.scale
     z, u = it.z, it.u
-    H, b, k, R, u_ref, x0, dt = cost.H, cost.b, cost.k, cost.R, cost.u_ref, cost.x0, cost.dt
+    H, b, k, R, u_ref, x0 = cost.H, cost.b, cost.k, cost.R, cost.u_ref, cost.x0
+    inv_dt, inv_dt2, Rs = cost.inv_dt, cost.inv_dt2, cost.Rs
     N, S = it.c_s.shape
     box = has_box(cons)
     mu_value = settings.value_hessian_penalty
@@ -2069,22 +2372,30 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
                 acc += 2.0 * R[r, c] * (u[j, c] - u_ref[j, c])
             if box:
                 acc += lam.u[j, r] - lam.u[j, NX + r]
-            vx[j + 1, r] = -acc / dt
+            vx[j + 1, r] = -acc * inv_dt
     for r in range(NX):
         acc = -b[0, r]
         for c in range(NX):
             acc += H[0, r, c] * x0[c]
         vx[0, r] = acc + vx[1, r]
     # Cost-to-go Hessians from the Schur complements at the solution: V_xx,j+1 = S_j − Hu_j/dt².
+    # With no multiplier positive that system is the cost's own Hessian; if the inner loop's
+    # last factorisation was of it too (no term active there), it is reused as it is.
+    active = 0
     for j in range(N):
         for m in range(S):
             it.act_s[j, m] = lam.s[j, m] > 0.0
+            active += it.act_s[j, m]
         for m in range(NB):
             it.act_u[j, m] = box and lam.u[j, m] > 0.0
-    newton_system(cost, cons, scale, it, lam, mu_value, False, False, nw)
-    factored = factor(nw)
-    L = nw.L
-    dt2 = dt * dt
+            active += it.act_u[j, m]
+    if active == 0 and nw.plain[0]:
+        factored = True
+    else:
+        newton_system(cost, cons, scale, it, lam, mu_value, False, False, nw)
+        factored = factor(nw)
+        nw.plain[0] = factored and active == 0
+    L, Sinv = nw.L, nw.Sinv
     M = nw.block
     for j in range(N):
         for r in range(NX):
@@ -2092,19 +2403,22 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
                 s = 0.0
                 for m in range(NX):
                     s += L[j, r, m] * L[j, c, m]
-                hu = 2.0 * R[r, c]
+                hu = Rs[r, c]
                 if r == c and box:
-                    hu += mu_value * (it.act_u[j, r] + it.act_u[j, NX + r])
-                vxx[j + 1, r, c] = s - hu / dt2
+                    hu += mu_value * (it.act_u[j, r] + it.act_u[j, NX + r]) * inv_dt2
+                vxx[j + 1, r, c] = s - hu
                 if j == 0:
-                    M[r, c] = hu / dt2
+                    M[r, c] = hu
     # V_xx,0 = H_0 + M − M S_0⁻¹ M with M the first stage's control Hessian / dt².
     col = nw.column
     for c in range(NX):
-        for r in range(NX):
-            col[r] = M[r, c]
-        if factored:
-            cholesky_solve(L, 0, col, col)
+        for r in range(NX):  # col = S_0⁻¹ M[:, c]
+            acc = M[r, c]
+            if factored:
+                acc = Sinv[0, r, 0] * M[0, c]
+                for m in range(1, NX):
+                    acc += Sinv[0, r, m] * M[m, c]
+            col[r] = acc
         for r in range(NX):
             acc = H[0, r, c] + M[r, c]
             for m in range(NX):
@@ -2136,9 +2450,12 @@ def report(cost, cons, settings, ws, x_out, u_out, vx, vxx, lam_s_out, lam_u_out
                 lam_u_out[j, m] = lam.u[j, m]
     finite = np.isfinite(total) and all_finite(z) and all_finite(u) and all_finite(vx)
     finite = finite and all_finite(vxx) and all_finite(lam.s) and all_finite(lam.u)
-    x_out[0] = x0
-    x_out[1:] = z
-    u_out[:] = u
+    for i in range(NX):
+        x_out[0, i] = x0[i]
+    for j in range(N):
+        for i in range(NX):
+            x_out[j + 1, i] = z[j, i]
+            u_out[j, i] = u[j, i]
     return total, finite
 
 
@@ -2227,7 +2544,7 @@ def feasible_rollout(cost, cons, it):
 # ---------------------------------------------------------------------------------------------
 
 
-@jit
+@hot
 def solve_one(cost, cons, settings, ws, mu, results, p):
     """AL-iLQR for one problem from the guess in ``ws.it.z``, ``ws.lam``; writes row p of
     ``results``."""
@@ -2259,10 +2576,11 @@ def solve_one(cost, cons, settings, ws, mu, results, p):
     results.penalty[p] = mu
 
 
-@jit
-def valid_shared(problems, cons):
+@hot
+def valid_shared(problems, cons, scratch):
     """The data every problem of a batch shares is finite (``u_max`` may be +inf: no box), with
-    ``dt > 0`` (and ``1/dt²`` finite), positive radii and ``R`` positive definite."""
+    ``dt > 0`` (and ``1/dt²`` finite), positive radii and ``R`` positive definite (its Cholesky
+    factor written to the first NX² entries of ``scratch``)."""
     dt, u_max = problems.dt, cons.u_max
     if not (dt > 0.0 and dt * dt > 0.0 and np.isfinite(dt) and np.isfinite(1.0 / (dt * dt))):
         return False
@@ -2272,13 +2590,13 @@ def valid_shared(problems, cons):
         return False
     if not (all_finite(cons.offsets) and all_finite(cons.centers) and all_finite(cons.radii)):
         return False
-    for v in cons.radii.ravel():
+    for v in cons.radii.flat:
         if not v > 0.0:
             return False
-    return cholesky(problems.R, np.empty((1, NX, NX)), 0)  # R ≻ 0
+    return cholesky(problems.R, scratch[: NX * NX].reshape((1, NX, NX)), 0)  # R ≻ 0
 
 
-@jit
+@hot
 def valid_problem(problems, p):
     """Problem p's own data is finite."""
     valid = all_finite(problems.x0[p]) and all_finite(problems.x_ref[p])
@@ -2286,15 +2604,15 @@ def valid_problem(problems, p):
     return valid and all_finite(problems.goal[p]) and all_finite(problems.goal_metric[p])
 
 
-@jit
+@hot
 def valid_guess(guess, p):
     """A usable initial guess: finite states and finite, non-negative multipliers."""
     if not all_finite(guess.z[p]):
         return False
-    for v in guess.lam_s[p].ravel():
+    for v in guess.lam_s[p].flat:
         if not (v >= 0.0 and v < np.inf):
             return False
-    for v in guess.lam_u[p].ravel():
+    for v in guess.lam_u[p].flat:
         if not (v >= 0.0 and v < np.inf):
             return False
     return True
@@ -2317,28 +2635,27 @@ def mark_invalid(settings, results, p):
     results.penalty[p] = settings.penalty_initial
 
 
-@jit
-def solve_range(problems, cons, settings, guess, results, begin, end):
-    """Problems ``begin..end`` of the batch, one after another, sharing one workspace."""
+@hot
+def solve_range(problems, cons, settings, guess, results, begin, end, arrays, shared):
+    """Problems ``begin..end`` of the batch, one after another, in one workspace (in ``arrays``,
+    :func:`workspace_arrays`); ``shared``: whether the data they share is valid
+    (:func:`valid_shared`)."""
+    ws = workspace_in(arrays)
     N = problems.u_ref.shape[1]
     S = num_state(cons)
-    ws = workspace(N, S)
     penalty_scales(cons, settings.ellipsoid_penalty_scale, ws.scale)
-    ws.rho[:] = settings.penalty_initial  # the projection's ρ per constraint (and box row)
-    for m in range(S):
-        ws.rho[m] *= ws.scale[m]
-    shared = valid_shared(problems, cons)
+    for m in range(S + NB):  # the projection's ρ per constraint (and box row)
+        ws.rho[m] = settings.penalty_initial * (ws.scale[m] if m < S else 1.0)
     dt = problems.dt
     for p in range(begin, end):
         if not (shared and valid_problem(problems, p)):  # nothing to solve
             mark_invalid(settings, results, p)
             continue
-        quadratic_cost(problems, p, ws.H, ws.b, ws.k)
-        cost = Cost(problems.x0[p], problems.u_ref[p], ws.H, ws.b, ws.k, problems.R, dt)
+        cost = problem_cost(problems, p, ws)
         z = ws.it.z
-        z[:] = guess.z[p]
-        ws.lam.s[:] = guess.lam_s[p]
-        ws.lam.u[:] = guess.lam_u[p]
+        copy_array(guess.z[p], z)
+        copy_array(guess.lam_s[p], ws.lam.s)
+        copy_array(guess.lam_u[p], ws.lam.u)
         mu = guess.penalty[p]
         if np.isnan(mu) or not valid_guess(guess, p):
             # cold start: roll out the operator's velocity from x0
@@ -2363,7 +2680,7 @@ def solve_range(problems, cons, settings, guess, results, begin, end):
 # tenth of a short MPC solve. Inside, everything takes the named structures.
 
 
-@jit
+@hot
 def solve_serial(
     x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt,
     normals, offsets, centers, radii, u_max,
@@ -2374,11 +2691,16 @@ def solve_serial(
     x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
     inner, penalty_out,
     begin, end,
+    work_floats, work_integers, work_flags,
 ):  # fmt: skip
-    """Problems ``begin..end`` of the batch, one after another (see the section comment)."""
+    """Problems ``begin..end`` of the batch, one after another (see the section comment), in
+    the workspace buffers ``work_*`` (:func:`workspace_sizes`), which the caller keeps: nothing
+    is allocated, and nothing reference-counted."""
+    problems = Problems(x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt)
+    cons = ConstraintSet(normals, offsets, centers, radii, u_max)
     solve_range(
-        Problems(x0, x_ref, u_ref, weight, goal, goal_metric, Q, R, dt),
-        ConstraintSet(normals, offsets, centers, radii, u_max),
+        problems,
+        cons,
         Settings(
             violation_tolerance,
             stationarity_tolerance,
@@ -2410,6 +2732,8 @@ def solve_serial(
         ),  # fmt: skip
         begin,
         end,
+        workspace_carve(work_floats, work_integers, work_flags, u_ref.shape[1], num_state(cons)),
+        valid_shared(problems, cons, work_floats),
     )
 
 
@@ -2423,9 +2747,10 @@ def solve_parallel(
     z, lam_s, lam_u, penalty,
     x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation, status, outer,
     inner, penalty_out,
-    chunks,
+    chunks, work_floats, work_integers, work_flags,
 ):  # fmt: skip
-    """The batch in ``chunks`` ranges, each a :func:`solve_serial`, in parallel threads."""
+    """The batch in ``chunks`` ranges, each a :func:`solve_serial`, in parallel threads; the
+    workspace buffers ``work_*`` are (chunks, size), a row per range."""
     B = x0.shape[0]
     size = (B + chunks - 1) // chunks
     for chunk in numba.prange(chunks):
@@ -2443,6 +2768,7 @@ def solve_parallel(
                 x, u, value_gradient, value_hessian, lam_s_out, lam_u_out, cost, violation,
                 status, outer, inner, penalty_out,
                 begin, end,
+                work_floats[chunk], work_integers[chunk], work_flags[chunk],
             )  # fmt: skip
 
 
@@ -2466,7 +2792,18 @@ def solve(
     Args:
         chunks: 0 for one thread; else the number of ranges solved in parallel threads.
     """
+    sizes = workspace_sizes(
+        problems.u_ref.shape[1], len(constraints.offsets) + len(constraints.centers)
+    )
     if chunks:
-        solve_parallel(*problems, *constraints, *settings, *guess, *results, chunks)
+        work = tuple(np.empty((chunks, n), dtype=t) for n, t in zip(sizes, WORK_TYPES, strict=True))
+        solve_parallel(*problems, *constraints, *settings, *guess, *results, chunks, *work)
     else:
-        solve_serial(*problems, *constraints, *settings, *guess, *results, 0, len(problems.x0))
+        work = tuple(np.empty(n, dtype=t) for n, t in zip(sizes, WORK_TYPES, strict=True))
+        solve_serial(
+            *problems, *constraints, *settings, *guess, *results, 0, len(problems.x0), *work
+        )
+
+
+#: The element types of the three workspace buffers (:func:`workspace_sizes`).
+WORK_TYPES = (np.float64, np.int64, np.bool_)
