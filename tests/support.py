@@ -338,6 +338,34 @@ TINY_TRAINING = dict(
 )
 
 
+def random_policy_weights(
+    seed: int = 0, inputs: int = 9, scale: float = 2.0, activation: str = "tanh"
+):
+    """A random policy network of ``inputs`` inputs (128 hidden units, 3 outputs): first-layer
+    weights of standard deviation ``scale`` (large enough that the tanh bends), small outputs."""
+    from maples_drake.policy.network import PolicyWeights
+
+    rng = np.random.default_rng(seed)
+    return PolicyWeights(
+        W1=rng.standard_normal((128, inputs)) * scale,
+        b1=rng.standard_normal(128),
+        W2=rng.standard_normal((3, 128)) * 0.1,
+        b2=rng.standard_normal(3) * 0.1,
+        activation=activation,
+    )
+
+
+def hand_policy_command(weights, f) -> np.ndarray:
+    """``u = W2 tanh(W1 f + b1) + b2`` one sum at a time, in Python (an independent forward)."""
+    n = len(f)
+    hidden = [
+        np.tanh(sum(weights.W1[j, i] * f[i] for i in range(n)) + weights.b1[j]) for j in range(128)
+    ]
+    return np.array(
+        [sum(weights.W2[k, j] * hidden[j] for j in range(128)) + weights.b2[k] for k in range(3)]
+    )
+
+
 def assert_same_weights(a, b) -> None:
     """Two policies' weights (``W1, b1, W2, b2``) are equal to the bit."""
     for name in ("W1", "b1", "W2", "b2"):

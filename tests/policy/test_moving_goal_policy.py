@@ -43,6 +43,7 @@ from maples_drake.learning.demonstrations import (
 from maples_drake.learning.point_mass_driver import MpcSetup, run_lockstep
 from maples_drake.policy.monitor import fit_monitor
 from maples_drake.policy.network import (
+    CONDITIONED_INPUT_SIZE,
     CONDITIONED_POLICY_FORMAT,
     POLICY_FORMAT,
     NumpyPolicy,
@@ -56,6 +57,8 @@ from maples_drake.policy.network import (
     shipped_policy_path,
 )
 from maples_drake.systems.controllers.maples_policy import MaplesPolicy
+from tests.support import hand_policy_command as hand_command
+from tests.support import random_policy_weights
 
 REPO = Path(__file__).resolve().parents[2]
 PICK = REPO / "diagrams" / "pick_four_blocks.yaml"
@@ -64,23 +67,11 @@ DT = 0.02
 
 
 def conditioned_weights(seed: int = 0) -> PolicyWeights:
-    rng = np.random.default_rng(seed)
-    return PolicyWeights(
-        W1=rng.standard_normal((128, 18)) * 2.0,
-        b1=rng.standard_normal(128),
-        W2=rng.standard_normal((3, 128)) * 0.1,
-        b2=rng.standard_normal(3) * 0.1,
-    )
+    return random_policy_weights(seed, inputs=CONDITIONED_INPUT_SIZE)
 
 
-def hand_command(weights: PolicyWeights, f: list[float]) -> np.ndarray:
-    """u = W2 tanh(W1 f + b1) + b2, one sum at a time."""
-    hidden = [
-        np.tanh(sum(weights.W1[j, i] * f[i] for i in range(18)) + weights.b1[j]) for j in range(128)
-    ]
-    return np.array(
-        [sum(weights.W2[k, j] * hidden[j] for j in range(128)) + weights.b2[k] for k in range(3)]
-    )
+def paper_weights(seed: int = 0) -> PolicyWeights:
+    return random_policy_weights(seed)
 
 
 def run_block(dut, goal_knots: np.ndarray, x, x_ref0, u_ref0) -> np.ndarray:
@@ -98,16 +89,6 @@ def run_block(dut, goal_knots: np.ndarray, x, x_ref0, u_ref0) -> np.ndarray:
         dut.GetInputPort(name).FixValue(context, value)
     Simulator(dut, context).AdvanceTo(0.01)  # the update at t = 0 has run
     return dut.GetOutputPort("tool_velocity_command").Eval(context).copy()
-
-
-def paper_weights(seed: int = 0) -> PolicyWeights:
-    rng = np.random.default_rng(seed)
-    return PolicyWeights(
-        W1=rng.standard_normal((128, 9)) * 2.0,
-        b1=rng.standard_normal(128),
-        W2=rng.standard_normal((3, 128)) * 0.1,
-        b2=rng.standard_normal(3) * 0.1,
-    )
 
 
 def test_the_block_commands_the_network_of_a_goal_moving_at_a_known_velocity():
@@ -158,7 +139,7 @@ def test_the_paper_policy_follows_a_moving_goal_in_its_frame_and_is_the_paper_at
         0.1 + 0.03, -0.2 - 0.08, 0.0,
         0.5 - 0.55, 0.0 + 0.1, 0.2 - 0.05,
     ]  # fmt: skip
-    hand = velocity + hand_command_of(weights, f)
+    hand = velocity + hand_command(weights, f)
     np.testing.assert_allclose(run_block(dut, knots, x, x_ref0, u_ref0), hand, atol=1e-12)
     # At rest the block is the paper's policy bit for bit (its forward of the nine errors), with
     # or without the knot spacing; without it, moving goals are taken to be at rest.
@@ -167,16 +148,6 @@ def test_the_paper_policy_follows_a_moving_goal_in_its_frame_and_is_the_paper_at
     np.testing.assert_array_equal(run_block(dut, static, x, x_ref0, u_ref0), paper)
     rest = MaplesPolicy(weights=weights, horizon=N, period=0.02)
     np.testing.assert_array_equal(run_block(rest, knots, x, x_ref0, u_ref0), paper)
-
-
-def hand_command_of(weights: PolicyWeights, f: list[float]) -> np.ndarray:
-    n = len(f)
-    hidden = [
-        np.tanh(sum(weights.W1[j, i] * f[i] for i in range(n)) + weights.b1[j]) for j in range(128)
-    ]
-    return np.array(
-        [sum(weights.W2[k, j] * hidden[j] for j in range(128)) + weights.b2[k] for k in range(3)]
-    )
 
 
 @pytest.mark.parametrize("switch_at", [1, 2])
@@ -199,7 +170,7 @@ def test_a_goal_faster_than_half_a_metre_per_second_is_clipped():
     x = np.array([0.45, 0.02, 0.2])
     v = np.array([0.0, 0.5, -0.1])
     f = list(np.zeros(3)) + list(-v) + list(x - goal)
-    hand = v + hand_command_of(weights, f)
+    hand = v + hand_command(weights, f)
     np.testing.assert_allclose(run_block(dut, knots, x, x, np.zeros(3)), hand, atol=1e-12)
 
 
