@@ -224,6 +224,8 @@ def knot_goal_velocity(goals: np.ndarray, dt: float) -> list[float] | None:
     where there, 2), in plain floats for the run-time blocks (a few numpy calls on 3-vectors
     cost more than the network): the same arithmetic, so the same bits. None where v̂ = 0."""
     g = goals[: 3 * VELOCITY_KNOTS].tolist()
+    if g[3] == g[0] and g[4] == g[1] and g[5] == g[2]:  # at rest over the first knot: d_1 = 0
+        return None
     d1 = [g[3] - g[0], g[4] - g[1], g[5] - g[2]]
     speed = max(abs(d1[0]), abs(d1[1]), abs(d1[2]))
     if len(g) >= 3 * VELOCITY_KNOTS:
@@ -447,16 +449,18 @@ class NumpyPolicy:
         then evaluates the command."""
         np.subtract(x, x_ref0, out=self._f_tracking)
         np.subtract(x, goal0, out=self._f_goal)
-        v = self._velocity
         self._moving = goal_velocity is not None
         if self._moving:
+            v = self._velocity
             v[:] = goal_velocity
             np.subtract(u_ref0, v, out=self._f_reference)
+            if self.tuning is not None:
+                self._f_goal_velocity[:] = v
         else:
-            v[:] = 0.0
             self._f_reference[:] = u_ref0
+            if self.tuning is not None:
+                self._f_goal_velocity[:] = 0.0
         if self.tuning is not None:
-            self._f_goal_velocity[:] = v
             if horizon_goal is None:
                 self._f_horizon_goal[:] = self._f_goal
             else:
