@@ -22,7 +22,8 @@ robot:
   # (M_ii with a gripper: section's gripper on the flange when the scenario has one).
   # Faster servos than the UR5's 50 rad/s: the model has no reflected rotor inertia, so the
   # Panda's joints are strongly coupled and at 50 rad/s the tool overshoots a speed step by ~11 %
-  # (the evaluation then allowed 10 %, now 15 %); at 100 rad/s by ~6 %, as the UR5 does at 50.
+  # (the evaluation then allowed 10 %, now 15 %); at 100 rad/s by ~6 %, as the UR5 does at 50
+  # (both measured at the earlier 0.45 m home, without the gripper).
   servo_frequency: 100.0     # rad/s
   joint_centering_gain: 1.0  # 1/s, nullspace motion towards the start pose (7 joints > 6)
 goals: []                 # empty: the four block tops of models/scene/pick_scene.sdf
