@@ -322,3 +322,52 @@ def test_yaw_policy_files_round_trip_and_keep_their_format(tmp_path) -> None:
             weights=load_policy(arguments.policy_file(load_scenario(ROTATED).policy)),
             horizon=3,
         )
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    velocity=st.tuples(*[st.floats(-0.3, 0.3)] * 3),
+    psi=st.floats(-math.pi, math.pi),
+)
+def test_the_yaw_policy_follows_a_moving_goal_in_its_frame(seed, velocity, psi) -> None:
+    # The position part runs in the goal's frame (u_d0 - v in, v added to u); the yaw part is
+    # the same network output as for a goal at rest.
+    rng = np.random.default_rng(seed)
+    weights = PolicyWeights(
+        W1=rng.normal(scale=0.3, size=(128, 12)),
+        b1=rng.normal(scale=0.1, size=128),
+        W2=rng.normal(scale=0.1, size=(4, 128)),
+        b2=rng.normal(scale=0.1, size=4),
+    )
+    N, dt = 3, 0.02
+    v = np.array(velocity)
+    dut = MaplesYawPolicy(weights=weights, horizon=N, period=YAW_PERIOD, dt=dt)
+    context = dut.CreateDefaultContext()
+    x = rng.uniform(0.3, 0.6, 3)
+    x_ref = rng.uniform(0.3, 0.6, (N + 1, 3))
+    u_ref = rng.normal(scale=0.2, size=(N, 3))
+    goal = rng.uniform(0.3, 0.6, 3) + dt * np.arange(N + 1)[:, None] * v  # one goal, moving
+    omega_ref = rng.normal(size=N)
+    values = {
+        "tool_position": x,
+        "reference_positions": x_ref,
+        "reference_velocities": u_ref,
+        "weight": np.full(N + 1, 0.5),
+        "nearest_goal": goal,
+        "nearest_goal_rotation": np.tile(np.eye(3), (N + 1, 1, 1)),
+        "tool_yaw": [psi],
+        "reference_yaws": np.full(N + 1, 0.1),
+        "reference_yaw_rates": omega_ref,
+        "nearest_goal_yaw": np.full(N + 1, 0.3),
+        "nearest_goal_symmetry": np.full(N + 1, 4.0),
+    }
+    fix_ports(dut, context, values)
+    Simulator(dut, context).AdvanceTo(0.01)
+    u = dut.GetOutputPort("tool_velocity_command").Eval(context)
+    omega = dut.GetOutputPort("tool_yaw_rate_command").Eval(context)[0]
+    features = np.concatenate([x - x_ref[0], u_ref[0] - v, x - goal[0]]).tolist()
+    features += [wrapped(psi - 0.1, 1), omega_ref[0], wrapped(psi - 0.3, 4)]
+    expected = yaw_by_hand(weights, np.array(features))
+    expected[:3] += v
+    np.testing.assert_allclose(np.append(u, omega), expected, rtol=1e-9, atol=1e-9)
