@@ -54,12 +54,13 @@ scenario's tuning, 18 → 128 → 3, ``u = v̂ + π_θ(f_c)`` with
 (``x − g*_0`` again when the selection does not change over the horizon): the paper's nine
 inputs see only the goal nearest the reference now, so where the reference passes between two
 goals the policy cannot tell which one the MPC is already steering to; a large takeover distance
-makes those stretches long (docs/policy_formats.md, section 4). The tuning ``β/α`` (the takeover distance, m), ``α`` (the sharpness of the goal weight, 1/m) and
-``ρ = P/Q`` (the goal pull, one ratio for the three axes); ``v̂`` is an input too, for what the
-frame does not carry over (the speed box, a goal moving off the table). Still translation
-invariant. Format ``maples-policy-conditioned-2`` (W1 (128, 18)); the tuning is constant for a
-scenario and given to the block once. (``maples-policy-conditioned-1``, the same inputs without
-the frame, is retired: its files are refused with a message to train again.)
+makes those stretches long (docs/policy_formats.md, '4. Measurements'). The tuning: ``β/α``
+(the takeover distance, m), ``α`` (the sharpness of the goal weight, 1/m) and ``ρ = P/Q`` (the
+goal pull, one ratio for the three axes). ``v̂`` is an input too, for what the frame does not
+carry over (the speed box, a goal moving off the table). Still translation invariant. Format
+``maples-policy-conditioned-2`` (W1 (128, 18)); the tuning is constant for a scenario and given
+to the block once. (``maples-policy-conditioned-1``, 15 inputs without the frame and the
+horizon's goal, is retired: its files are refused with a message to train again.)
 
 Files: the weights are plain arrays in an ``.npz`` (``W1, b1, W2, b2, activation, format``), read
 with ``allow_pickle=False`` and every shape checked; beside it a JSON card (same stem, ``.json``)
