@@ -247,6 +247,31 @@ def yaw_by_hand(weights: PolicyWeights, features: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def yaw_policy_case(rng, N: int, activation: str = "tanh", goal=None):
+    """A random yaw network and the position ports of its block over N knots: tool, reference,
+    reference velocities and per-knot goals (``goal`` (N+1, 3), random if None)."""
+    weights = PolicyWeights(
+        W1=rng.normal(scale=0.3, size=(128, 12)),
+        b1=rng.normal(scale=0.1, size=128),
+        W2=rng.normal(scale=0.1, size=(4, 128)),
+        b2=rng.normal(scale=0.1, size=4),
+        activation=activation,
+    )
+    x = rng.uniform(0.3, 0.6, 3)
+    x_ref = rng.uniform(0.3, 0.6, (N + 1, 3))
+    u_ref = rng.normal(scale=0.2, size=(N, 3))
+    goal = rng.uniform(0.3, 0.6, (N + 1, 3)) if goal is None else goal
+    values = {
+        "tool_position": x,
+        "reference_positions": x_ref,
+        "reference_velocities": u_ref,
+        "weight": np.full(N + 1, 0.5),
+        "nearest_goal": goal,
+        "nearest_goal_rotation": np.tile(np.eye(3), (N + 1, 1, 1)),
+    }
+    return weights, values
+
+
 @settings(max_examples=15, deadline=None)
 @given(
     seed=st.integers(0, 2**31),
@@ -260,28 +285,16 @@ def test_the_yaw_policy_block_is_the_network_of_its_twelve_inputs(
     seed, psi, psi_ref, grasp, n, activation
 ) -> None:
     rng = np.random.default_rng(seed)
-    weights = PolicyWeights(
-        W1=rng.normal(scale=0.3, size=(128, 12)),
-        b1=rng.normal(scale=0.1, size=128),
-        W2=rng.normal(scale=0.1, size=(4, 128)),
-        b2=rng.normal(scale=0.1, size=4),
-        activation=activation,
-    )
     N = 3
+    weights, values = yaw_policy_case(rng, N, activation)
+    x, x_ref, u_ref, goal = (
+        values[k]
+        for k in ("tool_position", "reference_positions", "reference_velocities", "nearest_goal")
+    )
     dut = MaplesYawPolicy(weights=weights, horizon=N, period=YAW_PERIOD)
     context = dut.CreateDefaultContext()
-    x = rng.uniform(0.3, 0.6, 3)
-    x_ref = rng.uniform(0.3, 0.6, (N + 1, 3))
-    u_ref = rng.normal(scale=0.2, size=(N, 3))
-    goal = rng.uniform(0.3, 0.6, (N + 1, 3))
     omega_ref = rng.normal(size=N)
-    values = {
-        "tool_position": x,
-        "reference_positions": x_ref,
-        "reference_velocities": u_ref,
-        "weight": np.full(N + 1, 0.5),
-        "nearest_goal": goal,
-        "nearest_goal_rotation": np.tile(np.eye(3), (N + 1, 1, 1)),
+    values |= {
         "tool_yaw": [psi],
         "reference_yaws": np.full(N + 1, psi_ref),
         "reference_yaw_rates": omega_ref,
@@ -334,28 +347,18 @@ def test_the_yaw_policy_follows_a_moving_goal_in_its_frame(seed, velocity, psi) 
     # The position part runs in the goal's frame (u_d0 - v in, v added to u); the yaw part is
     # the same network output as for a goal at rest.
     rng = np.random.default_rng(seed)
-    weights = PolicyWeights(
-        W1=rng.normal(scale=0.3, size=(128, 12)),
-        b1=rng.normal(scale=0.1, size=128),
-        W2=rng.normal(scale=0.1, size=(4, 128)),
-        b2=rng.normal(scale=0.1, size=4),
-    )
     N, dt = 3, 0.02
     v = np.array(velocity)
+    moving = np.array([0.45, 0.1, 0.05]) + dt * np.arange(N + 1)[:, None] * v  # one goal
+    weights, values = yaw_policy_case(rng, N, goal=moving)
+    x, x_ref, u_ref, goal = (
+        values[k]
+        for k in ("tool_position", "reference_positions", "reference_velocities", "nearest_goal")
+    )
     dut = MaplesYawPolicy(weights=weights, horizon=N, period=YAW_PERIOD, dt=dt)
     context = dut.CreateDefaultContext()
-    x = rng.uniform(0.3, 0.6, 3)
-    x_ref = rng.uniform(0.3, 0.6, (N + 1, 3))
-    u_ref = rng.normal(scale=0.2, size=(N, 3))
-    goal = rng.uniform(0.3, 0.6, 3) + dt * np.arange(N + 1)[:, None] * v  # one goal, moving
     omega_ref = rng.normal(size=N)
-    values = {
-        "tool_position": x,
-        "reference_positions": x_ref,
-        "reference_velocities": u_ref,
-        "weight": np.full(N + 1, 0.5),
-        "nearest_goal": goal,
-        "nearest_goal_rotation": np.tile(np.eye(3), (N + 1, 1, 1)),
+    values |= {
         "tool_yaw": [psi],
         "reference_yaws": np.full(N + 1, 0.1),
         "reference_yaw_rates": omega_ref,
