@@ -32,8 +32,6 @@ from maples_drake.policy.network import (
     PolicyWeights,
     goal_velocity_feature,
     horizon_goal_feature,
-    knot_goal_velocity,
-    knot_horizon_goal,
 )
 from maples_drake.solver import al_ilqr
 from maples_drake.systems.controllers.base import ControllerInputs
@@ -129,12 +127,8 @@ class BehaviourController(AlIlqrMpc):
             u[:] = 0.0  # nothing was solved (a NaN or infinity in the inputs): hold, as the MPC
         if self._alpha < 1.0:  # in the selected goal's moving frame, as the policy block runs
             goals = inputs.goal.reshape(-1)
-            v = knot_goal_velocity(goals, self._dt)
-            horizon = None
-            if network.tuning is not None:  # the conditioned policy
-                horizon = knot_horizon_goal(goals, self._dt, v)
             u_policy = self.limit(
-                network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goals[:3], v, horizon)
+                network.command_knots(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goals, self._dt)
             )
             u = self._alpha * u + (1.0 - self._alpha) * u_policy
         if self._noise_std > 0.0:

@@ -576,6 +576,11 @@ def run_lockstep(
             nearest, distance = nearest_goals(x_ref[:, k], goal_sets)  # (M, N+1) each
             goal_knots = goal_sets[rows, nearest]  # (M, N+1, 3)
         weight = ocp.goal_weight(distance, alpha_w, beta_w)
+        frame = horizon_goal = None  # the selected goal's velocity v̂ and ĝ_N (the goal's frame)
+        if velocity is not None:
+            frame = goal_velocity_feature(goal_knots, setup.dt)  # (M, 3)
+            if conditioned is not None:
+                horizon_goal = horizon_goal_feature(goal_knots, setup.dt, frame)  # (M, 3)
         if yaw_mode:  # the yaw reference (the robot's yaw at rest without yaw input), grasps
             psi_ref = np.where(has_yaw_input[:, None], psi_ref_all[:, k], psi[:, None])
             omega_ref = np.where(has_yaw_input[:, None], omega_ref_all[:, k], 0.0)
@@ -634,20 +639,13 @@ def run_lockstep(
                     yaw_batch=yaw_batch,
                     yaw_solution=yaw_solution,
                     conditioning=None
-                    if velocity is None
+                    if frame is None
                     else {
-                        "goal_velocity0": goal_velocity_feature(goal_knots, setup.dt),
+                        "goal_velocity0": frame,
                         **(
                             {}
                             if conditioned is None
-                            else {
-                                "horizon_goal0": horizon_goal_feature(
-                                    goal_knots,
-                                    setup.dt,
-                                    goal_velocity_feature(goal_knots, setup.dt),
-                                ),
-                                "tuning0": tuning,
-                            }
+                            else {"horizon_goal0": horizon_goal, "tuning0": tuning}
                         ),
                     },
                 )
@@ -661,18 +659,9 @@ def run_lockstep(
         if alpha >= 1.0:
             u = u_mpc
         else:
-            frame = None  # the goal velocity: the policy runs in the goal's moving frame
-            if velocity is not None:
-                frame = goal_velocity_feature(goal_knots, setup.dt)  # (M, 3)
-            if conditioned is not None:
+            if conditioned is not None:  # the policy runs in the goal's moving frame
                 features = conditioned_features(
-                    x,
-                    x_ref[:, k, 0],
-                    u_ref[:, k, 0],
-                    goal_knots[:, 0],
-                    horizon_goal_feature(goal_knots, setup.dt, frame),
-                    frame,
-                    tuning,
+                    x, x_ref[:, k, 0], u_ref[:, k, 0], goal_knots[:, 0], horizon_goal, frame, tuning
                 )  # (M, 18)
             else:
                 features = policy_features(

@@ -234,7 +234,7 @@ def knot_goal_velocity(goals: np.ndarray, dt: float) -> list[float] | None:
         same = max(abs(d2[0] - d1[0]), abs(d2[1] - d1[1]), abs(d2[2] - d1[2])) <= 0.5 * speed
     else:
         same = speed <= V_CLIP * dt
-    if not same or speed == 0.0:
+    if not same:
         return None
     return [min(max(d / dt, -V_CLIP), V_CLIP) for d in d1]
 
@@ -452,21 +452,50 @@ class NumpyPolicy:
         np.subtract(x, goal0, out=self._f_goal)
         self._moving = goal_velocity is not None
         if self._moving:
-            v = self._velocity
-            v[:] = goal_velocity
-            np.subtract(u_ref0, v, out=self._f_reference)
-            if self.tuning is not None:
-                self._f_goal_velocity[:] = v
+            self._velocity[:] = goal_velocity
+            np.subtract(u_ref0, self._velocity, out=self._f_reference)
         else:
             self._f_reference[:] = u_ref0
-            if self.tuning is not None:
-                self._f_goal_velocity[:] = 0.0
         if self.tuning is not None:
+            self._f_goal_velocity[:] = self._velocity if self._moving else 0.0
             if horizon_goal is None:
                 self._f_horizon_goal[:] = self._f_goal
             else:
                 np.subtract(x, horizon_goal, out=self._f_horizon_goal)
         return self._features
+
+    def fill_knots(
+        self,
+        x: np.ndarray,
+        x_ref0: np.ndarray,
+        u_ref0: np.ndarray,
+        goals: np.ndarray,
+        dt: float | None,
+    ) -> np.ndarray:
+        """:meth:`fill` from the flat ``nearest_goal`` vector ``goals`` ((N+1)·3,) of knots
+        ``dt`` (s) apart, as the run-time blocks read it: ``v̂`` (:func:`knot_goal_velocity`) and,
+        for the conditioned policy, ``ĝ_N`` (:func:`knot_horizon_goal`); ``dt`` None takes the
+        goals to be at rest."""
+        return self.fill(x, x_ref0, u_ref0, goals[:3], *self._knot_frame(goals, dt))
+
+    def command_knots(
+        self,
+        x: np.ndarray,
+        x_ref0: np.ndarray,
+        u_ref0: np.ndarray,
+        goals: np.ndarray,
+        dt: float | None,
+    ) -> np.ndarray:
+        """:meth:`command` with ``v̂`` and ``ĝ_N`` read as :meth:`fill_knots` reads them (the
+        buffer; copy it to keep it)."""
+        return self.command(x, x_ref0, u_ref0, goals[:3], *self._knot_frame(goals, dt))
+
+    def _knot_frame(self, goals: np.ndarray, dt: float | None) -> tuple[Any, Any]:
+        """``(v̂, ĝ_N)`` of the flat ``nearest_goal`` vector (None for either where not used)."""
+        if dt is None:
+            return None, None
+        v = knot_goal_velocity(goals, dt)
+        return v, None if self.tuning is None else knot_horizon_goal(goals, dt, v)
 
     def forward_filled(self) -> np.ndarray:
         """The command of the input :meth:`fill` wrote, ``v̂ + π_θ(f)`` (the buffer; copy it to

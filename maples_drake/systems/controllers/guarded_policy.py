@@ -60,12 +60,7 @@ import numpy as np
 from pydrake.systems.framework import Context, State
 
 from maples_drake.policy.monitor import InputMonitor
-from maples_drake.policy.network import (
-    NumpyPolicy,
-    PolicyWeights,
-    knot_goal_velocity,
-    knot_horizon_goal,
-)
+from maples_drake.policy.network import NumpyPolicy, PolicyWeights
 from maples_drake.solver import al_ilqr
 from maples_drake.systems.controllers.base import Controller
 from maples_drake.systems.controllers.mpc import (
@@ -201,7 +196,6 @@ class GuardedPolicy(Controller):
         if dt is not None and not dt > 0.0:
             raise ValueError(f"GuardedPolicy: dt must be positive, got {dt}")
         self._dt = None if dt is None else float(dt)
-        self._conditioned = weights.conditioned
         tuning = tuning if weights.conditioned else None
         # The policy's forward, one per context (systems/scratch).
         self._networks = declare_scratch(self, lambda: NumpyPolicy(weights, tuning), "the forward")
@@ -277,12 +271,9 @@ class GuardedPolicy(Controller):
         x_ref0 = self._x_ref.Eval(context)[:3]
         u_ref0 = self._u_ref.Eval(context)[:3]
         goals = self._goal.Eval(context)
-        goal0 = goals[:3]
         network = self._networks.Eval(context)
         start = time.perf_counter()
-        v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
-        horizon = knot_horizon_goal(goals, self._dt, v) if self._conditioned else None
-        features = network.fill(x, x_ref0, u_ref0, goal0, v, horizon)
+        features = network.fill_knots(x, x_ref0, u_ref0, goals, self._dt)
         distance = self._distance_of(features)
         clearance = math.inf
         if self._planes or self._ellipsoids:

@@ -18,12 +18,7 @@ import numpy as np
 from pydrake.systems.framework import Context, State
 
 from maples_drake.base.yaw import grasp_yaw_error, wrap
-from maples_drake.policy.network import (
-    NumpyPolicy,
-    PolicyWeights,
-    knot_goal_velocity,
-    knot_horizon_goal,
-)
+from maples_drake.policy.network import NumpyPolicy, PolicyWeights, knot_goal_velocity
 from maples_drake.systems.controllers.base import Controller, ControllerInputs
 from maples_drake.systems.scratch import declare_scratch
 
@@ -86,7 +81,6 @@ class MaplesPolicy(Controller):
         if dt is not None and not dt > 0.0:
             raise ValueError(f"MaplesPolicy: dt must be positive, got {dt}")
         self._dt = None if dt is None else float(dt)
-        self._conditioned = weights.conditioned
         self.network = NumpyPolicy(weights, tuning)
         """The forward of :meth:`command` (:class:`~maples_drake.policy.network.NumpyPolicy`);
         in a simulation each context evaluates its own copy (:mod:`maples_drake.systems.scratch`)."""
@@ -98,9 +92,7 @@ class MaplesPolicy(Controller):
 
     def command(self, inputs: ControllerInputs, memory: object) -> tuple[np.ndarray, object]:
         goals = inputs.goal.reshape(-1)
-        v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
-        horizon = knot_horizon_goal(goals, self._dt, v) if self._conditioned else None
-        u = self.network.command(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goals[:3], v, horizon)
+        u = self.network.command_knots(inputs.x, inputs.x_ref[0], inputs.u_ref[0], goals, self._dt)
         return u.copy(), None
 
     def _update(self, context: Context, state: State) -> float:
@@ -112,9 +104,7 @@ class MaplesPolicy(Controller):
         network = self._networks.Eval(context)
         goals = self._goal.Eval(context)
         start = time.perf_counter()
-        v = None if self._dt is None else knot_goal_velocity(goals, self._dt)
-        horizon = knot_horizon_goal(goals, self._dt, v) if self._conditioned else None
-        u = self.limit(network.command(x, x_ref0, u_ref0, goals[:3], v, horizon))
+        u = self.limit(network.command_knots(x, x_ref0, u_ref0, goals, self._dt))
         elapsed = 1e3 * (time.perf_counter() - start)
         state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
         return elapsed
