@@ -2807,3 +2807,35 @@ def solve(
 
 #: The element types of the three workspace buffers (:func:`workspace_sizes`).
 WORK_TYPES = (np.float64, np.int64, np.bool_)
+
+
+# ---------------------------------------------------------------------------------------------
+# The MPC's warm start: the previous solution moved one knot earlier
+# ---------------------------------------------------------------------------------------------
+
+
+@hot
+def shift_one_knot(x, u, lam_s, lam_u, z, lam_s_next, lam_u_next, dt, speed_box):
+    """``BatchSolution.shifted`` written into a prepared solver's guess (``z`` (B, N, 3),
+    ``lam_s_next`` (B, N, S), ``lam_u_next`` (B, N, 6), the latter only with ``speed_box``)
+    from a solution's ``x`` (B, N+1, 3), ``u`` (B, N, 3), ``lam_s`` (B, N+1, S) and ``lam_u``
+    (B, N, 6): knot k+1 of the guess is knot k+2 of the solution, the last one extrapolated at
+    the last control, ``x_N + dt u_{N−1}`` (the same arithmetic, bit for bit); the multipliers
+    shifted likewise, the last ones held. One compiled call instead of a dozen array slices."""
+    B, N, S = z.shape[0], z.shape[1], lam_s.shape[2]
+    for b in range(B):
+        for k in range(N - 1):
+            for j in range(3):
+                z[b, k, j] = x[b, k + 2, j]
+            for m in range(S):
+                lam_s_next[b, k, m] = lam_s[b, k + 2, m]
+        for j in range(3):
+            z[b, N - 1, j] = x[b, N, j] + dt * u[b, N - 1, j]
+        for m in range(S):
+            lam_s_next[b, N - 1, m] = lam_s[b, N, m]
+        if speed_box:
+            for k in range(N - 1):
+                for j in range(6):
+                    lam_u_next[b, k, j] = lam_u[b, k + 1, j]
+            for j in range(6):
+                lam_u_next[b, N - 1, j] = lam_u[b, N - 1, j]

@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 
+from maples_drake.solver import al_ilqr_kernels as kernels
 from maples_drake.solver.al_ilqr import BatchSolution, PreparedSolver, WarmStart
 
 
@@ -81,28 +82,28 @@ class WarmStartShift:
         """:meth:`__call__` written straight into ``solver``'s guess arrays (the same numbers,
         bit for bit, without the intermediate :class:`WarmStart`); the penalty starts at
         ``penalty_initial``. ``solution`` and ``solver`` share the batch size and horizon."""
-        S = solution.state_multipliers.shape[2]
         if self.one_knot:  # BatchSolution.shifted, in place
-            x, u, lam_s, lam_u = solution.x, solution.u, solution.state_multipliers, None
-            solver.z[:, :-1] = x[:, 2:]
-            solver.z[:, -1] = x[:, -1] + self.dt * u[:, -1]
-            if S:
-                solver.lam_s[:, :-1] = lam_s[:, 2:]
-                solver.lam_s[:, -1] = lam_s[:, -1]
-            if solver.has_speed_box:
-                lam_u = solution.speed_multipliers
-                solver.lam_u[:, :-1] = lam_u[:, 1:]
-                solver.lam_u[:, -1] = lam_u[:, -1]
+            kernels.shift_one_knot(
+                solution.x,
+                solution.u,
+                solution.state_multipliers,
+                solution.speed_multipliers,
+                solver.z,
+                solver.lam_s,
+                solver.lam_u,
+                self.dt,
+                solver.has_speed_box,
+            )
         else:
             np.matmul(self._x_from_x, solution.x, out=solver.z)
             solver.z += self._x_from_u @ solution.u
-            if S:
+            if solution.state_multipliers.shape[2]:
                 np.matmul(self._knots, solution.state_multipliers, out=solver.lam_s)
             if solver.has_speed_box:
                 np.matmul(self._intervals, solution.speed_multipliers, out=solver.lam_u)
         if not solver.has_speed_box:
-            solver.lam_u[:] = 0.0
-        solver.penalty[:] = solver.options.penalty_initial
+            solver.lam_u.fill(0.0)
+        solver.penalty.fill(solver.options.penalty_initial)
 
 
 def _interpolation_matrix(position: np.ndarray, count: int) -> np.ndarray:

@@ -18,11 +18,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
+from maples_drake.solver.al_ilqr import SolverStatus
 from maples_drake.solver.drake_ocp import solve_with
 from maples_drake.solver.drake_ocp_yaw import solve_pose_with
 from maples_drake.solver.examples import GOAL_SYMMETRIES, GOAL_YAWS, example_problem
@@ -206,6 +210,94 @@ def test_the_block_solves_what_solve_batch_solves_bit_for_bit(period) -> None:
         for name in ("x", "u", "value_gradient", "value_hessian", "state_multipliers", "status"):
             np.testing.assert_array_equal(getattr(solution, name), getattr(expected, name))
         memory = solution
+
+
+@pytest.mark.parametrize("period", [PERIOD, PERIOD / 10])
+def test_the_blocks_update_and_outputs_are_solve_batchs_answer_bit_for_bit(period) -> None:
+    """The update that reads the ports straight into the prepared solver (issue 20, item 3)
+    solves what ``solve_batch`` solves on the same numbers, warm-started from the shifted
+    previous solution, step after step, the tool moving between steps; ``value_gradient`` and
+    ``speed_multipliers`` (computed from the remembered solution when read) are its ``V_x`` and
+    ``λ_0`` (zero before the first update), and ``solver_status`` its iterations."""
+    from maples_drake.solver import al_ilqr
+    from maples_drake.solver.warm_start import WarmStartShift
+
+    problem = example_problem("ellipsoid")
+    problem = replace(problem, constraints=replace(problem.constraints, u_max=0.2))  # box binds
+    dut = AlIlqrMpc(
+        horizon=problem.horizon,
+        dt=problem.dt,
+        Q=problem.Q,
+        R=problem.R,
+        P=problem.P,
+        constraints=problem.constraints,
+        period=period,
+    )
+    context = dut.CreateDefaultContext()
+    ports = {
+        name: dut.GetOutputPort(name)
+        for name in ("tool_velocity_command", "value_gradient", "speed_multipliers")
+    }
+    for port in ports.values():
+        np.testing.assert_array_equal(port.Eval(context), 0.0)
+    shift = WarmStartShift(horizon=problem.horizon, dt=problem.dt, period=period)
+    simulator = Simulator(dut, context)
+    previous, speed_bound = None, False
+    for k in range(5):
+        moved = replace(problem, x0=problem.x0 + np.array([0.004, -0.003, 0.002]) * k)
+        fix(dut, context, moved)
+        warm = None if previous is None else shift(previous)
+        expected = al_ilqr.solve_batch(al_ilqr.ProblemBatch.from_problems([moved]), None, warm)
+        simulator.AdvanceTo((k + 0.5) * period)
+        np.testing.assert_array_equal(
+            ports["tool_velocity_command"].Eval(context), expected.u[0, 0]
+        )
+        np.testing.assert_array_equal(
+            ports["value_gradient"].Eval(context), expected.value_gradient[0].ravel()
+        )
+        np.testing.assert_array_equal(
+            ports["speed_multipliers"].Eval(context), expected.speed_multipliers[0, 0]
+        )
+        speed_bound |= bool(np.any(expected.speed_multipliers[0, 0] > 0.0))
+        code, outer, inner, violation, failures, *_ = dut.GetOutputPort("solver_status").Eval(
+            context
+        )
+        assert (code, failures) == (0.0, 0.0)
+        assert (outer, inner) == (expected.outer_iterations[0], expected.inner_iterations[0])
+        assert violation == expected.max_violation[0]
+        previous = expected
+    assert speed_bound  # the multipliers compared were not all zero
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.sampled_from(list(SolverStatus)), min_size=1, max_size=40))
+def test_solver_status_counts_every_kind_of_step(statuses) -> None:
+    """``update_solver_status`` over a generated sequence of solve outcomes: the last code and
+    iterations, and counts equal to a plain tally (failures: every status whose command is not
+    sent; invalid inputs among them; deadline steps)."""
+    from maples_drake.systems.controllers.mpc import STATUS_CODES, update_solver_status
+
+    row = np.zeros(7)
+    for i, result in enumerate(statuses):
+        solution = SimpleNamespace(
+            status=np.array([result]),
+            outer_iterations=np.array([i]),
+            inner_iterations=np.array([2 * i]),
+            max_violation=np.array([0.5 * i]),
+        )
+        update_solver_status(row, 0.02 * i, solution)
+    sent = (SolverStatus.CONVERGED, SolverStatus.DEADLINE)
+    last = len(statuses) - 1
+    assert row.tolist() == [
+        list(SolverStatus).index(statuses[-1]),
+        last,
+        2 * last,
+        0.5 * last,
+        sum(s not in sent for s in statuses),
+        statuses.count(SolverStatus.INVALID_INPUT),
+        statuses.count(SolverStatus.DEADLINE),
+    ]
+    assert STATUS_CODES[statuses[-1]] == row[0]
 
 
 # ---------------------------------------------------------------------------------------------

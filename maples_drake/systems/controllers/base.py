@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem, State
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, State
 
 LOG = logging.getLogger("maples_drake.controllers")
 
@@ -193,7 +193,8 @@ class _PortInputs(ControllerInputs):
 class Controller(LeafSystem):
     """Base of the controllers: the common ports and the periodic update (see module docstring).
 
-    Subclasses implement :meth:`command`.
+    Subclasses implement :meth:`command`; one that reads every input at every update sets
+    :attr:`reads_every_input`.
 
     .. pydrake_system::
         name: Controller
@@ -213,6 +214,13 @@ class Controller(LeafSystem):
         - tool_velocity_command
         - tool_yaw_rate_command (yaw mode)
     """
+
+    reads_every_input: bool = False
+    """Whether :meth:`command` reads every input at every update (the MPC). True: the ports are
+    all read before the command's clock starts, which costs less than reading on first use.
+    False: the goal weight's outputs (``weight``, ``goal``, ``goal_rotation``, in yaw mode
+    ``goal_yaw`` and ``goal_symmetry``) are read on first use (:class:`_PortInputs`), so a
+    command that does not use some of them costs no evaluation of those."""
 
     def __init__(
         self,
@@ -291,26 +299,16 @@ class Controller(LeafSystem):
 
     def read_inputs(self, context: Context) -> ControllerInputs:
         """The input ports as arrays."""
-        read = self._read_input
-        yaw = {}
+        values = {
+            name: port.Eval(context) if shape is None else port.Eval(context).reshape(shape)
+            for name, (port, shape) in self._input_fields.items()
+        }
+        values["time"] = context.get_time()
         if self._yaw:
-            yaw = dict(
-                psi=float(read("psi", context)[0]),
-                psi_ref=read("psi_ref", context),
-                omega_ref=read("omega_ref", context),
-                goal_yaw=read("goal_yaw", context),
-                goal_symmetry=read("goal_symmetry", context),
-            )
-        return ControllerInputs(
-            x=read("x", context),
-            x_ref=read("x_ref", context),
-            u_ref=read("u_ref", context),
-            weight=read("weight", context),
-            goal=read("goal", context),
-            goal_rotation=read("goal_rotation", context),
-            time=context.get_time(),
-            **yaw,
-        )
+            values["psi"] = float(values["psi"][0])
+        inputs = object.__new__(ControllerInputs)  # the fields as read (frozen: no setter)
+        vars(inputs).update(values)
+        return inputs
 
     def _read_input(self, name: str, context: Context) -> np.ndarray:
         """One field of :class:`ControllerInputs` from its input port."""
@@ -344,20 +342,19 @@ class Controller(LeafSystem):
         return omega if m is None else min(max(omega, -m), m)
 
     def _timed_update(self, context: Context, state: State) -> None:
-        start, cpu = time.perf_counter(), time.thread_time()
+        cpu = time.thread_time()  # each clock read outside the other's interval
+        start = time.perf_counter()
         compute_ms = self._update(context, state)
-        self.step_timer.record(
-            context.get_time(),
-            compute_ms,
-            1e3 * (time.perf_counter() - start),
-            1e3 * (time.thread_time() - cpu),
-        )
+        step_s = time.perf_counter() - start
+        step_cpu_s = time.thread_time() - cpu
+        self.step_timer.record(context.get_time(), compute_ms, 1e3 * step_s, 1e3 * step_cpu_s)
 
     def _update(self, context: Context, state: State) -> float:
         """The periodic update; returns the compute time (ms) for the step timer."""
         # The goal weight's outputs are read as the command uses them (see _PortInputs); the
         # compute time leaves the reading out, as when all were read before the clock started.
-        inputs = _PortInputs(self, context)
+        lazy = not self.reads_every_input
+        inputs = _PortInputs(self, context) if lazy else self.read_inputs(context)
         memory = context.get_abstract_state(self._memory_index).get_value()
         start = time.perf_counter()
         u, memory = self.command_in_context(context, inputs, memory)
@@ -367,10 +364,18 @@ class Controller(LeafSystem):
             u = self.limit(control[:3])
         else:
             u = self.limit(np.asarray(u, dtype=float))
-        elapsed = 1e3 * (time.perf_counter() - start - inputs.eval_s)
-        inputs.close()
-        state.get_mutable_discrete_state(self._command_index).SetFromVector(u)
+        elapsed = 1e3 * (time.perf_counter() - start - (inputs.eval_s if lazy else 0.0))
+        if lazy:
+            inputs.close()
+        discrete = state.get_mutable_discrete_state()
+        discrete.set_value(self._command_index, u)
         state.get_mutable_abstract_state(self._memory_index).set_value(memory)
         if self._yaw:
-            state.get_mutable_discrete_state(self._yaw_rate_index).SetAtIndex(0, omega)
+            discrete.get_mutable_vector(self._yaw_rate_index).SetAtIndex(0, omega)
+        self._write_state(context, discrete, memory)
         return elapsed
+
+    def _write_state(self, context: Context, discrete: DiscreteValues, memory: object) -> None:
+        """Writes a subclass's own discrete state after an update (``discrete``: the update's
+        mutable discrete values; ``memory``: what the command remembers, just written); the
+        default has none."""

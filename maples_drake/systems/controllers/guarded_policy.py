@@ -67,7 +67,7 @@ from maples_drake.systems.controllers.mpc import (
     SOLVER_STATUS_SIZE,
     USABLE,
     AlIlqrMpc,
-    solver_status_row,
+    update_solver_status,
 )
 from maples_drake.systems.scratch import declare_scratch
 
@@ -324,9 +324,8 @@ class GuardedPolicy(Controller):
     def _write_solver_status(self, context: Context, state: State, solution) -> None:
         """``solver_status`` as the MPC block writes it for a solved step; status 0 and no
         iterations (the counts kept) for a step it did not solve."""
-        before = context.get_discrete_state(self._solver_status_index).get_value()
+        status = state.get_mutable_discrete_state().get_mutable_value(self._solver_status_index)
         if solution is None:
-            status = [0.0, 0.0, 0.0, 0.0, *before[4:]]
+            status[:4] = 0.0
         else:
-            status = solver_status_row(context.get_time(), solution, before)
-        state.get_mutable_discrete_state(self._solver_status_index).SetFromVector(status)
+            update_solver_status(status, context.get_time(), solution)

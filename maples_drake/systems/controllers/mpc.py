@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import numpy as np
-from pydrake.systems.framework import Context, State
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, State
 
 from maples_drake.solver import al_ilqr
 from maples_drake.solver.ocp import Constraints
@@ -58,17 +59,19 @@ STATUS_CODES = {s.value: i for i, s in enumerate(al_ilqr.SolverStatus)}
 SOLVER_STATUS_SIZE = 7
 
 
-def solver_status_row(time_s: float, solution: al_ilqr.BatchSolution, before) -> list[float]:
-    """The ``solver_status`` after a solve (the MPC block's layout, :data:`SOLVER_STATUS_SIZE`),
-    from the one before it; logs (logger ``maples_drake.controllers``) when failures start and
-    end, and the 1st, 10th, 100th, … step that runs out of the time budget (such steps come
-    and go with the problem; the count is in ``solver_status[6]``)."""
-    status = solution.status[0]
-    code = STATUS_CODES[status]
-    usable = (0, STATUS_CODES[al_ilqr.SolverStatus.DEADLINE])
-    was = int(before[0])
-    if status == al_ilqr.SolverStatus.DEADLINE:
-        count = int(before[6]) + 1
+def update_solver_status(
+    status: np.ndarray, time_s: float, solution: al_ilqr.BatchSolution
+) -> None:
+    """Writes the ``solver_status`` after a solve (the MPC block's layout,
+    :data:`SOLVER_STATUS_SIZE`) into ``status``, which holds the one before it (its counts are
+    carried on); logs (logger ``maples_drake.controllers``) when failures start and end, and the
+    1st, 10th, 100th, … step that runs out of the time budget (such steps come and go with the
+    problem; the count is in ``solver_status[6]``)."""
+    result = solution.status[0]
+    was = int(status[0])
+    usable = result in USABLE
+    if result == al_ilqr.SolverStatus.DEADLINE:
+        count = int(status[6]) + 1
         if count == 10 ** round(math.log10(count)):
             LOG.warning(
                 "t = %.2f s: AL-iLQR out of its time budget (%d steps so far); sending its best"
@@ -76,19 +79,26 @@ def solver_status_row(time_s: float, solution: al_ilqr.BatchSolution, before) ->
                 time_s,
                 count,
             )
-    elif status not in USABLE and was in usable:
-        LOG.warning("t = %.2f s: AL-iLQR %s; holding", time_s, status)
-    elif status in USABLE and was not in usable:
+        status[6] = count
+    elif not usable and was in _USABLE_CODES:
+        LOG.warning("t = %.2f s: AL-iLQR %s; holding", time_s, result)
+    elif usable and was not in _USABLE_CODES:
         LOG.warning("t = %.2f s: AL-iLQR converges again; resuming", time_s)
-    return [
-        code,
-        solution.outer_iterations[0],
-        solution.inner_iterations[0],
-        solution.max_violation[0],
-        before[4] + (status not in USABLE),
-        before[5] + (status == al_ilqr.SolverStatus.INVALID_INPUT),
-        before[6] + (status == al_ilqr.SolverStatus.DEADLINE),
-    ]
+    status[0] = STATUS_CODES[result]
+    status[1] = solution.outer_iterations[0]
+    status[2] = solution.inner_iterations[0]
+    status[3] = solution.max_violation[0]
+    if not usable:
+        status[4] += 1.0
+        if result == al_ilqr.SolverStatus.INVALID_INPUT:
+            status[5] += 1.0
+
+
+#: ``solver_status[0]`` of the statuses whose command is sent (:data:`USABLE`).
+_USABLE_CODES = tuple(STATUS_CODES[s] for s in USABLE)
+#: The command while a failed solve holds, as the lean update writes it (read-only).
+_HOLD = np.zeros(3)
+_HOLD.setflags(write=False)
 
 
 class AlIlqrMpc(Controller):
@@ -102,6 +112,9 @@ class AlIlqrMpc(Controller):
     5 numerical failure / 6 deadline (:class:`~maples_drake.solver.al_ilqr.SolverStatus`, in order),
     outer and inner iterations, max violation, the number of failed solves so far, how many of
     those were invalid input, and the number of steps that ran out of the time budget).
+    ``value_gradient`` and ``speed_multipliers`` are computed from the remembered solution when
+    they are read (zero before the first update), so an update that nobody reads them after
+    does not write them; ``solver_status`` is discrete state (its counts carry on).
 
     With a time budget (``options.time_budget_ms``) a solve that runs out of it returns its
     best iterate made feasible for the planes and the speed box (status ``deadline``): the MPC
@@ -156,7 +169,7 @@ class AlIlqrMpc(Controller):
         self._shift = WarmStartShift(horizon=horizon, dt=self._dt, period=period)
         N = self._N
         # The compiled solver loads (from numba's on-disk cache, ~70 ms) now, when the block is
-        # built, not in its first control step: one solve of a problem at rest.
+        # built, not in its first control steps: a solve of a problem at rest, cold and warm.
         rest = ControllerInputs(
             x=np.zeros(3),
             x_ref=np.zeros((N + 1, 3)),
@@ -166,12 +179,15 @@ class AlIlqrMpc(Controller):
             goal_rotation=np.broadcast_to(np.eye(3), (N + 1, 3, 3)),
         )
         self._threads = threading.local()  # each thread's prepared solver (see _prepared)
-        self.solve(rest, None)
-        self._vx_index = self.DeclareDiscreteState((N + 1) * 3)
-        self._lam_index = self.DeclareDiscreteState(6)
+        self.solve(rest, self.solve(rest, None))
+        # The costate and the box's multipliers are the remembered solution's, computed when a
+        # port is read (data generation), not written at every update.
+        solution = {self.abstract_state_ticket(self._memory_index)}
+        self.DeclareVectorOutputPort(
+            "value_gradient", (N + 1) * 3, self._calc_value_gradient, solution
+        )
+        self.DeclareVectorOutputPort("speed_multipliers", 6, self._calc_speed_multipliers, solution)
         self._status_index = self.DeclareDiscreteState(SOLVER_STATUS_SIZE)
-        self.DeclareStateOutputPort("value_gradient", self._vx_index)
-        self.DeclareStateOutputPort("speed_multipliers", self._lam_index)
         self.DeclareStateOutputPort("solver_status", self._status_index)
 
     def problem(self, inputs: ControllerInputs) -> al_ilqr.ProblemBatch:
@@ -209,6 +225,16 @@ class AlIlqrMpc(Controller):
                 options=self._options,
             )
             self._threads.solver = solver
+            self._threads.views = [  # each port's flat values: a view of the solver's array
+                (port, array[0].reshape(-1))
+                for port, array in (
+                    (self._x, solver.x0),
+                    (self._x_ref, solver.x_ref),
+                    (self._u_ref, solver.u_ref),
+                    (self._weight, solver.weight),
+                    (self._goal, solver.goal),
+                )
+            ]
         return solver
 
     def solve(self, inputs: ControllerInputs, memory: object) -> al_ilqr.BatchSolution:
@@ -229,9 +255,16 @@ class AlIlqrMpc(Controller):
         solver.u_ref[0] = inputs.u_ref
         solver.weight[0] = inputs.weight
         solver.goal[0] = inputs.goal
-        R_star = inputs.goal_rotation
+        return self._solve_written(solver, inputs.goal_rotation, memory)
+
+    def _solve_written(
+        self, solver: al_ilqr.PreparedSolver, R_star: np.ndarray, memory: object
+    ) -> SharedSolution:
+        """:meth:`solve` once the inputs but the goal rotations ``R_star`` ((N+1)·9 values, any
+        shape) are in ``solver``'s arrays."""
         key = R_star.tobytes()  # the nearest goal's rotation changes rarely: its metric is kept
         if key != getattr(self._threads, "rotations", None):
+            R_star = R_star.reshape(-1, 3, 3)
             np.matmul(np.swapaxes(R_star, -1, -2) @ self._P, R_star, out=solver.goal_metric[0])
             self._threads.rotations = key
         warm = isinstance(memory, al_ilqr.BatchSolution)
@@ -252,17 +285,49 @@ class AlIlqrMpc(Controller):
             return np.zeros(3), solution  # hold (see the class docstring)
         return solution.u[0, 0], solution
 
+    def position_solution(self, memory: object) -> al_ilqr.BatchSolution | None:
+        """The position problem's last solution in the block's memory (None before the first
+        update)."""
+        return memory if isinstance(memory, al_ilqr.BatchSolution) else None
+
+    def _calc_value_gradient(self, context: Context, output: BasicVector) -> None:
+        solution = self.position_solution(
+            context.get_abstract_state(self._memory_index).get_value()
+        )
+        if solution is None:
+            output.SetZero()
+        else:
+            output.SetFromVector(solution.value_gradient[0].reshape(-1))
+
+    def _calc_speed_multipliers(self, context: Context, output: BasicVector) -> None:
+        solution = self.position_solution(
+            context.get_abstract_state(self._memory_index).get_value()
+        )
+        if solution is None:
+            output.SetZero()
+        else:
+            output.SetFromVector(solution.speed_multipliers[0, 0])
+
+    def _write_state(self, context: Context, discrete: DiscreteValues, memory: object) -> None:
+        update_solver_status(
+            discrete.get_mutable_value(self._status_index), context.get_time(), memory
+        )
+
     def _update(self, context: Context, state: State) -> float:
-        compute_ms = super()._update(context, state)
-        solution = state.get_abstract_state(self._memory_index).get_value()
-        state.get_mutable_discrete_state(self._vx_index).SetFromVector(
-            solution.value_gradient[0].ravel()
-        )
-        state.get_mutable_discrete_state(self._lam_index).SetFromVector(
-            solution.speed_multipliers[0, 0]
-        )
-        before = context.get_discrete_state(self._status_index).get_value()
-        state.get_mutable_discrete_state(self._status_index).SetFromVector(
-            solver_status_row(context.get_time(), solution, before)
-        )
-        return compute_ms
+        """The base update, lean: the input ports are read straight into the prepared solver's
+        arrays (the problem :meth:`solve` writes from :class:`ControllerInputs`, bit for bit),
+        and the command is ``u*_0`` or the hold (no speed limit: the box is in the problem)."""
+        solver, views = self._prepared(), self._threads.views
+        for port, view in views:
+            view[:] = port.Eval(context)
+        R_star = self._rotation.Eval(context)
+        memory = context.get_abstract_state(self._memory_index).get_value()
+        start = time.perf_counter()
+        solution = self._solve_written(solver, R_star, memory)
+        u = solution.u[0, 0] if solution.status[0] in USABLE else _HOLD
+        elapsed = 1e3 * (time.perf_counter() - start)
+        discrete = state.get_mutable_discrete_state()
+        discrete.set_value(self._command_index, u)
+        state.get_mutable_abstract_state(self._memory_index).set_value(solution)
+        self._write_state(context, discrete, solution)
+        return elapsed

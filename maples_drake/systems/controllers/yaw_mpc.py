@@ -12,7 +12,7 @@ solution (:mod:`maples_drake.solver.ocp_yaw`).
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import Context, State
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues
 
 from maples_drake.solver import al_ilqr, yaw_lq
 from maples_drake.solver.ocp import Constraints
@@ -125,10 +125,13 @@ class AlIlqrYawMpc(AlIlqrMpc):
         )
         self._yaw_weights = yaw
         N = self._N
-        self._yaw_vx_index = self.DeclareDiscreteState(N + 1)
-        self._yaw_lam_index = self.DeclareDiscreteState(2)
-        self.DeclareStateOutputPort("yaw_value_gradient", self._yaw_vx_index)
-        self.DeclareStateOutputPort("yaw_rate_multipliers", self._yaw_lam_index)
+        solution = {self.abstract_state_ticket(self._memory_index)}  # read when a port is
+        self.DeclareVectorOutputPort(
+            "yaw_value_gradient", N + 1, self._calc_yaw_value_gradient, solution
+        )
+        self.DeclareVectorOutputPort(
+            "yaw_rate_multipliers", 2, self._calc_yaw_rate_multipliers, solution
+        )
 
     @property
     def yaw_weights(self) -> YawWeights:
@@ -173,38 +176,51 @@ class AlIlqrYawMpc(AlIlqrMpc):
             return np.zeros(4), memory  # hold (see the class docstring)
         return np.append(position.u[0, 0], yaw.omega[0, 0]), memory
 
-    def _update(self, context: Context, state: State) -> float:
-        compute_ms = Controller._update(self, context, state)
-        memory = state.get_abstract_state(self._memory_index).get_value()
+    reads_every_input = True
+    _update = Controller._update  # the base update (the position MPC's lean one has no yaw)
+
+    def position_solution(self, memory: object) -> al_ilqr.BatchSolution | None:
+        return memory.position if isinstance(memory, PoseMemory) else None
+
+    def _calc_yaw_value_gradient(self, context: Context, output: BasicVector) -> None:
+        memory = context.get_abstract_state(self._memory_index).get_value()
+        if isinstance(memory, PoseMemory):
+            output.SetFromVector(memory.yaw.value_gradient[0])
+        else:
+            output.SetZero()
+
+    def _calc_yaw_rate_multipliers(self, context: Context, output: BasicVector) -> None:
+        memory = context.get_abstract_state(self._memory_index).get_value()
+        if isinstance(memory, PoseMemory):
+            output.SetFromVector(memory.yaw.rate_multipliers[0, 0])
+        else:
+            output.SetZero()
+
+    def _write_state(self, context: Context, discrete: DiscreteValues, memory: object) -> None:
         position, yaw = memory.position, memory.yaw
-        discrete = state.get_mutable_discrete_state
-        discrete(self._vx_index).SetFromVector(position.value_gradient[0].ravel())
-        discrete(self._lam_index).SetFromVector(position.speed_multipliers[0, 0])
-        discrete(self._yaw_vx_index).SetFromVector(yaw.value_gradient[0])
-        discrete(self._yaw_lam_index).SetFromVector(yaw.rate_multipliers[0, 0])
         status = yaw_lq.combined_status(position.status[0], yaw.status[0])
         code = self.STATUS_CODES[status]
         invalid = status == al_ilqr.SolverStatus.INVALID_INPUT
         usable = _usable(position.status[0], yaw.status[0])
         deadline = position.status[0] == al_ilqr.SolverStatus.DEADLINE
-        before = context.get_discrete_state(self._status_index).get_value()
+        before = discrete.get_value(
+            self._status_index
+        )  # the update's state starts as the context's
         was_usable = int(before[0]) in (0, self.STATUS_CODES[al_ilqr.SolverStatus.DEADLINE])
         if not usable and was_usable:
             LOG.warning("t = %.2f s: 4-D MPC %s; holding", context.get_time(), status)
         elif usable and not was_usable:
             LOG.warning("t = %.2f s: 4-D MPC converges again; resuming", context.get_time())
-        discrete(self._status_index).SetFromVector(
-            [
-                code,
-                position.outer_iterations[0],
-                position.inner_iterations[0] + yaw.iterations[0],
-                max(position.max_violation[0], yaw.max_violation[0]),
-                before[4] + (not usable),
-                before[5] + invalid,
-                before[6] + deadline,
-            ]
-        )
-        return compute_ms
+        row = [
+            code,
+            position.outer_iterations[0],
+            position.inner_iterations[0] + yaw.iterations[0],
+            max(position.max_violation[0], yaw.max_violation[0]),
+            before[4] + (not usable),
+            before[5] + invalid,
+            before[6] + deadline,
+        ]
+        discrete.set_value(self._status_index, row)
 
 
 def _usable(position: str, yaw: str) -> bool:
