@@ -2267,7 +2267,9 @@ def active_set_qp(cost, cons, settings, ws):
 def outer_loop(cost, cons, settings, ws, mu):
     """The augmented-Lagrangian iterations from the guess in ``ws.it.z``, ``ws.lam`` (updated in
     place) and penalty ``mu``: the inner loop, ``λ ← max(0, λ + μ s c)``, the projection, and the
-    KKT check that alone may end in ``converged``; ``μ ← min(φ μ, μ_max)`` otherwise. With
+    KKT check that alone may end in ``converged``; ``μ ← min(φ μ, μ_max)`` otherwise, until
+    the iteration limit, ``NOT_FEASIBLE`` at ``μ_max``, or a stall at ``μ_max`` (no inner step
+    and no projection: ended as the iteration limit would end it, sooner). With
     planes and the speed box only, an unconverged end (``MAX_ITERATIONS``, ``NOT_FEASIBLE``)
     hands over to :func:`active_set_qp`, whose answer the KKT check then judges.
 
@@ -2301,6 +2303,7 @@ def outer_loop(cost, cons, settings, ws, mu):
             violation = max_violation(cons, it)
             break
         update_multipliers(cons, scale, it, lam, mu)
+        projected = False
         if S > 0 or box:
             activate(it.c_s, lam.s, it.act_s)
             activate(it.c_u, lam.u, it.act_u)
@@ -2324,6 +2327,11 @@ def outer_loop(cost, cons, settings, ws, mu):
             and violation > 0.5 * last_violation
         ):
             status = NOT_FEASIBLE
+            break
+        if mu >= settings.penalty_max and steps == 0 and line_search_failed and not projected:
+            # Stalled: at the largest penalty no Newton step decreases L_A and no projection
+            # moved the iterate, so every further iteration starts where this one did; it ends
+            # as the iteration limit would (``line_search_failed``), without spending it.
             break
         last_violation = violation
         mu = min(settings.penalty_scaling * mu, settings.penalty_max)

@@ -408,7 +408,8 @@ def test_contradictory_planes_are_not_reported_converged() -> None:
         # Two outer iterations of one Newton step each: the obstacle is not cleared yet.
         (SolverOptions(max_outer_iterations=2, max_inner_iterations=1), "max_iterations"),
         # One Newton step per outer iteration: the penalty reaches its cap (1e10), where the
-        # merit's rounding exceeds any decrease a step can make, and the last line search fails.
+        # merit's rounding exceeds any decrease a step can make: the line search fails at the
+        # first step and nothing projects, a stall, which ends the solve before the limit.
         (SolverOptions(max_inner_iterations=1), "line_search_failed"),
     ],
 )
@@ -416,7 +417,19 @@ def test_iteration_and_line_search_limits_are_reported(options, expected: str) -
     problem = example_problem("ellipsoid")
     dut = solve(problem, options)
     assert dut.status == expected
-    assert dut.outer_iterations == options.max_outer_iterations
+    if expected == "max_iterations":
+        assert dut.outer_iterations == options.max_outer_iterations
+    else:  # the stall: at the penalty's cap, before the limit, and it persists from there
+        from maples_drake.solver.al_ilqr import ProblemBatch, solve_batch
+
+        assert dut.outer_iterations < options.max_outer_iterations
+        batch = ProblemBatch.from_problems([problem])
+        stalled = solve_batch(batch, options)
+        np.testing.assert_array_equal(stalled.x[0], dut.x)
+        assert stalled.penalty[0] == options.penalty_max
+        again = solve_batch(batch, options, stalled.as_warm_start())  # from it, at the cap
+        assert again.status[0] == expected and again.outer_iterations[0] == 1
+        np.testing.assert_array_equal(again.x, stalled.x)
     # Not a KKT point: the obstacle is violated or the Lagrangian is not stationary.
     lam = dut.ellipsoid_multipliers[1:, 0]
     c = spec_state_constraints(problem.constraints, dut.x[1:])[:, 0]
