@@ -576,8 +576,13 @@ PREEMPTED_MS = 0.05
 NOISE_FLOOR_SAMPLES = 20_000
 #: The solver's time budget of the step-time section's third run (``mpc.time_budget_ms``, ms).
 STEP_TIME_BUDGET_MS = 0.3
-#: Controllers that solve the MPC, timed a third time with :data:`STEP_TIME_BUDGET_MS`.
+#: Controllers that solve the MPC, timed a third time with :data:`STEP_TIME_BUDGET_MS` and a
+#: fourth with ``mpc.penalty_scaling`` = :data:`STEP_TIME_PENALTY_SCALING` (no budget).
 BUDGETED_CONTROLLERS = ("mpc", "guarded")
+#: The gentler penalty growth φ of the step-time runs' fourth mode (the method's is 10).
+STEP_TIME_PENALTY_SCALING = 2.0
+#: Issue 20's targets for the MPC's step without a budget: p99.9 and max over p50.
+STEP_TIME_TAIL_TARGETS = {"p99.9": 4.0, "max": 10.0}
 
 
 def scenario_500hz():
@@ -895,6 +900,8 @@ def _render_step_times(part: dict[str, Any]) -> str:
             first = runs.get("first")
             if mode == "budget":
                 mode = f"{STEP_TIME_BUDGET_MS:g} ms"
+            elif mode == "penalty":
+                mode = f"φ = {STEP_TIME_PENALTY_SCALING:g}"
             lines.append(
                 f"  {name:<10}  {mode:<10} {wall['p50']:7.3f} {wall['p99']:7.3f}"
                 f" {wall['p99.9']:7.3f} {wall['max']:7.3f} |   {cpu['p99.9']:7.3f} {cpu['max']:7.3f}"
@@ -923,6 +930,25 @@ def _render_step_times(part: dict[str, Any]) -> str:
                 f"  {name} with mpc.time_budget_ms = {STEP_TIME_BUDGET_MS:g}: {budget} steps"
                 " ran out of the budget (status deadline: the best iterate, feasible)"
             )
+    for name, runs in part["step_times"].items():
+        if name not in BUDGETED_CONTROLLERS or runs is None:
+            continue
+        ratios = []
+        for mode, label in (
+            ("default", "φ = 10"),
+            ("penalty", f"φ = {STEP_TIME_PENALTY_SCALING:g}"),
+        ):
+            cpu = runs["runs"].get(mode, {}).get("cpu")
+            if cpu:
+                ratios.append(
+                    f"{label} p99.9 / p50 {cpu['p99.9'] / cpu['p50']:.1f}, max / p50"
+                    f" {cpu['max'] / cpu['p50']:.1f}"
+                )
+        if ratios:
+            lines.append(
+                f"  {name} tail without a budget (CPU): {'; '.join(ratios)} (targets"
+                f" ≤ {STEP_TIME_TAIL_TARGETS['p99.9']:g} and ≤ {STEP_TIME_TAIL_TARGETS['max']:g})"
+            )
     lines.append(
         "  targets: MPC p99.9 ≤ 1.0 ms, policy p99.9 ≤ 0.1 ms; 'waited': steps whose wall time"
         f" exceeds their CPU time by > {PREEMPTED_MS} ms (tail: of the steps ≥ p99.9)"
@@ -943,7 +969,8 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
     warm-up episode, twice in the same process: ``default`` (the collector as Python runs it)
     and ``gc_paused`` (:func:`maples_drake.base.gc_pause.garbage_collector_paused` around the run),
     and the MPC's controllers a third time, ``budget``: with ``mpc.time_budget_ms`` =
-    :data:`STEP_TIME_BUDGET_MS` (``deadline_steps``: how many ran out of it).
+    :data:`STEP_TIME_BUDGET_MS` (``deadline_steps``: how many ran out of it), and a fourth,
+    ``penalty``: with ``mpc.penalty_scaling`` = :data:`STEP_TIME_PENALTY_SCALING`, no budget.
     Each run: :func:`step_statistics` of the wall times, :func:`tail_attribution` (CPU time,
     steps that waited for the CPU) and the collector's runs (:class:`GcProbe`). ``first``: the
     first update in a fresh process (:func:`first_step_ms` on this scene). ``noise_floor_ms``:
@@ -979,13 +1006,16 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
         simulate(build_diagram(scenario, controller=name), duration=0.5)  # warm-up
         runs: dict[str, Any] = {}
         modes = ["default", "gc_paused"]
-        if name in BUDGETED_CONTROLLERS:  # and with the solver's time budget
-            modes.append("budget")
+        if name in BUDGETED_CONTROLLERS:  # and with the solver's budget, and gentler penalties
+            modes += ["budget", "penalty"]
         for mode in modes:
             timed = scenario
             if mode == "budget":
                 timed = copy.deepcopy(scenario)
                 timed.mpc.time_budget_ms = STEP_TIME_BUDGET_MS
+            elif mode == "penalty":
+                timed = copy.deepcopy(scenario)
+                timed.mpc.penalty_scaling = STEP_TIME_PENALTY_SCALING
             maples = build_diagram(timed, controller=name, operator=operator)
             timer = getattr(maples.controller, "step_timer", None)
             if timer is None:

@@ -289,10 +289,11 @@ def command_limit(scenario: Scenario) -> float | None:
 
 def solver_options(scenario: Scenario) -> al_ilqr.SolverOptions:
     """The MPC's AL-iLQR settings (``mpc.violation_tolerance``, ``mpc.max_outer_iterations``,
-    ``mpc.time_budget_ms``; the solver's defaults otherwise)."""
+    ``mpc.penalty_scaling``, ``mpc.time_budget_ms``; the solver's defaults otherwise)."""
     return al_ilqr.SolverOptions(
         violation_tolerance=scenario.mpc.violation_tolerance,
         max_outer_iterations=scenario.mpc.max_outer_iterations,
+        penalty_scaling=scenario.mpc.penalty_scaling,
         time_budget_ms=scenario.mpc.time_budget_ms,
     )
 

@@ -212,6 +212,9 @@ def validate_scenario(scenario: Scenario, *, source: str | Path | None = None) -
     for name in ("dt", "violation_tolerance"):
         if not getattr(scenario.mpc, name) > 0.0:
             fail(f"mpc.{name}", f"must be positive, got {getattr(scenario.mpc, name)}")
+    scaling = scenario.mpc.penalty_scaling
+    if not (scaling > 1.0 and math.isfinite(scaling)):
+        fail("mpc.penalty_scaling", f"must be a finite number above 1, got {scaling}")
     budget = scenario.mpc.time_budget_ms
     if budget is not None and not budget > 0.0:
         fail("mpc.time_budget_ms", f"must be positive or null (no budget), got {budget}")

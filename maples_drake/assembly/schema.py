@@ -79,6 +79,10 @@ class Mpc:
     """AL-iLQR stops when every constraint violation is below this."""
     max_outer_iterations: int = 30
     """AL-iLQR dual/penalty updates at most."""
+    penalty_scaling: float = 10.0
+    """φ of AL-iLQR's penalty update ``μ ← φ μ`` after each outer iteration that has not
+    converged (> 1). 10 is the method's; 2 grows the penalty in smaller steps, which flattens the
+    step-time tail next to a curved obstacle at 500 Hz (docs/deployment.md, 'Step times')."""
     time_budget_ms: float | None = None
     """Wall-clock time per solve (ms) after which AL-iLQR returns its best iterate, made
     feasible for the planes and the speed box (status ``deadline``, counted in

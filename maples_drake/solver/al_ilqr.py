@@ -152,6 +152,11 @@ class SolverOptions:
     time_budget_ms: float | None = None
 
     def __post_init__(self) -> None:
+        if not (self.penalty_scaling > 1.0 and math.isfinite(self.penalty_scaling)):
+            raise ValueError(
+                f"SolverOptions: penalty_scaling must be finite and above 1, got"
+                f" {self.penalty_scaling}"
+            )
         budget = self.time_budget_ms
         if budget is not None and not (budget > 0.0 and math.isfinite(budget)):
             raise ValueError(f"SolverOptions: time_budget_ms must be positive, got {budget}")

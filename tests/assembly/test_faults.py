@@ -140,21 +140,16 @@ def test_a_failing_solver_holds_the_robot_then_recovers(monkeypatch) -> None:
     scenario = load_scenario(SCENARIO)
     trajectory = make_operator_trajectory(scenario)
     mpc = make_controller(scenario, "mpc")
-    steps = {"n": 0}
-    honest_step, honest_solve = mpc.solve, al_ilqr.PreparedSolver.solve
-
-    def step(inputs, memory):
-        steps["n"] += 1
-        return honest_step(inputs, memory)
+    honest_solve = al_ilqr.PreparedSolver.solve
 
     def solve(self, *args, **kwargs):  # the block's prepared solver, its warm solve and retry
         solution = honest_solve(self, *args, **kwargs)
-        if 40 <= steps["n"] < 70:  # t = 0.78 .. 1.38 s
+        step = len(mpc.step_timer) + 1  # this update's number (the timer records it after)
+        if 40 <= step < 70:  # t = 0.78 .. 1.38 s
             status = np.array([al_ilqr.SolverStatus.MAX_ITERATIONS.value], dtype=object)
             return dataclasses.replace(solution, status=status)
         return solution
 
-    mpc.solve = step
     monkeypatch.setattr(al_ilqr.PreparedSolver, "solve", solve)
     from pydrake.systems.analysis import Simulator
 

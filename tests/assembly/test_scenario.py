@@ -149,6 +149,11 @@ BAD_SCENARIOS = {
     "R with a zero entry": (_set("weights.R", [1.0, 0.0, 1.0]), "field 'weights.R'"),
     "R with a negative entry": (_set("weights.R", [-1.0, 1.0, 1.0]), "field 'weights.R'"),
     "horizon 0": (_set("mpc.horizon", 0), "field 'mpc.horizon'"),
+    "penalty that does not grow": (_set("mpc.penalty_scaling", 1.0), "field 'mpc.penalty_scaling'"),
+    "penalty scaling infinite": (
+        _set("mpc.penalty_scaling", float("inf")),
+        "field 'mpc.penalty_scaling'",
+    ),
     "unknown controller": (_set("controller", "autopilot"), "field 'controller'"),
     "malformed YAML": (lambda: "name: [unclosed\nseed: 0\n", "malformed YAML"),
     "empty file": (lambda: "", "empty"),

@@ -274,20 +274,26 @@ def infeasible(draw, problem: Problem) -> tuple[Problem, float]:
 # ---------------------------------------------------------------------------------------------
 
 
+#: The penalty's growth per outer iteration φ: the method's 10 and the gentler 2
+#: (``mpc.penalty_scaling``); every property holds for both.
+SCALINGS = st.sampled_from([10.0, 2.0]).map(lambda phi: al_ilqr.SolverOptions(penalty_scaling=phi))
+
+
 @MANY
 @given(st.data())
 def test_every_converged_solution_is_a_kkt_point(data) -> None:
     problem = data.draw(problems())
-    cold = solve(problem)
+    options = data.draw(SCALINGS)
+    cold = solve(problem, options)
     assert_kkt_if_converged(problem, cold)
     # A warm start from a previous random problem (same structure, another reference and start),
     # shifted as the MPC shifts it, with a large penalty: any guess, however poor.
     previous = with_new_reference(problem, data.draw(seeds))
-    before = solve(previous)
+    before = solve(previous, options)
     assert_kkt_if_converged(previous, before)
     if np.all(np.isfinite(before.x)):
         penalty = data.draw(st.sampled_from([al_ilqr.SolverOptions.penalty_initial, 1e6]))
-        warm = solve(problem, warm_start=as_warm_start(before, problem.dt, penalty))
+        warm = solve(problem, options, as_warm_start(before, problem.dt, penalty))
         assert_kkt_if_converged(problem, warm)
 
 
@@ -295,7 +301,7 @@ def test_every_converged_solution_is_a_kkt_point(data) -> None:
 @given(st.data())
 def test_problems_with_no_feasible_point_are_never_reported_converged(data) -> None:
     problem, least_violation = data.draw(infeasible(data.draw(problems())))
-    solution = solve(problem)
+    solution = solve(problem, data.draw(SCALINGS))
     event(str(solution.status))
     assert solution.status != SolverStatus.CONVERGED
     assert solution.status in (

@@ -214,8 +214,9 @@ def test_the_block_solves_what_solve_batch_solves_bit_for_bit(period) -> None:
 
 @pytest.mark.parametrize("period", [PERIOD, PERIOD / 10])
 def test_the_blocks_update_and_outputs_are_solve_batchs_answer_bit_for_bit(period) -> None:
-    """The update that reads the ports straight into the prepared solver (issue 20, item 3)
-    solves what ``solve_batch`` solves on the same numbers, warm-started from the shifted
+    """The block's update as a Simulator runs it (issue 20, item 3: every port read at once,
+    the outputs computed when read) solves what ``solve_batch`` solves on the same numbers,
+    warm-started from the shifted
     previous solution, step after step, the tool moving between steps; ``value_gradient`` and
     ``speed_multipliers`` (computed from the remembered solution when read) are its ``V_x`` and
     ``λ_0`` (zero before the first update), and ``solver_status`` its iterations."""

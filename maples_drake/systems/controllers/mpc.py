@@ -146,6 +146,7 @@ class AlIlqrMpc(Controller):
     """
 
     STATUS_CODES = STATUS_CODES
+    reads_every_input = True  # for a subclass's command (the lean update reads them itself)
 
     def __init__(
         self,
@@ -179,6 +180,12 @@ class AlIlqrMpc(Controller):
             goal_rotation=np.broadcast_to(np.eye(3), (N + 1, 3, 3)),
         )
         self._threads = threading.local()  # each thread's prepared solver (see _prepared)
+        # The lean update (_update) is the plain MPC's; a subclass with its own command (the yaw
+        # MPC, the data drivers' behaviour controller) runs the base update around it.
+        self._lean = all(
+            getattr(type(self), name) is getattr(AlIlqrMpc, name)
+            for name in ("command", "command_in_context", "solve")
+        )
         self.solve(rest, self.solve(rest, None))
         # The costate and the box's multipliers are the remembered solution's, computed when a
         # port is read (data generation), not written at every update.
@@ -316,7 +323,10 @@ class AlIlqrMpc(Controller):
     def _update(self, context: Context, state: State) -> float:
         """The base update, lean: the input ports are read straight into the prepared solver's
         arrays (the problem :meth:`solve` writes from :class:`ControllerInputs`, bit for bit),
-        and the command is ``u*_0`` or the hold (no speed limit: the box is in the problem)."""
+        and the command is ``u*_0`` or the hold (no speed limit: the box is in the problem). A
+        subclass that changes the command gets the base update instead."""
+        if not self._lean:
+            return Controller._update(self, context, state)
         solver, views = self._prepared(), self._threads.views
         for port, view in views:
             view[:] = port.Eval(context)

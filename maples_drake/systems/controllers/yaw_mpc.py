@@ -17,7 +17,7 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues
 from maples_drake.solver import al_ilqr, yaw_lq
 from maples_drake.solver.ocp import Constraints
 from maples_drake.solver.ocp_yaw import YawWeights, fix_branches
-from maples_drake.systems.controllers.base import LOG, Controller, ControllerInputs
+from maples_drake.systems.controllers.base import LOG, ControllerInputs
 from maples_drake.systems.controllers.mpc import USABLE, AlIlqrMpc
 
 
@@ -175,9 +175,6 @@ class AlIlqrYawMpc(AlIlqrMpc):
         if not _usable(position.status[0], yaw.status[0]):
             return np.zeros(4), memory  # hold (see the class docstring)
         return np.append(position.u[0, 0], yaw.omega[0, 0]), memory
-
-    reads_every_input = True
-    _update = Controller._update  # the base update (the position MPC's lean one has no yaw)
 
     def position_solution(self, memory: object) -> al_ilqr.BatchSolution | None:
         return memory.position if isinstance(memory, PoseMemory) else None
