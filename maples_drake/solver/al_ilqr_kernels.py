@@ -300,8 +300,9 @@ class ProjectionScratch(NamedTuple):
         their ν and values. schur_row: (C,) bool. rows: (M,) int64 the Schur rows among them.
         T: (M N NX,) their responses, gradients: (M, NX), schur: (M M,), residual, primed: (M,),
         skip: (M,) bool (:func:`dense_cholesky_solve`). u, delta: (N, NX) the model's controls
-        and step. on_s (N, S), on_u (N, NB): bool, the active set. curvature, zeros_s, c_s:
-        (N, S); zeros_u, c_u: (N, NB).
+        and step. on_s (N, S), on_u (N, NB): bool, the active set; dropped_s, dropped_u: the
+        same shapes, the rows that left it for a negative ν. curvature, zeros_s, c_s: (N, S);
+        zeros_u, c_u: (N, NB).
     """
 
     knot: np.ndarray
@@ -321,6 +322,8 @@ class ProjectionScratch(NamedTuple):
     on_s: np.ndarray
     on_u: np.ndarray
     curvature: np.ndarray
+    dropped_s: np.ndarray
+    dropped_u: np.ndarray
     zeros_s: np.ndarray
     c_s: np.ndarray
     zeros_u: np.ndarray
@@ -912,7 +915,7 @@ def workspace_sizes(N, S):
     floats += 2 * S + S + NB + (N + 1) * NX * NX + (N + 1) * NX + N + 1
     floats += 2 * C + M * N * NX + M * NX + M * M + 2 * M + 2 * N * NX + 3 * N * S + 2 * N * NB
     integers = N + N * NX + N * S + 2 * C + M
-    flags = 6 * N * S + 6 * N * NB + N + N * NX + 2 + C + M + N * S + N * NB
+    flags = 6 * N * S + 6 * N * NB + N + N * NX + 2 + C + M + 2 * N * S + 2 * N * NB
     return floats, integers, flags
 
 
@@ -1019,6 +1022,12 @@ def workspace_carve(floats, integers, flags, N, S):
         on_s=flags[f + C + M : f + C + M + N * S].reshape((N, S)),
         on_u=flags[f + C + M + N * S : f + C + M + N * S + N * NB].reshape((N, NB)),
         curvature=curvature,
+        dropped_s=flags[f + C + M + N * S + N * NB : f + C + M + 2 * N * S + N * NB].reshape(
+            (N, S)
+        ),
+        dropped_u=flags[
+            f + C + M + 2 * N * S + N * NB : f + C + M + 2 * N * S + 2 * N * NB
+        ].reshape((N, NB)),
         zeros_s=zeros_s,
         c_s=c_s_projected,
         zeros_u=zeros_u,
@@ -1919,7 +1928,10 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps, scratch):
     positive definite and changes neither Δ nor ν; then the iterations go on until a step moves
     no state by more than ``step_tolerance`` (or stops shrinking, at rounding level).
     Constraints whose ν comes out negative leave A, constraints the result violates join it, and
-    the step is solved again (at most :data:`PROJECTION_ROUNDS` active sets). True when the result
+    the step is solved again (at most :data:`PROJECTION_ROUNDS` active sets); a constraint whose
+    ν comes out negative a second time, after it left A and joined it again, ends the projection
+    (the active sets cycle: next to the sphere they were seen to repeat to the last digit, every
+    round and every outer iteration, until the limit). True when the result
     is feasible to ``violation_tolerance`` with ν ≥ 0; ``z_out`` and ``nu`` then hold it.
     Its arrays are those of ``scratch`` (:class:`ProjectionScratch`) and ``ps``.
     """
@@ -1942,6 +1954,9 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps, scratch):
     newton = 0
     previous_move = np.inf
     rho_scale = 1.0
+    dropped_s, dropped_u = scratch.dropped_s, scratch.dropped_u
+    dropped_s[:] = False
+    dropped_u[:] = False
     while True:
         if past_deadline(settings):  # out of time: no projection (the outer loop stops next)
             return False
@@ -1969,8 +1984,14 @@ def project(cost, cons, rho, settings, it, lam, z_out, nu, ps, scratch):
                 negative = True
                 if m < S:
                     on_s[j, m] = False
+                    if dropped_s[j, m]:  # it left A before: the sets cycle
+                        return False
+                    dropped_s[j, m] = True
                 else:
                     on_u[j, m - S] = False
+                    if dropped_u[j, m - S]:
+                        return False
+                    dropped_u[j, m - S] = True
         if negative:
             rounds += 1
             if rounds >= PROJECTION_ROUNDS:
