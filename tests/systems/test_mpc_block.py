@@ -40,7 +40,7 @@ PERIOD = 0.02
 INVALID_INPUT = 4  # solver_status[0] code of SolverStatus.INVALID_INPUT
 
 
-def make_dut(problem):
+def make_dut(problem, period: float = PERIOD, options=None):
     return AlIlqrMpc(
         horizon=problem.horizon,
         dt=problem.dt,
@@ -48,7 +48,8 @@ def make_dut(problem):
         R=problem.R,
         P=problem.P,
         constraints=problem.constraints,
-        period=PERIOD,
+        options=options,
+        period=period,
     )
 
 
@@ -182,16 +183,7 @@ def test_the_block_solves_what_solve_batch_solves_bit_for_bit(period) -> None:
 
     problem = example_problem("ellipsoid")
     options = al_ilqr.SolverOptions()
-    dut = AlIlqrMpc(
-        horizon=problem.horizon,
-        dt=problem.dt,
-        Q=problem.Q,
-        R=problem.R,
-        P=problem.P,
-        constraints=problem.constraints,
-        options=options,
-        period=period,
-    )
+    dut = make_dut(problem, period, options)
     terms = problem.stage_terms()
     shift = WarmStartShift(horizon=problem.horizon, dt=problem.dt, period=period)
     memory = None
@@ -225,15 +217,7 @@ def test_the_blocks_update_and_outputs_are_solve_batchs_answer_bit_for_bit(perio
 
     problem = example_problem("ellipsoid")
     problem = replace(problem, constraints=replace(problem.constraints, u_max=0.2))  # box binds
-    dut = AlIlqrMpc(
-        horizon=problem.horizon,
-        dt=problem.dt,
-        Q=problem.Q,
-        R=problem.R,
-        P=problem.P,
-        constraints=problem.constraints,
-        period=period,
-    )
+    dut = make_dut(problem, period)
     context = dut.CreateDefaultContext()
     ports = {
         name: dut.GetOutputPort(name)
