@@ -1004,6 +1004,7 @@ def workspace_carve(floats, integers, flags, N, S):
     f += N * NX
     plain = flags[f : f + 2].reshape((2, 1))
     f += 2
+    g = f + C + M  # the projection's four (N, S) / (N, NB) flag arrays from here
     scratch = ProjectionScratch(
         knot=knot,
         which=which,
@@ -1019,15 +1020,11 @@ def workspace_carve(floats, integers, flags, N, S):
         skip=flags[f + C : f + C + M],
         u=u,
         delta=delta,
-        on_s=flags[f + C + M : f + C + M + N * S].reshape((N, S)),
-        on_u=flags[f + C + M + N * S : f + C + M + N * S + N * NB].reshape((N, NB)),
+        on_s=flags[g : g + N * S].reshape((N, S)),
+        on_u=flags[g + N * S : g + N * S + N * NB].reshape((N, NB)),
         curvature=curvature,
-        dropped_s=flags[f + C + M + N * S + N * NB : f + C + M + 2 * N * S + N * NB].reshape(
-            (N, S)
-        ),
-        dropped_u=flags[
-            f + C + M + 2 * N * S + N * NB : f + C + M + 2 * N * S + 2 * N * NB
-        ].reshape((N, NB)),
+        dropped_s=flags[g + N * S + N * NB : g + 2 * N * S + N * NB].reshape((N, S)),
+        dropped_u=flags[g + 2 * N * S + N * NB : g + 2 * N * S + 2 * N * NB].reshape((N, NB)),
         zeros_s=zeros_s,
         c_s=c_s_projected,
         zeros_u=zeros_u,

@@ -298,21 +298,23 @@ class AlIlqrMpc(Controller):
         return memory if isinstance(memory, al_ilqr.BatchSolution) else None
 
     def _calc_value_gradient(self, context: Context, output: BasicVector) -> None:
-        self._output_from_solution(context, output, lambda s: s.value_gradient[0].reshape(-1))
+        self._output_from_memory(
+            context, output, self.position_solution, lambda s: s.value_gradient[0].reshape(-1)
+        )
 
     def _calc_speed_multipliers(self, context: Context, output: BasicVector) -> None:
-        self._output_from_solution(context, output, lambda s: s.speed_multipliers[0, 0])
-
-    def _output_from_solution(self, context: Context, output: BasicVector, part) -> None:
-        """``part(solution)`` of the remembered position solution on ``output``; zero before
-        the first update."""
-        solution = self.position_solution(
-            context.get_abstract_state(self._memory_index).get_value()
+        self._output_from_memory(
+            context, output, self.position_solution, lambda s: s.speed_multipliers[0, 0]
         )
-        if solution is None:
+
+    def _output_from_memory(self, context: Context, output: BasicVector, select, part) -> None:
+        """``part(select(memory))`` of the block's memory on ``output``; zero where ``select``
+        gives None (before the first update)."""
+        chosen = select(context.get_abstract_state(self._memory_index).get_value())
+        if chosen is None:
             output.SetZero()
         else:
-            output.SetFromVector(part(solution))
+            output.SetFromVector(part(chosen))
 
     def _write_state(self, context: Context, discrete: DiscreteValues, memory: object) -> None:
         update_solver_status(

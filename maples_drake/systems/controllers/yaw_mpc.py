@@ -179,19 +179,18 @@ class AlIlqrYawMpc(AlIlqrMpc):
     def position_solution(self, memory: object) -> al_ilqr.BatchSolution | None:
         return memory.position if isinstance(memory, PoseMemory) else None
 
+    @staticmethod
+    def yaw_solution(memory: object) -> yaw_lq.YawBatchSolution | None:
+        """The yaw half's last solution in the block's memory (None before the first update)."""
+        return memory.yaw if isinstance(memory, PoseMemory) else None
+
     def _calc_yaw_value_gradient(self, context: Context, output: BasicVector) -> None:
-        memory = context.get_abstract_state(self._memory_index).get_value()
-        if isinstance(memory, PoseMemory):
-            output.SetFromVector(memory.yaw.value_gradient[0])
-        else:
-            output.SetZero()
+        self._output_from_memory(context, output, self.yaw_solution, lambda s: s.value_gradient[0])
 
     def _calc_yaw_rate_multipliers(self, context: Context, output: BasicVector) -> None:
-        memory = context.get_abstract_state(self._memory_index).get_value()
-        if isinstance(memory, PoseMemory):
-            output.SetFromVector(memory.yaw.rate_multipliers[0, 0])
-        else:
-            output.SetZero()
+        self._output_from_memory(
+            context, output, self.yaw_solution, lambda s: s.rate_multipliers[0, 0]
+        )
 
     def _write_state(self, context: Context, discrete: DiscreteValues, memory: object) -> None:
         position, yaw = memory.position, memory.yaw
@@ -200,9 +199,8 @@ class AlIlqrYawMpc(AlIlqrMpc):
         invalid = status == al_ilqr.SolverStatus.INVALID_INPUT
         usable = _usable(position.status[0], yaw.status[0])
         deadline = position.status[0] == al_ilqr.SolverStatus.DEADLINE
-        before = discrete.get_value(
-            self._status_index
-        )  # the update's state starts as the context's
+        # The update's state starts as the context's: the status before this update.
+        before = discrete.get_value(self._status_index)
         was_usable = int(before[0]) in (0, self.STATUS_CODES[al_ilqr.SolverStatus.DEADLINE])
         if not usable and was_usable:
             LOG.warning("t = %.2f s: 4-D MPC %s; holding", context.get_time(), status)
