@@ -64,30 +64,58 @@ def update_solver_status(
 ) -> None:
     """Writes the ``solver_status`` after a solve (the MPC block's layout,
     :data:`SOLVER_STATUS_SIZE`) into ``status``, which holds the one before it (its counts are
-    carried on); logs (logger ``maples_drake.controllers``) when failures start and end, and the
-    1st, 10th, 100th, … step that runs out of the time budget (such steps come and go with the
-    problem; the count is in ``solver_status[6]``)."""
+    carried on); logs as :func:`record_outcome` does."""
     result = solution.status[0]
+    record_outcome(
+        status,
+        time_s,
+        result,
+        usable=result in USABLE,
+        deadline=result == al_ilqr.SolverStatus.DEADLINE,
+        outer=solution.outer_iterations[0],
+        inner=solution.inner_iterations[0],
+        violation=solution.max_violation[0],
+    )
+
+
+def record_outcome(
+    status: np.ndarray,
+    time_s: float,
+    result: str,
+    *,
+    usable: bool,
+    deadline: bool,
+    outer: float,
+    inner: float,
+    violation: float,
+    solver: str = "AL-iLQR",
+) -> None:
+    """One solve's outcome into the ``solver_status`` row ``status`` (in place; it holds the row
+    before it): code of ``result`` (a :class:`~maples_drake.solver.al_ilqr.SolverStatus`), outer
+    and inner iterations, violation, and the counts carried on (failures: not ``usable``;
+    invalid inputs; ``deadline`` steps). Logs (logger ``maples_drake.controllers``, naming
+    ``solver``) when failures start and end, and the 1st, 10th, 100th, … step that runs out of
+    the time budget (such steps come and go with the problem; the count is in ``status[6]``)."""
     was = int(status[0])
-    usable = result in USABLE
-    if result == al_ilqr.SolverStatus.DEADLINE:
+    if deadline:
         count = int(status[6]) + 1
         if count == 10 ** round(math.log10(count)):
             LOG.warning(
-                "t = %.2f s: AL-iLQR out of its time budget (%d steps so far); sending its best"
+                "t = %.2f s: %s out of its time budget (%d steps so far); sending its best"
                 " iterate, feasible for the planes and the speed box",
                 time_s,
+                solver,
                 count,
             )
         status[6] = count
     elif not usable and was in _USABLE_CODES:
-        LOG.warning("t = %.2f s: AL-iLQR %s; holding", time_s, result)
+        LOG.warning("t = %.2f s: %s %s; holding", time_s, solver, result)
     elif usable and was not in _USABLE_CODES:
-        LOG.warning("t = %.2f s: AL-iLQR converges again; resuming", time_s)
+        LOG.warning("t = %.2f s: %s converges again; resuming", time_s, solver)
     status[0] = STATUS_CODES[result]
-    status[1] = solution.outer_iterations[0]
-    status[2] = solution.inner_iterations[0]
-    status[3] = solution.max_violation[0]
+    status[1] = outer
+    status[2] = inner
+    status[3] = violation
     if not usable:
         status[4] += 1.0
         if result == al_ilqr.SolverStatus.INVALID_INPUT:

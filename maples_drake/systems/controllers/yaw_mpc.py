@@ -17,8 +17,8 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues
 from maples_drake.solver import al_ilqr, yaw_lq
 from maples_drake.solver.ocp import Constraints
 from maples_drake.solver.ocp_yaw import YawWeights, fix_branches
-from maples_drake.systems.controllers.base import LOG, ControllerInputs
-from maples_drake.systems.controllers.mpc import USABLE, AlIlqrMpc
+from maples_drake.systems.controllers.base import ControllerInputs
+from maples_drake.systems.controllers.mpc import USABLE, AlIlqrMpc, record_outcome
 
 
 class SharedYawSolution(yaw_lq.YawBatchSolution):
@@ -194,28 +194,17 @@ class AlIlqrYawMpc(AlIlqrMpc):
 
     def _write_state(self, context: Context, discrete: DiscreteValues, memory: object) -> None:
         position, yaw = memory.position, memory.yaw
-        status = yaw_lq.combined_status(position.status[0], yaw.status[0])
-        code = self.STATUS_CODES[status]
-        invalid = status == al_ilqr.SolverStatus.INVALID_INPUT
-        usable = _usable(position.status[0], yaw.status[0])
-        deadline = position.status[0] == al_ilqr.SolverStatus.DEADLINE
-        # The update's state starts as the context's: the status before this update.
-        before = discrete.get_value(self._status_index)
-        was_usable = int(before[0]) in (0, self.STATUS_CODES[al_ilqr.SolverStatus.DEADLINE])
-        if not usable and was_usable:
-            LOG.warning("t = %.2f s: 4-D MPC %s; holding", context.get_time(), status)
-        elif usable and not was_usable:
-            LOG.warning("t = %.2f s: 4-D MPC converges again; resuming", context.get_time())
-        row = [
-            code,
-            position.outer_iterations[0],
-            position.inner_iterations[0] + yaw.iterations[0],
-            max(position.max_violation[0], yaw.max_violation[0]),
-            before[4] + (not usable),
-            before[5] + invalid,
-            before[6] + deadline,
-        ]
-        discrete.set_value(self._status_index, row)
+        record_outcome(
+            discrete.get_mutable_value(self._status_index),
+            context.get_time(),
+            yaw_lq.combined_status(position.status[0], yaw.status[0]),
+            usable=_usable(position.status[0], yaw.status[0]),
+            deadline=position.status[0] == al_ilqr.SolverStatus.DEADLINE,
+            outer=position.outer_iterations[0],
+            inner=position.inner_iterations[0] + yaw.iterations[0],
+            violation=max(position.max_violation[0], yaw.max_violation[0]),
+            solver="4-D MPC",
+        )
 
 
 def _usable(position: str, yaw: str) -> bool:
