@@ -285,6 +285,45 @@ def test_solver_status_counts_every_kind_of_step(statuses) -> None:
     assert STATUS_CODES[statuses[-1]] == row[0]
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.booleans()), min_size=1, max_size=30))
+def test_record_outcome_logs_each_start_and_end_of_holding(steps) -> None:
+    """``record_outcome`` over generated (usable, deadline) steps, as the 4-D MPC reports them
+    (a step out of its budget still holds when its yaw half failed): a "holding" line at each
+    switch from sent to held, a "resuming" line at each switch back unless that step ran out of
+    its budget (it does not converge), counted here by a plain walk over the steps."""
+    import logging
+
+    from maples_drake.systems.controllers.mpc import record_outcome
+
+    lines: list[str] = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = lambda record: lines.append(record.getMessage())
+    logger = logging.getLogger("maples_drake.controllers")
+    logger.addHandler(handler)
+    row = np.zeros(7)
+    held, holds, resumes = False, 0, 0
+    try:
+        for i, (usable, deadline) in enumerate(steps):
+            if usable:
+                result = SolverStatus.DEADLINE if deadline else SolverStatus.CONVERGED
+            else:
+                result = SolverStatus.NOT_FEASIBLE  # with deadline: the yaw half failed
+            record_outcome(
+                row, 0.02 * i, result, usable=usable, deadline=deadline, outer=1, inner=1,
+                violation=0.0,
+            )  # fmt: skip
+            if not usable and not held:
+                holds, held = holds + 1, True
+            elif usable and held:
+                resumes, held = resumes + (not deadline), False
+    finally:
+        logger.removeHandler(handler)
+    assert sum("holding" in t for t in lines) == holds
+    assert sum("resuming" in t for t in lines) == resumes
+    assert row[6] == sum(d for _, d in steps) and row[4] == sum(not u for u, _ in steps)
+
+
 # ---------------------------------------------------------------------------------------------
 # Yaw mode: the 4-D MPC block (systems/controllers/yaw_mpc)
 # ---------------------------------------------------------------------------------------------

@@ -94,8 +94,10 @@ def record_outcome(
     before it): code of ``result`` (a :class:`~maples_drake.solver.al_ilqr.SolverStatus`), outer
     and inner iterations, violation, and the counts carried on (failures: not ``usable``;
     invalid inputs; ``deadline`` steps). Logs (logger ``maples_drake.controllers``, naming
-    ``solver``) when failures start and end, and the 1st, 10th, 100th, … step that runs out of
-    the time budget (such steps come and go with the problem; the count is in ``status[6]``)."""
+    ``solver``) when failures start and end (a step out of its time budget holds if it is not
+    ``usable`` but does not count as converging again), and the 1st, 10th, 100th, … step that
+    runs out of the time budget (such steps come and go with the problem; the count is in
+    ``status[6]``)."""
     was = int(status[0])
     if deadline:
         count = int(status[6]) + 1
@@ -108,9 +110,9 @@ def record_outcome(
                 count,
             )
         status[6] = count
-    elif not usable and was in _USABLE_CODES:
+    if not usable and was in _USABLE_CODES:
         LOG.warning("t = %.2f s: %s %s; holding", time_s, solver, result)
-    elif usable and was not in _USABLE_CODES:
+    elif usable and not deadline and was not in _USABLE_CODES:
         LOG.warning("t = %.2f s: %s converges again; resuming", time_s, solver)
     status[0] = STATUS_CODES[result]
     status[1] = outer
