@@ -860,12 +860,13 @@ def tail_attribution(step_ms: np.ndarray, step_cpu_ms: np.ndarray) -> dict[str, 
 
 def solver_attribution(solver_status: np.ndarray, step_cpu_ms: np.ndarray) -> dict[str, Any]:
     """How a solver's work explains its slow steps: the inner (Newton) iterations of each update
-    (``solver_status[:, 2]``; log row k after update k, row 0 before any), their median over all
-    solved steps and over the steps at or above the CPU time's p99.9, and the CPU p99.9 of the
-    steps that took at most the median number of iterations."""
-    rows = min(len(solver_status), len(step_cpu_ms))
-    inner = np.asarray(solver_status, dtype=float)[1:rows, 2]
-    cpu = np.asarray(step_cpu_ms, dtype=float)[1:rows]
+    (``solver_status[:, 2]``; the log's row 0 is from before any update, row k + 1 from after
+    update k, whose CPU time is ``step_cpu_ms[k]``), their median over all solved steps and over
+    the steps at or above the CPU time's p99.9, and the CPU p99.9 of the steps that took at most
+    the median number of iterations."""
+    updates = min(len(solver_status) - 1, len(step_cpu_ms))
+    inner = np.asarray(solver_status, dtype=float)[1 : updates + 1, 2]
+    cpu = np.asarray(step_cpu_ms, dtype=float)[:updates]
     solved = inner > 0
     if not solved.any():
         return {"solved_steps": 0}
@@ -879,6 +880,33 @@ def solver_attribution(solver_status: np.ndarray, step_cpu_ms: np.ndarray) -> di
         "inner_iterations_max": int(inner.max()),
         "cpu_p99.9_at_median_iterations_or_fewer": float(np.percentile(cpu[typical], 99.9)),
     }
+
+
+def tail_gap(run: dict[str, Any]) -> str | None:
+    """For a run without a budget (its ``cpu`` statistics and ``solver`` attribution): None when
+    its CPU tail meets :data:`STEP_TIME_TAIL_TARGETS`, else which target it misses and the
+    measured cause, from the run's own iteration counts: how many more inner iterations the
+    slowest steps took, and how flat the steps that took at most the median number are."""
+    cpu, solver = run.get("cpu"), run.get("solver") or {}
+    if not cpu or not solver.get("solved_steps"):
+        return None
+    p50 = cpu["p50"]
+    missed = [
+        f"{key} / p50 {cpu[key] / p50:.1f} > {target:g}"
+        for key, target in STEP_TIME_TAIL_TARGETS.items()
+        if cpu[key] / p50 > target
+    ]
+    if not missed:
+        return None
+    flat = solver["cpu_p99.9_at_median_iterations_or_fewer"] / p50
+    return (
+        f"target missed ({', '.join(missed)}). Measured cause: the steps at or above the CPU"
+        f" p99.9 take a median {solver['inner_iterations_median_of_slowest']:g} inner"
+        f" iterations against {solver['inner_iterations_median']:g} over all steps, while the"
+        f" steps with at most the median take a CPU p99.9 of {flat:.1f}× p50: the tail is the"
+        " iteration count of rare solves, not the cost of any stage (those solves' plans move"
+        " far from their warm starts, round the sphere: docs/solver_performance.md)"
+    )
 
 
 def _render_step_times(part: dict[str, Any]) -> str:
@@ -949,6 +977,9 @@ def _render_step_times(part: dict[str, Any]) -> str:
                 f"  {name} tail without a budget (CPU): {'; '.join(ratios)} (targets"
                 f" ≤ {STEP_TIME_TAIL_TARGETS['p99.9']:g} and ≤ {STEP_TIME_TAIL_TARGETS['max']:g})"
             )
+        gap = tail_gap(runs["runs"].get("default", {}))
+        if gap:
+            lines.append(f"  {name} tail: {gap}")
     lines.append(
         "  targets: MPC p99.9 ≤ 1.0 ms, policy p99.9 ≤ 0.1 ms; 'waited': steps whose wall time"
         f" exceeds their CPU time by > {PREEMPTED_MS} ms (tail: of the steps ≥ p99.9)"

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from maples_drake.apps import bench
 from maples_drake.apps.cli import main
@@ -75,3 +78,72 @@ def test_the_pick_and_place_section_times_the_gripper_scenario_at_50_hz(monkeypa
     assert getattr(bench, seen["first"])().name == scenario.name  # the fresh-process step too
     text = bench.SECTIONS["realtime_pick_and_place"].render(part)
     assert "pick_and_place.yaml" in text and "target 5x" in text and "6.5x" in text
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    inner=st.lists(st.integers(1, 30), min_size=5, max_size=400),
+    spike_at=st.integers(0, 399),
+    spike=st.integers(31, 500),
+)
+def test_solver_attribution_pairs_each_update_with_the_log_row_after_it(inner, spike_at, spike):
+    """One update takes far more inner iterations and CPU time than every other: whatever its
+    position, the attribution's slowest steps are that update alone (fewer than 1000 updates, so
+    only the largest time reaches the p99.9), with its own count, read from the row after it."""
+    spike_at %= len(inner)
+    inner[spike_at] = spike
+    counts = np.array(inner, dtype=float)
+    cpu = 0.01 * counts + 1e-6 * np.arange(len(counts))  # slower with more iterations
+    status = np.zeros((len(counts) + 1, 7))  # row 0: before any update
+    status[1:, 2] = counts
+    found = bench.solver_attribution(status, cpu)
+    assert found["solved_steps"] == len(counts)
+    assert found["inner_iterations_median_of_slowest"] == spike
+    assert found["inner_iterations_max"] == spike
+    assert found["cpu_p99.9_at_median_iterations_or_fewer"] <= 0.01 * np.median(counts) + 1e-3
+
+
+def test_the_mpc_logs_one_solver_row_per_timed_update_after_an_initial_row():
+    """The layout :func:`bench.solver_attribution` reads: the step timer's update k is the
+    solver log's row k + 1; row 0, from before the first update, has no iterations."""
+    from pydrake.systems.analysis import Simulator
+
+    from maples_drake.assembly.diagram import build_diagram
+
+    scenario = bench.step_time_scenario()
+    maples = build_diagram(scenario, controller="mpc")
+    simulator = Simulator(maples.diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(20 * scenario.control_period)
+    status = maples.logs.data(simulator.get_context())["solver_status"]
+    updates = len(maples.controller.step_timer.step_cpu_ms)
+    assert updates >= 20 and len(status) == updates + 1
+    assert status[0, 2] == 0 and np.all(status[1:, 2] > 0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    p50=st.floats(0.01, 1.0),
+    tail=st.floats(1.0, 8.0),
+    peak=st.floats(1.0, 30.0),
+    slow=st.integers(1, 200),
+)
+def test_the_tail_gap_is_stated_exactly_when_a_target_is_missed(p50, tail, peak, slow):
+    run = {
+        "cpu": {"p50": p50, "p99.9": tail * p50, "max": max(peak, tail) * p50},
+        "solver": {
+            "solved_steps": 100,
+            "inner_iterations_median": 2.0,
+            "inner_iterations_median_of_slowest": float(slow),
+            "inner_iterations_max": slow,
+            "cpu_p99.9_at_median_iterations_or_fewer": 2.0 * p50,
+        },
+    }
+    gap = bench.tail_gap(run)
+    cpu = run["cpu"]
+    p999_missed = cpu["p99.9"] / p50 > bench.STEP_TIME_TAIL_TARGETS["p99.9"]
+    max_missed = cpu["max"] / p50 > bench.STEP_TIME_TAIL_TARGETS["max"]
+    assert (gap is None) == (not p999_missed and not max_missed)
+    if gap is not None:
+        assert ("p99.9 / p50" in gap) == p999_missed and ("max / p50" in gap) == max_missed
+        assert f"median {slow} inner iterations against 2 " in gap and "2.0× p50" in gap
