@@ -31,6 +31,7 @@ Every timed figure is preceded by warm-up calls. ``null`` marks a figure that co
 from __future__ import annotations
 
 import json
+import logging
 import os
 import platform
 import statistics
@@ -810,6 +811,36 @@ def noise_floor_ms(samples: int = NOISE_FLOOR_SAMPLES) -> dict[str, float]:
     return step_statistics(1e3 * times)
 
 
+class ColdRetryCounter:
+    """Counts the MPC's cold retries while installed (:data:`~maples_drake.systems.controllers.mpc.COLD_RETRY_MESSAGE`,
+    logged at debug level): a filter on the controllers' logger, set to debug level meanwhile,
+    that counts and drops those records and passes every other (the logger's level and filters
+    are restored on exit)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        from maples_drake.systems.controllers.mpc import COLD_RETRY_MESSAGE
+
+        if record.msg == COLD_RETRY_MESSAGE:
+            self.count += 1
+            return False
+        return record.levelno >= self._level
+
+    def __enter__(self) -> ColdRetryCounter:
+        self._logger = logging.getLogger("maples_drake.controllers")
+        self._level = self._logger.getEffectiveLevel()
+        self._saved = self._logger.level
+        self._logger.setLevel(logging.DEBUG)
+        self._logger.addFilter(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._logger.removeFilter(self)
+        self._logger.setLevel(self._saved)
+
+
 class GcProbe:
     """Every run of the cyclic garbage collector while installed (``gc.callbacks``): its
     generation and pause (ms)."""
@@ -909,6 +940,15 @@ def tail_gap(run: dict[str, Any]) -> str | None:
     )
 
 
+def _mode_label(mode: str) -> str:
+    """A step-times run's name as the table prints it."""
+    if mode == "budget":
+        return f"{STEP_TIME_BUDGET_MS:g} ms"
+    if mode == "penalty":
+        return f"φ = {STEP_TIME_PENALTY_SCALING:g}"
+    return mode
+
+
 def _render_step_times(part: dict[str, Any]) -> str:
     settings = part["step_times_settings"]
     floor = part["noise_floor_ms"]
@@ -926,10 +966,7 @@ def _render_step_times(part: dict[str, Any]) -> str:
         for mode, run in runs["runs"].items():
             wall, cpu = run["wall"], run["cpu"]
             first = runs.get("first")
-            if mode == "budget":
-                mode = f"{STEP_TIME_BUDGET_MS:g} ms"
-            elif mode == "penalty":
-                mode = f"φ = {STEP_TIME_PENALTY_SCALING:g}"
+            mode = _mode_label(mode)
             lines.append(
                 f"  {name:<10}  {mode:<10} {wall['p50']:7.3f} {wall['p99']:7.3f}"
                 f" {wall['p99.9']:7.3f} {wall['max']:7.3f} |   {cpu['p99.9']:7.3f} {cpu['max']:7.3f}"
@@ -957,6 +994,17 @@ def _render_step_times(part: dict[str, Any]) -> str:
             lines.append(
                 f"  {name} with mpc.time_budget_ms = {STEP_TIME_BUDGET_MS:g}: {budget} steps"
                 " ran out of the budget (status deadline: the best iterate, feasible)"
+            )
+    for name, runs in part["step_times"].items():
+        retried = [
+            f"{_mode_label(mode)} {run['cold_retries']}"
+            for mode, run in ((runs or {}).get("runs") or {}).items()
+            if "cold_retries" in run
+        ]
+        if retried:
+            lines.append(
+                f"  {name}: warm solves that did not converge and were solved again cold:"
+                f" {', '.join(retried)} (of {settings['steps']} steps per run)"
             )
     for name, runs in part["step_times"].items():
         if name not in BUDGETED_CONTROLLERS or runs is None:
@@ -1054,7 +1102,7 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
             simulator = Simulator(maples.diagram)
             simulator.Initialize()
             pause = garbage_collector_paused() if mode == "gc_paused" else _no_pause()
-            with pause as report, GcProbe() as probe:
+            with pause as report, GcProbe() as probe, ColdRetryCounter() as retries:
                 simulator.AdvanceTo(duration)
             step_ms, step_cpu_ms = timer.step_ms, timer.step_cpu_ms
             safety = maples.diagram.GetSubsystemByName("safety")
@@ -1071,6 +1119,7 @@ def step_times_section(repeats: int, controllers: Sequence[str] | None = None) -
             if "solver_status" in logged:  # a solver's iterations against its CPU time
                 runs[mode]["solver"] = solver_attribution(logged["solver_status"], step_cpu_ms)
                 runs[mode]["deadline_steps"] = int(logged["solver_status"][-1, 6])
+                runs[mode]["cold_retries"] = retries.count
         results[name] = None if not runs else {"runs": runs, "first": None}
         if runs:
             results[name]["first"] = first_step_ms(name, "step_time_scenario")

@@ -147,3 +147,28 @@ def test_the_tail_gap_is_stated_exactly_when_a_target_is_missed(p50, tail, peak,
     if gap is not None:
         assert ("p99.9 / p50" in gap) == p999_missed and ("max / p50" in gap) == max_missed
         assert f"median {slow} inner iterations against 2 " in gap and "2.0× p50" in gap
+
+
+def test_the_cold_retry_counter_counts_and_hides_only_the_retry_lines(caplog):
+    """While installed it counts the MPC's debug line of a cold retry and drops it; a warning
+    still reaches the handlers, a debug line that is not a retry does not (the logger stays at
+    its level); on exit the logger's level is as before and retries go uncounted."""
+    import logging
+
+    from maples_drake.systems.controllers.mpc import COLD_RETRY_MESSAGE
+
+    logger = logging.getLogger("maples_drake.controllers")
+    before = logger.level
+    with caplog.at_level(logging.WARNING, logger="maples_drake.controllers"):
+        with bench.ColdRetryCounter() as counter:
+            for status in ("max_iterations", "not_feasible", "line_search_failed"):
+                logger.debug(COLD_RETRY_MESSAGE, status)
+            logger.debug("something else")
+            logger.warning("t = 1.00 s: AL-iLQR not_feasible; holding")
+        logger.debug(COLD_RETRY_MESSAGE, "max_iterations")
+        assert counter.count == 3
+        assert [r.getMessage() for r in caplog.records] == [
+            "t = 1.00 s: AL-iLQR not_feasible; holding"
+        ]
+        assert logger.level == logging.WARNING  # caplog's, restored by the counter
+    assert logger.level == before

@@ -135,11 +135,19 @@ def test_a_non_finite_input_holds_and_is_counted_then_the_mpc_resumes(
     )
 
 
-def test_a_step_the_solver_cannot_solve_holds_and_is_counted_then_the_mpc_resumes(problem) -> None:
+def test_a_step_the_solver_cannot_solve_holds_and_is_counted_then_the_mpc_resumes(
+    problem, caplog
+) -> None:
     """Finite input the solver fails on: the tool 0.5 m below the table with a 0.5 m/s speed box
     (no command lifts it above the plane at knot 1, so AL-iLQR cannot converge, after its cold
-    retry either). The command is zero, the failure counted but not as invalid input; with the
-    tool back above the table the MPC commands Clarabel's answer again."""
+    retry either). The command is zero, the failure counted but not as invalid input, each
+    failed warm solve's cold retry logged at debug level; with the tool back above the table the
+    MPC commands Clarabel's answer again."""
+    import logging
+
+    from maples_drake.systems.controllers.mpc import COLD_RETRY_MESSAGE
+
+    caplog.set_level(logging.DEBUG, logger="maples_drake.controllers")
     boxed = dataclasses.replace(
         problem, constraints=dataclasses.replace(problem.constraints, u_max=0.5)
     )
@@ -164,6 +172,8 @@ def test_a_step_the_solver_cannot_solve_holds_and_is_counted_then_the_mpc_resume
         assert code not in (0.0, INVALID_INPUT)  # solved, and not converged
         assert outer >= 1 and violation > 0.4  # it tried; knot 1 stays ≥ 0.49 m below
         assert (failures, invalid) == (k, 0)
+        retries = [r for r in caplog.records if r.msg == COLD_RETRY_MESSAGE]
+        assert len(retries) == k  # the first step's warm start is the converged solution
 
     fix(dut, context, boxed)
     simulator.AdvanceTo(3.5 * PERIOD)

@@ -50,6 +50,9 @@ _NO_RETRY = (
     al_ilqr.SolverStatus.INVALID_INPUT,
     al_ilqr.SolverStatus.DEADLINE,  # no time left for another solve
 )
+#: The debug log line (logger ``maples_drake.controllers``) of each cold retry, with the warm
+#: solve's status.
+COLD_RETRY_MESSAGE = "AL-iLQR warm solve ended %s; solving again cold"
 #: Statuses whose ``u*_0`` the MPC sends: a solution, or the best feasible iterate at the deadline.
 USABLE = (al_ilqr.SolverStatus.CONVERGED, al_ilqr.SolverStatus.DEADLINE)
 #: ``solver_status[0]`` of each :class:`~maples_drake.solver.al_ilqr.SolverStatus`, in its order.
@@ -278,7 +281,8 @@ class AlIlqrMpc(Controller):
         """The solution at these inputs, warm-started from ``memory`` (the previous solution)
         advanced by one control period (:class:`~maples_drake.solver.warm_start.WarmStartShift`: one
         knot when the period is ``dt``, else interpolated along the previous solution), with a
-        cold retry when the warm solve does not converge (:data:`_NO_RETRY`).
+        cold retry when the warm solve does not converge (:data:`_NO_RETRY`; each retry logs
+        :data:`COLD_RETRY_MESSAGE` at debug level).
 
         The inputs and the warm start are written into the prepared solver's arrays (the same
         problem as :meth:`problem`, bit for bit; the goal metric ``R*ᵀ P R*`` computed again only
@@ -312,6 +316,7 @@ class AlIlqrMpc(Controller):
         solution = solver.solve(SharedSolution, read_only=True)
         status = solution.status[0]
         if status not in _NO_RETRY and warm:
+            LOG.debug(COLD_RETRY_MESSAGE, status)  # counted by bench (no cost when not shown)
             solver.set_cold()
             solution = solver.solve(SharedSolution, read_only=True)  # cold retry
         return solution
