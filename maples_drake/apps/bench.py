@@ -821,15 +821,15 @@ class ColdRetryCounter:
         self.count = 0
 
     def filter(self, record: logging.LogRecord) -> bool:
-        from maples_drake.systems.controllers.mpc import COLD_RETRY_MESSAGE
-
-        if record.msg == COLD_RETRY_MESSAGE:
+        if record.msg == self._message:
             self.count += 1
             return False
         return record.levelno >= self._level
 
     def __enter__(self) -> ColdRetryCounter:
-        self._logger = logging.getLogger("maples_drake.controllers")
+        from maples_drake.systems.controllers.mpc import COLD_RETRY_MESSAGE, LOG
+
+        self._logger, self._message = LOG, COLD_RETRY_MESSAGE
         self._level = self._logger.getEffectiveLevel()
         self._saved = self._logger.level
         self._logger.setLevel(logging.DEBUG)
